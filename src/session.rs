@@ -1,0 +1,710 @@
+//! The session interchange format: a directory with `session.toml` and `samples.csv`.
+//!
+//! This is a contract other tools rely on. The minimal form every reader must accept:
+//!
+//! ```toml
+//! [site]
+//! latitude_deg = 28.2
+//! [rlg]
+//! scale_factor_arcsec_per_pulse = 0.466
+//! sensitive_axis_elevation_deg = 30.0
+//! [sampling]
+//! period_s = 0.001
+//! ```
+//!
+//! and `samples.csv` with the header `t_s,angle_deg,counts`: row i holds the time t_i (s), the
+//! encoder reading α′_i (degrees, unwrapped, full f64 precision; turning the other way means
+//! decreasing angles) and the RLG pulses counted over (t_{i−1}, t_i] (row 0: 0), the paper's
+//! Gy_i. Optional keys northbench adds are documented on each field below.
+
+use crate::error::{check_range, read_toml, InputError};
+use crate::model::{EncoderError, Mount, Site};
+use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Name of the metadata file in a session directory.
+pub const SESSION_FILE: &str = "session.toml";
+/// Name of the samples file in a session directory.
+pub const SAMPLES_FILE: &str = "samples.csv";
+/// The samples file header.
+pub const SAMPLES_HEADER: &str = "t_s,angle_deg,counts";
+
+/// One aligned sample: what `samples.csv` holds per row.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    /// Time, s.
+    pub t_s: f64,
+    /// Encoder reading α′, degrees, unwrapped.
+    pub angle_deg: f64,
+    /// RLG pulses counted over (t_{i−1}, t_i]; 0 on the first row.
+    pub counts: i64,
+}
+
+/// `session.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionMeta {
+    pub site: SiteMeta,
+    pub rlg: RlgMeta,
+    pub sampling: SamplingMeta,
+    /// Optional: what is known about the encoder.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoder: Option<EncoderMeta>,
+    /// Optional: how the session came about.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run: Option<RunMeta>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SiteMeta {
+    /// Latitude L, degrees, north positive.
+    pub latitude_deg: f64,
+    /// Optional: the known azimuth φ of the turntable zero reference, degrees (the truth for
+    /// simulated sessions; a surveyed value at a bench).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_azimuth_deg: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RlgMeta {
+    /// Scale factor Q, arcsec per pulse.
+    pub scale_factor_arcsec_per_pulse: f64,
+    /// Sensitive-axis elevation θ above the table plane, degrees.
+    pub sensitive_axis_elevation_deg: f64,
+    /// Optional: encoder angle ψ of the sensitive axis' horizontal projection, degrees (0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axis_azimuth_offset_deg: Option<f64>,
+    /// Optional: width of the hardware up/down counter, bits.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub counter_width_bits: Option<u32>,
+    /// Optional: angle random walk N, °/√h. When absent the solver estimates it from the data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angle_random_walk_deg_per_sqrt_h: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplingMeta {
+    /// Nominal sample period Δt, s. The solver uses the actual time stamps.
+    pub period_s: f64,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderMeta {
+    /// Optional: encoder resolution (one count), arcsec.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resolution_arcsec: Option<f64>,
+    /// Optional: white encoder reading noise, 1σ, arcsec.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_arcsec: Option<f64>,
+    /// Optional: the encoder periodic error applied (simulated sessions: the truth).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub simulated_error: Option<EncoderError>,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunMeta {
+    /// Who wrote the session: `"simulate"`, `"run"`, …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
+    /// Commanded table rate magnitude, °/s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_dps: Option<f64>,
+    /// `"cw"` (encoder angle increasing) or `"ccw"` (decreasing).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub direction: Option<String>,
+    /// Simulator seed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// false while recording, or when a recording ended early; absent means complete.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub complete: Option<bool>,
+    /// northbench version that wrote the session.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub software_version: Option<String>,
+}
+
+impl SessionMeta {
+    /// Read and validate `DIR/session.toml`.
+    pub fn read(dir: &Path) -> Result<Self, InputError> {
+        let path = dir.join(SESSION_FILE);
+        if !path.exists() {
+            return Err(InputError::file(
+                &path,
+                "no session.toml here: is this a session directory?",
+            ));
+        }
+        let meta: SessionMeta = read_toml(&path)?;
+        meta.validate(&path)?;
+        Ok(meta)
+    }
+
+    /// Range checks that serde cannot do.
+    pub fn validate(&self, path: &Path) -> Result<(), InputError> {
+        check_range(
+            path,
+            "site.latitude_deg",
+            self.site.latitude_deg,
+            -89.0,
+            89.0,
+            "deg",
+        )?;
+        check_range(
+            path,
+            "rlg.scale_factor_arcsec_per_pulse",
+            self.rlg.scale_factor_arcsec_per_pulse,
+            1e-6,
+            1e3,
+            "arcsec/pulse",
+        )?;
+        check_range(
+            path,
+            "rlg.sensitive_axis_elevation_deg",
+            self.rlg.sensitive_axis_elevation_deg,
+            1.0,
+            89.0,
+            "deg",
+        )?;
+        check_range(
+            path,
+            "sampling.period_s",
+            self.sampling.period_s,
+            1e-6,
+            10.0,
+            "s",
+        )?;
+        if let Some(az) = self.site.reference_azimuth_deg {
+            check_range(path, "site.reference_azimuth_deg", az, -360.0, 720.0, "deg")?;
+        }
+        if let Some(off) = self.rlg.axis_azimuth_offset_deg {
+            check_range(
+                path,
+                "rlg.axis_azimuth_offset_deg",
+                off,
+                -360.0,
+                360.0,
+                "deg",
+            )?;
+        }
+        if let Some(w) = self.rlg.counter_width_bits {
+            check_range(path, "rlg.counter_width_bits", w as f64, 8.0, 64.0, "bits")?;
+        }
+        if let Some(n) = self.rlg.angle_random_walk_deg_per_sqrt_h {
+            check_range(
+                path,
+                "rlg.angle_random_walk_deg_per_sqrt_h",
+                n,
+                0.0,
+                10.0,
+                "deg/sqrt(h)",
+            )?;
+        }
+        if let Some(enc) = &self.encoder {
+            for (key, v) in [
+                ("encoder.resolution_arcsec", enc.resolution_arcsec),
+                ("encoder.noise_arcsec", enc.noise_arcsec),
+            ] {
+                if let Some(v) = v {
+                    check_range(path, key, v, 0.0, 3600.0, "arcsec")?;
+                }
+            }
+            if let Some(e) = &enc.simulated_error {
+                e.validate()
+                    .map_err(|m| InputError::key(path, "encoder.simulated_error", m))?;
+            }
+        }
+        Ok(())
+    }
+
+    pub fn site(&self) -> Site {
+        Site {
+            latitude_deg: self.site.latitude_deg,
+        }
+    }
+
+    pub fn mount(&self) -> Mount {
+        Mount {
+            sensitive_axis_elevation_deg: self.rlg.sensitive_axis_elevation_deg,
+            axis_azimuth_offset_deg: self.rlg.axis_azimuth_offset_deg.unwrap_or(0.0),
+        }
+    }
+
+    /// False when the session says it did not finish recording.
+    pub fn is_complete(&self) -> bool {
+        self.run.as_ref().and_then(|r| r.complete).unwrap_or(true)
+    }
+
+    /// Write to `path` (TOML).
+    pub fn write(&self, path: &Path) -> std::io::Result<()> {
+        let text = toml::to_string_pretty(self).map_err(std::io::Error::other)?;
+        std::fs::write(path, text)
+    }
+}
+
+/// A session on disk: metadata plus a re-readable samples file.
+#[derive(Debug, Clone)]
+pub struct Session {
+    pub dir: PathBuf,
+    pub meta: SessionMeta,
+}
+
+impl Session {
+    /// Open a session directory: reads `session.toml`, checks `samples.csv` exists.
+    pub fn open(dir: &Path) -> Result<Self, InputError> {
+        if !dir.is_dir() {
+            return Err(InputError::file(dir, "not a directory"));
+        }
+        let meta = SessionMeta::read(dir)?;
+        let samples = dir.join(SAMPLES_FILE);
+        if !samples.is_file() {
+            return Err(InputError::file(
+                &samples,
+                "missing: a session needs samples.csv",
+            ));
+        }
+        Ok(Session {
+            dir: dir.to_owned(),
+            meta,
+        })
+    }
+
+    pub fn samples_path(&self) -> PathBuf {
+        self.dir.join(SAMPLES_FILE)
+    }
+
+    /// Stream the samples (a fresh pass over the file each call).
+    pub fn samples(&self) -> Result<SamplesReader<BufReader<File>>, InputError> {
+        SamplesReader::open(&self.samples_path())
+    }
+
+    /// Read every sample into memory (for tools that need random access; solvers stream).
+    pub fn read_all(&self) -> Result<Vec<Sample>, InputError> {
+        self.samples()?.collect()
+    }
+}
+
+/// Streaming, validating reader of `samples.csv`.
+///
+/// Yields `Err` once and then stops on the first bad row. A last line without a newline that
+/// does not parse is the tail of an interrupted recording: it is dropped, and
+/// [`SamplesReader::truncated_tail`] says so.
+pub struct SamplesReader<R> {
+    path: PathBuf,
+    reader: R,
+    line_buf: String,
+    line_no: usize,
+    rows: usize,
+    prev_t_s: f64,
+    failed: bool,
+    truncated_tail: bool,
+}
+
+impl SamplesReader<BufReader<File>> {
+    pub fn open(path: &Path) -> Result<Self, InputError> {
+        let file =
+            File::open(path).map_err(|e| InputError::file(path, format!("cannot open: {e}")))?;
+        SamplesReader::new(path, BufReader::with_capacity(1 << 16, file))
+    }
+}
+
+impl<R: BufRead> SamplesReader<R> {
+    /// Wrap a reader; reads and checks the header line.
+    pub fn new(path: &Path, mut reader: R) -> Result<Self, InputError> {
+        let mut header = String::new();
+        let n = reader
+            .read_line(&mut header)
+            .map_err(|e| InputError::file(path, format!("cannot read: {e}")))?;
+        if n == 0 {
+            return Err(InputError::file(
+                path,
+                "the file is empty (expected a header line `t_s,angle_deg,counts`)",
+            ));
+        }
+        let header = header.trim_end_matches(['\n', '\r']);
+        if header != SAMPLES_HEADER {
+            let columns: Vec<&str> = header.split(',').map(str::trim).collect();
+            let key = columns
+                .iter()
+                .zip(["t_s", "angle_deg", "counts"])
+                .find(|(got, want)| got != &want)
+                .map(|(got, _)| got.to_string())
+                .or_else(|| columns.get(3).map(|c| c.to_string()));
+            return Err(InputError {
+                file: path.to_owned(),
+                line: Some(1),
+                key,
+                message: format!("header is `{header}`, expected `{SAMPLES_HEADER}`"),
+            });
+        }
+        Ok(SamplesReader {
+            path: path.to_owned(),
+            reader,
+            line_buf: String::with_capacity(64),
+            line_no: 1,
+            rows: 0,
+            prev_t_s: f64::NEG_INFINITY,
+            failed: false,
+            truncated_tail: false,
+        })
+    }
+
+    /// True when the file ended in a partial line (an interrupted recording) that was dropped.
+    pub fn truncated_tail(&self) -> bool {
+        self.truncated_tail
+    }
+
+    /// Data rows returned so far.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    fn err(&self, column: Option<&str>, message: String) -> InputError {
+        InputError::at(&self.path, self.line_no, column, message)
+    }
+
+    fn parse_line(&self, line: &str) -> Result<Sample, InputError> {
+        let mut fields = line.split(',');
+        let mut next = |name: &str| {
+            fields
+                .next()
+                .map(str::trim)
+                .filter(|s| !s.is_empty())
+                .ok_or_else(|| self.err(Some(name), format!("missing field `{name}`")))
+        };
+        let t_txt = next("t_s")?;
+        let a_txt = next("angle_deg")?;
+        let c_txt = next("counts")?;
+        if fields.next().is_some() {
+            return Err(self.err(None, "more than 3 fields on this row".into()));
+        }
+        let t_s: f64 = t_txt
+            .parse()
+            .map_err(|_| self.err(Some("t_s"), format!("`{t_txt}` is not a number")))?;
+        let angle_deg: f64 = a_txt
+            .parse()
+            .map_err(|_| self.err(Some("angle_deg"), format!("`{a_txt}` is not a number")))?;
+        let counts: i64 = c_txt.parse().map_err(|_| {
+            self.err(
+                Some("counts"),
+                format!("`{c_txt}` is not a whole number of pulses"),
+            )
+        })?;
+        if !t_s.is_finite() {
+            return Err(self.err(Some("t_s"), format!("`{t_txt}` is not finite")));
+        }
+        if !angle_deg.is_finite() {
+            return Err(self.err(Some("angle_deg"), format!("`{a_txt}` is not finite")));
+        }
+        Ok(Sample {
+            t_s,
+            angle_deg,
+            counts,
+        })
+    }
+}
+
+impl<R: BufRead> Iterator for SamplesReader<R> {
+    type Item = Result<Sample, InputError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        self.line_buf.clear();
+        let n = match self.reader.read_line(&mut self.line_buf) {
+            Ok(n) => n,
+            Err(e) => {
+                self.failed = true;
+                return Some(Err(self.err(None, format!("cannot read: {e}"))));
+            }
+        };
+        if n == 0 {
+            if self.rows == 0 {
+                self.failed = true;
+                return Some(Err(InputError::file(
+                    &self.path,
+                    "no samples after the header",
+                )));
+            }
+            return None;
+        }
+        self.line_no += 1;
+        let complete_line = self.line_buf.ends_with('\n');
+        let line = self.line_buf.trim_end_matches(['\n', '\r']);
+        let parsed = self.parse_line(line);
+        let sample = match parsed {
+            Ok(s) => s,
+            Err(_) if !complete_line && self.rows > 0 => {
+                // The tail of an interrupted write: keep everything before it.
+                tracing::warn!(
+                    "{}:{}: dropping a partial last line (interrupted recording?)",
+                    self.path.display(),
+                    self.line_no
+                );
+                self.truncated_tail = true;
+                self.failed = true;
+                return None;
+            }
+            Err(e) => {
+                self.failed = true;
+                return Some(Err(e));
+            }
+        };
+        if self.rows == 0 && sample.counts != 0 {
+            self.failed = true;
+            return Some(Err(self.err(
+                Some("counts"),
+                format!(
+                    "the first row must count 0 pulses (nothing is counted before the first sample), found {}",
+                    sample.counts
+                ),
+            )));
+        }
+        if sample.t_s <= self.prev_t_s {
+            self.failed = true;
+            return Some(Err(self.err(
+                Some("t_s"),
+                format!(
+                    "time {} s does not increase (previous row: {} s)",
+                    sample.t_s, self.prev_t_s
+                ),
+            )));
+        }
+        self.prev_t_s = sample.t_s;
+        self.rows += 1;
+        Some(Ok(sample))
+    }
+}
+
+/// Writes a session directory incrementally. Refuses to overwrite an existing session.
+pub struct SessionWriter {
+    dir: PathBuf,
+    samples: BufWriter<File>,
+    line: String,
+}
+
+impl SessionWriter {
+    /// Create `dir` (it may exist but must not already hold a session) and write the metadata.
+    pub fn create(dir: &Path, meta: &SessionMeta) -> Result<Self, InputError> {
+        if dir.join(SESSION_FILE).exists() || dir.join(SAMPLES_FILE).exists() {
+            return Err(InputError::file(
+                dir,
+                "already holds a session; northbench never overwrites a recording: choose another --out",
+            ));
+        }
+        std::fs::create_dir_all(dir)
+            .map_err(|e| InputError::file(dir, format!("cannot create directory: {e}")))?;
+        let meta_path = dir.join(SESSION_FILE);
+        meta.write(&meta_path)
+            .map_err(|e| InputError::file(&meta_path, format!("cannot write: {e}")))?;
+        let samples_path = dir.join(SAMPLES_FILE);
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(&samples_path)
+            .map_err(|e| InputError::file(&samples_path, format!("cannot create: {e}")))?;
+        let mut samples = BufWriter::with_capacity(1 << 16, file);
+        writeln!(samples, "{SAMPLES_HEADER}")
+            .map_err(|e| InputError::file(&samples_path, format!("cannot write: {e}")))?;
+        Ok(SessionWriter {
+            dir: dir.to_owned(),
+            samples,
+            line: String::with_capacity(64),
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Append one row. f64 values are written in their shortest exact (round-trip) form.
+    pub fn push(&mut self, s: &Sample) -> std::io::Result<()> {
+        use std::fmt::Write as _;
+        self.line.clear();
+        // Writing to a String cannot fail.
+        let _ = writeln!(self.line, "{},{},{}", s.t_s, s.angle_deg, s.counts);
+        self.samples.write_all(self.line.as_bytes())
+    }
+
+    /// Push buffered rows to the OS (a crash after this keeps them).
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.samples.flush()
+    }
+
+    /// Flush and close; optionally rewrite the metadata (e.g. to mark it complete).
+    pub fn finish(mut self, final_meta: Option<&SessionMeta>) -> std::io::Result<PathBuf> {
+        self.samples.flush()?;
+        self.samples.get_ref().sync_all()?;
+        if let Some(meta) = final_meta {
+            meta.write(&self.dir.join(SESSION_FILE))?;
+        }
+        Ok(self.dir)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::io::Cursor;
+
+    fn read(text: &str) -> Result<Vec<Sample>, InputError> {
+        SamplesReader::new(
+            Path::new("samples.csv"),
+            Cursor::new(text.as_bytes().to_vec()),
+        )?
+        .collect()
+    }
+
+    #[test]
+    fn reads_minimal_rows() {
+        let v = read("t_s,angle_deg,counts\n0,0.5,0\n0.001,0.51,77\n").unwrap();
+        assert_eq!(v.len(), 2);
+        assert_eq!(v[1].counts, 77);
+        assert_eq!(v[1].angle_deg, 0.51);
+    }
+
+    #[test]
+    fn errors_name_file_line_and_column() {
+        let cases = [
+            ("", None, None, "empty"),
+            ("t_s,angle,counts\n", Some(1), Some("angle"), "header"),
+            ("t_s,angle_deg,counts\n", None, None, "no samples"),
+            (
+                "t_s,angle_deg,counts\n0,0,0\n0.001,x,1\n",
+                Some(3),
+                Some("angle_deg"),
+                "not a number",
+            ),
+            (
+                "t_s,angle_deg,counts\n0,0,0\n0.001,NaN,1\n",
+                Some(3),
+                Some("angle_deg"),
+                "not finite",
+            ),
+            (
+                "t_s,angle_deg,counts\n0,0,0\n0.001,1\n",
+                Some(3),
+                Some("counts"),
+                "missing",
+            ),
+            (
+                "t_s,angle_deg,counts\n0,0,0\n0.001,1,2.5\n",
+                Some(3),
+                Some("counts"),
+                "whole number",
+            ),
+            (
+                "t_s,angle_deg,counts\n0,0,0\n0,1,2\n",
+                Some(3),
+                Some("t_s"),
+                "does not increase",
+            ),
+            (
+                "t_s,angle_deg,counts\n0,0,5\n",
+                Some(2),
+                Some("counts"),
+                "first row",
+            ),
+            (
+                "t_s,angle_deg,counts\n0,0,0\n1,2,3,4\n",
+                Some(3),
+                None,
+                "more than 3",
+            ),
+        ];
+        for (text, line, key, words) in cases {
+            let e = read(text).unwrap_err();
+            assert_eq!(e.line, line, "{text:?}: {e}");
+            assert_eq!(e.key.as_deref(), key, "{text:?}: {e}");
+            assert!(e.to_string().contains(words), "{text:?}: {e}");
+            assert!(e.to_string().starts_with("samples.csv"), "{e}");
+        }
+    }
+
+    #[test]
+    fn partial_last_line_is_dropped_and_flagged() {
+        let text = "t_s,angle_deg,counts\n0,0,0\n0.001,0.01,77\n0.002,0.0";
+        let mut r =
+            SamplesReader::new(Path::new("s.csv"), Cursor::new(text.as_bytes().to_vec())).unwrap();
+        let v: Vec<_> = r.by_ref().collect::<Result<_, _>>().unwrap();
+        assert_eq!(v.len(), 2);
+        assert!(r.truncated_tail());
+    }
+
+    #[test]
+    fn meta_round_trips_and_rejects_unknown_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = "[site]\nlatitude_deg = 28.2\n[rlg]\nscale_factor_arcsec_per_pulse = 0.466\nsensitive_axis_elevation_deg = 30.0\n[sampling]\nperiod_s = 0.001\n";
+        std::fs::write(dir.path().join(SESSION_FILE), text).unwrap();
+        let m = SessionMeta::read(dir.path()).unwrap();
+        assert_eq!(m.site.latitude_deg, 28.2);
+        assert!(m.is_complete());
+
+        let bad = text.replace("period_s", "period_ms");
+        std::fs::write(dir.path().join(SESSION_FILE), bad).unwrap();
+        let e = SessionMeta::read(dir.path()).unwrap_err();
+        assert_eq!(e.line, Some(7), "{e}");
+        assert_eq!(e.key.as_deref(), Some("period_ms"), "{e}");
+
+        let missing = text.replace("latitude_deg = 28.2\n", "");
+        std::fs::write(dir.path().join(SESSION_FILE), missing).unwrap();
+        let e = SessionMeta::read(dir.path()).unwrap_err();
+        assert!(e.to_string().contains("latitude_deg"), "{e}");
+
+        let range = text.replace("30.0", "95.0");
+        std::fs::write(dir.path().join(SESSION_FILE), range).unwrap();
+        let e = SessionMeta::read(dir.path()).unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("rlg.sensitive_axis_elevation_deg"));
+    }
+
+    #[test]
+    fn writer_round_trips_exactly_and_never_overwrites() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("s");
+        let meta: SessionMeta = toml::from_str("[site]\nlatitude_deg = 28.2\n[rlg]\nscale_factor_arcsec_per_pulse = 0.466\nsensitive_axis_elevation_deg = 30.0\n[sampling]\nperiod_s = 0.001\n").unwrap();
+        let mut w = SessionWriter::create(&out, &meta).unwrap();
+        let rows = [
+            Sample {
+                t_s: 0.0,
+                angle_deg: 123.456_789_012_345_67,
+                counts: 0,
+            },
+            Sample {
+                t_s: 0.001,
+                angle_deg: -1.0 / 3.0,
+                counts: -77,
+            },
+        ];
+        for r in &rows {
+            w.push(r).unwrap();
+        }
+        w.finish(None).unwrap();
+        let s = Session::open(&out).unwrap();
+        assert_eq!(s.read_all().unwrap(), rows);
+        assert!(SessionWriter::create(&out, &meta).is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn reader_never_panics(text in "[-0-9a-z.,\\n]{0,200}") {
+            let _ = read(&format!("t_s,angle_deg,counts\n{text}"));
+            let _ = read(&text);
+        }
+
+        #[test]
+        fn rows_round_trip(t in 0.0f64..1e6, a in -1e7f64..1e7, c in -100000i64..100000) {
+            let text = format!("t_s,angle_deg,counts\n{},{},0\n{},{},{}\n", t, a, t + 1.0, a, c);
+            let v = read(&text).unwrap();
+            prop_assert_eq!(v[0].t_s, t);
+            prop_assert_eq!(v[1].angle_deg, a);
+            prop_assert_eq!(v[1].counts, c);
+        }
+    }
+}

@@ -1,0 +1,922 @@
+//! Deterministic simulator of the bench: turntable, encoder and RLG.
+//!
+//! Physics per sample interval `(t_{i−1}, t_i]` (paper eqs. 1–4, sign conventions of
+//! [`crate::model`]):
+//! * the true table angle α(t): acceleration from rest, settle, then constant rate with an
+//!   optional sinusoidal rate ripple; `cw` means the encoder angle increases, `ccw` decreases;
+//! * the gyro angle increment `ΔG = (1 + k_sf)·[Δα sinθ + sinθ ω_z Δt
+//!   + cosθ (ω_x ∫cos(α+ψ+φ) dt + ω_y ∫sin(α+ψ+φ) dt)] + bias·Δt + ARW`, with the Earth rate
+//!   `(ω_x, ω_y, ω_z)` expressed in the (optionally tilted) table frame;
+//! * the RLG counter `⌊G/Q⌋` from a random sub-pulse start phase, wrapped at the counter width;
+//! * the encoder reading `α′ = α + f(α) + noise`, rounded to its resolution.
+//!
+//! Only the part after acceleration and settling is recorded; its first sample is `t = 0`.
+
+use crate::error::{check_range, read_toml, InputError};
+use crate::model::{
+    arw_rad_per_sqrt_s, EncoderError, EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC, S_PER_H,
+};
+use crate::session::{
+    EncoderMeta, RlgMeta, RunMeta, Sample, SamplingMeta, SessionMeta, SessionWriter, SiteMeta,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::TAU;
+use std::path::Path;
+
+/// Rotation direction. `Cw` turns the encoder angle up, `Ccw` down.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    Cw,
+    Ccw,
+}
+
+impl Direction {
+    /// +1 for `Cw`, −1 for `Ccw`.
+    pub fn sign(self) -> f64 {
+        match self {
+            Direction::Cw => 1.0,
+            Direction::Ccw => -1.0,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Direction::Cw => "cw",
+            Direction::Ccw => "ccw",
+        }
+    }
+
+    pub fn reversed(self) -> Self {
+        match self {
+            Direction::Cw => Direction::Ccw,
+            Direction::Ccw => Direction::Cw,
+        }
+    }
+}
+
+/// A simulation scenario (TOML). Every key has the documented default (the paper's setup at
+/// its test site, noise-free), so a scenario file lists only what it changes.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scenario {
+    pub site: ScenarioSite,
+    pub rlg: ScenarioRlg,
+    pub turntable: ScenarioTurntable,
+    pub encoder: ScenarioEncoder,
+    pub sampling: ScenarioSampling,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioSite {
+    /// Latitude L, degrees (28.2).
+    pub latitude_deg: f64,
+    /// True azimuth φ of the turntable zero reference, degrees (226.540, the paper's site).
+    pub azimuth_deg: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioRlg {
+    /// Scale factor Q, arcsec/pulse (0.466).
+    pub scale_factor_arcsec_per_pulse: f64,
+    /// Sensitive-axis elevation θ, degrees (30).
+    pub sensitive_axis_elevation_deg: f64,
+    /// Encoder angle ψ of the axis' horizontal projection, degrees (0).
+    pub axis_azimuth_offset_deg: f64,
+    /// Counter width, bits (32).
+    pub counter_width_bits: u32,
+    /// Constant gyro bias, °/h (0).
+    pub bias_deg_per_h: f64,
+    /// Angle random walk N, °/√h (0).
+    pub angle_random_walk_deg_per_sqrt_h: f64,
+    /// Bias instability (first-order Gauss–Markov), 1σ, °/h (0).
+    pub bias_instability_deg_per_h: f64,
+    /// Correlation time of the bias instability, s (100).
+    pub bias_instability_correlation_s: f64,
+    /// Scale-factor error, ppm (0): the true Q differs from the nominal one.
+    pub scale_factor_error_ppm: f64,
+    /// Write the ARW into session.toml so the solver uses it rather than estimating (false).
+    pub declare_arw_in_session: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioTurntable {
+    /// Commanded rate magnitude, °/s (10).
+    pub rate_dps: f64,
+    /// `"cw"` (encoder angle increasing) or `"ccw"` ("cw").
+    pub direction: Direction,
+    /// Acceleration from rest, °/s² (20).
+    pub acceleration_dps2: f64,
+    /// Settling time at rate before recording, s (1).
+    pub settle_s: f64,
+    /// Rate ripple amplitude, °/s (0).
+    pub rate_ripple_dps: f64,
+    /// Rate ripple frequency, Hz (1).
+    pub rate_ripple_hz: f64,
+    /// Axis tilt from the vertical (level error), arcsec (0).
+    pub tilt_arcsec: f64,
+    /// Direction the axis tilts towards, degrees from north in the α sense (0).
+    pub tilt_azimuth_deg: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioEncoder {
+    /// Resolution (one count), arcsec (0: continuous).
+    pub resolution_arcsec: f64,
+    /// White reading noise, 1σ, arcsec (0).
+    pub noise_arcsec: f64,
+    /// Periodic error f(α), arcsec, measured minus true (none).
+    pub error: EncoderError,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioSampling {
+    /// Sample period Δt, s (0.001).
+    pub period_s: f64,
+    /// Recorded duration, s (600).
+    pub duration_s: f64,
+    /// Random seed (1). The same scenario and seed give the same session, bit for bit.
+    pub seed: u64,
+}
+
+impl Default for ScenarioSite {
+    fn default() -> Self {
+        ScenarioSite {
+            latitude_deg: 28.2,
+            azimuth_deg: 226.540,
+        }
+    }
+}
+
+impl Default for ScenarioRlg {
+    fn default() -> Self {
+        ScenarioRlg {
+            scale_factor_arcsec_per_pulse: 0.466,
+            sensitive_axis_elevation_deg: 30.0,
+            axis_azimuth_offset_deg: 0.0,
+            counter_width_bits: 32,
+            bias_deg_per_h: 0.0,
+            angle_random_walk_deg_per_sqrt_h: 0.0,
+            bias_instability_deg_per_h: 0.0,
+            bias_instability_correlation_s: 100.0,
+            scale_factor_error_ppm: 0.0,
+            declare_arw_in_session: false,
+        }
+    }
+}
+
+impl Default for ScenarioTurntable {
+    fn default() -> Self {
+        ScenarioTurntable {
+            rate_dps: 10.0,
+            direction: Direction::Cw,
+            acceleration_dps2: 20.0,
+            settle_s: 1.0,
+            rate_ripple_dps: 0.0,
+            rate_ripple_hz: 1.0,
+            tilt_arcsec: 0.0,
+            tilt_azimuth_deg: 0.0,
+        }
+    }
+}
+
+impl Default for ScenarioEncoder {
+    fn default() -> Self {
+        ScenarioEncoder {
+            resolution_arcsec: 0.0,
+            noise_arcsec: 0.0,
+            error: EncoderError::default(),
+        }
+    }
+}
+
+impl Default for ScenarioSampling {
+    fn default() -> Self {
+        ScenarioSampling {
+            period_s: 0.001,
+            duration_s: 600.0,
+            seed: 1,
+        }
+    }
+}
+
+impl Scenario {
+    /// Read a scenario file; errors name the file, line and key.
+    pub fn read(path: &Path) -> Result<Self, InputError> {
+        let s: Scenario = read_toml(path)?;
+        s.validate(path)?;
+        Ok(s)
+    }
+
+    /// Range checks (`origin` names the file or flag the values came from).
+    pub fn validate(&self, origin: &Path) -> Result<(), InputError> {
+        let p = origin;
+        check_range(
+            p,
+            "site.latitude_deg",
+            self.site.latitude_deg,
+            -89.0,
+            89.0,
+            "deg",
+        )?;
+        check_range(
+            p,
+            "site.azimuth_deg",
+            self.site.azimuth_deg,
+            -360.0,
+            720.0,
+            "deg",
+        )?;
+        let r = &self.rlg;
+        check_range(
+            p,
+            "rlg.scale_factor_arcsec_per_pulse",
+            r.scale_factor_arcsec_per_pulse,
+            1e-6,
+            1e3,
+            "arcsec/pulse",
+        )?;
+        check_range(
+            p,
+            "rlg.sensitive_axis_elevation_deg",
+            r.sensitive_axis_elevation_deg,
+            1.0,
+            89.0,
+            "deg",
+        )?;
+        check_range(
+            p,
+            "rlg.axis_azimuth_offset_deg",
+            r.axis_azimuth_offset_deg,
+            -360.0,
+            360.0,
+            "deg",
+        )?;
+        check_range(
+            p,
+            "rlg.counter_width_bits",
+            r.counter_width_bits as f64,
+            8.0,
+            64.0,
+            "bits",
+        )?;
+        check_range(
+            p,
+            "rlg.bias_deg_per_h",
+            r.bias_deg_per_h,
+            -1e4,
+            1e4,
+            "deg/h",
+        )?;
+        check_range(
+            p,
+            "rlg.angle_random_walk_deg_per_sqrt_h",
+            r.angle_random_walk_deg_per_sqrt_h,
+            0.0,
+            10.0,
+            "deg/sqrt(h)",
+        )?;
+        check_range(
+            p,
+            "rlg.bias_instability_deg_per_h",
+            r.bias_instability_deg_per_h,
+            0.0,
+            1e3,
+            "deg/h",
+        )?;
+        check_range(
+            p,
+            "rlg.bias_instability_correlation_s",
+            r.bias_instability_correlation_s,
+            1e-3,
+            1e7,
+            "s",
+        )?;
+        check_range(
+            p,
+            "rlg.scale_factor_error_ppm",
+            r.scale_factor_error_ppm,
+            -1e5,
+            1e5,
+            "ppm",
+        )?;
+        let t = &self.turntable;
+        check_range(p, "turntable.rate_dps", t.rate_dps, 1e-3, 3600.0, "deg/s")?;
+        check_range(
+            p,
+            "turntable.acceleration_dps2",
+            t.acceleration_dps2,
+            1e-3,
+            1e5,
+            "deg/s^2",
+        )?;
+        check_range(p, "turntable.settle_s", t.settle_s, 0.0, 3600.0, "s")?;
+        check_range(
+            p,
+            "turntable.rate_ripple_dps",
+            t.rate_ripple_dps,
+            0.0,
+            t.rate_dps * 0.5,
+            "deg/s (at most half the rate)",
+        )?;
+        check_range(
+            p,
+            "turntable.rate_ripple_hz",
+            t.rate_ripple_hz,
+            0.0,
+            1e3,
+            "Hz",
+        )?;
+        check_range(
+            p,
+            "turntable.tilt_arcsec",
+            t.tilt_arcsec,
+            0.0,
+            36000.0,
+            "arcsec",
+        )?;
+        check_range(
+            p,
+            "turntable.tilt_azimuth_deg",
+            t.tilt_azimuth_deg,
+            -360.0,
+            360.0,
+            "deg",
+        )?;
+        let e = &self.encoder;
+        check_range(
+            p,
+            "encoder.resolution_arcsec",
+            e.resolution_arcsec,
+            0.0,
+            3600.0,
+            "arcsec",
+        )?;
+        check_range(
+            p,
+            "encoder.noise_arcsec",
+            e.noise_arcsec,
+            0.0,
+            3600.0,
+            "arcsec",
+        )?;
+        e.error
+            .validate()
+            .map_err(|m| InputError::key(p, "encoder.error", m))?;
+        let s = &self.sampling;
+        check_range(p, "sampling.period_s", s.period_s, 1e-5, 10.0, "s")?;
+        check_range(
+            p,
+            "sampling.duration_s",
+            s.duration_s,
+            s.period_s * 2.0,
+            30.0 * 86400.0,
+            "s",
+        )?;
+        let per_sample_deg = t.rate_dps * s.period_s;
+        if per_sample_deg >= 90.0 {
+            return Err(InputError::key(
+                p,
+                "sampling.period_s",
+                format!("the table turns {per_sample_deg}° per sample; it must be well under 90°"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Number of recorded samples (rows of samples.csv).
+    pub fn sample_count(&self) -> usize {
+        (self.sampling.duration_s / self.sampling.period_s).round() as usize + 1
+    }
+
+    /// The `session.toml` a simulated session gets: the minimal contract plus the truth.
+    pub fn session_meta(&self) -> SessionMeta {
+        SessionMeta {
+            site: SiteMeta {
+                latitude_deg: self.site.latitude_deg,
+                reference_azimuth_deg: Some(self.site.azimuth_deg),
+            },
+            rlg: RlgMeta {
+                scale_factor_arcsec_per_pulse: self.rlg.scale_factor_arcsec_per_pulse,
+                sensitive_axis_elevation_deg: self.rlg.sensitive_axis_elevation_deg,
+                axis_azimuth_offset_deg: Some(self.rlg.axis_azimuth_offset_deg),
+                counter_width_bits: Some(self.rlg.counter_width_bits),
+                angle_random_walk_deg_per_sqrt_h: self
+                    .rlg
+                    .declare_arw_in_session
+                    .then_some(self.rlg.angle_random_walk_deg_per_sqrt_h),
+            },
+            sampling: SamplingMeta {
+                period_s: self.sampling.period_s,
+            },
+            encoder: Some(EncoderMeta {
+                resolution_arcsec: Some(self.encoder.resolution_arcsec),
+                noise_arcsec: Some(self.encoder.noise_arcsec),
+                simulated_error: (!self.encoder.error.is_zero())
+                    .then(|| self.encoder.error.clone()),
+            }),
+            run: Some(RunMeta {
+                source: Some("simulate".into()),
+                rate_dps: Some(self.turntable.rate_dps),
+                direction: Some(self.turntable.direction.as_str().into()),
+                seed: Some(self.sampling.seed),
+                complete: Some(true),
+                software_version: Some(env!("CARGO_PKG_VERSION").into()),
+            }),
+        }
+    }
+}
+
+/// One simulated sample, with the truth alongside what the bench would see.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimSample {
+    /// Time since the start of recording, s.
+    pub t_s: f64,
+    /// True table angle α, degrees (unwrapped).
+    pub true_angle_deg: f64,
+    /// Encoder reading α′, degrees (unwrapped, quantized).
+    pub encoder_angle_deg: f64,
+    /// Pulses counted since the previous sample (0 on the first).
+    pub counts: i64,
+    /// The raw hardware counter, wrapped to the counter width.
+    pub counter_raw: u64,
+    /// The zero pulse (true angle crossing a multiple of 360°) fell in this sample interval.
+    pub zero_pulse: bool,
+    /// True table rate at this instant, °/s (signed).
+    pub rate_dps: f64,
+}
+
+impl SimSample {
+    /// What `samples.csv` holds.
+    pub fn sample(&self) -> Sample {
+        Sample {
+            t_s: self.t_s,
+            angle_deg: self.encoder_angle_deg,
+            counts: self.counts,
+        }
+    }
+}
+
+/// Trajectory of the true table angle: accelerate from rest at α = 0, reach the rate, settle,
+/// then hold the rate with ripple.
+#[derive(Debug, Clone, Copy)]
+pub struct Trajectory {
+    sign: f64,
+    rate_rad_s: f64,
+    accel_rad_s2: f64,
+    accel_time_s: f64,
+    ripple_rad_s: f64,
+    ripple_omega: f64,
+    /// Absolute time (from rest) at which recording starts.
+    pub record_start_s: f64,
+}
+
+impl Trajectory {
+    pub fn new(t: &ScenarioTurntable) -> Self {
+        let rate = t.rate_dps.to_radians();
+        let accel = t.acceleration_dps2.to_radians();
+        let accel_time = rate / accel;
+        Trajectory {
+            sign: t.direction.sign(),
+            rate_rad_s: rate,
+            accel_rad_s2: accel,
+            accel_time_s: accel_time,
+            ripple_rad_s: t.rate_ripple_dps.to_radians(),
+            ripple_omega: TAU * t.rate_ripple_hz,
+            record_start_s: accel_time + t.settle_s,
+        }
+    }
+
+    /// True angle α (rad) and rate (rad/s) at absolute time `t` (s from rest).
+    pub fn at(&self, t: f64) -> (f64, f64) {
+        if t <= self.accel_time_s {
+            let a = 0.5 * self.accel_rad_s2 * t * t;
+            return (self.sign * a, self.sign * self.accel_rad_s2 * t);
+        }
+        let tc = t - self.accel_time_s;
+        let a0 = 0.5 * self.accel_rad_s2 * self.accel_time_s * self.accel_time_s;
+        let mut a = a0 + self.rate_rad_s * tc;
+        let mut w = self.rate_rad_s;
+        if self.ripple_rad_s > 0.0 && self.ripple_omega > 0.0 {
+            // Ripple starts at zero phase when the rate is reached: ∫R sin(Ωr t) = R(1−cos)/Ωr.
+            let (s, c) = (self.ripple_omega * tc).sin_cos();
+            a += self.ripple_rad_s * (1.0 - c) / self.ripple_omega;
+            w += self.ripple_rad_s * s;
+        }
+        (self.sign * a, self.sign * w)
+    }
+}
+
+/// `∫ (cos, sin)(α + β) dt` over an interval where α goes linearly from `a0` to `a1` in `dt`.
+#[inline]
+pub fn integral_cos_sin(a0: f64, a1: f64, beta: f64, dt: f64) -> (f64, f64) {
+    let half = 0.5 * (a1 - a0);
+    let sinc = if half.abs() < 1e-4 {
+        1.0 - half * half / 6.0
+    } else {
+        half.sin() / half
+    };
+    let (s, c) = (0.5 * (a0 + a1) + beta).sin_cos();
+    (dt * sinc * c, dt * sinc * s)
+}
+
+/// The RLG's cumulative up/down counter: `⌊G/Q⌋` from a sub-pulse start phase, wrapped.
+#[derive(Debug, Clone)]
+pub struct RlgCounter {
+    q_rad: f64,
+    /// Accumulated angle in pulses (fractional), as the optics see it.
+    phase_pulses: f64,
+    last_count: i64,
+    width_mask: u64,
+    raw_offset: u64,
+}
+
+impl RlgCounter {
+    /// `start_phase` in [0, 1) pulses; `raw_offset` the counter's power-on value.
+    pub fn new(q_arcsec: f64, width_bits: u32, start_phase: f64, raw_offset: u64) -> Self {
+        let width_mask = if width_bits >= 64 {
+            u64::MAX
+        } else {
+            (1u64 << width_bits) - 1
+        };
+        RlgCounter {
+            q_rad: q_arcsec * RAD_PER_ARCSEC,
+            phase_pulses: start_phase,
+            last_count: 0,
+            width_mask,
+            raw_offset: raw_offset & width_mask,
+        }
+    }
+
+    /// Add a gyro angle increment (rad); returns the pulses counted since the last call.
+    #[inline]
+    pub fn advance(&mut self, dg_rad: f64) -> i64 {
+        self.phase_pulses += dg_rad / self.q_rad;
+        let count = self.phase_pulses.floor() as i64;
+        let d = count - self.last_count;
+        self.last_count = count;
+        d
+    }
+
+    /// The raw hardware counter value, wrapped to the counter width.
+    pub fn raw(&self) -> u64 {
+        (self.raw_offset.wrapping_add(self.last_count as u64)) & self.width_mask
+    }
+}
+
+/// Signed difference `cur − prev` of a wrapping up/down counter of `width_bits` bits.
+#[inline]
+pub fn wrapping_counter_delta(prev: u64, cur: u64, width_bits: u32) -> i64 {
+    let shift = 64 - width_bits.clamp(1, 64);
+    // Sign-extend the low `width_bits` bits of the difference.
+    ((cur.wrapping_sub(prev) << shift) as i64) >> shift
+}
+
+/// Streams the recorded samples of a scenario.
+pub struct Simulator {
+    scenario: Scenario,
+    traj: Trajectory,
+    rng: ChaCha8Rng,
+    counter: RlgCounter,
+    n_total: usize,
+    i: usize,
+    dt: f64,
+    // Physics constants.
+    sin_theta: f64,
+    cos_theta: f64,
+    earth_table: [f64; 3],
+    beta: f64,
+    sf: f64,
+    bias_rad_s: f64,
+    arw_step_rad: f64,
+    gm_state_rad_s: f64,
+    gm_decay: f64,
+    gm_drive: f64,
+    enc_res_rad: f64,
+    enc_noise_rad: f64,
+    // State at the previous sample.
+    prev_abs_t: f64,
+    prev_alpha: f64,
+}
+
+impl Simulator {
+    /// Prepare a run; spins the table up through acceleration and settling (not recorded).
+    pub fn new(scenario: &Scenario) -> Self {
+        let sc = scenario.clone();
+        let mut rng = ChaCha8Rng::seed_from_u64(sc.sampling.seed);
+        let theta = sc.rlg.sensitive_axis_elevation_deg.to_radians();
+        let lat = sc.site.latitude_deg.to_radians();
+        // Earth rate in the level frame (x: north, y: 90° from north in the α sense, z: up),
+        // then in the table frame tilted by δ towards tilt_azimuth.
+        let w_level = nalgebra::Vector3::new(
+            EARTH_RATE_RAD_PER_S * lat.cos(),
+            0.0,
+            EARTH_RATE_RAD_PER_S * lat.sin(),
+        );
+        let tilt = sc.turntable.tilt_arcsec * RAD_PER_ARCSEC;
+        let w_table = if tilt > 0.0 {
+            let g = sc.turntable.tilt_azimuth_deg.to_radians();
+            // Tilting the z axis towards horizontal direction g: rotate about (−sin g, cos g, 0).
+            let axis =
+                nalgebra::Unit::new_normalize(nalgebra::Vector3::new(-g.sin(), g.cos(), 0.0));
+            let rot = nalgebra::Rotation3::from_axis_angle(&axis, tilt);
+            rot.inverse() * w_level
+        } else {
+            w_level
+        };
+        let dt = sc.sampling.period_s;
+        let tau = sc.rlg.bias_instability_correlation_s;
+        let gm_decay = (-dt / tau).exp();
+        let gm_sigma = sc.rlg.bias_instability_deg_per_h.to_radians() / S_PER_H;
+        let gm_state = gm_sigma * rng.sample::<f64, _>(StandardNormal);
+        let counter = RlgCounter::new(
+            sc.rlg.scale_factor_arcsec_per_pulse,
+            sc.rlg.counter_width_bits,
+            rng.random::<f64>(),
+            rng.random::<u64>(),
+        );
+        let traj = Trajectory::new(&sc.turntable);
+        let mut sim = Simulator {
+            n_total: sc.sample_count(),
+            traj,
+            rng,
+            counter,
+            i: 0,
+            dt,
+            sin_theta: theta.sin(),
+            cos_theta: theta.cos(),
+            earth_table: [w_table.x, w_table.y, w_table.z],
+            beta: (sc.site.azimuth_deg + sc.rlg.axis_azimuth_offset_deg).to_radians(),
+            sf: 1.0 + sc.rlg.scale_factor_error_ppm * 1e-6,
+            bias_rad_s: sc.rlg.bias_deg_per_h.to_radians() / S_PER_H,
+            arw_step_rad: arw_rad_per_sqrt_s(sc.rlg.angle_random_walk_deg_per_sqrt_h) * dt.sqrt(),
+            gm_state_rad_s: gm_state,
+            gm_decay,
+            gm_drive: gm_sigma * (1.0 - gm_decay * gm_decay).sqrt(),
+            enc_res_rad: sc.encoder.resolution_arcsec * RAD_PER_ARCSEC,
+            enc_noise_rad: sc.encoder.noise_arcsec * RAD_PER_ARCSEC,
+            prev_abs_t: 0.0,
+            prev_alpha: 0.0,
+            scenario: sc,
+        };
+        sim.spin_up();
+        sim
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// Run the unrecorded acceleration and settling, in steps of one sample period.
+    fn spin_up(&mut self) {
+        let start = self.traj.record_start_s;
+        let steps = (start / self.dt).ceil() as usize;
+        let first_step = start - steps as f64 * self.dt;
+        // Begin slightly before rest so the recorded samples fall on t = k·Δt exactly.
+        self.prev_abs_t = first_step.min(0.0);
+        self.prev_alpha = self.traj.at(self.prev_abs_t.max(0.0)).0;
+        for k in 1..=steps {
+            let t = first_step + k as f64 * self.dt;
+            self.step_to(t);
+        }
+    }
+
+    /// Advance the physics to absolute time `t`; returns (α, rate, counts, zero pulse).
+    #[inline]
+    fn step_to(&mut self, t: f64) -> (f64, f64, i64, bool) {
+        let (alpha, rate) = self.traj.at(t.max(0.0));
+        let dt = t - self.prev_abs_t;
+        let (ic, is) = integral_cos_sin(self.prev_alpha, alpha, self.beta, dt);
+        let [wx, wy, wz] = self.earth_table;
+        let rate_term = (alpha - self.prev_alpha) * self.sin_theta
+            + self.sin_theta * wz * dt
+            + self.cos_theta * (wx * ic + wy * is);
+        let mut dg = self.sf * rate_term + self.bias_rad_s * dt;
+        if self.gm_drive > 0.0 {
+            dg += self.gm_state_rad_s * dt;
+            self.gm_state_rad_s = self.gm_decay * self.gm_state_rad_s
+                + self.gm_drive * self.rng.sample::<f64, _>(StandardNormal);
+        }
+        if self.arw_step_rad > 0.0 {
+            dg += self.arw_step_rad * self.rng.sample::<f64, _>(StandardNormal);
+        }
+        let counts = self.counter.advance(dg);
+        let zero_pulse = (alpha / TAU).floor() != (self.prev_alpha / TAU).floor();
+        self.prev_abs_t = t;
+        self.prev_alpha = alpha;
+        (alpha, rate, counts, zero_pulse)
+    }
+
+    /// The encoder reading for a true angle (rad): α + f(α) + noise, quantized.
+    #[inline]
+    fn read_encoder(&mut self, alpha: f64) -> f64 {
+        let mut reading = alpha + self.scenario.encoder.error.error_rad(alpha);
+        if self.enc_noise_rad > 0.0 {
+            reading += self.enc_noise_rad * self.rng.sample::<f64, _>(StandardNormal);
+        }
+        if self.enc_res_rad > 0.0 {
+            reading = (reading / self.enc_res_rad).round() * self.enc_res_rad;
+        }
+        reading
+    }
+
+    /// Write the whole run as a session directory; returns the number of samples.
+    pub fn write_session(self, dir: &Path) -> Result<usize, InputError> {
+        let meta = self.scenario.session_meta();
+        let mut w = SessionWriter::create(dir, &meta)?;
+        let mut n = 0;
+        for s in self {
+            w.push(&s.sample())
+                .map_err(|e| InputError::file(dir, format!("cannot write samples: {e}")))?;
+            n += 1;
+        }
+        w.finish(None)
+            .map_err(|e| InputError::file(dir, format!("cannot finish the session: {e}")))?;
+        Ok(n)
+    }
+}
+
+impl Iterator for Simulator {
+    type Item = SimSample;
+
+    fn next(&mut self) -> Option<SimSample> {
+        if self.i >= self.n_total {
+            return None;
+        }
+        let t_rec = self.i as f64 * self.dt;
+        let (alpha, rate, counts, zero_pulse) = if self.i == 0 {
+            let (a, w) = self.traj.at(self.traj.record_start_s);
+            (a, w, 0, false)
+        } else {
+            self.step_to(self.traj.record_start_s + t_rec)
+        };
+        self.i += 1;
+        let enc = self.read_encoder(alpha);
+        Some(SimSample {
+            t_s: t_rec,
+            true_angle_deg: alpha.to_degrees(),
+            encoder_angle_deg: enc.to_degrees(),
+            counts,
+            counter_raw: self.counter.raw(),
+            zero_pulse,
+            rate_dps: rate.to_degrees(),
+        })
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        let left = self.n_total - self.i;
+        (left, Some(left))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn quiet(duration_s: f64) -> Scenario {
+        let mut s = Scenario::default();
+        s.sampling.duration_s = duration_s;
+        s
+    }
+
+    #[test]
+    fn deterministic_for_a_seed() {
+        let mut s = quiet(2.0);
+        s.rlg.angle_random_walk_deg_per_sqrt_h = 0.01;
+        let a: Vec<_> = Simulator::new(&s).collect();
+        let b: Vec<_> = Simulator::new(&s).collect();
+        assert_eq!(a, b);
+        s.sampling.seed = 2;
+        let c: Vec<_> = Simulator::new(&s).collect();
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn rate_and_counts_follow_the_table() {
+        let s = quiet(10.0);
+        let v: Vec<_> = Simulator::new(&s).collect();
+        assert_eq!(v.len(), 10_001);
+        assert_eq!(v[0].counts, 0);
+        // Eq. (2): G = Δα sinθ + ω sinL sinθ T + (ω cosL cosθ / Ω)[sin(α1+φ) − sin(α0+φ)].
+        let total: i64 = v.iter().map(|s| s.counts).sum();
+        let (a0, a1) = (
+            v[0].true_angle_deg.to_radians(),
+            v[10_000].true_angle_deg.to_radians(),
+        );
+        let (lat, th, phi) = (
+            28.2f64.to_radians(),
+            30f64.to_radians(),
+            226.54f64.to_radians(),
+        );
+        let w = EARTH_RATE_RAD_PER_S;
+        let g = (a1 - a0) * th.sin()
+            + w * lat.sin() * th.sin() * 10.0
+            + w * lat.cos() * th.cos() / 10f64.to_radians() * ((a1 + phi).sin() - (a0 + phi).sin());
+        let expected = g / (0.466 * RAD_PER_ARCSEC);
+        assert!(
+            (total as f64 - expected).abs() <= 1.0,
+            "{total} vs {expected}"
+        );
+        let span = v.last().unwrap().true_angle_deg - v[0].true_angle_deg;
+        assert!((span - 100.0).abs() < 1e-9);
+        assert!(v.iter().all(|x| (x.rate_dps - 10.0).abs() < 1e-12));
+    }
+
+    #[test]
+    fn ccw_turns_the_angle_down_and_the_counts_negative() {
+        let mut s = quiet(1.0);
+        s.turntable.direction = Direction::Ccw;
+        let v: Vec<_> = Simulator::new(&s).collect();
+        assert!(v
+            .windows(2)
+            .all(|w| w[1].encoder_angle_deg < w[0].encoder_angle_deg));
+        assert!(v[1..].iter().all(|x| x.counts < 0));
+    }
+
+    #[test]
+    fn raw_counter_wraps_and_deltas_recover_counts() {
+        let mut s = quiet(5.0);
+        s.rlg.counter_width_bits = 16;
+        let v: Vec<_> = Simulator::new(&s).collect();
+        assert!(v.iter().all(|x| x.counter_raw < 1 << 16));
+        let wrapped = v.windows(2).any(|w| w[1].counter_raw < w[0].counter_raw);
+        assert!(wrapped, "5 s at 77 pulses/ms must wrap a 16-bit counter");
+        for w in v.windows(2) {
+            assert_eq!(
+                wrapping_counter_delta(w[0].counter_raw, w[1].counter_raw, 16),
+                w[1].counts
+            );
+        }
+    }
+
+    #[test]
+    fn one_zero_pulse_per_revolution() {
+        let s = quiet(72.0); // two revolutions at 10°/s
+        let pulses = Simulator::new(&s).filter(|x| x.zero_pulse).count();
+        assert_eq!(pulses, 2);
+    }
+
+    #[test]
+    fn encoder_reads_true_plus_error() {
+        let mut s = quiet(3.0);
+        s.encoder.error = EncoderError::paper_eq12();
+        for x in Simulator::new(&s) {
+            let f = s.encoder.error.error_arcsec(x.true_angle_deg.to_radians());
+            let got = (x.encoder_angle_deg - x.true_angle_deg) * 3600.0;
+            assert!((got - f).abs() < 1e-6, "{got} vs {f}");
+        }
+    }
+
+    #[test]
+    fn ripple_is_seen_by_both_gyro_and_encoder() {
+        let mut s = quiet(2.0);
+        s.turntable.rate_ripple_dps = 1.0;
+        s.turntable.rate_ripple_hz = 2.0;
+        let v: Vec<_> = Simulator::new(&s).collect();
+        let rates: Vec<f64> = v.iter().map(|x| x.rate_dps).collect();
+        let max = rates.iter().cloned().fold(f64::MIN, f64::max);
+        let min = rates.iter().cloned().fold(f64::MAX, f64::min);
+        assert!(max > 10.9 && min < 9.1, "{min}..{max}");
+        // Counts track the encoder increments (·sinθ/Q) within a pulse plus the Earth term.
+        for w in v.windows(2).skip(1) {
+            let d_enc_arcsec = (w[1].encoder_angle_deg - w[0].encoder_angle_deg) * 3600.0;
+            let pulses = d_enc_arcsec * 0.5 / 0.466;
+            assert!((w[1].counts as f64 - pulses).abs() < 1.5);
+        }
+    }
+
+    #[test]
+    fn scenario_files_reject_unknown_keys_with_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("sc.toml");
+        std::fs::write(&p, "[turntable]\nrate_dps = 10.0\nspeed = 3\n").unwrap();
+        let e = Scenario::read(&p).unwrap_err();
+        assert_eq!(e.line, Some(3), "{e}");
+        assert_eq!(e.key.as_deref(), Some("speed"));
+        std::fs::write(&p, "[turntable]\nrate_dps = -1.0\n").unwrap();
+        let e = Scenario::read(&p).unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("turntable.rate_dps"), "{e}");
+        std::fs::write(&p, "[encoder.error]\na0_arcsec = 1.0\nharmonics = [{ k = 1, sin_arcsec = 1.0, cos_arcsec = 0.0 }]\n").unwrap();
+        let sc = Scenario::read(&p).unwrap();
+        assert_eq!(sc.encoder.error.harmonics.len(), 1);
+    }
+
+    proptest! {
+        #[test]
+        fn counter_delta_inverts_wrapping(start in any::<u64>(), d in -30000i64..30000, width in 16u32..=64) {
+            let mask = if width == 64 { u64::MAX } else { (1u64 << width) - 1 };
+            let a = start & mask;
+            let b = a.wrapping_add(d as u64) & mask;
+            prop_assert_eq!(wrapping_counter_delta(a, b, width), d);
+        }
+    }
+}

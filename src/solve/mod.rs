@@ -1,0 +1,912 @@
+//! North-finding solvers.
+//!
+//! * [`Method::Paper`]: the paper's eqs. (5)–(7) exactly — plain least squares of `Y` on
+//!   `[cos η, −sin η]`, `φ = atan2(X2, X1)`. Kept for comparison with the paper.
+//! * [`Method::Gls`] (default): generalized least squares with the angle-random-walk plus
+//!   quantization covariance ([`gls`]), exact interval averaging (`sinc`), gyro bias and drift
+//!   regressors, noise levels from the session or estimated from the data, optional trimming to
+//!   whole revolutions. Several sessions of one setup are solved jointly; when they include both
+//!   directions, the encoder's first harmonic (or more) is estimated with the azimuth.
+//!
+//! Everything streams: memory is O(1) in the number of samples; a session file is read once per
+//! pass (one to four passes).
+
+pub mod gls;
+pub mod preprocess;
+
+use crate::error::InputError;
+use crate::model::{
+    wrap_deg_0_360, EncoderError, Harmonic, ARCSEC_PER_RAD, RAD_PER_ARCSEC, S_PER_H,
+};
+use crate::session::{Sample, Session, SessionMeta};
+use gls::{solve_normal, GlsAccumulator, IncrementNoise};
+use nalgebra::{DMatrix, DVector};
+use preprocess::{Layout, Preprocessor, Setup};
+use serde::Serialize;
+
+/// Which estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// The paper's plain least squares, eqs. (5)–(7).
+    Paper,
+    /// Generalized least squares with quantization + ARW covariance (default).
+    Gls,
+}
+
+/// How to solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolveOptions {
+    pub method: Method,
+    /// Use only whole revolutions of each session (from its first sample).
+    pub whole_revolutions: bool,
+    /// Fit a linear gyro drift besides the bias (GLS).
+    pub drift: bool,
+    /// Encoder error to compensate in every reading before solving.
+    pub calibration: Option<EncoderError>,
+    /// Encoder harmonics (1..=K) to estimate jointly with the azimuth. `None`: 1 when the
+    /// sessions include both directions, else 0.
+    pub harmonics: Option<usize>,
+}
+
+impl Default for SolveOptions {
+    fn default() -> Self {
+        SolveOptions {
+            method: Method::Gls,
+            whole_revolutions: false,
+            drift: true,
+            calibration: None,
+            harmonics: None,
+        }
+    }
+}
+
+/// Something that can be read from the start, as often as needed.
+pub trait SampleSource {
+    type Iter<'a>: Iterator<Item = Result<Sample, InputError>>
+    where
+        Self: 'a;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError>;
+}
+
+type SliceIter<'a> =
+    std::iter::Map<std::slice::Iter<'a, Sample>, fn(&Sample) -> Result<Sample, InputError>>;
+
+fn ok_sample(s: &Sample) -> Result<Sample, InputError> {
+    Ok(*s)
+}
+
+impl SampleSource for &[Sample] {
+    type Iter<'a>
+        = SliceIter<'a>
+    where
+        Self: 'a;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        Ok(self.iter().map(ok_sample as fn(&Sample) -> _))
+    }
+}
+
+impl SampleSource for Vec<Sample> {
+    type Iter<'a> = SliceIter<'a>;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        Ok(self.iter().map(ok_sample as fn(&Sample) -> _))
+    }
+}
+
+impl SampleSource for Session {
+    type Iter<'a> = crate::session::SamplesReader<std::io::BufReader<std::fs::File>>;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        self.samples()
+    }
+}
+
+/// One session to solve: its metadata, its samples, a name for messages.
+pub struct SessionInput<S> {
+    pub name: String,
+    pub meta: SessionMeta,
+    pub source: S,
+}
+
+impl SessionInput<Session> {
+    pub fn open(dir: &std::path::Path) -> Result<Self, InputError> {
+        let s = Session::open(dir)?;
+        Ok(SessionInput {
+            name: dir.display().to_string(),
+            meta: s.meta.clone(),
+            source: s,
+        })
+    }
+}
+
+/// Why a solve failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SolveError {
+    #[error(transparent)]
+    Input(#[from] InputError),
+    #[error("{session}: {message}")]
+    Data { session: String, message: String },
+    #[error("the fit is singular: {0}")]
+    Singular(String),
+}
+
+/// The noise levels the fit used.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct NoiseLevels {
+    /// Angle random walk, °/√h.
+    pub arw_deg_per_sqrt_h: f64,
+    /// 1σ of the differenced white term (quantization + encoder noise), arcsec. Pure counter
+    /// quantization gives Q/√12.
+    pub quantization_sigma_arcsec: f64,
+    /// `"session"`, `"estimated"` or `"assumed"` (paper method: white).
+    pub source: String,
+}
+
+/// Per-session part of a solution.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SessionResult {
+    pub name: String,
+    /// `"cw"` (angle increasing) or `"ccw"`.
+    pub direction: String,
+    pub samples_used: u64,
+    pub samples_total: u64,
+    pub duration_s: f64,
+    /// Revolutions in the samples used.
+    pub revolutions: f64,
+    /// Gyro bias, °/h.
+    pub gyro_bias_deg_per_h: Option<f64>,
+    /// Gyro drift, °/h per hour.
+    pub gyro_drift_deg_per_h2: Option<f64>,
+    /// RMS of the increment residuals, arcsec per sample.
+    pub residual_rms_arcsec: f64,
+    pub noise: NoiseLevels,
+    /// False when the recording did not finish (or its last line was cut).
+    pub complete: bool,
+}
+
+/// An estimated encoder harmonic, arcsec.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct HarmonicEstimate {
+    pub k: u32,
+    pub sin_arcsec: f64,
+    pub cos_arcsec: f64,
+    pub sin_sigma_arcsec: f64,
+    pub cos_sigma_arcsec: f64,
+}
+
+/// What a solve reports.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Solution {
+    pub method: Method,
+    /// Azimuth φ of the turntable zero reference from true north, degrees, [0, 360).
+    pub azimuth_deg: f64,
+    /// Formal 1σ of the azimuth, arcsec.
+    pub azimuth_sigma_arcsec: f64,
+    /// Fitted Earth-rate amplitude, rad/s.
+    pub earth_amplitude_rad_per_s: f64,
+    /// Expected ω_ie cosL cosθ, rad/s.
+    pub expected_earth_amplitude_rad_per_s: f64,
+    /// Fitted / expected amplitude: ≈ 1 when the setup (latitude, θ, Q) is right.
+    pub earth_amplitude_ratio: f64,
+    /// Samples used, all sessions.
+    pub samples: u64,
+    /// Known reference azimuth (from the first session), degrees.
+    pub reference_azimuth_deg: Option<f64>,
+    /// Azimuth minus reference, arcsec, wrapped to ±180°.
+    pub error_vs_reference_arcsec: Option<f64>,
+    /// Encoder harmonics estimated jointly (residual after any calibration), arcsec.
+    pub encoder_harmonics: Vec<HarmonicEstimate>,
+    /// Calibration applied before solving, when one was.
+    pub calibration_applied: bool,
+    pub sessions: Vec<SessionResult>,
+    /// Things the technician should know (incomplete data, partial revolutions, …).
+    pub warnings: Vec<String>,
+}
+
+impl Solution {
+    /// True when every session is complete.
+    pub fn complete(&self) -> bool {
+        self.sessions.iter().all(|s| s.complete)
+    }
+}
+
+/// Counts and extremes of a pass.
+#[derive(Debug, Clone, Copy, Default)]
+struct Span {
+    n: u64,
+    t_first: f64,
+    t_last: f64,
+    angle_first_deg: f64,
+    angle_last_deg: f64,
+}
+
+impl Span {
+    fn push(&mut self, s: &Sample) {
+        if self.n == 0 {
+            self.t_first = s.t_s;
+            self.angle_first_deg = s.angle_deg;
+        }
+        self.t_last = s.t_s;
+        self.angle_last_deg = s.angle_deg;
+        self.n += 1;
+    }
+
+    fn revolutions(&self) -> f64 {
+        (self.angle_last_deg - self.angle_first_deg).abs() / 360.0
+    }
+
+    fn direction(&self) -> &'static str {
+        if self.angle_last_deg >= self.angle_first_deg {
+            "cw"
+        } else {
+            "ccw"
+        }
+    }
+}
+
+/// Residual statistics for noise estimation: lag-0/1 moments and block sums of 2^l samples.
+struct ResidualStats {
+    n: u64,
+    sum_r2: f64,
+    dt_sum: f64,
+    levels: Vec<BlockLevel>,
+}
+
+#[derive(Clone, Copy, Default)]
+struct BlockLevel {
+    size: u64,
+    fill: u64,
+    sum: f64,
+    sum_sq: f64,
+    blocks: u64,
+}
+
+impl ResidualStats {
+    fn new() -> Self {
+        ResidualStats {
+            n: 0,
+            sum_r2: 0.0,
+            dt_sum: 0.0,
+            levels: (0..20)
+                .map(|l| BlockLevel {
+                    size: 1 << l,
+                    ..Default::default()
+                })
+                .collect(),
+        }
+    }
+
+    #[inline]
+    fn push(&mut self, r: f64, dt: f64) {
+        self.n += 1;
+        self.sum_r2 += r * r;
+        self.dt_sum += dt;
+        for lv in &mut self.levels {
+            lv.sum += r;
+            lv.fill += 1;
+            if lv.fill == lv.size {
+                lv.sum_sq += lv.sum * lv.sum;
+                lv.blocks += 1;
+                lv.sum = 0.0;
+                lv.fill = 0;
+            }
+        }
+    }
+
+    /// Fit `V_M = M·s + 2q` over the block levels (weighted by their precision); returns the
+    /// noise in rad²/s and rad².
+    fn estimate(&self) -> Option<IncrementNoise> {
+        if self.n < 64 {
+            return None;
+        }
+        let dt = self.dt_sum / self.n as f64;
+        let pts: Vec<(f64, f64, f64)> = self
+            .levels
+            .iter()
+            .filter(|l| l.blocks >= 16)
+            .map(|l| {
+                let v = l.sum_sq / l.blocks as f64;
+                let w = l.blocks as f64 / (2.0 * v * v).max(f64::MIN_POSITIVE);
+                (l.size as f64, v, w)
+            })
+            .collect();
+        // Weighted least squares of v = m·s + c.
+        let (mut sw, mut swm, mut swmm, mut swv, mut swmv) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for &(m, v, w) in &pts {
+            sw += w;
+            swm += w * m;
+            swmm += w * m * m;
+            swv += w * v;
+            swmv += w * m * v;
+        }
+        let det = sw * swmm - swm * swm;
+        let (mut s, mut c) = if det > 0.0 {
+            (
+                (sw * swmv - swm * swv) / det,
+                (swmm * swv - swm * swmv) / det,
+            )
+        } else {
+            (0.0, swv / sw)
+        };
+        if s < 0.0 {
+            s = 0.0;
+            c = swv / sw;
+        }
+        if c < 0.0 {
+            c = 0.0;
+            s = swmv / swmm;
+        }
+        Some(IncrementNoise {
+            arw_var_rad2_per_s: s / dt,
+            diff_var_rad2: 0.5 * c,
+        })
+    }
+}
+
+/// Differenced white variance q (rad²) the session's metadata implies: counter quantization
+/// plus encoder resolution and reading noise (both enter Y times sinθ).
+fn prior_diff_var(meta: &SessionMeta, setup: &Setup) -> f64 {
+    let mut q = setup.q_rad * setup.q_rad / 12.0;
+    if let Some(enc) = &meta.encoder {
+        let s2 = setup.sin_theta * setup.sin_theta;
+        if let Some(r) = enc.resolution_arcsec {
+            let r = r * RAD_PER_ARCSEC;
+            q += s2 * r * r / 12.0;
+        }
+        if let Some(n) = enc.noise_arcsec {
+            let n = n * RAD_PER_ARCSEC;
+            q += s2 * n * n;
+        }
+    }
+    q
+}
+
+fn arw_deg_per_sqrt_h(var_rad2_per_s: f64) -> f64 {
+    var_rad2_per_s.max(0.0).sqrt().to_degrees() * S_PER_H.sqrt()
+}
+
+/// Sum two encoder error models (coefficients add per order).
+pub fn add_encoder_errors(a: &EncoderError, b: &EncoderError) -> EncoderError {
+    let mut out = a.clone();
+    out.a0_arcsec += b.a0_arcsec;
+    for h in &b.harmonics {
+        match out.harmonics.iter_mut().find(|x| x.k == h.k) {
+            Some(x) => {
+                x.sin_arcsec += h.sin_arcsec;
+                x.cos_arcsec += h.cos_arcsec;
+            }
+            None => out.harmonics.push(*h),
+        }
+    }
+    out.harmonics.sort_by_key(|h| h.k);
+    out
+}
+
+/// Per-session working state of the GLS solve.
+struct Work {
+    setup: Setup,
+    noise: IncrementNoise,
+    noise_source: &'static str,
+    span: Span,
+    /// Sample-count limit of the window (whole revolutions), if trimming.
+    angle_limit_deg: Option<f64>,
+}
+
+/// Run one pass over a session: preprocess, fill rows with `layout`, hand each to `f`.
+fn for_each_row<S: SampleSource>(
+    input: &SessionInput<S>,
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    span: &mut Span,
+    mut f: impl FnMut(&[f64], f64, f64),
+) -> Result<(), SolveError> {
+    let mut pre = Preprocessor::new(work.setup.clone(), compensation.cloned());
+    let mut row = vec![0.0; layout.columns()];
+    let mut t_ref = None;
+    let mut first_angle = None;
+    for s in input.source.pass()? {
+        let s = s?;
+        let a0 = *first_angle.get_or_insert(s.angle_deg);
+        if let Some(limit) = work.angle_limit_deg {
+            if (s.angle_deg - a0).abs() > limit {
+                break;
+            }
+        }
+        span.push(&s);
+        let t_ref = *t_ref.get_or_insert(s.t_s);
+        if let Some(inc) = pre.push(&s) {
+            layout.fill(
+                &inc,
+                work.setup.sin_theta,
+                work.setup.psi_rad,
+                t_ref,
+                &mut row,
+            );
+            f(&row, inc.y_rad, inc.dt_s);
+        }
+    }
+    Ok(())
+}
+
+/// Solve one or more sessions of one setup.
+pub fn solve<S: SampleSource>(
+    inputs: &[SessionInput<S>],
+    opts: &SolveOptions,
+) -> Result<Solution, SolveError> {
+    if inputs.is_empty() {
+        return Err(SolveError::Singular("no sessions given".into()));
+    }
+    check_same_setup(inputs)?;
+    match opts.method {
+        Method::Paper => paper::solve_paper(inputs, opts),
+        Method::Gls => solve_gls(inputs, opts),
+    }
+}
+
+fn check_same_setup<S>(inputs: &[SessionInput<S>]) -> Result<(), SolveError> {
+    let first = &inputs[0];
+    for other in &inputs[1..] {
+        let same = first.meta.site.latitude_deg == other.meta.site.latitude_deg
+            && first.meta.rlg.sensitive_axis_elevation_deg
+                == other.meta.rlg.sensitive_axis_elevation_deg
+            && first.meta.rlg.axis_azimuth_offset_deg == other.meta.rlg.axis_azimuth_offset_deg;
+        if !same {
+            return Err(SolveError::Data {
+                session: other.name.clone(),
+                message: format!(
+                    "its latitude, sensitive-axis elevation or axis offset differs from {}: a joint solve needs one setup",
+                    first.name
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The single-session layout used for noise estimation.
+fn base_layout(opts: &SolveOptions) -> Layout {
+    Layout {
+        harmonics: 0,
+        bias: true,
+        drift: opts.drift,
+    }
+}
+
+fn solve_gls<S: SampleSource>(
+    inputs: &[SessionInput<S>],
+    opts: &SolveOptions,
+) -> Result<Solution, SolveError> {
+    let mut works = Vec::with_capacity(inputs.len());
+    let mut warnings = Vec::new();
+    // Passes 1–2 per session: the span, and the noise levels when the session does not say.
+    for input in inputs {
+        let setup = Setup::from_meta(&input.meta);
+        let q0 = prior_diff_var(&input.meta, &setup);
+        let known_arw = input.meta.rlg.angle_random_walk_deg_per_sqrt_h;
+        let prior = IncrementNoise {
+            arw_var_rad2_per_s: known_arw
+                .map(|n| crate::model::arw_rad_per_sqrt_s(n).powi(2))
+                .unwrap_or(0.0),
+            diff_var_rad2: q0,
+        };
+        let mut work = Work {
+            setup,
+            noise: prior,
+            noise_source: if known_arw.is_some() {
+                "session"
+            } else {
+                "estimated"
+            },
+            span: Span::default(),
+            angle_limit_deg: None,
+        };
+        let layout = base_layout(opts);
+        let mut span = Span::default();
+        if known_arw.is_none() {
+            let mut acc = GlsAccumulator::new(layout.columns(), prior);
+            for_each_row(
+                input,
+                &work,
+                &layout,
+                opts.calibration.as_ref(),
+                &mut span,
+                |h, y, dt| acc.push(h, y, dt),
+            )?;
+            let x = fit(&acc, &input.name)?.0;
+            let mut stats = ResidualStats::new();
+            let mut span2 = Span::default();
+            for_each_row(
+                input,
+                &work,
+                &layout,
+                opts.calibration.as_ref(),
+                &mut span2,
+                |h, y, dt| {
+                    let r = y - h.iter().zip(x.iter()).map(|(a, b)| a * b).sum::<f64>();
+                    stats.push(r, dt);
+                },
+            )?;
+            if let Some(est) = stats.estimate() {
+                work.noise = est;
+            }
+            if work.noise.diff_var_rad2 <= 0.0 {
+                work.noise.diff_var_rad2 = q0;
+                warnings.push(format!(
+                    "{}: the data show no quantization noise; assuming Q²/12",
+                    input.name
+                ));
+            }
+        } else {
+            for s in input.source.pass()? {
+                span.push(&s?);
+            }
+        }
+        if span.n < 3 {
+            return Err(SolveError::Data {
+                session: input.name.clone(),
+                message: format!("only {} samples: at least 3 are needed", span.n),
+            });
+        }
+        if opts.whole_revolutions {
+            let revs = span.revolutions().floor();
+            if revs < 1.0 {
+                return Err(SolveError::Data {
+                    session: input.name.clone(),
+                    message: format!(
+                        "only {:.3} revolutions: cannot trim to whole revolutions",
+                        span.revolutions()
+                    ),
+                });
+            }
+            work.angle_limit_deg = Some(revs * 360.0 + 1e-9);
+        } else if (span.revolutions() - span.revolutions().round()).abs() > 0.02 {
+            warnings.push(format!(
+                "{}: {:.2} revolutions, not whole: unmodelled encoder harmonics leak into the azimuth (--whole-revolutions trims)",
+                input.name,
+                span.revolutions()
+            ));
+        }
+        work.span = span;
+        works.push(work);
+    }
+
+    let has_cw = works.iter().any(|w| w.span.direction() == "cw");
+    let has_ccw = works.iter().any(|w| w.span.direction() == "ccw");
+    let harmonics = opts
+        .harmonics
+        .unwrap_or(if has_cw && has_ccw { 1 } else { 0 });
+    if harmonics > 0 && !(has_cw && has_ccw) {
+        return Err(SolveError::Singular(format!(
+            "estimating {harmonics} encoder harmonic(s) needs sessions in both directions (cw and ccw); the first harmonic cannot be told from the Earth rate otherwise"
+        )));
+    }
+    if 2 + 2 * harmonics + 2 > gls::MAX_P {
+        return Err(SolveError::Singular(format!(
+            "too many harmonics: {harmonics}"
+        )));
+    }
+    let layout = Layout {
+        harmonics,
+        bias: true,
+        drift: opts.drift,
+    };
+    let shared = 2 + 2 * harmonics;
+    let local = layout.columns() - shared;
+    let p_total = shared + local * works.len();
+
+    // Final pass(es). With harmonics, iterate once more with the estimate compensated, so the
+    // encoder error also leaves the regressor angle η.
+    let iterations = if harmonics > 0 { 2 } else { 1 };
+    let mut extra = EncoderError::default();
+    let mut result = None;
+    for _ in 0..iterations {
+        let compensation = match &opts.calibration {
+            Some(c) => add_encoder_errors(c, &extra),
+            None => extra.clone(),
+        };
+        let mut big_n = DMatrix::zeros(p_total, p_total);
+        let mut big_b = DVector::zeros(p_total);
+        let mut accs = Vec::with_capacity(works.len());
+        let mut used_spans = Vec::with_capacity(works.len());
+        for (si, (input, work)) in inputs.iter().zip(&works).enumerate() {
+            let mut acc = GlsAccumulator::new(layout.columns(), work.noise);
+            let mut span = Span::default();
+            for_each_row(
+                input,
+                work,
+                &layout,
+                Some(&compensation),
+                &mut span,
+                |h, y, dt| acc.push(h, y, dt),
+            )?;
+            let (n, b, _) = acc.weighted();
+            let idx = |j: usize| {
+                if j < shared {
+                    j
+                } else {
+                    shared + si * local + (j - shared)
+                }
+            };
+            for i in 0..layout.columns() {
+                big_b[idx(i)] += b[i];
+                for j in 0..layout.columns() {
+                    big_n[(idx(i), idx(j))] += n[(i, j)];
+                }
+            }
+            accs.push(acc);
+            used_spans.push(span);
+        }
+        let (x, cov) = solve_normal(&big_n, &big_b).ok_or_else(|| {
+            SolveError::Singular(
+                "the regressors cannot be told apart (too little data, or a direction missing)"
+                    .into(),
+            )
+        })?;
+        // Fold the harmonic estimate into the compensation for the next iteration.
+        let mut step = EncoderError::default();
+        for k in 1..=harmonics {
+            let c = layout.harmonic_col(k);
+            step.harmonics.push(Harmonic {
+                k: k as u32,
+                sin_arcsec: x[c],
+                cos_arcsec: x[c + 1],
+            });
+        }
+        extra = add_encoder_errors(&extra, &step);
+        result = Some((x, cov, accs, used_spans));
+    }
+    let (x, cov, accs, spans) = result.ok_or_else(|| SolveError::Singular("no pass ran".into()))?;
+
+    let setup = &works[0].setup;
+    let (azimuth_deg, sigma_arcsec, amplitude) = azimuth_from(&x, &cov);
+    let mut sessions = Vec::new();
+    for (si, ((input, work), (acc, span))) in inputs
+        .iter()
+        .zip(&works)
+        .zip(accs.iter().zip(&spans))
+        .enumerate()
+    {
+        let idx = |j: usize| {
+            if j < shared {
+                j
+            } else {
+                shared + si * local + (j - shared)
+            }
+        };
+        let xs = DVector::from_fn(layout.columns(), |j, _| x[idx(j)]);
+        let (un, ub, uyy) = acc.unweighted();
+        let rss = (uyy - 2.0 * xs.dot(&ub) + (xs.transpose() * &un * &xs)[(0, 0)]).max(0.0);
+        let n = acc.len().max(1) as f64;
+        let bias = layout.bias_col().map(|c| (xs[c]).to_degrees() * S_PER_H);
+        let drift = layout
+            .drift_col()
+            .map(|c| (xs[c]).to_degrees() * S_PER_H * S_PER_H);
+        let complete = input.meta.is_complete();
+        if !complete {
+            warnings.push(format!(
+                "{}: the recording is marked incomplete",
+                input.name
+            ));
+        }
+        sessions.push(SessionResult {
+            name: input.name.clone(),
+            direction: span.direction().into(),
+            samples_used: span.n,
+            samples_total: work.span.n,
+            duration_s: span.t_last - span.t_first,
+            revolutions: span.revolutions(),
+            gyro_bias_deg_per_h: bias,
+            gyro_drift_deg_per_h2: drift,
+            residual_rms_arcsec: (rss / n).sqrt() * ARCSEC_PER_RAD,
+            noise: NoiseLevels {
+                arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(work.noise.arw_var_rad2_per_s),
+                quantization_sigma_arcsec: work.noise.diff_var_rad2.sqrt() * ARCSEC_PER_RAD,
+                source: work.noise_source.into(),
+            },
+            complete,
+        });
+    }
+    let encoder_harmonics = (1..=harmonics)
+        .map(|k| {
+            let c = layout.harmonic_col(k);
+            let h = extra.harmonics.iter().find(|h| h.k == k as u32);
+            HarmonicEstimate {
+                k: k as u32,
+                sin_arcsec: h.map_or(0.0, |h| h.sin_arcsec),
+                cos_arcsec: h.map_or(0.0, |h| h.cos_arcsec),
+                sin_sigma_arcsec: cov[(c, c)].sqrt(),
+                cos_sigma_arcsec: cov[(c + 1, c + 1)].sqrt(),
+            }
+        })
+        .collect();
+    Ok(finish(
+        Method::Gls,
+        inputs,
+        setup,
+        azimuth_deg,
+        sigma_arcsec,
+        amplitude,
+        encoder_harmonics,
+        opts.calibration.is_some(),
+        sessions,
+        warnings,
+    ))
+}
+
+/// Solve the normal equations of one accumulator.
+fn fit(acc: &GlsAccumulator, name: &str) -> Result<(DVector<f64>, DMatrix<f64>), SolveError> {
+    let (n, b, _) = acc.weighted();
+    solve_normal(&n, &b).ok_or_else(|| SolveError::Data {
+        session: name.to_owned(),
+        message: "the fit is singular (too few samples, or the table did not turn?)".into(),
+    })
+}
+
+/// Azimuth (deg, [0,360)), its 1σ (arcsec) and the amplitude from `X = [A cosφ, A sinφ, …]`.
+fn azimuth_from(x: &DVector<f64>, cov: &DMatrix<f64>) -> (f64, f64, f64) {
+    let (x1, x2) = (x[0], x[1]);
+    let a2 = x1 * x1 + x2 * x2;
+    let phi = x2.atan2(x1);
+    // Var φ = J C Jᵀ with J = [−x2, x1] / A².
+    let var =
+        (x2 * x2 * cov[(0, 0)] - 2.0 * x1 * x2 * cov[(0, 1)] + x1 * x1 * cov[(1, 1)]) / (a2 * a2);
+    (
+        wrap_deg_0_360(phi.to_degrees()),
+        var.max(0.0).sqrt() * ARCSEC_PER_RAD,
+        a2.sqrt(),
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn finish<S>(
+    method: Method,
+    inputs: &[SessionInput<S>],
+    setup: &Setup,
+    azimuth_deg: f64,
+    sigma_arcsec: f64,
+    amplitude: f64,
+    encoder_harmonics: Vec<HarmonicEstimate>,
+    calibration_applied: bool,
+    sessions: Vec<SessionResult>,
+    mut warnings: Vec<String>,
+) -> Solution {
+    let reference = inputs[0].meta.site.reference_azimuth_deg;
+    let expected = setup.expected_amplitude_rad_s;
+    let ratio = amplitude / expected;
+    if (ratio - 1.0).abs() > 0.05 {
+        warnings.push(format!(
+            "the fitted Earth-rate amplitude is {ratio:.3}× the expected ω_ie·cosL·cosθ: check the latitude, the axis elevation and the scale factor"
+        ));
+    }
+    Solution {
+        method,
+        azimuth_deg,
+        azimuth_sigma_arcsec: sigma_arcsec,
+        earth_amplitude_rad_per_s: amplitude,
+        expected_earth_amplitude_rad_per_s: expected,
+        earth_amplitude_ratio: ratio,
+        samples: sessions.iter().map(|s| s.samples_used).sum(),
+        reference_azimuth_deg: reference,
+        error_vs_reference_arcsec: reference
+            .map(|r| crate::model::wrap_deg_pm180(azimuth_deg - r) * 3600.0),
+        encoder_harmonics,
+        calibration_applied,
+        sessions,
+        warnings,
+    }
+}
+
+pub mod paper {
+    //! The paper's method, eqs. (5)–(7): plain least squares on `[cos η, −sin η]`.
+    use super::*;
+
+    pub(super) fn solve_paper<S: SampleSource>(
+        inputs: &[SessionInput<S>],
+        opts: &SolveOptions,
+    ) -> Result<Solution, SolveError> {
+        if inputs.len() != 1 {
+            return Err(SolveError::Singular(
+                "the paper method solves one session at a time; use --method gls for a joint solve"
+                    .into(),
+            ));
+        }
+        let input = &inputs[0];
+        let setup = Setup::from_meta(&input.meta);
+        let mut pre = Preprocessor::new(setup.clone(), opts.calibration.clone());
+        // Pass over the data (one, or two when trimming to whole revolutions).
+        let mut limit = None;
+        if opts.whole_revolutions {
+            let mut span = Span::default();
+            for s in input.source.pass()? {
+                span.push(&s?);
+            }
+            let revs = span.revolutions().floor();
+            if revs < 1.0 {
+                return Err(SolveError::Data {
+                    session: input.name.clone(),
+                    message: "less than one revolution: cannot trim to whole revolutions".into(),
+                });
+            }
+            limit = Some(revs * 360.0 + 1e-9);
+        }
+        let (mut hh, mut hy, mut yy) = ([[0.0f64; 2]; 2], [0.0f64; 2], 0.0f64);
+        let mut span = Span::default();
+        let mut dt_sum = 0.0;
+        let mut first = None;
+        for s in input.source.pass()? {
+            let s = s?;
+            let a0 = *first.get_or_insert(s.angle_deg);
+            if limit.is_some_and(|l| (s.angle_deg - a0).abs() > l) {
+                break;
+            }
+            span.push(&s);
+            if let Some(inc) = pre.push(&s) {
+                let (sn, cs) = (inc.eta_rad + setup.psi_rad).sin_cos();
+                let h = [cs, -sn];
+                for i in 0..2 {
+                    hy[i] += h[i] * inc.y_rad;
+                    for j in 0..2 {
+                        hh[i][j] += h[i] * h[j];
+                    }
+                }
+                yy += inc.y_rad * inc.y_rad;
+                dt_sum += inc.dt_s;
+            }
+        }
+        let n_inc = span.n.saturating_sub(1);
+        if n_inc < 3 {
+            return Err(SolveError::Data {
+                session: input.name.clone(),
+                message: format!("only {} samples: at least 4 are needed", span.n),
+            });
+        }
+        let nm = DMatrix::from_fn(2, 2, |i, j| hh[i][j]);
+        let b = DVector::from_fn(2, |i, _| hy[i]);
+        let (x, inv) = solve_normal(&nm, &b).ok_or_else(|| SolveError::Data {
+            session: input.name.clone(),
+            message: "the fit is singular: did the table turn?".into(),
+        })?;
+        let rss = (yy - 2.0 * x.dot(&b) + (x.transpose() * &nm * &x)[(0, 0)]).max(0.0);
+        let s2 = rss / (n_inc as f64 - 2.0);
+        let cov = inv * s2;
+        let (az, sigma, amp_per_sample) = azimuth_from(&x, &cov);
+        let mean_dt = dt_sum / n_inc as f64;
+        let mut warnings = Vec::new();
+        let complete = input.meta.is_complete();
+        if !complete {
+            warnings.push(format!(
+                "{}: the recording is marked incomplete",
+                input.name
+            ));
+        }
+        let session = SessionResult {
+            name: input.name.clone(),
+            direction: span.direction().into(),
+            samples_used: span.n,
+            samples_total: span.n,
+            duration_s: span.t_last - span.t_first,
+            revolutions: span.revolutions(),
+            gyro_bias_deg_per_h: None,
+            gyro_drift_deg_per_h2: None,
+            residual_rms_arcsec: s2.sqrt() * ARCSEC_PER_RAD,
+            noise: NoiseLevels {
+                arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(s2 / mean_dt),
+                quantization_sigma_arcsec: 0.0,
+                source: "assumed".into(),
+            },
+            complete,
+        };
+        Ok(finish(
+            Method::Paper,
+            inputs,
+            &setup,
+            az,
+            sigma,
+            amp_per_sample / mean_dt,
+            Vec::new(),
+            opts.calibration.is_some(),
+            vec![session],
+            warnings,
+        ))
+    }
+}
