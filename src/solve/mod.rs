@@ -217,6 +217,8 @@ struct Span {
     t_last: f64,
     angle_first_deg: f64,
     angle_last_deg: f64,
+    /// Sum of counts (pulses) over the span.
+    counts: i64,
 }
 
 impl Span {
@@ -227,7 +229,16 @@ impl Span {
         }
         self.t_last = s.t_s;
         self.angle_last_deg = s.angle_deg;
+        self.counts += s.counts;
         self.n += 1;
+    }
+
+    /// Distance of the mean pulses per sample from the nearest whole number, in pulses. Near 0,
+    /// the counter's sub-pulse phase barely moves from sample to sample: the quantization error
+    /// turns slow and correlated with the signal instead of white.
+    fn pulse_resonance(&self) -> f64 {
+        let per_sample = self.counts as f64 / (self.n.max(2) - 1) as f64;
+        (per_sample - per_sample.round()).abs()
     }
 
     fn revolutions(&self) -> f64 {
@@ -564,6 +575,13 @@ fn solve_gls<S: SampleSource>(
                 "{}: {:.2} revolutions, not whole: unmodelled encoder harmonics leak into the azimuth (--whole-revolutions trims)",
                 input.name,
                 span.revolutions()
+            ));
+        }
+        if span.pulse_resonance() < 0.02 {
+            warnings.push(format!(
+                "{}: the table moves a near-whole number of pulses per sample ({:.3}); quantization error is then slow and not averaged out: change the rate by a few percent",
+                input.name,
+                span.counts as f64 / (span.n - 1) as f64
             ));
         }
         work.span = span;
