@@ -7,11 +7,11 @@
 //! applied on the fly: `z_i = (v_i − m_i z_{i−1}) / l_i` with `l_1² = a_1`,
 //! `m_i = −q / l_{i−1}`, `l_i² = a_i − m_i²`. Whitened rows are accumulated into normal
 //! equations: memory O(p²), time O(N p²), one pass.
+//!
+//! The accumulator is generic over `M` = regressors + 1 (the observation rides in the last
+//! slot), so the hot loop is fully unrolled for each model size.
 
 use nalgebra::{DMatrix, DVector};
-
-/// Largest number of regressors one accumulator takes.
-pub const MAX_P: usize = 40;
 
 /// Noise model of the increments (all in rad², rad²/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -22,137 +22,119 @@ pub struct IncrementNoise {
     pub diff_var_rad2: f64,
 }
 
-/// Normal equations of a whitened fit, plus their unweighted twins for residual statistics.
+/// Normal equations of a whitened fit (and optionally their unweighted twins, for residual
+/// statistics), for rows `[h_1 … h_p, y]` of length `M = p + 1`.
 #[derive(Debug, Clone)]
-pub struct GlsAccumulator {
-    p: usize,
+pub struct GlsAccumulator<const M: usize> {
     noise: IncrementNoise,
-    /// Previous Cholesky diagonal, and the previous whitened row (p regressors, then y).
-    l_prev: f64,
-    z_prev: [f64; MAX_P + 1],
-    started: bool,
-    /// Upper triangle of [H y]ᵀ Σ⁻¹ [H y], row-major (p+1)×(p+1).
-    wtw: Vec<f64>,
-    /// Upper triangle of [H y]ᵀ [H y] (unweighted).
-    utu: Vec<f64>,
+    unweighted: bool,
+    /// Leading principal minors of Σ: `d_prev = D_{i−1}`, `d_prev2 = D_{i−2}` (rescaled; only
+    /// their ratios matter). `l_i² = D_i / D_{i−1}` and `D_i = a_i D_{i−1} − q² D_{i−2}`: a
+    /// multiply-add chain, so no division or square root sits on the loop-carried path.
+    d_prev: f64,
+    d_prev2: f64,
+    inv_l_prev: f64,
+    z_prev: [f64; M],
+    /// [H y]ᵀ Σ⁻¹ [H y], upper triangle used.
+    wtw: [[f64; M]; M],
+    /// [H y]ᵀ [H y], upper triangle used (only when `unweighted`).
+    utu: [[f64; M]; M],
     n: u64,
-    log_det: f64,
 }
 
-impl GlsAccumulator {
-    pub fn new(p: usize, noise: IncrementNoise) -> Self {
-        assert!(p <= MAX_P, "at most {MAX_P} regressors");
-        let m = p + 1;
+/// The accumulated sums, sized at run time.
+#[derive(Debug, Clone)]
+pub struct NormalEquations {
+    /// `Hᵀ Σ⁻¹ H`.
+    pub n: DMatrix<f64>,
+    /// `Hᵀ Σ⁻¹ y`.
+    pub b: DVector<f64>,
+    /// `Hᵀ H`, `Hᵀ y`, `yᵀ y` (zero unless accumulated).
+    pub un: DMatrix<f64>,
+    pub ub: DVector<f64>,
+    pub uyy: f64,
+    /// Rows pushed.
+    pub rows: u64,
+}
+
+impl NormalEquations {
+    /// Unweighted residual sum of squares for parameters `x`.
+    pub fn unweighted_rss(&self, x: &DVector<f64>) -> f64 {
+        (self.uyy - 2.0 * x.dot(&self.ub) + (x.transpose() * &self.un * x)[(0, 0)]).max(0.0)
+    }
+}
+
+impl<const M: usize> GlsAccumulator<M> {
+    pub fn new(noise: IncrementNoise, unweighted: bool) -> Self {
         GlsAccumulator {
-            p,
             noise,
-            l_prev: 0.0,
-            z_prev: [0.0; MAX_P + 1],
-            started: false,
-            wtw: vec![0.0; m * m],
-            utu: vec![0.0; m * m],
+            unweighted,
+            d_prev: 1.0,
+            d_prev2: 0.0,
+            inv_l_prev: 0.0,
+            z_prev: [0.0; M],
+            wtw: [[0.0; M]; M],
+            utu: [[0.0; M]; M],
             n: 0,
-            log_det: 0.0,
         }
     }
 
-    pub fn len(&self) -> u64 {
-        self.n
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.n == 0
-    }
-
-    pub fn regressors(&self) -> usize {
-        self.p
-    }
-
-    /// Break the tridiagonal chain (a dropped sample or a new segment): the next row starts a
-    /// fresh factorization, as if the segments were independent.
-    pub fn restart_chain(&mut self) {
-        self.started = false;
-    }
-
-    /// Add one increment: regressor row `h` (length p), observation `y` (rad), interval `dt_s`.
-    #[inline]
-    pub fn push(&mut self, h: &[f64], y: f64, dt_s: f64) {
-        let p = self.p;
-        debug_assert_eq!(h.len(), p);
+    /// Add one row `v = [h…, y]` for an interval of `dt_s` seconds.
+    #[inline(always)]
+    pub fn push(&mut self, v: &[f64; M], dt_s: f64) {
+        if self.unweighted {
+            for i in 0..M {
+                for j in i..M {
+                    self.utu[i][j] += v[i] * v[j];
+                }
+            }
+        }
         let q = self.noise.diff_var_rad2;
         let a = self.noise.arw_var_rad2_per_s * dt_s + 2.0 * q;
-        let mut v = [0.0; MAX_P + 1];
-        v[..p].copy_from_slice(h);
-        v[p] = y;
-        let m1 = p + 1;
-        // Unweighted products.
-        for i in 0..m1 {
-            let vi = v[i];
-            let row = &mut self.utu[i * m1..(i + 1) * m1];
-            for j in i..m1 {
-                row[j] += vi * v[j];
-            }
-        }
-        // Whitening.
-        let (l, m) = if self.started {
-            let m = -q / self.l_prev;
-            ((a - m * m).sqrt(), m)
-        } else {
-            (a.sqrt(), 0.0)
-        };
-        let inv_l = 1.0 / l;
-        let mut z = [0.0; MAX_P + 1];
-        for i in 0..m1 {
+        let d = a * self.d_prev - q * q * self.d_prev2;
+        let inv_l = (self.d_prev / d).sqrt();
+        // m_i = −q / l_{i−1} (0 on the first row, where inv_l_prev is 0).
+        let m = -q * self.inv_l_prev;
+        let mut z = [0.0; M];
+        for i in 0..M {
             z[i] = (v[i] - m * self.z_prev[i]) * inv_l;
         }
-        for i in 0..m1 {
-            let zi = z[i];
-            let row = &mut self.wtw[i * m1..(i + 1) * m1];
-            for j in i..m1 {
-                row[j] += zi * z[j];
+        for i in 0..M {
+            for j in i..M {
+                self.wtw[i][j] += z[i] * z[j];
             }
         }
-        self.z_prev[..m1].copy_from_slice(&z[..m1]);
-        self.l_prev = l;
-        self.started = true;
-        self.log_det += 2.0 * l.ln();
+        self.z_prev = z;
+        self.inv_l_prev = inv_l;
+        // Keep the minors in range: rescale both by the same factor now and then.
+        if !(1e-200..=1e200).contains(&d) {
+            let k = 1.0 / d;
+            self.d_prev2 = self.d_prev * k;
+            self.d_prev = 1.0;
+        } else {
+            self.d_prev2 = self.d_prev;
+            self.d_prev = d;
+        }
         self.n += 1;
     }
 
-    fn full(upper: &[f64], m1: usize) -> DMatrix<f64> {
-        DMatrix::from_fn(m1, m1, |i, j| {
-            if i <= j {
-                upper[i * m1 + j]
-            } else {
-                upper[j * m1 + i]
-            }
-        })
+    pub fn rows(&self) -> u64 {
+        self.n
     }
 
-    /// The weighted normal matrix `Hᵀ Σ⁻¹ H` and vector `Hᵀ Σ⁻¹ y`, and `yᵀ Σ⁻¹ y`.
-    pub fn weighted(&self) -> (DMatrix<f64>, DVector<f64>, f64) {
-        split(Self::full(&self.wtw, self.p + 1), self.p)
+    /// The sums as run-time-sized matrices.
+    pub fn equations(&self) -> NormalEquations {
+        let p = M - 1;
+        let sym = |t: &[[f64; M]; M], i: usize, j: usize| if i <= j { t[i][j] } else { t[j][i] };
+        NormalEquations {
+            n: DMatrix::from_fn(p, p, |i, j| sym(&self.wtw, i, j)),
+            b: DVector::from_fn(p, |i, _| self.wtw[i][p]),
+            un: DMatrix::from_fn(p, p, |i, j| sym(&self.utu, i, j)),
+            ub: DVector::from_fn(p, |i, _| self.utu[i][p]),
+            uyy: self.utu[p][p],
+            rows: self.n,
+        }
     }
-
-    /// The unweighted `Hᵀ H`, `Hᵀ y`, `yᵀ y`.
-    pub fn unweighted(&self) -> (DMatrix<f64>, DVector<f64>, f64) {
-        split(Self::full(&self.utu, self.p + 1), self.p)
-    }
-
-    /// Log-determinant of the noise covariance of the pushed rows.
-    pub fn log_det(&self) -> f64 {
-        self.log_det
-    }
-
-    pub fn noise(&self) -> IncrementNoise {
-        self.noise
-    }
-}
-
-fn split(full: DMatrix<f64>, p: usize) -> (DMatrix<f64>, DVector<f64>, f64) {
-    let n = full.view((0, 0), (p, p)).into_owned();
-    let b = full.view((0, p), (p, 1)).column(0).into_owned();
-    (n, b, full[(p, p)])
 }
 
 /// Solve `N x = b` for a symmetric positive definite `N`, with Jacobi scaling for conditioning.
@@ -160,18 +142,13 @@ fn split(full: DMatrix<f64>, p: usize) -> (DMatrix<f64>, DVector<f64>, f64) {
 /// `None` when N is singular (a regressor the data cannot tell apart from the others).
 pub fn solve_normal(n: &DMatrix<f64>, b: &DVector<f64>) -> Option<(DVector<f64>, DMatrix<f64>)> {
     let p = n.nrows();
-    let d: Vec<f64> = (0..p)
-        .map(|i| {
-            let v = n[(i, i)];
-            if v > 0.0 {
-                1.0 / v.sqrt()
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    if d.iter().any(|&x| x == 0.0 || !x.is_finite()) {
-        return None;
+    let mut d = Vec::with_capacity(p);
+    for i in 0..p {
+        let v = n[(i, i)];
+        if !(v > 0.0 && v.is_finite()) {
+            return None;
+        }
+        d.push(1.0 / v.sqrt());
     }
     let scaled = DMatrix::from_fn(p, p, |i, j| n[(i, j)] * d[i] * d[j]);
     let chol = nalgebra::linalg::Cholesky::new(scaled)?;
@@ -236,31 +213,36 @@ mod tests {
                 diff_var_rad2: 0.0,
             },
         ] {
-            let mut acc = GlsAccumulator::new(2, noise);
+            let mut acc = GlsAccumulator::<3>::new(noise, true);
             for i in 0..n {
-                acc.push(&h[i], y[i], dt[i]);
+                acc.push(&[h[i][0], h[i][1], y[i]], dt[i]);
             }
-            let (nm, b, _) = acc.weighted();
-            let (x, _) = solve_normal(&nm, &b).unwrap();
+            let eq = acc.equations();
+            let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
             let xd = dense_gls(&h, &y, &dt, noise);
-            assert!((x - &xd).norm() < 1e-9 * xd.norm(), "{noise:?}");
+            assert!((x.clone() - &xd).norm() < 1e-9 * xd.norm(), "{noise:?}");
+            // The unweighted sums give the ordinary residual.
+            let rss: f64 = (0..n)
+                .map(|i| (y[i] - x[0] * h[i][0] - x[1] * h[i][1]).powi(2))
+                .sum();
+            assert!((eq.unweighted_rss(&x) - rss).abs() < 1e-9 * rss.max(1e-12));
         }
     }
 
     #[test]
     fn collinear_regressors_are_reported_singular() {
-        let mut acc = GlsAccumulator::new(
-            2,
+        let mut acc = GlsAccumulator::<3>::new(
             IncrementNoise {
                 arw_var_rad2_per_s: 1.0,
                 diff_var_rad2: 0.0,
             },
+            false,
         );
         for i in 0..10 {
             let x = i as f64;
-            acc.push(&[x, 2.0 * x], x, 1.0);
+            acc.push(&[x, 2.0 * x, x], 1.0);
         }
-        let (nm, b, _) = acc.weighted();
-        assert!(solve_normal(&nm, &b).is_none());
+        let eq = acc.equations();
+        assert!(solve_normal(&eq.n, &eq.b).is_none());
     }
 }

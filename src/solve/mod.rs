@@ -19,9 +19,9 @@ use crate::model::{
     wrap_deg_0_360, EncoderError, Harmonic, ARCSEC_PER_RAD, RAD_PER_ARCSEC, S_PER_H,
 };
 use crate::session::{Sample, Session, SessionMeta};
-use gls::{solve_normal, GlsAccumulator, IncrementNoise};
+use gls::{solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
 use nalgebra::{DMatrix, DVector};
-use preprocess::{Layout, Preprocessor, Setup};
+use preprocess::{Layout, Preprocessor, RowBuilder, Setup};
 use serde::Serialize;
 
 /// Which estimator.
@@ -69,11 +69,15 @@ pub trait SampleSource {
     fn pass(&self) -> Result<Self::Iter<'_>, InputError>;
 }
 
-type SliceIter<'a> =
-    std::iter::Map<std::slice::Iter<'a, Sample>, fn(&Sample) -> Result<Sample, InputError>>;
+/// Iterates an in-memory slice as a sample source.
+pub struct SliceIter<'a>(std::slice::Iter<'a, Sample>);
 
-fn ok_sample(s: &Sample) -> Result<Sample, InputError> {
-    Ok(*s)
+impl Iterator for SliceIter<'_> {
+    type Item = Result<Sample, InputError>;
+    #[inline(always)]
+    fn next(&mut self) -> Option<Self::Item> {
+        self.0.next().map(|s| Ok(*s))
+    }
 }
 
 impl SampleSource for &[Sample] {
@@ -82,14 +86,14 @@ impl SampleSource for &[Sample] {
     where
         Self: 'a;
     fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
-        Ok(self.iter().map(ok_sample as fn(&Sample) -> _))
+        Ok(SliceIter(self.iter()))
     }
 }
 
 impl SampleSource for Vec<Sample> {
     type Iter<'a> = SliceIter<'a>;
     fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
-        Ok(self.iter().map(ok_sample as fn(&Sample) -> _))
+        Ok(SliceIter(self.iter()))
     }
 }
 
@@ -402,41 +406,153 @@ struct Work {
     angle_limit_deg: Option<f64>,
 }
 
-/// Run one pass over a session: preprocess, fill rows with `layout`, hand each to `f`.
-fn for_each_row<S: SampleSource>(
+/// Most encoder harmonics a joint solve or a calibration estimates.
+pub const MAX_HARMONICS: usize = 12;
+
+/// Call `$f::<M, _>(args)` with the const `M` = `$m` (row length: columns + 1).
+macro_rules! with_row_len {
+    ($m:expr, $f:ident ( $($arg:expr),* )) => {
+        match $m {
+            4 => $f::<4, _>($($arg),*), 5 => $f::<5, _>($($arg),*), 6 => $f::<6, _>($($arg),*),
+            7 => $f::<7, _>($($arg),*), 8 => $f::<8, _>($($arg),*), 9 => $f::<9, _>($($arg),*),
+            10 => $f::<10, _>($($arg),*), 11 => $f::<11, _>($($arg),*), 12 => $f::<12, _>($($arg),*),
+            13 => $f::<13, _>($($arg),*), 14 => $f::<14, _>($($arg),*), 15 => $f::<15, _>($($arg),*),
+            16 => $f::<16, _>($($arg),*), 17 => $f::<17, _>($($arg),*), 18 => $f::<18, _>($($arg),*),
+            19 => $f::<19, _>($($arg),*), 20 => $f::<20, _>($($arg),*), 21 => $f::<21, _>($($arg),*),
+            22 => $f::<22, _>($($arg),*), 23 => $f::<23, _>($($arg),*), 24 => $f::<24, _>($($arg),*),
+            25 => $f::<25, _>($($arg),*), 26 => $f::<26, _>($($arg),*), 27 => $f::<27, _>($($arg),*),
+            28 => $f::<28, _>($($arg),*), 29 => $f::<29, _>($($arg),*),
+            other => Err(SolveError::Singular(format!(
+                "a model with {} columns is not supported",
+                other - 1
+            ))),
+        }
+    };
+}
+
+/// What one pass over a session computes.
+enum PassKind<'a> {
+    /// Whitened normal equations (and unweighted ones when `unweighted`).
+    Accumulate {
+        noise: IncrementNoise,
+        unweighted: bool,
+    },
+    /// Residual statistics against parameters `x`.
+    Residuals { x: &'a DVector<f64> },
+}
+
+enum PassOutput {
+    Equations(NormalEquations),
+    Residuals(ResidualStats),
+}
+
+/// One pass over a session with a layout: preprocess, build rows, accumulate.
+fn run_pass<S: SampleSource>(
     input: &SessionInput<S>,
     work: &Work,
     layout: &Layout,
     compensation: Option<&EncoderError>,
-    span: &mut Span,
-    mut f: impl FnMut(&[f64], f64, f64),
-) -> Result<(), SolveError> {
-    let mut pre = Preprocessor::new(work.setup.clone(), compensation.cloned());
-    let mut row = vec![0.0; layout.columns()];
-    let mut t_ref = None;
-    let mut first_angle = None;
-    for s in input.source.pass()? {
-        let s = s?;
-        let a0 = *first_angle.get_or_insert(s.angle_deg);
-        if let Some(limit) = work.angle_limit_deg {
-            if (s.angle_deg - a0).abs() > limit {
+    kind: PassKind<'_>,
+) -> Result<(PassOutput, Span), SolveError> {
+    with_row_len!(
+        layout.columns() + 1,
+        run_pass_m(input, work, layout, compensation, kind)
+    )
+}
+
+fn run_pass_m<const M: usize, S: SampleSource>(
+    input: &SessionInput<S>,
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    kind: PassKind<'_>,
+) -> Result<(PassOutput, Span), SolveError> {
+    let mut pass = RowPass::<M> {
+        rows: RowBuilder::new(work.setup.clone(), *layout, compensation.cloned()),
+        span: Span::default(),
+        row: [0.0; M],
+        limit_deg: work.angle_limit_deg.unwrap_or(f64::INFINITY),
+    };
+    let out = match kind {
+        PassKind::Accumulate { noise, unweighted } => {
+            let mut acc = GlsAccumulator::<M>::new(noise, unweighted);
+            pass.run(&input.source, |v, dt| acc.push(v, dt))?;
+            PassOutput::Equations(acc.equations())
+        }
+        PassKind::Residuals { x } => {
+            let mut stats = ResidualStats::new();
+            pass.run(&input.source, |v, dt| {
+                let mut r = v[M - 1];
+                for j in 0..M - 1 {
+                    r -= v[j] * x[j];
+                }
+                stats.push(r, dt);
+            })?;
+            PassOutput::Residuals(stats)
+        }
+    };
+    Ok((out, pass.span))
+}
+
+/// The per-pass state of row building, with the loop generic over what consumes the rows.
+struct RowPass<const M: usize> {
+    rows: RowBuilder,
+    span: Span,
+    row: [f64; M],
+    limit_deg: f64,
+}
+
+impl<const M: usize> RowPass<M> {
+    #[inline(always)]
+    fn run<S: SampleSource>(
+        &mut self,
+        source: &S,
+        mut f: impl FnMut(&[f64; M], f64),
+    ) -> Result<(), SolveError> {
+        let mut first_angle = None;
+        for s in source.pass()? {
+            let s = s?;
+            let a0 = *first_angle.get_or_insert(s.angle_deg);
+            if (s.angle_deg - a0).abs() > self.limit_deg {
                 break;
             }
+            self.span.push(&s);
+            if let Some(dt) = self.rows.push(&s, &mut self.row) {
+                f(&self.row, dt);
+            }
         }
-        span.push(&s);
-        let t_ref = *t_ref.get_or_insert(s.t_s);
-        if let Some(inc) = pre.push(&s) {
-            layout.fill(
-                &inc,
-                work.setup.sin_theta,
-                work.setup.psi_rad,
-                t_ref,
-                &mut row,
-            );
-            f(&row, inc.y_rad, inc.dt_s);
-        }
+        Ok(())
     }
-    Ok(())
+}
+
+/// An accumulate pass: the equations and the span.
+fn accumulate<S: SampleSource>(
+    input: &SessionInput<S>,
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    noise: IncrementNoise,
+    unweighted: bool,
+) -> Result<(NormalEquations, Span), SolveError> {
+    let kind = PassKind::Accumulate { noise, unweighted };
+    match run_pass(input, work, layout, compensation, kind)? {
+        (PassOutput::Equations(e), span) => Ok((e, span)),
+        (PassOutput::Residuals(_), _) => Err(SolveError::Singular("internal: wrong pass".into())),
+    }
+}
+
+/// A residual pass against `x`: the residual statistics.
+fn residuals<S: SampleSource>(
+    input: &SessionInput<S>,
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    x: &DVector<f64>,
+) -> Result<ResidualStats, SolveError> {
+    match run_pass(input, work, layout, compensation, PassKind::Residuals { x })? {
+        (PassOutput::Residuals(r), _) => Ok(r),
+        (PassOutput::Equations(_), _) => Err(SolveError::Singular("internal: wrong pass".into())),
+    }
 }
 
 /// Solve one or more sessions of one setup.
@@ -474,119 +590,112 @@ fn check_same_setup<S>(inputs: &[SessionInput<S>]) -> Result<(), SolveError> {
     Ok(())
 }
 
-/// The single-session layout used for noise estimation.
-fn base_layout(opts: &SolveOptions) -> Layout {
-    Layout {
+/// Per-session preparation: the span, the noise levels (from the session, or estimated from a
+/// first fit's residuals) and the whole-revolution window.
+fn prepare<S: SampleSource>(
+    input: &SessionInput<S>,
+    opts: &SolveOptions,
+    warnings: &mut Vec<String>,
+) -> Result<Work, SolveError> {
+    let setup = Setup::from_meta(&input.meta);
+    let q0 = prior_diff_var(&input.meta, &setup);
+    let known_arw = input.meta.rlg.angle_random_walk_deg_per_sqrt_h;
+    let prior = IncrementNoise {
+        arw_var_rad2_per_s: known_arw
+            .map(|n| crate::model::arw_rad_per_sqrt_s(n).powi(2))
+            .unwrap_or(0.0),
+        diff_var_rad2: q0,
+    };
+    let mut work = Work {
+        setup,
+        noise: prior,
+        noise_source: if known_arw.is_some() {
+            "session"
+        } else {
+            "estimated"
+        },
+        span: Span::default(),
+        angle_limit_deg: None,
+    };
+    let layout = Layout {
         harmonics: 0,
         bias: true,
         drift: opts.drift,
+    };
+    let cal = opts.calibration.as_ref();
+    let span = if known_arw.is_none() {
+        let (eq, span) = accumulate(input, &work, &layout, cal, prior, false)?;
+        let (x, _) = solve_normal(&eq.n, &eq.b).ok_or_else(|| SolveError::Data {
+            session: input.name.clone(),
+            message: format!(
+                "the fit is singular ({} samples: too few, or the table did not turn?)",
+                span.n
+            ),
+        })?;
+        let stats = residuals(input, &work, &layout, cal, &x)?;
+        if let Some(est) = stats.estimate() {
+            work.noise = est;
+        }
+        if work.noise.diff_var_rad2 <= 0.0 {
+            work.noise.diff_var_rad2 = q0;
+            warnings.push(format!(
+                "{}: the data show no quantization noise; assuming Q²/12",
+                input.name
+            ));
+        }
+        span
+    } else {
+        let mut span = Span::default();
+        for s in input.source.pass()? {
+            span.push(&s?);
+        }
+        span
+    };
+    if span.n < 3 {
+        return Err(SolveError::Data {
+            session: input.name.clone(),
+            message: format!("only {} samples: at least 3 are needed", span.n),
+        });
     }
+    if opts.whole_revolutions {
+        let revs = span.revolutions().floor();
+        if revs < 1.0 {
+            return Err(SolveError::Data {
+                session: input.name.clone(),
+                message: format!(
+                    "only {:.3} revolutions: cannot trim to whole revolutions",
+                    span.revolutions()
+                ),
+            });
+        }
+        work.angle_limit_deg = Some(revs * 360.0 + 1e-9);
+    } else if (span.revolutions() - span.revolutions().round()).abs() > 0.02 {
+        warnings.push(format!(
+            "{}: {:.2} revolutions, not whole: unmodelled encoder harmonics leak into the azimuth (--whole-revolutions trims)",
+            input.name,
+            span.revolutions()
+        ));
+    }
+    if span.pulse_resonance() < 0.02 {
+        warnings.push(format!(
+            "{}: the table moves a near-whole number of pulses per sample ({:.3}); quantization error is then slow and not averaged out: change the rate by a few percent",
+            input.name,
+            span.counts as f64 / (span.n - 1) as f64
+        ));
+    }
+    work.span = span;
+    Ok(work)
 }
 
 fn solve_gls<S: SampleSource>(
     inputs: &[SessionInput<S>],
     opts: &SolveOptions,
 ) -> Result<Solution, SolveError> {
-    let mut works = Vec::with_capacity(inputs.len());
     let mut warnings = Vec::new();
-    // Passes 1–2 per session: the span, and the noise levels when the session does not say.
-    for input in inputs {
-        let setup = Setup::from_meta(&input.meta);
-        let q0 = prior_diff_var(&input.meta, &setup);
-        let known_arw = input.meta.rlg.angle_random_walk_deg_per_sqrt_h;
-        let prior = IncrementNoise {
-            arw_var_rad2_per_s: known_arw
-                .map(|n| crate::model::arw_rad_per_sqrt_s(n).powi(2))
-                .unwrap_or(0.0),
-            diff_var_rad2: q0,
-        };
-        let mut work = Work {
-            setup,
-            noise: prior,
-            noise_source: if known_arw.is_some() {
-                "session"
-            } else {
-                "estimated"
-            },
-            span: Span::default(),
-            angle_limit_deg: None,
-        };
-        let layout = base_layout(opts);
-        let mut span = Span::default();
-        if known_arw.is_none() {
-            let mut acc = GlsAccumulator::new(layout.columns(), prior);
-            for_each_row(
-                input,
-                &work,
-                &layout,
-                opts.calibration.as_ref(),
-                &mut span,
-                |h, y, dt| acc.push(h, y, dt),
-            )?;
-            let x = fit(&acc, &input.name)?.0;
-            let mut stats = ResidualStats::new();
-            let mut span2 = Span::default();
-            for_each_row(
-                input,
-                &work,
-                &layout,
-                opts.calibration.as_ref(),
-                &mut span2,
-                |h, y, dt| {
-                    let r = y - h.iter().zip(x.iter()).map(|(a, b)| a * b).sum::<f64>();
-                    stats.push(r, dt);
-                },
-            )?;
-            if let Some(est) = stats.estimate() {
-                work.noise = est;
-            }
-            if work.noise.diff_var_rad2 <= 0.0 {
-                work.noise.diff_var_rad2 = q0;
-                warnings.push(format!(
-                    "{}: the data show no quantization noise; assuming Q²/12",
-                    input.name
-                ));
-            }
-        } else {
-            for s in input.source.pass()? {
-                span.push(&s?);
-            }
-        }
-        if span.n < 3 {
-            return Err(SolveError::Data {
-                session: input.name.clone(),
-                message: format!("only {} samples: at least 3 are needed", span.n),
-            });
-        }
-        if opts.whole_revolutions {
-            let revs = span.revolutions().floor();
-            if revs < 1.0 {
-                return Err(SolveError::Data {
-                    session: input.name.clone(),
-                    message: format!(
-                        "only {:.3} revolutions: cannot trim to whole revolutions",
-                        span.revolutions()
-                    ),
-                });
-            }
-            work.angle_limit_deg = Some(revs * 360.0 + 1e-9);
-        } else if (span.revolutions() - span.revolutions().round()).abs() > 0.02 {
-            warnings.push(format!(
-                "{}: {:.2} revolutions, not whole: unmodelled encoder harmonics leak into the azimuth (--whole-revolutions trims)",
-                input.name,
-                span.revolutions()
-            ));
-        }
-        if span.pulse_resonance() < 0.02 {
-            warnings.push(format!(
-                "{}: the table moves a near-whole number of pulses per sample ({:.3}); quantization error is then slow and not averaged out: change the rate by a few percent",
-                input.name,
-                span.counts as f64 / (span.n - 1) as f64
-            ));
-        }
-        work.span = span;
-        works.push(work);
-    }
+    let works = inputs
+        .iter()
+        .map(|input| prepare(input, opts, &mut warnings))
+        .collect::<Result<Vec<_>, _>>()?;
 
     let has_cw = works.iter().any(|w| w.span.direction() == "cw");
     let has_ccw = works.iter().any(|w| w.span.direction() == "ccw");
@@ -598,9 +707,9 @@ fn solve_gls<S: SampleSource>(
             "estimating {harmonics} encoder harmonic(s) needs sessions in both directions (cw and ccw); the first harmonic cannot be told from the Earth rate otherwise"
         )));
     }
-    if 2 + 2 * harmonics + 2 > gls::MAX_P {
+    if harmonics > MAX_HARMONICS {
         return Err(SolveError::Singular(format!(
-            "too many harmonics: {harmonics}"
+            "{harmonics} harmonics asked for; at most {MAX_HARMONICS} are supported"
         )));
     }
     let layout = Layout {
@@ -608,15 +717,23 @@ fn solve_gls<S: SampleSource>(
         bias: true,
         drift: opts.drift,
     };
+    // Parameters: shared (Earth cos/sin, harmonics), then bias/drift per session.
     let shared = 2 + 2 * harmonics;
     let local = layout.columns() - shared;
     let p_total = shared + local * works.len();
+    let global = |si: usize, j: usize| {
+        if j < shared {
+            j
+        } else {
+            shared + si * local + (j - shared)
+        }
+    };
 
     // Final pass(es). With harmonics, iterate once more with the estimate compensated, so the
     // encoder error also leaves the regressor angle η.
     let iterations = if harmonics > 0 { 2 } else { 1 };
     let mut extra = EncoderError::default();
-    let mut result = None;
+    let mut last = None;
     for _ in 0..iterations {
         let compensation = match &opts.calibration {
             Some(c) => add_encoder_errors(c, &extra),
@@ -624,35 +741,17 @@ fn solve_gls<S: SampleSource>(
         };
         let mut big_n = DMatrix::zeros(p_total, p_total);
         let mut big_b = DVector::zeros(p_total);
-        let mut accs = Vec::with_capacity(works.len());
-        let mut used_spans = Vec::with_capacity(works.len());
+        let mut per_session = Vec::with_capacity(works.len());
         for (si, (input, work)) in inputs.iter().zip(&works).enumerate() {
-            let mut acc = GlsAccumulator::new(layout.columns(), work.noise);
-            let mut span = Span::default();
-            for_each_row(
-                input,
-                work,
-                &layout,
-                Some(&compensation),
-                &mut span,
-                |h, y, dt| acc.push(h, y, dt),
-            )?;
-            let (n, b, _) = acc.weighted();
-            let idx = |j: usize| {
-                if j < shared {
-                    j
-                } else {
-                    shared + si * local + (j - shared)
-                }
-            };
+            let (eq, span) =
+                accumulate(input, work, &layout, Some(&compensation), work.noise, true)?;
             for i in 0..layout.columns() {
-                big_b[idx(i)] += b[i];
+                big_b[global(si, i)] += eq.b[i];
                 for j in 0..layout.columns() {
-                    big_n[(idx(i), idx(j))] += n[(i, j)];
+                    big_n[(global(si, i), global(si, j))] += eq.n[(i, j)];
                 }
             }
-            accs.push(acc);
-            used_spans.push(span);
+            per_session.push((eq, span));
         }
         let (x, cov) = solve_normal(&big_n, &big_b).ok_or_else(|| {
             SolveError::Singular(
@@ -661,44 +760,31 @@ fn solve_gls<S: SampleSource>(
             )
         })?;
         // Fold the harmonic estimate into the compensation for the next iteration.
-        let mut step = EncoderError::default();
-        for k in 1..=harmonics {
-            let c = layout.harmonic_col(k);
-            step.harmonics.push(Harmonic {
-                k: k as u32,
-                sin_arcsec: x[c],
-                cos_arcsec: x[c + 1],
-            });
-        }
+        let step = EncoderError {
+            a0_arcsec: 0.0,
+            harmonics: (1..=harmonics)
+                .map(|k| Harmonic {
+                    k: k as u32,
+                    sin_arcsec: x[layout.harmonic_col(k)],
+                    cos_arcsec: x[layout.harmonic_col(k) + 1],
+                })
+                .collect(),
+        };
         extra = add_encoder_errors(&extra, &step);
-        result = Some((x, cov, accs, used_spans));
+        last = Some((x, cov, per_session));
     }
-    let (x, cov, accs, spans) = result.ok_or_else(|| SolveError::Singular("no pass ran".into()))?;
+    let (x, cov, per_session) = last.ok_or_else(|| SolveError::Singular("no pass ran".into()))?;
 
-    let setup = &works[0].setup;
     let (azimuth_deg, sigma_arcsec, amplitude) = azimuth_from(&x, &cov);
     let mut sessions = Vec::new();
-    for (si, ((input, work), (acc, span))) in inputs
-        .iter()
-        .zip(&works)
-        .zip(accs.iter().zip(&spans))
-        .enumerate()
+    for (si, ((input, work), (eq, span))) in inputs.iter().zip(&works).zip(&per_session).enumerate()
     {
-        let idx = |j: usize| {
-            if j < shared {
-                j
-            } else {
-                shared + si * local + (j - shared)
-            }
-        };
-        let xs = DVector::from_fn(layout.columns(), |j, _| x[idx(j)]);
-        let (un, ub, uyy) = acc.unweighted();
-        let rss = (uyy - 2.0 * xs.dot(&ub) + (xs.transpose() * &un * &xs)[(0, 0)]).max(0.0);
-        let n = acc.len().max(1) as f64;
-        let bias = layout.bias_col().map(|c| (xs[c]).to_degrees() * S_PER_H);
+        let xs = DVector::from_fn(layout.columns(), |j, _| x[global(si, j)]);
+        let rss = eq.unweighted_rss(&xs);
+        let bias = layout.bias_col().map(|c| xs[c].to_degrees() * S_PER_H);
         let drift = layout
             .drift_col()
-            .map(|c| (xs[c]).to_degrees() * S_PER_H * S_PER_H);
+            .map(|c| xs[c].to_degrees() * S_PER_H * S_PER_H);
         let complete = input.meta.is_complete();
         if !complete {
             warnings.push(format!(
@@ -715,7 +801,7 @@ fn solve_gls<S: SampleSource>(
             revolutions: span.revolutions(),
             gyro_bias_deg_per_h: bias,
             gyro_drift_deg_per_h2: drift,
-            residual_rms_arcsec: (rss / n).sqrt() * ARCSEC_PER_RAD,
+            residual_rms_arcsec: (rss / eq.rows.max(1) as f64).sqrt() * ARCSEC_PER_RAD,
             noise: NoiseLevels {
                 arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(work.noise.arw_var_rad2_per_s),
                 quantization_sigma_arcsec: work.noise.diff_var_rad2.sqrt() * ARCSEC_PER_RAD,
@@ -740,7 +826,7 @@ fn solve_gls<S: SampleSource>(
     Ok(finish(
         Method::Gls,
         inputs,
-        setup,
+        &works[0].setup,
         azimuth_deg,
         sigma_arcsec,
         amplitude,
@@ -749,15 +835,6 @@ fn solve_gls<S: SampleSource>(
         sessions,
         warnings,
     ))
-}
-
-/// Solve the normal equations of one accumulator.
-fn fit(acc: &GlsAccumulator, name: &str) -> Result<(DVector<f64>, DMatrix<f64>), SolveError> {
-    let (n, b, _) = acc.weighted();
-    solve_normal(&n, &b).ok_or_else(|| SolveError::Data {
-        session: name.to_owned(),
-        message: "the fit is singular (too few samples, or the table did not turn?)".into(),
-    })
 }
 
 /// Azimuth (deg, [0,360)), its 1σ (arcsec) and the amplitude from `X = [A cosφ, A sinφ, …]`.

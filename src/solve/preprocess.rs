@@ -126,8 +126,15 @@ impl Preprocessor {
     }
 }
 
+/// Most encoder harmonics a row can carry.
+pub const MAX_HARMONICS: usize = 16;
+
 /// Which columns a regressor row has, in order: Earth cos, Earth sin, encoder harmonics
-/// (sin k, cos k for k = 1..=harmonics), then bias, then drift.
+/// (sin k, cos k for k = 1..=harmonics), then bias, then drift. The observation Y follows as
+/// the last element of every row.
+///
+/// Parameter units: Earth columns `A cos φ`, `A sin φ` (rad/s); harmonic columns the encoder
+/// coefficients in arcsec; bias rad/s; drift rad/s².
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Layout {
     pub harmonics: usize,
@@ -140,7 +147,7 @@ impl Layout {
         2 + 2 * self.harmonics + self.bias as usize + self.drift as usize
     }
 
-    /// Index of the first harmonic column (sin 1α).
+    /// Column of the sin kα coefficient (cos kα is the next one).
     pub fn harmonic_col(&self, k: usize) -> usize {
         2 + 2 * (k - 1)
     }
@@ -153,44 +160,197 @@ impl Layout {
         self.drift
             .then_some(2 + 2 * self.harmonics + self.bias as usize)
     }
+}
 
-    /// Fill `row` for an increment. `t_ref_s` anchors the drift term. Earth columns carry the
-    /// parameters `A cos φ′`, `A sin φ′` (rad/s); harmonic columns the encoder coefficients in
-    /// arcsec; bias in rad/s; drift in rad/s².
-    #[inline]
-    pub fn fill(
-        &self,
-        inc: &Increment,
-        sin_theta: f64,
-        psi_rad: f64,
-        t_ref_s: f64,
-        row: &mut [f64],
-    ) {
-        let w = inc.dt_s * inc.sinc();
-        let (s, c) = (inc.eta_rad + psi_rad).sin_cos();
-        row[0] = w * c;
-        row[1] = -w * s;
-        if self.harmonics > 0 {
-            let scale = -sin_theta * RAD_PER_ARCSEC;
-            let (s1, c1) = inc.alpha_rad.sin_cos();
-            let (s0, c0) = inc.alpha_prev_rad.sin_cos();
-            let (mut sk1, mut ck1) = (s1, c1);
-            let (mut sk0, mut ck0) = (s0, c0);
-            for k in 1..=self.harmonics {
-                let col = self.harmonic_col(k);
-                row[col] = scale * (sk1 - sk0);
-                row[col + 1] = scale * (ck1 - ck0);
-                // Advance to harmonic k+1 by angle addition.
-                let (ns1, nc1) = (sk1 * c1 + ck1 * s1, ck1 * c1 - sk1 * s1);
-                let (ns0, nc0) = (sk0 * c0 + ck0 * s0, ck0 * c0 - sk0 * s0);
-                (sk1, ck1, sk0, ck0) = (ns1, nc1, ns0, nc0);
+/// A unit phasor `(cos x, sin x)`.
+type Phasor = (f64, f64);
+
+#[inline(always)]
+fn mul(a: Phasor, b: Phasor) -> Phasor {
+    (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0)
+}
+
+/// Builds regressor rows `[h…, Y]` from samples, one per increment, without a sine or cosine
+/// per sample: the half-angle phasor `e^{iα/2}` advances by the small increment (Taylor to
+/// machine precision) and is re-anchored exactly every 4096 samples or on large steps.
+#[derive(Debug, Clone)]
+pub struct RowBuilder {
+    setup: Setup,
+    layout: Layout,
+    compensation: Option<EncoderError>,
+    psi: Phasor,
+    started: bool,
+    /// The previous sample: time (s), angle (rad), e^{iα/2}.
+    prev_t_s: f64,
+    prev_alpha_rad: f64,
+    prev_half: Phasor,
+    /// (sin kα, cos kα) of the previous sample, k = 1..=harmonics.
+    prev_harm: [(f64, f64); MAX_HARMONICS],
+    t_ref_s: f64,
+    since_anchor: u32,
+}
+
+impl RowBuilder {
+    pub fn new(setup: Setup, layout: Layout, compensation: Option<EncoderError>) -> Self {
+        assert!(layout.harmonics <= MAX_HARMONICS);
+        let psi = (setup.psi_rad.cos(), setup.psi_rad.sin());
+        RowBuilder {
+            setup,
+            layout,
+            compensation: compensation.filter(|c| !c.is_zero()),
+            psi,
+            started: false,
+            prev_t_s: 0.0,
+            prev_alpha_rad: 0.0,
+            prev_half: (1.0, 0.0),
+            prev_harm: [(0.0, 0.0); MAX_HARMONICS],
+            t_ref_s: 0.0,
+            since_anchor: 0,
+        }
+    }
+
+    /// Feed a sample; for every one after the first, fills `out` (length columns + 1) and
+    /// returns the interval Δt (s).
+    #[inline(always)]
+    pub fn push<const M: usize>(&mut self, s: &Sample, out: &mut [f64; M]) -> Option<f64> {
+        debug_assert_eq!(M, self.layout.columns() + 1);
+        let mut alpha = s.angle_deg.to_radians();
+        if let Some(c) = &self.compensation {
+            alpha = c.compensate_rad(alpha);
+        }
+        if !self.started {
+            let (sh, ch) = (0.5 * alpha).sin_cos();
+            self.started = true;
+            self.prev_t_s = s.t_s;
+            self.prev_alpha_rad = alpha;
+            self.prev_half = (ch, sh);
+            self.t_ref_s = s.t_s;
+            if self.layout.harmonics > 0 {
+                let mut h = [(0.0, 0.0); MAX_HARMONICS];
+                self.harmonics_of((ch, sh), &mut h);
+                self.prev_harm = h;
             }
+            return None;
         }
-        if let Some(b) = self.bias_col() {
-            row[b] = inc.dt_s;
+        let half_step = 0.5 * (alpha - self.prev_alpha_rad);
+        self.since_anchor += 1;
+        let small = half_step.abs() < 1e-3;
+        let half = if small && self.since_anchor < 4096 {
+            let x2 = half_step * half_step;
+            let c = 1.0 - x2 * (0.5 - x2 / 24.0);
+            let sn = half_step * (1.0 - x2 * (1.0 / 6.0 - x2 / 120.0));
+            mul(self.prev_half, (c, sn))
+        } else {
+            self.since_anchor = 0;
+            let (sh, ch) = (0.5 * alpha).sin_cos();
+            (ch, sh)
+        };
+        let dt = s.t_s - self.prev_t_s;
+        let st = &self.setup;
+        let y = s.counts as f64 * st.q_rad
+            - (alpha - self.prev_alpha_rad) * st.sin_theta
+            - st.vertical_rate_rad_s * dt;
+        let sinc = if small {
+            let x2 = half_step * half_step;
+            1.0 - x2 * (1.0 / 6.0 - x2 / 120.0)
+        } else {
+            half_step.sin() / half_step
+        };
+        // e^{i(η+ψ)} = e^{iα_i/2} e^{iα_{i−1}/2} e^{iψ}.
+        let (c, sn) = mul(mul(half, self.prev_half), self.psi);
+        let w = dt * sinc;
+        out[0] = w * c;
+        out[1] = -w * sn;
+        if self.layout.harmonics > 0 {
+            let mut cur = [(0.0, 0.0); MAX_HARMONICS];
+            self.harmonics_of(half, &mut cur);
+            let scale = -st.sin_theta * crate::model::RAD_PER_ARCSEC;
+            for k in 0..self.layout.harmonics {
+                out[2 + 2 * k] = scale * (cur[k].0 - self.prev_harm[k].0);
+                out[3 + 2 * k] = scale * (cur[k].1 - self.prev_harm[k].1);
+            }
+            self.prev_harm = cur;
         }
-        if let Some(d) = self.drift_col() {
-            row[d] = inc.dt_s * (inc.t_mid_s - t_ref_s);
+        let mut col = 2 + 2 * self.layout.harmonics;
+        if self.layout.bias {
+            out[col] = dt;
+            col += 1;
+        }
+        if self.layout.drift {
+            out[col] = dt * (0.5 * (s.t_s + self.prev_t_s) - self.t_ref_s);
+        }
+        out[M - 1] = y;
+        self.prev_t_s = s.t_s;
+        self.prev_alpha_rad = alpha;
+        self.prev_half = half;
+        Some(dt)
+    }
+
+    /// (sin kα, cos kα) for k = 1..=harmonics, from e^{iα/2}.
+    #[inline(always)]
+    fn harmonics_of(&self, half: Phasor, out: &mut [(f64, f64); MAX_HARMONICS]) {
+        let full = mul(half, half);
+        let mut z = full;
+        for slot in out.iter_mut().take(self.layout.harmonics) {
+            *slot = (z.1, z.0);
+            z = mul(z, full);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setup() -> Setup {
+        let meta = crate::simulate::Scenario::default().session_meta();
+        Setup::from_meta(&meta)
+    }
+
+    /// The phasor recurrence gives the same rows as direct sines and cosines.
+    #[test]
+    fn rows_match_direct_evaluation() {
+        let layout = Layout {
+            harmonics: 3,
+            bias: true,
+            drift: true,
+        };
+        let st = setup();
+        let mut rb = RowBuilder::new(st.clone(), layout, None);
+        let mut out = [0.0; 11];
+        let mut prev: Option<Sample> = None;
+        for i in 0..20_000 {
+            let t = i as f64 * 0.001;
+            let s = Sample {
+                t_s: t,
+                angle_deg: 10.0 * t + 0.3 * (7.0 * t).sin() + 1234.5,
+                counts: 77 + (i % 3),
+            };
+            let got = rb.push(&s, &mut out);
+            if let Some(p) = prev {
+                let dt = got.unwrap();
+                let (a0, a1) = (p.angle_deg.to_radians(), s.angle_deg.to_radians());
+                let half = 0.5 * (a1 - a0);
+                let w = dt * half.sin() / half;
+                let eta = 0.5 * (a0 + a1) + st.psi_rad;
+                assert!((out[0] - w * eta.cos()).abs() < 1e-15);
+                assert!((out[1] + w * eta.sin()).abs() < 1e-15);
+                for k in 1..=3 {
+                    let kf = k as f64;
+                    let sc = -st.sin_theta * crate::model::RAD_PER_ARCSEC;
+                    let ds = sc * ((kf * a1).sin() - (kf * a0).sin());
+                    let dc = sc * ((kf * a1).cos() - (kf * a0).cos());
+                    assert!((out[2 * k] - ds).abs() < 1e-17, "k={k}");
+                    assert!((out[2 * k + 1] - dc).abs() < 1e-17, "k={k}");
+                }
+                let y = s.counts as f64 * st.q_rad
+                    - (a1 - a0) * st.sin_theta
+                    - st.vertical_rate_rad_s * dt;
+                assert_eq!(out[10], y);
+            } else {
+                assert!(got.is_none());
+            }
+            prev = Some(s);
         }
     }
 }
