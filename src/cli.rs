@@ -1,7 +1,8 @@
 //! The `northbench` command line. Exit codes: 0 ok, 1 FAIL (procedures), 2 bad input,
 //! 3 aborted or device error.
 
-use crate::error::{read_toml, InputError};
+use crate::calibration::CalibrationFile;
+use crate::error::InputError;
 use crate::model::EncoderError;
 use crate::simulate::{Direction, Scenario, Simulator};
 use crate::solve::{self, Method, SessionInput, SolveError, SolveOptions};
@@ -38,6 +39,30 @@ pub enum Command {
     Simulate(SimulateArgs),
     /// Solve one session for the azimuth, or several of one setup jointly.
     Solve(SolveArgs),
+    /// Calibrate the turntable encoder's periodic error from CW and CCW RLG runs.
+    Calibrate(CalibrateArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CalibrateArgs {
+    /// Session directories, in both directions (cw and ccw), of one setup.
+    #[arg(required = true)]
+    pub sessions: Vec<PathBuf>,
+    /// Calibration file to write (never overwritten).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Harmonics 1..=K to estimate.
+    #[arg(long, default_value_t = crate::calibration::DEFAULT_HARMONICS)]
+    pub harmonics: usize,
+    /// An existing calibration to compensate first (the result is the total).
+    #[arg(long)]
+    pub prior: Option<PathBuf>,
+    /// Turntable id to record in the file.
+    #[arg(long)]
+    pub turntable_id: Option<String>,
+    /// Print the harmonics and their uncertainties as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -89,9 +114,13 @@ pub struct SolveArgs {
     /// Encoder calibration file to compensate before solving.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
-    /// Use only whole revolutions of each session.
-    #[arg(long)]
+    /// Use only whole revolutions of each session (the default for a joint solve over both
+    /// directions).
+    #[arg(long, conflicts_with = "all_samples")]
     pub whole_revolutions: bool,
+    /// Use every sample, even in a joint solve over both directions.
+    #[arg(long)]
+    pub all_samples: bool,
     /// Do not fit a gyro drift (bias only).
     #[arg(long)]
     pub no_drift: bool,
@@ -103,23 +132,9 @@ pub struct SolveArgs {
     pub json: bool,
 }
 
-/// A calibration file: the `[encoder_error]` table (other tables are metadata).
-#[derive(Debug, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct CalibrationFileView {
-    encoder_error: EncoderError,
-    #[serde(default)]
-    #[allow(dead_code)]
-    metadata: Option<toml::Table>,
-}
-
 /// Read the encoder error model of a calibration file.
 pub fn read_encoder_error(path: &Path) -> Result<EncoderError, InputError> {
-    let f: CalibrationFileView = read_toml(path)?;
-    f.encoder_error
-        .validate()
-        .map_err(|m| InputError::key(path, "encoder_error", m))?;
-    Ok(f.encoder_error)
+    Ok(CalibrationFile::read(path)?.encoder_error)
 }
 
 /// Errors that end a command, each with its exit code.
@@ -174,6 +189,7 @@ pub fn run(cli: Cli) -> Result<u8, CliError> {
     match cli.command {
         Command::Simulate(a) => simulate(a),
         Command::Solve(a) => solve_cmd(a),
+        Command::Calibrate(a) => calibrate_cmd(a),
     }
 }
 
@@ -232,7 +248,11 @@ fn solve_cmd(a: SolveArgs) -> Result<u8, CliError> {
         .transpose()?;
     let opts = SolveOptions {
         method: a.method,
-        whole_revolutions: a.whole_revolutions,
+        whole_revolutions: match (a.whole_revolutions, a.all_samples) {
+            (true, _) => Some(true),
+            (_, true) => Some(false),
+            _ => None,
+        },
         drift: !a.no_drift,
         calibration,
         harmonics: a.harmonics,
@@ -251,6 +271,59 @@ fn solve_cmd(a: SolveArgs) -> Result<u8, CliError> {
         println!("{text}");
     } else {
         print!("{}", format_solution(&sol));
+    }
+    Ok(EXIT_OK)
+}
+
+fn calibrate_cmd(a: CalibrateArgs) -> Result<u8, CliError> {
+    let prior = a.prior.as_deref().map(read_encoder_error).transpose()?;
+    if a.out.exists() {
+        return Err(InputError::file(
+            &a.out,
+            "exists already; calibration files are never overwritten",
+        )
+        .into());
+    }
+    let inputs = a
+        .sessions
+        .iter()
+        .map(|d| SessionInput::open(d))
+        .collect::<Result<Vec<_>, _>>()?;
+    let cal = crate::calibration::calibrate(&inputs, a.harmonics, prior.as_ref())?;
+    for w in &cal.solution.warnings {
+        tracing::warn!("{w}");
+    }
+    let names = a.sessions.iter().map(|p| p.display().to_string()).collect();
+    cal.to_file(names, a.turntable_id.clone())
+        .write_new(&a.out)?;
+    if a.json {
+        let v = serde_json::json!({
+            "out": a.out.display().to_string(),
+            "a0_arcsec": 0.0,
+            "a0_observable": false,
+            "harmonics": cal.solution.encoder_harmonics.iter().zip(&cal.encoder_error.harmonics).map(|(est, total)| serde_json::json!({
+                "k": total.k,
+                "sin_arcsec": total.sin_arcsec,
+                "cos_arcsec": total.cos_arcsec,
+                "sin_sigma_arcsec": est.sin_sigma_arcsec,
+                "cos_sigma_arcsec": est.cos_sigma_arcsec,
+            })).collect::<Vec<_>>(),
+            "azimuth_deg": cal.solution.azimuth_deg,
+            "sessions": cal.solution.sessions,
+        });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&v).map_err(|e| CliError::Io(e.to_string()))?
+        );
+    } else {
+        println!("encoder periodic error, arcsec (measured minus true); A0 is not observable from RLG increments: written as 0");
+        for (h, s) in cal.encoder_error.harmonics.iter().zip(&cal.sigmas) {
+            println!(
+                "  k={:<2} sin {:+.4} ± {:.4}   cos {:+.4} ± {:.4}",
+                h.k, h.sin_arcsec, s.sin_sigma_arcsec, h.cos_arcsec, s.cos_sigma_arcsec
+            );
+        }
+        println!("wrote {}", a.out.display());
     }
     Ok(EXIT_OK)
 }

@@ -5,6 +5,7 @@
 //! device) → [`session`] directory → [`solve`] → azimuth. Physics and sign conventions live in
 //! [`model`].
 
+pub mod calibration;
 pub mod cli;
 pub mod error;
 pub mod model;

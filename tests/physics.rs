@@ -139,7 +139,7 @@ fn ccw_runs_and_whole_revolution_trimming() {
     let trimmed = run(
         &sc,
         &SolveOptions {
-            whole_revolutions: true,
+            whole_revolutions: Some(true),
             ..SolveOptions::default()
         },
     );

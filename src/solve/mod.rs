@@ -38,8 +38,10 @@ pub enum Method {
 #[derive(Debug, Clone, PartialEq)]
 pub struct SolveOptions {
     pub method: Method,
-    /// Use only whole revolutions of each session (from its first sample).
-    pub whole_revolutions: bool,
+    /// Use only whole revolutions of each session (from its first sample). `None`: yes for a
+    /// joint solve over both directions (unmodelled harmonics would leak over partial
+    /// revolutions), no otherwise.
+    pub whole_revolutions: Option<bool>,
     /// Fit a linear gyro drift besides the bias (GLS).
     pub drift: bool,
     /// Encoder error to compensate in every reading before solving.
@@ -53,7 +55,7 @@ impl Default for SolveOptions {
     fn default() -> Self {
         SolveOptions {
             method: Method::Gls,
-            whole_revolutions: false,
+            whole_revolutions: None,
             drift: true,
             calibration: None,
             harmonics: None,
@@ -657,25 +659,6 @@ fn prepare<S: SampleSource>(
             message: format!("only {} samples: at least 3 are needed", span.n),
         });
     }
-    if opts.whole_revolutions {
-        let revs = span.revolutions().floor();
-        if revs < 1.0 {
-            return Err(SolveError::Data {
-                session: input.name.clone(),
-                message: format!(
-                    "only {:.3} revolutions: cannot trim to whole revolutions",
-                    span.revolutions()
-                ),
-            });
-        }
-        work.angle_limit_deg = Some(revs * 360.0 + 1e-9);
-    } else if (span.revolutions() - span.revolutions().round()).abs() > 0.02 {
-        warnings.push(format!(
-            "{}: {:.2} revolutions, not whole: unmodelled encoder harmonics leak into the azimuth (--whole-revolutions trims)",
-            input.name,
-            span.revolutions()
-        ));
-    }
     if span.pulse_resonance() < 0.02 {
         warnings.push(format!(
             "{}: the table moves a near-whole number of pulses per sample ({:.3}); quantization error is then slow and not averaged out: change the rate by a few percent",
@@ -687,18 +670,46 @@ fn prepare<S: SampleSource>(
     Ok(work)
 }
 
+/// Restrict a session to whole revolutions, or warn that it is not made of them.
+fn apply_window(
+    work: &mut Work,
+    name: &str,
+    trim: bool,
+    warnings: &mut Vec<String>,
+) -> Result<(), SolveError> {
+    let revs = work.span.revolutions();
+    if trim {
+        if revs < 1.0 {
+            return Err(SolveError::Data {
+                session: name.to_owned(),
+                message: format!("only {revs:.3} revolutions: cannot trim to whole revolutions"),
+            });
+        }
+        work.angle_limit_deg = Some(revs.floor() * 360.0 + 1e-9);
+    } else if (revs - revs.round()).abs() > 0.02 {
+        warnings.push(format!(
+            "{name}: {revs:.2} revolutions, not whole: unmodelled encoder harmonics leak into the azimuth (--whole-revolutions trims)"
+        ));
+    }
+    Ok(())
+}
+
 fn solve_gls<S: SampleSource>(
     inputs: &[SessionInput<S>],
     opts: &SolveOptions,
 ) -> Result<Solution, SolveError> {
     let mut warnings = Vec::new();
-    let works = inputs
+    let mut works = inputs
         .iter()
         .map(|input| prepare(input, opts, &mut warnings))
         .collect::<Result<Vec<_>, _>>()?;
 
     let has_cw = works.iter().any(|w| w.span.direction() == "cw");
     let has_ccw = works.iter().any(|w| w.span.direction() == "ccw");
+    let trim = opts.whole_revolutions.unwrap_or(has_cw && has_ccw);
+    for (work, input) in works.iter_mut().zip(inputs) {
+        apply_window(work, &input.name, trim, &mut warnings)?;
+    }
     let harmonics = opts
         .harmonics
         .unwrap_or(if has_cw && has_ccw { 1 } else { 0 });
@@ -734,7 +745,7 @@ fn solve_gls<S: SampleSource>(
     let iterations = if harmonics > 0 { 2 } else { 1 };
     let mut extra = EncoderError::default();
     let mut last = None;
-    for _ in 0..iterations {
+    for iteration in 0..iterations {
         let compensation = match &opts.calibration {
             Some(c) => add_encoder_errors(c, &extra),
             None => extra.clone(),
@@ -770,6 +781,21 @@ fn solve_gls<S: SampleSource>(
                 })
                 .collect(),
         };
+        // Before iterating, re-estimate the noise of sessions that do not state it from the
+        // joint residuals: the single-session fit of `prepare` leaves the encoder harmonics in
+        // its residuals, which would pass for random walk and inflate σ.
+        if iteration + 1 < iterations {
+            for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
+                if work.noise_source != "estimated" {
+                    continue;
+                }
+                let xs = DVector::from_fn(layout.columns(), |j, _| x[global(si, j)]);
+                let stats = residuals(input, work, &layout, Some(&compensation), &xs)?;
+                if let Some(est) = stats.estimate().filter(|e| e.diff_var_rad2 > 0.0) {
+                    work.noise = est;
+                }
+            }
+        }
         extra = add_encoder_errors(&extra, &step);
         last = Some((x, cov, per_session));
     }
@@ -910,7 +936,7 @@ pub mod paper {
         let mut pre = Preprocessor::new(setup.clone(), opts.calibration.clone());
         // Pass over the data (one, or two when trimming to whole revolutions).
         let mut limit = None;
-        if opts.whole_revolutions {
+        if opts.whole_revolutions == Some(true) {
             let mut span = Span::default();
             for s in input.source.pass()? {
                 span.push(&s?);
