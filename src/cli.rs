@@ -41,6 +41,19 @@ pub enum Command {
     Solve(SolveArgs),
     /// Calibrate the turntable encoder's periodic error from CW and CCW RLG runs.
     Calibrate(CalibrateArgs),
+    /// Regenerate the paper's Fig. 2, a Table 1 analogue and a Fig. 3 calibration curve from
+    /// the simulator (CSV + SVG).
+    Reproduce(ReproduceArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ReproduceArgs {
+    /// Directory for the CSV and SVG files (created; existing files are not overwritten).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Shorter runs and a coarser azimuth grid (seconds instead of a minute).
+    #[arg(long)]
+    pub quick: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -190,6 +203,7 @@ pub fn run(cli: Cli) -> Result<u8, CliError> {
         Command::Simulate(a) => simulate(a),
         Command::Solve(a) => solve_cmd(a),
         Command::Calibrate(a) => calibrate_cmd(a),
+        Command::Reproduce(a) => reproduce_cmd(a),
     }
 }
 
@@ -325,6 +339,47 @@ fn calibrate_cmd(a: CalibrateArgs) -> Result<u8, CliError> {
         }
         println!("wrote {}", a.out.display());
     }
+    Ok(EXIT_OK)
+}
+
+fn reproduce_cmd(a: ReproduceArgs) -> Result<u8, CliError> {
+    use crate::reproduce::{reproduce, Fidelity};
+    let fidelity = if a.quick {
+        Fidelity::Quick
+    } else {
+        Fidelity::Paper
+    };
+    let rep = reproduce(&a.out, fidelity).map_err(CliError::Io)?;
+    println!("Fig. 2 (paper method, L = θ = 30°, 10°/s): peak azimuth error per first-harmonic amplitude");
+    for (i, amp) in rep.fig2.amplitudes_arcsec.iter().enumerate() {
+        let peak = rep
+            .fig2
+            .rows
+            .iter()
+            .map(|(_, e)| e[i].abs())
+            .fold(0.0, f64::max);
+        println!(
+            "  {amp}″: {peak:.4}° simulated, {:.4}° eq. (11)",
+            rep.fig2.analytic_peak_deg[i]
+        );
+    }
+    println!(
+        "Table 1 analogue (φ = 226.540°, L = 28.2°, θ = 30°, eq. 12 encoder, ARW 0.0003°/√h):"
+    );
+    for r in &rep.table1 {
+        println!(
+            "  {:<38} {:<5} mean {:.4}° (error {:+.4}°), σ {:.1}″ over {} runs",
+            r.case, r.method, r.mean_azimuth_deg, r.mean_error_deg, r.std_arcsec, r.runs
+        );
+    }
+    println!(
+        "Fig. 3: calibrated encoder curve within {:.4}″ of eq. (12) (A0 excluded)",
+        rep.fig3.max_abs_difference_arcsec
+    );
+    println!(
+        "wrote fig2.csv/svg, table1.csv, fig3.csv/svg, reproduction.json to {}",
+        a.out.display()
+    );
     Ok(EXIT_OK)
 }
 

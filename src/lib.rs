@@ -9,6 +9,8 @@ pub mod calibration;
 pub mod cli;
 pub mod error;
 pub mod model;
+pub mod plot;
+pub mod reproduce;
 pub mod session;
 pub mod simulate;
 pub mod solve;

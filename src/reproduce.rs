@@ -1,0 +1,335 @@
+//! Reproduce the paper's results from the simulator: Fig. 2 (azimuth error against true
+//! azimuth for first-harmonic encoder errors), a Table 1 analogue (uncompensated, compensated,
+//! bidirectional) and a Fig. 3-style calibration curve. Each goes out as CSV plus SVG.
+
+use crate::calibration::calibrate;
+use crate::model::{wrap_deg_pm180, EncoderError, EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC};
+use crate::plot::{line_chart_svg, Series};
+use crate::simulate::{Direction, Scenario};
+use crate::solve::{solve, Method, SessionInput, SolveError, SolveOptions};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// How much to compute: the paper's full conditions, or a quick pass for tests.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fidelity {
+    /// 10-min runs, azimuth every 10°, 10 runs per Table 1 row.
+    Paper,
+    /// 6-min runs, azimuth every 30°, 3 runs per row.
+    Quick,
+}
+
+fn run_single(sc: &Scenario, opts: &SolveOptions) -> Result<f64, SolveError> {
+    let input = SessionInput {
+        name: "sim".into(),
+        meta: sc.session_meta(),
+        source: sc.clone(),
+    };
+    Ok(solve(&[input], opts)?.azimuth_deg)
+}
+
+fn paper_method() -> SolveOptions {
+    SolveOptions {
+        method: Method::Paper,
+        ..SolveOptions::default()
+    }
+}
+
+/// Fig. 2: the paper method's azimuth error (deg) against the true azimuth, for encoder errors
+/// `A·sin α` of several amplitudes. L = θ = 30°, Ω = 10°/s, Δt = 1 ms, Q = 0.466″, no noise.
+#[derive(Debug, Clone, Serialize)]
+pub struct Fig2 {
+    pub amplitudes_arcsec: Vec<f64>,
+    /// (true azimuth deg, error deg per amplitude).
+    pub rows: Vec<(f64, Vec<f64>)>,
+    /// Eq. (11) peak per amplitude: arcsin(A sinθ Ω / (ω_ie cosL cosθ)), deg.
+    pub analytic_peak_deg: Vec<f64>,
+}
+
+pub fn fig2(fidelity: Fidelity) -> Result<Fig2, SolveError> {
+    let (step, duration) = match fidelity {
+        Fidelity::Paper => (10.0, 600.0),
+        Fidelity::Quick => (30.0, 360.0),
+    };
+    let amplitudes = vec![0.5, 1.0, 2.0];
+    let (lat, theta, rate) = (30f64, 30f64, 10f64);
+    let analytic = amplitudes
+        .iter()
+        .map(|a| {
+            let cb = a * RAD_PER_ARCSEC * theta.to_radians().sin() * rate.to_radians()
+                / (EARTH_RATE_RAD_PER_S * lat.to_radians().cos() * theta.to_radians().cos());
+            cb.asin().to_degrees()
+        })
+        .collect();
+    let mut rows = Vec::new();
+    let mut az = 0.0;
+    while az < 360.0 - 1e-9 {
+        let mut errs = Vec::new();
+        for &a in &amplitudes {
+            let mut sc = Scenario::default();
+            sc.site.latitude_deg = lat;
+            sc.site.azimuth_deg = az;
+            sc.rlg.sensitive_axis_elevation_deg = theta;
+            sc.turntable.rate_dps = rate;
+            sc.sampling.duration_s = duration;
+            sc.encoder.error = EncoderError::first_harmonic(a, 0.0);
+            let got = run_single(&sc, &paper_method())?;
+            errs.push(wrap_deg_pm180(got - az));
+        }
+        rows.push((az, errs));
+        az += step;
+    }
+    Ok(Fig2 {
+        amplitudes_arcsec: amplitudes,
+        rows,
+        analytic_peak_deg: analytic,
+    })
+}
+
+/// One row of the Table 1 analogue.
+#[derive(Debug, Clone, Serialize)]
+pub struct Table1Row {
+    pub case: String,
+    pub method: String,
+    pub runs: usize,
+    pub mean_azimuth_deg: f64,
+    pub mean_error_deg: f64,
+    pub std_arcsec: f64,
+}
+
+/// Table 1 analogue at the paper's site (φ = 226.540°, L = 28.2°, θ = 30°, 10°/s, 10 min),
+/// eq. (12) encoder error, ARW 0.0003°/√h (what the paper's 19″ σ implies).
+pub fn table1(fidelity: Fidelity) -> Result<Vec<Table1Row>, SolveError> {
+    let (runs, duration) = match fidelity {
+        Fidelity::Paper => (10, 600.0),
+        Fidelity::Quick => (3, 360.0),
+    };
+    let truth = 226.540;
+    let base = |seed: u64, dir: Direction, dur: f64| {
+        let mut sc = Scenario::default();
+        sc.site.azimuth_deg = truth;
+        sc.sampling.duration_s = dur;
+        sc.sampling.seed = seed;
+        sc.turntable.direction = dir;
+        sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.0003;
+        sc.encoder.error = EncoderError::paper_eq12();
+        sc
+    };
+    let compensated = |method| SolveOptions {
+        method,
+        calibration: Some(EncoderError::paper_eq12()),
+        ..SolveOptions::default()
+    };
+    let cases: Vec<(&str, &str)> = vec![
+        ("uncompensated", "paper"),
+        ("compensated (eq. 12)", "paper"),
+        ("compensated (eq. 12)", "gls"),
+        ("bidirectional CW+CCW, uncompensated", "gls"),
+    ];
+    let mut out = Vec::new();
+    for (ci, (case, method)) in cases.iter().enumerate() {
+        let mut az = Vec::new();
+        for r in 0..runs as u64 {
+            let seed = 1000 * ci as u64 + r;
+            let a = match ci {
+                0 => run_single(&base(seed, Direction::Cw, duration), &paper_method())?,
+                1 => run_single(
+                    &base(seed, Direction::Cw, duration),
+                    &compensated(Method::Paper),
+                )?,
+                2 => run_single(
+                    &base(seed, Direction::Cw, duration),
+                    &compensated(Method::Gls),
+                )?,
+                _ => {
+                    let cw = base(seed, Direction::Cw, duration / 2.0);
+                    let ccw = base(seed + 500, Direction::Ccw, duration / 2.0);
+                    let inputs = [
+                        SessionInput {
+                            name: "cw".into(),
+                            meta: cw.session_meta(),
+                            source: cw,
+                        },
+                        SessionInput {
+                            name: "ccw".into(),
+                            meta: ccw.session_meta(),
+                            source: ccw,
+                        },
+                    ];
+                    solve(&inputs, &SolveOptions::default())?.azimuth_deg
+                }
+            };
+            az.push(truth + wrap_deg_pm180(a - truth));
+        }
+        let n = az.len() as f64;
+        let mean = az.iter().sum::<f64>() / n;
+        let sd = if az.len() > 1 {
+            (az.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() * 3600.0
+        } else {
+            f64::NAN
+        };
+        out.push(Table1Row {
+            case: case.to_string(),
+            method: method.to_string(),
+            runs,
+            mean_azimuth_deg: mean,
+            mean_error_deg: mean - truth,
+            std_arcsec: sd,
+        });
+    }
+    Ok(out)
+}
+
+/// Fig. 3: the encoder error curve calibrated from CW + CCW runs, against the truth (both
+/// without A0, which the RLG cannot observe), arcsec.
+#[derive(Debug, Clone, Serialize)]
+pub struct Fig3 {
+    /// (angle deg, true f − A0, calibrated f) arcsec.
+    pub rows: Vec<(f64, f64, f64)>,
+    pub max_abs_difference_arcsec: f64,
+}
+
+pub fn fig3(fidelity: Fidelity) -> Result<Fig3, SolveError> {
+    let duration = match fidelity {
+        Fidelity::Paper => 600.0,
+        Fidelity::Quick => 360.0,
+    };
+    let truth = EncoderError::paper_eq12();
+    let mk = |dir, seed| {
+        let mut sc = Scenario::default();
+        sc.sampling.duration_s = duration;
+        sc.sampling.seed = seed;
+        sc.turntable.direction = dir;
+        sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.0003;
+        sc.encoder.error = truth.clone();
+        SessionInput {
+            name: format!("{dir:?}"),
+            meta: sc.session_meta(),
+            source: sc,
+        }
+    };
+    let cal = calibrate(&[mk(Direction::Cw, 1), mk(Direction::Ccw, 2)], 8, None)?;
+    let mut rows = Vec::new();
+    let mut worst: f64 = 0.0;
+    for i in 0..=360 {
+        let a = (i as f64).to_radians();
+        let t = truth.error_arcsec(a) - truth.a0_arcsec;
+        let c = cal.encoder_error.error_arcsec(a);
+        worst = worst.max((t - c).abs());
+        rows.push((i as f64, t, c));
+    }
+    Ok(Fig3 {
+        rows,
+        max_abs_difference_arcsec: worst,
+    })
+}
+
+/// Everything, written into `out` (created; existing files are not overwritten).
+#[derive(Debug, Clone, Serialize)]
+pub struct Reproduction {
+    pub fig2: Fig2,
+    pub table1: Vec<Table1Row>,
+    pub fig3: Fig3,
+}
+
+/// The files `reproduce` writes.
+pub const OUTPUTS: [&str; 6] = [
+    "fig2.csv",
+    "fig2.svg",
+    "table1.csv",
+    "fig3.csv",
+    "fig3.svg",
+    "reproduction.json",
+];
+
+pub fn reproduce(out: &Path, fidelity: Fidelity) -> Result<Reproduction, String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: cannot create: {e}", out.display()))?;
+    for name in OUTPUTS {
+        let p = out.join(name);
+        if p.exists() {
+            return Err(format!(
+                "{}: exists already; choose an empty --out",
+                p.display()
+            ));
+        }
+    }
+    let fig2 = fig2(fidelity).map_err(|e| e.to_string())?;
+    let table1 = table1(fidelity).map_err(|e| e.to_string())?;
+    let fig3 = fig3(fidelity).map_err(|e| e.to_string())?;
+    let write = |name: &str, text: &str| -> Result<(), String> {
+        let p = out.join(name);
+        if p.exists() {
+            return Err(format!(
+                "{}: exists already; choose an empty --out",
+                p.display()
+            ));
+        }
+        std::fs::write(&p, text).map_err(|e| format!("{}: {e}", p.display()))
+    };
+
+    let mut csv = String::from("true_azimuth_deg");
+    for a in &fig2.amplitudes_arcsec {
+        let _ = write!(csv, ",error_deg_amplitude_{a}_arcsec");
+    }
+    csv.push('\n');
+    for (az, errs) in &fig2.rows {
+        let _ = write!(csv, "{az}");
+        for e in errs {
+            let _ = write!(csv, ",{e}");
+        }
+        csv.push('\n');
+    }
+    write("fig2.csv", &csv)?;
+    let series: Vec<Series> = fig2
+        .amplitudes_arcsec
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            Series::line(
+                format!("{a}″ first harmonic"),
+                fig2.rows.iter().map(|(az, e)| (*az, e[i])).collect(),
+            )
+        })
+        .collect();
+    let svg = line_chart_svg(
+        "Fig. 2: azimuth error from encoder first harmonic (paper method)",
+        "true azimuth (deg)",
+        "azimuth error (deg)",
+        &series,
+    )?;
+    write("fig2.svg", &svg)?;
+
+    let mut t = String::from("case,method,runs,mean_azimuth_deg,mean_error_deg,std_arcsec\n");
+    for r in &table1 {
+        let _ = writeln!(
+            t,
+            "{},{},{},{},{},{}",
+            r.case, r.method, r.runs, r.mean_azimuth_deg, r.mean_error_deg, r.std_arcsec
+        );
+    }
+    write("table1.csv", &t)?;
+
+    let mut c = String::from("angle_deg,true_error_minus_a0_arcsec,calibrated_error_arcsec\n");
+    for (a, tr, ca) in &fig3.rows {
+        let _ = writeln!(c, "{a},{tr},{ca}");
+    }
+    write("fig3.csv", &c)?;
+    let svg = line_chart_svg(
+        "Fig. 3: encoder periodic error, calibrated from CW + CCW RLG runs",
+        "table angle (deg)",
+        "f(α) − A0 (arcsec)",
+        &[
+            Series::line(
+                "truth (eq. 12)",
+                fig3.rows.iter().map(|r| (r.0, r.1)).collect(),
+            ),
+            Series::line("calibrated", fig3.rows.iter().map(|r| (r.0, r.2)).collect()),
+        ],
+    )?;
+    write("fig3.svg", &svg)?;
+    let rep = Reproduction { fig2, table1, fig3 };
+    let json = serde_json::to_string_pretty(&rep).map_err(|e| e.to_string())?;
+    write("reproduction.json", &json)?;
+    Ok(rep)
+}
