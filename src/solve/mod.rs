@@ -116,12 +116,30 @@ pub struct SessionInput<S> {
 impl SessionInput<Session> {
     pub fn open(dir: &std::path::Path) -> Result<Self, InputError> {
         let s = Session::open(dir)?;
+        let mut meta = s.meta.clone();
+        // A last line cut short (a recording killed mid-write) makes the session incomplete.
+        if !ends_with_newline(&s.samples_path()) {
+            meta.run.get_or_insert_with(Default::default).complete = Some(false);
+        }
         Ok(SessionInput {
             name: dir.display().to_string(),
-            meta: s.meta.clone(),
+            meta,
             source: s,
         })
     }
+}
+
+/// True when the file's last byte is a newline (or the file is empty).
+fn ends_with_newline(path: &std::path::Path) -> bool {
+    use std::io::{Read, Seek, SeekFrom};
+    let Ok(mut f) = std::fs::File::open(path) else {
+        return true;
+    };
+    if f.seek(SeekFrom::End(-1)).is_err() {
+        return true;
+    }
+    let mut b = [0u8; 1];
+    f.read_exact(&mut b).map_or(true, |_| b[0] == b'\n')
 }
 
 /// Why a solve failed.
