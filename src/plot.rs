@@ -129,7 +129,10 @@ mod tests {
         )
         .unwrap();
         assert!(s.starts_with("<svg"));
-        assert!(s.contains("x (deg)") && s.contains(">a<") && s.contains(">b<"));
+        assert!(
+            s.contains("x (deg)") && s.contains("\na\n") && s.contains("\nb\n"),
+            "{s}"
+        );
         assert!(line_chart_svg("empty", "x", "y", &[]).is_err());
     }
 }

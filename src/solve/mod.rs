@@ -327,52 +327,34 @@ impl ResidualStats {
         }
     }
 
-    /// Fit `V_M = M·s + 2q` over the block levels (weighted by their precision); returns the
-    /// noise in rad²/s and rad².
-    fn estimate(&self) -> Option<IncrementNoise> {
-        if self.n < 64 {
-            return None;
-        }
-        let dt = self.dt_sum / self.n as f64;
-        let pts: Vec<(f64, f64, f64)> = self
+    /// Estimate the random-walk variance from the block levels: the variance of a block sum
+    /// of M increments is `V_M = M·s + 2q` (the quantization telescopes). `q` is taken from
+    /// the physics (`q_rad2`: Q²/12 plus the encoder terms the session states) rather than fitted:
+    /// at short blocks the counter's sub-pulse pattern is deterministic (period 4 at 77.25
+    /// pulses per sample, say), so short-block variances scatter by ±50 % and would pull a
+    /// fitted intercept. `s` is the weighted mean of `(V_M − 2q)/M` over blocks of ≥ 32
+    /// samples, clamped at 0. Returns rad²/s and rad².
+    fn estimate(&self, q_rad2: f64) -> Option<IncrementNoise> {
+        let dt = self.dt_sum / self.n.max(1) as f64;
+        let (mut num, mut den) = (0.0, 0.0);
+        for l in self
             .levels
             .iter()
-            .filter(|l| l.blocks >= 16)
-            .map(|l| {
-                let v = l.sum_sq / l.blocks as f64;
-                let w = l.blocks as f64 / (2.0 * v * v).max(f64::MIN_POSITIVE);
-                (l.size as f64, v, w)
-            })
-            .collect();
-        // Weighted least squares of v = m·s + c.
-        let (mut sw, mut swm, mut swmm, mut swv, mut swmv) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for &(m, v, w) in &pts {
-            sw += w;
-            swm += w * m;
-            swmm += w * m * m;
-            swv += w * v;
-            swmv += w * m * v;
+            .filter(|l| l.blocks >= 16 && l.size >= 32)
+        {
+            let m = l.size as f64;
+            let v = l.sum_sq / l.blocks as f64;
+            // Var of V_M ≈ 2 V_M² / blocks, so Var of (V_M − 2q)/M ≈ 2 V_M² / (blocks M²).
+            let w = l.blocks as f64 * m * m / (2.0 * v * v).max(f64::MIN_POSITIVE);
+            num += w * (v - 2.0 * q_rad2) / m;
+            den += w;
         }
-        let det = sw * swmm - swm * swm;
-        let (mut s, mut c) = if det > 0.0 {
-            (
-                (sw * swmv - swm * swv) / det,
-                (swmm * swv - swm * swmv) / det,
-            )
-        } else {
-            (0.0, swv / sw)
-        };
-        if s < 0.0 {
-            s = 0.0;
-            c = swv / sw;
-        }
-        if c < 0.0 {
-            c = 0.0;
-            s = swmv / swmm;
+        if den == 0.0 {
+            return None;
         }
         Some(IncrementNoise {
-            arw_var_rad2_per_s: s / dt,
-            diff_var_rad2: 0.5 * c,
+            arw_var_rad2_per_s: (num / den).max(0.0) / dt,
+            diff_var_rad2: q_rad2,
         })
     }
 }
@@ -653,15 +635,12 @@ fn prepare<S: SampleSource>(
             ),
         })?;
         let stats = residuals(input, &work, &layout, cal, &x)?;
-        if let Some(est) = stats.estimate() {
-            work.noise = est;
-        }
-        if work.noise.diff_var_rad2 <= 0.0 {
-            work.noise.diff_var_rad2 = q0;
-            warnings.push(format!(
-                "{}: the data show no quantization noise; assuming Q²/12",
-                input.name
-            ));
+        match stats.estimate(q0) {
+            Some(est) => work.noise = est,
+            None => warnings.push(format!(
+                "{}: too few samples ({}) to estimate the random walk; assuming none",
+                input.name, span.n
+            )),
         }
         span
     } else {
@@ -686,6 +665,79 @@ fn prepare<S: SampleSource>(
     }
     work.span = span;
     Ok(work)
+}
+
+/// Harmonics the noise-estimation fit of a bidirectional solve removes from its residuals.
+const NOISE_HARMONICS: usize = 8;
+
+/// How a per-session layout maps into a joint parameter vector: the Earth and harmonic columns
+/// are shared, bias and drift are per session.
+struct JointLayout {
+    layout: Layout,
+    shared: usize,
+    local: usize,
+    sessions: usize,
+}
+
+impl JointLayout {
+    fn new(layout: Layout, sessions: usize) -> Self {
+        let shared = 2 + 2 * layout.harmonics;
+        JointLayout {
+            layout,
+            shared,
+            local: layout.columns() - shared,
+            sessions,
+        }
+    }
+
+    fn params(&self) -> usize {
+        self.shared + self.local * self.sessions
+    }
+
+    /// Index in the joint vector of column `j` of session `si`.
+    fn global(&self, si: usize, j: usize) -> usize {
+        if j < self.shared {
+            j
+        } else {
+            self.shared + si * self.local + (j - self.shared)
+        }
+    }
+
+    /// Session `si`'s parameter vector, in its own column order.
+    fn local(&self, x: &DVector<f64>, si: usize) -> DVector<f64> {
+        DVector::from_fn(self.layout.columns(), |j, _| x[self.global(si, j)])
+    }
+}
+
+/// Accumulate every session with its own noise and solve jointly.
+#[allow(clippy::type_complexity)]
+fn joint_fit<S: SampleSource>(
+    inputs: &[SessionInput<S>],
+    works: &[Work],
+    joint: &JointLayout,
+    compensation: Option<&EncoderError>,
+) -> Result<(DVector<f64>, DMatrix<f64>, Vec<(NormalEquations, Span)>), SolveError> {
+    let p = joint.params();
+    let cols = joint.layout.columns();
+    let mut big_n = DMatrix::zeros(p, p);
+    let mut big_b = DVector::zeros(p);
+    let mut per_session = Vec::with_capacity(works.len());
+    for (si, (input, work)) in inputs.iter().zip(works).enumerate() {
+        let (eq, span) = accumulate(input, work, &joint.layout, compensation, work.noise, true)?;
+        for i in 0..cols {
+            big_b[joint.global(si, i)] += eq.b[i];
+            for j in 0..cols {
+                big_n[(joint.global(si, i), joint.global(si, j))] += eq.n[(i, j)];
+            }
+        }
+        per_session.push((eq, span));
+    }
+    let (x, cov) = solve_normal(&big_n, &big_b).ok_or_else(|| {
+        SolveError::Singular(
+            "the regressors cannot be told apart (too little data, or a direction missing)".into(),
+        )
+    })?;
+    Ok((x, cov, per_session))
 }
 
 /// Restrict a session to whole revolutions, or warn that it is not made of them.
@@ -746,48 +798,41 @@ fn solve_gls<S: SampleSource>(
         bias: true,
         drift: opts.drift,
     };
-    // Parameters: shared (Earth cos/sin, harmonics), then bias/drift per session.
-    let shared = 2 + 2 * harmonics;
-    let local = layout.columns() - shared;
-    let p_total = shared + local * works.len();
-    let global = |si: usize, j: usize| {
-        if j < shared {
-            j
-        } else {
-            shared + si * local + (j - shared)
+    let joint = JointLayout::new(layout, works.len());
+
+    // With both directions, re-estimate the noise of sessions that do not state it from the
+    // residuals of a joint fit with NOISE_HARMONICS encoder harmonics: a fit without them
+    // leaves the encoder error in its residuals, where it passes for random walk.
+    if has_cw && has_ccw && works.iter().any(|w| w.noise_source == "estimated") {
+        let noise_layout = Layout {
+            harmonics: harmonics.max(NOISE_HARMONICS),
+            ..layout
+        };
+        let nj = JointLayout::new(noise_layout, works.len());
+        let (x, _, _) = joint_fit(inputs, &works, &nj, opts.calibration.as_ref())?;
+        for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
+            if work.noise_source != "estimated" {
+                continue;
+            }
+            let xs = nj.local(&x, si);
+            let stats = residuals(input, work, &noise_layout, opts.calibration.as_ref(), &xs)?;
+            if let Some(est) = stats.estimate(work.noise.diff_var_rad2) {
+                work.noise = est;
+            }
         }
-    };
+    }
 
     // Final pass(es). With harmonics, iterate once more with the estimate compensated, so the
     // encoder error also leaves the regressor angle η.
     let iterations = if harmonics > 0 { 2 } else { 1 };
     let mut extra = EncoderError::default();
     let mut last = None;
-    for iteration in 0..iterations {
+    for _ in 0..iterations {
         let compensation = match &opts.calibration {
             Some(c) => add_encoder_errors(c, &extra),
             None => extra.clone(),
         };
-        let mut big_n = DMatrix::zeros(p_total, p_total);
-        let mut big_b = DVector::zeros(p_total);
-        let mut per_session = Vec::with_capacity(works.len());
-        for (si, (input, work)) in inputs.iter().zip(&works).enumerate() {
-            let (eq, span) =
-                accumulate(input, work, &layout, Some(&compensation), work.noise, true)?;
-            for i in 0..layout.columns() {
-                big_b[global(si, i)] += eq.b[i];
-                for j in 0..layout.columns() {
-                    big_n[(global(si, i), global(si, j))] += eq.n[(i, j)];
-                }
-            }
-            per_session.push((eq, span));
-        }
-        let (x, cov) = solve_normal(&big_n, &big_b).ok_or_else(|| {
-            SolveError::Singular(
-                "the regressors cannot be told apart (too little data, or a direction missing)"
-                    .into(),
-            )
-        })?;
+        let (x, cov, per_session) = joint_fit(inputs, &works, &joint, Some(&compensation))?;
         // Fold the harmonic estimate into the compensation for the next iteration.
         let step = EncoderError {
             a0_arcsec: 0.0,
@@ -799,21 +844,6 @@ fn solve_gls<S: SampleSource>(
                 })
                 .collect(),
         };
-        // Before iterating, re-estimate the noise of sessions that do not state it from the
-        // joint residuals: the single-session fit of `prepare` leaves the encoder harmonics in
-        // its residuals, which would pass for random walk and inflate σ.
-        if iteration + 1 < iterations {
-            for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
-                if work.noise_source != "estimated" {
-                    continue;
-                }
-                let xs = DVector::from_fn(layout.columns(), |j, _| x[global(si, j)]);
-                let stats = residuals(input, work, &layout, Some(&compensation), &xs)?;
-                if let Some(est) = stats.estimate().filter(|e| e.diff_var_rad2 > 0.0) {
-                    work.noise = est;
-                }
-            }
-        }
         extra = add_encoder_errors(&extra, &step);
         last = Some((x, cov, per_session));
     }
@@ -823,7 +853,7 @@ fn solve_gls<S: SampleSource>(
     let mut sessions = Vec::new();
     for (si, ((input, work), (eq, span))) in inputs.iter().zip(&works).zip(&per_session).enumerate()
     {
-        let xs = DVector::from_fn(layout.columns(), |j, _| x[global(si, j)]);
+        let xs = joint.local(&x, si);
         let rss = eq.unweighted_rss(&xs);
         let bias = layout.bias_col().map(|c| xs[c].to_degrees() * S_PER_H);
         let drift = layout
@@ -1047,5 +1077,40 @@ pub mod paper {
             vec![session],
             warnings,
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// Residuals made of white noise (variance s per sample) plus differenced white noise
+    /// (variance q): the block-variance estimate recovers s.
+    #[test]
+    fn noise_estimate_separates_random_walk_from_quantization() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (s, q) in [
+            (7.6e-16f64, 4.26e-13f64),
+            (1e-14, 4.26e-13),
+            (0.0, 4.26e-13),
+        ] {
+            let mut stats = ResidualStats::new();
+            let mut e_prev: f64 = rng.sample(rand_distr::StandardNormal);
+            for _ in 0..600_000 {
+                let w: f64 = rng.sample(rand_distr::StandardNormal);
+                let e: f64 = rng.sample(rand_distr::StandardNormal);
+                let r = w * f64::sqrt(s) + (e - e_prev) * q.sqrt();
+                e_prev = e;
+                stats.push(r, 0.001);
+            }
+            let est = stats.estimate(q).unwrap();
+            let s_est = est.arw_var_rad2_per_s * 0.001;
+            if s > 0.0 {
+                assert!((s_est / s - 1.0).abs() < 0.3, "s {s_est} vs {s}");
+            } else {
+                assert!(s_est < 2e-17, "s {s_est}");
+            }
+        }
     }
 }
