@@ -41,9 +41,43 @@ pub enum Command {
     Solve(SolveArgs),
     /// Calibrate the turntable encoder's periodic error from CW and CCW RLG runs.
     Calibrate(CalibrateArgs),
+    /// Run a procedure profile (acceptance, calibration) on the embedded simulator or devices.
+    Run(RunArgs),
+    /// Re-process a recorded procedure (its sessions and profile) into a new record.
+    Replay(ReplayArgs),
     /// Regenerate the paper's Fig. 2, a Table 1 analogue and a Fig. 3 calibration curve from
     /// the simulator (CSV + SVG).
     Reproduce(ReproduceArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Procedure profile (TOML), e.g. profiles/acceptance.toml.
+    pub profile: PathBuf,
+    /// Device file; default: the embedded simulator.
+    #[arg(long)]
+    pub devices: Option<PathBuf>,
+    /// Serial number of the unit under test.
+    #[arg(long)]
+    pub dut: Option<String>,
+    /// Who runs it.
+    #[arg(long)]
+    pub operator: Option<String>,
+    /// Output directory (new or empty); default records/<profile>-<UTC time>.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Answer operator prompts from the profile.
+    #[arg(long)]
+    pub non_interactive: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// A procedure directory written by `northbench run` (with record.json and run-NN/).
+    pub record: PathBuf,
+    /// Output directory; default RECORD/replay-<UTC time>.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -159,6 +193,8 @@ pub enum CliError {
     Solve(#[from] SolveError),
     #[error("{0}")]
     Io(String),
+    #[error("{0}")]
+    Procedure(#[from] crate::procedure::ProcedureError),
 }
 
 impl CliError {
@@ -166,6 +202,11 @@ impl CliError {
         match self {
             CliError::Input(_) | CliError::Solve(_) => EXIT_BAD_INPUT,
             CliError::Io(_) => EXIT_DEVICE,
+            CliError::Procedure(p) => match p {
+                crate::procedure::ProcedureError::Input(_)
+                | crate::procedure::ProcedureError::Solve(_) => EXIT_BAD_INPUT,
+                _ => EXIT_DEVICE,
+            },
         }
     }
 }
@@ -205,6 +246,8 @@ pub fn run(cli: Cli) -> Result<u8, CliError> {
         Command::Solve(a) => solve_cmd(a),
         Command::Calibrate(a) => calibrate_cmd(a),
         Command::Reproduce(a) => reproduce_cmd(a),
+        Command::Run(a) => run_cmd(a),
+        Command::Replay(a) => replay_cmd(a),
     }
 }
 
@@ -382,6 +425,97 @@ fn reproduce_cmd(a: ReproduceArgs) -> Result<u8, CliError> {
         a.out.display()
     );
     Ok(EXIT_OK)
+}
+
+fn stamp() -> String {
+    crate::procedure::record::utc_now().replace([':', '-'], "")
+}
+
+fn finish_procedure(rec: &crate::procedure::record::TestRecord, out: &Path) -> u8 {
+    use crate::procedure::record::Outcome;
+    for p in &rec.phases {
+        for m in &p.measurements {
+            if m.outcome != Outcome::Info {
+                println!(
+                    "  {:<48} {:>12.4} {:<7} {}",
+                    m.name, m.value, m.unit, m.outcome
+                );
+            }
+        }
+    }
+    println!(
+        "{}: record {}, report {}",
+        rec.outcome,
+        out.join("record.json").display(),
+        out.join("report.html").display()
+    );
+    match rec.outcome {
+        Outcome::Pass | Outcome::Marginal | Outcome::Info => EXIT_OK,
+        Outcome::Fail => EXIT_FAIL,
+        Outcome::Aborted | Outcome::Error => EXIT_DEVICE,
+    }
+}
+
+fn run_cmd(a: RunArgs) -> Result<u8, CliError> {
+    use crate::procedure::{profile::Profile, run_procedure, RunContext, SimAcquirer};
+    let profile = Profile::read(&a.profile)?;
+    let mut acquirer: Box<dyn crate::procedure::Acquirer> = match &a.devices {
+        None => Box::new(SimAcquirer {
+            world: SimAcquirer::default_world(),
+        }),
+        Some(path) => crate::procedure::devices::acquirer_for(path)?,
+    };
+    let stem = a
+        .profile
+        .file_stem()
+        .map_or("run".into(), |s| s.to_string_lossy().into_owned());
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("records").join(format!("{stem}-{}", stamp())));
+    let ctx = RunContext {
+        profile_path: std::fs::canonicalize(&a.profile).unwrap_or(a.profile.clone()),
+        dut_serial: a.dut.clone(),
+        operator: a.operator.clone(),
+        station: None,
+        non_interactive: a.non_interactive,
+    };
+    let rec = run_procedure(&profile, acquirer.as_mut(), &ctx, &out)?;
+    Ok(finish_procedure(&rec, &out))
+}
+
+fn replay_cmd(a: ReplayArgs) -> Result<u8, CliError> {
+    use crate::procedure::{profile::Profile, run_procedure, ReplayAcquirer, RunContext};
+    let rec_path = a.record.join("record.json");
+    let text = std::fs::read_to_string(&rec_path).map_err(|e| {
+        InputError::file(
+            &rec_path,
+            format!("cannot read: {e} (is this a directory written by `northbench run`?)"),
+        )
+    })?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| InputError::at(&rec_path, e.line(), None, format!("not JSON: {e}")))?;
+    let profile_path = v["profile"]
+        .as_str()
+        .map(PathBuf::from)
+        .ok_or_else(|| InputError::key(&rec_path, "profile", "missing"))?;
+    let profile = Profile::read(&profile_path)?;
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| a.record.join(format!("replay-{}", stamp())));
+    let ctx = RunContext {
+        profile_path,
+        dut_serial: v["dut_serial"].as_str().map(str::to_owned),
+        operator: v["operator"].as_str().map(str::to_owned),
+        station: v["station"].as_str().map(str::to_owned),
+        non_interactive: true,
+    };
+    let mut acq = ReplayAcquirer {
+        source: a.record.clone(),
+    };
+    let rec = run_procedure(&profile, &mut acq, &ctx, &out)?;
+    Ok(finish_procedure(&rec, &out))
 }
 
 /// A technician-readable summary.

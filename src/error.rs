@@ -60,7 +60,14 @@ impl InputError {
         let line = start.map(|s| text[..s].matches('\n').count() + 1);
         let message = err.message().trim().to_string();
         // Prefer the key the message names; else the `key = value` on the offending line.
-        let key = backticked(&message).or_else(|| {
+        let names_field =
+            message.starts_with("unknown field") || message.starts_with("missing field");
+        let from_message = if names_field {
+            backticked(&message)
+        } else {
+            None
+        };
+        let key = from_message.or_else(|| {
             let s = start?;
             let line_start = text[..s].rfind('\n').map_or(0, |i| i + 1);
             let line_text = text[line_start..].lines().next()?;

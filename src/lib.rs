@@ -10,6 +10,7 @@ pub mod cli;
 pub mod error;
 pub mod model;
 pub mod plot;
+pub mod procedure;
 pub mod reproduce;
 pub mod session;
 pub mod simulate;

@@ -25,7 +25,7 @@ use preprocess::{Layout, Preprocessor, RowBuilder, Setup};
 use serde::Serialize;
 
 /// Which estimator.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     /// The paper's plain least squares, eqs. (5)–(7).

@@ -1,0 +1,407 @@
+//! Procedures: what a technician runs. A profile says which runs to record and which limits
+//! to hold; an [`Acquirer`] records each run into a session directory; the runs are solved,
+//! the measurements judged against the limits, and a JSON test record plus a self-contained
+//! HTML report are written next to the sessions.
+
+pub mod devices;
+pub mod profile;
+pub mod record;
+pub mod report;
+
+use crate::calibration::calibrate;
+use crate::error::InputError;
+use crate::model::wrap_deg_pm180;
+use crate::session::{SessionMeta, SessionWriter};
+use crate::simulate::{Direction, Scenario, Simulator};
+use crate::solve::{solve, SessionInput, Solution, SolveOptions};
+use profile::{Limit, ProcedureKind, Profile};
+use record::{Measurement, Outcome, Phase, RunSummary, TestRecord};
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+
+/// One run to record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunPlan {
+    /// 0-based over the whole procedure.
+    pub index: usize,
+    pub position_index: usize,
+    /// Base angle of this position, degrees.
+    pub base_angle_deg: f64,
+    pub direction: Direction,
+    pub rate_dps: f64,
+    pub duration_s: f64,
+    pub settle_tolerance_dps: f64,
+    pub settle_time_s: f64,
+}
+
+/// What recording a run produced.
+#[derive(Debug, Clone, Default)]
+pub struct RunRecording {
+    pub samples: u64,
+    /// `"latched"` or `"timestamped"` (the weaker mode).
+    pub sync_mode: String,
+    /// Integrity events (gaps, duplicates, wraps), each with where it happened.
+    pub integrity_notes: Vec<String>,
+}
+
+/// Why a procedure could not finish. Device problems map to exit code 3.
+#[derive(Debug, thiserror::Error)]
+pub enum ProcedureError {
+    #[error(transparent)]
+    Input(#[from] InputError),
+    #[error("device: {0}")]
+    Device(String),
+    #[error("aborted: {0}")]
+    Aborted(String),
+    #[error("{0}")]
+    Solve(#[from] crate::solve::SolveError),
+}
+
+/// Records runs: the embedded simulator, or real devices.
+pub trait Acquirer {
+    /// A one-line description for the record.
+    fn describe(&self) -> String;
+    /// Record one run into the session directory `dir` (created; never overwritten).
+    fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError>;
+}
+
+/// The embedded simulator as an acquirer: runs as fast as the machine goes.
+pub struct SimAcquirer {
+    /// The simulated world (true azimuth at base angle 0, noise, encoder error).
+    pub world: Scenario,
+}
+
+impl SimAcquirer {
+    /// The default simulated bench: the paper's site, an error-free encoder and an RLG with
+    /// ARW 0.0003°/√h (what the paper's 19″ σ implies), stated in each session as a gyro's
+    /// datasheet value would be.
+    pub fn default_world() -> Scenario {
+        let mut s = Scenario::default();
+        s.rlg.angle_random_walk_deg_per_sqrt_h = 0.0003;
+        s.rlg.declare_arw_in_session = true;
+        s
+    }
+}
+
+impl Acquirer for SimAcquirer {
+    fn describe(&self) -> String {
+        format!(
+            "embedded simulator (true azimuth {}° at base 0°, latitude {}°, ARW {}°/√h)",
+            self.world.site.azimuth_deg,
+            self.world.site.latitude_deg,
+            self.world.rlg.angle_random_walk_deg_per_sqrt_h
+        )
+    }
+
+    fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError> {
+        let mut sc = self.world.clone();
+        sc.site.azimuth_deg = self.world.site.azimuth_deg + plan.base_angle_deg;
+        sc.turntable.direction = plan.direction;
+        sc.turntable.rate_dps = plan.rate_dps;
+        sc.turntable.settle_s = plan.settle_time_s;
+        sc.sampling.duration_s = plan.duration_s;
+        sc.sampling.seed = self.world.sampling.seed.wrapping_add(plan.index as u64);
+        sc.validate(Path::new("the simulated bench"))?;
+        let mut meta = sc.session_meta();
+        if let Some(run) = meta.run.as_mut() {
+            run.complete = Some(false);
+            run.source = Some("run (embedded simulator)".into());
+        }
+        let mut w = SessionWriter::create(dir, &meta)?;
+        let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
+        let mut n = 0u64;
+        // Flush once per simulated second, as a live recording does.
+        let flush_every = (1.0 / sc.sampling.period_s).max(1.0) as u64;
+        for s in Simulator::new(&sc) {
+            w.push(&s.sample()).map_err(io)?;
+            n += 1;
+            if n % flush_every == 0 {
+                w.flush().map_err(io)?;
+            }
+        }
+        if let Some(run) = meta.run.as_mut() {
+            run.complete = Some(true);
+        }
+        w.finish(Some(&meta)).map_err(io)?;
+        Ok(RunRecording {
+            samples: n,
+            sync_mode: "latched".into(),
+            integrity_notes: Vec::new(),
+        })
+    }
+}
+
+/// Replays a finished procedure's recorded sessions (copied into the new record, bit for
+/// bit), so re-processing gives the same numbers as the live run.
+pub struct ReplayAcquirer {
+    /// The original procedure directory (holding `run-01/`, `run-02/`, …).
+    pub source: PathBuf,
+}
+
+impl Acquirer for ReplayAcquirer {
+    fn describe(&self) -> String {
+        format!("replay of {}", self.source.display())
+    }
+
+    fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError> {
+        let src = self.source.join(format!("run-{:02}", plan.index + 1));
+        if !src.is_dir() {
+            return Err(InputError::file(
+                &src,
+                "missing: the recording has fewer runs than its profile asks for",
+            )
+            .into());
+        }
+        std::fs::create_dir_all(dir)
+            .map_err(|e| InputError::file(dir, format!("cannot create: {e}")))?;
+        for f in [crate::session::SESSION_FILE, crate::session::SAMPLES_FILE] {
+            std::fs::copy(src.join(f), dir.join(f))
+                .map_err(|e| InputError::file(src.join(f), format!("cannot copy: {e}")))?;
+        }
+        let n = crate::session::Session::open(dir)?.samples()?.count() as u64;
+        Ok(RunRecording {
+            samples: n,
+            sync_mode: "replayed".into(),
+            integrity_notes: Vec::new(),
+        })
+    }
+}
+
+/// Who and what, for the record.
+#[derive(Debug, Clone, Default)]
+pub struct RunContext {
+    pub profile_path: PathBuf,
+    pub dut_serial: Option<String>,
+    pub operator: Option<String>,
+    pub station: Option<String>,
+    pub non_interactive: bool,
+}
+
+/// Judge a value against a limit.
+pub fn judge(value: f64, limit: &Limit) -> Outcome {
+    let v = value.abs();
+    if !v.is_finite() || v > limit.max {
+        Outcome::Fail
+    } else if limit.marginal.is_some_and(|m| v > m) {
+        Outcome::Marginal
+    } else {
+        Outcome::Pass
+    }
+}
+
+/// Run a procedure into `out` (a new directory) and return its record (also written there
+/// as `record.json`, with `report.html`).
+pub fn run_procedure(
+    profile: &Profile,
+    acquirer: &mut dyn Acquirer,
+    ctx: &RunContext,
+    out: &Path,
+) -> Result<TestRecord, ProcedureError> {
+    if out.exists()
+        && std::fs::read_dir(out)
+            .map(|mut d| d.next().is_some())
+            .unwrap_or(true)
+    {
+        return Err(InputError::file(
+            out,
+            "exists and is not empty; recordings are never overwritten: choose another --out",
+        )
+        .into());
+    }
+    std::fs::create_dir_all(out)
+        .map_err(|e| InputError::file(out, format!("cannot create: {e}")))?;
+    let mut rec = TestRecord::new(profile, ctx, acquirer.describe());
+    let reference = profile.site.reference_azimuth_deg;
+    let mut runs: Vec<(RunPlan, PathBuf, Solution)> = Vec::new();
+    let mut index = 0;
+    let stdin = std::io::stdin();
+    for (pi, base) in profile.base_angles_deg().iter().enumerate() {
+        if let Some(pos) = &profile.positions {
+            let prompt = pos.prompt.replace("{angle}", &format!("{base}"));
+            if ctx.non_interactive {
+                tracing::info!("{prompt} (answered by the profile: --non-interactive)");
+            } else {
+                eprintln!("{prompt}");
+                let mut line = String::new();
+                if stdin.lock().read_line(&mut line).map_or(true, |n| n == 0) {
+                    return Err(ProcedureError::Aborted(format!(
+                        "no answer to the operator prompt at base angle {base}° (stdin closed); use --non-interactive to take answers from the profile"
+                    )));
+                }
+            }
+        }
+        for ri in 0..profile.runs.count {
+            let plan = RunPlan {
+                index,
+                position_index: pi,
+                base_angle_deg: *base,
+                direction: profile.runs.directions.direction(ri),
+                rate_dps: profile.runs.rate_dps,
+                duration_s: profile.runs.duration_s,
+                settle_tolerance_dps: profile.runs.settle_tolerance_dps,
+                settle_time_s: profile.runs.settle_time_s,
+            };
+            let dir = out.join(format!("run-{:02}", index + 1));
+            let mut phase = Phase::start(format!(
+                "run {} ({}, base {}°)",
+                index + 1,
+                plan.direction.as_str(),
+                base
+            ));
+            tracing::info!(
+                "{}: recording {} s at {} °/s",
+                phase.name,
+                plan.duration_s,
+                plan.rate_dps
+            );
+            let recording = acquirer.record_run(&plan, &dir)?;
+            let input = SessionInput::open(&dir)?;
+            let opts = SolveOptions {
+                method: profile.procedure.method,
+                ..SolveOptions::default()
+            };
+            let sol = solve(&[input], &opts)?;
+            let expected = reference.map(|r| r + base);
+            tracing::info!(
+                "{}: azimuth {:.4}° ± {:.1}″{}",
+                phase.name,
+                sol.azimuth_deg,
+                sol.azimuth_sigma_arcsec,
+                expected
+                    .map(|e| format!(" (expected {:.4}°)", crate::model::wrap_deg_0_360(e)))
+                    .unwrap_or_default()
+            );
+            if let Some(lim) = &profile.limits.earth_amplitude_ratio_error {
+                let m = Measurement::judged(
+                    format!("run {} earth amplitude ratio error", index + 1),
+                    sol.earth_amplitude_ratio - 1.0,
+                    "1",
+                    lim,
+                );
+                phase.measurements.push(m);
+            }
+            rec.runs
+                .push(RunSummary::new(&plan, &dir, &sol, expected, &recording));
+            phase.finish();
+            rec.phases.push(phase);
+            runs.push((plan, dir, sol));
+            index += 1;
+        }
+    }
+
+    let mut summary = Phase::start("evaluation".to_string());
+    match profile.procedure.kind {
+        ProcedureKind::Acceptance => {
+            let reference = reference.unwrap_or(0.0);
+            let errs: Vec<f64> = runs
+                .iter()
+                .map(|(p, _, s)| {
+                    wrap_deg_pm180(s.azimuth_deg - reference - p.base_angle_deg) * 3600.0
+                })
+                .collect();
+            let n = errs.len() as f64;
+            let mean = errs.iter().sum::<f64>() / n;
+            if let Some(lim) = &profile.limits.azimuth_error_arcsec {
+                summary.measurements.push(Measurement::judged(
+                    "mean azimuth − reference".into(),
+                    mean,
+                    "arcsec",
+                    lim,
+                ));
+            }
+            if errs.len() > 1 {
+                let sd = (errs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+                if let Some(lim) = &profile.limits.azimuth_std_arcsec {
+                    summary.measurements.push(Measurement::judged(
+                        "azimuth standard deviation".into(),
+                        sd,
+                        "arcsec",
+                        lim,
+                    ));
+                }
+            }
+            if profile.runs.joint_bidirectional {
+                for pair in runs.chunks(2).filter(|c| c.len() == 2) {
+                    if pair[0].0.direction == pair[1].0.direction
+                        || pair[0].0.position_index != pair[1].0.position_index
+                    {
+                        continue;
+                    }
+                    let inputs = [
+                        SessionInput::open(&pair[0].1)?,
+                        SessionInput::open(&pair[1].1)?,
+                    ];
+                    let sol = solve(&inputs, &SolveOptions::default())?;
+                    let e = wrap_deg_pm180(sol.azimuth_deg - reference - pair[0].0.base_angle_deg)
+                        * 3600.0;
+                    let name = format!(
+                        "runs {}+{} joint CW+CCW azimuth − reference",
+                        pair[0].0.index + 1,
+                        pair[1].0.index + 1
+                    );
+                    summary
+                        .measurements
+                        .push(match &profile.limits.azimuth_error_arcsec {
+                            Some(lim) => Measurement::judged(name, e, "arcsec", lim),
+                            None => Measurement::info(name, e, "arcsec"),
+                        });
+                }
+            }
+        }
+        ProcedureKind::TurntableCalibration => {
+            let cal_cfg = profile.calibration.as_ref().ok_or_else(|| {
+                InputError::key(&ctx.profile_path, "calibration", "missing [calibration]")
+            })?;
+            let inputs = runs
+                .iter()
+                .map(|(_, d, _)| SessionInput::open(d))
+                .collect::<Result<Vec<_>, _>>()?;
+            let cal = calibrate(&inputs, cal_cfg.harmonics, None)?;
+            let names = runs
+                .iter()
+                .map(|(_, d, _)| d.display().to_string())
+                .collect();
+            let path = out.join("calibration.toml");
+            cal.to_file(names, cal_cfg.turntable_id.clone())
+                .write_new(&path)?;
+            rec.calibration_file = Some(path.display().to_string());
+            for (h, s) in cal.encoder_error.harmonics.iter().zip(&cal.sigmas) {
+                summary.measurements.push(Measurement::info(
+                    format!("encoder k={} sin", h.k),
+                    h.sin_arcsec,
+                    "arcsec",
+                ));
+                summary.measurements.push(Measurement::info(
+                    format!("encoder k={} cos", h.k),
+                    h.cos_arcsec,
+                    "arcsec",
+                ));
+                if h.k == 1 {
+                    if let Some(lim) = &profile.limits.first_harmonic_sigma_arcsec {
+                        let worst = s.sin_sigma_arcsec.max(s.cos_sigma_arcsec);
+                        summary.measurements.push(Measurement::judged(
+                            "first-harmonic 1σ".into(),
+                            worst,
+                            "arcsec",
+                            lim,
+                        ));
+                    }
+                }
+            }
+            rec.calibration = Some(cal.encoder_error);
+        }
+    }
+    summary.finish();
+    rec.phases.push(summary);
+    rec.finish();
+    rec.write(&out.join("record.json"))?;
+    let html = report::render(&rec);
+    std::fs::write(out.join("report.html"), html)
+        .map_err(|e| InputError::file(out.join("report.html"), format!("cannot write: {e}")))?;
+    Ok(rec)
+}
+
+/// Re-read the metadata of a recorded session (for `replay`).
+pub fn session_meta(dir: &Path) -> Result<SessionMeta, InputError> {
+    SessionMeta::read(dir)
+}

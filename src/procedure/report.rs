@@ -1,0 +1,160 @@
+//! A self-contained HTML report (inline SVG, no external assets) of a test record.
+
+use super::record::{Outcome, TestRecord};
+use crate::plot::{line_chart_svg, Series};
+use std::fmt::Write as _;
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+fn badge(o: Outcome) -> String {
+    let (txt, colour) = match o {
+        Outcome::Pass => ("PASS", "#2c7a2c"),
+        Outcome::Marginal => ("MARGINAL", "#b07800"),
+        Outcome::Fail => ("FAIL", "#b02020"),
+        Outcome::Aborted => ("ABORTED", "#555"),
+        Outcome::Error => ("ERROR", "#555"),
+        Outcome::Info => ("INFO", "#336"),
+    };
+    format!("<span style=\"color:#fff;background:{colour};padding:1px 6px;border-radius:3px\">{txt}</span>")
+}
+
+/// Render the report.
+pub fn render(rec: &TestRecord) -> String {
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>northbench: {}</title>\
+         <style>body{{font-family:sans-serif;margin:2em;max-width:64em}}table{{border-collapse:collapse}}\
+         td,th{{border:1px solid #ccc;padding:3px 8px;text-align:left}}</style></head><body>",
+        esc(&rec.profile_name)
+    );
+    let _ = write!(
+        h,
+        "<h1>{} {}</h1>",
+        esc(&rec.profile_name),
+        badge(rec.outcome)
+    );
+    let _ = write!(h, "<table>");
+    for (k, v) in [
+        ("DUT", rec.dut_serial.clone().unwrap_or_else(|| "—".into())),
+        (
+            "operator",
+            rec.operator.clone().unwrap_or_else(|| "—".into()),
+        ),
+        ("station", rec.station.clone()),
+        ("devices", rec.devices.clone()),
+        ("profile", rec.profile.clone()),
+        ("software", format!("northbench {}", rec.software_version)),
+        (
+            "start / end (UTC)",
+            format!(
+                "{} / {}",
+                rec.start_utc,
+                rec.end_utc.clone().unwrap_or_default()
+            ),
+        ),
+    ] {
+        let _ = write!(h, "<tr><th>{}</th><td>{}</td></tr>", esc(k), esc(&v));
+    }
+    let _ = write!(h, "</table><h2>Runs</h2><table><tr><th>session</th><th>direction</th><th>base °</th><th>azimuth °</th><th>σ ″</th><th>error ″</th><th>Earth-rate ratio</th><th>sync</th><th>complete</th></tr>");
+    for r in &rec.runs {
+        let _ = write!(
+            h,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{:.4}</td><td>{:.1}</td><td>{}</td><td>{:.4}</td><td>{}</td><td>{}</td></tr>",
+            esc(&r.session),
+            r.direction,
+            r.base_angle_deg,
+            r.azimuth_deg,
+            r.azimuth_sigma_arcsec,
+            r.error_arcsec.map_or("—".into(), |e| format!("{e:+.1}")),
+            r.earth_amplitude_ratio,
+            esc(&r.sync_mode),
+            if r.complete { "yes" } else { "NO" }
+        );
+    }
+    let _ = write!(h, "</table>");
+    // Azimuth error per run against the limits.
+    let errs: Vec<(f64, f64)> = rec
+        .runs
+        .iter()
+        .enumerate()
+        .filter_map(|(i, r)| r.error_arcsec.map(|e| ((i + 1) as f64, e)))
+        .collect();
+    if !errs.is_empty() {
+        let mut series = vec![Series::markers("azimuth − reference (″)", errs.clone())];
+        let limit = rec
+            .phases
+            .iter()
+            .flat_map(|p| &p.measurements)
+            .find(|m| m.name == "mean azimuth − reference")
+            .and_then(|m| m.limit);
+        let x1 = errs.len() as f64 + 0.5;
+        if let Some(l) = limit {
+            series.push(Series::line("+limit", vec![(0.5, l.max), (x1, l.max)]));
+            series.push(Series::line("−limit", vec![(0.5, -l.max), (x1, -l.max)]));
+            if let Some(m) = l.marginal {
+                series.push(Series::line("±marginal", vec![(0.5, m), (x1, m)]));
+                series.push(Series::line("", vec![(0.5, -m), (x1, -m)]));
+            }
+        }
+        if let Ok(svg) = line_chart_svg(
+            "Azimuth per run against the reference",
+            "run",
+            "azimuth − reference (arcsec)",
+            &series,
+        ) {
+            h.push_str("<h2>Azimuth against the reference</h2>");
+            h.push_str(&svg);
+        }
+    }
+    if let Some(cal) = &rec.calibration {
+        let pts: Vec<(f64, f64)> = (0..=360)
+            .map(|d| (d as f64, cal.error_arcsec((d as f64).to_radians())))
+            .collect();
+        if let Ok(svg) = line_chart_svg(
+            "Calibrated encoder periodic error (cf. the paper's Fig. 3)",
+            "table angle (deg)",
+            "f(α) (arcsec)",
+            &[Series::line("calibration", pts)],
+        ) {
+            h.push_str("<h2>Calibration curve</h2>");
+            h.push_str(&svg);
+        }
+    }
+    h.push_str("<h2>Measurements</h2><table><tr><th>phase</th><th>measurement</th><th>value</th><th>unit</th><th>limit |x| ≤</th><th>marginal</th><th>outcome</th></tr>");
+    for p in &rec.phases {
+        for m in &p.measurements {
+            let _ = write!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{:.6}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                esc(&p.name),
+                esc(&m.name),
+                m.value,
+                esc(&m.unit),
+                m.limit.map_or("—".into(), |l| l.max.to_string()),
+                m.limit.and_then(|l| l.marginal).map_or("—".into(), |v| v.to_string()),
+                badge(m.outcome)
+            );
+        }
+    }
+    h.push_str("</table>");
+    let warnings: Vec<&String> = rec
+        .runs
+        .iter()
+        .flat_map(|r| r.warnings.iter().chain(&r.integrity_notes))
+        .collect();
+    if !warnings.is_empty() {
+        h.push_str("<h2>Notes</h2><ul>");
+        for w in warnings {
+            let _ = write!(h, "<li>{}</li>", esc(w));
+        }
+        h.push_str("</ul>");
+    }
+    h.push_str("</body></html>\n");
+    h
+}
