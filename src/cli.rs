@@ -480,6 +480,7 @@ fn run_cmd(a: RunArgs) -> Result<u8, CliError> {
         station: None,
         non_interactive: a.non_interactive,
     };
+    crate::procedure::abort::install();
     let rec = run_procedure(&profile, acquirer.as_mut(), &ctx, &out)?;
     Ok(finish_procedure(&rec, &out))
 }

@@ -3,6 +3,7 @@
 //! the measurements judged against the limits, and a JSON test record plus a self-contained
 //! HTML report are written next to the sessions.
 
+pub mod abort;
 pub mod devices;
 pub mod profile;
 pub mod record;
@@ -112,17 +113,37 @@ impl Acquirer for SimAcquirer {
         let mut n = 0u64;
         // Flush once per simulated second, as a live recording does.
         let flush_every = (1.0 / sc.sampling.period_s).max(1.0) as u64;
+        let total = sc.sample_count() as u64;
+        let bar = progress_bar(
+            total,
+            &format!("run {} ({})", plan.index + 1, plan.direction.as_str()),
+        );
+        let mut stopped = false;
         for s in Simulator::new(&sc) {
             w.push(&s.sample()).map_err(io)?;
             n += 1;
             if n % flush_every == 0 {
                 w.flush().map_err(io)?;
+                bar.set_position(n);
+                if abort::requested() {
+                    stopped = true;
+                    break;
+                }
             }
         }
+        bar.finish_and_clear();
         if let Some(run) = meta.run.as_mut() {
-            run.complete = Some(true);
+            run.complete = Some(!stopped);
         }
         w.finish(Some(&meta)).map_err(io)?;
+        if stopped {
+            return Err(ProcedureError::Aborted(format!(
+                "stopped by the operator after {:.1} s of run {}; its {n} samples are kept in {} (marked incomplete)",
+                n as f64 * sc.sampling.period_s,
+                plan.index + 1,
+                dir.display()
+            )));
+        }
         Ok(RunRecording {
             samples: n,
             sync_mode: "latched".into(),
@@ -165,6 +186,22 @@ impl Acquirer for ReplayAcquirer {
             integrity_notes: Vec::new(),
         })
     }
+}
+
+/// A progress bar on a terminal; nothing (plain log lines only) otherwise.
+pub fn progress_bar(total: u64, phase: &str) -> indicatif::ProgressBar {
+    use std::io::IsTerminal;
+    if !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total);
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{msg:24} [{bar:40}] {percent:>3}% ETA {eta}")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(phase.to_string());
+    bar
 }
 
 /// Who and what, for the record.
@@ -254,7 +291,26 @@ pub fn run_procedure(
                 plan.duration_s,
                 plan.rate_dps
             );
-            let recording = acquirer.record_run(&plan, &dir)?;
+            let recording = match acquirer.record_run(&plan, &dir) {
+                Ok(r) => r,
+                Err(e @ (ProcedureError::Aborted(_) | ProcedureError::Device(_))) => {
+                    // Keep what was recorded: the record says what happened and where.
+                    phase.outcome = if matches!(e, ProcedureError::Aborted(_)) {
+                        Outcome::Aborted
+                    } else {
+                        Outcome::Error
+                    };
+                    phase.end_utc = Some(record::utc_now());
+                    rec.phases.push(phase);
+                    rec.error = Some(e.to_string());
+                    rec.finish();
+                    rec.write(&out.join("record.json"))?;
+                    let html = report::render(&rec);
+                    let _ = std::fs::write(out.join("report.html"), html);
+                    return Ok(rec);
+                }
+                Err(e) => return Err(e),
+            };
             let input = SessionInput::open(&dir)?;
             let opts = SolveOptions {
                 method: profile.procedure.method,

@@ -172,6 +172,8 @@ pub struct TestRecord {
     pub reference_azimuth_deg: Option<f64>,
     pub calibration_file: Option<String>,
     pub calibration: Option<EncoderError>,
+    /// Why the procedure ended early (ABORTED or ERROR).
+    pub error: Option<String>,
 }
 
 impl TestRecord {
@@ -195,6 +197,7 @@ impl TestRecord {
             reference_azimuth_deg: profile.site.reference_azimuth_deg,
             calibration_file: None,
             calibration: None,
+            error: None,
         }
     }
 
