@@ -78,9 +78,9 @@ fn sigint_keeps_the_data_and_records_aborted() {
     );
     // The interrupted run's session is kept, marked incomplete, and solves.
     let interrupted = (1..=4)
+        .rev()
         .map(|i| out.join(format!("run-{i:02}")))
-        .filter(|d| d.exists())
-        .last()
+        .find(|d| d.exists())
         .unwrap();
     let meta = northbench::session::SessionMeta::read(&interrupted).unwrap();
     assert!(!meta.is_complete());
