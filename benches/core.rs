@@ -52,5 +52,40 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+/// A mock acceptance run: one 10-min run on the embedded simulator, recorded to disk, solved,
+/// judged, with record and report. Real time is 600 s; the target is ≥ 1000× (≤ 0.6 s).
+fn bench_procedure(c: &mut Criterion) {
+    use northbench::procedure::{profile::Profile, run_procedure, RunContext, SimAcquirer};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("p.toml");
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/profiles/acceptance.toml"
+    ))
+    .expect("shipped profile")
+    .replace("count = 4", "count = 1");
+    std::fs::write(&path, text).expect("write profile");
+    let profile = Profile::read(&path).expect("profile");
+    let ctx = RunContext {
+        profile_path: path.clone(),
+        non_interactive: true,
+        ..RunContext::default()
+    };
+    let mut g = c.benchmark_group("procedure");
+    g.sample_size(10);
+    let mut i = 0;
+    g.bench_function("acceptance_run_10_min_simulated", |b| {
+        b.iter(|| {
+            i += 1;
+            let out = dir.path().join(format!("rec-{i}"));
+            let mut acq = SimAcquirer {
+                world: SimAcquirer::default_world(),
+            };
+            run_procedure(&profile, &mut acq, &ctx, &out).map(|r| r.outcome)
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench, bench_procedure);
 criterion_main!(benches);
