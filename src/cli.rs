@@ -314,6 +314,7 @@ fn solve_cmd(a: SolveArgs) -> Result<u8, CliError> {
         drift: !a.no_drift,
         calibration,
         harmonics: a.harmonics,
+        residual_profile: false,
     };
     let inputs = a
         .sessions

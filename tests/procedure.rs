@@ -76,6 +76,8 @@ fn smoke_acceptance_passes_on_the_simulator_and_replays_bit_identically() {
     }
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("<svg") && html.contains("PASS"));
+    assert!(html.contains("Residuals against angle"));
+    assert_eq!(rec.runs[0].residual_profile.len(), 72);
     // Each run is a session in the interchange format, marked complete.
     let s = northbench::session::SessionMeta::read(&out.join("run-01")).unwrap();
     assert!(s.is_complete());
@@ -177,6 +179,28 @@ fn calibration_profile_writes_a_calibration() {
     assert!(std::fs::read_to_string(out.join("report.html"))
         .unwrap()
         .contains("Calibration curve"));
+    // Uncompensated eq. 12 shows in the residuals against angle as f(α) itself, less what the
+    // fit absorbed (its first harmonic goes into the Earth term): the profile follows the
+    // k ≥ 2 part of eq. 12 (peak to peak ≈ 5″).
+    let truth = EncoderError::paper_eq12();
+    let k2plus = |a_deg: f64| {
+        let a = a_deg.to_radians();
+        truth
+            .harmonics
+            .iter()
+            .filter(|h| h.k >= 2)
+            .map(|h| h.sin_arcsec * (h.k as f64 * a).sin() + h.cos_arcsec * (h.k as f64 * a).cos())
+            .sum::<f64>()
+    };
+    let profile = &rec.runs[0].residual_profile;
+    assert_eq!(profile.len(), 72);
+    for (a, r) in profile {
+        assert!(
+            (r - k2plus(*a)).abs() < 0.6,
+            "at {a}°: residual {r}″ vs eq. 12 (k ≥ 2) {}″",
+            k2plus(*a)
+        );
+    }
 }
 
 #[test]

@@ -314,6 +314,7 @@ pub fn run_procedure(
             let input = SessionInput::open(&dir)?;
             let opts = SolveOptions {
                 method: profile.procedure.method,
+                residual_profile: true,
                 ..SolveOptions::default()
             };
             let sol = solve(&[input], &opts)?;

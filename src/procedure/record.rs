@@ -124,6 +124,9 @@ pub struct RunSummary {
     pub complete: bool,
     pub integrity_notes: Vec<String>,
     pub warnings: Vec<String>,
+    /// Unexplained gyro angle as encoder-equivalent error (arcsec) against table angle
+    /// (degrees, bin centres).
+    pub residual_profile: Vec<(f64, f64)>,
 }
 
 impl RunSummary {
@@ -150,6 +153,11 @@ impl RunSummary {
             complete: sol.complete(),
             integrity_notes: rec.integrity_notes.clone(),
             warnings: sol.warnings.clone(),
+            residual_profile: sol
+                .sessions
+                .first()
+                .map(|s| s.residual_profile.clone())
+                .unwrap_or_default(),
         }
     }
 }

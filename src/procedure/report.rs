@@ -112,6 +112,29 @@ pub fn render(rec: &TestRecord) -> String {
             h.push_str(&svg);
         }
     }
+    let profiles: Vec<Series> = rec
+        .runs
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| !r.residual_profile.is_empty())
+        .map(|(i, r)| {
+            Series::line(
+                format!("run {} ({})", i + 1, r.direction),
+                r.residual_profile.clone(),
+            )
+        })
+        .collect();
+    if !profiles.is_empty() {
+        if let Ok(svg) = line_chart_svg(
+            "Residual angle against table angle (as encoder error)",
+            "table angle (deg)",
+            "−(cumulative residual)/sinθ (arcsec)",
+            &profiles,
+        ) {
+            h.push_str("<h2>Residuals against angle</h2><p>The gyro angle the fit leaves unexplained, scaled as an encoder error: a curve that repeats from run to run is the encoder's periodic error (less its first harmonic, which the fit takes into the Earth term); a flat band is noise.</p>");
+            h.push_str(&svg);
+        }
+    }
     if let Some(cal) = &rec.calibration {
         let pts: Vec<(f64, f64)> = (0..=360)
             .map(|d| (d as f64, cal.error_arcsec((d as f64).to_radians())))

@@ -49,6 +49,8 @@ pub struct SolveOptions {
     /// Encoder harmonics (1..=K) to estimate jointly with the azimuth. `None`: 1 when the
     /// sessions include both directions, else 0.
     pub harmonics: Option<usize>,
+    /// Also compute each session's mean residual against table angle (one more pass).
+    pub residual_profile: bool,
 }
 
 impl Default for SolveOptions {
@@ -59,6 +61,7 @@ impl Default for SolveOptions {
             drift: true,
             calibration: None,
             harmonics: None,
+            residual_profile: false,
         }
     }
 }
@@ -185,6 +188,11 @@ pub struct SessionResult {
     pub noise: NoiseLevels,
     /// False when the recording did not finish (or its last line was cut).
     pub complete: bool,
+    /// The unexplained gyro angle as an encoder-equivalent error (cumulative residual
+    /// ÷ −sinθ, arcsec, mean removed) in 5° bins of table angle (bin centre, degrees), when
+    /// asked for: an uncompensated encoder error shows here as its f(α).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub residual_profile: Vec<(f64, f64)>,
 }
 
 /// An estimated encoder harmonic, arcsec.
@@ -441,11 +449,14 @@ enum PassKind<'a> {
     },
     /// Residual statistics against parameters `x`.
     Residuals { x: &'a DVector<f64> },
+    /// Mean residual against table angle, in `bins` bins over a revolution.
+    Profile { x: &'a DVector<f64>, bins: usize },
 }
 
 enum PassOutput {
     Equations(NormalEquations),
     Residuals(ResidualStats),
+    Profile(Vec<(f64, f64)>),
 }
 
 /// One pass over a session with a layout: preprocess, build rows, accumulate.
@@ -478,12 +489,12 @@ fn run_pass_m<const M: usize, S: SampleSource>(
     let out = match kind {
         PassKind::Accumulate { noise, unweighted } => {
             let mut acc = GlsAccumulator::<M>::new(noise, unweighted);
-            pass.run(&input.source, |v, dt| acc.push(v, dt))?;
+            pass.run(&input.source, |v, dt, _| acc.push(v, dt))?;
             PassOutput::Equations(acc.equations())
         }
         PassKind::Residuals { x } => {
             let mut stats = ResidualStats::new();
-            pass.run(&input.source, |v, dt| {
+            pass.run(&input.source, |v, dt, _| {
                 let mut r = v[M - 1];
                 for j in 0..M - 1 {
                     r -= v[j] * x[j];
@@ -491,6 +502,32 @@ fn run_pass_m<const M: usize, S: SampleSource>(
                 stats.push(r, dt);
             })?;
             PassOutput::Residuals(stats)
+        }
+        PassKind::Profile { x, bins } => {
+            // The cumulative residual is the gyro angle the model leaves unexplained; an encoder
+            // error f puts −sinθ·(f(α) − f(α₀)) there, so −R/sinθ shows f against angle.
+            let mut sum = vec![0.0; bins];
+            let mut n = vec![0u64; bins];
+            let mut cumulative = 0.0;
+            pass.run(&input.source, |v, _, angle_deg| {
+                let mut r = v[M - 1];
+                for j in 0..M - 1 {
+                    r -= v[j] * x[j];
+                }
+                cumulative += r;
+                let b = ((crate::model::wrap_deg_0_360(angle_deg) / 360.0 * bins as f64) as usize)
+                    .min(bins - 1);
+                sum[b] += cumulative;
+                n[b] += 1;
+            })?;
+            let width = 360.0 / bins as f64;
+            let scale = -ARCSEC_PER_RAD / work.setup.sin_theta;
+            let means: Vec<(f64, f64)> = (0..bins)
+                .filter(|&b| n[b] > 0)
+                .map(|b| ((b as f64 + 0.5) * width, sum[b] / n[b] as f64 * scale))
+                .collect();
+            let mean = means.iter().map(|p| p.1).sum::<f64>() / means.len().max(1) as f64;
+            PassOutput::Profile(means.into_iter().map(|(a, r)| (a, r - mean)).collect())
         }
     };
     Ok((out, pass.span))
@@ -509,7 +546,7 @@ impl<const M: usize> RowPass<M> {
     fn run<S: SampleSource>(
         &mut self,
         source: &S,
-        mut f: impl FnMut(&[f64; M], f64),
+        mut f: impl FnMut(&[f64; M], f64, f64),
     ) -> Result<(), SolveError> {
         let mut first_angle = None;
         for s in source.pass()? {
@@ -520,7 +557,7 @@ impl<const M: usize> RowPass<M> {
             }
             self.span.push(&s);
             if let Some(dt) = self.rows.push(&s, &mut self.row) {
-                f(&self.row, dt);
+                f(&self.row, dt, s.angle_deg);
             }
         }
         Ok(())
@@ -539,7 +576,7 @@ fn accumulate<S: SampleSource>(
     let kind = PassKind::Accumulate { noise, unweighted };
     match run_pass(input, work, layout, compensation, kind)? {
         (PassOutput::Equations(e), span) => Ok((e, span)),
-        (PassOutput::Residuals(_), _) => Err(SolveError::Singular("internal: wrong pass".into())),
+        _ => Err(SolveError::Singular("internal: wrong pass".into())),
     }
 }
 
@@ -553,7 +590,7 @@ fn residuals<S: SampleSource>(
 ) -> Result<ResidualStats, SolveError> {
     match run_pass(input, work, layout, compensation, PassKind::Residuals { x })? {
         (PassOutput::Residuals(r), _) => Ok(r),
-        (PassOutput::Equations(_), _) => Err(SolveError::Singular("internal: wrong pass".into())),
+        _ => Err(SolveError::Singular("internal: wrong pass".into())),
     }
 }
 
@@ -848,6 +885,24 @@ fn solve_gls<S: SampleSource>(
         last = Some((x, cov, per_session));
     }
     let (x, cov, per_session) = last.ok_or_else(|| SolveError::Singular("no pass ran".into()))?;
+    // The compensation the final fit's rows were built with (before its own step was folded in).
+    let extra_compensation = {
+        let last_step = EncoderError {
+            a0_arcsec: 0.0,
+            harmonics: (1..=harmonics)
+                .map(|k| Harmonic {
+                    k: k as u32,
+                    sin_arcsec: -x[layout.harmonic_col(k)],
+                    cos_arcsec: -x[layout.harmonic_col(k) + 1],
+                })
+                .collect(),
+        };
+        let e = add_encoder_errors(&extra, &last_step);
+        match &opts.calibration {
+            Some(c) => add_encoder_errors(c, &e),
+            None => e,
+        }
+    };
 
     let (azimuth_deg, sigma_arcsec, amplitude) = azimuth_from(&x, &cov);
     let mut sessions = Vec::new();
@@ -866,7 +921,17 @@ fn solve_gls<S: SampleSource>(
                 input.name
             ));
         }
+        let residual_profile = if opts.residual_profile {
+            let kind = PassKind::Profile { x: &xs, bins: 72 };
+            match run_pass(input, work, &layout, Some(&extra_compensation), kind)? {
+                (PassOutput::Profile(p), _) => p,
+                _ => Vec::new(),
+            }
+        } else {
+            Vec::new()
+        };
         sessions.push(SessionResult {
+            residual_profile,
             name: input.name.clone(),
             direction: span.direction().into(),
             samples_used: span.n,
@@ -1057,6 +1122,7 @@ pub mod paper {
             revolutions: span.revolutions(),
             gyro_bias_deg_per_h: None,
             gyro_drift_deg_per_h2: None,
+            residual_profile: Vec::new(),
             residual_rms_arcsec: s2.sqrt() * ARCSEC_PER_RAD,
             noise: NoiseLevels {
                 arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(s2 / mean_dt),
