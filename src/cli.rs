@@ -397,12 +397,7 @@ fn reproduce_cmd(a: ReproduceArgs) -> Result<u8, CliError> {
     let rep = reproduce(&a.out, fidelity).map_err(CliError::Io)?;
     println!("Fig. 2 (paper method, L = θ = 30°, 10°/s): peak azimuth error per first-harmonic amplitude");
     for (i, amp) in rep.fig2.amplitudes_arcsec.iter().enumerate() {
-        let peak = rep
-            .fig2
-            .rows
-            .iter()
-            .map(|(_, e)| e[i].abs())
-            .fold(0.0, f64::max);
+        let peak = rep.fig2.peak_deg(i);
         println!(
             "  {amp}″: {peak:.4}° simulated, {:.4}° eq. (11)",
             rep.fig2.analytic_peak_deg[i]

@@ -135,6 +135,11 @@ pub fn check_range(
     Ok(())
 }
 
+/// Check a latitude (degrees) read from `key`: the north-finder needs |L| < 89°.
+pub fn check_latitude(file: &Path, key: &str, latitude_deg: f64) -> Result<(), InputError> {
+    check_range(file, key, latitude_deg, -89.0, 89.0, "deg")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

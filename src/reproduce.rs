@@ -47,6 +47,16 @@ pub struct Fig2 {
     pub analytic_peak_deg: Vec<f64>,
 }
 
+impl Fig2 {
+    /// The largest |error| (deg) over azimuth for amplitude number `i`.
+    pub fn peak_deg(&self, i: usize) -> f64 {
+        self.rows
+            .iter()
+            .map(|(_, e)| e[i].abs())
+            .fold(0.0, f64::max)
+    }
+}
+
 pub fn fig2(fidelity: Fidelity) -> Result<Fig2, SolveError> {
     let (step, duration) = match fidelity {
         Fidelity::Paper => (10.0, 600.0),

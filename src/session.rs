@@ -17,7 +17,7 @@
 //! decreasing angles) and the RLG pulses counted over (t_{i−1}, t_i] (row 0: 0), the paper's
 //! Gy_i. Optional keys northbench adds are documented on each field below.
 
-use crate::error::{check_range, read_toml, InputError};
+use crate::error::{check_latitude, check_range, read_toml, InputError};
 use crate::model::{EncoderError, Mount, Site};
 use serde::{Deserialize, Serialize};
 use std::fs::File;
@@ -147,14 +147,7 @@ impl SessionMeta {
 
     /// Range checks that serde cannot do.
     pub fn validate(&self, path: &Path) -> Result<(), InputError> {
-        check_range(
-            path,
-            "site.latitude_deg",
-            self.site.latitude_deg,
-            -89.0,
-            89.0,
-            "deg",
-        )?;
+        check_latitude(path, "site.latitude_deg", self.site.latitude_deg)?;
         check_range(
             path,
             "rlg.scale_factor_arcsec_per_pulse",

@@ -12,7 +12,7 @@
 //!
 //! Only the part after acceleration and settling is recorded; its first sample is `t = 0`.
 
-use crate::error::{check_range, read_toml, InputError};
+use crate::error::{check_latitude, check_range, read_toml, InputError};
 use crate::model::{
     arw_rad_per_sqrt_s, EncoderError, EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC, S_PER_H,
 };
@@ -219,14 +219,7 @@ impl Scenario {
     /// Range checks (`origin` names the file or flag the values came from).
     pub fn validate(&self, origin: &Path) -> Result<(), InputError> {
         let p = origin;
-        check_range(
-            p,
-            "site.latitude_deg",
-            self.site.latitude_deg,
-            -89.0,
-            89.0,
-            "deg",
-        )?;
+        check_latitude(p, "site.latitude_deg", self.site.latitude_deg)?;
         check_range(
             p,
             "site.azimuth_deg",

@@ -10,12 +10,7 @@ fn reproduces_fig2_table1_and_fig3() {
 
     // Fig. 2: the peak error is ≈ 0.44° per arcsec of first harmonic, as eq. (11) predicts.
     for (i, amp) in rep.fig2.amplitudes_arcsec.iter().enumerate() {
-        let peak = rep
-            .fig2
-            .rows
-            .iter()
-            .map(|(_, e)| e[i].abs())
-            .fold(0.0, f64::max);
+        let peak = rep.fig2.peak_deg(i);
         let analytic = rep.fig2.analytic_peak_deg[i];
         assert!(
             (peak - analytic).abs() < 0.03 * analytic,

@@ -1,7 +1,7 @@
 //! Procedure profiles (`profiles/*.toml`): what a technician runs. User input: unknown keys are
 //! errors, units are in the key names, and impossible limits are refused with file and key.
 
-use crate::error::{check_range, read_toml, InputError};
+use crate::error::{check_latitude, check_range, read_toml, InputError};
 use crate::simulate::Direction;
 use crate::solve::Method;
 use serde::{Deserialize, Serialize};
@@ -167,14 +167,7 @@ impl Profile {
     }
 
     fn validate(&self, path: &Path) -> Result<(), InputError> {
-        check_range(
-            path,
-            "site.latitude_deg",
-            self.site.latitude_deg,
-            -89.0,
-            89.0,
-            "deg",
-        )?;
+        check_latitude(path, "site.latitude_deg", self.site.latitude_deg)?;
         let r = &self.runs;
         check_range(path, "runs.count", r.count as f64, 1.0, 1000.0, "runs")?;
         check_range(
