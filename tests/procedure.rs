@@ -240,3 +240,27 @@ fn profile_errors_name_file_line_and_key() {
         assert!(e.to_string().starts_with(p.to_str().unwrap()), "{e}");
     }
 }
+
+mod parser_fuzz {
+    use northbench::procedure::profile::Profile;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+        /// Arbitrary edits of a valid profile never panic the reader: they parse or give an error
+        /// that names the file.
+        #[test]
+        fn profile_reader_never_panics(cut in 0usize..1200, junk in "[ -~\n]{0,40}") {
+            let base = std::fs::read_to_string(super::shipped("acceptance.toml")).unwrap();
+            let cut = cut.min(base.len());
+            let cut = (0..=cut).rev().find(|&i| base.is_char_boundary(i)).unwrap_or(0);
+            let text = format!("{}{}{}", &base[..cut], junk, &base[cut..]);
+            let dir = tempfile::tempdir().unwrap();
+            let p = dir.path().join("p.toml");
+            std::fs::write(&p, text).unwrap();
+            if let Err(e) = Profile::read(&p) {
+                prop_assert!(e.to_string().starts_with(p.to_str().unwrap()));
+            }
+        }
+    }
+}
