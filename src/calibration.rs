@@ -132,7 +132,7 @@ impl Calibration {
             encoder_error: self.encoder_error.clone(),
             metadata: Some(CalibrationMetadata {
                 turntable_id,
-                date: None,
+                date: Some(crate::procedure::record::utc_now()),
                 method: Some("rlg-reference".into()),
                 sessions,
                 harmonic_sigmas: self.sigmas.clone(),
@@ -157,7 +157,7 @@ pub fn calibrate<S: SampleSource>(
 ) -> Result<Calibration, SolveError> {
     if harmonics == 0 {
         return Err(SolveError::Singular(
-            "calibrate needs at least 1 harmonic".into(),
+            "calibrate needs at least 1 harmonic (--harmonics)".into(),
         ));
     }
     let opts = SolveOptions {

@@ -299,6 +299,20 @@ fn simulate(a: SimulateArgs) -> Result<u8, CliError> {
 }
 
 fn solve_cmd(a: SolveArgs) -> Result<u8, CliError> {
+    if a.method == Method::Paper {
+        let conflicts = [
+            ("--harmonics", a.harmonics.is_some()),
+            ("--no-drift", a.no_drift),
+            ("--all-samples", a.all_samples),
+        ];
+        if let Some((flag, _)) = conflicts.iter().find(|(_, set)| *set) {
+            return Err(InputError::file(
+                flag,
+                "has no meaning with --method paper (the paper's fit has no harmonic, bias or drift terms)",
+            )
+            .into());
+        }
+    }
     let calibration = a
         .calibration
         .as_deref()
@@ -335,6 +349,9 @@ fn solve_cmd(a: SolveArgs) -> Result<u8, CliError> {
 }
 
 fn calibrate_cmd(a: CalibrateArgs) -> Result<u8, CliError> {
+    if a.harmonics == 0 {
+        return Err(InputError::file("--harmonics", "must be at least 1").into());
+    }
     let prior = a.prior.as_deref().map(read_encoder_error).transpose()?;
     if a.out.exists() {
         return Err(InputError::file(
@@ -394,6 +411,12 @@ fn reproduce_cmd(a: ReproduceArgs) -> Result<u8, CliError> {
     } else {
         Fidelity::Paper
     };
+    for name in crate::reproduce::OUTPUTS {
+        let p = a.out.join(name);
+        if p.exists() {
+            return Err(InputError::file(p, "exists already; choose an empty --out").into());
+        }
+    }
     let rep = reproduce(&a.out, fidelity).map_err(CliError::Io)?;
     println!("Fig. 2 (paper method, L = θ = 30°, 10°/s): peak azimuth error per first-harmonic amplitude");
     for (i, amp) in rep.fig2.amplitudes_arcsec.iter().enumerate() {
@@ -438,6 +461,9 @@ fn finish_procedure(rec: &crate::procedure::record::TestRecord, out: &Path) -> u
                 );
             }
         }
+    }
+    if let Some(e) = &rec.error {
+        eprintln!("{}: {e}", rec.outcome);
     }
     println!(
         "{}: record {}, report {}",

@@ -9,7 +9,9 @@
 //! * `α` is the turntable angle, positive in the sense that makes the table term `+Ω sinθ`
 //!   (the gyro sensitive axis is tilted `θ` *above* the table plane, towards the table axis).
 //! * `φ` is the azimuth of the turntable zero reference from true north, counted in the same
-//!   rotational sense as `α`. It is what the instrument reports, in `[0, 360)` degrees.
+//!   rotational sense as `α`. It is what the instrument reports, in `[0, 360)` degrees. With
+//!   the axis tilted up, positive α is counterclockwise seen from above, so φ is too: a
+//!   conventional clockwise azimuth A is φ = 360° − A.
 //! * With a mount offset `ψ` (the encoder angle at which the horizontal projection of the
 //!   sensitive axis lies on the zero reference, [`Mount::axis_azimuth_offset_deg`]), the Earth
 //!   term is `cos(α + ψ + φ)`; solvers fit `ψ + φ` and subtract `ψ`.
@@ -167,6 +169,23 @@ impl EncoderError {
             if !h.sin_arcsec.is_finite() || !h.cos_arcsec.is_finite() {
                 return Err(format!("harmonic k = {} has a non-finite coefficient", h.k));
             }
+            if h.sin_arcsec.abs() > 3600.0 || h.cos_arcsec.abs() > 3600.0 {
+                return Err(format!(
+                    "harmonic k = {} has a coefficient over 3600″: encoder errors are arcseconds, check the units",
+                    h.k
+                ));
+            }
+        }
+        // Compensation inverts α′ = α + f(α) by fixed-point iteration, which needs |f′| ≪ 1.
+        let slope: f64 = self
+            .harmonics
+            .iter()
+            .map(|h| h.k as f64 * h.sin_arcsec.hypot(h.cos_arcsec) * RAD_PER_ARCSEC)
+            .sum();
+        if slope > 0.05 {
+            return Err(format!(
+                "the error's slope Σ k·|A_k, B_k| is {slope:.3} rad/rad; compensation needs it well under 0.05"
+            ));
         }
         Ok(())
     }

@@ -233,10 +233,23 @@ impl SessionMeta {
         self.run.as_ref().and_then(|r| r.complete).unwrap_or(true)
     }
 
-    /// Write to `path` (TOML).
+    /// Write to `path` (TOML) atomically: a temporary file, synced, renamed over the old one,
+    /// so a crash never leaves a truncated session.toml.
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
         let text = toml::to_string_pretty(self).map_err(std::io::Error::other)?;
-        std::fs::write(path, text)
+        let tmp = path.with_extension("toml.tmp");
+        {
+            let mut f = File::create(&tmp)?;
+            f.write_all(text.as_bytes())?;
+            f.sync_all()?;
+        }
+        std::fs::rename(&tmp, path)?;
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            if let Ok(d) = File::open(dir) {
+                let _ = d.sync_all();
+            }
+        }
+        Ok(())
     }
 }
 
@@ -294,6 +307,7 @@ pub struct SamplesReader<R> {
     line_no: usize,
     rows: usize,
     prev_t_s: f64,
+    prev_angle_deg: f64,
     failed: bool,
     truncated_tail: bool,
 }
@@ -342,6 +356,7 @@ impl<R: BufRead> SamplesReader<R> {
             line_no: 1,
             rows: 0,
             prev_t_s: f64::NEG_INFINITY,
+            prev_angle_deg: 0.0,
             failed: false,
             truncated_tail: false,
         })
@@ -430,20 +445,21 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
         self.line_no += 1;
         let complete_line = self.line_buf.ends_with('\n');
         let line = self.line_buf.trim_end_matches(['\n', '\r']);
+        if !complete_line && self.rows > 0 {
+            // The tail of an interrupted write, even if what is left parses (`…,38` cut to
+            // `…,3`): keep everything before it, never a half-written row.
+            tracing::warn!(
+                "{}:{}: dropping a partial last line (interrupted recording?)",
+                self.path.display(),
+                self.line_no
+            );
+            self.truncated_tail = true;
+            self.failed = true;
+            return None;
+        }
         let parsed = self.parse_line(line);
         let sample = match parsed {
             Ok(s) => s,
-            Err(_) if !complete_line && self.rows > 0 => {
-                // The tail of an interrupted write: keep everything before it.
-                tracing::warn!(
-                    "{}:{}: dropping a partial last line (interrupted recording?)",
-                    self.path.display(),
-                    self.line_no
-                );
-                self.truncated_tail = true;
-                self.failed = true;
-                return None;
-            }
             Err(e) => {
                 self.failed = true;
                 return Some(Err(e));
@@ -459,6 +475,17 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
                 ),
             )));
         }
+        if self.rows > 0 && (sample.angle_deg - self.prev_angle_deg).abs() > 90.0 {
+            self.failed = true;
+            return Some(Err(self.err(
+                Some("angle_deg"),
+                format!(
+                    "the angle jumps by {:.3}° from the previous row ({}°): angles must be unwrapped (no wrap at 360°), and no more than 90° per sample",
+                    sample.angle_deg - self.prev_angle_deg,
+                    self.prev_angle_deg
+                ),
+            )));
+        }
         if sample.t_s <= self.prev_t_s {
             self.failed = true;
             return Some(Err(self.err(
@@ -470,6 +497,7 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
             )));
         }
         self.prev_t_s = sample.t_s;
+        self.prev_angle_deg = sample.angle_deg;
         self.rows += 1;
         Some(Ok(sample))
     }
@@ -611,6 +639,12 @@ mod tests {
                 None,
                 "more than 3",
             ),
+            (
+                "t_s,angle_deg,counts\n0,359.9,0\n1,0.1,3\n",
+                Some(3),
+                Some("angle_deg"),
+                "unwrapped",
+            ),
         ];
         for (text, line, key, words) in cases {
             let e = read(text).unwrap_err();
@@ -671,7 +705,7 @@ mod tests {
             },
             Sample {
                 t_s: 0.001,
-                angle_deg: -1.0 / 3.0,
+                angle_deg: 123.456_789_012_345_67 - 1.0 / 3.0,
                 counts: -77,
             },
         ];

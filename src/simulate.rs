@@ -723,7 +723,11 @@ impl Simulator {
 
     /// Write the whole run as a session directory; returns the number of samples.
     pub fn write_session(self, dir: &Path) -> Result<usize, InputError> {
-        let meta = self.scenario.session_meta();
+        let mut meta = self.scenario.session_meta();
+        // Marked complete only once every sample is written.
+        if let Some(run) = meta.run.as_mut() {
+            run.complete = Some(false);
+        }
         let mut w = SessionWriter::create(dir, &meta)?;
         let mut n = 0;
         for s in self {
@@ -731,7 +735,10 @@ impl Simulator {
                 .map_err(|e| InputError::file(dir, format!("cannot write samples: {e}")))?;
             n += 1;
         }
-        w.finish(None)
+        if let Some(run) = meta.run.as_mut() {
+            run.complete = Some(true);
+        }
+        w.finish(Some(&meta))
             .map_err(|e| InputError::file(dir, format!("cannot finish the session: {e}")))?;
         Ok(n)
     }
@@ -854,7 +861,10 @@ mod tests {
         let v: Vec<_> = Simulator::new(&s).collect();
         assert!(v.iter().all(|x| x.counter_raw < 1 << 16));
         let wrapped = v.windows(2).any(|w| w[1].counter_raw < w[0].counter_raw);
-        assert!(wrapped, "5 s at 77 pulses/ms must wrap a 16-bit counter");
+        assert!(
+            wrapped,
+            "5 s at 38.6 pulses/ms (193 k pulses) must wrap a 16-bit counter"
+        );
         for w in v.windows(2) {
             assert_eq!(
                 wrapping_counter_delta(w[0].counter_raw, w[1].counter_raw, 16),

@@ -29,7 +29,14 @@ fn simulate(dir: &Path, extra: &[&str]) {
 
 #[test]
 fn help_on_every_subcommand() {
-    for sub in ["simulate", "solve", "calibrate", "reproduce"] {
+    for sub in [
+        "simulate",
+        "solve",
+        "calibrate",
+        "reproduce",
+        "run",
+        "replay",
+    ] {
         let o = nb(&[sub, "--help"]);
         assert!(o.status.success(), "{sub}");
         assert!(
@@ -194,4 +201,37 @@ fn calibrate_and_bidirectional_solve_from_the_command_line() {
         v["error_vs_reference_arcsec"].as_f64().unwrap().abs() < 30.0,
         "{v}"
     );
+}
+
+#[test]
+fn a_last_row_cut_inside_its_counts_is_dropped_not_misread() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = dir.path().join("s");
+    simulate(&s, &[]);
+    let csv = s.join("samples.csv");
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    // Drop the newline and the last digit: `…,38` becomes `…,3`, which still parses.
+    std::fs::write(&csv, &rows[..rows.len() - 2]).unwrap();
+    let o = nb(&["solve", s.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["samples"], 72000, "the half-written row must not be used");
+    assert_eq!(v["sessions"][0]["complete"], false);
+}
+
+#[test]
+fn conflicting_flags_are_refused_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = dir.path().join("s");
+    simulate(&s, &[]);
+    let o = nb(&[
+        "solve",
+        s.to_str().unwrap(),
+        "--method",
+        "paper",
+        "--harmonics",
+        "2",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--harmonics"), "{}", stderr(&o));
 }

@@ -68,7 +68,6 @@ fn one_arcsec_first_harmonic_gives_0_44_deg_with_the_paper_method() {
     let amp = 1.0 * RAD_PER_ARCSEC;
     let c_over_b = amp * theta.sin() * rate / (EARTH_RATE_RAD_PER_S * lat.cos() * theta.cos());
     let peak_deg = c_over_b.asin().to_degrees();
-    assert!((peak_deg - 0.44).abs() < 0.01, "analytic peak {peak_deg}°");
 
     let mut errs = Vec::new();
     for i in 0..12 {
@@ -80,19 +79,21 @@ fn one_arcsec_first_harmonic_gives_0_44_deg_with_the_paper_method() {
         errs.push((az, error_arcsec(&p, az) / 3600.0));
     }
     // Fit e(φ) = a sin φ + b cos φ + c and compare the amplitude and shape.
-    let (mut ss, mut cc, mut sc_, mut es, mut ec, mut em) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut ss, mut cc, mut es, mut ec, mut em) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for &(az, e) in &errs {
         let (s, c) = az.to_radians().sin_cos();
         ss += s * s;
         cc += c * c;
-        sc_ += s * c;
         es += e * s;
         ec += e * c;
         em += e;
     }
-    assert!(sc_.abs() < 1e-9);
     let (a, b, m) = (es / ss, ec / cc, em / errs.len() as f64);
     let fitted_peak = a.hypot(b);
+    assert!(
+        (fitted_peak - 0.44).abs() < 0.01,
+        "simulated peak {fitted_peak:.4}°/″ (≈ 0.44)"
+    );
     assert!(
         (fitted_peak - peak_deg).abs() < 0.03 * peak_deg,
         "simulated peak {fitted_peak:.4}° vs eq. 11 {peak_deg:.4}°"

@@ -140,7 +140,11 @@ fn multi_position_non_interactive_and_interactive_without_an_answer() {
         let e = r.error_arcsec.unwrap();
         assert!(e.abs() < 200.0, "base {}: {e}″", r.base_angle_deg);
     }
-    assert_ne!(rec.outcome, Outcome::Fail);
+    assert!(
+        matches!(rec.outcome, Outcome::Pass | Outcome::Marginal),
+        "{:?}",
+        rec.outcome
+    );
     // Interactive with stdin closed: aborted (exit 3), with a message saying what to do.
     let o = Command::new(env!("CARGO_BIN_EXE_northbench"))
         .args([
@@ -170,12 +174,22 @@ fn calibration_profile_writes_a_calibration() {
     let cal =
         northbench::calibration::CalibrationFile::read(&out.join("calibration.toml")).unwrap();
     let h1 = cal.encoder_error.harmonics[0];
+    let sg = cal.metadata.as_ref().unwrap().harmonic_sigmas[0];
+    assert!(sg.sin_sigma_arcsec < 0.03, "{sg:?}");
     assert!(
-        (h1.sin_arcsec + 2.2607).abs() < 0.01 && (h1.cos_arcsec + 0.8042).abs() < 0.01,
-        "{h1:?}"
+        (h1.sin_arcsec + 2.2607).abs() < 4.0 * sg.sin_sigma_arcsec,
+        "{h1:?} ± {sg:?}"
+    );
+    assert!(
+        (h1.cos_arcsec + 0.8042).abs() < 4.0 * sg.cos_sigma_arcsec,
+        "{h1:?} ± {sg:?}"
     );
     assert_eq!(cal.encoder_error.a0_arcsec, 0.0);
-    assert_ne!(rec.outcome, Outcome::Fail, "{:#?}", rec.phases);
+    assert!(
+        matches!(rec.outcome, Outcome::Pass | Outcome::Marginal),
+        "{:#?}",
+        rec.phases
+    );
     assert!(std::fs::read_to_string(out.join("report.html"))
         .unwrap()
         .contains("Calibration curve"));
@@ -263,4 +277,75 @@ mod parser_fuzz {
             }
         }
     }
+}
+
+/// An acquirer whose runs record too little to solve.
+struct TooShort;
+
+impl northbench::procedure::Acquirer for TooShort {
+    fn describe(&self) -> String {
+        "two samples per run".into()
+    }
+    fn record_run(
+        &mut self,
+        _plan: &northbench::procedure::RunPlan,
+        dir: &Path,
+    ) -> Result<northbench::procedure::RunRecording, northbench::procedure::ProcedureError> {
+        let meta = northbench::simulate::Scenario::default().session_meta();
+        let mut w = northbench::session::SessionWriter::create(dir, &meta)?;
+        for (t, a, c) in [(0.0, 0.0, 0), (0.001, 0.01, 38)] {
+            w.push(&northbench::session::Sample {
+                t_s: t,
+                angle_deg: a,
+                counts: c,
+            })
+            .unwrap();
+        }
+        w.finish(None).unwrap();
+        Ok(northbench::procedure::RunRecording {
+            samples: 2,
+            ..Default::default()
+        })
+    }
+}
+
+#[test]
+fn a_run_that_cannot_be_solved_still_gets_a_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = shipped("ci-smoke.toml");
+    let profile = Profile::read(&p).unwrap();
+    let out = dir.path().join("rec");
+    let rec = run_procedure(&profile, &mut TooShort, &ctx(&p), &out).unwrap();
+    assert_eq!(rec.outcome, Outcome::Error);
+    assert!(
+        rec.error.as_deref().unwrap().contains("samples"),
+        "{:?}",
+        rec.error
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("record.json")).unwrap()).unwrap();
+    assert_eq!(json["outcome"], "ERROR");
+    assert!(
+        out.join("run-01/samples.csv").exists(),
+        "the recording is kept"
+    );
+    assert!(
+        out.join("profile.toml").exists(),
+        "the profile is kept with the record"
+    );
+}
+
+#[test]
+fn a_profile_at_another_latitude_than_the_bench_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("lat.toml");
+    let text = std::fs::read_to_string(shipped("ci-smoke.toml")).unwrap();
+    std::fs::write(
+        &p,
+        text.replace("latitude_deg = 28.2", "latitude_deg = 45.0"),
+    )
+    .unwrap();
+    let profile = Profile::read(&p).unwrap();
+    let e = run_procedure(&profile, &mut sim(), &ctx(&p), &dir.path().join("rec")).unwrap_err();
+    assert!(e.to_string().contains("site.latitude_deg"), "{e}");
 }

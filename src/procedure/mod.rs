@@ -64,6 +64,11 @@ pub trait Acquirer {
     fn describe(&self) -> String;
     /// Record one run into the session directory `dir` (created; never overwritten).
     fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError>;
+    /// The latitude the bench is at, when it knows (a simulator does): checked against the
+    /// profile.
+    fn latitude_deg(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// The embedded simulator as an acquirer: runs as fast as the machine goes.
@@ -85,6 +90,10 @@ impl SimAcquirer {
 }
 
 impl Acquirer for SimAcquirer {
+    fn latitude_deg(&self) -> Option<f64> {
+        Some(self.world.site.latitude_deg)
+    }
+
     fn describe(&self) -> String {
         format!(
             "embedded simulator (true azimuth {}° at base 0°, latitude {}°, ARW {}°/√h)",
@@ -245,9 +254,63 @@ pub fn run_procedure(
         )
         .into());
     }
+    if let Some(lat) = acquirer.latitude_deg() {
+        if (lat - profile.site.latitude_deg).abs() > 1e-6 {
+            return Err(InputError::key(
+                &ctx.profile_path,
+                "site.latitude_deg",
+                format!(
+                    "{}° differs from the bench's {lat}° ({}): the profile and the devices must describe one site",
+                    profile.site.latitude_deg,
+                    acquirer.describe()
+                ),
+            )
+            .into());
+        }
+    }
+    let calibration = match &profile.procedure.calibration_file {
+        Some(f) => {
+            let base = ctx.profile_path.parent().unwrap_or(Path::new("."));
+            Some(crate::calibration::CalibrationFile::read(&base.join(f))?.encoder_error)
+        }
+        None => None,
+    };
     std::fs::create_dir_all(out)
         .map_err(|e| InputError::file(out, format!("cannot create: {e}")))?;
     let mut rec = TestRecord::new(profile, ctx, acquirer.describe());
+    // Keep the profile with the record, so a replay judges by the same limits.
+    let copy = out.join("profile.toml");
+    if std::fs::copy(&ctx.profile_path, &copy).is_ok() {
+        rec.profile = copy.display().to_string();
+    }
+    let result = run_steps(profile, acquirer, ctx, out, calibration.as_ref(), &mut rec);
+    if let Err(e) = &result {
+        let mut phase = Phase::start("stopped".to_string());
+        phase.outcome = if matches!(e, ProcedureError::Aborted(_)) {
+            Outcome::Aborted
+        } else {
+            Outcome::Error
+        };
+        phase.end_utc = Some(record::utc_now());
+        rec.phases.push(phase);
+        rec.error = Some(e.to_string());
+    }
+    rec.finish();
+    rec.write(&out.join("record.json"))?;
+    std::fs::write(out.join("report.html"), report::render(&rec))
+        .map_err(|e| InputError::file(out.join("report.html"), format!("cannot write: {e}")))?;
+    Ok(rec)
+}
+
+/// The runs and the evaluation; phases go into `rec` as they end.
+fn run_steps(
+    profile: &Profile,
+    acquirer: &mut dyn Acquirer,
+    ctx: &RunContext,
+    out: &Path,
+    calibration: Option<&crate::model::EncoderError>,
+    rec: &mut TestRecord,
+) -> Result<(), ProcedureError> {
     let reference = profile.site.reference_azimuth_deg;
     let mut runs: Vec<(RunPlan, PathBuf, Solution)> = Vec::new();
     let mut index = 0;
@@ -291,30 +354,18 @@ pub fn run_procedure(
                 plan.duration_s,
                 plan.rate_dps
             );
-            let recording = match acquirer.record_run(&plan, &dir) {
-                Ok(r) => r,
-                Err(e @ (ProcedureError::Aborted(_) | ProcedureError::Device(_))) => {
-                    // Keep what was recorded: the record says what happened and where.
-                    phase.outcome = if matches!(e, ProcedureError::Aborted(_)) {
-                        Outcome::Aborted
-                    } else {
-                        Outcome::Error
-                    };
-                    phase.end_utc = Some(record::utc_now());
-                    rec.phases.push(phase);
-                    rec.error = Some(e.to_string());
-                    rec.finish();
-                    rec.write(&out.join("record.json"))?;
-                    let html = report::render(&rec);
-                    let _ = std::fs::write(out.join("report.html"), html);
-                    return Ok(rec);
-                }
-                Err(e) => return Err(e),
-            };
+            if abort::requested() {
+                return Err(ProcedureError::Aborted(format!(
+                    "stopped by the operator before run {}",
+                    index + 1
+                )));
+            }
+            let recording = acquirer.record_run(&plan, &dir)?;
             let input = SessionInput::open(&dir)?;
             let opts = SolveOptions {
                 method: profile.procedure.method,
                 residual_profile: true,
+                calibration: calibration.cloned(),
                 ..SolveOptions::default()
             };
             let sol = solve(&[input], &opts)?;
@@ -346,6 +397,11 @@ pub fn run_procedure(
         }
     }
 
+    if abort::requested() {
+        return Err(ProcedureError::Aborted(
+            "stopped by the operator before the evaluation; every run is kept".into(),
+        ));
+    }
     let mut summary = Phase::start("evaluation".to_string());
     match profile.procedure.kind {
         ProcedureKind::Acceptance => {
@@ -388,7 +444,11 @@ pub fn run_procedure(
                         SessionInput::open(&pair[0].1)?,
                         SessionInput::open(&pair[1].1)?,
                     ];
-                    let sol = solve(&inputs, &SolveOptions::default())?;
+                    let opts = SolveOptions {
+                        calibration: calibration.cloned(),
+                        ..SolveOptions::default()
+                    };
+                    let sol = solve(&inputs, &opts)?;
                     let e = wrap_deg_pm180(sol.azimuth_deg - reference - pair[0].0.base_angle_deg)
                         * 3600.0;
                     let name = format!(
@@ -450,12 +510,7 @@ pub fn run_procedure(
     }
     summary.finish();
     rec.phases.push(summary);
-    rec.finish();
-    rec.write(&out.join("record.json"))?;
-    let html = report::render(&rec);
-    std::fs::write(out.join("report.html"), html)
-        .map_err(|e| InputError::file(out.join("report.html"), format!("cannot write: {e}")))?;
-    Ok(rec)
+    Ok(())
 }
 
 /// Re-read the metadata of a recorded session (for `replay`).

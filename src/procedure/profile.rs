@@ -40,6 +40,9 @@ pub struct ProcedureSection {
     /// Estimator for each run.
     #[serde(default = "default_method")]
     pub method: Method,
+    /// Encoder calibration to compensate in every solve, relative to the profile's directory.
+    #[serde(default)]
+    pub calibration_file: Option<PathBuf>,
 }
 
 fn default_method() -> Method {

@@ -95,10 +95,19 @@ pub fn render(rec: &TestRecord) -> String {
             .and_then(|m| m.limit);
         let x1 = errs.len() as f64 + 0.5;
         if let Some(l) = limit {
-            series.push(Series::line("+limit", vec![(0.5, l.max), (x1, l.max)]));
-            series.push(Series::line("−limit", vec![(0.5, -l.max), (x1, -l.max)]));
+            series.push(Series::line(
+                "+limit (on the mean)",
+                vec![(0.5, l.max), (x1, l.max)],
+            ));
+            series.push(Series::line(
+                "−limit (on the mean)",
+                vec![(0.5, -l.max), (x1, -l.max)],
+            ));
             if let Some(m) = l.marginal {
-                series.push(Series::line("±marginal", vec![(0.5, m), (x1, m)]));
+                series.push(Series::line(
+                    "±marginal (on the mean)",
+                    vec![(0.5, m), (x1, m)],
+                ));
                 series.push(Series::line("", vec![(0.5, -m), (x1, -m)]));
             }
         }

@@ -229,6 +229,32 @@ mod tests {
         }
     }
 
+    /// Real noise levels (q ≈ 4e-13 rad²) drive the minors through the rescaling branch every
+    /// few rows; the result still matches the dense solution.
+    #[test]
+    fn rescaling_at_real_noise_levels_matches_dense_gls() {
+        let n = 300;
+        let h: Vec<[f64; 2]> = (0..n)
+            .map(|i| [(i as f64 * 0.05).cos() * 1e-3, 1e-3])
+            .collect();
+        let dt = vec![1e-3; n];
+        let y: Vec<f64> = (0..n)
+            .map(|i| 5e-5 * h[i][0] + 1e-7 * h[i][1] + (((i * 7919) % 13) as f64 - 6.0) * 1e-7)
+            .collect();
+        let noise = IncrementNoise {
+            arw_var_rad2_per_s: 7.6e-13,
+            diff_var_rad2: 4.26e-13,
+        };
+        let mut acc = GlsAccumulator::<3>::new(noise, false);
+        for i in 0..n {
+            acc.push(&[h[i][0], h[i][1], y[i]], dt[i]);
+        }
+        let eq = acc.equations();
+        let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
+        let xd = dense_gls(&h, &y, &dt, noise);
+        assert!((x.clone() - &xd).norm() < 1e-8 * xd.norm(), "{x} vs {xd}");
+    }
+
     #[test]
     fn collinear_regressors_are_reported_singular() {
         let mut acc = GlsAccumulator::<3>::new(

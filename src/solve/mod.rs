@@ -9,7 +9,10 @@
 //!   directions, the encoder's first harmonic (or more) is estimated with the azimuth.
 //!
 //! Everything streams: memory is O(1) in the number of samples; a session file is read once per
-//! pass (one to four passes).
+//! pass: 2 for one session whose ARW is known (span, fit), 3 when it is estimated (fit,
+//! residuals, fit), and for a joint CW+CCW solve with estimated noise 6 per session (those 2,
+//! a joint fit with 8 harmonics and its residuals for the noise, then the fit and its
+//! η-iteration).
 
 pub mod gls;
 pub mod preprocess;
@@ -261,7 +264,7 @@ impl Span {
         }
         self.t_last = s.t_s;
         self.angle_last_deg = s.angle_deg;
-        self.counts += s.counts;
+        self.counts = self.counts.saturating_add(s.counts);
         self.n += 1;
     }
 
@@ -338,8 +341,8 @@ impl ResidualStats {
     /// Estimate the random-walk variance from the block levels: the variance of a block sum
     /// of M increments is `V_M = M·s + 2q` (the quantization telescopes). `q` is taken from
     /// the physics (`q_rad2`: Q²/12 plus the encoder terms the session states) rather than fitted:
-    /// at short blocks the counter's sub-pulse pattern is deterministic (period 4 at 77.25
-    /// pulses per sample, say), so short-block variances scatter by ±50 % and would pull a
+    /// at short blocks the counter's sub-pulse pattern is deterministic (at 38.6 pulses per
+    /// sample its fractional part cycles with a short period), so short-block variances scatter by ±50 % and would pull a
     /// fitted intercept. `s` is the weighted mean of `(V_M − 2q)/M` over blocks of ≥ 32
     /// samples, clamped at 0. Returns rad²/s and rad².
     fn estimate(&self, q_rad2: f64) -> Option<IncrementNoise> {
@@ -615,12 +618,13 @@ fn check_same_setup<S>(inputs: &[SessionInput<S>]) -> Result<(), SolveError> {
         let same = first.meta.site.latitude_deg == other.meta.site.latitude_deg
             && first.meta.rlg.sensitive_axis_elevation_deg
                 == other.meta.rlg.sensitive_axis_elevation_deg
-            && first.meta.rlg.axis_azimuth_offset_deg == other.meta.rlg.axis_azimuth_offset_deg;
+            && first.meta.rlg.axis_azimuth_offset_deg == other.meta.rlg.axis_azimuth_offset_deg
+            && first.meta.site.reference_azimuth_deg == other.meta.site.reference_azimuth_deg;
         if !same {
             return Err(SolveError::Data {
                 session: other.name.clone(),
                 message: format!(
-                    "its latitude, sensitive-axis elevation or axis offset differs from {}: a joint solve needs one setup",
+                    "its latitude, sensitive-axis elevation, axis offset or reference azimuth differs from {}: a joint solve needs one setup (the base must not have been turned)",
                     first.name
                 ),
             });
@@ -674,10 +678,13 @@ fn prepare<S: SampleSource>(
         let stats = residuals(input, &work, &layout, cal, &x)?;
         match stats.estimate(q0) {
             Some(est) => work.noise = est,
-            None => warnings.push(format!(
-                "{}: too few samples ({}) to estimate the random walk; assuming none",
-                input.name, span.n
-            )),
+            None => {
+                work.noise_source = "assumed none (too few samples to estimate)";
+                warnings.push(format!(
+                    "{}: too few samples ({}) to estimate the random walk; assuming none (σ is then optimistic)",
+                    input.name, span.n
+                ))
+            }
         }
         span
     } else {
@@ -777,6 +784,13 @@ fn joint_fit<S: SampleSource>(
     Ok((x, cov, per_session))
 }
 
+/// The angle window (deg) of the whole revolutions in `revs` revolutions. A run of exactly N
+/// revolutions measures N·360° less a little encoder noise: 0.001 rev (0.36°) of slack keeps it
+/// at N instead of cutting it to N − 1.
+fn whole_revolutions_deg(revs: f64) -> f64 {
+    (revs + 1e-3).floor() * 360.0 + 0.36
+}
+
 /// Restrict a session to whole revolutions, or warn that it is not made of them.
 fn apply_window(
     work: &mut Work,
@@ -786,13 +800,13 @@ fn apply_window(
 ) -> Result<(), SolveError> {
     let revs = work.span.revolutions();
     if trim {
-        if revs < 1.0 {
+        if whole_revolutions_deg(revs) < 360.0 {
             return Err(SolveError::Data {
                 session: name.to_owned(),
                 message: format!("only {revs:.3} revolutions: cannot trim to whole revolutions"),
             });
         }
-        work.angle_limit_deg = Some(revs.floor() * 360.0 + 1e-9);
+        work.angle_limit_deg = Some(whole_revolutions_deg(revs));
     } else if (revs - revs.round()).abs() > 0.02 {
         warnings.push(format!(
             "{name}: {revs:.2} revolutions, not whole: unmodelled encoder harmonics leak into the azimuth (--whole-revolutions trims)"
@@ -1049,19 +1063,21 @@ pub mod paper {
         let mut pre = Preprocessor::new(setup.clone(), opts.calibration.clone());
         // Pass over the data (one, or two when trimming to whole revolutions).
         let mut limit = None;
+        let mut total = None;
         if opts.whole_revolutions == Some(true) {
             let mut span = Span::default();
             for s in input.source.pass()? {
                 span.push(&s?);
             }
-            let revs = span.revolutions().floor();
-            if revs < 1.0 {
+            let revs = span.revolutions();
+            if whole_revolutions_deg(revs) < 360.0 {
                 return Err(SolveError::Data {
                     session: input.name.clone(),
                     message: "less than one revolution: cannot trim to whole revolutions".into(),
                 });
             }
-            limit = Some(revs * 360.0 + 1e-9);
+            limit = Some(whole_revolutions_deg(revs));
+            total = Some(span.n);
         }
         let (mut hh, mut hy, mut yy) = ([[0.0f64; 2]; 2], [0.0f64; 2], 0.0f64);
         let mut span = Span::default();
@@ -1117,7 +1133,7 @@ pub mod paper {
             name: input.name.clone(),
             direction: span.direction().into(),
             samples_used: span.n,
-            samples_total: span.n,
+            samples_total: total.unwrap_or(span.n),
             duration_s: span.t_last - span.t_first,
             revolutions: span.revolutions(),
             gyro_bias_deg_per_h: None,
@@ -1127,7 +1143,7 @@ pub mod paper {
             noise: NoiseLevels {
                 arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(s2 / mean_dt),
                 quantization_sigma_arcsec: 0.0,
-                source: "assumed".into(),
+                source: "paper method: the whole residual taken as white noise".into(),
             },
             complete,
         };
