@@ -224,7 +224,9 @@ proptest! {
         prop_assert!((0.0..360.0).contains(&sol.azimuth_deg));
         let e = error_arcsec(&sol, az);
         prop_assert!(e.abs() < 3.0 * sol.azimuth_sigma_arcsec.max(3.0), "error {}″ (σ {}″)", e, sol.azimuth_sigma_arcsec);
-        prop_assert!(sol.azimuth_sigma_arcsec < 1000.0);
+        // Noise-free: σ comes from the noise estimated in the data (quantization patterns can pass
+        // for a little random walk); it must still be sane.
+        prop_assert!(sol.azimuth_sigma_arcsec < 3600.0);
         prop_assert!((sol.earth_amplitude_ratio - 1.0).abs() < 1e-2);
     }
 }

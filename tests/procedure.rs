@@ -349,3 +349,77 @@ fn a_profile_at_another_latitude_than_the_bench_is_refused() {
     let e = run_procedure(&profile, &mut sim(), &ctx(&p), &dir.path().join("rec")).unwrap_err();
     assert!(e.to_string().contains("site.latitude_deg"), "{e}");
 }
+
+/// The simulator, with one RLG frame counted twice in every run (row 2001 gets 40 extra pulses).
+struct Glitchy;
+
+impl northbench::procedure::Acquirer for Glitchy {
+    fn describe(&self) -> String {
+        "simulator with a duplicated frame".into()
+    }
+    fn record_run(
+        &mut self,
+        plan: &northbench::procedure::RunPlan,
+        dir: &Path,
+    ) -> Result<northbench::procedure::RunRecording, northbench::procedure::ProcedureError> {
+        let mut sc = SimAcquirer::default_world();
+        sc.turntable.direction = plan.direction;
+        sc.sampling.duration_s = plan.duration_s;
+        let mut w = northbench::session::SessionWriter::create(dir, &sc.session_meta())?;
+        for (i, s) in northbench::simulate::Simulator::new(&sc).enumerate() {
+            let mut x = s.sample();
+            if i == 2000 {
+                x.counts += 40;
+            }
+            w.push(&x).unwrap();
+        }
+        w.finish(None).unwrap();
+        Ok(northbench::procedure::RunRecording {
+            samples: 0,
+            ..Default::default()
+        })
+    }
+}
+
+#[test]
+fn integrity_policy_marks_or_aborts_and_says_where() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = std::fs::read_to_string(shipped("ci-smoke.toml")).unwrap();
+    let mark = dir.path().join("mark.toml");
+    std::fs::write(
+        &mark,
+        format!("{base}\n[integrity]\non_event = \"mark\"\nmax_events = 5\n"),
+    )
+    .unwrap();
+    let profile = Profile::read(&mark).unwrap();
+    let rec = run_procedure(&profile, &mut Glitchy, &ctx(&mark), &dir.path().join("a")).unwrap();
+    // Marked, not stopped: both runs are solved (a 40-pulse glitch moves a 36-s azimuth a lot,
+    // so the limits may fail it; that is the limits' call, not the integrity policy's).
+    assert!(rec.error.is_none(), "{:?}", rec.error);
+    assert_eq!(rec.runs.len(), 2);
+    assert!(
+        rec.runs[0].integrity_notes[0].contains("samples.csv:2002"),
+        "{:?}",
+        rec.runs[0].integrity_notes
+    );
+    assert!(rec.runs[0].integrity_notes[0].contains("angle-count-mismatch"));
+
+    let abort = dir.path().join("abort.toml");
+    std::fs::write(
+        &abort,
+        format!("{base}\n[integrity]\non_event = \"abort\"\n"),
+    )
+    .unwrap();
+    let profile = Profile::read(&abort).unwrap();
+    let rec = run_procedure(&profile, &mut Glitchy, &ctx(&abort), &dir.path().join("b")).unwrap();
+    assert_eq!(rec.outcome, Outcome::Error);
+    assert!(
+        rec.error.as_deref().unwrap().contains("samples.csv:2002"),
+        "{:?}",
+        rec.error
+    );
+    assert!(
+        dir.path().join("b/run-01/samples.csv").exists(),
+        "the data is kept"
+    );
+}

@@ -5,6 +5,7 @@
 
 pub mod abort;
 pub mod devices;
+pub mod integrity;
 pub mod profile;
 pub mod record;
 pub mod report;
@@ -54,6 +55,8 @@ pub enum ProcedureError {
     Device(String),
     #[error("aborted: {0}")]
     Aborted(String),
+    #[error("data integrity: {0}")]
+    Integrity(String),
     #[error("{0}")]
     Solve(#[from] crate::solve::SolveError),
 }
@@ -360,7 +363,33 @@ fn run_steps(
                     index + 1
                 )));
             }
-            let recording = acquirer.record_run(&plan, &dir)?;
+            let mut recording = acquirer.record_run(&plan, &dir)?;
+            let policy = profile.integrity.clone().unwrap_or_default();
+            let (events, n_events) = integrity::scan(&dir, &policy)?;
+            recording
+                .integrity_notes
+                .extend(events.iter().map(|e| e.to_string()));
+            if n_events > 0 {
+                tracing::warn!(
+                    "{}: {n_events} integrity event(s), first: {}",
+                    phase.name,
+                    events[0]
+                );
+                let over = match policy.on_event {
+                    integrity::IntegrityAction::Abort => true,
+                    integrity::IntegrityAction::Mark => n_events > policy.max_events,
+                };
+                if over {
+                    rec.runs.push(RunSummary::unsolved(&plan, &dir, &recording));
+                    return Err(ProcedureError::Integrity(format!(
+                        "run {}: {n_events} event(s) (policy {:?}, at most {}); first: {}",
+                        index + 1,
+                        policy.on_event,
+                        policy.max_events,
+                        events[0]
+                    )));
+                }
+            }
             let input = SessionInput::open(&dir)?;
             let opts = SolveOptions {
                 method: profile.procedure.method,

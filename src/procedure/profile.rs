@@ -20,6 +20,9 @@ pub struct Profile {
     pub limits: LimitsSection,
     #[serde(default)]
     pub calibration: Option<CalibrationSection>,
+    /// What to do about timestamp jumps and angle/count mismatches (default: mark, ≤ 10).
+    #[serde(default)]
+    pub integrity: Option<super::integrity::IntegrityPolicy>,
 }
 
 /// What kind of procedure.

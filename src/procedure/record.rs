@@ -130,6 +130,27 @@ pub struct RunSummary {
 }
 
 impl RunSummary {
+    /// A run that was recorded but not solved (its data failed the integrity policy).
+    pub fn unsolved(plan: &RunPlan, dir: &Path, rec: &RunRecording) -> Self {
+        RunSummary {
+            session: dir.display().to_string(),
+            direction: plan.direction.as_str().into(),
+            base_angle_deg: plan.base_angle_deg,
+            samples: rec.samples,
+            sync_mode: rec.sync_mode.clone(),
+            azimuth_deg: f64::NAN,
+            azimuth_sigma_arcsec: f64::NAN,
+            expected_azimuth_deg: None,
+            error_arcsec: None,
+            earth_amplitude_ratio: f64::NAN,
+            gyro_bias_deg_per_h: None,
+            complete: false,
+            integrity_notes: rec.integrity_notes.clone(),
+            warnings: vec!["not solved: the run failed the integrity policy".into()],
+            residual_profile: Vec::new(),
+        }
+    }
+
     pub fn new(
         plan: &RunPlan,
         dir: &Path,
