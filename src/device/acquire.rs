@@ -1,0 +1,221 @@
+//! The acquisition loop: spin the table up, wait for the rate, record paired samples, and
+//! always command stop afterwards — on success, on any device error and on abort.
+
+use super::counter::StreamStats;
+use super::pairing::{AngleSource, PairedSample, TimestampPairer};
+use super::{BoxError, Direction, ErrorKind, GenericError, RlgSample, RlgSource, SyncMode, Turntable};
+use std::future::Future;
+
+/// What to record.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AcquireConfig {
+    /// Rate magnitude, deg/s.
+    pub rate_dps: f64,
+    pub direction: Direction,
+    /// Recording length after the rate is reached, s of sample time.
+    pub duration_s: f64,
+    /// The rate counts as reached within this, deg/s.
+    pub rate_tolerance_dps: f64,
+    /// Stall if not at rate this long after the ramp should have ended, s of sample time.
+    pub settle_timeout_s: f64,
+    /// Read the turntable status every this many samples while waiting (and, in timestamped
+    /// mode, poll the angle every this many samples while recording).
+    pub poll_every_samples: u64,
+    /// Samples per capture-buffer read (latched mode without an angle in the frame).
+    pub capture_block: usize,
+}
+
+impl AcquireConfig {
+    pub fn new(rate_dps: f64, direction: Direction, duration_s: f64) -> Self {
+        Self {
+            rate_dps,
+            direction,
+            duration_s,
+            rate_tolerance_dps: 0.05,
+            settle_timeout_s: 30.0,
+            poll_every_samples: 10,
+            capture_block: 62,
+        }
+    }
+}
+
+/// What was recorded.
+#[derive(Debug, Clone)]
+pub struct Acquisition {
+    pub samples: Vec<PairedSample>,
+    pub stats: StreamStats,
+    /// `Latched` or `Timestamped` (the weaker mode, flagged).
+    pub sync: SyncMode,
+}
+
+/// The acquisition failed; the table was commanded to stop (`stop_error` says if that failed
+/// too, e.g. because the link is gone).
+#[derive(Debug, thiserror::Error)]
+#[error("{error}{}", stop_error.as_ref().map(|e| format!(" (and stop failed: {e})")).unwrap_or_default())]
+pub struct AcquireError {
+    pub error: BoxError,
+    pub stop_error: Option<BoxError>,
+    /// Samples recorded before the failure.
+    pub partial: Vec<PairedSample>,
+}
+
+impl super::DeviceError for AcquireError {
+    fn kind(&self) -> ErrorKind {
+        self.error.kind()
+    }
+}
+
+/// Run one acquisition. `abort` resolving (e.g. Ctrl-C) ends it with an `Other` error. The
+/// table is commanded to stop in every case.
+pub async fn acquire(
+    tt: &mut dyn Turntable,
+    rlg: &mut dyn RlgSource,
+    cfg: &AcquireConfig,
+    abort: impl Future<Output = ()>,
+) -> Result<Acquisition, AcquireError> {
+    let mut partial = Vec::new();
+    let res = {
+        let run = run(tt, rlg, cfg, &mut partial);
+        tokio::pin!(run);
+        tokio::pin!(abort);
+        tokio::select! {
+            r = &mut run => r,
+            () = &mut abort => Err(GenericError::new(ErrorKind::Other, "acquisition aborted").into()),
+        }
+    };
+    let stop = tt.stop().await;
+    match res {
+        Ok(mut a) => match stop {
+            Ok(()) => {
+                a.stats = rlg.stats();
+                Ok(a)
+            }
+            Err(e) => Err(AcquireError {
+                error: e,
+                stop_error: None,
+                partial: a.samples,
+            }),
+        },
+        Err(error) => Err(AcquireError {
+            error,
+            stop_error: stop.err(),
+            partial,
+        }),
+    }
+}
+
+async fn next(rlg: &mut dyn RlgSource) -> Result<RlgSample, BoxError> {
+    rlg.next_sample()
+        .await?
+        .ok_or_else(|| GenericError::new(ErrorKind::Disconnected, "RLG stream ended").into())
+}
+
+async fn run(
+    tt: &mut dyn Turntable,
+    rlg: &mut dyn RlgSource,
+    cfg: &AcquireConfig,
+    out: &mut Vec<PairedSample>,
+) -> Result<Acquisition, BoxError> {
+    tt.connect().await?;
+    rlg.connect().await?;
+    tt.command_rate(cfg.rate_dps, cfg.direction).await?;
+    let limits = tt.limits();
+    let target = cfg.rate_dps * cfg.direction.sign();
+    let poll = cfg.poll_every_samples.max(1);
+
+    // Wait for the rate, consuming samples (sample time is the clock, so the sim can run as
+    // fast as possible).
+    let first = next(rlg).await?;
+    let ramp_s = (target.abs() / limits.max_accel_dps2.max(1e-9)) * 1.5;
+    let give_up_s = first.timestamp_s + ramp_s + cfg.settle_timeout_s;
+    let mut n: u64 = 0;
+    loop {
+        let s = next(rlg).await?;
+        n += 1;
+        if n % poll == 0 {
+            let st = tt.status().await?;
+            if st.faults != 0 {
+                return Err(GenericError::new(
+                    ErrorKind::DeviceFault,
+                    format!("turntable reports faults {:#06X} while spinning up", st.faults),
+                )
+                .into());
+            }
+            if (st.rate_dps - target).abs() <= cfg.rate_tolerance_dps {
+                break;
+            }
+            if s.timestamp_s > give_up_s {
+                return Err(GenericError::new(
+                    ErrorKind::DeviceFault,
+                    format!(
+                        "turntable stalled: rate {:.4} deg/s {:.1} s after commanding {target:.4} deg/s",
+                        st.rate_dps,
+                        s.timestamp_s - first.timestamp_s
+                    ),
+                )
+                .into());
+            }
+        }
+    }
+
+    let mode = rlg.sync_mode();
+    let mut pairer = TimestampPairer::new();
+    let mut capture: Vec<RlgSample> = Vec::new();
+    let mut t_start: Option<f64> = None;
+    let mut k: u64 = 0;
+    let mut last_ts = 0.0;
+    loop {
+        let s = next(rlg).await?;
+        let t0 = *t_start.get_or_insert(s.timestamp_s);
+        let done = s.timestamp_s - t0 >= cfg.duration_s;
+        last_ts = f64::max(last_ts, s.timestamp_s);
+        match (mode, s.latched_angle_deg) {
+            (SyncMode::Latched, Some(a)) => {
+                if !done {
+                    out.push(PairedSample::latched(&s, a, AngleSource::Frame));
+                }
+            }
+            (SyncMode::Latched, None) => {
+                if !done {
+                    capture.push(s);
+                }
+                let block = cfg.capture_block.max(1);
+                let span = capture
+                    .last()
+                    .zip(capture.first())
+                    .map(|(l, f)| (l.seq - f.seq + 1) as usize)
+                    .unwrap_or(0);
+                if !capture.is_empty() && (span >= block || done) {
+                    let first_seq = capture[0].seq;
+                    let angles = tt.read_capture(first_seq, span).await?;
+                    for c in capture.drain(..) {
+                        let idx = (c.seq - first_seq) as usize;
+                        let a = angles.get(idx).copied().ok_or_else(|| {
+                            GenericError::new(ErrorKind::Protocol, "capture buffer answer too short")
+                        })?;
+                        out.push(PairedSample::latched(&c, a, AngleSource::CaptureBuffer));
+                    }
+                }
+            }
+            (SyncMode::Timestamped, _) => {
+                if !done {
+                    pairer.push_sample(s);
+                }
+                if k % poll == 0 || done {
+                    let st = tt.status().await?;
+                    pairer.push_poll(last_ts, st.angle_deg);
+                }
+                pairer.drain(out);
+            }
+        }
+        k += 1;
+        if done {
+            break;
+        }
+    }
+    Ok(Acquisition {
+        samples: std::mem::take(out),
+        stats: rlg.stats(),
+        sync: mode,
+    })
+}

@@ -1,0 +1,314 @@
+//! CAN frames of the RLG electronics: decoding per the device file's [`FrameLayout`] (shared
+//! by SocketCAN, SLCAN, replay and the sim), and encoding (used by the sim and the virtual
+//! hardware).
+
+use super::counter::{mask, Accept, SampleTracker, StreamStats};
+use super::file::{Endian, FrameLayout};
+use super::{DeviceError, ErrorKind, RlgSample};
+
+/// A classic CAN frame, independent of the transport.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CanFrame {
+    /// 11- or 29-bit identifier.
+    pub id: u32,
+    pub extended: bool,
+    /// Remote-transmission request (carries no data).
+    pub rtr: bool,
+    pub len: u8,
+    pub data: [u8; 8],
+}
+
+impl CanFrame {
+    /// A data frame; `data` longer than 8 bytes is refused.
+    pub fn new(id: u32, extended: bool, data: &[u8]) -> Option<CanFrame> {
+        if data.len() > 8 || id > if extended { 0x1FFF_FFFF } else { 0x7FF } {
+            return None;
+        }
+        let mut d = [0u8; 8];
+        d[..data.len()].copy_from_slice(data);
+        Some(CanFrame {
+            id,
+            extended,
+            rtr: false,
+            len: data.len() as u8,
+            data: d,
+        })
+    }
+
+    pub fn payload(&self) -> &[u8] {
+        &self.data[..usize::from(self.len.min(8))]
+    }
+}
+
+/// Why a frame could not be decoded.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FrameError {
+    #[error("frame {id:#X} has {len} data bytes, the layout needs {need}")]
+    TooShort { id: u32, len: usize, need: usize },
+    #[error("frame {id:#X} is a remote frame, expected data")]
+    Remote { id: u32 },
+}
+
+impl DeviceError for FrameError {
+    fn kind(&self) -> ErrorKind {
+        ErrorKind::Protocol
+    }
+}
+
+/// Raw fields of one RLG frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RawFields {
+    pub counter_raw: u64,
+    pub seq_raw: u64,
+    pub status: u8,
+    pub latched_angle_deg: Option<f64>,
+}
+
+fn read_uint(data: &[u8], offset: u8, width: u8, endian: Endian) -> u64 {
+    let bytes = &data[usize::from(offset)..usize::from(offset) + usize::from(width)];
+    let mut v: u64 = 0;
+    match endian {
+        Endian::Big => {
+            for &b in bytes {
+                v = (v << 8) | u64::from(b);
+            }
+        }
+        Endian::Little => {
+            for &b in bytes.iter().rev() {
+                v = (v << 8) | u64::from(b);
+            }
+        }
+    }
+    v
+}
+
+fn write_uint(data: &mut [u8], offset: u8, width: u8, endian: Endian, v: u64) {
+    let o = usize::from(offset);
+    for i in 0..usize::from(width) {
+        let byte = (v >> (8 * i)) as u8;
+        match endian {
+            Endian::Little => data[o + i] = byte,
+            Endian::Big => data[o + usize::from(width) - 1 - i] = byte,
+        }
+    }
+}
+
+impl FrameLayout {
+    /// Whether the frame carries this layout's identifier.
+    pub fn matches(&self, f: &CanFrame) -> bool {
+        f.id == self.can_id && f.extended == self.extended
+    }
+
+    /// Decode the fields of a frame that [`matches`](Self::matches). The layout must have
+    /// passed [`validate`](FrameLayout::validate) (offsets within 8 bytes).
+    pub fn decode(&self, f: &CanFrame) -> Result<RawFields, FrameError> {
+        if f.rtr {
+            return Err(FrameError::Remote { id: f.id });
+        }
+        let data = f.payload();
+        let need = self.min_len();
+        if data.len() < need || need > 8 {
+            return Err(FrameError::TooShort {
+                id: f.id,
+                len: data.len(),
+                need,
+            });
+        }
+        let c = &self.counter;
+        let counter_raw =
+            read_uint(data, c.offset_byte, c.width_bytes, c.endian) & mask(self.counter_bits());
+        let s = &self.sequence;
+        let seq_raw = read_uint(data, s.offset_byte, s.width_bytes, s.endian);
+        let status = self
+            .status
+            .as_ref()
+            .map(|st| data[usize::from(st.offset_byte)])
+            .unwrap_or(0);
+        let latched_angle_deg = self.latched_angle.as_ref().map(|a| {
+            let raw = read_uint(data, a.offset_byte, a.width_bytes, a.endian);
+            super::wrap_deg(raw as f64 * a.scale_deg_per_lsb)
+        });
+        Ok(RawFields {
+            counter_raw,
+            seq_raw,
+            status,
+            latched_angle_deg,
+        })
+    }
+
+    /// Encode fields into a frame (the inverse of [`decode`](Self::decode)): counter and
+    /// sequence are masked to their widths, the angle is rounded to the nearest LSB.
+    pub fn encode(&self, counter_raw: u64, seq_raw: u64, status: u8, angle_deg: f64) -> CanFrame {
+        let mut data = [0u8; 8];
+        let len = self.min_len();
+        if len > 8 {
+            // Not a valid layout (validate() refuses it): nothing sensible to write.
+            return CanFrame { id: self.can_id, extended: self.extended, rtr: false, len: 0, data };
+        }
+        let c = &self.counter;
+        write_uint(&mut data, c.offset_byte, c.width_bytes, c.endian, counter_raw & mask(self.counter_bits()));
+        let s = &self.sequence;
+        write_uint(&mut data, s.offset_byte, s.width_bytes, s.endian, seq_raw & mask(self.sequence_bits()));
+        if let Some(st) = &self.status {
+            data[usize::from(st.offset_byte)] = status;
+        }
+        if let Some(a) = &self.latched_angle {
+            let bits = u32::from(a.width_bytes) * 8;
+            let lsb = (super::wrap_deg(angle_deg) / a.scale_deg_per_lsb).round();
+            let raw = if lsb.is_finite() && lsb >= 0.0 { lsb as u64 } else { 0 } & mask(bits);
+            write_uint(&mut data, a.offset_byte, a.width_bytes, a.endian, raw);
+        }
+        CanFrame {
+            id: self.can_id,
+            extended: self.extended,
+            rtr: false,
+            len: len as u8,
+            data,
+        }
+    }
+}
+
+/// Stateful decoder of one RLG stream: layout + sequence/counter tracking.
+#[derive(Debug, Clone)]
+pub struct RlgDecoder {
+    layout: FrameLayout,
+    tracker: SampleTracker,
+}
+
+impl RlgDecoder {
+    pub fn new(layout: FrameLayout) -> Self {
+        let tracker = SampleTracker::new(layout.sequence_bits(), layout.counter_bits());
+        Self { layout, tracker }
+    }
+
+    pub fn layout(&self) -> &FrameLayout {
+        &self.layout
+    }
+
+    pub fn stats(&self) -> StreamStats {
+        self.tracker.stats
+    }
+
+    /// Count a line/frame that could not even be parsed as CAN.
+    pub fn note_decode_error(&mut self) {
+        self.tracker.stats.decode_errors += 1;
+    }
+
+    /// Feed one frame received at `timestamp_s`. Returns a sample for a new in-order frame of
+    /// our id; `Ok(None)` for frames of other ids, duplicates and late frames (counted in
+    /// [`stats`](Self::stats)); `Err` for a frame of our id that does not fit the layout.
+    pub fn push(&mut self, frame: &CanFrame, timestamp_s: f64) -> Result<Option<RlgSample>, FrameError> {
+        if !self.layout.matches(frame) {
+            self.tracker.stats.ignored += 1;
+            return Ok(None);
+        }
+        let raw = match self.layout.decode(frame) {
+            Ok(r) => r,
+            Err(e) => {
+                self.tracker.stats.decode_errors += 1;
+                return Err(e);
+            }
+        };
+        match self.tracker.offer(raw.seq_raw, raw.counter_raw) {
+            Accept::New { seq, counts, .. } => Ok(Some(RlgSample {
+                seq,
+                timestamp_s,
+                counter_raw: raw.counter_raw,
+                counts,
+                latched_angle_deg: raw.latched_angle_deg,
+                status: raw.status,
+            })),
+            Accept::Duplicate | Accept::OutOfOrder => Ok(None),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::file::{AngleField, CounterField, SequenceField, StatusField};
+    use proptest::prelude::*;
+
+    #[test]
+    fn decode_default_layout_example() {
+        let l = FrameLayout::default_virtual();
+        // counter 0x1234 LE, seq 7, status 0x01, angle 0x40000000 LE = 90°.
+        let f = CanFrame::new(0x101, false, &[0x34, 0x12, 7, 1, 0, 0, 0, 0x40]).unwrap();
+        let r = l.decode(&f).unwrap();
+        assert_eq!(r.counter_raw, 0x1234);
+        assert_eq!(r.seq_raw, 7);
+        assert_eq!(r.status, 1);
+        assert!((r.latched_angle_deg.unwrap() - 90.0).abs() < 1e-9);
+        let short = CanFrame::new(0x101, false, &[1, 2, 3]).unwrap();
+        assert!(matches!(l.decode(&short), Err(FrameError::TooShort { need: 8, .. })));
+    }
+
+    #[test]
+    fn big_endian_signed_counter_wraps_at_wrap_bits() {
+        let l = FrameLayout {
+            can_id: 0x1ABCDE,
+            extended: true,
+            counter: CounterField { offset_byte: 1, width_bytes: 3, endian: Endian::Big, signed: true, wrap_bits: Some(20) },
+            sequence: SequenceField { offset_byte: 0, width_bytes: 1, endian: Endian::Big },
+            status: Some(StatusField { offset_byte: 4, fault_mask: 0x80 }),
+            latched_angle: None,
+        };
+        l.validate().unwrap();
+        let mut d = RlgDecoder::new(l.clone());
+        let a = d.push(&l.encode(0xF_FFFE, 0, 0, 0.0), 0.0).unwrap().unwrap();
+        let b = d.push(&l.encode(0x0_0003, 1, 0, 0.0), 0.001).unwrap().unwrap();
+        assert_eq!(a.counts, 0);
+        assert_eq!(b.counts, 5);
+        assert_eq!(b.counter_raw, 3);
+        // A frame of another id is ignored.
+        let other = CanFrame::new(0x1ABCDF, true, &[0; 5]).unwrap();
+        assert_eq!(d.push(&other, 0.0).unwrap(), None);
+        assert_eq!(d.stats().ignored, 1);
+    }
+
+    fn arb_layout() -> impl Strategy<Value = FrameLayout> {
+        // A permutation of field slots in 8 bytes: counter (1..=4), seq (1..=2), status (1), angle (0 or 2..=4).
+        (1u8..=4, 1u8..=2, any::<bool>(), prop_oneof![Just(0u8), 2u8..=4], any::<bool>(), any::<bool>(), 2u32..=32)
+            .prop_filter_map("fits", |(cw, sw, st, aw, be, ext, wb)| {
+                let total = cw + sw + u8::from(st) + aw;
+                if total > 8 || wb > u32::from(cw) * 8 { return None; }
+                let e = if be { Endian::Big } else { Endian::Little };
+                let mut off = 0u8;
+                let counter = CounterField { offset_byte: off, width_bytes: cw, endian: e, signed: false, wrap_bits: Some(wb) };
+                off += cw;
+                let sequence = SequenceField { offset_byte: off, width_bytes: sw, endian: e };
+                off += sw;
+                let status = if st { let s = StatusField { offset_byte: off, fault_mask: 0 }; off += 1; Some(s) } else { None };
+                let latched_angle = if aw > 0 {
+                    Some(AngleField { offset_byte: off, width_bytes: aw, endian: e, scale_deg_per_lsb: 360.0 / (1u64 << (8 * u32::from(aw))) as f64 })
+                } else { None };
+                Some(FrameLayout { can_id: if ext { 0x1234567 } else { 0x123 }, extended: ext, counter, sequence, status, latched_angle })
+            })
+    }
+
+    proptest! {
+        /// encode → decode is the identity on masked fields, for any valid layout.
+        #[test]
+        fn encode_decode_roundtrip(l in arb_layout(), c in any::<u64>(), s in any::<u64>(), st in any::<u8>(), a in 0.0f64..360.0) {
+            prop_assert!(l.validate().is_ok());
+            let f = l.encode(c, s, st, a);
+            let r = l.decode(&f).unwrap();
+            prop_assert_eq!(r.counter_raw, c & mask(l.counter_bits()));
+            prop_assert_eq!(r.seq_raw, s & mask(l.sequence_bits()));
+            if l.status.is_some() { prop_assert_eq!(r.status, st); }
+            if let (Some(af), Some(ra)) = (&l.latched_angle, r.latched_angle_deg) {
+                let d = (ra - a).abs();
+                prop_assert!(d.min(360.0 - d) <= af.scale_deg_per_lsb);
+            }
+        }
+
+        /// Decoding arbitrary frames never panics.
+        #[test]
+        fn decode_arbitrary_never_panics(l in arb_layout(), data in proptest::collection::vec(any::<u8>(), 0..=8), rtr in any::<bool>()) {
+            let mut f = CanFrame::new(l.can_id, l.extended, &data).unwrap();
+            f.rtr = rtr;
+            let mut d = RlgDecoder::new(l);
+            let _ = d.push(&f, 0.0);
+        }
+    }
+}

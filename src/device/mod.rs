@@ -1,0 +1,323 @@
+//! Device layer: the turntable and the RLG behind object-safe async traits, their adapters
+//! (Modbus TCP/RTU, serial ASCII, SocketCAN, SLCAN), the `sim` and `replay` mocks, and the
+//! virtual hardware that serves simulated devices over real protocols.
+//!
+//! Conventions used throughout this module:
+//! - angles in degrees (`_deg`), rates in degrees per second (`_dps`), times in seconds (`_s`);
+//! - [`Direction::Cw`] makes the turntable angle *increase*, [`Direction::Ccw`] decrease;
+//! - an RLG sample's `counts` is the wrap-corrected change of the up/down counter since the
+//!   previous *accepted* sample (so a dropped frame loses resolution, never counts).
+
+pub mod acquire;
+pub mod can_frame;
+//TMP pub mod check;
+//TMP pub mod cli;
+pub mod counter;
+pub mod file;
+//TMP pub mod modbus;
+pub mod pairing;
+//TMP pub mod replay;
+pub mod serial_template;
+//TMP pub mod serial_turntable;
+pub mod sim;
+pub mod slcan;
+#[cfg(target_os = "linux")]
+//TMP pub mod socketcan_rlg;
+//TMP pub mod virtual_hw;
+
+use async_trait::async_trait;
+use std::fmt;
+
+/// What kind of failure a device error is, so generic code (the acquisition loop, `check`)
+/// can react without knowing the adapter (embedded-hal style).
+#[non_exhaustive]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ErrorKind {
+    /// No answer within the configured time.
+    Timeout,
+    /// The link is gone (socket closed, serial port vanished, reconnect attempts exhausted).
+    Disconnected,
+    /// The peer answered something that does not follow the protocol.
+    Protocol,
+    /// The device answered and reported a fault (Modbus exception, fault bits, stall).
+    DeviceFault,
+    /// The device file or the request is inconsistent with what the device supports.
+    Configuration,
+    /// A command was refused because it exceeds the device file's limits.
+    LimitExceeded,
+    /// Anything else.
+    Other,
+}
+
+impl fmt::Display for ErrorKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let s = match self {
+            ErrorKind::Timeout => "timeout",
+            ErrorKind::Disconnected => "disconnected",
+            ErrorKind::Protocol => "protocol error",
+            ErrorKind::DeviceFault => "device fault",
+            ErrorKind::Configuration => "configuration error",
+            ErrorKind::LimitExceeded => "limit exceeded",
+            ErrorKind::Other => "error",
+        };
+        f.write_str(s)
+    }
+}
+
+/// Implemented by every adapter's own error type.
+pub trait DeviceError: std::error::Error + Send + Sync + 'static {
+    /// The generic kind of this error.
+    fn kind(&self) -> ErrorKind;
+}
+
+/// A type-erased device error, as returned through the object-safe traits.
+pub type BoxError = Box<dyn DeviceError>;
+
+impl<E: DeviceError> From<E> for BoxError {
+    fn from(e: E) -> Self {
+        Box::new(e)
+    }
+}
+
+/// A plain device error for code that is not a protocol adapter (the acquisition loop, the
+/// pairing, the mocks): a kind and a message.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{kind}: {message}")]
+pub struct GenericError {
+    pub kind: ErrorKind,
+    pub message: String,
+}
+
+impl GenericError {
+    pub fn new(kind: ErrorKind, message: impl Into<String>) -> Self {
+        Self {
+            kind,
+            message: message.into(),
+        }
+    }
+}
+
+impl DeviceError for GenericError {
+    fn kind(&self) -> ErrorKind {
+        self.kind
+    }
+}
+
+/// Rotation direction of the turntable. `Cw` makes the angle increase.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    Cw,
+    Ccw,
+}
+
+impl Direction {
+    /// +1 for `Cw`, −1 for `Ccw`.
+    pub fn sign(self) -> f64 {
+        match self {
+            Direction::Cw => 1.0,
+            Direction::Ccw => -1.0,
+        }
+    }
+
+    /// Upper-case protocol spelling: `CW` / `CCW`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Direction::Cw => "CW",
+            Direction::Ccw => "CCW",
+        }
+    }
+
+    /// Parse `CW` / `CCW` (case-insensitive).
+    pub fn parse(s: &str) -> Option<Self> {
+        if s.eq_ignore_ascii_case("cw") {
+            Some(Direction::Cw)
+        } else if s.eq_ignore_ascii_case("ccw") {
+            Some(Direction::Ccw)
+        } else {
+            None
+        }
+    }
+}
+
+/// What a device says it is.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Identity {
+    /// Adapter kind, e.g. `modbus-tcp`, `slcan`, `sim`.
+    pub adapter: String,
+    /// Where it is reached: address, port path, interface, or `embedded`.
+    pub endpoint: String,
+    /// The device's own identification (model/firmware/serial), as far as the protocol has one.
+    pub description: String,
+}
+
+/// One RLG sample as delivered by an [`RlgSource`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RlgSample {
+    /// Sequence number, unwrapped (monotonic over the stream; gaps mean dropped frames).
+    pub seq: u64,
+    /// Time of the sample in seconds since the source was connected (receive time, or the
+    /// device's own timestamp where the frame carries one).
+    pub timestamp_s: f64,
+    /// The up/down counter as read, masked to its wrap width.
+    pub counter_raw: u64,
+    /// Wrap-corrected counter change since the previous accepted sample (RLG pulses).
+    pub counts: i64,
+    /// The encoder angle latched by the RLG electronics at this sample, degrees, if the
+    /// frame carries one.
+    pub latched_angle_deg: Option<f64>,
+    /// Status byte from the frame (0 when the layout has none).
+    pub status: u8,
+}
+
+/// Turntable state as read back from the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TurntableStatus {
+    /// Measured rate, degrees per second, signed (positive = CW).
+    pub rate_dps: f64,
+    /// Encoder angle, degrees in [0, 360).
+    pub angle_deg: f64,
+    /// True once the encoder zero pulse has been seen since power-up/homing.
+    pub zero_pulse_seen: bool,
+    /// Controller fault bits (0 = none).
+    pub faults: u16,
+}
+
+/// Rate and acceleration limits from the device file.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TurntableLimits {
+    pub max_rate_dps: f64,
+    pub max_accel_dps2: f64,
+}
+
+impl TurntableLimits {
+    /// Refuse a commanded rate beyond the limits (before anything is sent to the device).
+    pub fn check_rate(&self, rate_dps: f64) -> Result<(), GenericError> {
+        if !rate_dps.is_finite() || rate_dps < 0.0 {
+            return Err(GenericError::new(
+                ErrorKind::LimitExceeded,
+                format!("commanded rate {rate_dps} deg/s is not a finite non-negative magnitude"),
+            ));
+        }
+        if rate_dps > self.max_rate_dps {
+            return Err(GenericError::new(
+                ErrorKind::LimitExceeded,
+                format!(
+                    "commanded rate {rate_dps} deg/s exceeds max_rate_dps = {}",
+                    self.max_rate_dps
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// How RLG samples get their encoder angle (device file `sync`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SyncMode {
+    /// The angle is latched on the same clock as the RLG sample: in the RLG frame, or in the
+    /// turntable's capture buffer indexed by the sample counter.
+    Latched,
+    /// The angle is polled and interpolated at the RLG timestamps: the weaker fallback.
+    Timestamped,
+}
+
+/// A rotary table with an encoder.
+#[async_trait]
+pub trait Turntable: Send {
+    /// Open the link (idempotent).
+    async fn connect(&mut self) -> Result<(), BoxError>;
+    /// Read the controller's identification.
+    async fn identify(&mut self) -> Result<Identity, BoxError>;
+    /// Command a constant rate magnitude `rate_dps` in `direction`. Refused with
+    /// [`ErrorKind::LimitExceeded`] beyond the device file's limits, before anything is sent.
+    async fn command_rate(&mut self, rate_dps: f64, direction: Direction) -> Result<(), BoxError>;
+    /// Command the table to stop (rate 0).
+    async fn stop(&mut self) -> Result<(), BoxError>;
+    /// Read rate, angle, zero-pulse and fault state.
+    async fn status(&mut self) -> Result<TurntableStatus, BoxError>;
+    /// Read encoder angles latched at RLG sample numbers `first_seq ..first_seq + count` from
+    /// the controller's capture buffer (degrees). Adapters without one return
+    /// [`ErrorKind::Configuration`].
+    async fn read_capture(&mut self, first_seq: u64, count: usize) -> Result<Vec<f64>, BoxError> {
+        let _ = (first_seq, count);
+        Err(GenericError::new(
+            ErrorKind::Configuration,
+            "this turntable has no capture buffer configured",
+        )
+        .into())
+    }
+    /// The limits this adapter enforces.
+    fn limits(&self) -> TurntableLimits;
+}
+
+/// A source of RLG count samples.
+#[async_trait]
+pub trait RlgSource: Send {
+    /// Open the link and start the stream (idempotent).
+    async fn connect(&mut self) -> Result<(), BoxError>;
+    /// What the source is.
+    async fn identify(&mut self) -> Result<Identity, BoxError>;
+    /// The next sample. `Ok(None)` means the stream has ended (replay finished). Waits at most
+    /// the adapter's configured receive timeout, then fails with [`ErrorKind::Timeout`].
+    async fn next_sample(&mut self) -> Result<Option<RlgSample>, BoxError>;
+    /// Stream statistics so far (drops, duplicates, out-of-order frames, decode errors).
+    fn stats(&self) -> counter::StreamStats;
+    /// Whether samples carry a latched angle (`Latched`) or must be paired by timestamp.
+    fn sync_mode(&self) -> SyncMode;
+}
+
+#[async_trait]
+impl<T: Turntable + ?Sized> Turntable for Box<T> {
+    async fn connect(&mut self) -> Result<(), BoxError> {
+        (**self).connect().await
+    }
+    async fn identify(&mut self) -> Result<Identity, BoxError> {
+        (**self).identify().await
+    }
+    async fn command_rate(&mut self, rate_dps: f64, direction: Direction) -> Result<(), BoxError> {
+        (**self).command_rate(rate_dps, direction).await
+    }
+    async fn stop(&mut self) -> Result<(), BoxError> {
+        (**self).stop().await
+    }
+    async fn status(&mut self) -> Result<TurntableStatus, BoxError> {
+        (**self).status().await
+    }
+    async fn read_capture(&mut self, first_seq: u64, count: usize) -> Result<Vec<f64>, BoxError> {
+        (**self).read_capture(first_seq, count).await
+    }
+    fn limits(&self) -> TurntableLimits {
+        (**self).limits()
+    }
+}
+
+#[async_trait]
+impl<T: RlgSource + ?Sized> RlgSource for Box<T> {
+    async fn connect(&mut self) -> Result<(), BoxError> {
+        (**self).connect().await
+    }
+    async fn identify(&mut self) -> Result<Identity, BoxError> {
+        (**self).identify().await
+    }
+    async fn next_sample(&mut self) -> Result<Option<RlgSample>, BoxError> {
+        (**self).next_sample().await
+    }
+    fn stats(&self) -> counter::StreamStats {
+        (**self).stats()
+    }
+    fn sync_mode(&self) -> SyncMode {
+        (**self).sync_mode()
+    }
+}
+
+/// Normalise an angle to [0, 360) degrees.
+pub fn wrap_deg(angle_deg: f64) -> f64 {
+    let a = angle_deg.rem_euclid(360.0);
+    if a >= 360.0 {
+        0.0
+    } else {
+        a
+    }
+}
