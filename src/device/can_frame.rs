@@ -168,17 +168,40 @@ impl FrameLayout {
     }
 }
 
+/// Receives every frame offered to a decoder, with its (µs-quantised) timestamp: used to
+/// record the raw CAN stream as a candump log.
+pub type FrameTap = Box<dyn FnMut(f64, &CanFrame) + Send>;
+
 /// Stateful decoder of one RLG stream: layout + sequence/counter tracking.
-#[derive(Debug, Clone)]
+///
+/// Timestamps are quantised to whole microseconds (the candump resolution), so a replay of a
+/// recorded log reproduces them bit for bit.
 pub struct RlgDecoder {
     layout: FrameLayout,
     tracker: SampleTracker,
+    tap: Option<FrameTap>,
+}
+
+impl std::fmt::Debug for RlgDecoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RlgDecoder").field("layout", &self.layout).field("stats", &self.tracker.stats).finish()
+    }
+}
+
+/// Quantise a timestamp to whole microseconds.
+pub fn quantize_us(t_s: f64) -> f64 {
+    (t_s * 1e6).round() / 1e6
 }
 
 impl RlgDecoder {
     pub fn new(layout: FrameLayout) -> Self {
         let tracker = SampleTracker::new(layout.sequence_bits(), layout.counter_bits());
-        Self { layout, tracker }
+        Self { layout, tracker, tap: None }
+    }
+
+    /// Install a tap that sees every frame pushed (before any filtering).
+    pub fn set_tap(&mut self, tap: FrameTap) {
+        self.tap = Some(tap);
     }
 
     pub fn layout(&self) -> &FrameLayout {
@@ -198,6 +221,10 @@ impl RlgDecoder {
     /// our id; `Ok(None)` for frames of other ids, duplicates and late frames (counted in
     /// [`stats`](Self::stats)); `Err` for a frame of our id that does not fit the layout.
     pub fn push(&mut self, frame: &CanFrame, timestamp_s: f64) -> Result<Option<RlgSample>, FrameError> {
+        let timestamp_s = quantize_us(timestamp_s);
+        if let Some(tap) = self.tap.as_mut() {
+            tap(timestamp_s, frame);
+        }
         if !self.layout.matches(frame) {
             self.tracker.stats.ignored += 1;
             return Ok(None);

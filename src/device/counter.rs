@@ -22,7 +22,8 @@ pub fn wrap_delta(prev_raw: u64, raw: u64, bits: u32) -> i64 {
     let d = raw.wrapping_sub(prev_raw) & m;
     let half = 1u64 << (bits - 1);
     if d >= half {
-        d as i64 - (1i64 << bits)
+        // Sign-extend: d − 2^bits in two's complement.
+        (d | !m) as i64
     } else {
         d as i64
     }

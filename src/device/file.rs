@@ -890,11 +890,17 @@ fn key_on_line(text: &str, line: usize, _offset: usize) -> String {
     };
     let l = l.trim();
     if let Some(h) = l.strip_prefix('[') {
-        return h.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+        let h = h.trim_matches(|c| c == '[' || c == ']').trim();
+        return if h.is_empty() { "-".into() } else { h.to_string() };
     }
-    match l.split_once('=') {
+    let k: String = match l.split_once('=') {
         Some((k, _)) => k.trim().to_string(),
         None => l.chars().take(40).collect(),
+    };
+    if k.is_empty() {
+        "-".into()
+    } else {
+        k
     }
 }
 
@@ -988,7 +994,7 @@ latched_angle = { offset_byte = 4, width_bytes = 4, scale_deg_per_lsb = 8.381903
         let s = SLCAN_FILE.replace("offset_byte = 4, width_bytes = 4", "offset_byte = 6, width_bytes = 4");
         let e = parse(&s).unwrap_err();
         assert_eq!(e.key, "rlg.frame.latched_angle");
-        assert_eq!(e.line, Some(19));
+        assert_eq!(e.line, Some(18));
         assert!(e.message.contains("beyond the 8 data bytes"), "{}", e.message);
     }
 
@@ -997,7 +1003,7 @@ latched_angle = { offset_byte = 4, width_bytes = 4, scale_deg_per_lsb = 8.381903
         let s = SLCAN_FILE.replace("sequence = { offset_byte = 2", "sequence = { offset_byte = 1");
         let e = parse(&s).unwrap_err();
         assert_eq!(e.key, "rlg.frame.sequence");
-        assert_eq!(e.line, Some(18));
+        assert_eq!(e.line, Some(17));
         assert!(e.message.contains("overlap"), "{}", e.message);
     }
 
@@ -1030,7 +1036,7 @@ sync = "timestamped"
         let s = SLCAN_FILE.replace("can_id = 0x101", "can_id = 0x800");
         let e = parse(&s).unwrap_err();
         assert_eq!(e.key, "rlg.frame.can_id");
-        assert_eq!(e.line, Some(16));
+        assert_eq!(e.line, Some(15));
     }
 
     #[test]

@@ -10,20 +10,21 @@
 
 pub mod acquire;
 pub mod can_frame;
-//TMP pub mod check;
-//TMP pub mod cli;
+pub mod check;
+pub mod cli;
 pub mod counter;
 pub mod file;
-//TMP pub mod modbus;
+pub mod modbus;
 pub mod pairing;
-//TMP pub mod replay;
+#[cfg(target_os = "linux")]
+pub mod replay;
 pub mod serial_template;
-//TMP pub mod serial_turntable;
+pub mod serial_turntable;
 pub mod sim;
 pub mod slcan;
 #[cfg(target_os = "linux")]
-//TMP pub mod socketcan_rlg;
-//TMP pub mod virtual_hw;
+pub mod socketcan_rlg;
+pub mod virtual_hw;
 
 use async_trait::async_trait;
 use std::fmt;
@@ -266,6 +267,11 @@ pub trait RlgSource: Send {
     fn stats(&self) -> counter::StreamStats;
     /// Whether samples carry a latched angle (`Latched`) or must be paired by timestamp.
     fn sync_mode(&self) -> SyncMode;
+    /// Record every raw frame (with its timestamp) through `tap`, e.g. into a candump log.
+    /// Sources without raw frames ignore it.
+    fn set_frame_tap(&mut self, tap: can_frame::FrameTap) {
+        let _ = tap;
+    }
 }
 
 #[async_trait]
@@ -310,6 +316,58 @@ impl<T: RlgSource + ?Sized> RlgSource for Box<T> {
     fn sync_mode(&self) -> SyncMode {
         (**self).sync_mode()
     }
+    fn set_frame_tap(&mut self, tap: can_frame::FrameTap) {
+        (**self).set_frame_tap(tap)
+    }
+}
+
+/// The adapters a device file selects, ready to connect.
+pub struct Devices {
+    pub turntable: Box<dyn Turntable>,
+    pub rlg: Box<dyn RlgSource>,
+    /// The simulated bench, when either device is `sim`.
+    pub bench: Option<sim::SimBench>,
+}
+
+impl std::fmt::Debug for Devices {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Devices").finish_non_exhaustive()
+    }
+}
+
+/// Create the adapters named in a device file (nothing is opened until `connect`).
+pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
+    use file::{RlgKind, TurntableKind};
+    let needs_bench = file.turntable.kind == TurntableKind::Sim || file.rlg.kind == RlgKind::Sim;
+    let bench = needs_bench.then(|| sim::SimBench::new(file));
+    let turntable: Box<dyn Turntable> = match file.turntable.kind {
+        TurntableKind::Sim => match &bench {
+            Some(b) => Box::new(sim::SimTurntable::new(b.clone())),
+            None => return Err(GenericError::new(ErrorKind::Other, "no sim bench").into()),
+        },
+        TurntableKind::ModbusTcp | TurntableKind::ModbusRtu => {
+            Box::new(modbus::ModbusTurntable::from_config(&file.turntable)?)
+        }
+        TurntableKind::Serial => Box::new(serial_turntable::SerialTurntable::from_config(&file.turntable)?),
+    };
+    let rlg: Box<dyn RlgSource> = match file.rlg.kind {
+        RlgKind::Sim => match &bench {
+            Some(b) => Box::new(sim::SimRlg::new(
+                b.clone(),
+                file.rlg.frame.clone().unwrap_or_else(file::FrameLayout::default_virtual),
+                file.rlg.sync,
+            )),
+            None => return Err(GenericError::new(ErrorKind::Other, "no sim bench").into()),
+        },
+        RlgKind::Slcan => Box::new(slcan::SlcanRlg::from_config(&file.rlg)?),
+        #[cfg(target_os = "linux")]
+        RlgKind::Socketcan => Box::new(socketcan_rlg::SocketcanRlg::from_config(&file.rlg)?),
+        #[cfg(not(target_os = "linux"))]
+        RlgKind::Socketcan => {
+            return Err(GenericError::new(ErrorKind::Configuration, "SocketCAN is Linux-only").into())
+        }
+    };
+    Ok(Devices { turntable, rlg, bench })
 }
 
 /// Normalise an angle to [0, 360) degrees.

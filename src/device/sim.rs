@@ -554,6 +554,10 @@ impl RlgSource for SimRlg {
     fn sync_mode(&self) -> SyncMode {
         self.sync
     }
+
+    fn set_frame_tap(&mut self, tap: super::can_frame::FrameTap) {
+        self.decoder.set_tap(tap);
+    }
 }
 
 #[cfg(test)]

@@ -484,6 +484,10 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> RlgSource for SlcanRlg<S> {
     fn sync_mode(&self) -> SyncMode {
         self.sync
     }
+
+    fn set_frame_tap(&mut self, tap: super::can_frame::FrameTap) {
+        self.decoder.set_tap(tap);
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,117 @@
+//! `northbench check --devices FILE`: what a technician runs first at the bench. Connect,
+//! identify, read the turntable status and one second of RLG samples; one PASS/FAIL line per
+//! device with the reason.
+
+use super::file::DeviceFile;
+use super::{open_devices, SyncMode};
+use std::time::Duration;
+
+/// Result for one device.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CheckLine {
+    /// `turntable` or `rlg`.
+    pub device: &'static str,
+    pub pass: bool,
+    pub detail: String,
+}
+
+impl std::fmt::Display for CheckLine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {}: {}", if self.pass { "PASS" } else { "FAIL" }, self.device, self.detail)
+    }
+}
+
+/// Check both devices of a device file, reading `window_s` seconds of RLG samples.
+pub async fn check_devices(file: &DeviceFile, window_s: f64) -> Vec<CheckLine> {
+    let mut lines = Vec::new();
+    let mut devices = match open_devices(file) {
+        Ok(d) => d,
+        Err(e) => {
+            let l = |device| CheckLine { device, pass: false, detail: format!("cannot create adapter: {e} [{}]", e.kind()) };
+            return vec![l("turntable"), l("rlg")];
+        }
+    };
+    let tt_kind = file.turntable.kind.as_str();
+    let tt = &mut devices.turntable;
+    let turntable = async {
+        tt.connect().await?;
+        let id = tt.identify().await?;
+        let st = tt.status().await?;
+        Ok::<_, super::BoxError>((id, st))
+    }
+    .await;
+    lines.push(match turntable {
+        Err(e) => CheckLine { device: "turntable", pass: false, detail: format!("{tt_kind}: {e} [{}]", e.kind()) },
+        Ok((id, st)) => {
+            let what = format!(
+                "{tt_kind} {}: \"{}\"; rate {:.4} deg/s, angle {:.4} deg, zero pulse seen: {}, faults {:#06X}",
+                id.endpoint,
+                id.description,
+                st.rate_dps,
+                st.angle_deg,
+                if st.zero_pulse_seen { "yes" } else { "no" },
+                st.faults
+            );
+            CheckLine { device: "turntable", pass: st.faults == 0, detail: if st.faults == 0 { what } else { format!("fault bits set: {what}") } }
+        }
+    });
+
+    let rlg_kind = file.rlg.kind.as_str();
+    let expected = (file.rlg.sample_rate_hz * window_s).round().max(1.0) as u64;
+    let capture = file.turntable.modbus.as_ref().is_some_and(|m| m.registers.contains_key("capture_data"));
+    let rlg = &mut devices.rlg;
+    // Bound the whole read: window + receive timeout + margin.
+    let limit = Duration::from_secs_f64(window_s + file.rlg.receive_timeout_s + 2.0);
+    let res = tokio::time::timeout(limit, async {
+        rlg.connect().await?;
+        let id = rlg.identify().await?;
+        let mut n: u64 = 0;
+        let mut t_first = None;
+        let mut no_angle = 0u64;
+        let t_wall = tokio::time::Instant::now();
+        loop {
+            let Some(s) = rlg.next_sample().await? else { break };
+            n += 1;
+            if s.latched_angle_deg.is_none() {
+                no_angle += 1;
+            }
+            let t0 = *t_first.get_or_insert(s.timestamp_s);
+            if s.timestamp_s - t0 >= window_s || n >= expected || t_wall.elapsed().as_secs_f64() > window_s + 0.5 {
+                break;
+            }
+        }
+        Ok::<_, super::BoxError>((id, n, no_angle))
+    })
+    .await;
+    let stats = rlg.stats();
+    lines.push(match res {
+        Err(_) => CheckLine { device: "rlg", pass: false, detail: format!("{rlg_kind}: no complete second of samples within {limit:?} [timeout]") },
+        Ok(Err(e)) => CheckLine { device: "rlg", pass: false, detail: format!("{rlg_kind}: {e} [{}]", e.kind()) },
+        Ok(Ok((id, n, no_angle))) => {
+            let bad = stats.dropped + stats.duplicates + stats.out_of_order + stats.decode_errors;
+            let mut reasons = Vec::new();
+            if n * 10 < expected * 9 {
+                reasons.push(format!("only {n} of {expected} expected samples"));
+            }
+            if bad * 100 > n.max(1) {
+                reasons.push(format!(
+                    "stream faults: {} dropped, {} duplicated, {} out of order, {} undecodable",
+                    stats.dropped, stats.duplicates, stats.out_of_order, stats.decode_errors
+                ));
+            }
+            if file.rlg.sync == SyncMode::Latched && no_angle > 0 && !capture {
+                reasons.push(format!("sync = latched but {no_angle} samples carry no angle and no capture buffer is configured"));
+            }
+            let what = format!(
+                "{rlg_kind} {}: \"{}\"; {n} samples ({} dropped, {} dup, {} late, {} undecodable), sync {:?}",
+                id.endpoint, id.description, stats.dropped, stats.duplicates, stats.out_of_order, stats.decode_errors, file.rlg.sync
+            );
+            if reasons.is_empty() {
+                CheckLine { device: "rlg", pass: true, detail: what }
+            } else {
+                CheckLine { device: "rlg", pass: false, detail: format!("{}; {what}", reasons.join("; ")) }
+            }
+        }
+    });
+    lines
+}
