@@ -167,7 +167,8 @@ async fn run(
     loop {
         let s = next(rlg).await?;
         let t0 = *t_start.get_or_insert(s.timestamp_s);
-        let done = s.timestamp_s - t0 >= cfg.duration_s;
+        // Timestamps are whole µs: allow for rounding in the difference.
+        let done = s.timestamp_s - t0 >= cfg.duration_s - 1e-9;
         last_ts = f64::max(last_ts, s.timestamp_s);
         match (mode, s.latched_angle_deg) {
             (SyncMode::Latched, Some(a)) => {

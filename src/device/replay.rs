@@ -172,6 +172,8 @@ impl RlgSource for ReplayRlg {
             if self.pace == Pace::Recorded {
                 let (t0, first) = *self.start.get_or_insert((tokio::time::Instant::now(), t_us));
                 tokio::time::sleep_until(t0 + Duration::from_micros(t_us.saturating_sub(first))).await;
+            } else if self.frames.len() % 256 == 0 {
+                tokio::task::yield_now().await;
             }
             if let Some(s) = self.decoder.push(&f, t_us as f64 / 1e6)? {
                 return Ok(Some(s));

@@ -534,6 +534,9 @@ impl RlgSource for SimRlg {
             let tick = self.bench.step();
             if self.bench.clock == SimClock::RealTime {
                 tokio::time::sleep_until(start + Duration::from_secs_f64(tick.t_s)).await;
+            } else if tick.seq % 256 == 255 {
+                // As fast as possible, but let timers and other tasks (abort, timeouts) run.
+                tokio::task::yield_now().await;
             }
             let at_rate = self.bench.lock().physics.at_rate(self.bench.rate_tolerance_dps);
             let frame = tick_frame(&self.layout, &tick, at_rate);

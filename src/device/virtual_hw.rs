@@ -353,16 +353,14 @@ fn link(path: &str, target: &str) -> Result<PathBuf, VirtualError> {
 }
 
 /// Resolves when shutdown is requested or the injected disconnect has happened.
-fn until_down(bench: SimBench, mut shut: watch::Receiver<bool>) -> impl Future<Output = ()> + Send + Sync + 'static {
-    async move {
-        loop {
-            if *shut.borrow() || bench.is_disconnected() {
-                return;
-            }
-            tokio::select! {
-                _ = shut.changed() => {}
-                _ = tokio::time::sleep(Duration::from_millis(10)) => {}
-            }
+async fn until_down(bench: SimBench, mut shut: watch::Receiver<bool>) {
+    loop {
+        if *shut.borrow() || bench.is_disconnected() {
+            return;
+        }
+        tokio::select! {
+            _ = shut.changed() => {}
+            _ = tokio::time::sleep(Duration::from_millis(10)) => {}
         }
     }
 }
