@@ -1,0 +1,356 @@
+//! Preprocessing of raw samples into increments (paper eq. 5), and the regressor rows.
+//!
+//! For samples i−1, i with (compensated) encoder angles α (rad):
+//! `Y_i = counts_i·Q − (α_i − α_{i−1}) sinθ − ω_ie sinL sinθ Δt_i`, the Earth term
+//! `A cos(η_i + ψ + φ)·Δt·sinc(Δα/2)` with `η_i = (α_i + α_{i−1})/2` remaining.
+
+use crate::model::{
+    expected_earth_amplitude_rad_per_s, vertical_earth_rate_rad_per_s, EncoderError, Mount, Site,
+    RAD_PER_ARCSEC,
+};
+use crate::session::{Sample, SessionMeta};
+
+/// The constants a preprocessor needs, from the session metadata.
+#[derive(Debug, Clone)]
+pub struct Setup {
+    pub site: Site,
+    pub mount: Mount,
+    /// Scale factor Q, rad per pulse.
+    pub q_rad: f64,
+    pub sin_theta: f64,
+    /// ω_ie sinL sinθ, rad/s.
+    pub vertical_rate_rad_s: f64,
+    /// ω_ie cosL cosθ, rad/s.
+    pub expected_amplitude_rad_s: f64,
+    /// Mount offset ψ, rad.
+    pub psi_rad: f64,
+}
+
+impl Setup {
+    pub fn from_meta(meta: &SessionMeta) -> Self {
+        let site = meta.site();
+        let mount = meta.mount();
+        Setup {
+            site,
+            mount,
+            q_rad: meta.rlg.scale_factor_arcsec_per_pulse * RAD_PER_ARCSEC,
+            sin_theta: mount.sensitive_axis_elevation_deg.to_radians().sin(),
+            vertical_rate_rad_s: vertical_earth_rate_rad_per_s(&site, &mount),
+            expected_amplitude_rad_s: expected_earth_amplitude_rad_per_s(&site, &mount),
+            psi_rad: mount.axis_azimuth_offset_deg.to_radians(),
+        }
+    }
+}
+
+/// One preprocessed increment between two samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Increment {
+    /// Interval Δt, s.
+    pub dt_s: f64,
+    /// Y, rad.
+    pub y_rad: f64,
+    /// Mid-interval angle η, rad (compensated encoder).
+    pub eta_rad: f64,
+    /// Angle at the end of the interval (compensated), rad.
+    pub alpha_rad: f64,
+    /// Angle at the start of the interval (compensated), rad.
+    pub alpha_prev_rad: f64,
+    /// Mid-interval time, s.
+    pub t_mid_s: f64,
+}
+
+impl Increment {
+    /// `sin(Δα/2)/(Δα/2)`: the averaging of cos over the interval.
+    #[inline]
+    pub fn sinc(&self) -> f64 {
+        let half = 0.5 * (self.alpha_rad - self.alpha_prev_rad);
+        if half.abs() < 1e-4 {
+            1.0 - half * half / 6.0
+        } else {
+            half.sin() / half
+        }
+    }
+}
+
+/// Turns samples into increments; keeps the previous sample.
+#[derive(Debug, Clone)]
+pub struct Preprocessor {
+    setup: Setup,
+    compensation: Option<EncoderError>,
+    prev: Option<(f64, f64)>,
+}
+
+impl Preprocessor {
+    /// `compensation`: the encoder error to remove from every reading (α = α′ − f(α)).
+    pub fn new(setup: Setup, compensation: Option<EncoderError>) -> Self {
+        let compensation = compensation.filter(|c| !c.is_zero());
+        Preprocessor {
+            setup,
+            compensation,
+            prev: None,
+        }
+    }
+
+    pub fn setup(&self) -> &Setup {
+        &self.setup
+    }
+
+    /// The compensated table angle (rad) of a sample.
+    #[inline]
+    pub fn angle_rad(&self, s: &Sample) -> f64 {
+        let a = s.angle_deg.to_radians();
+        match &self.compensation {
+            Some(c) => c.compensate_rad(a),
+            None => a,
+        }
+    }
+
+    /// Feed the next sample; the first gives no increment.
+    #[inline]
+    pub fn push(&mut self, s: &Sample) -> Option<Increment> {
+        let alpha = self.angle_rad(s);
+        let prev = self.prev.replace((s.t_s, alpha));
+        let (t0, a0) = prev?;
+        let dt = s.t_s - t0;
+        let st = &self.setup;
+        let y =
+            s.counts as f64 * st.q_rad - (alpha - a0) * st.sin_theta - st.vertical_rate_rad_s * dt;
+        Some(Increment {
+            dt_s: dt,
+            y_rad: y,
+            eta_rad: 0.5 * (alpha + a0),
+            alpha_rad: alpha,
+            alpha_prev_rad: a0,
+            t_mid_s: 0.5 * (s.t_s + t0),
+        })
+    }
+}
+
+/// Most encoder harmonics a row can carry.
+pub const MAX_HARMONICS: usize = 16;
+
+/// Which columns a regressor row has, in order: Earth cos, Earth sin, encoder harmonics
+/// (sin k, cos k for k = 1..=harmonics), then bias, then drift. The observation Y follows as
+/// the last element of every row.
+///
+/// Parameter units: Earth columns `A cos φ`, `A sin φ` (rad/s); harmonic columns the encoder
+/// coefficients in arcsec; bias rad/s; drift rad/s².
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Layout {
+    pub harmonics: usize,
+    pub bias: bool,
+    pub drift: bool,
+}
+
+impl Layout {
+    pub fn columns(&self) -> usize {
+        2 + 2 * self.harmonics + self.bias as usize + self.drift as usize
+    }
+
+    /// Column of the sin kα coefficient (cos kα is the next one).
+    pub fn harmonic_col(&self, k: usize) -> usize {
+        2 + 2 * (k - 1)
+    }
+
+    pub fn bias_col(&self) -> Option<usize> {
+        self.bias.then_some(2 + 2 * self.harmonics)
+    }
+
+    pub fn drift_col(&self) -> Option<usize> {
+        self.drift
+            .then_some(2 + 2 * self.harmonics + self.bias as usize)
+    }
+}
+
+/// A unit phasor `(cos x, sin x)`.
+type Phasor = (f64, f64);
+
+#[inline(always)]
+fn mul(a: Phasor, b: Phasor) -> Phasor {
+    (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0)
+}
+
+/// Builds regressor rows `[h…, Y]` from samples, one per increment, without a sine or cosine
+/// per sample: the half-angle phasor `e^{iα/2}` advances by the small increment (Taylor to
+/// machine precision) and is re-anchored exactly every 4096 samples or on large steps.
+#[derive(Debug, Clone)]
+pub struct RowBuilder {
+    setup: Setup,
+    layout: Layout,
+    compensation: Option<EncoderError>,
+    psi: Phasor,
+    started: bool,
+    /// The previous sample: time (s), angle (rad), e^{iα/2}.
+    prev_t_s: f64,
+    prev_alpha_rad: f64,
+    prev_half: Phasor,
+    /// (sin kα, cos kα) of the previous sample, k = 1..=harmonics.
+    prev_harm: [(f64, f64); MAX_HARMONICS],
+    t_ref_s: f64,
+    since_anchor: u32,
+}
+
+impl RowBuilder {
+    pub fn new(setup: Setup, layout: Layout, compensation: Option<EncoderError>) -> Self {
+        assert!(layout.harmonics <= MAX_HARMONICS);
+        let psi = (setup.psi_rad.cos(), setup.psi_rad.sin());
+        RowBuilder {
+            setup,
+            layout,
+            compensation: compensation.filter(|c| !c.is_zero()),
+            psi,
+            started: false,
+            prev_t_s: 0.0,
+            prev_alpha_rad: 0.0,
+            prev_half: (1.0, 0.0),
+            prev_harm: [(0.0, 0.0); MAX_HARMONICS],
+            t_ref_s: 0.0,
+            since_anchor: 0,
+        }
+    }
+
+    /// Feed a sample; for every one after the first, fills `out` (length columns + 1) and
+    /// returns the interval Δt (s).
+    #[inline(always)]
+    pub fn push<const M: usize>(&mut self, s: &Sample, out: &mut [f64; M]) -> Option<f64> {
+        debug_assert_eq!(M, self.layout.columns() + 1);
+        let mut alpha = s.angle_deg.to_radians();
+        if let Some(c) = &self.compensation {
+            alpha = c.compensate_rad(alpha);
+        }
+        if !self.started {
+            let (sh, ch) = (0.5 * alpha).sin_cos();
+            self.started = true;
+            self.prev_t_s = s.t_s;
+            self.prev_alpha_rad = alpha;
+            self.prev_half = (ch, sh);
+            self.t_ref_s = s.t_s;
+            if self.layout.harmonics > 0 {
+                let mut h = [(0.0, 0.0); MAX_HARMONICS];
+                self.harmonics_of((ch, sh), &mut h);
+                self.prev_harm = h;
+            }
+            return None;
+        }
+        let half_step = 0.5 * (alpha - self.prev_alpha_rad);
+        self.since_anchor += 1;
+        let small = half_step.abs() < 1e-3;
+        let half = if small && self.since_anchor < 4096 {
+            let x2 = half_step * half_step;
+            let c = 1.0 - x2 * (0.5 - x2 / 24.0);
+            let sn = half_step * (1.0 - x2 * (1.0 / 6.0 - x2 / 120.0));
+            mul(self.prev_half, (c, sn))
+        } else {
+            self.since_anchor = 0;
+            let (sh, ch) = (0.5 * alpha).sin_cos();
+            (ch, sh)
+        };
+        let dt = s.t_s - self.prev_t_s;
+        let st = &self.setup;
+        let y = s.counts as f64 * st.q_rad
+            - (alpha - self.prev_alpha_rad) * st.sin_theta
+            - st.vertical_rate_rad_s * dt;
+        let sinc = if small {
+            let x2 = half_step * half_step;
+            1.0 - x2 * (1.0 / 6.0 - x2 / 120.0)
+        } else {
+            half_step.sin() / half_step
+        };
+        // e^{i(η+ψ)} = e^{iα_i/2} e^{iα_{i−1}/2} e^{iψ}.
+        let (c, sn) = mul(mul(half, self.prev_half), self.psi);
+        let w = dt * sinc;
+        out[0] = w * c;
+        out[1] = -w * sn;
+        if self.layout.harmonics > 0 {
+            let mut cur = [(0.0, 0.0); MAX_HARMONICS];
+            self.harmonics_of(half, &mut cur);
+            let scale = -st.sin_theta * crate::model::RAD_PER_ARCSEC;
+            for k in 0..self.layout.harmonics {
+                out[2 + 2 * k] = scale * (cur[k].0 - self.prev_harm[k].0);
+                out[3 + 2 * k] = scale * (cur[k].1 - self.prev_harm[k].1);
+            }
+            self.prev_harm = cur;
+        }
+        let mut col = 2 + 2 * self.layout.harmonics;
+        if self.layout.bias {
+            out[col] = dt;
+            col += 1;
+        }
+        if self.layout.drift {
+            out[col] = dt * (0.5 * (s.t_s + self.prev_t_s) - self.t_ref_s);
+        }
+        out[M - 1] = y;
+        self.prev_t_s = s.t_s;
+        self.prev_alpha_rad = alpha;
+        self.prev_half = half;
+        Some(dt)
+    }
+
+    /// (sin kα, cos kα) for k = 1..=harmonics, from e^{iα/2}.
+    #[inline(always)]
+    fn harmonics_of(&self, half: Phasor, out: &mut [(f64, f64); MAX_HARMONICS]) {
+        let full = mul(half, half);
+        let mut z = full;
+        for slot in out.iter_mut().take(self.layout.harmonics) {
+            *slot = (z.1, z.0);
+            z = mul(z, full);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setup() -> Setup {
+        let meta = crate::simulate::Scenario::default().session_meta();
+        Setup::from_meta(&meta)
+    }
+
+    /// The phasor recurrence gives the same rows as direct sines and cosines.
+    #[test]
+    fn rows_match_direct_evaluation() {
+        let layout = Layout {
+            harmonics: 3,
+            bias: true,
+            drift: true,
+        };
+        let st = setup();
+        let mut rb = RowBuilder::new(st.clone(), layout, None);
+        let mut out = [0.0; 11];
+        let mut prev: Option<Sample> = None;
+        for i in 0..20_000 {
+            let t = i as f64 * 0.001;
+            let s = Sample {
+                t_s: t,
+                angle_deg: 10.0 * t + 0.3 * (7.0 * t).sin() + 1234.5,
+                counts: 77 + (i % 3),
+            };
+            let got = rb.push(&s, &mut out);
+            if let Some(p) = prev {
+                let dt = got.unwrap();
+                let (a0, a1) = (p.angle_deg.to_radians(), s.angle_deg.to_radians());
+                let half = 0.5 * (a1 - a0);
+                let w = dt * half.sin() / half;
+                let eta = 0.5 * (a0 + a1) + st.psi_rad;
+                assert!((out[0] - w * eta.cos()).abs() < 1e-15);
+                assert!((out[1] + w * eta.sin()).abs() < 1e-15);
+                for k in 1..=3 {
+                    let kf = k as f64;
+                    let sc = -st.sin_theta * crate::model::RAD_PER_ARCSEC;
+                    let ds = sc * ((kf * a1).sin() - (kf * a0).sin());
+                    let dc = sc * ((kf * a1).cos() - (kf * a0).cos());
+                    assert!((out[2 * k] - ds).abs() < 1e-17, "k={k}");
+                    assert!((out[2 * k + 1] - dc).abs() < 1e-17, "k={k}");
+                }
+                let y = s.counts as f64 * st.q_rad
+                    - (a1 - a0) * st.sin_theta
+                    - st.vertical_rate_rad_s * dt;
+                assert_eq!(out[10], y);
+            } else {
+                assert!(got.is_none());
+            }
+            prev = Some(s);
+        }
+    }
+}
