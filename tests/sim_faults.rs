@@ -9,8 +9,9 @@ use northbench::device::{open_devices, Direction, ErrorKind};
 
 fn sim_with(faults: &str, extra_sim: &str) -> DeviceFile {
     let base = std::fs::read_to_string(common::devices_dir().join("sim.toml")).unwrap();
-    let base = base.replace("[faults]", &format!("{extra_sim}\n[faults]\n{faults}"));
-    // extra_sim lines go into [sim] (they come just before [faults]).
+    let base = base
+        .replace("[sim]\n", &format!("[sim]\n{extra_sim}\n"))
+        .replace("[faults]\n", &format!("[faults]\n{faults}\n"));
     DeviceFile::parse(&base, std::path::Path::new("sim-faults.toml")).unwrap()
 }
 

@@ -579,10 +579,9 @@ pub struct SimConfig {
     pub initial_angle_deg: f64,
     /// Raw counter value at t = 0 (set near the wrap to exercise it).
     pub counter_start_raw: u64,
-    /// Encoder error constant term, arcsec.
-    pub encoder_a0_arcsec: f64,
-    /// Encoder error harmonics `[k, sin_arcsec, cos_arcsec]`.
-    pub encoder_harmonics: Vec<[f64; 3]>,
+    /// Encoder error f(α) (core `model::EncoderError`): `[sim.encoder]` with `a0_arcsec` and
+    /// `harmonics = [{ k, sin_arcsec, cos_arcsec }, …]`.
+    pub encoder: crate::model::EncoderError,
     /// Identification string the simulated controller reports.
     pub identity: String,
 }
@@ -599,8 +598,7 @@ impl Default for SimConfig {
             seed: 1,
             initial_angle_deg: 0.0,
             counter_start_raw: 0,
-            encoder_a0_arcsec: 0.0,
-            encoder_harmonics: Vec::new(),
+            encoder: crate::model::EncoderError::default(),
             identity: "northbench virtual turntable v1".into(),
         }
     }
@@ -783,14 +781,7 @@ impl DeviceFile {
         if !(s.arw_deg_per_sqrt_h.is_finite() && s.arw_deg_per_sqrt_h >= 0.0) {
             return Err(("sim.arw_deg_per_sqrt_h".into(), "must be ≥ 0".into()));
         }
-        for (i, h) in s.encoder_harmonics.iter().enumerate() {
-            if !(h[0] >= 1.0 && h[0].fract() == 0.0) {
-                return Err((
-                    "sim.encoder_harmonics".into(),
-                    format!("entry {i}: harmonic order k = {} must be a positive integer", h[0]),
-                ));
-            }
-        }
+        s.encoder.validate().map_err(|m| ("sim.encoder".to_string(), m))?;
         if !(self.faults.jitter_max_s.is_finite() && self.faults.jitter_max_s >= 0.0) {
             return Err(("faults.jitter_max_s".into(), "must be ≥ 0".into()));
         }

@@ -55,6 +55,29 @@ impl PairedSample {
     }
 }
 
+/// Convert paired samples to the core session format: angles unwrapped (continuous across
+/// 360°), counts of the first row set to 0 as the session format specifies.
+pub fn to_session_samples(samples: &[PairedSample]) -> Vec<crate::session::Sample> {
+    let mut out = Vec::with_capacity(samples.len());
+    let mut prev: Option<f64> = None;
+    for s in samples {
+        let angle_deg = match prev {
+            None => s.angle_deg,
+            Some(p) => {
+                let d = (s.angle_deg - p).rem_euclid(360.0);
+                p + if d > 180.0 { d - 360.0 } else { d }
+            }
+        };
+        out.push(crate::session::Sample {
+            t_s: s.t_s,
+            angle_deg,
+            counts: if prev.is_none() { 0 } else { s.counts },
+        });
+        prev = Some(angle_deg);
+    }
+    out
+}
+
 /// Interpolates polled angles at RLG timestamps; samples wait until a poll at or after their
 /// timestamp has arrived, so none is dropped while polls keep coming.
 #[derive(Debug, Default)]
@@ -154,6 +177,15 @@ mod tests {
         p.push_poll(2.0, 3.0);
         p.drain(&mut out);
         assert!((out[1].angle_deg - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn session_samples_are_unwrapped() {
+        let mk = |seq: u64, a: f64| PairedSample { seq, t_s: seq as f64, counts: 5, angle_deg: a, source: AngleSource::Frame, status: 0 };
+        let s = to_session_samples(&[mk(0, 359.5), mk(1, 0.5), mk(2, 1.5)]);
+        assert_eq!(s[0].counts, 0);
+        assert_eq!(s[1].counts, 5);
+        assert!((s[2].angle_deg - 361.5).abs() < 1e-9);
     }
 
     proptest! {

@@ -31,13 +31,11 @@ use async_trait::async_trait;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
-use std::f64::consts::PI;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-/// WGS-84 Earth rotation rate, rad/s.
-pub const EARTH_RATE_RAD_PER_S: f64 = 7.292_115_146_7e-5;
-const ARCSEC_TO_RAD: f64 = PI / (180.0 * 3600.0);
+pub use crate::model::EARTH_RATE_RAD_PER_S;
+use crate::simulate::{integral_cos_sin, RlgCounter};
 
 /// Fault bit set in `TurntableStatus::faults` by the simulated controller when stalled.
 pub const FAULT_STALL: u16 = 0x0001;
@@ -71,7 +69,8 @@ pub struct BenchPhysics {
     angle_deg: f64,
     rate_dps: f64,
     target_dps: f64,
-    g_rad: f64,
+    counter: RlgCounter,
+    counter_total: i64,
     seq: u64,
     zero_seen: bool,
     stall: bool,
@@ -88,7 +87,8 @@ impl BenchPhysics {
             angle_deg: cfg.initial_angle_deg,
             rate_dps: 0.0,
             target_dps: 0.0,
-            g_rad: 0.0,
+            counter: RlgCounter::new(cfg.scale_arcsec_per_count, 64, 0.0, 0),
+            counter_total: 0,
             seq: 0,
             zero_seen: false,
             stall,
@@ -98,13 +98,7 @@ impl BenchPhysics {
 
     /// Encoder error f(α), arcsec.
     pub fn encoder_error_arcsec(&self, angle_rad: f64) -> f64 {
-        self.cfg.encoder_a0_arcsec
-            + self
-                .cfg
-                .encoder_harmonics
-                .iter()
-                .map(|h| h[1] * (h[0] * angle_rad).sin() + h[2] * (h[0] * angle_rad).cos())
-                .sum::<f64>()
+        self.cfg.encoder.error_arcsec(angle_rad)
     }
 
     pub fn encoder_angle_deg(&self) -> f64 {
@@ -155,20 +149,17 @@ impl BenchPhysics {
         let th = self.cfg.tilt_deg.to_radians();
         let phi = self.cfg.azimuth_deg.to_radians();
         let (a0r, a1r) = (a0.to_radians(), a1.to_radians());
-        // ∫cos(α+φ)dt over the step with α linear in t.
+        // ∫cos(α+φ)dt over the step with α linear in t (core simulator building block).
         let dar = a1r - a0r;
-        let icos = if dar.abs() > 1e-12 {
-            ((a1r + phi).sin() - (a0r + phi).sin()) * dt / dar
-        } else {
-            (0.5 * (a0r + a1r) + phi).cos() * dt
-        };
+        let (icos, _) = integral_cos_sin(a0r, a1r, phi, dt);
         let w = EARTH_RATE_RAD_PER_S;
-        self.g_rad += dar * th.sin() + w * lat.sin() * th.sin() * dt + w * lat.cos() * th.cos() * icos;
+        let mut dg = dar * th.sin() + w * lat.sin() * th.sin() * dt + w * lat.cos() * th.cos() * icos;
         if self.cfg.arw_deg_per_sqrt_h > 0.0 {
-            let n = self.cfg.arw_deg_per_sqrt_h.to_radians() / 60.0;
+            let n = crate::model::arw_rad_per_sqrt_s(self.cfg.arw_deg_per_sqrt_h);
             let z: f64 = self.rng.sample(rand_distr::StandardNormal);
-            self.g_rad += n * dt.sqrt() * z;
+            dg += n * dt.sqrt() * z;
         }
+        self.counter_total += self.counter.advance(dg);
         let e0 = a0 + self.encoder_error_arcsec(a0r) / 3600.0;
         let e1 = a1 + self.encoder_error_arcsec(a1r) / 3600.0;
         let zero_pulse = (e0 / 360.0).floor() != (e1 / 360.0).floor();
@@ -176,8 +167,7 @@ impl BenchPhysics {
         self.rate_dps = r1;
         self.angle_deg = a1;
         self.t_s += dt;
-        let q = self.cfg.scale_arcsec_per_count * ARCSEC_TO_RAD;
-        let counter_total = (self.cfg.counter_start_raw as i64).wrapping_add((self.g_rad / q).floor() as i64);
+        let counter_total = (self.cfg.counter_start_raw as i64).wrapping_add(self.counter_total);
         let tick = SimTick {
             seq: self.seq,
             t_s: self.t_s,
