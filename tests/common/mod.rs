@@ -21,3 +21,45 @@ pub const LIMIT: Duration = Duration::from_secs(20);
 pub async fn bounded<F: std::future::Future>(f: F) -> F::Output {
     tokio::time::timeout(LIMIT, f).await.expect("test step timed out")
 }
+
+/// Whether python3 can import pymodbus. With `CI` set, a missing pymodbus is a failure
+/// (CI installs it from tests/peers/requirements.txt); otherwise the caller skips.
+pub fn pymodbus_available() -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", "import pymodbus"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !ok {
+        if std::env::var_os("CI").is_some() {
+            panic!("pymodbus is not importable but CI is set: python3 -m pip install -r tests/peers/requirements.txt");
+        }
+        eprintln!("SKIP: pymodbus not installed (python3 -m pip install -r tests/peers/requirements.txt)");
+    }
+    ok
+}
+
+pub fn peer(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests").join("peers").join(name)
+}
+
+/// A started virtual bench and the client-side device file for it.
+pub async fn start_virtual(
+    file: &DeviceFile,
+) -> (northbench::device::virtual_hw::VirtualHardware, DeviceFile) {
+    use northbench::device::virtual_hw::{VirtualHardware, VirtualOptions};
+    let opts = VirtualOptions {
+        tcp_bind_override: Some("127.0.0.1:0".parse().unwrap()),
+        link_paths: false,
+    };
+    let hw = VirtualHardware::start(file, &opts).await.expect("virtual hardware starts");
+    let client = hw.client_file(file);
+    (hw, client)
+}
+
+/// Edit a shipped device file's text and parse it.
+pub fn load_edited(name: &str, edit: impl FnOnce(String) -> String) -> DeviceFile {
+    let text = std::fs::read_to_string(devices_dir().join(name)).unwrap();
+    let text = edit(text);
+    DeviceFile::parse(&text, Path::new(name)).unwrap_or_else(|e| panic!("{e}"))
+}

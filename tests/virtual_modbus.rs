@@ -1,0 +1,172 @@
+//! The Modbus adapter against the virtual turntable over real 127.0.0.1 TCP sockets and a pty
+//! (Modbus RTU), and its failure behaviour.
+mod common;
+use common::{bounded, load_edited, start_virtual};
+use northbench::device::acquire::{acquire, AcquireConfig};
+use northbench::device::modbus::ModbusTurntable;
+use northbench::device::pairing::AngleSource;
+use northbench::device::{open_devices, Direction, ErrorKind, Turntable};
+use std::time::Duration;
+
+fn fast(file: &str) -> String {
+    // Faster ramp so real-time tests stay short.
+    file.replace("max_accel_dps2 = 10.0", "max_accel_dps2 = 100.0")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn acquire_over_modbus_tcp_and_slcan_and_capture_buffer_matches_frames() {
+    let f = load_edited("virtual-modbus-tcp.toml", |t| fast(&t));
+    let (hw, client) = start_virtual(&f).await;
+    let mut d = open_devices(&client).unwrap();
+    let id = bounded(d.turntable.identify()).await.unwrap();
+    assert_eq!(id.description, "northbench virtual turntable");
+    let mut cfg = AcquireConfig::new(10.0, Direction::Ccw, 0.5);
+    cfg.rate_tolerance_dps = 0.01;
+    cfg.settle_timeout_s = 5.0;
+    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg, std::future::pending())).await.unwrap();
+    assert!(a.samples.len() >= 450, "{} samples", a.samples.len());
+    assert!(a.samples.iter().all(|s| s.source == AngleSource::Frame));
+    // CCW at 10 °/s: −0.01° per sample (allowing for dropped frames: per seq step).
+    for w in a.samples.windows(2) {
+        let da = (w[1].angle_deg - w[0].angle_deg + 180.0).rem_euclid(360.0) - 180.0;
+        let dn = (w[1].seq - w[0].seq) as f64;
+        assert!((da + 0.01 * dn).abs() < 1e-5, "{da} over {dn}");
+        assert!(w[1].counts < 0, "CCW gives negative counts");
+    }
+    assert_eq!(hw.bench.target_dps(), 0.0, "stopped after the run");
+    // The capture buffer, read over Modbus by sample number, holds the very angles the RLG
+    // frames latched (to the encodings' resolution).
+    let last = a.samples[a.samples.len() - 70..].to_vec();
+    let angles = bounded(d.turntable.read_capture(last[0].seq, 70)).await.unwrap();
+    for s in &last {
+        let a = angles[(s.seq - last[0].seq) as usize];
+        let diff = (a - s.angle_deg + 180.0).rem_euclid(360.0) - 180.0;
+        assert!(diff.abs() < 3e-7, "seq {}: capture {a} vs frame {}", s.seq, s.angle_deg);
+    }
+    hw.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn latched_pairing_from_the_capture_buffer_when_frames_carry_no_angle() {
+    let f = load_edited("virtual-modbus-tcp.toml", |t| {
+        fast(&t).replace(
+            "latched_angle = { offset_byte = 4, width_bytes = 4, endian = \"little\", scale_deg_per_lsb = 8.381903171539307e-8 }",
+            "",
+        )
+    });
+    assert!(f.rlg.frame.as_ref().unwrap().latched_angle.is_none());
+    let (hw, client) = start_virtual(&f).await;
+    let mut d = open_devices(&client).unwrap();
+    let mut cfg = AcquireConfig::new(10.0, Direction::Cw, 0.5);
+    cfg.rate_tolerance_dps = 0.01;
+    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg, std::future::pending())).await.unwrap();
+    assert!(a.samples.len() >= 450, "{}", a.samples.len());
+    assert!(a.samples.iter().all(|s| s.source == AngleSource::CaptureBuffer));
+    for w in a.samples.windows(2) {
+        let da = (w[1].angle_deg - w[0].angle_deg + 180.0).rem_euclid(360.0) - 180.0;
+        let dn = (w[1].seq - w[0].seq) as f64;
+        assert!((da - 0.01 * dn).abs() < 1e-5, "{da} over {dn}");
+    }
+    hw.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn modbus_exception_is_reported_with_the_register_name() {
+    let f = load_edited("virtual-modbus-tcp.toml", |t| t.replace("[sim]", "[faults]\nmodbus_exception_register = \"rate_setpoint\"\n\n[sim]"));
+    let (hw, client) = start_virtual(&f).await;
+    let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
+    let e = bounded(tt.command_rate(5.0, Direction::Cw)).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::DeviceFault);
+    let msg = e.to_string();
+    assert!(msg.contains("`rate_setpoint`") && msg.contains("ServerDeviceFailure"), "{msg}");
+    // Other registers still work.
+    bounded(tt.status()).await.unwrap();
+    hw.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn disconnect_gives_disconnected_after_bounded_reconnects() {
+    let f = load_edited("virtual-modbus-tcp.toml", |t| t.replace("[sim]", "[faults]\ndisconnect_after_s = 0.3\n\n[sim]"));
+    let (hw, client) = start_virtual(&f).await;
+    let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
+    bounded(tt.status()).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    let t0 = std::time::Instant::now();
+    let e = bounded(tt.status()).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::Disconnected, "{e}");
+    // 3 attempts, backoff 0.1 s doubling: well under 3 s.
+    assert!(t0.elapsed() < Duration::from_secs(3), "{:?}", t0.elapsed());
+    hw.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn silent_server_times_out_and_over_limit_sends_nothing() {
+    use tokio::io::AsyncReadExt;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let received = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let r2 = received.clone();
+    let server = tokio::spawn(async move {
+        loop {
+            let Ok((mut s, _)) = listener.accept().await else { return };
+            let r3 = r2.clone();
+            tokio::spawn(async move {
+                let mut buf = [0u8; 256];
+                while let Ok(n) = s.read(&mut buf).await {
+                    if n == 0 {
+                        break;
+                    }
+                    r3.fetch_add(n, std::sync::atomic::Ordering::SeqCst);
+                }
+            });
+        }
+    });
+    let f = load_edited("virtual-modbus-tcp.toml", |t| t.replace("127.0.0.1:15020", &addr.to_string()));
+    let mut tt = ModbusTurntable::from_config(&f.turntable).unwrap();
+    let e = bounded(tt.command_rate(25.0, Direction::Cw)).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::LimitExceeded);
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(received.load(std::sync::atomic::Ordering::SeqCst), 0, "nothing sent for a refused rate");
+    let t0 = std::time::Instant::now();
+    let e = bounded(tt.status()).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
+    assert!(e.to_string().contains("`rate`"), "{e}");
+    assert!(t0.elapsed() < Duration::from_secs(2));
+    server.abort();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn modbus_rtu_over_a_pty() {
+    let f = load_edited("virtual-modbus-tcp.toml", |t| {
+        fast(&t)
+            .replace("kind = \"modbus-tcp\"", "kind = \"modbus-rtu\"")
+            .replace("address = \"127.0.0.1:15020\"", "path = \"/tmp/northbench-test-rtu-unused\"\nbaud = 115200")
+    });
+    let (hw, client) = start_virtual(&f).await;
+    let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
+    let id = bounded(tt.identify()).await.unwrap();
+    assert_eq!(id.adapter, "modbus-rtu");
+    assert_eq!(id.description, "northbench virtual turntable");
+    bounded(tt.command_rate(4.0, Direction::Ccw)).await.unwrap();
+    assert_eq!(hw.bench.target_dps(), -4.0);
+    let mut rate = 0.0;
+    for _ in 0..100 {
+        rate = bounded(tt.status()).await.unwrap().rate_dps;
+        if (rate + 4.0).abs() < 1e-3 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!((rate + 4.0).abs() < 1e-3, "{rate}");
+    bounded(tt.stop()).await.unwrap();
+    assert_eq!(hw.bench.target_dps(), 0.0);
+    drop(tt);
+    // A request to another slave id gets no answer: timeout, not a wrong answer.
+    let mut other = client.turntable.clone();
+    other.modbus.as_mut().unwrap().slave_id = 9;
+    other.request_timeout_s = 0.2;
+    let mut tt9 = ModbusTurntable::from_config(&other).unwrap();
+    let e = bounded(tt9.status()).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
+    hw.shutdown().await;
+}
