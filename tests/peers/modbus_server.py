@@ -50,7 +50,8 @@ async def action(fc, start, address, count, current, set_values):
     if fc == 4:
         img = input_image()
         for i in range(len(current)):
-            current[i] = img[start + i]
+            if 0 <= start + i < len(img):
+                current[i] = img[start + i]
     elif fc in (6, 16) and set_values is not None:
         print("WRITE", address, *set_values, flush=True)
         for i, v in enumerate(set_values):
