@@ -43,12 +43,20 @@ fn decode_pair(bytes: &[u8], polls: Option<&[(f64, f64)]>) -> usize {
         splitter.push(chunk, &mut toks);
         for t in toks.drain(..) {
             let Token::Line(l) = t else { continue };
-            let Ok(Incoming::Frame(f, _)) = parse_incoming(&l) else { continue };
+            let Ok(Incoming::Frame(f, _)) = parse_incoming(&l) else {
+                continue;
+            };
             let ts = k as f64 * 1e-3 + 1e-3;
             k += 1;
-            let Ok(Some(s)) = dec.push(&f, ts) else { continue };
+            let Ok(Some(s)) = dec.push(&f, ts) else {
+                continue;
+            };
             match polls {
-                None => out.push(PairedSample::latched(&s, s.latched_angle_deg.unwrap_or(0.0), AngleSource::Frame)),
+                None => out.push(PairedSample::latched(
+                    &s,
+                    s.latched_angle_deg.unwrap_or(0.0),
+                    AngleSource::Frame,
+                )),
                 Some(p) => {
                     while poll_i < p.len() && p[poll_i].0 <= ts + 0.0095 {
                         pairer.push_poll(p[poll_i].0, p[poll_i].1);
@@ -61,19 +69,30 @@ fn decode_pair(bytes: &[u8], polls: Option<&[(f64, f64)]>) -> usize {
         }
     }
     let st = dec.stats();
-    assert_eq!(st.dropped + st.duplicates + st.out_of_order + st.decode_errors, 0, "{st:?}");
+    assert_eq!(
+        st.dropped + st.duplicates + st.out_of_order + st.decode_errors,
+        0,
+        "{st:?}"
+    );
     out.len()
 }
 
 fn bench(c: &mut Criterion) {
     let (bytes, polls) = stream();
     assert_eq!(decode_pair(&bytes, None), N, "latched: every frame paired");
-    assert!(decode_pair(&bytes, Some(&polls)) >= N - 10, "timestamped: every covered frame paired");
+    assert!(
+        decode_pair(&bytes, Some(&polls)) >= N - 10,
+        "timestamped: every covered frame paired"
+    );
     let mut g = c.benchmark_group("slcan_60k_frames");
     g.throughput(Throughput::Elements(N as u64));
     g.sample_size(20);
-    g.bench_function("decode_pair_latched", |b| b.iter(|| black_box(decode_pair(black_box(&bytes), None))));
-    g.bench_function("decode_pair_timestamped", |b| b.iter(|| black_box(decode_pair(black_box(&bytes), Some(&polls)))));
+    g.bench_function("decode_pair_latched", |b| {
+        b.iter(|| black_box(decode_pair(black_box(&bytes), None)))
+    });
+    g.bench_function("decode_pair_timestamped", |b| {
+        b.iter(|| black_box(decode_pair(black_box(&bytes), Some(&polls))))
+    });
     g.finish();
 }
 

@@ -1,15 +1,24 @@
 //! `northbench check` and `northbench virtual` through their library entry points.
 mod common;
 use common::bounded;
-use northbench::device::cli::{check_main, virtual_main, CheckArgs, VirtualArgs, EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_OK};
+use northbench::device::cli::{
+    check_main, virtual_main, CheckArgs, VirtualArgs, EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_OK,
+};
 use std::time::Duration;
 
 async fn check(path: &std::path::Path) -> (i32, String, String) {
     let mut out = Vec::new();
     let mut err = Vec::new();
-    let args = CheckArgs { devices: path.to_path_buf(), window_s: 1.0 };
+    let args = CheckArgs {
+        devices: path.to_path_buf(),
+        window_s: 1.0,
+    };
     let code = bounded(check_main(&args, &mut out, &mut err)).await;
-    (code, String::from_utf8(out).unwrap(), String::from_utf8(err).unwrap())
+    (
+        code,
+        String::from_utf8(out).unwrap(),
+        String::from_utf8(err).unwrap(),
+    )
 }
 
 #[tokio::test]
@@ -18,8 +27,14 @@ async fn check_passes_on_the_embedded_simulator() {
     assert_eq!(code, EXIT_OK, "{out}");
     let lines: Vec<&str> = out.lines().collect();
     assert_eq!(lines.len(), 2, "{out}");
-    assert!(lines[0].starts_with("PASS turntable: sim embedded"), "{out}");
-    assert!(lines[1].starts_with("PASS rlg: sim embedded") && lines[1].contains("1000 samples"), "{out}");
+    assert!(
+        lines[0].starts_with("PASS turntable: sim embedded"),
+        "{out}"
+    );
+    assert!(
+        lines[1].starts_with("PASS rlg: sim embedded") && lines[1].contains("1000 samples"),
+        "{out}"
+    );
 }
 
 #[tokio::test]
@@ -32,7 +47,11 @@ async fn check_exit_codes_for_bad_file_and_unreachable_device() {
     assert!(err.contains("bad.toml:2:") && err.contains("kind"), "{err}");
 
     // Nothing listens on this port (bound then released).
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
     let text = std::fs::read_to_string(common::devices_dir().join("virtual-modbus-tcp.toml"))
         .unwrap()
         .replace("127.0.0.1:15020", &format!("127.0.0.1:{port}"))
@@ -41,14 +60,21 @@ async fn check_exit_codes_for_bad_file_and_unreachable_device() {
     std::fs::write(&unreachable, text).unwrap();
     let (code, out, _) = check(&unreachable).await;
     assert_eq!(code, EXIT_DEVICE, "{out}");
-    assert!(out.contains("FAIL turntable: modbus-tcp:") && out.contains("[disconnected]"), "{out}");
+    assert!(
+        out.contains("FAIL turntable: modbus-tcp:") && out.contains("[disconnected]"),
+        "{out}"
+    );
     assert!(out.contains("FAIL rlg: slcan:"), "{out}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn virtual_serves_what_check_then_passes_with_the_same_file() {
     let dir = tempfile::tempdir().unwrap();
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
     let rlg_link = dir.path().join("rlg");
     let text = std::fs::read_to_string(common::devices_dir().join("virtual-modbus-tcp.toml"))
         .unwrap()
@@ -56,12 +82,20 @@ async fn virtual_serves_what_check_then_passes_with_the_same_file() {
         .replace("/tmp/northbench-modbus-tcp-rlg", rlg_link.to_str().unwrap());
     let file = dir.path().join("virtual.toml");
     std::fs::write(&file, &text).unwrap();
-    let vargs = VirtualArgs { devices: file.clone(), duration_s: Some(6.0), no_links: false };
+    let vargs = VirtualArgs {
+        devices: file.clone(),
+        duration_s: Some(6.0),
+        no_links: false,
+    };
     let server = tokio::spawn(async move {
         let mut out = Vec::new();
         let mut err = Vec::new();
         let code = virtual_main(&vargs, &mut out, &mut err).await;
-        (code, String::from_utf8(out).unwrap(), String::from_utf8(err).unwrap())
+        (
+            code,
+            String::from_utf8(out).unwrap(),
+            String::from_utf8(err).unwrap(),
+        )
     });
     // Wait (bounded) for the link to appear.
     for _ in 0..100 {
@@ -72,12 +106,21 @@ async fn virtual_serves_what_check_then_passes_with_the_same_file() {
     }
     let (code, out, _) = check(&file).await;
     assert_eq!(code, EXIT_OK, "{out}");
-    assert!(out.contains("PASS turntable: modbus-tcp") && out.contains("PASS rlg: slcan"), "{out}");
+    assert!(
+        out.contains("PASS turntable: modbus-tcp") && out.contains("PASS rlg: slcan"),
+        "{out}"
+    );
     let (vcode, vout, verr) = bounded(server).await.unwrap();
     assert_eq!(vcode, EXIT_OK, "{verr}");
-    assert!(vout.contains(&format!("turntable: Modbus TCP on 127.0.0.1:{port}")), "{vout}");
+    assert!(
+        vout.contains(&format!("turntable: Modbus TCP on 127.0.0.1:{port}")),
+        "{vout}"
+    );
     assert!(vout.contains("rlg: SLCAN on pty /dev/pts/"), "{vout}");
-    assert!(vout.contains("until SIGTERM or Ctrl-C") && vout.ends_with("stopped\n"), "{vout}");
+    assert!(
+        vout.contains("until SIGTERM or Ctrl-C") && vout.ends_with("stopped\n"),
+        "{vout}"
+    );
     assert!(!rlg_link.exists(), "link removed on exit");
 }
 
@@ -89,7 +132,11 @@ async fn virtual_refuses_non_loopback_and_socketcan() {
         .replace("127.0.0.1:15020", "0.0.0.0:15020");
     let file = dir.path().join("v.toml");
     std::fs::write(&file, text).unwrap();
-    let vargs = VirtualArgs { devices: file, duration_s: Some(0.1), no_links: true };
+    let vargs = VirtualArgs {
+        devices: file,
+        duration_s: Some(0.1),
+        no_links: true,
+    };
     let mut out = Vec::new();
     let mut err = Vec::new();
     let code = bounded(virtual_main(&vargs, &mut out, &mut err)).await;
@@ -101,11 +148,18 @@ async fn virtual_refuses_non_loopback_and_socketcan() {
         .replace("kind = \"modbus-tcp\"", "kind = \"sim\"");
     let file = dir.path().join("can.toml");
     std::fs::write(&file, text).unwrap();
-    let vargs = VirtualArgs { devices: file, duration_s: Some(0.1), no_links: true };
+    let vargs = VirtualArgs {
+        devices: file,
+        duration_s: Some(0.1),
+        no_links: true,
+    };
     let mut out = Vec::new();
     let mut err = Vec::new();
     let code = bounded(virtual_main(&vargs, &mut out, &mut err)).await;
     let err = String::from_utf8(err).unwrap();
     assert_eq!(code, EXIT_BAD_INPUT, "{err}");
-    assert!(err.contains("socketcan") && err.contains("use \"slcan\""), "{err}");
+    assert!(
+        err.contains("socketcan") && err.contains("use \"slcan\""),
+        "{err}"
+    );
 }

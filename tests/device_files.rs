@@ -23,18 +23,29 @@ fn all_shipped_device_files_parse() {
 
 #[test]
 fn error_names_file_line_and_key() {
-    let good = std::fs::read_to_string(common::devices_dir().join("virtual-modbus-tcp.toml")).unwrap();
+    let good =
+        std::fs::read_to_string(common::devices_dir().join("virtual-modbus-tcp.toml")).unwrap();
     let bad = good.replace("slave_id = 1", "slave_id = 1\nslave_name = \"x\"");
     let mut tf = tempfile::Builder::new().suffix(".toml").tempfile().unwrap();
     tf.write_all(bad.as_bytes()).unwrap();
     let e = DeviceFile::load(tf.path()).unwrap_err();
-    let line = bad.lines().position(|l| l.starts_with("slave_name")).unwrap() + 1;
+    let line = bad
+        .lines()
+        .position(|l| l.starts_with("slave_name"))
+        .unwrap()
+        + 1;
     let msg = e.to_string();
-    assert!(msg.starts_with(&format!("{}:{line}:", tf.path().display())), "{msg}");
+    assert!(
+        msg.starts_with(&format!("{}:{line}:", tf.path().display())),
+        "{msg}"
+    );
     assert!(msg.contains("slave_name"), "{msg}");
 
     // Missing register.
-    let bad = good.replace("status         = { address = 4, type = \"u16\", table = \"input\" }\n", "");
+    let bad = good.replace(
+        "status         = { address = 4, type = \"u16\", table = \"input\" }\n",
+        "",
+    );
     let e = DeviceFile::parse(&bad, std::path::Path::new("x.toml")).unwrap_err();
     assert!(e.message.contains("missing register `status`"), "{e}");
     assert_eq!(e.key, "turntable.modbus.registers");

@@ -5,7 +5,9 @@ mod common;
 use common::bounded;
 use northbench::device::acquire::{acquire, AcquireConfig, Acquisition};
 use northbench::device::file::{DeviceFile, FrameLayout};
-use northbench::device::replay::{candump_tap, Pace, RecordingTurntable, ReplayRlg, ReplayTurntable};
+use northbench::device::replay::{
+    candump_tap, Pace, RecordingTurntable, ReplayRlg, ReplayTurntable,
+};
 use northbench::device::{open_devices, Direction, RlgSource};
 use std::time::Duration;
 
@@ -17,14 +19,26 @@ async fn live_and_replay(f: &DeviceFile, cfg: &AcquireConfig) -> (Acquisition, A
     let mut rlg = d.rlg;
     let (tap, _errors) = candump_tap(std::fs::File::create(&can_log).unwrap(), "can0");
     rlg.set_frame_tap(tap);
-    let mut tt = RecordingTurntable::new(d.turntable, Box::new(std::fs::File::create(&tt_log).unwrap()));
-    let live = bounded(acquire(&mut tt, &mut *rlg, cfg, std::future::pending())).await.unwrap();
+    let mut tt = RecordingTurntable::new(
+        d.turntable,
+        Box::new(std::fs::File::create(&tt_log).unwrap()),
+    );
+    let live = bounded(acquire(&mut tt, &mut *rlg, cfg, std::future::pending()))
+        .await
+        .unwrap();
     drop(rlg); // flush the tap
     drop(tt);
-    let layout = f.rlg.frame.clone().unwrap_or_else(FrameLayout::default_virtual);
-    let mut rrlg = ReplayRlg::from_file(&can_log, layout, f.rlg.sync, Pace::AsFastAsPossible).unwrap();
+    let layout = f
+        .rlg
+        .frame
+        .clone()
+        .unwrap_or_else(FrameLayout::default_virtual);
+    let mut rrlg =
+        ReplayRlg::from_file(&can_log, layout, f.rlg.sync, Pace::AsFastAsPossible).unwrap();
     let mut rtt = ReplayTurntable::from_file(&tt_log, &f.turntable).unwrap();
-    let replay = bounded(acquire(&mut rtt, &mut rrlg, cfg, std::future::pending())).await.unwrap();
+    let replay = bounded(acquire(&mut rtt, &mut rrlg, cfg, std::future::pending()))
+        .await
+        .unwrap();
     (live, replay)
 }
 
@@ -47,7 +61,10 @@ async fn replay_is_bit_identical_latched() {
 async fn replay_is_bit_identical_timestamped_with_faults() {
     let f = common::load_edited("sim.toml", |t| {
         t.replace("sync = \"latched\"", "sync = \"timestamped\"")
-            .replace("[faults]\n", "[faults]\ndrop_every_n = 37\nduplicate_every_n = 41\nreorder_every_n = 43\n")
+            .replace(
+                "[faults]\n",
+                "[faults]\ndrop_every_n = 37\nduplicate_every_n = 41\nreorder_every_n = 43\n",
+            )
     });
     let (live, replay) = live_and_replay(&f, &cfg()).await;
     assert!(live.stats.dropped > 0 && live.stats.duplicates > 0 && live.stats.out_of_order > 0);
@@ -59,9 +76,20 @@ async fn replay_is_bit_identical_timestamped_with_faults() {
 #[tokio::test]
 async fn recorded_pace_follows_the_log_timing() {
     let frames: Vec<_> = (0..300u64)
-        .map(|i| (i * 1000, FrameLayout::default_virtual().encode(i * 40, i, 1, i as f64 * 0.01)))
+        .map(|i| {
+            (
+                i * 1000,
+                FrameLayout::default_virtual().encode(i * 40, i, 1, i as f64 * 0.01),
+            )
+        })
         .collect();
-    let mut r = ReplayRlg::from_frames(frames, FrameLayout::default_virtual(), northbench::device::SyncMode::Latched, Pace::Recorded, "mem".into());
+    let mut r = ReplayRlg::from_frames(
+        frames,
+        FrameLayout::default_virtual(),
+        northbench::device::SyncMode::Latched,
+        Pace::Recorded,
+        "mem".into(),
+    );
     let t0 = std::time::Instant::now();
     let mut n = 0;
     while let Some(s) = bounded(r.next_sample()).await.unwrap() {

@@ -26,9 +26,19 @@ fn cfg(duration_s: f64) -> AcquireConfig {
 async fn clean_run_records_latched_samples_and_stops() {
     let f = sim_with("", "");
     let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg(2.0), std::future::pending())).await.unwrap();
+    let a = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(2.0),
+        std::future::pending(),
+    ))
+    .await
+    .unwrap();
     assert_eq!(a.samples.len(), 2000);
-    assert_eq!(a.stats.dropped + a.stats.duplicates + a.stats.out_of_order, 0);
+    assert_eq!(
+        a.stats.dropped + a.stats.duplicates + a.stats.out_of_order,
+        0
+    );
     // Counts per sample ≈ 10 °/s · sin 30° · 1 ms / 0.466″ = 38.6.
     let mean = a.samples.iter().map(|s| s.counts as f64).sum::<f64>() / a.samples.len() as f64;
     assert!((mean - 38.63).abs() < 0.1, "mean counts {mean}");
@@ -43,9 +53,19 @@ async fn clean_run_records_latched_samples_and_stops() {
 
 #[tokio::test]
 async fn dropped_duplicated_reordered_frames_are_counted_and_counts_conserved() {
-    let f = sim_with("drop_every_n = 50\nduplicate_every_n = 70\nreorder_every_n = 90", "");
+    let f = sim_with(
+        "drop_every_n = 50\nduplicate_every_n = 70\nreorder_every_n = 90",
+        "",
+    );
     let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg(2.0), std::future::pending())).await.unwrap();
+    let a = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(2.0),
+        std::future::pending(),
+    ))
+    .await
+    .unwrap();
     assert!(a.stats.dropped >= 30, "{:?}", a.stats);
     assert!(a.stats.duplicates >= 20, "{:?}", a.stats);
     assert!(a.stats.out_of_order >= 15, "{:?}", a.stats);
@@ -55,7 +75,12 @@ async fn dropped_duplicated_reordered_frames_are_counted_and_counts_conserved() 
         assert!(w[1].seq > w[0].seq);
     }
     // Ground truth: the same physics stepped directly (the rate is commanded before sample 0).
-    let mut p = BenchPhysics::new(&f.sim, f.turntable.max_accel_dps2, f.rlg.sample_rate_hz, false);
+    let mut p = BenchPhysics::new(
+        &f.sim,
+        f.turntable.max_accel_dps2,
+        f.rlg.sample_rate_hz,
+        false,
+    );
     p.set_target(10.0);
     let last = a.samples.last().unwrap().seq;
     let totals: Vec<i64> = (0..=last).map(|_| p.step().counter_total).collect();
@@ -69,17 +94,37 @@ async fn counter_wrap_is_corrected() {
     // Start 100 counts below the 16-bit wrap: the counter wraps within 3 ms and then every ~1.7 s.
     let f = sim_with("", "counter_start_raw = 65436");
     let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg(4.0), std::future::pending())).await.unwrap();
-    assert!(a.samples.iter().all(|s| (30..=48).contains(&s.counts)), "a wrap leaked into the counts");
+    let a = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(4.0),
+        std::future::pending(),
+    ))
+    .await
+    .unwrap();
+    assert!(
+        a.samples.iter().all(|s| (30..=48).contains(&s.counts)),
+        "a wrap leaked into the counts"
+    );
 }
 
 #[tokio::test]
 async fn stall_is_a_device_fault_and_the_table_is_stopped() {
     let f = sim_with("stall = true", "");
     let mut d = open_devices(&f).unwrap();
-    let e = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg(1.0), std::future::pending())).await.unwrap_err();
+    let e = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(1.0),
+        std::future::pending(),
+    ))
+    .await
+    .unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::DeviceFault, "{e}");
-    assert!(e.to_string().contains("faults") || e.to_string().contains("stalled"), "{e}");
+    assert!(
+        e.to_string().contains("faults") || e.to_string().contains("stalled"),
+        "{e}"
+    );
     assert!(e.stop_error.is_none());
     assert_eq!(d.bench.unwrap().target_dps(), 0.0);
 }
@@ -88,7 +133,14 @@ async fn stall_is_a_device_fault_and_the_table_is_stopped() {
 async fn modbus_exception_names_the_register_and_stops() {
     let f = sim_with("modbus_exception_register = \"angle\"", "");
     let mut d = open_devices(&f).unwrap();
-    let e = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg(1.0), std::future::pending())).await.unwrap_err();
+    let e = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(1.0),
+        std::future::pending(),
+    ))
+    .await
+    .unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::DeviceFault);
     assert!(e.to_string().contains("`angle`"), "{e}");
     assert_eq!(d.bench.unwrap().target_dps(), 0.0);
@@ -98,24 +150,49 @@ async fn modbus_exception_names_the_register_and_stops() {
 async fn disconnect_is_reported_and_the_watchdog_stops_the_table() {
     let f = sim_with("disconnect_after_s = 3.0", "");
     let mut d = open_devices(&f).unwrap();
-    let e = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg(10.0), std::future::pending())).await.unwrap_err();
+    let e = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(10.0),
+        std::future::pending(),
+    ))
+    .await
+    .unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::Disconnected, "{e}");
     // stop could not be sent over the dead link: reported, not hidden.
-    assert_eq!(e.stop_error.as_ref().map(|s| s.kind()), Some(ErrorKind::Disconnected));
+    assert_eq!(
+        e.stop_error.as_ref().map(|s| s.kind()),
+        Some(ErrorKind::Disconnected)
+    );
     assert!(!e.partial.is_empty());
-    assert_eq!(d.bench.unwrap().target_dps(), 0.0, "controller watchdog stopped the table");
+    assert_eq!(
+        d.bench.unwrap().target_dps(),
+        0.0,
+        "controller watchdog stopped the table"
+    );
 }
 
 #[tokio::test]
 async fn jitter_delays_but_completes() {
     let f = sim_with("jitter_max_s = 0.002", "");
     let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg(0.5), std::future::pending())).await.unwrap();
+    let a = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(0.5),
+        std::future::pending(),
+    ))
+    .await
+    .unwrap();
     assert!(a.samples.len() >= 495, "{}", a.samples.len());
     // Receive timestamps are late by up to 2 ms but never earlier than the sample.
     for s in &a.samples {
         let nominal = (s.seq + 1) as f64 * 1e-3;
-        assert!(s.t_s >= nominal - 1e-6 && s.t_s <= nominal + 0.002 + 1e-6, "{} vs {nominal}", s.t_s);
+        assert!(
+            s.t_s >= nominal - 1e-6 && s.t_s <= nominal + 0.002 + 1e-6,
+            "{} vs {nominal}",
+            s.t_s
+        );
     }
 }
 
@@ -123,10 +200,18 @@ async fn jitter_delays_but_completes() {
 async fn rate_beyond_limit_is_refused_before_sending() {
     let f = sim_with("", "");
     let mut d = open_devices(&f).unwrap();
-    let e = d.turntable.command_rate(25.0, Direction::Ccw).await.unwrap_err();
+    let e = d
+        .turntable
+        .command_rate(25.0, Direction::Ccw)
+        .await
+        .unwrap_err();
     assert_eq!(e.kind(), ErrorKind::LimitExceeded);
     assert_eq!(d.bench.as_ref().unwrap().target_dps(), 0.0);
-    let e = d.turntable.command_rate(f64::NAN, Direction::Ccw).await.unwrap_err();
+    let e = d
+        .turntable
+        .command_rate(f64::NAN, Direction::Ccw)
+        .await
+        .unwrap_err();
     assert_eq!(e.kind(), ErrorKind::LimitExceeded);
 }
 
@@ -137,20 +222,34 @@ async fn abort_stops_the_table() {
     let abort = tokio::time::sleep(std::time::Duration::from_millis(1));
     let mut c = cfg(1e6);
     c.duration_s = 1e6;
-    let e = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &c, abort)).await.unwrap_err();
+    let e = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &c, abort))
+        .await
+        .unwrap_err();
     assert!(e.to_string().contains("aborted"), "{e}");
     assert_eq!(d.bench.unwrap().target_dps(), 0.0);
 }
 
 #[tokio::test]
 async fn timestamped_mode_interpolates_polled_angles() {
-    let text = std::fs::read_to_string(common::devices_dir().join("sim.toml")).unwrap().replace("sync = \"latched\"", "sync = \"timestamped\"");
+    let text = std::fs::read_to_string(common::devices_dir().join("sim.toml"))
+        .unwrap()
+        .replace("sync = \"latched\"", "sync = \"timestamped\"");
     let f = DeviceFile::parse(&text, std::path::Path::new("t.toml")).unwrap();
     let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg(1.0), std::future::pending())).await.unwrap();
+    let a = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(1.0),
+        std::future::pending(),
+    ))
+    .await
+    .unwrap();
     assert_eq!(a.sync, northbench::device::SyncMode::Timestamped);
     assert!(a.samples.len() >= 990, "{}", a.samples.len());
-    assert!(a.samples.iter().all(|s| s.source == northbench::device::pairing::AngleSource::Interpolated));
+    assert!(a
+        .samples
+        .iter()
+        .all(|s| s.source == northbench::device::pairing::AngleSource::Interpolated));
     for w in a.samples.windows(2) {
         let da = (w[1].angle_deg - w[0].angle_deg).rem_euclid(360.0);
         assert!((da - 0.01).abs() < 2e-4, "{da}");

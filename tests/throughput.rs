@@ -24,8 +24,15 @@ async fn slcan_over_pty_sustains_10_khz_without_drops() {
     }
     let el = t0.elapsed().as_secs_f64();
     let st = d.rlg.stats();
-    println!("{n} frames in {el:.3} s = {:.0} frames/s; {st:?}", n as f64 / el);
-    assert_eq!(st.dropped + st.duplicates + st.out_of_order + st.decode_errors, 0, "{st:?}");
+    println!(
+        "{n} frames in {el:.3} s = {:.0} frames/s; {st:?}",
+        n as f64 / el
+    );
+    assert_eq!(
+        st.dropped + st.duplicates + st.out_of_order + st.decode_errors,
+        0,
+        "{st:?}"
+    );
     assert_eq!(last_seq - first_seq.unwrap() + 1, n);
     assert!(n as f64 / el > 9_000.0, "{:.0} frames/s", n as f64 / el);
     hw.shutdown().await;

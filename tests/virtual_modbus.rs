@@ -23,7 +23,14 @@ async fn acquire_over_modbus_tcp_and_slcan_and_capture_buffer_matches_frames() {
     let mut cfg = AcquireConfig::new(10.0, Direction::Ccw, 0.5);
     cfg.rate_tolerance_dps = 0.01;
     cfg.settle_timeout_s = 5.0;
-    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg, std::future::pending())).await.unwrap();
+    let a = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg,
+        std::future::pending(),
+    ))
+    .await
+    .unwrap();
     assert!(a.samples.len() >= 450, "{} samples", a.samples.len());
     assert!(a.samples.iter().all(|s| s.source == AngleSource::Frame));
     // CCW at 10 °/s: −0.01° per sample (allowing for dropped frames: per seq step).
@@ -37,11 +44,18 @@ async fn acquire_over_modbus_tcp_and_slcan_and_capture_buffer_matches_frames() {
     // The capture buffer, read over Modbus by sample number, holds the very angles the RLG
     // frames latched (to the encodings' resolution).
     let last = a.samples[a.samples.len() - 70..].to_vec();
-    let angles = bounded(d.turntable.read_capture(last[0].seq, 70)).await.unwrap();
+    let angles = bounded(d.turntable.read_capture(last[0].seq, 70))
+        .await
+        .unwrap();
     for s in &last {
         let a = angles[(s.seq - last[0].seq) as usize];
         let diff = (a - s.angle_deg + 180.0).rem_euclid(360.0) - 180.0;
-        assert!(diff.abs() < 3e-7, "seq {}: capture {a} vs frame {}", s.seq, s.angle_deg);
+        assert!(
+            diff.abs() < 3e-7,
+            "seq {}: capture {a} vs frame {}",
+            s.seq,
+            s.angle_deg
+        );
     }
     hw.shutdown().await;
 }
@@ -59,9 +73,19 @@ async fn latched_pairing_from_the_capture_buffer_when_frames_carry_no_angle() {
     let mut d = open_devices(&client).unwrap();
     let mut cfg = AcquireConfig::new(10.0, Direction::Cw, 0.5);
     cfg.rate_tolerance_dps = 0.01;
-    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg, std::future::pending())).await.unwrap();
+    let a = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg,
+        std::future::pending(),
+    ))
+    .await
+    .unwrap();
     assert!(a.samples.len() >= 450, "{}", a.samples.len());
-    assert!(a.samples.iter().all(|s| s.source == AngleSource::CaptureBuffer));
+    assert!(a
+        .samples
+        .iter()
+        .all(|s| s.source == AngleSource::CaptureBuffer));
     for w in a.samples.windows(2) {
         let da = (w[1].angle_deg - w[0].angle_deg + 180.0).rem_euclid(360.0) - 180.0;
         let dn = (w[1].seq - w[0].seq) as f64;
@@ -72,13 +96,23 @@ async fn latched_pairing_from_the_capture_buffer_when_frames_carry_no_angle() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn modbus_exception_is_reported_with_the_register_name() {
-    let f = load_edited("virtual-modbus-tcp.toml", |t| t.replace("[sim]", "[faults]\nmodbus_exception_register = \"rate_setpoint\"\n\n[sim]"));
+    let f = load_edited("virtual-modbus-tcp.toml", |t| {
+        t.replace(
+            "[sim]",
+            "[faults]\nmodbus_exception_register = \"rate_setpoint\"\n\n[sim]",
+        )
+    });
     let (hw, client) = start_virtual(&f).await;
     let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
-    let e = bounded(tt.command_rate(5.0, Direction::Cw)).await.unwrap_err();
+    let e = bounded(tt.command_rate(5.0, Direction::Cw))
+        .await
+        .unwrap_err();
     assert_eq!(e.kind(), ErrorKind::DeviceFault);
     let msg = e.to_string();
-    assert!(msg.contains("`rate_setpoint`") && msg.contains("ServerDeviceFailure"), "{msg}");
+    assert!(
+        msg.contains("`rate_setpoint`") && msg.contains("ServerDeviceFailure"),
+        "{msg}"
+    );
     // Other registers still work.
     bounded(tt.status()).await.unwrap();
     hw.shutdown().await;
@@ -86,7 +120,9 @@ async fn modbus_exception_is_reported_with_the_register_name() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn disconnect_gives_disconnected_after_bounded_reconnects() {
-    let f = load_edited("virtual-modbus-tcp.toml", |t| t.replace("[sim]", "[faults]\ndisconnect_after_s = 0.3\n\n[sim]"));
+    let f = load_edited("virtual-modbus-tcp.toml", |t| {
+        t.replace("[sim]", "[faults]\ndisconnect_after_s = 0.3\n\n[sim]")
+    });
     let (hw, client) = start_virtual(&f).await;
     let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
     bounded(tt.status()).await.unwrap();
@@ -108,7 +144,9 @@ async fn silent_server_times_out_and_over_limit_sends_nothing() {
     let r2 = received.clone();
     let server = tokio::spawn(async move {
         loop {
-            let Ok((mut s, _)) = listener.accept().await else { return };
+            let Ok((mut s, _)) = listener.accept().await else {
+                return;
+            };
             let r3 = r2.clone();
             tokio::spawn(async move {
                 let mut buf = [0u8; 256];
@@ -121,12 +159,20 @@ async fn silent_server_times_out_and_over_limit_sends_nothing() {
             });
         }
     });
-    let f = load_edited("virtual-modbus-tcp.toml", |t| t.replace("127.0.0.1:15020", &addr.to_string()));
+    let f = load_edited("virtual-modbus-tcp.toml", |t| {
+        t.replace("127.0.0.1:15020", &addr.to_string())
+    });
     let mut tt = ModbusTurntable::from_config(&f.turntable).unwrap();
-    let e = bounded(tt.command_rate(25.0, Direction::Cw)).await.unwrap_err();
+    let e = bounded(tt.command_rate(25.0, Direction::Cw))
+        .await
+        .unwrap_err();
     assert_eq!(e.kind(), ErrorKind::LimitExceeded);
     tokio::time::sleep(Duration::from_millis(100)).await;
-    assert_eq!(received.load(std::sync::atomic::Ordering::SeqCst), 0, "nothing sent for a refused rate");
+    assert_eq!(
+        received.load(std::sync::atomic::Ordering::SeqCst),
+        0,
+        "nothing sent for a refused rate"
+    );
     let t0 = std::time::Instant::now();
     let e = bounded(tt.status()).await.unwrap_err();
     assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
@@ -140,7 +186,10 @@ async fn modbus_rtu_over_a_pty() {
     let f = load_edited("virtual-modbus-tcp.toml", |t| {
         fast(&t)
             .replace("kind = \"modbus-tcp\"", "kind = \"modbus-rtu\"")
-            .replace("address = \"127.0.0.1:15020\"", "path = \"/tmp/northbench-test-rtu-unused\"\nbaud = 115200")
+            .replace(
+                "address = \"127.0.0.1:15020\"",
+                "path = \"/tmp/northbench-test-rtu-unused\"\nbaud = 115200",
+            )
     });
     let (hw, client) = start_virtual(&f).await;
     let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();

@@ -22,7 +22,9 @@ async fn check_passes_against_the_virtual_serial_slcan_bench() {
     }
     assert_eq!(lines.len(), 2);
     assert!(lines.iter().all(|l| l.pass), "{lines:?}");
-    assert!(lines[0].detail.contains("northbench virtual turntable (serial)"));
+    assert!(lines[0]
+        .detail
+        .contains("northbench virtual turntable (serial)"));
     assert!(lines[1].detail.contains("SLCAN version 1013"));
     hw.shutdown().await;
 }
@@ -34,7 +36,14 @@ async fn acquire_over_serial_ascii_and_slcan() {
     let mut d = open_devices(&client).unwrap();
     let mut cfg = AcquireConfig::new(10.0, Direction::Cw, 0.5);
     cfg.rate_tolerance_dps = 0.01;
-    let a = bounded(acquire(&mut *d.turntable, &mut *d.rlg, &cfg, std::future::pending())).await.unwrap();
+    let a = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg,
+        std::future::pending(),
+    ))
+    .await
+    .unwrap();
     assert!(a.samples.len() >= 450, "{}", a.samples.len());
     for w in a.samples.windows(2) {
         let da = (w[1].angle_deg - w[0].angle_deg + 180.0).rem_euclid(360.0) - 180.0;
@@ -49,7 +58,9 @@ async fn acquire_over_serial_ascii_and_slcan() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_on_the_serial_links_is_skipped_and_counted() {
-    let f = load_edited("virtual-serial-slcan.toml", |t| fast(t).replace("[sim]", "[faults]\ngarbage_every_n = 5\n\n[sim]"));
+    let f = load_edited("virtual-serial-slcan.toml", |t| {
+        fast(t).replace("[sim]", "[faults]\ngarbage_every_n = 5\n\n[sim]")
+    });
     let (hw, client) = start_virtual(&f).await;
     let mut tt = SerialTurntable::from_config(&client.turntable).unwrap();
     for _ in 0..12 {
@@ -71,12 +82,21 @@ async fn garbage_on_the_serial_links_is_skipped_and_counted() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn serial_turntable_limits_and_device_errors() {
-    let f = load_edited("virtual-serial-slcan.toml", |t| t.replace("[sim]", "[faults]\nmodbus_exception_register = \"rate_setpoint\"\n\n[sim]"));
+    let f = load_edited("virtual-serial-slcan.toml", |t| {
+        t.replace(
+            "[sim]",
+            "[faults]\nmodbus_exception_register = \"rate_setpoint\"\n\n[sim]",
+        )
+    });
     let (hw, client) = start_virtual(&f).await;
     let mut tt = SerialTurntable::from_config(&client.turntable).unwrap();
-    let e = bounded(tt.command_rate(21.0, Direction::Cw)).await.unwrap_err();
+    let e = bounded(tt.command_rate(21.0, Direction::Cw))
+        .await
+        .unwrap_err();
     assert_eq!(e.kind(), ErrorKind::LimitExceeded);
-    let e = bounded(tt.command_rate(5.0, Direction::Cw)).await.unwrap_err();
+    let e = bounded(tt.command_rate(5.0, Direction::Cw))
+        .await
+        .unwrap_err();
     assert_eq!(e.kind(), ErrorKind::DeviceFault, "{e}");
     assert!(e.to_string().contains("device failure"), "{e}");
     bounded(tt.stop()).await.unwrap();
@@ -87,7 +107,9 @@ async fn serial_turntable_limits_and_device_errors() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn disconnect_on_the_ptys_is_reported() {
-    let f = load_edited("virtual-serial-slcan.toml", |t| t.replace("[sim]", "[faults]\ndisconnect_after_s = 0.4\n\n[sim]"));
+    let f = load_edited("virtual-serial-slcan.toml", |t| {
+        t.replace("[sim]", "[faults]\ndisconnect_after_s = 0.4\n\n[sim]")
+    });
     let (hw, client) = start_virtual(&f).await;
     let mut d = open_devices(&client).unwrap();
     bounded(d.turntable.status()).await.unwrap();
@@ -101,9 +123,15 @@ async fn disconnect_on_the_ptys_is_reported() {
         assert!(got < 5000, "no disconnect seen");
     };
     assert!(got > 100, "{got}");
-    assert!(matches!(err.kind(), ErrorKind::Disconnected | ErrorKind::Timeout), "{err}");
+    assert!(
+        matches!(err.kind(), ErrorKind::Disconnected | ErrorKind::Timeout),
+        "{err}"
+    );
     let e = bounded(d.turntable.status()).await.unwrap_err();
-    assert!(matches!(e.kind(), ErrorKind::Disconnected | ErrorKind::Timeout), "{e}");
+    assert!(
+        matches!(e.kind(), ErrorKind::Disconnected | ErrorKind::Timeout),
+        "{e}"
+    );
     tokio::time::sleep(Duration::from_millis(10)).await;
     hw.shutdown().await;
 }
@@ -117,7 +145,20 @@ async fn check_fails_with_a_reason_when_nothing_is_there() {
     let lines = bounded(check_devices(&f, 1.0)).await;
     assert_eq!(lines.len(), 2);
     assert!(lines.iter().all(|l| !l.pass));
-    assert!(lines[0].to_string().starts_with("FAIL turntable: serial:"), "{}", lines[0]);
-    assert!(lines[0].detail.contains("/nonexistent/tty-a") && lines[0].detail.contains("[disconnected]"), "{}", lines[0]);
-    assert!(lines[1].detail.contains("/nonexistent/tty-b"), "{}", lines[1]);
+    assert!(
+        lines[0].to_string().starts_with("FAIL turntable: serial:"),
+        "{}",
+        lines[0]
+    );
+    assert!(
+        lines[0].detail.contains("/nonexistent/tty-a")
+            && lines[0].detail.contains("[disconnected]"),
+        "{}",
+        lines[0]
+    );
+    assert!(
+        lines[1].detail.contains("/nonexistent/tty-b"),
+        "{}",
+        lines[1]
+    );
 }

@@ -3,7 +3,9 @@
 
 use super::counter::StreamStats;
 use super::pairing::{AngleSource, PairedSample, TimestampPairer};
-use super::{BoxError, Direction, ErrorKind, GenericError, RlgSample, RlgSource, SyncMode, Turntable};
+use super::{
+    BoxError, Direction, ErrorKind, GenericError, RlgSample, RlgSource, SyncMode, Turntable,
+};
 use std::future::Future;
 
 /// What to record.
@@ -137,7 +139,10 @@ async fn run(
             if st.faults != 0 {
                 return Err(GenericError::new(
                     ErrorKind::DeviceFault,
-                    format!("turntable reports faults {:#06X} while spinning up", st.faults),
+                    format!(
+                        "turntable reports faults {:#06X} while spinning up",
+                        st.faults
+                    ),
                 )
                 .into());
             }
@@ -192,7 +197,10 @@ async fn run(
                     for c in capture.drain(..) {
                         let idx = (c.seq - first_seq) as usize;
                         let a = angles.get(idx).copied().ok_or_else(|| {
-                            GenericError::new(ErrorKind::Protocol, "capture buffer answer too short")
+                            GenericError::new(
+                                ErrorKind::Protocol,
+                                "capture buffer answer too short",
+                            )
                         })?;
                         out.push(PairedSample::latched(&c, a, AngleSource::CaptureBuffer));
                     }

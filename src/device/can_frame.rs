@@ -143,19 +143,41 @@ impl FrameLayout {
         let len = self.min_len();
         if len > 8 {
             // Not a valid layout (validate() refuses it): nothing sensible to write.
-            return CanFrame { id: self.can_id, extended: self.extended, rtr: false, len: 0, data };
+            return CanFrame {
+                id: self.can_id,
+                extended: self.extended,
+                rtr: false,
+                len: 0,
+                data,
+            };
         }
         let c = &self.counter;
-        write_uint(&mut data, c.offset_byte, c.width_bytes, c.endian, counter_raw & mask(self.counter_bits()));
+        write_uint(
+            &mut data,
+            c.offset_byte,
+            c.width_bytes,
+            c.endian,
+            counter_raw & mask(self.counter_bits()),
+        );
         let s = &self.sequence;
-        write_uint(&mut data, s.offset_byte, s.width_bytes, s.endian, seq_raw & mask(self.sequence_bits()));
+        write_uint(
+            &mut data,
+            s.offset_byte,
+            s.width_bytes,
+            s.endian,
+            seq_raw & mask(self.sequence_bits()),
+        );
         if let Some(st) = &self.status {
             data[usize::from(st.offset_byte)] = status;
         }
         if let Some(a) = &self.latched_angle {
             let bits = u32::from(a.width_bytes) * 8;
             let lsb = (super::wrap_deg(angle_deg) / a.scale_deg_per_lsb).round();
-            let raw = if lsb.is_finite() && lsb >= 0.0 { lsb as u64 } else { 0 } & mask(bits);
+            let raw = if lsb.is_finite() && lsb >= 0.0 {
+                lsb as u64
+            } else {
+                0
+            } & mask(bits);
             write_uint(&mut data, a.offset_byte, a.width_bytes, a.endian, raw);
         }
         CanFrame {
@@ -184,7 +206,10 @@ pub struct RlgDecoder {
 
 impl std::fmt::Debug for RlgDecoder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("RlgDecoder").field("layout", &self.layout).field("stats", &self.tracker.stats).finish()
+        f.debug_struct("RlgDecoder")
+            .field("layout", &self.layout)
+            .field("stats", &self.tracker.stats)
+            .finish()
     }
 }
 
@@ -196,7 +221,11 @@ pub fn quantize_us(t_s: f64) -> f64 {
 impl RlgDecoder {
     pub fn new(layout: FrameLayout) -> Self {
         let tracker = SampleTracker::new(layout.sequence_bits(), layout.counter_bits());
-        Self { layout, tracker, tap: None }
+        Self {
+            layout,
+            tracker,
+            tap: None,
+        }
     }
 
     /// Install a tap that sees every frame pushed (before any filtering).
@@ -220,7 +249,11 @@ impl RlgDecoder {
     /// Feed one frame received at `timestamp_s`. Returns a sample for a new in-order frame of
     /// our id; `Ok(None)` for frames of other ids, duplicates and late frames (counted in
     /// [`stats`](Self::stats)); `Err` for a frame of our id that does not fit the layout.
-    pub fn push(&mut self, frame: &CanFrame, timestamp_s: f64) -> Result<Option<RlgSample>, FrameError> {
+    pub fn push(
+        &mut self,
+        frame: &CanFrame,
+        timestamp_s: f64,
+    ) -> Result<Option<RlgSample>, FrameError> {
         let timestamp_s = quantize_us(timestamp_s);
         if let Some(tap) = self.tap.as_mut() {
             tap(timestamp_s, frame);
@@ -267,7 +300,10 @@ mod tests {
         assert_eq!(r.status, 1);
         assert!((r.latched_angle_deg.unwrap() - 90.0).abs() < 1e-9);
         let short = CanFrame::new(0x101, false, &[1, 2, 3]).unwrap();
-        assert!(matches!(l.decode(&short), Err(FrameError::TooShort { need: 8, .. })));
+        assert!(matches!(
+            l.decode(&short),
+            Err(FrameError::TooShort { need: 8, .. })
+        ));
     }
 
     #[test]
@@ -275,15 +311,34 @@ mod tests {
         let l = FrameLayout {
             can_id: 0x1ABCDE,
             extended: true,
-            counter: CounterField { offset_byte: 1, width_bytes: 3, endian: Endian::Big, signed: true, wrap_bits: Some(20) },
-            sequence: SequenceField { offset_byte: 0, width_bytes: 1, endian: Endian::Big },
-            status: Some(StatusField { offset_byte: 4, fault_mask: 0x80 }),
+            counter: CounterField {
+                offset_byte: 1,
+                width_bytes: 3,
+                endian: Endian::Big,
+                signed: true,
+                wrap_bits: Some(20),
+            },
+            sequence: SequenceField {
+                offset_byte: 0,
+                width_bytes: 1,
+                endian: Endian::Big,
+            },
+            status: Some(StatusField {
+                offset_byte: 4,
+                fault_mask: 0x80,
+            }),
             latched_angle: None,
         };
         l.validate().unwrap();
         let mut d = RlgDecoder::new(l.clone());
-        let a = d.push(&l.encode(0xF_FFFE, 0, 0, 0.0), 0.0).unwrap().unwrap();
-        let b = d.push(&l.encode(0x0_0003, 1, 0, 0.0), 0.001).unwrap().unwrap();
+        let a = d
+            .push(&l.encode(0xF_FFFE, 0, 0, 0.0), 0.0)
+            .unwrap()
+            .unwrap();
+        let b = d
+            .push(&l.encode(0x0_0003, 1, 0, 0.0), 0.001)
+            .unwrap()
+            .unwrap();
         assert_eq!(a.counts, 0);
         assert_eq!(b.counts, 5);
         assert_eq!(b.counter_raw, 3);
@@ -295,21 +350,64 @@ mod tests {
 
     fn arb_layout() -> impl Strategy<Value = FrameLayout> {
         // A permutation of field slots in 8 bytes: counter (1..=4), seq (1..=2), status (1), angle (0 or 2..=4).
-        (1u8..=4, 1u8..=2, any::<bool>(), prop_oneof![Just(0u8), 2u8..=4], any::<bool>(), any::<bool>(), 2u32..=32)
+        (
+            1u8..=4,
+            1u8..=2,
+            any::<bool>(),
+            prop_oneof![Just(0u8), 2u8..=4],
+            any::<bool>(),
+            any::<bool>(),
+            2u32..=32,
+        )
             .prop_filter_map("fits", |(cw, sw, st, aw, be, ext, wb)| {
                 let total = cw + sw + u8::from(st) + aw;
-                if total > 8 || wb > u32::from(cw) * 8 { return None; }
+                if total > 8 || wb > u32::from(cw) * 8 {
+                    return None;
+                }
                 let e = if be { Endian::Big } else { Endian::Little };
                 let mut off = 0u8;
-                let counter = CounterField { offset_byte: off, width_bytes: cw, endian: e, signed: false, wrap_bits: Some(wb) };
+                let counter = CounterField {
+                    offset_byte: off,
+                    width_bytes: cw,
+                    endian: e,
+                    signed: false,
+                    wrap_bits: Some(wb),
+                };
                 off += cw;
-                let sequence = SequenceField { offset_byte: off, width_bytes: sw, endian: e };
+                let sequence = SequenceField {
+                    offset_byte: off,
+                    width_bytes: sw,
+                    endian: e,
+                };
                 off += sw;
-                let status = if st { let s = StatusField { offset_byte: off, fault_mask: 0 }; off += 1; Some(s) } else { None };
+                let status = if st {
+                    let s = StatusField {
+                        offset_byte: off,
+                        fault_mask: 0,
+                    };
+                    off += 1;
+                    Some(s)
+                } else {
+                    None
+                };
                 let latched_angle = if aw > 0 {
-                    Some(AngleField { offset_byte: off, width_bytes: aw, endian: e, scale_deg_per_lsb: 360.0 / (1u64 << (8 * u32::from(aw))) as f64 })
-                } else { None };
-                Some(FrameLayout { can_id: if ext { 0x1234567 } else { 0x123 }, extended: ext, counter, sequence, status, latched_angle })
+                    Some(AngleField {
+                        offset_byte: off,
+                        width_bytes: aw,
+                        endian: e,
+                        scale_deg_per_lsb: 360.0 / (1u64 << (8 * u32::from(aw))) as f64,
+                    })
+                } else {
+                    None
+                };
+                Some(FrameLayout {
+                    can_id: if ext { 0x1234567 } else { 0x123 },
+                    extended: ext,
+                    counter,
+                    sequence,
+                    status,
+                    latched_angle,
+                })
             })
     }
 

@@ -17,7 +17,13 @@ pub struct CheckLine {
 
 impl std::fmt::Display for CheckLine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} {}: {}", if self.pass { "PASS" } else { "FAIL" }, self.device, self.detail)
+        write!(
+            f,
+            "{} {}: {}",
+            if self.pass { "PASS" } else { "FAIL" },
+            self.device,
+            self.detail
+        )
     }
 }
 
@@ -27,7 +33,11 @@ pub async fn check_devices(file: &DeviceFile, window_s: f64) -> Vec<CheckLine> {
     let mut devices = match open_devices(file) {
         Ok(d) => d,
         Err(e) => {
-            let l = |device| CheckLine { device, pass: false, detail: format!("cannot create adapter: {e} [{}]", e.kind()) };
+            let l = |device| CheckLine {
+                device,
+                pass: false,
+                detail: format!("cannot create adapter: {e} [{}]", e.kind()),
+            };
             return vec![l("turntable"), l("rlg")];
         }
     };
@@ -58,7 +68,11 @@ pub async fn check_devices(file: &DeviceFile, window_s: f64) -> Vec<CheckLine> {
 
     let rlg_kind = file.rlg.kind.as_str();
     let expected = (file.rlg.sample_rate_hz * window_s).round().max(1.0) as u64;
-    let capture = file.turntable.modbus.as_ref().is_some_and(|m| m.registers.contains_key("capture_data"));
+    let capture = file
+        .turntable
+        .modbus
+        .as_ref()
+        .is_some_and(|m| m.registers.contains_key("capture_data"));
     let rlg = &mut devices.rlg;
     // Bound the whole read: window + receive timeout + margin.
     let limit = Duration::from_secs_f64(window_s + file.rlg.receive_timeout_s + 2.0);
@@ -70,13 +84,18 @@ pub async fn check_devices(file: &DeviceFile, window_s: f64) -> Vec<CheckLine> {
         let mut no_angle = 0u64;
         let t_wall = tokio::time::Instant::now();
         loop {
-            let Some(s) = rlg.next_sample().await? else { break };
+            let Some(s) = rlg.next_sample().await? else {
+                break;
+            };
             n += 1;
             if s.latched_angle_deg.is_none() {
                 no_angle += 1;
             }
             let t0 = *t_first.get_or_insert(s.timestamp_s);
-            if s.timestamp_s - t0 >= window_s || n >= expected || t_wall.elapsed().as_secs_f64() > window_s + 0.5 {
+            if s.timestamp_s - t0 >= window_s
+                || n >= expected
+                || t_wall.elapsed().as_secs_f64() > window_s + 0.5
+            {
                 break;
             }
         }

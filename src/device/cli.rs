@@ -37,13 +37,19 @@ pub struct CheckArgs {
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime, std::io::Error> {
-    tokio::runtime::Builder::new_multi_thread().enable_all().build()
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
 }
 
 /// Blocking entry for `northbench virtual`.
 pub fn run_virtual(args: &VirtualArgs) -> i32 {
     match runtime() {
-        Ok(rt) => rt.block_on(virtual_main(args, &mut std::io::stdout(), &mut std::io::stderr())),
+        Ok(rt) => rt.block_on(virtual_main(
+            args,
+            &mut std::io::stdout(),
+            &mut std::io::stderr(),
+        )),
         Err(e) => {
             eprintln!("error: cannot start the async runtime: {e}");
             EXIT_DEVICE
@@ -54,7 +60,11 @@ pub fn run_virtual(args: &VirtualArgs) -> i32 {
 /// Blocking entry for `northbench check`.
 pub fn run_check(args: &CheckArgs) -> i32 {
     match runtime() {
-        Ok(rt) => rt.block_on(check_main(args, &mut std::io::stdout(), &mut std::io::stderr())),
+        Ok(rt) => rt.block_on(check_main(
+            args,
+            &mut std::io::stdout(),
+            &mut std::io::stderr(),
+        )),
         Err(e) => {
             eprintln!("error: cannot start the async runtime: {e}");
             EXIT_DEVICE
@@ -85,7 +95,11 @@ async fn stop_signal() {
 }
 
 /// `northbench virtual` inside a runtime; output goes to `out`, errors to `err`.
-pub async fn virtual_main(args: &VirtualArgs, out: &mut (dyn Write + Send), err: &mut (dyn Write + Send)) -> i32 {
+pub async fn virtual_main(
+    args: &VirtualArgs,
+    out: &mut (dyn Write + Send),
+    err: &mut (dyn Write + Send),
+) -> i32 {
     let file = match DeviceFile::load(&args.devices) {
         Ok(f) => f,
         Err(e) => {
@@ -93,17 +107,28 @@ pub async fn virtual_main(args: &VirtualArgs, out: &mut (dyn Write + Send), err:
             return EXIT_BAD_INPUT;
         }
     };
-    let opts = VirtualOptions { tcp_bind_override: None, link_paths: !args.no_links };
+    let opts = VirtualOptions {
+        tcp_bind_override: None,
+        link_paths: !args.no_links,
+    };
     let hw = match VirtualHardware::start(&file, &opts).await {
         Ok(h) => h,
         Err(e) => {
             let _ = writeln!(err, "error: {e}");
-            return if e.kind() == super::ErrorKind::Configuration { EXIT_BAD_INPUT } else { EXIT_DEVICE };
+            return if e.kind() == super::ErrorKind::Configuration {
+                EXIT_BAD_INPUT
+            } else {
+                EXIT_DEVICE
+            };
         }
     };
     use super::DeviceError;
     let _ = write!(out, "{}", hw.endpoints);
-    let _ = writeln!(out, "serving {} until SIGTERM or Ctrl-C", args.devices.display());
+    let _ = writeln!(
+        out,
+        "serving {} until SIGTERM or Ctrl-C",
+        args.devices.display()
+    );
     let _ = out.flush();
     match args.duration_s {
         Some(d) if d.is_finite() && d >= 0.0 => {
@@ -120,7 +145,11 @@ pub async fn virtual_main(args: &VirtualArgs, out: &mut (dyn Write + Send), err:
 }
 
 /// `northbench check` inside a runtime.
-pub async fn check_main(args: &CheckArgs, out: &mut (dyn Write + Send), err: &mut (dyn Write + Send)) -> i32 {
+pub async fn check_main(
+    args: &CheckArgs,
+    out: &mut (dyn Write + Send),
+    err: &mut (dyn Write + Send),
+) -> i32 {
     let file = match DeviceFile::load(&args.devices) {
         Ok(f) => f,
         Err(e) => {

@@ -51,7 +51,11 @@ pub struct StreamStats {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Accept {
     /// A new sample: unwrapped sequence number and wrap-corrected counter delta.
-    New { seq: u64, counts: i64, gap: u64 },
+    New {
+        seq: u64,
+        counts: i64,
+        gap: u64,
+    },
     Duplicate,
     OutOfOrder,
 }
@@ -134,11 +138,32 @@ mod tests {
     #[test]
     fn tracker_gap_duplicate_reorder() {
         let mut t = SampleTracker::new(8, 16);
-        assert_eq!(t.offer(254, 100), Accept::New { seq: 254, counts: 0, gap: 0 });
-        assert_eq!(t.offer(255, 0xFFF0), Accept::New { seq: 255, counts: 0xFFF0 - 100 - 0x10000, gap: 0 });
+        assert_eq!(
+            t.offer(254, 100),
+            Accept::New {
+                seq: 254,
+                counts: 0,
+                gap: 0
+            }
+        );
+        assert_eq!(
+            t.offer(255, 0xFFF0),
+            Accept::New {
+                seq: 255,
+                counts: 0xFFF0 - 100 - 0x10000,
+                gap: 0
+            }
+        );
         assert_eq!(t.offer(255, 0xFFF0), Accept::Duplicate);
         // 0 is dropped, 1 arrives: seq wraps 255 -> 1, counter wraps 0xFFF0 -> 0x0010.
-        assert_eq!(t.offer(1, 0x0010), Accept::New { seq: 257, counts: 0x20, gap: 1 });
+        assert_eq!(
+            t.offer(1, 0x0010),
+            Accept::New {
+                seq: 257,
+                counts: 0x20,
+                gap: 1
+            }
+        );
         assert_eq!(t.offer(0, 0x0000), Accept::OutOfOrder);
         assert_eq!(t.stats.dropped, 1);
         assert_eq!(t.stats.duplicates, 1);

@@ -480,14 +480,26 @@ impl FrameLayout {
                 format!(
                     "CAN id {:#X} does not fit a {} identifier (max {:#X})",
                     self.can_id,
-                    if self.extended { "29-bit extended" } else { "11-bit standard" },
+                    if self.extended {
+                        "29-bit extended"
+                    } else {
+                        "11-bit standard"
+                    },
                     max_id
                 ),
             ));
         }
         let mut fields: Vec<(&str, u8, u8)> = vec![
-            ("counter", self.counter.offset_byte, self.counter.width_bytes),
-            ("sequence", self.sequence.offset_byte, self.sequence.width_bytes),
+            (
+                "counter",
+                self.counter.offset_byte,
+                self.counter.width_bytes,
+            ),
+            (
+                "sequence",
+                self.sequence.offset_byte,
+                self.sequence.width_bytes,
+            ),
         ];
         if let Some(s) = &self.status {
             fields.push(("status", s.offset_byte, 1));
@@ -517,7 +529,11 @@ impl FrameLayout {
                 if ao < bo + bw && bo < ao + aw {
                     return Err((
                         format!("rlg.frame.{b}"),
-                        format!("bytes {bo}..{} overlap field `{a}` (bytes {ao}..{})", bo + bw, ao + aw),
+                        format!(
+                            "bytes {bo}..{} overlap field `{a}` (bytes {ao}..{})",
+                            bo + bw,
+                            ao + aw
+                        ),
                     ));
                 }
             }
@@ -670,7 +686,10 @@ impl DeviceFile {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err((key.to_string(), format!("must be a positive number, got {v}")))
+                Err((
+                    key.to_string(),
+                    format!("must be a positive number, got {v}"),
+                ))
             }
         };
         pos("turntable.max_rate_dps", t.max_rate_dps)?;
@@ -690,7 +709,10 @@ impl DeviceFile {
                 let Some(m) = &t.modbus else {
                     return Err((
                         "turntable.modbus".into(),
-                        format!("kind = \"{}\" needs a [turntable.modbus] table", t.kind.as_str()),
+                        format!(
+                            "kind = \"{}\" needs a [turntable.modbus] table",
+                            t.kind.as_str()
+                        ),
                     ));
                 };
                 if t.kind == TurntableKind::ModbusTcp && m.address.is_none() {
@@ -715,7 +737,10 @@ impl DeviceFile {
                     ));
                 };
                 if s.terminator.is_empty() {
-                    return Err(("turntable.serial.terminator".into(), "must not be empty".into()));
+                    return Err((
+                        "turntable.serial.terminator".into(),
+                        "must not be empty".into(),
+                    ));
                 }
                 for (name, tpl) in [
                     ("identify", &s.commands.identify),
@@ -723,12 +748,10 @@ impl DeviceFile {
                     ("stop", &s.commands.stop),
                     ("status", &s.commands.status),
                 ] {
-                    super::serial_template::Template::parse(&tpl.send).map_err(|m| {
-                        (format!("turntable.serial.commands.{name}.send"), m)
-                    })?;
-                    super::serial_template::Template::parse(&tpl.expect).map_err(|m| {
-                        (format!("turntable.serial.commands.{name}.expect"), m)
-                    })?;
+                    super::serial_template::Template::parse(&tpl.send)
+                        .map_err(|m| (format!("turntable.serial.commands.{name}.send"), m))?;
+                    super::serial_template::Template::parse(&tpl.expect)
+                        .map_err(|m| (format!("turntable.serial.commands.{name}.expect"), m))?;
                 }
             }
         }
@@ -739,10 +762,16 @@ impl DeviceFile {
             RlgKind::Sim => {}
             RlgKind::Slcan => {
                 if r.slcan.is_none() {
-                    return Err(("rlg.slcan".into(), "kind = \"slcan\" needs a [rlg.slcan] table".into()));
+                    return Err((
+                        "rlg.slcan".into(),
+                        "kind = \"slcan\" needs a [rlg.slcan] table".into(),
+                    ));
                 }
                 if r.frame.is_none() {
-                    return Err(("rlg.frame".into(), "kind = \"slcan\" needs a [rlg.frame] layout".into()));
+                    return Err((
+                        "rlg.frame".into(),
+                        "kind = \"slcan\" needs a [rlg.frame] layout".into(),
+                    ));
                 }
             }
             RlgKind::Socketcan => {
@@ -781,7 +810,9 @@ impl DeviceFile {
         if !(s.arw_deg_per_sqrt_h.is_finite() && s.arw_deg_per_sqrt_h >= 0.0) {
             return Err(("sim.arw_deg_per_sqrt_h".into(), "must be ≥ 0".into()));
         }
-        s.encoder.validate().map_err(|m| ("sim.encoder".to_string(), m))?;
+        s.encoder
+            .validate()
+            .map_err(|m| ("sim.encoder".to_string(), m))?;
         if !(self.faults.jitter_max_s.is_finite() && self.faults.jitter_max_s >= 0.0) {
             return Err(("faults.jitter_max_s".into(), "must be ≥ 0".into()));
         }
@@ -799,14 +830,23 @@ fn validate_registers(m: &ModbusConfig) -> Result<(), (String, String)> {
         if !m.registers.contains_key(name) {
             return Err((
                 "turntable.modbus.registers".into(),
-                format!("missing register `{name}` (required: {})", REQUIRED_REGISTERS.join(", ")),
+                format!(
+                    "missing register `{name}` (required: {})",
+                    REQUIRED_REGISTERS.join(", ")
+                ),
             ));
         }
     }
     for (name, reg) in &m.registers {
         let key = format!("turntable.modbus.registers.{name}");
         if !KNOWN_REGISTERS.contains(&name.as_str()) {
-            return Err((key, format!("unknown register name (known: {})", KNOWN_REGISTERS.join(", "))));
+            return Err((
+                key,
+                format!(
+                    "unknown register name (known: {})",
+                    KNOWN_REGISTERS.join(", ")
+                ),
+            ));
         }
         if reg.count == 0 {
             return Err((key, "count must be ≥ 1".into()));
@@ -819,7 +859,10 @@ fn validate_registers(m: &ModbusConfig) -> Result<(), (String, String)> {
         }
         let writable = matches!(name.as_str(), "run" | "rate_setpoint" | "capture_select");
         if writable && reg.table != RegisterTable::Holding {
-            return Err((key, "a register the adapter writes must be in the holding table".into()));
+            return Err((
+                key,
+                "a register the adapter writes must be in the holding table".into(),
+            ));
         }
         if name == "capture_data" && reg.span_words() > 125 {
             return Err((
@@ -871,7 +914,11 @@ fn validate_registers(m: &ModbusConfig) -> Result<(), (String, String)> {
 /// 1-based line of a byte offset.
 fn line_of_offset(text: &str, offset: usize) -> usize {
     let end = offset.min(text.len());
-    text.as_bytes()[..end].iter().filter(|&&b| b == b'\n').count() + 1
+    text.as_bytes()[..end]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
 }
 
 /// The key written on a line (text before `=`, or a table header), for messages.
@@ -882,7 +929,11 @@ fn key_on_line(text: &str, line: usize, _offset: usize) -> String {
     let l = l.trim();
     if let Some(h) = l.strip_prefix('[') {
         let h = h.trim_matches(|c| c == '[' || c == ']').trim();
-        return if h.is_empty() { "-".into() } else { h.to_string() };
+        return if h.is_empty() {
+            "-".into()
+        } else {
+            h.to_string()
+        };
     }
     let k: String = match l.split_once('=') {
         Some((k, _)) => k.trim().to_string(),
@@ -920,7 +971,11 @@ pub fn locate_key(text: &str, dotted: &str) -> Option<usize> {
         }
         if let Some((k, _)) = line.split_once('=') {
             let key: Vec<String> = k.split('.').map(|s| s.trim().to_string()).collect();
-            let full: Vec<&str> = table.iter().map(|s| s.as_str()).chain(key.iter().map(|s| s.as_str())).collect();
+            let full: Vec<&str> = table
+                .iter()
+                .map(|s| s.as_str())
+                .chain(key.iter().map(|s| s.as_str()))
+                .collect();
             if full.len() <= parts.len()
                 && full.iter().zip(&parts).all(|(a, b)| a == b)
                 && full.len() > table.len()
@@ -971,7 +1026,10 @@ latched_angle = { offset_byte = 4, width_bytes = 4, scale_deg_per_lsb = 8.381903
 
     #[test]
     fn unknown_key_reports_file_line_key() {
-        let s = SLCAN_FILE.replace("max_accel_dps2 = 5.0", "max_accel_dps2 = 5.0\nmax_speed = 3");
+        let s = SLCAN_FILE.replace(
+            "max_accel_dps2 = 5.0",
+            "max_accel_dps2 = 5.0\nmax_speed = 3",
+        );
         let e = parse(&s).unwrap_err();
         assert_eq!(e.line, Some(6));
         assert_eq!(e.key, "max_speed");
@@ -982,16 +1040,26 @@ latched_angle = { offset_byte = 4, width_bytes = 4, scale_deg_per_lsb = 8.381903
 
     #[test]
     fn field_beyond_eight_bytes() {
-        let s = SLCAN_FILE.replace("offset_byte = 4, width_bytes = 4", "offset_byte = 6, width_bytes = 4");
+        let s = SLCAN_FILE.replace(
+            "offset_byte = 4, width_bytes = 4",
+            "offset_byte = 6, width_bytes = 4",
+        );
         let e = parse(&s).unwrap_err();
         assert_eq!(e.key, "rlg.frame.latched_angle");
         assert_eq!(e.line, Some(18));
-        assert!(e.message.contains("beyond the 8 data bytes"), "{}", e.message);
+        assert!(
+            e.message.contains("beyond the 8 data bytes"),
+            "{}",
+            e.message
+        );
     }
 
     #[test]
     fn overlapping_fields() {
-        let s = SLCAN_FILE.replace("sequence = { offset_byte = 2", "sequence = { offset_byte = 1");
+        let s = SLCAN_FILE.replace(
+            "sequence = { offset_byte = 2",
+            "sequence = { offset_byte = 1",
+        );
         let e = parse(&s).unwrap_err();
         assert_eq!(e.key, "rlg.frame.sequence");
         assert_eq!(e.line, Some(17));
@@ -1019,7 +1087,11 @@ sync = "timestamped"
         let e = parse(s).unwrap_err();
         assert_eq!(e.key, "turntable.modbus.registers");
         assert_eq!(e.line, Some(8));
-        assert!(e.message.contains("missing register `status`"), "{}", e.message);
+        assert!(
+            e.message.contains("missing register `status`"),
+            "{}",
+            e.message
+        );
     }
 
     #[test]

@@ -348,13 +348,18 @@ pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
         TurntableKind::ModbusTcp | TurntableKind::ModbusRtu => {
             Box::new(modbus::ModbusTurntable::from_config(&file.turntable)?)
         }
-        TurntableKind::Serial => Box::new(serial_turntable::SerialTurntable::from_config(&file.turntable)?),
+        TurntableKind::Serial => Box::new(serial_turntable::SerialTurntable::from_config(
+            &file.turntable,
+        )?),
     };
     let rlg: Box<dyn RlgSource> = match file.rlg.kind {
         RlgKind::Sim => match &bench {
             Some(b) => Box::new(sim::SimRlg::new(
                 b.clone(),
-                file.rlg.frame.clone().unwrap_or_else(file::FrameLayout::default_virtual),
+                file.rlg
+                    .frame
+                    .clone()
+                    .unwrap_or_else(file::FrameLayout::default_virtual),
                 file.rlg.sync,
             )),
             None => return Err(GenericError::new(ErrorKind::Other, "no sim bench").into()),
@@ -364,10 +369,16 @@ pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
         RlgKind::Socketcan => Box::new(socketcan_rlg::SocketcanRlg::from_config(&file.rlg)?),
         #[cfg(not(target_os = "linux"))]
         RlgKind::Socketcan => {
-            return Err(GenericError::new(ErrorKind::Configuration, "SocketCAN is Linux-only").into())
+            return Err(
+                GenericError::new(ErrorKind::Configuration, "SocketCAN is Linux-only").into(),
+            )
         }
     };
-    Ok(Devices { turntable, rlg, bench })
+    Ok(Devices {
+        turntable,
+        rlg,
+        bench,
+    })
 }
 
 /// Normalise an angle to [0, 360) degrees.

@@ -15,8 +15,14 @@
 //! zero-pulse flag; `faults` (optional) are fault bits. The capture buffer: write the first
 //! sample number to `capture_select` (u32), then read up to `capture_data.count` angles.
 
-use super::file::{ModbusConfig, RegisterConfig, RegisterTable, RegisterType, TurntableConfig, TurntableKind, WordOrder};
-use super::{BoxError, DeviceError, Direction, ErrorKind, Identity, Turntable, TurntableLimits, TurntableStatus};
+use super::file::{
+    ModbusConfig, RegisterConfig, RegisterTable, RegisterType, TurntableConfig, TurntableKind,
+    WordOrder,
+};
+use super::{
+    BoxError, DeviceError, Direction, ErrorKind, Identity, Turntable, TurntableLimits,
+    TurntableStatus,
+};
 use async_trait::async_trait;
 use std::time::Duration;
 use tokio_modbus::client::{Context, Reader, Writer};
@@ -28,13 +34,30 @@ pub const MAX_READ_REGISTERS: u16 = 125;
 #[derive(Debug, thiserror::Error)]
 pub enum ModbusError {
     #[error("Modbus: no answer within {after:?} {action} register `{register}`")]
-    Timeout { register: String, action: &'static str, after: Duration },
+    Timeout {
+        register: String,
+        action: &'static str,
+        after: Duration,
+    },
     #[error("Modbus: exception {code} {action} register `{register}` (address {address})")]
-    Exception { register: String, action: &'static str, address: u16, code: String },
+    Exception {
+        register: String,
+        action: &'static str,
+        address: u16,
+        code: String,
+    },
     #[error("Modbus: link to {endpoint} lost after {attempts} reconnect attempt(s): {last}")]
-    Disconnected { endpoint: String, attempts: u32, last: String },
+    Disconnected {
+        endpoint: String,
+        attempts: u32,
+        last: String,
+    },
     #[error("Modbus: protocol error {action} register `{register}`: {message}")]
-    Protocol { register: String, action: &'static str, message: String },
+    Protocol {
+        register: String,
+        action: &'static str,
+        message: String,
+    },
     #[error("Modbus: {0}")]
     Limit(String),
     #[error("Modbus: configuration: {0}")]
@@ -101,7 +124,9 @@ pub mod regs {
         Some(match reg.ty {
             RegisterType::U16 if in_range(0.0, 65535.0) => vec![r as u16],
             RegisterType::I16 if in_range(-32768.0, 32767.0) => vec![(r as i16) as u16],
-            RegisterType::U32 if in_range(0.0, 4_294_967_295.0) => split(r as u32, reg.word_order).to_vec(),
+            RegisterType::U32 if in_range(0.0, 4_294_967_295.0) => {
+                split(r as u32, reg.word_order).to_vec()
+            }
             RegisterType::I32 if in_range(-2_147_483_648.0, 2_147_483_647.0) => {
                 split((r as i32) as u32, reg.word_order).to_vec()
             }
@@ -112,7 +137,10 @@ pub mod regs {
 
     /// ASCII string, two characters per register (high byte first), NULs trimmed.
     pub fn decode_string(words: &[u16]) -> String {
-        let bytes: Vec<u8> = words.iter().flat_map(|w| [(w >> 8) as u8, *w as u8]).collect();
+        let bytes: Vec<u8> = words
+            .iter()
+            .flat_map(|w| [(w >> 8) as u8, *w as u8])
+            .collect();
         String::from_utf8_lossy(&bytes)
             .trim_end_matches('\0')
             .chars()
@@ -123,13 +151,18 @@ pub mod regs {
     pub fn encode_string(s: &str, count: u16) -> Vec<u16> {
         let mut b: Vec<u8> = s.bytes().take(usize::from(count) * 2).collect();
         b.resize(usize::from(count) * 2, 0);
-        b.chunks(2).map(|c| (u16::from(c[0]) << 8) | u16::from(c[1])).collect()
+        b.chunks(2)
+            .map(|c| (u16::from(c[0]) << 8) | u16::from(c[1]))
+            .collect()
     }
 }
 
 enum Link {
     Tcp(String),
-    Rtu { path: String, baud: u32 },
+    Rtu {
+        path: String,
+        baud: u32,
+    },
     /// An already open context (tests); cannot be reopened.
     Attached,
 }
@@ -146,7 +179,9 @@ pub struct ModbusTurntable {
 
 impl std::fmt::Debug for ModbusTurntable {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ModbusTurntable").field("endpoint", &self.endpoint).finish()
+        f.debug_struct("ModbusTurntable")
+            .field("endpoint", &self.endpoint)
+            .finish()
     }
 }
 
@@ -170,7 +205,12 @@ impl ModbusTurntable {
                     .ok_or_else(|| ModbusError::Config("modbus-rtu needs `path`".into()))?,
                 baud: map.baud,
             },
-            k => return Err(ModbusError::Config(format!("kind {} is not Modbus", k.as_str()))),
+            k => {
+                return Err(ModbusError::Config(format!(
+                    "kind {} is not Modbus",
+                    k.as_str()
+                )))
+            }
         };
         let endpoint = match &link {
             Link::Tcp(a) => format!("tcp://{a}"),
@@ -210,7 +250,12 @@ impl ModbusTurntable {
                     .map_err(|e| format!("cannot resolve {addr}: {e}"))?
                     .next()
                     .ok_or_else(|| format!("{addr} resolves to nothing"))?;
-                match tokio::time::timeout(timeout, tokio_modbus::client::tcp::connect_slave(sa, slave)).await {
+                match tokio::time::timeout(
+                    timeout,
+                    tokio_modbus::client::tcp::connect_slave(sa, slave),
+                )
+                .await
+                {
                     Err(_) => Err(format!("connect to {addr} timed out")),
                     Ok(Err(e)) => Err(format!("connect to {addr}: {e}")),
                     Ok(Ok(c)) => Ok(c),
@@ -267,9 +312,19 @@ impl ModbusTurntable {
     }
 
     /// Run one request with timeout and the reconnect policy. `f` gets the context.
-    async fn call<T, F>(&mut self, register: &str, action: &'static str, address: u16, f: F) -> Result<T, ModbusError>
+    async fn call<T, F>(
+        &mut self,
+        register: &str,
+        action: &'static str,
+        address: u16,
+        f: F,
+    ) -> Result<T, ModbusError>
     where
-        F: for<'a> Fn(&'a mut Context) -> std::pin::Pin<Box<dyn std::future::Future<Output = tokio_modbus::Result<T>> + Send + 'a>>,
+        F: for<'a> Fn(
+            &'a mut Context,
+        ) -> std::pin::Pin<
+            Box<dyn std::future::Future<Output = tokio_modbus::Result<T>> + Send + 'a>,
+        >,
     {
         let attempts = self.cfg.reconnect_attempts.max(1);
         let mut tries = 0;
@@ -316,16 +371,27 @@ impl ModbusTurntable {
                     }
                     let backoff = Duration::from_secs_f64(self.cfg.reconnect_backoff_s)
                         .saturating_mul(1u32 << (tries - 1).min(16));
-                    tracing::warn!("Modbus transport error on {}: {e}; reconnecting", self.endpoint);
+                    tracing::warn!(
+                        "Modbus transport error on {}: {e}; reconnecting",
+                        self.endpoint
+                    );
                     tokio::time::sleep(backoff).await;
                 }
             }
         }
     }
 
-    async fn read_words(&mut self, name: &str, reg: &RegisterConfig, offset: u16, cnt: u16) -> Result<Vec<u16>, ModbusError> {
+    async fn read_words(
+        &mut self,
+        name: &str,
+        reg: &RegisterConfig,
+        offset: u16,
+        cnt: u16,
+    ) -> Result<Vec<u16>, ModbusError> {
         if cnt == 0 || cnt > MAX_READ_REGISTERS {
-            return Err(ModbusError::Config(format!("read of {cnt} registers (max {MAX_READ_REGISTERS})")));
+            return Err(ModbusError::Config(format!(
+                "read of {cnt} registers (max {MAX_READ_REGISTERS})"
+            )));
         }
         let addr = reg.address.saturating_add(offset);
         let table = reg.table;
@@ -362,7 +428,10 @@ impl ModbusTurntable {
     async fn write_value(&mut self, name: &str, value: f64) -> Result<(), ModbusError> {
         let reg = self.reg(name)?;
         let words = regs::encode(&reg, value).ok_or_else(|| {
-            ModbusError::Limit(format!("value {value} does not fit register `{name}` ({:?}, scale {})", reg.ty, reg.scale))
+            ModbusError::Limit(format!(
+                "value {value} does not fit register `{name}` ({:?}, scale {})",
+                reg.ty, reg.scale
+            ))
         })?;
         let addr = reg.address;
         self.call(name, "writing", addr, move |ctx| {
@@ -414,7 +483,8 @@ impl Turntable for ModbusTurntable {
 
     async fn command_rate(&mut self, rate_dps: f64, direction: Direction) -> Result<(), BoxError> {
         self.cfg.limits().check_rate(rate_dps)?;
-        self.write_value("rate_setpoint", rate_dps * direction.sign()).await?;
+        self.write_value("rate_setpoint", rate_dps * direction.sign())
+            .await?;
         self.write_value("run", 1.0).await?;
         Ok(())
     }
@@ -446,18 +516,32 @@ impl Turntable for ModbusTurntable {
     }
 
     async fn read_capture(&mut self, first_seq: u64, count: usize) -> Result<Vec<f64>, BoxError> {
-        let data = self.map.registers.get("capture_data").cloned().ok_or_else(|| {
-            ModbusError::Config("no capture buffer (capture_select + capture_data) in the device file".into())
-        })?;
+        let data = self
+            .map
+            .registers
+            .get("capture_data")
+            .cloned()
+            .ok_or_else(|| {
+                ModbusError::Config(
+                    "no capture buffer (capture_select + capture_data) in the device file".into(),
+                )
+            })?;
         let per_value = data.ty.words();
-        let per_read = usize::from(data.count).min(usize::from(MAX_READ_REGISTERS / per_value)).max(1);
+        let per_read = usize::from(data.count)
+            .min(usize::from(MAX_READ_REGISTERS / per_value))
+            .max(1);
         let mut out = Vec::with_capacity(count);
         while out.len() < count {
             let n = (count - out.len()).min(per_read);
             let seq = first_seq + out.len() as u64;
-            self.write_value("capture_select", (seq & 0xFFFF_FFFF) as f64 * self.reg("capture_select")?.scale)
+            self.write_value(
+                "capture_select",
+                (seq & 0xFFFF_FFFF) as f64 * self.reg("capture_select")?.scale,
+            )
+            .await?;
+            let words = self
+                .read_words("capture_data", &data, 0, n as u16 * per_value)
                 .await?;
-            let words = self.read_words("capture_data", &data, 0, n as u16 * per_value).await?;
             for c in words.chunks(usize::from(per_value)) {
                 let v = regs::decode(&data, c).ok_or_else(|| ModbusError::Protocol {
                     register: "capture_data".into(),
@@ -482,7 +566,14 @@ mod tests {
     use proptest::prelude::*;
 
     fn reg(ty: RegisterType, scale: f64, word_order: WordOrder) -> RegisterConfig {
-        RegisterConfig { address: 0, ty, scale, word_order, table: RegisterTable::Holding, count: 1 }
+        RegisterConfig {
+            address: 0,
+            ty,
+            scale,
+            word_order,
+            table: RegisterTable::Holding,
+            count: 1,
+        }
     }
 
     #[test]

@@ -116,13 +116,17 @@ impl TimestampPairer {
     pub fn drain(&mut self, out: &mut Vec<PairedSample>) {
         while let Some(s) = self.pending.front().copied() {
             let t = s.timestamp_s;
-            let Some(&(t0, _)) = self.polls.front() else { return };
+            let Some(&(t0, _)) = self.polls.front() else {
+                return;
+            };
             if t < t0 {
                 self.pending.pop_front();
                 self.discarded_before_first_poll += 1;
                 continue;
             }
-            let Some(&(tl, al)) = self.polls.back() else { return };
+            let Some(&(tl, al)) = self.polls.back() else {
+                return;
+            };
             if t > tl {
                 return;
             }
@@ -159,7 +163,14 @@ mod tests {
     use proptest::prelude::*;
 
     fn sample(seq: u64, t: f64) -> RlgSample {
-        RlgSample { seq, timestamp_s: t, counter_raw: 0, counts: 1, latched_angle_deg: None, status: 0 }
+        RlgSample {
+            seq,
+            timestamp_s: t,
+            counter_raw: 0,
+            counts: 1,
+            latched_angle_deg: None,
+            status: 0,
+        }
     }
 
     #[test]
@@ -181,7 +192,14 @@ mod tests {
 
     #[test]
     fn session_samples_are_unwrapped() {
-        let mk = |seq: u64, a: f64| PairedSample { seq, t_s: seq as f64, counts: 5, angle_deg: a, source: AngleSource::Frame, status: 0 };
+        let mk = |seq: u64, a: f64| PairedSample {
+            seq,
+            t_s: seq as f64,
+            counts: 5,
+            angle_deg: a,
+            source: AngleSource::Frame,
+            status: 0,
+        };
         let s = to_session_samples(&[mk(0, 359.5), mk(1, 0.5), mk(2, 1.5)]);
         assert_eq!(s[0].counts, 0);
         assert_eq!(s[1].counts, 5);

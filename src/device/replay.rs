@@ -14,8 +14,8 @@ use super::can_frame::{CanFrame, RlgDecoder};
 use super::counter::StreamStats;
 use super::file::{FrameLayout, TurntableConfig};
 use super::{
-    BoxError, DeviceError, Direction, ErrorKind, Identity, RlgSample, RlgSource, SyncMode, Turntable,
-    TurntableLimits, TurntableStatus,
+    BoxError, DeviceError, Direction, ErrorKind, Identity, RlgSample, RlgSource, SyncMode,
+    Turntable, TurntableLimits, TurntableStatus,
 };
 use async_trait::async_trait;
 use std::collections::VecDeque;
@@ -28,7 +28,11 @@ pub enum ReplayError {
     #[error("replay: {path}: {message}")]
     Io { path: String, message: String },
     #[error("replay: {path}:{line}: {message}")]
-    Parse { path: String, line: usize, message: String },
+    Parse {
+        path: String,
+        line: usize,
+        message: String,
+    },
     #[error("replay: the turntable log has no more `{0}` records")]
     Exhausted(&'static str),
     #[error("replay: call does not match the log: {0}")]
@@ -77,13 +81,19 @@ pub fn candump_line(t_s: f64, iface: &str, f: &CanFrame) -> String {
 }
 
 /// A frame tap writing a candump log into `w` (errors are counted, not fatal).
-pub fn candump_tap<W: Write + Send + 'static>(w: W, iface: &str) -> (super::can_frame::FrameTap, Arc<Mutex<u64>>) {
+pub fn candump_tap<W: Write + Send + 'static>(
+    w: W,
+    iface: &str,
+) -> (super::can_frame::FrameTap, Arc<Mutex<u64>>) {
     let errors = Arc::new(Mutex::new(0u64));
     let e2 = errors.clone();
     let iface = iface.to_string();
     let mut w = std::io::BufWriter::new(w);
     let tap = Box::new(move |t: f64, f: &CanFrame| {
-        if writeln!(w, "{}", candump_line(t, &iface, f)).and_then(|()| w.flush()).is_err() {
+        if writeln!(w, "{}", candump_line(t, &iface, f))
+            .and_then(|()| w.flush())
+            .is_err()
+        {
             *e2.lock().unwrap_or_else(|p| p.into_inner()) += 1;
         }
     });
@@ -134,14 +144,28 @@ pub struct ReplayRlg {
 }
 
 impl ReplayRlg {
-    pub fn from_file(path: &std::path::Path, layout: FrameLayout, sync: SyncMode, pace: Pace) -> Result<Self, ReplayError> {
+    pub fn from_file(
+        path: &std::path::Path,
+        layout: FrameLayout,
+        sync: SyncMode,
+        pace: Pace,
+    ) -> Result<Self, ReplayError> {
         let p = path.display().to_string();
-        let f = std::fs::File::open(path).map_err(|e| ReplayError::Io { path: p.clone(), message: e.to_string() })?;
+        let f = std::fs::File::open(path).map_err(|e| ReplayError::Io {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
         let frames = read_candump(std::io::BufReader::new(f), &p)?;
         Ok(Self::from_frames(frames, layout, sync, pace, p))
     }
 
-    pub fn from_frames(frames: Vec<(u64, CanFrame)>, layout: FrameLayout, sync: SyncMode, pace: Pace, source: String) -> Self {
+    pub fn from_frames(
+        frames: Vec<(u64, CanFrame)>,
+        layout: FrameLayout,
+        sync: SyncMode,
+        pace: Pace,
+        source: String,
+    ) -> Self {
         Self {
             frames: frames.into(),
             decoder: RlgDecoder::new(layout),
@@ -170,8 +194,11 @@ impl RlgSource for ReplayRlg {
     async fn next_sample(&mut self) -> Result<Option<RlgSample>, BoxError> {
         while let Some((t_us, f)) = self.frames.pop_front() {
             if self.pace == Pace::Recorded {
-                let (t0, first) = *self.start.get_or_insert((tokio::time::Instant::now(), t_us));
-                tokio::time::sleep_until(t0 + Duration::from_micros(t_us.saturating_sub(first))).await;
+                let (t0, first) = *self
+                    .start
+                    .get_or_insert((tokio::time::Instant::now(), t_us));
+                tokio::time::sleep_until(t0 + Duration::from_micros(t_us.saturating_sub(first)))
+                    .await;
             } else if self.frames.len() % 256 == 0 {
                 tokio::task::yield_now().await;
             }
@@ -195,7 +222,10 @@ impl RlgSource for ReplayRlg {
 #[derive(Debug, Clone, PartialEq)]
 pub enum TurntableRecord {
     Status(TurntableStatus),
-    Capture { first_seq: u64, angles_deg: Vec<f64> },
+    Capture {
+        first_seq: u64,
+        angles_deg: Vec<f64>,
+    },
 }
 
 impl TurntableRecord {
@@ -208,7 +238,10 @@ impl TurntableRecord {
                 u8::from(s.zero_pulse_seen),
                 s.faults
             ),
-            TurntableRecord::Capture { first_seq, angles_deg } => {
+            TurntableRecord::Capture {
+                first_seq,
+                angles_deg,
+            } => {
                 let mut l = format!("capture {first_seq} {}", angles_deg.len());
                 for a in angles_deg {
                     l.push_str(&format!(" {a:?}"));
@@ -249,8 +282,14 @@ impl TurntableRecord {
                 })))
             }
             Some("capture") => {
-                let first_seq = it.next().and_then(|v| v.parse::<u64>().ok()).ok_or("bad first_seq")?;
-                let n = it.next().and_then(|v| v.parse::<usize>().ok()).ok_or("bad count")?;
+                let first_seq = it
+                    .next()
+                    .and_then(|v| v.parse::<u64>().ok())
+                    .ok_or("bad first_seq")?;
+                let n = it
+                    .next()
+                    .and_then(|v| v.parse::<usize>().ok())
+                    .ok_or("bad count")?;
                 if n > 1_000_000 {
                     return Err("count too large".into());
                 }
@@ -258,7 +297,10 @@ impl TurntableRecord {
                 for _ in 0..n {
                     angles_deg.push(f(it.next(), "angle")?);
                 }
-                Ok(Some(TurntableRecord::Capture { first_seq, angles_deg }))
+                Ok(Some(TurntableRecord::Capture {
+                    first_seq,
+                    angles_deg,
+                }))
             }
             Some(other) => Err(format!("unknown record `{other}`")),
         }
@@ -277,7 +319,10 @@ impl<T: Turntable> RecordingTurntable<T> {
     }
 
     fn write(&mut self, line: &str) {
-        if writeln!(self.log, "{line}").and_then(|()| self.log.flush()).is_err() {
+        if writeln!(self.log, "{line}")
+            .and_then(|()| self.log.flush())
+            .is_err()
+        {
             tracing::warn!("turntable log: write failed");
         }
     }
@@ -314,7 +359,13 @@ impl<T: Turntable> Turntable for RecordingTurntable<T> {
     }
     async fn read_capture(&mut self, first_seq: u64, count: usize) -> Result<Vec<f64>, BoxError> {
         let a = self.inner.read_capture(first_seq, count).await?;
-        self.write(&TurntableRecord::Capture { first_seq, angles_deg: a.clone() }.to_line());
+        self.write(
+            &TurntableRecord::Capture {
+                first_seq,
+                angles_deg: a.clone(),
+            }
+            .to_line(),
+        );
         Ok(a)
     }
     fn limits(&self) -> TurntableLimits {
@@ -355,7 +406,10 @@ impl ReplayTurntable {
 
     pub fn from_file(path: &std::path::Path, cfg: &TurntableConfig) -> Result<Self, ReplayError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ReplayError::Io { path: p.clone(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ReplayError::Io {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
         Self::from_text(&text, cfg, &p)
     }
 }
@@ -382,16 +436,22 @@ impl Turntable for ReplayTurntable {
     async fn status(&mut self) -> Result<TurntableStatus, BoxError> {
         match self.records.pop_front() {
             Some(TurntableRecord::Status(s)) => Ok(s),
-            Some(other) => Err(ReplayError::Mismatch(format!("status read, but the log has {other:?}")).into()),
+            Some(other) => {
+                Err(ReplayError::Mismatch(format!("status read, but the log has {other:?}")).into())
+            }
             None => Err(ReplayError::Exhausted("status").into()),
         }
     }
     async fn read_capture(&mut self, first_seq: u64, count: usize) -> Result<Vec<f64>, BoxError> {
         match self.records.pop_front() {
-            Some(TurntableRecord::Capture { first_seq: f, angles_deg }) if f == first_seq && angles_deg.len() == count => {
-                Ok(angles_deg)
-            }
-            Some(other) => Err(ReplayError::Mismatch(format!("capture {first_seq}+{count}, but the log has {other:?}")).into()),
+            Some(TurntableRecord::Capture {
+                first_seq: f,
+                angles_deg,
+            }) if f == first_seq && angles_deg.len() == count => Ok(angles_deg),
+            Some(other) => Err(ReplayError::Mismatch(format!(
+                "capture {first_seq}+{count}, but the log has {other:?}"
+            ))
+            .into()),
             None => Err(ReplayError::Exhausted("capture").into()),
         }
     }

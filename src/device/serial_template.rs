@@ -10,7 +10,10 @@ use std::collections::BTreeMap;
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Segment {
     Literal(String),
-    Field { name: String, precision: Option<usize> },
+    Field {
+        name: String,
+        precision: Option<usize>,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -60,7 +63,9 @@ impl Template {
                         }
                         None => (inner.clone(), None),
                     };
-                    if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+                    if name.is_empty()
+                        || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+                    {
                         return Err(format!("field `{{{inner}}}`: name must be [A-Za-z0-9_]+"));
                     }
                     if !lit.is_empty() {
@@ -158,7 +163,10 @@ pub fn checksum_hex(kind: Checksum, msg: &str) -> Option<String> {
     match kind {
         Checksum::None => None,
         Checksum::Xor8 => Some(format!("{:02X}", msg.bytes().fold(0u8, |a, b| a ^ b))),
-        Checksum::Sum8 => Some(format!("{:02X}", msg.bytes().fold(0u8, |a, b| a.wrapping_add(b)))),
+        Checksum::Sum8 => Some(format!(
+            "{:02X}",
+            msg.bytes().fold(0u8, |a, b| a.wrapping_add(b))
+        )),
     }
 }
 
@@ -182,7 +190,9 @@ pub fn unseal<'a>(kind: Checksum, separator: &str, line: &'a str) -> Result<&'a 
     if hex.eq_ignore_ascii_case(&want) {
         Ok(msg)
     } else {
-        Err(format!("checksum mismatch in {line:?}: got {hex}, computed {want}"))
+        Err(format!(
+            "checksum mismatch in {line:?}: got {hex}, computed {want}"
+        ))
     }
 }
 

@@ -8,7 +8,10 @@
 
 use super::file::{SerialTurntableConfig, TurntableConfig};
 use super::serial_template::{seal, unseal, Template, Value};
-use super::{BoxError, DeviceError, Direction, ErrorKind, Identity, Turntable, TurntableLimits, TurntableStatus};
+use super::{
+    BoxError, DeviceError, Direction, ErrorKind, Identity, Turntable, TurntableLimits,
+    TurntableStatus,
+};
 use async_trait::async_trait;
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -21,7 +24,11 @@ pub const MAX_RESPONSE: usize = 512;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SerialError {
     #[error("serial turntable: no valid answer to `{command}` within {after:?}{}", if *skipped > 0 { format!(" ({skipped} unparsable line(s) skipped)") } else { String::new() })]
-    Timeout { command: String, after: Duration, skipped: u64 },
+    Timeout {
+        command: String,
+        after: Duration,
+        skipped: u64,
+    },
     #[error("serial turntable: answer to `{command}` does not parse: {message}")]
     Protocol { command: String, message: String },
     #[error("serial turntable: device error for `{command}`: {message}")]
@@ -115,10 +122,12 @@ impl SerialTurntable<tokio_serial::SerialStream> {
         let mut me = Self::build(cfg, None)?;
         me.opener = Some(Box::new(move || {
             use tokio_serial::SerialPortBuilderExt;
-            tokio_serial::new(&path, baud).open_native_async().map_err(|e| SerialError::Io {
-                path: path.clone(),
-                message: e.to_string(),
-            })
+            tokio_serial::new(&path, baud)
+                .open_native_async()
+                .map_err(|e| SerialError::Io {
+                    path: path.clone(),
+                    message: e.to_string(),
+                })
         }));
         Ok(me)
     }
@@ -167,14 +176,24 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
     }
 
     /// Send `command`, wait for a line matching `expect`; returns its fields.
-    async fn transact(&mut self, command: String, expect: &Template) -> Result<BTreeMap<String, String>, SerialError> {
+    async fn transact(
+        &mut self,
+        command: String,
+        expect: &Template,
+    ) -> Result<BTreeMap<String, String>, SerialError> {
         self.ensure()?;
         let term = self.scfg.terminator.clone().into_bytes();
         let line = seal(self.scfg.checksum, &self.scfg.checksum_separator, &command);
         let path = self.scfg.path.clone();
-        let io = |e: std::io::Error| SerialError::Io { path: path.clone(), message: e.to_string() };
+        let io = |e: std::io::Error| SerialError::Io {
+            path: path.clone(),
+            message: e.to_string(),
+        };
         {
-            let s = self.stream.as_mut().ok_or_else(|| SerialError::Config("no port".into()))?;
+            let s = self
+                .stream
+                .as_mut()
+                .ok_or_else(|| SerialError::Config("no port".into()))?;
             let mut out = line.into_bytes();
             out.extend_from_slice(&term);
             let r = tokio::time::timeout(self.timeout, async {
@@ -183,7 +202,13 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
             })
             .await;
             match r {
-                Err(_) => return Err(SerialError::Timeout { command, after: self.timeout, skipped: 0 }),
+                Err(_) => {
+                    return Err(SerialError::Timeout {
+                        command,
+                        after: self.timeout,
+                        skipped: 0,
+                    })
+                }
                 Ok(Err(e)) => {
                     self.stream = None;
                     return Err(io(e));
@@ -194,7 +219,11 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
         let deadline = Instant::now() + self.timeout;
         let mut skipped = 0u64;
         loop {
-            while let Some(pos) = self.buf.windows(term.len()).position(|w| w == term.as_slice()) {
+            while let Some(pos) = self
+                .buf
+                .windows(term.len())
+                .position(|w| w == term.as_slice())
+            {
                 let raw: Vec<u8> = self.buf.drain(..pos + term.len()).take(pos).collect();
                 let Ok(text) = String::from_utf8(raw) else {
                     skipped += 1;
@@ -212,7 +241,10 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
                     }
                 };
                 if let Some(rest) = msg.strip_prefix(self.scfg.error_prefix.as_str()) {
-                    return Err(SerialError::Device { command, message: rest.trim().to_string() });
+                    return Err(SerialError::Device {
+                        command,
+                        message: rest.trim().to_string(),
+                    });
                 }
                 if let Some(f) = expect.capture(msg) {
                     self.skipped_lines += skipped;
@@ -224,16 +256,26 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
                 self.buf.clear();
                 skipped += 1;
             }
-            let s = self.stream.as_mut().ok_or_else(|| SerialError::Config("no port".into()))?;
+            let s = self
+                .stream
+                .as_mut()
+                .ok_or_else(|| SerialError::Config("no port".into()))?;
             let mut chunk = [0u8; 256];
             match tokio::time::timeout_at(deadline, s.read(&mut chunk)).await {
                 Err(_) => {
                     self.skipped_lines += skipped;
-                    return Err(SerialError::Timeout { command, after: self.timeout, skipped });
+                    return Err(SerialError::Timeout {
+                        command,
+                        after: self.timeout,
+                        skipped,
+                    });
                 }
                 Ok(Ok(0)) => {
                     self.stream = None;
-                    return Err(io(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "port closed")));
+                    return Err(io(std::io::Error::new(
+                        std::io::ErrorKind::UnexpectedEof,
+                        "port closed",
+                    )));
                 }
                 Ok(Err(e)) => {
                     self.stream = None;
@@ -259,8 +301,15 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
         let cmd = Self::fmt(&self.tpl.identify.0, &BTreeMap::new())?;
         let expect = self.tpl.identify.1.clone();
         let f = self.transact(cmd, &expect).await?;
-        let description = f.get("id").cloned().unwrap_or_else(|| "serial turntable".into());
-        Ok(Identity { adapter: "serial".into(), endpoint: self.scfg.path.clone(), description })
+        let description = f
+            .get("id")
+            .cloned()
+            .unwrap_or_else(|| "serial turntable".into());
+        Ok(Identity {
+            adapter: "serial".into(),
+            endpoint: self.scfg.path.clone(),
+            description,
+        })
     }
 
     async fn command_rate(&mut self, rate_dps: f64, direction: Direction) -> Result<(), BoxError> {
@@ -285,8 +334,15 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
         let cmd = Self::fmt(&self.tpl.status.0, &BTreeMap::new())?;
         let expect = self.tpl.status.1.clone();
         let f = self.transact(cmd.clone(), &expect).await?;
-        let borrowed: BTreeMap<String, &str> = f.iter().map(|(k, v)| (k.clone(), v.as_str())).collect();
-        parse_status(&borrowed).map_err(|message| SerialError::Protocol { command: cmd, message }.into())
+        let borrowed: BTreeMap<String, &str> =
+            f.iter().map(|(k, v)| (k.clone(), v.as_str())).collect();
+        parse_status(&borrowed).map_err(|message| {
+            SerialError::Protocol {
+                command: cmd,
+                message,
+            }
+            .into()
+        })
     }
 
     fn limits(&self) -> TurntableLimits {

@@ -128,7 +128,11 @@ impl BenchPhysics {
             rate_dps: self.rate_dps,
             angle_deg: self.encoder_angle_deg(),
             zero_pulse_seen: self.zero_seen,
-            faults: if self.stall && self.target_dps != 0.0 { FAULT_STALL } else { 0 },
+            faults: if self.stall && self.target_dps != 0.0 {
+                FAULT_STALL
+            } else {
+                0
+            },
         }
     }
 
@@ -153,7 +157,8 @@ impl BenchPhysics {
         let dar = a1r - a0r;
         let (icos, _) = integral_cos_sin(a0r, a1r, phi, dt);
         let w = EARTH_RATE_RAD_PER_S;
-        let mut dg = dar * th.sin() + w * lat.sin() * th.sin() * dt + w * lat.cos() * th.cos() * icos;
+        let mut dg =
+            dar * th.sin() + w * lat.sin() * th.sin() * dt + w * lat.cos() * th.cos() * icos;
         if self.cfg.arw_deg_per_sqrt_h > 0.0 {
             let n = crate::model::arw_rad_per_sqrt_s(self.cfg.arw_deg_per_sqrt_h);
             let z: f64 = self.rng.sample(rand_distr::StandardNormal);
@@ -260,7 +265,12 @@ pub struct SimBench {
 impl SimBench {
     pub fn new(file: &DeviceFile) -> Self {
         let limits = file.turntable.limits();
-        let physics = BenchPhysics::new(&file.sim, limits.max_accel_dps2, file.rlg.sample_rate_hz, file.faults.stall);
+        let physics = BenchPhysics::new(
+            &file.sim,
+            limits.max_accel_dps2,
+            file.rlg.sample_rate_hz,
+            file.faults.stall,
+        );
         Self {
             inner: Arc::new(Mutex::new(BenchState {
                 physics,
@@ -308,7 +318,14 @@ impl SimBench {
         if start + count > st.capture.len() {
             return None;
         }
-        Some(st.capture.iter().skip(start).take(count).map(|&(_, a)| a).collect())
+        Some(
+            st.capture
+                .iter()
+                .skip(start)
+                .take(count)
+                .map(|&(_, a)| a)
+                .collect(),
+        )
     }
 
     pub fn is_disconnected(&self) -> bool {
@@ -377,7 +394,11 @@ impl SimTurntable {
             tokio::time::sleep(d).await;
         }
         if self.bench.is_disconnected() {
-            return Err(GenericError::new(ErrorKind::Disconnected, "sim turntable: link lost (injected disconnect)").into());
+            return Err(GenericError::new(
+                ErrorKind::Disconnected,
+                "sim turntable: link lost (injected disconnect)",
+            )
+            .into());
         }
         if let Some(r) = self.bench.exception_on(registers) {
             return Err(GenericError::new(
@@ -483,7 +504,12 @@ impl SimRlg {
 /// Encode a tick as an RLG CAN frame.
 pub fn tick_frame(layout: &FrameLayout, tick: &SimTick, at_rate: bool) -> CanFrame {
     let status = if at_rate { RLG_STATUS_OK } else { 0 };
-    layout.encode(tick.counter_total as u64, tick.seq, status, tick.encoder_angle_deg)
+    layout.encode(
+        tick.counter_total as u64,
+        tick.seq,
+        status,
+        tick.encoder_angle_deg,
+    )
 }
 
 #[async_trait]
@@ -515,10 +541,17 @@ impl RlgSource for SimRlg {
                 continue;
             }
             if self.bench.is_disconnected() {
-                return Err(GenericError::new(ErrorKind::Disconnected, "sim RLG: link lost (injected disconnect)").into());
+                return Err(GenericError::new(
+                    ErrorKind::Disconnected,
+                    "sim RLG: link lost (injected disconnect)",
+                )
+                .into());
             }
             let st = self.bench.lock().physics.t_s();
-            if self.max_samples.is_some_and(|m| (st * self.bench.sample_rate_hz).round() as u64 >= m) {
+            if self
+                .max_samples
+                .is_some_and(|m| (st * self.bench.sample_rate_hz).round() as u64 >= m)
+            {
                 return Ok(None);
             }
             let tick = self.bench.step();
@@ -528,7 +561,11 @@ impl RlgSource for SimRlg {
                 // As fast as possible, but let timers and other tasks (abort, timeouts) run.
                 tokio::task::yield_now().await;
             }
-            let at_rate = self.bench.lock().physics.at_rate(self.bench.rate_tolerance_dps);
+            let at_rate = self
+                .bench
+                .lock()
+                .physics
+                .at_rate(self.bench.rate_tolerance_dps);
             let frame = tick_frame(&self.layout, &tick, at_rate);
             let mut out = Vec::with_capacity(2);
             self.faults.apply(frame, &mut out);
@@ -537,7 +574,11 @@ impl RlgSource for SimRlg {
                 self.queue.push_back((f, tick.t_s + late));
             }
         }
-        Err(GenericError::new(ErrorKind::Other, "sim RLG: 10000 consecutive frames discarded").into())
+        Err(GenericError::new(
+            ErrorKind::Other,
+            "sim RLG: 10000 consecutive frames discarded",
+        )
+        .into())
     }
 
     fn stats(&self) -> StreamStats {
@@ -578,13 +619,21 @@ mod tests {
         // 10 s at 10°/s with sinθ = 0.5: 50° of RLG angle ≈ 386 266 counts (+ Earth terms).
         let counts = b.counter_total - a.counter_total;
         let expect = 10.0 * 10.0 * 0.5 * 3600.0 / 0.466;
-        assert!((counts as f64 - expect).abs() / expect < 1e-3, "{counts} vs {expect}");
+        assert!(
+            (counts as f64 - expect).abs() / expect < 1e-3,
+            "{counts} vs {expect}"
+        );
     }
 
     #[test]
     fn frame_faults_pattern() {
         let l = FrameLayout::default_virtual();
-        let cfg = FaultConfig { drop_every_n: 5, duplicate_every_n: 3, reorder_every_n: 7, ..Default::default() };
+        let cfg = FaultConfig {
+            drop_every_n: 5,
+            duplicate_every_n: 3,
+            reorder_every_n: 7,
+            ..Default::default()
+        };
         let mut ff = FrameFaults::new(&cfg);
         let mut out = Vec::new();
         for i in 0..10u64 {

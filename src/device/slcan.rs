@@ -72,7 +72,9 @@ pub enum SlcanError {
 impl DeviceError for SlcanError {
     fn kind(&self) -> ErrorKind {
         match self {
-            SlcanError::Malformed(_) | SlcanError::TooLong | SlcanError::Frame(_) => ErrorKind::Protocol,
+            SlcanError::Malformed(_) | SlcanError::TooLong | SlcanError::Frame(_) => {
+                ErrorKind::Protocol
+            }
             SlcanError::Refused(_) => ErrorKind::DeviceFault,
             SlcanError::Timeout(..) | SlcanError::NoFrame(_) => ErrorKind::Timeout,
             SlcanError::Closed | SlcanError::Io { .. } => ErrorKind::Disconnected,
@@ -94,7 +96,8 @@ fn hex_num(s: &[u8]) -> Option<u32> {
     if s.is_empty() || s.len() > 8 {
         return None;
     }
-    s.iter().try_fold(0u32, |acc, &b| Some((acc << 4) | u32::from(hex_val(b)?)))
+    s.iter()
+        .try_fold(0u32, |acc, &b| Some((acc << 4) | u32::from(hex_val(b)?)))
 }
 
 /// Parse a frame line (`t`, `T`, `r`, `R`), without the terminating `\r`.
@@ -125,7 +128,8 @@ pub fn parse_frame(line: &[u8]) -> Result<(CanFrame, Option<u16>), SlcanError> {
             return Err(bad());
         }
         for (i, pair) in body[..n].chunks(2).enumerate() {
-            data[i] = (hex_val(pair[0]).ok_or_else(bad)? << 4) | hex_val(pair[1]).ok_or_else(bad)?;
+            data[i] =
+                (hex_val(pair[0]).ok_or_else(bad)? << 4) | hex_val(pair[1]).ok_or_else(bad)?;
         }
         body = &body[n..];
     }
@@ -155,13 +159,15 @@ pub fn parse_incoming(line: &[u8]) -> Result<Incoming, SlcanError> {
         None => Ok(Incoming::Ack),
         Some(b't' | b'T' | b'r' | b'R') => parse_frame(line).map(|(f, ts)| Incoming::Frame(f, ts)),
         Some(b'z' | b'Z') if line.len() == 1 => Ok(Incoming::TransmitAck),
-        Some(b'V') if line.len() == 5 && line[1..].iter().all(|b| hex_val(*b).is_some()) => {
-            Ok(Incoming::Version(String::from_utf8_lossy(&line[1..]).into_owned()))
-        }
-        Some(b'N') if line.len() == 5 && line[1..].iter().all(|b| b.is_ascii_alphanumeric()) => {
-            Ok(Incoming::Serial(String::from_utf8_lossy(&line[1..]).into_owned()))
-        }
-        _ => Err(SlcanError::Malformed(String::from_utf8_lossy(line).into_owned())),
+        Some(b'V') if line.len() == 5 && line[1..].iter().all(|b| hex_val(*b).is_some()) => Ok(
+            Incoming::Version(String::from_utf8_lossy(&line[1..]).into_owned()),
+        ),
+        Some(b'N') if line.len() == 5 && line[1..].iter().all(|b| b.is_ascii_alphanumeric()) => Ok(
+            Incoming::Serial(String::from_utf8_lossy(&line[1..]).into_owned()),
+        ),
+        _ => Err(SlcanError::Malformed(
+            String::from_utf8_lossy(line).into_owned(),
+        )),
     }
 }
 
@@ -302,10 +308,12 @@ impl SlcanRlg<tokio_serial::SerialStream> {
         let baud = cfg.baud;
         let opener = move || {
             use tokio_serial::SerialPortBuilderExt;
-            tokio_serial::new(&path, baud).open_native_async().map_err(|e| SlcanError::Io {
-                path: path.clone(),
-                message: e.to_string(),
-            })
+            tokio_serial::new(&path, baud)
+                .open_native_async()
+                .map_err(|e| SlcanError::Io {
+                    path: path.clone(),
+                    message: e.to_string(),
+                })
         };
         let mut me = Self::new(
             None,
@@ -330,7 +338,14 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SlcanRlg<S> {
         receive_timeout: Duration,
         sync: SyncMode,
     ) -> Self {
-        Self::new(Some(stream), endpoint.into(), layout, bitrate_code, receive_timeout, sync)
+        Self::new(
+            Some(stream),
+            endpoint.into(),
+            layout,
+            bitrate_code,
+            receive_timeout,
+            sync,
+        )
     }
 
     fn new(
@@ -393,7 +408,11 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SlcanRlg<S> {
     }
 
     /// Send a command and wait for its answer, skipping frames that stream in meanwhile.
-    async fn command(&mut self, cmd: &str, want: fn(&Incoming) -> bool) -> Result<Incoming, SlcanError> {
+    async fn command(
+        &mut self,
+        cmd: &str,
+        want: fn(&Incoming) -> bool,
+    ) -> Result<Incoming, SlcanError> {
         self.send(cmd).await?;
         let deadline = Instant::now() + self.receive_timeout;
         loop {
@@ -428,12 +447,19 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> RlgSource for SlcanRlg<S> {
         // if it was closed already, which is fine.
         let _ = self.command("C", |i| matches!(i, Incoming::Ack)).await;
         let code = self.bitrate_code;
-        self.command(&format!("S{code}"), |i| matches!(i, Incoming::Ack)).await?;
-        let v = match self.command("V", |i| matches!(i, Incoming::Version(_))).await? {
+        self.command(&format!("S{code}"), |i| matches!(i, Incoming::Ack))
+            .await?;
+        let v = match self
+            .command("V", |i| matches!(i, Incoming::Version(_)))
+            .await?
+        {
             Incoming::Version(v) => v,
             _ => String::new(),
         };
-        let n = match self.command("N", |i| matches!(i, Incoming::Serial(_))).await {
+        let n = match self
+            .command("N", |i| matches!(i, Incoming::Serial(_)))
+            .await
+        {
             Ok(Incoming::Serial(n)) => n,
             _ => "unknown".into(),
         };
@@ -499,7 +525,10 @@ mod tests {
     fn parse_examples() {
         let (f, ts) = parse_frame(b"t101834120701000000000040").unwrap();
         assert_eq!(f.id, 0x101);
-        assert_eq!(f.payload(), &[0x34, 0x12, 0x07, 0x01, 0x00, 0x00, 0x00, 0x00]);
+        assert_eq!(
+            f.payload(),
+            &[0x34, 0x12, 0x07, 0x01, 0x00, 0x00, 0x00, 0x00]
+        );
         assert_eq!(ts, Some(0x0040));
         let (f, ts) = parse_frame(b"t101834120701000000000040"[..21].as_ref()).unwrap();
         assert_eq!(f.payload()[..2], [0x34, 0x12]);
@@ -515,7 +544,10 @@ mod tests {
         assert!(parse_frame(b"t1019").is_err()); // len 9
         assert!(parse_frame(b"t1012AA").is_err()); // too little data
         assert_eq!(parse_incoming(b""), Ok(Incoming::Ack));
-        assert_eq!(parse_incoming(b"V1013"), Ok(Incoming::Version("1013".into())));
+        assert_eq!(
+            parse_incoming(b"V1013"),
+            Ok(Incoming::Version("1013".into()))
+        );
         assert_eq!(parse_command(b"S6"), Ok(Command::Bitrate(6)));
         assert!(parse_command(b"S9").is_err());
     }
@@ -529,16 +561,31 @@ mod tests {
         s.push(&junk, &mut out);
         assert_eq!(
             out,
-            vec![Token::TooLong, Token::Line(b"V1013".to_vec()), Token::Bel, Token::Line(vec![])]
+            vec![
+                Token::TooLong,
+                Token::Line(b"V1013".to_vec()),
+                Token::Bel,
+                Token::Line(vec![])
+            ]
         );
     }
 
     fn arb_frame() -> impl Strategy<Value = CanFrame> {
-        (any::<bool>(), any::<bool>(), 0u32..0x2000_0000, proptest::collection::vec(any::<u8>(), 0..=8), 0u8..=8)
+        (
+            any::<bool>(),
+            any::<bool>(),
+            0u32..0x2000_0000,
+            proptest::collection::vec(any::<u8>(), 0..=8),
+            0u8..=8,
+        )
             .prop_map(|(ext, rtr, id, data, rlen)| {
                 let id = if ext { id } else { id & 0x7FF };
                 let mut f = CanFrame::new(id, ext, &data).unwrap();
-                if rtr { f.rtr = true; f.len = rlen; f.data = [0; 8]; }
+                if rtr {
+                    f.rtr = true;
+                    f.len = rlen;
+                    f.data = [0; 8];
+                }
                 f
             })
     }

@@ -106,10 +106,11 @@ impl RlgSource for SocketcanRlg {
             iface: self.iface.clone(),
             message: e.to_string(),
         })?;
-        sock.set_read_timeout(Duration::from_millis(100)).map_err(|e| SocketcanError::Open {
-            iface: self.iface.clone(),
-            message: e.to_string(),
-        })?;
+        sock.set_read_timeout(Duration::from_millis(100))
+            .map_err(|e| SocketcanError::Open {
+                iface: self.iface.clone(),
+                message: e.to_string(),
+            })?;
         let (tx, rx) = mpsc::channel::<Msg>(65_536);
         std::thread::spawn(move || loop {
             match sock.read_frame() {
@@ -120,7 +121,12 @@ impl RlgSource for SocketcanRlg {
                         }
                     }
                 }
-                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
                     if tx.is_closed() {
                         return;
                     }
@@ -149,18 +155,33 @@ impl RlgSource for SocketcanRlg {
         self.connect().await?;
         let deadline = Instant::now() + self.receive_timeout;
         loop {
-            let rx = self.rx.as_mut().ok_or_else(|| SocketcanError::Config("not connected".into()))?;
+            let rx = self
+                .rx
+                .as_mut()
+                .ok_or_else(|| SocketcanError::Config("not connected".into()))?;
             match tokio::time::timeout_at(deadline, rx.recv()).await {
                 Err(_) => {
-                    return Err(SocketcanError::Timeout { iface: self.iface.clone(), after: self.receive_timeout }.into())
+                    return Err(SocketcanError::Timeout {
+                        iface: self.iface.clone(),
+                        after: self.receive_timeout,
+                    }
+                    .into())
                 }
                 Ok(None) => {
                     self.rx = None;
-                    return Err(SocketcanError::Read { iface: self.iface.clone(), message: "reader stopped".into() }.into());
+                    return Err(SocketcanError::Read {
+                        iface: self.iface.clone(),
+                        message: "reader stopped".into(),
+                    }
+                    .into());
                 }
                 Ok(Some(Err(message))) => {
                     self.rx = None;
-                    return Err(SocketcanError::Read { iface: self.iface.clone(), message }.into());
+                    return Err(SocketcanError::Read {
+                        iface: self.iface.clone(),
+                        message,
+                    }
+                    .into());
                 }
                 Ok(Some(Ok((t, f)))) => {
                     let ts = t.saturating_duration_since(self.t0).as_secs_f64();
@@ -194,7 +215,10 @@ mod tests {
     fn converts_data_and_remote_frames() {
         let f = CanDataFrame::new(StandardId::new(0x101).unwrap(), &[1, 2, 3]).unwrap();
         let c = convert(&f).unwrap();
-        assert_eq!((c.id, c.extended, c.rtr, c.payload()), (0x101, false, false, &[1u8, 2, 3][..]));
+        assert_eq!(
+            (c.id, c.extended, c.rtr, c.payload()),
+            (0x101, false, false, &[1u8, 2, 3][..])
+        );
         let f = CanRemoteFrame::new_remote(ExtendedId::new(0x1ABCDEF).unwrap(), 4).unwrap();
         let c = convert(&f).unwrap();
         assert_eq!((c.id, c.extended, c.rtr, c.len), (0x1ABCDEF, true, true, 4));

@@ -14,7 +14,8 @@
 
 use super::can_frame::CanFrame;
 use super::file::{
-    DeviceFile, ModbusConfig, RegisterConfig, RegisterTable, RlgKind, SerialTurntableConfig, TurntableKind,
+    DeviceFile, ModbusConfig, RegisterConfig, RegisterTable, RlgKind, SerialTurntableConfig,
+    TurntableKind,
 };
 use super::modbus::{regs, MAX_READ_REGISTERS};
 use super::serial_template::{seal, unseal, Template, Value};
@@ -56,7 +57,10 @@ impl DeviceError for VirtualError {
 
 fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> VirtualError {
     let what = what.into();
-    move |e| VirtualError::Io { what, message: e.to_string() }
+    move |e| VirtualError::Io {
+        what,
+        message: e.to_string(),
+    }
 }
 
 /// How to start the virtual hardware.
@@ -109,7 +113,9 @@ pub struct VirtualHardware {
 
 impl std::fmt::Debug for VirtualHardware {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("VirtualHardware").field("endpoints", &self.endpoints).finish()
+        f.debug_struct("VirtualHardware")
+            .field("endpoints", &self.endpoints)
+            .finish()
     }
 }
 
@@ -127,7 +133,10 @@ impl Drop for VirtualHardware {
 
 impl VirtualHardware {
     /// Start serving what `file` describes. Must be called inside a tokio runtime.
-    pub async fn start(file: &DeviceFile, opts: &VirtualOptions) -> Result<VirtualHardware, VirtualError> {
+    pub async fn start(
+        file: &DeviceFile,
+        opts: &VirtualOptions,
+    ) -> Result<VirtualHardware, VirtualError> {
         let bench = SimBench::new(file);
         let (shutdown, shut_rx) = watch::channel(false);
         let (frames_tx, _) = broadcast::channel::<CanFrame>(8192);
@@ -173,19 +182,20 @@ impl VirtualHardware {
                 let map = modbus_map(file)?;
                 let addr: SocketAddr = match opts.tcp_bind_override {
                     Some(a) => a,
-                    None => map
-                        .address
-                        .as_deref()
-                        .unwrap_or("")
-                        .parse()
-                        .map_err(|e| VirtualError::Config(format!("modbus.address must be ip:port to serve: {e}")))?,
+                    None => map.address.as_deref().unwrap_or("").parse().map_err(|e| {
+                        VirtualError::Config(format!(
+                            "modbus.address must be ip:port to serve: {e}"
+                        ))
+                    })?,
                 };
                 if !addr.ip().is_loopback() {
                     return Err(VirtualError::Config(format!(
                         "refusing to serve on {addr}: the virtual hardware listens on loopback only"
                     )));
                 }
-                let listener = tokio::net::TcpListener::bind(addr).await.map_err(io_err(format!("bind {addr}")))?;
+                let listener = tokio::net::TcpListener::bind(addr)
+                    .await
+                    .map_err(io_err(format!("bind {addr}")))?;
                 endpoints.modbus_tcp = Some(listener.local_addr().map_err(io_err("local_addr"))?);
                 let svc = TurntableService::new(bench.clone(), map, true);
                 let bench2 = bench.clone();
@@ -196,13 +206,21 @@ impl VirtualHardware {
                         if bench.is_disconnected() {
                             return Ok(None);
                         }
-                        Ok(Some((svc, CutStream { inner: stream, bench })))
+                        Ok(Some((
+                            svc,
+                            CutStream {
+                                inner: stream,
+                                bench,
+                            },
+                        )))
                     }
                 };
                 let server = tokio_modbus::server::tcp::Server::new(listener);
                 tasks.push(tokio::spawn(async move {
                     let _ = server
-                        .serve(&on_connected, |e| tracing::debug!("virtual Modbus TCP: {e}"))
+                        .serve(&on_connected, |e| {
+                            tracing::debug!("virtual Modbus TCP: {e}")
+                        })
                         .await;
                 }));
             }
@@ -241,11 +259,15 @@ impl VirtualHardware {
                 held.push(slave);
                 endpoints.turntable_pty = Some(name.clone());
                 if opts.link_paths {
-                    endpoints.links.push((link(&cfg.path, &name)?, name.clone()));
+                    endpoints
+                        .links
+                        .push((link(&cfg.path, &name)?, name.clone()));
                 }
                 let server = SerialTurntableServer::new(bench.clone(), cfg)?;
                 let shut = shut_rx.clone();
-                tasks.push(tokio::spawn(async move { server.serve(master, shut).await }));
+                tasks.push(tokio::spawn(
+                    async move { server.serve(master, shut).await },
+                ));
             }
         }
 
@@ -348,7 +370,8 @@ fn link(path: &str, target: &str) -> Result<PathBuf, VirtualError> {
             )));
         }
     }
-    std::os::unix::fs::symlink(target, &p).map_err(io_err(format!("symlink {path} -> {target}")))?;
+    std::os::unix::fs::symlink(target, &p)
+        .map_err(io_err(format!("symlink {path} -> {target}")))?;
     Ok(p)
 }
 
@@ -373,7 +396,11 @@ struct CutStream<T> {
 }
 
 impl<T: AsyncRead + Unpin> AsyncRead for CutStream<T> {
-    fn poll_read(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<std::io::Result<()>> {
+    fn poll_read(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<std::io::Result<()>> {
         if self.bench.is_disconnected() {
             return Poll::Ready(Ok(()));
         }
@@ -382,7 +409,11 @@ impl<T: AsyncRead + Unpin> AsyncRead for CutStream<T> {
 }
 
 impl<T: AsyncWrite + Unpin> AsyncWrite for CutStream<T> {
-    fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<std::io::Result<usize>> {
+    fn poll_write(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<std::io::Result<usize>> {
         Pin::new(&mut self.inner).poll_write(cx, buf)
     }
     fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
@@ -422,13 +453,20 @@ impl TurntableService {
         }
     }
 
-    fn overlapping(&self, table: RegisterTable, addr: u16, cnt: u16) -> Vec<(&String, &RegisterConfig)> {
+    fn overlapping(
+        &self,
+        table: RegisterTable,
+        addr: u16,
+        cnt: u16,
+    ) -> Vec<(&String, &RegisterConfig)> {
         let (a0, a1) = (u32::from(addr), u32::from(addr) + u32::from(cnt));
         self.map
             .registers
             .iter()
             .filter(|(_, r)| {
-                r.table == table && u32::from(r.address) < a1 && a0 < u32::from(r.address) + r.span_words()
+                r.table == table
+                    && u32::from(r.address) < a1
+                    && a0 < u32::from(r.address) + r.span_words()
             })
             .collect()
     }
@@ -448,18 +486,40 @@ impl TurntableService {
         match name {
             "rate" => num(st.rate_dps),
             "angle" => num(st.angle_deg),
-            "status" => num(if st.zero_pulse_seen { f64::from(1u32 << self.map.zero_pulse_bit.min(15)) } else { 0.0 }),
+            "status" => num(if st.zero_pulse_seen {
+                f64::from(1u32 << self.map.zero_pulse_bit.min(15))
+            } else {
+                0.0
+            }),
             "faults" => num(f64::from(st.faults)),
             "identity" => Ok(regs::encode_string(&self.bench.identity, reg.count)),
             "run" | "rate_setpoint" | "capture_select" => Ok((0..reg.span_words())
-                .map(|i| holding.words.get(&(reg.address + i as u16)).copied().unwrap_or(0))
+                .map(|i| {
+                    holding
+                        .words
+                        .get(&(reg.address + i as u16))
+                        .copied()
+                        .unwrap_or(0)
+                })
                 .collect()),
             "capture_data" => {
-                let sel_reg = self.map.registers.get("capture_select").ok_or(ExceptionCode::IllegalDataAddress)?;
+                let sel_reg = self
+                    .map
+                    .registers
+                    .get("capture_select")
+                    .ok_or(ExceptionCode::IllegalDataAddress)?;
                 let sel_words: Vec<u16> = (0..sel_reg.span_words())
-                    .map(|i| holding.words.get(&(sel_reg.address + i as u16)).copied().unwrap_or(0))
+                    .map(|i| {
+                        holding
+                            .words
+                            .get(&(sel_reg.address + i as u16))
+                            .copied()
+                            .unwrap_or(0)
+                    })
                     .collect();
-                let first = regs::decode(sel_reg, &sel_words).ok_or(ExceptionCode::ServerDeviceFailure)? / sel_reg.scale;
+                let first = regs::decode(sel_reg, &sel_words)
+                    .ok_or(ExceptionCode::ServerDeviceFailure)?
+                    / sel_reg.scale;
                 drop(holding);
                 let angles = self
                     .bench
@@ -474,7 +534,16 @@ impl TurntableService {
                 let mut w = Vec::new();
                 for i in 0..usize::from(reg.count) {
                     let a = angles.get(i).or(angles.last()).copied().unwrap_or(0.0);
-                    w.extend(regs::encode(&RegisterConfig { count: 1, ..reg.clone() }, a).ok_or(ExceptionCode::ServerDeviceFailure)?);
+                    w.extend(
+                        regs::encode(
+                            &RegisterConfig {
+                                count: 1,
+                                ..reg.clone()
+                            },
+                            a,
+                        )
+                        .ok_or(ExceptionCode::ServerDeviceFailure)?,
+                    );
                 }
                 Ok(w)
             }
@@ -495,7 +564,12 @@ impl TurntableService {
             }
         }
         (u32::from(addr)..u32::from(addr) + u32::from(cnt))
-            .map(|a| image.get(&a).copied().ok_or(ExceptionCode::IllegalDataAddress))
+            .map(|a| {
+                image
+                    .get(&a)
+                    .copied()
+                    .ok_or(ExceptionCode::IllegalDataAddress)
+            })
             .collect()
     }
 
@@ -545,12 +619,18 @@ impl TurntableService {
 
     fn handle(&self, req: &Request<'_>) -> Result<Response, ExceptionCode> {
         match req {
-            Request::ReadHoldingRegisters(a, n) => self.read(RegisterTable::Holding, *a, *n).map(Response::ReadHoldingRegisters),
-            Request::ReadInputRegisters(a, n) => self.read(RegisterTable::Input, *a, *n).map(Response::ReadInputRegisters),
-            Request::WriteSingleRegister(a, w) => self.write(*a, &[*w]).map(|()| Response::WriteSingleRegister(*a, *w)),
-            Request::WriteMultipleRegisters(a, ws) => {
-                self.write(*a, ws).map(|()| Response::WriteMultipleRegisters(*a, ws.len() as u16))
-            }
+            Request::ReadHoldingRegisters(a, n) => self
+                .read(RegisterTable::Holding, *a, *n)
+                .map(Response::ReadHoldingRegisters),
+            Request::ReadInputRegisters(a, n) => self
+                .read(RegisterTable::Input, *a, *n)
+                .map(Response::ReadInputRegisters),
+            Request::WriteSingleRegister(a, w) => self
+                .write(*a, &[*w])
+                .map(|()| Response::WriteSingleRegister(*a, *w)),
+            Request::WriteMultipleRegisters(a, ws) => self
+                .write(*a, ws)
+                .map(|()| Response::WriteMultipleRegisters(*a, ws.len() as u16)),
             _ => Err(ExceptionCode::IllegalFunction),
         }
     }
@@ -617,7 +697,10 @@ impl SerialTurntableServer {
         v.insert("id", Value::Text(self.bench.identity.clone()));
         v.insert("rate_dps", Value::Num(st.rate_dps));
         v.insert("angle_deg", Value::Num(st.angle_deg));
-        v.insert("zero_pulse", Value::Text(u8::from(st.zero_pulse_seen).to_string()));
+        v.insert(
+            "zero_pulse",
+            Value::Text(u8::from(st.zero_pulse_seen).to_string()),
+        );
         v.insert("faults", Value::Text(st.faults.to_string()));
         v.insert("_", Value::Text(String::new()));
         let fmt = |t: &Template| t.format(&v).unwrap_or_else(|e| err(&e));
@@ -638,7 +721,9 @@ impl SerialTurntableServer {
                 None => Some(Direction::Cw),
             };
             return match (rate, dir) {
-                (Some(r), Some(d)) if r.is_finite() && r >= 0.0 && r <= self.bench.limits.max_rate_dps + 1e-9 => {
+                (Some(r), Some(d))
+                    if r.is_finite() && r >= 0.0 && r <= self.bench.limits.max_rate_dps + 1e-9 =>
+                {
                     if self.bench.exception_on(&["rate_setpoint", "run"]).is_some() {
                         return err("device failure");
                     }
@@ -675,14 +760,20 @@ impl SerialTurntableServer {
             while let Some(pos) = find(&buf, &term) {
                 let line: Vec<u8> = buf.drain(..pos + term.len()).take(pos).collect();
                 let line = String::from_utf8_lossy(&line).into_owned();
-                let resp = seal(self.cfg.checksum, &self.cfg.checksum_separator, &self.respond(line.trim_start_matches(['\r', '\n'])));
+                let resp = seal(
+                    self.cfg.checksum,
+                    &self.cfg.checksum_separator,
+                    &self.respond(line.trim_start_matches(['\r', '\n'])),
+                );
                 let d = self.bench.jitter(&mut rng);
                 if !d.is_zero() {
                     tokio::time::sleep(d).await;
                 }
                 lines += 1;
                 let mut out = Vec::new();
-                if self.bench.faults.garbage_every_n > 0 && lines % self.bench.faults.garbage_every_n == 0 {
+                if self.bench.faults.garbage_every_n > 0
+                    && lines % self.bench.faults.garbage_every_n == 0
+                {
                     out.extend_from_slice(&garbage(&mut rng));
                     out.extend_from_slice(&term);
                 }
@@ -709,7 +800,11 @@ fn garbage(rng: &mut ChaCha8Rng) -> Vec<u8> {
     let mut v = vec![b'~'];
     v.extend((0..n).map(|_| {
         let b: u8 = rng.random();
-        if b == b'\r' || b == b'\n' || b == 0x07 { b'#' } else { b }
+        if b == b'\r' || b == b'\n' || b == 0x07 {
+            b'#'
+        } else {
+            b
+        }
     }));
     v
 }

@@ -19,7 +19,9 @@ pub fn parse(text: &str) -> DeviceFile {
 pub const LIMIT: Duration = Duration::from_secs(20);
 
 pub async fn bounded<F: std::future::Future>(f: F) -> F::Output {
-    tokio::time::timeout(LIMIT, f).await.expect("test step timed out")
+    tokio::time::timeout(LIMIT, f)
+        .await
+        .expect("test step timed out")
 }
 
 /// Whether python3 can import pymodbus. With `CI` set, a missing pymodbus is a failure
@@ -34,13 +36,18 @@ pub fn pymodbus_available() -> bool {
         if std::env::var_os("CI").is_some() {
             panic!("pymodbus is not importable but CI is set: python3 -m pip install -r tests/peers/requirements.txt");
         }
-        eprintln!("SKIP: pymodbus not installed (python3 -m pip install -r tests/peers/requirements.txt)");
+        eprintln!(
+            "SKIP: pymodbus not installed (python3 -m pip install -r tests/peers/requirements.txt)"
+        );
     }
     ok
 }
 
 pub fn peer(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests").join("peers").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests")
+        .join("peers")
+        .join(name)
 }
 
 /// A started virtual bench and the client-side device file for it.
@@ -52,7 +59,9 @@ pub async fn start_virtual(
         tcp_bind_override: Some("127.0.0.1:0".parse().unwrap()),
         link_paths: false,
     };
-    let hw = VirtualHardware::start(file, &opts).await.expect("virtual hardware starts");
+    let hw = VirtualHardware::start(file, &opts)
+        .await
+        .expect("virtual hardware starts");
     let client = hw.client_file(file);
     (hw, client)
 }
