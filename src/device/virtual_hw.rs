@@ -497,7 +497,7 @@ impl TurntableService {
                 .map(|i| {
                     holding
                         .words
-                        .get(&(reg.address + i as u16))
+                        .get(&reg.address.wrapping_add(i as u16))
                         .copied()
                         .unwrap_or(0)
                 })
@@ -512,7 +512,7 @@ impl TurntableService {
                     .map(|i| {
                         holding
                             .words
-                            .get(&(sel_reg.address + i as u16))
+                            .get(&sel_reg.address.wrapping_add(i as u16))
                             .copied()
                             .unwrap_or(0)
                     })
@@ -578,6 +578,9 @@ impl TurntableService {
             return Err(ExceptionCode::IllegalDataValue);
         }
         let cnt = words.len() as u16;
+        if u32::from(addr) + u32::from(cnt) > 0x1_0000 {
+            return Err(ExceptionCode::IllegalDataAddress);
+        }
         let hit = self.overlapping(RegisterTable::Holding, addr, cnt);
         self.fault_check(&hit)?;
         let (a0, a1) = (u32::from(addr), u32::from(addr) + u32::from(cnt));
@@ -597,12 +600,12 @@ impl TurntableService {
         let mut h = self.holding.lock().unwrap_or_else(|p| p.into_inner());
         let old = h.words.clone();
         for (i, w) in words.iter().enumerate() {
-            h.words.insert(addr + i as u16, *w);
+            h.words.insert(addr.wrapping_add(i as u16), *w);
         }
         let value = |name: &str, h: &Holding| -> Option<f64> {
             let r = self.map.registers.get(name)?;
             let w: Vec<u16> = (0..r.span_words())
-                .map(|i| h.words.get(&(r.address + i as u16)).copied().unwrap_or(0))
+                .map(|i| h.words.get(&r.address.wrapping_add(i as u16)).copied().unwrap_or(0))
                 .collect();
             regs::decode(r, &w)
         };
@@ -617,7 +620,8 @@ impl TurntableService {
         Ok(())
     }
 
-    fn handle(&self, req: &Request<'_>) -> Result<Response, ExceptionCode> {
+    /// Answer one request (what the Modbus servers call).
+    pub fn handle(&self, req: &Request<'_>) -> Result<Response, ExceptionCode> {
         match req {
             Request::ReadHoldingRegisters(a, n) => self
                 .read(RegisterTable::Holding, *a, *n)
@@ -753,6 +757,9 @@ impl SerialTurntableServer {
                 _ = shut.changed() => return,
                 _ = tokio::time::sleep(Duration::from_millis(20)) => continue,
             };
+            if self.bench.is_disconnected() {
+                return;
+            }
             buf.extend_from_slice(&chunk[..n]);
             if buf.len() > 4096 {
                 buf.clear();
@@ -836,6 +843,9 @@ impl SlcanDongle {
             tokio::select! {
                 r = rd.read(&mut chunk) => {
                     let n = match r { Ok(0) | Err(_) => return, Ok(n) => n };
+                    if self.bench.is_disconnected() {
+                        return;
+                    }
                     let mut toks = Vec::new();
                     splitter.push(&chunk[..n], &mut toks);
                     for t in toks {
@@ -883,6 +893,41 @@ impl SlcanDongle {
             }
             if !out.is_empty() && (wr.write_all(&out).await.is_err() || wr.flush().await.is_err()) {
                 return;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn service() -> TurntableService {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/virtual-modbus-tcp.toml");
+        let file = DeviceFile::load(&path).unwrap();
+        let map = file.turntable.modbus.clone().unwrap();
+        TurntableService::new(SimBench::new(&file), map, true)
+    }
+
+    proptest! {
+        /// Whatever a client sends, the virtual controller answers or raises an exception,
+        /// never panics, and never commands a rate beyond its limit.
+        #[test]
+        fn arbitrary_requests_never_panic(ops in proptest::collection::vec((0u8..4, any::<u16>(), 0u16..130, proptest::collection::vec(any::<u16>(), 0..6)), 1..40)) {
+            let svc = service();
+            for (op, addr, cnt, words) in ops {
+                let addr = if addr % 3 == 0 { addr % 128 } else { addr };
+                let req = match op {
+                    0 => Request::ReadHoldingRegisters(addr, cnt),
+                    1 => Request::ReadInputRegisters(addr, cnt),
+                    2 => Request::WriteSingleRegister(addr, words.first().copied().unwrap_or(0)),
+                    _ => Request::WriteMultipleRegisters(addr, std::borrow::Cow::Owned(words)),
+                };
+                if let Ok(Response::ReadHoldingRegisters(w) | Response::ReadInputRegisters(w)) = svc.handle(&req) {
+                    prop_assert_eq!(w.len(), usize::from(cnt));
+                }
+                prop_assert!(svc.bench.target_dps().abs() <= svc.bench.limits.max_rate_dps);
             }
         }
     }
