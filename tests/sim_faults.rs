@@ -255,3 +255,62 @@ async fn timestamped_mode_interpolates_polled_angles() {
         assert!((da - 0.01).abs() < 2e-4, "{da}");
     }
 }
+
+#[tokio::test]
+async fn acceleration_is_limited_and_applied() {
+    let f = sim_with("", "");
+    let mut d = open_devices(&f).unwrap();
+    let e = d.turntable.set_acceleration(10.5).await.unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::LimitExceeded);
+    let mut c = cfg(0.2);
+    c.accel_dps2 = Some(2.0);
+    let a = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &c,
+        std::future::pending(),
+    ))
+    .await
+    .unwrap();
+    let bench = d.bench.unwrap();
+    assert_eq!(bench.accel_dps2(), 2.0);
+    // Ramp 0 → 10 °/s at 2 °/s² takes 5 s: the recording starts after ≈ 5 s of samples.
+    assert!(
+        a.samples[0].t_s > 4.9 && a.samples[0].t_s < 5.3,
+        "{}",
+        a.samples[0].t_s
+    );
+    // An acquisition whose acceleration is beyond the limit sends nothing.
+    let mut d2 = open_devices(&f).unwrap();
+    c.accel_dps2 = Some(11.0);
+    let e = bounded(acquire(
+        &mut *d2.turntable,
+        &mut *d2.rlg,
+        &c,
+        std::future::pending(),
+    ))
+    .await
+    .unwrap_err();
+    assert_eq!(e.error.kind(), ErrorKind::LimitExceeded);
+    assert_eq!(d2.bench.unwrap().accel_dps2(), 10.0);
+}
+
+#[tokio::test]
+async fn real_time_clock_paces_samples() {
+    let f = sim_with("", "");
+    let text = std::fs::read_to_string(common::devices_dir().join("sim.toml"))
+        .unwrap()
+        .replace("clock = \"as-fast-as-possible\"", "clock = \"real-time\"");
+    let f2 = DeviceFile::parse(&text, std::path::Path::new("rt.toml")).unwrap();
+    assert_ne!(f.sim.clock, f2.sim.clock);
+    let mut d = open_devices(&f2).unwrap();
+    let t0 = std::time::Instant::now();
+    for _ in 0..300 {
+        bounded(d.rlg.next_sample()).await.unwrap().unwrap();
+    }
+    let el = t0.elapsed().as_secs_f64();
+    assert!(
+        (0.28..2.0).contains(&el),
+        "300 samples at 1 kHz took {el} s"
+    );
+}

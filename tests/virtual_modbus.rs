@@ -219,3 +219,33 @@ async fn modbus_rtu_over_a_pty() {
     assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
     hw.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn acceleration_over_modbus() {
+    let f = common::load("virtual-modbus-tcp.toml");
+    let (hw, client) = start_virtual(&f).await;
+    let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
+    bounded(tt.set_acceleration(2.5)).await.unwrap();
+    assert_eq!(hw.bench.accel_dps2(), 2.5);
+    assert_eq!(
+        bounded(tt.set_acceleration(10.01))
+            .await
+            .unwrap_err()
+            .kind(),
+        ErrorKind::LimitExceeded
+    );
+    assert_eq!(hw.bench.accel_dps2(), 2.5);
+    let mut no_accel = client.turntable.clone();
+    no_accel
+        .modbus
+        .as_mut()
+        .unwrap()
+        .registers
+        .remove("accel_setpoint");
+    let mut tt2 = ModbusTurntable::from_config(&no_accel).unwrap();
+    assert_eq!(
+        bounded(tt2.set_acceleration(1.0)).await.unwrap_err().kind(),
+        ErrorKind::Configuration
+    );
+    hw.shutdown().await;
+}

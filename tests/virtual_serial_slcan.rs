@@ -162,3 +162,17 @@ async fn check_fails_with_a_reason_when_nothing_is_there() {
         lines[1]
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn acceleration_over_serial() {
+    let f = common::load("virtual-serial-slcan.toml");
+    let (hw, client) = start_virtual(&f).await;
+    let mut tt = SerialTurntable::from_config(&client.turntable).unwrap();
+    bounded(tt.set_acceleration(3.25)).await.unwrap();
+    assert_eq!(hw.bench.accel_dps2(), 3.25);
+    assert_eq!(
+        bounded(tt.set_acceleration(0.0)).await.unwrap_err().kind(),
+        ErrorKind::LimitExceeded
+    );
+    hw.shutdown().await;
+}

@@ -25,6 +25,9 @@ pub struct AcquireConfig {
     pub poll_every_samples: u64,
     /// Samples per capture-buffer read (latched mode without an angle in the frame).
     pub capture_block: usize,
+    /// Ramp acceleration to set before commanding the rate, deg/s² (`None`: leave the
+    /// controller's own setting).
+    pub accel_dps2: Option<f64>,
 }
 
 impl AcquireConfig {
@@ -37,6 +40,7 @@ impl AcquireConfig {
             settle_timeout_s: 30.0,
             poll_every_samples: 10,
             capture_block: 62,
+            accel_dps2: None,
         }
     }
 }
@@ -120,15 +124,22 @@ async fn run(
 ) -> Result<Acquisition, BoxError> {
     tt.connect().await?;
     rlg.connect().await?;
-    tt.command_rate(cfg.rate_dps, cfg.direction).await?;
     let limits = tt.limits();
+    // Check both limits before sending anything.
+    limits.check_rate(cfg.rate_dps)?;
+    if let Some(a) = cfg.accel_dps2 {
+        limits.check_accel(a)?;
+        tt.set_acceleration(a).await?;
+    }
+    tt.command_rate(cfg.rate_dps, cfg.direction).await?;
     let target = cfg.rate_dps * cfg.direction.sign();
     let poll = cfg.poll_every_samples.max(1);
 
     // Wait for the rate, consuming samples (sample time is the clock, so the sim can run as
     // fast as possible).
     let first = next(rlg).await?;
-    let ramp_s = (target.abs() / limits.max_accel_dps2.max(1e-9)) * 1.5;
+    let accel = cfg.accel_dps2.unwrap_or(limits.max_accel_dps2).max(1e-9);
+    let ramp_s = (target.abs() / accel) * 1.5;
     let give_up_s = first.timestamp_s + ramp_s + cfg.settle_timeout_s;
     let mut n: u64 = 0;
     loop {

@@ -128,7 +128,8 @@ pub struct ModbusConfig {
     #[serde(default)]
     pub zero_pulse_bit: u8,
     /// Register map, by name. Required: `run`, `rate_setpoint`, `rate`, `angle`, `status`.
-    /// Optional: `faults`, `identity`, `capture_select` + `capture_data`.
+    /// Optional: `faults`, `identity`, `accel_setpoint` (deg/s², written by
+    /// `set_acceleration`), `capture_select` + `capture_data`.
     pub registers: BTreeMap<String, RegisterConfig>,
 }
 
@@ -142,9 +143,10 @@ fn default_slave_id() -> u8 {
 /// Names of the registers the Modbus adapter needs.
 pub const REQUIRED_REGISTERS: [&str; 5] = ["run", "rate_setpoint", "rate", "angle", "status"];
 /// Names of the registers the Modbus adapter can use.
-pub const KNOWN_REGISTERS: [&str; 9] = [
+pub const KNOWN_REGISTERS: [&str; 10] = [
     "run",
     "rate_setpoint",
+    "accel_setpoint",
     "rate",
     "angle",
     "status",
@@ -276,6 +278,8 @@ pub struct SerialCommands {
     pub set_rate: CommandTemplate,
     pub stop: CommandTemplate,
     pub status: CommandTemplate,
+    /// Optional: set the ramp acceleration, `{accel_dps2}` (or `{accel_dps2:.N}`) in `send`.
+    pub set_accel: Option<CommandTemplate>,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -857,7 +861,10 @@ fn validate_registers(m: &ModbusConfig) -> Result<(), (String, String)> {
         if u32::from(reg.address) + reg.span_words() > 0x1_0000 {
             return Err((key, "register block runs past address 65535".into()));
         }
-        let writable = matches!(name.as_str(), "run" | "rate_setpoint" | "capture_select");
+        let writable = matches!(
+            name.as_str(),
+            "run" | "rate_setpoint" | "accel_setpoint" | "capture_select"
+        );
         if writable && reg.table != RegisterTable::Holding {
             return Err((
                 key,

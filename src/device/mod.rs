@@ -211,6 +211,20 @@ impl TurntableLimits {
         }
         Ok(())
     }
+
+    /// Refuse an acceleration beyond the limits (before anything is sent to the device).
+    pub fn check_accel(&self, accel_dps2: f64) -> Result<(), GenericError> {
+        if !(accel_dps2.is_finite() && accel_dps2 > 0.0 && accel_dps2 <= self.max_accel_dps2) {
+            return Err(GenericError::new(
+                ErrorKind::LimitExceeded,
+                format!(
+                    "acceleration {accel_dps2} deg/s² is not in (0, max_accel_dps2 = {}]",
+                    self.max_accel_dps2
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// How RLG samples get their encoder angle (device file `sync`).
@@ -236,6 +250,17 @@ pub trait Turntable: Send {
     async fn command_rate(&mut self, rate_dps: f64, direction: Direction) -> Result<(), BoxError>;
     /// Command the table to stop (rate 0).
     async fn stop(&mut self) -> Result<(), BoxError>;
+    /// Set the ramp acceleration used by later rate commands, deg/s². Refused with
+    /// [`ErrorKind::LimitExceeded`] beyond `max_accel_dps2`, before anything is sent; adapters
+    /// whose device file maps no acceleration command return [`ErrorKind::Configuration`].
+    async fn set_acceleration(&mut self, accel_dps2: f64) -> Result<(), BoxError> {
+        self.limits().check_accel(accel_dps2)?;
+        Err(GenericError::new(
+            ErrorKind::Configuration,
+            "this turntable's device file maps no acceleration command",
+        )
+        .into())
+    }
     /// Read rate, angle, zero-pulse and fault state.
     async fn status(&mut self) -> Result<TurntableStatus, BoxError>;
     /// Read encoder angles latched at RLG sample numbers `first_seq ..first_seq + count` from
@@ -287,6 +312,9 @@ impl<T: Turntable + ?Sized> Turntable for Box<T> {
     }
     async fn stop(&mut self) -> Result<(), BoxError> {
         (**self).stop().await
+    }
+    async fn set_acceleration(&mut self, accel_dps2: f64) -> Result<(), BoxError> {
+        (**self).set_acceleration(accel_dps2).await
     }
     async fn status(&mut self) -> Result<TurntableStatus, BoxError> {
         (**self).status().await

@@ -489,6 +489,18 @@ impl Turntable for ModbusTurntable {
         Ok(())
     }
 
+    async fn set_acceleration(&mut self, accel_dps2: f64) -> Result<(), BoxError> {
+        self.cfg.limits().check_accel(accel_dps2)?;
+        if !self.map.registers.contains_key("accel_setpoint") {
+            return Err(ModbusError::Config(
+                "no `accel_setpoint` register in the device file".into(),
+            )
+            .into());
+        }
+        self.write_value("accel_setpoint", accel_dps2).await?;
+        Ok(())
+    }
+
     async fn stop(&mut self) -> Result<(), BoxError> {
         // Both writes are attempted; the first error is reported.
         let a = self.write_value("run", 0.0).await;

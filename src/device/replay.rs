@@ -261,7 +261,7 @@ impl TurntableRecord {
         match it.next() {
             None => Ok(None),
             Some(c) if c.starts_with('#') => Ok(None),
-            Some("identify" | "command" | "stop") => Ok(None),
+            Some("identify" | "command" | "stop" | "accel") => Ok(None),
             Some("status") => {
                 let rate_dps = f(it.next(), "rate_dps")?;
                 let angle_deg = f(it.next(), "angle_deg")?;
@@ -352,6 +352,11 @@ impl<T: Turntable> Turntable for RecordingTurntable<T> {
         self.write("stop");
         r
     }
+    async fn set_acceleration(&mut self, accel_dps2: f64) -> Result<(), BoxError> {
+        self.inner.set_acceleration(accel_dps2).await?;
+        self.write(&format!("accel {accel_dps2:?}"));
+        Ok(())
+    }
     async fn status(&mut self) -> Result<TurntableStatus, BoxError> {
         let s = self.inner.status().await?;
         self.write(&TurntableRecord::Status(s).to_line());
@@ -431,6 +436,10 @@ impl Turntable for ReplayTurntable {
         Ok(())
     }
     async fn stop(&mut self) -> Result<(), BoxError> {
+        Ok(())
+    }
+    async fn set_acceleration(&mut self, accel_dps2: f64) -> Result<(), BoxError> {
+        self.limits.check_accel(accel_dps2)?;
         Ok(())
     }
     async fn status(&mut self) -> Result<TurntableStatus, BoxError> {

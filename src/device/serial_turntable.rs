@@ -56,6 +56,7 @@ impl DeviceError for SerialError {
 }
 
 struct Templates {
+    set_accel: Option<(Template, Template)>,
     identify: (Template, Template),
     set_rate: (Template, Template),
     stop: (Template, Template),
@@ -146,7 +147,12 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
             .ok_or_else(|| SerialError::Config("missing [turntable.serial]".into()))?;
         let t = |s: &str| Template::parse(s).map_err(SerialError::Config);
         let c = &scfg.commands;
+        let set_accel = match &c.set_accel {
+            Some(a) => Some((t(&a.send)?, t(&a.expect)?)),
+            None => None,
+        };
         let tpl = Templates {
+            set_accel,
             identify: (t(&c.identify.send)?, t(&c.identify.expect)?),
             set_rate: (t(&c.set_rate.send)?, t(&c.set_rate.expect)?),
             stop: (t(&c.stop.send)?, t(&c.stop.expect)?),
@@ -319,6 +325,20 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
         v.insert("dir", Value::Text(direction.as_str().into()));
         let cmd = Self::fmt(&self.tpl.set_rate.0, &v)?;
         let expect = self.tpl.set_rate.1.clone();
+        self.transact(cmd, &expect).await?;
+        Ok(())
+    }
+
+    async fn set_acceleration(&mut self, accel_dps2: f64) -> Result<(), BoxError> {
+        self.cfg.limits().check_accel(accel_dps2)?;
+        let Some((send, expect)) = self.tpl.set_accel.clone() else {
+            return Err(
+                SerialError::Config("no `set_accel` command in the device file".into()).into(),
+            );
+        };
+        let mut v = BTreeMap::new();
+        v.insert("accel_dps2", Value::Num(accel_dps2));
+        let cmd = Self::fmt(&send, &v)?;
         self.transact(cmd, &expect).await?;
         Ok(())
     }

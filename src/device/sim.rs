@@ -114,6 +114,15 @@ impl BenchPhysics {
         self.dt_s
     }
 
+    /// Set the ramp acceleration, deg/s².
+    pub fn set_accel(&mut self, accel_dps2: f64) {
+        self.max_accel_dps2 = accel_dps2;
+    }
+
+    pub fn accel_dps2(&self) -> f64 {
+        self.max_accel_dps2
+    }
+
     /// Set the signed target rate (positive = CW).
     pub fn set_target(&mut self, rate_dps: f64) {
         self.target_dps = rate_dps;
@@ -354,6 +363,16 @@ impl SimBench {
         self.lock().physics.status()
     }
 
+    /// Set the ramp acceleration (limits are checked by the caller), deg/s².
+    pub fn set_accel(&self, accel_dps2: f64) {
+        self.lock().physics.set_accel(accel_dps2);
+    }
+
+    /// The ramp acceleration in use, deg/s².
+    pub fn accel_dps2(&self) -> f64 {
+        self.lock().physics.accel_dps2()
+    }
+
     /// Random jitter delay per the fault config.
     pub fn jitter(&self, rng: &mut ChaCha8Rng) -> Duration {
         if self.faults.jitter_max_s > 0.0 {
@@ -436,6 +455,13 @@ impl Turntable for SimTurntable {
     async fn stop(&mut self) -> Result<(), BoxError> {
         self.gate(&["run", "rate_setpoint"]).await?;
         self.bench.command(0.0);
+        Ok(())
+    }
+
+    async fn set_acceleration(&mut self, accel_dps2: f64) -> Result<(), BoxError> {
+        self.bench.limits.check_accel(accel_dps2)?;
+        self.gate(&["accel_setpoint"]).await?;
+        self.bench.set_accel(accel_dps2);
         Ok(())
     }
 

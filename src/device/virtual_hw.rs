@@ -493,7 +493,8 @@ impl TurntableService {
             }),
             "faults" => num(f64::from(st.faults)),
             "identity" => Ok(regs::encode_string(&self.bench.identity, reg.count)),
-            "run" | "rate_setpoint" | "capture_select" => Ok((0..reg.span_words())
+            "run" | "rate_setpoint" | "accel_setpoint" | "capture_select" => Ok((0..reg
+                .span_words())
                 .map(|i| {
                     holding
                         .words
@@ -585,7 +586,10 @@ impl TurntableService {
         self.fault_check(&hit)?;
         let (a0, a1) = (u32::from(addr), u32::from(addr) + u32::from(cnt));
         for (name, reg) in &hit {
-            if !matches!(name.as_str(), "run" | "rate_setpoint" | "capture_select") {
+            if !matches!(
+                name.as_str(),
+                "run" | "rate_setpoint" | "accel_setpoint" | "capture_select"
+            ) {
                 return Err(ExceptionCode::IllegalDataAddress);
             }
             // Multi-word registers must be written whole.
@@ -605,7 +609,12 @@ impl TurntableService {
         let value = |name: &str, h: &Holding| -> Option<f64> {
             let r = self.map.registers.get(name)?;
             let w: Vec<u16> = (0..r.span_words())
-                .map(|i| h.words.get(&r.address.wrapping_add(i as u16)).copied().unwrap_or(0))
+                .map(|i| {
+                    h.words
+                        .get(&r.address.wrapping_add(i as u16))
+                        .copied()
+                        .unwrap_or(0)
+                })
                 .collect();
             regs::decode(r, &w)
         };
@@ -614,6 +623,14 @@ impl TurntableService {
         if !setpoint.is_finite() || setpoint.abs() > self.bench.limits.max_rate_dps + 1e-9 {
             h.words = old;
             return Err(ExceptionCode::IllegalDataValue);
+        }
+        if hit.iter().any(|(n, _)| n.as_str() == "accel_setpoint") {
+            let a = value("accel_setpoint", &h).unwrap_or(0.0);
+            if !(a.is_finite() && a > 0.0 && a <= self.bench.limits.max_accel_dps2 + 1e-9) {
+                h.words = old;
+                return Err(ExceptionCode::IllegalDataValue);
+            }
+            self.bench.set_accel(a);
         }
         drop(h);
         self.bench.command(if run { setpoint } else { 0.0 });
@@ -670,6 +687,7 @@ impl tokio_modbus::server::Service for TurntableService {
 struct SerialTurntableServer {
     bench: SimBench,
     cfg: SerialTurntableConfig,
+    set_accel: Option<(Template, Template)>,
     identify: (Template, Template),
     set_rate: (Template, Template),
     stop: (Template, Template),
@@ -680,7 +698,12 @@ impl SerialTurntableServer {
     fn new(bench: SimBench, cfg: SerialTurntableConfig) -> Result<Self, VirtualError> {
         let t = |s: &str| Template::parse(s).map_err(VirtualError::Config);
         let c = &cfg.commands;
+        let set_accel = match &c.set_accel {
+            Some(a) => Some((t(&a.send)?, t(&a.expect)?)),
+            None => None,
+        };
         Ok(Self {
+            set_accel,
             identify: (t(&c.identify.send)?, t(&c.identify.expect)?),
             set_rate: (t(&c.set_rate.send)?, t(&c.set_rate.expect)?),
             stop: (t(&c.stop.send)?, t(&c.stop.expect)?),
@@ -717,6 +740,25 @@ impl SerialTurntableServer {
         }
         if self.status.0.capture(msg).is_some() {
             return fmt(&self.status.1);
+        }
+        if let Some((send, expect)) = &self.set_accel {
+            if let Some(c) = send.capture(msg) {
+                return match c
+                    .get("accel_dps2")
+                    .and_then(|s| s.trim().parse::<f64>().ok())
+                {
+                    Some(a)
+                        if a.is_finite()
+                            && a > 0.0
+                            && a <= self.bench.limits.max_accel_dps2 + 1e-9 =>
+                    {
+                        self.bench.set_accel(a);
+                        fmt(expect)
+                    }
+                    Some(_) => err("accel limit"),
+                    None => err("bad argument"),
+                };
+            }
         }
         if let Some(c) = self.set_rate.0.capture(msg) {
             let rate = c.get("rate_dps").and_then(|s| s.trim().parse::<f64>().ok());
@@ -904,7 +946,8 @@ mod tests {
     use proptest::prelude::*;
 
     fn service() -> TurntableService {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/virtual-modbus-tcp.toml");
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("devices/virtual-modbus-tcp.toml");
         let file = DeviceFile::load(&path).unwrap();
         let map = file.turntable.modbus.clone().unwrap();
         TurntableService::new(SimBench::new(&file), map, true)
