@@ -47,11 +47,18 @@ pub enum FrameError {
     TooShort { id: u32, len: usize, need: usize },
     #[error("frame {id:#X} is a remote frame, expected data")]
     Remote { id: u32 },
+    #[error(
+        "RLG reports fault: status {status:#04X} has fault bits {mask:#04X} set (sample {seq})"
+    )]
+    GyroFault { status: u8, mask: u8, seq: u64 },
 }
 
 impl DeviceError for FrameError {
     fn kind(&self) -> ErrorKind {
-        ErrorKind::Protocol
+        match self {
+            FrameError::GyroFault { .. } => ErrorKind::DeviceFault,
+            FrameError::TooShort { .. } | FrameError::Remote { .. } => ErrorKind::Protocol,
+        }
     }
 }
 
@@ -248,7 +255,8 @@ impl RlgDecoder {
 
     /// Feed one frame received at `timestamp_s`. Returns a sample for a new in-order frame of
     /// our id; `Ok(None)` for frames of other ids, duplicates and late frames (counted in
-    /// [`stats`](Self::stats)); `Err` for a frame of our id that does not fit the layout.
+    /// [`stats`](Self::stats)); `Err` for a frame of our id that does not fit the layout, or
+    /// whose status has a bit of the layout's `fault_mask` set (`DeviceFault`).
     pub fn push(
         &mut self,
         frame: &CanFrame,
@@ -270,6 +278,25 @@ impl RlgDecoder {
             }
         };
         match self.tracker.offer(raw.seq_raw, raw.counter_raw) {
+            Accept::New { seq, .. }
+                if self
+                    .layout
+                    .status
+                    .as_ref()
+                    .is_some_and(|s| raw.status & s.fault_mask != 0) =>
+            {
+                let mask = self
+                    .layout
+                    .status
+                    .as_ref()
+                    .map(|s| s.fault_mask)
+                    .unwrap_or(0);
+                Err(FrameError::GyroFault {
+                    status: raw.status,
+                    mask,
+                    seq,
+                })
+            }
             Accept::New { seq, counts, .. } => Ok(Some(RlgSample {
                 seq,
                 timestamp_s,
@@ -304,6 +331,16 @@ mod tests {
             l.decode(&short),
             Err(FrameError::TooShort { need: 8, .. })
         ));
+    }
+
+    #[test]
+    fn fault_bits_are_a_device_fault() {
+        let l = FrameLayout::default_virtual(); // fault_mask 0xF0
+        let mut d = RlgDecoder::new(l.clone());
+        assert!(d.push(&l.encode(1, 0, 0x01, 0.0), 0.0).unwrap().is_some());
+        let e = d.push(&l.encode(2, 1, 0x21, 0.0), 0.001).unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::DeviceFault);
+        assert!(e.to_string().contains("0x21"), "{e}");
     }
 
     #[test]

@@ -72,9 +72,8 @@ pub enum SlcanError {
 impl DeviceError for SlcanError {
     fn kind(&self) -> ErrorKind {
         match self {
-            SlcanError::Malformed(_) | SlcanError::TooLong | SlcanError::Frame(_) => {
-                ErrorKind::Protocol
-            }
+            SlcanError::Frame(e) => e.kind(),
+            SlcanError::Malformed(_) | SlcanError::TooLong => ErrorKind::Protocol,
             SlcanError::Refused(_) => ErrorKind::DeviceFault,
             SlcanError::Timeout(..) | SlcanError::NoFrame(_) => ErrorKind::Timeout,
             SlcanError::Closed | SlcanError::Io { .. } => ErrorKind::Disconnected,

@@ -34,7 +34,7 @@ impl DeviceError for SocketcanError {
             SocketcanError::Open { .. } | SocketcanError::Read { .. } => ErrorKind::Disconnected,
             SocketcanError::Timeout { .. } => ErrorKind::Timeout,
             SocketcanError::Config(_) => ErrorKind::Configuration,
-            SocketcanError::Frame(_) => ErrorKind::Protocol,
+            SocketcanError::Frame(e) => e.kind(),
         }
     }
 }
