@@ -1,7 +1,8 @@
 //! The `northbench` command line. Exit codes: 0 ok, 1 FAIL (procedures), 2 bad input,
 //! 3 aborted or device error.
 
-use crate::error::{read_toml, InputError};
+use crate::calibration::CalibrationFile;
+use crate::error::InputError;
 use crate::model::EncoderError;
 use crate::simulate::{Direction, Scenario, Simulator};
 use crate::solve::{self, Method, SessionInput, SolveError, SolveOptions};
@@ -38,6 +39,43 @@ pub enum Command {
     Simulate(SimulateArgs),
     /// Solve one session for the azimuth, or several of one setup jointly.
     Solve(SolveArgs),
+    /// Calibrate the turntable encoder's periodic error from CW and CCW RLG runs.
+    Calibrate(CalibrateArgs),
+    /// Regenerate the paper's Fig. 2, a Table 1 analogue and a Fig. 3 calibration curve from
+    /// the simulator (CSV + SVG).
+    Reproduce(ReproduceArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ReproduceArgs {
+    /// Directory for the CSV and SVG files (created; existing files are not overwritten).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Shorter runs and a coarser azimuth grid (seconds instead of a minute).
+    #[arg(long)]
+    pub quick: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CalibrateArgs {
+    /// Session directories, in both directions (cw and ccw), of one setup.
+    #[arg(required = true)]
+    pub sessions: Vec<PathBuf>,
+    /// Calibration file to write (never overwritten).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Harmonics 1..=K to estimate.
+    #[arg(long, default_value_t = crate::calibration::DEFAULT_HARMONICS)]
+    pub harmonics: usize,
+    /// An existing calibration to compensate first (the result is the total).
+    #[arg(long)]
+    pub prior: Option<PathBuf>,
+    /// Turntable id to record in the file.
+    #[arg(long)]
+    pub turntable_id: Option<String>,
+    /// Print the harmonics and their uncertainties as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -89,9 +127,13 @@ pub struct SolveArgs {
     /// Encoder calibration file to compensate before solving.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
-    /// Use only whole revolutions of each session.
-    #[arg(long)]
+    /// Use only whole revolutions of each session (the default for a joint solve over both
+    /// directions).
+    #[arg(long, conflicts_with = "all_samples")]
     pub whole_revolutions: bool,
+    /// Use every sample, even in a joint solve over both directions.
+    #[arg(long)]
+    pub all_samples: bool,
     /// Do not fit a gyro drift (bias only).
     #[arg(long)]
     pub no_drift: bool,
@@ -103,23 +145,9 @@ pub struct SolveArgs {
     pub json: bool,
 }
 
-/// A calibration file: the `[encoder_error]` table (other tables are metadata).
-#[derive(Debug, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct CalibrationFileView {
-    encoder_error: EncoderError,
-    #[serde(default)]
-    #[allow(dead_code)]
-    metadata: Option<toml::Table>,
-}
-
 /// Read the encoder error model of a calibration file.
 pub fn read_encoder_error(path: &Path) -> Result<EncoderError, InputError> {
-    let f: CalibrationFileView = read_toml(path)?;
-    f.encoder_error
-        .validate()
-        .map_err(|m| InputError::key(path, "encoder_error", m))?;
-    Ok(f.encoder_error)
+    Ok(CalibrationFile::read(path)?.encoder_error)
 }
 
 /// Errors that end a command, each with its exit code.
@@ -166,6 +194,7 @@ fn init_tracing(verbose: u8) {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_target(false)
         .try_init();
 }
@@ -174,6 +203,8 @@ pub fn run(cli: Cli) -> Result<u8, CliError> {
     match cli.command {
         Command::Simulate(a) => simulate(a),
         Command::Solve(a) => solve_cmd(a),
+        Command::Calibrate(a) => calibrate_cmd(a),
+        Command::Reproduce(a) => reproduce_cmd(a),
     }
 }
 
@@ -232,7 +263,11 @@ fn solve_cmd(a: SolveArgs) -> Result<u8, CliError> {
         .transpose()?;
     let opts = SolveOptions {
         method: a.method,
-        whole_revolutions: a.whole_revolutions,
+        whole_revolutions: match (a.whole_revolutions, a.all_samples) {
+            (true, _) => Some(true),
+            (_, true) => Some(false),
+            _ => None,
+        },
         drift: !a.no_drift,
         calibration,
         harmonics: a.harmonics,
@@ -252,6 +287,100 @@ fn solve_cmd(a: SolveArgs) -> Result<u8, CliError> {
     } else {
         print!("{}", format_solution(&sol));
     }
+    Ok(EXIT_OK)
+}
+
+fn calibrate_cmd(a: CalibrateArgs) -> Result<u8, CliError> {
+    let prior = a.prior.as_deref().map(read_encoder_error).transpose()?;
+    if a.out.exists() {
+        return Err(InputError::file(
+            &a.out,
+            "exists already; calibration files are never overwritten",
+        )
+        .into());
+    }
+    let inputs = a
+        .sessions
+        .iter()
+        .map(|d| SessionInput::open(d))
+        .collect::<Result<Vec<_>, _>>()?;
+    let cal = crate::calibration::calibrate(&inputs, a.harmonics, prior.as_ref())?;
+    for w in &cal.solution.warnings {
+        tracing::warn!("{w}");
+    }
+    let names = a.sessions.iter().map(|p| p.display().to_string()).collect();
+    cal.to_file(names, a.turntable_id.clone())
+        .write_new(&a.out)?;
+    if a.json {
+        let v = serde_json::json!({
+            "out": a.out.display().to_string(),
+            "a0_arcsec": 0.0,
+            "a0_observable": false,
+            "harmonics": cal.solution.encoder_harmonics.iter().zip(&cal.encoder_error.harmonics).map(|(est, total)| serde_json::json!({
+                "k": total.k,
+                "sin_arcsec": total.sin_arcsec,
+                "cos_arcsec": total.cos_arcsec,
+                "sin_sigma_arcsec": est.sin_sigma_arcsec,
+                "cos_sigma_arcsec": est.cos_sigma_arcsec,
+            })).collect::<Vec<_>>(),
+            "azimuth_deg": cal.solution.azimuth_deg,
+            "sessions": cal.solution.sessions,
+        });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&v).map_err(|e| CliError::Io(e.to_string()))?
+        );
+    } else {
+        println!("encoder periodic error, arcsec (measured minus true); A0 is not observable from RLG increments: written as 0");
+        for (h, s) in cal.encoder_error.harmonics.iter().zip(&cal.sigmas) {
+            println!(
+                "  k={:<2} sin {:+.4} ± {:.4}   cos {:+.4} ± {:.4}",
+                h.k, h.sin_arcsec, s.sin_sigma_arcsec, h.cos_arcsec, s.cos_sigma_arcsec
+            );
+        }
+        println!("wrote {}", a.out.display());
+    }
+    Ok(EXIT_OK)
+}
+
+fn reproduce_cmd(a: ReproduceArgs) -> Result<u8, CliError> {
+    use crate::reproduce::{reproduce, Fidelity};
+    let fidelity = if a.quick {
+        Fidelity::Quick
+    } else {
+        Fidelity::Paper
+    };
+    let rep = reproduce(&a.out, fidelity).map_err(CliError::Io)?;
+    println!("Fig. 2 (paper method, L = θ = 30°, 10°/s): peak azimuth error per first-harmonic amplitude");
+    for (i, amp) in rep.fig2.amplitudes_arcsec.iter().enumerate() {
+        let peak = rep
+            .fig2
+            .rows
+            .iter()
+            .map(|(_, e)| e[i].abs())
+            .fold(0.0, f64::max);
+        println!(
+            "  {amp}″: {peak:.4}° simulated, {:.4}° eq. (11)",
+            rep.fig2.analytic_peak_deg[i]
+        );
+    }
+    println!(
+        "Table 1 analogue (φ = 226.540°, L = 28.2°, θ = 30°, eq. 12 encoder, ARW 0.0003°/√h):"
+    );
+    for r in &rep.table1 {
+        println!(
+            "  {:<38} {:<5} mean {:.4}° (error {:+.4}°), σ {:.1}″ over {} runs",
+            r.case, r.method, r.mean_azimuth_deg, r.mean_error_deg, r.std_arcsec, r.runs
+        );
+    }
+    println!(
+        "Fig. 3: calibrated encoder curve within {:.4}″ of eq. (12) (A0 excluded)",
+        rep.fig3.max_abs_difference_arcsec
+    );
+    println!(
+        "wrote fig2.csv/svg, table1.csv, fig3.csv/svg, reproduction.json to {}",
+        a.out.display()
+    );
     Ok(EXIT_OK)
 }
 

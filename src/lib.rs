@@ -5,10 +5,13 @@
 //! device) → [`session`] directory → [`solve`] → azimuth. Physics and sign conventions live in
 //! [`model`].
 
+pub mod calibration;
 pub mod cli;
 pub mod device;
 pub mod error;
 pub mod model;
+pub mod plot;
+pub mod reproduce;
 pub mod session;
 pub mod simulate;
 pub mod solve;
