@@ -72,25 +72,51 @@ pub fn run_check(args: &CheckArgs) -> i32 {
     }
 }
 
-async fn stop_signal() {
+/// SIGTERM / Ctrl-C, registered up front so a signal arriving right after the endpoints are
+/// printed is not lost.
+struct StopSignals {
     #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
+    term: Option<tokio::signal::unix::Signal>,
+    #[cfg(unix)]
+    int: Option<tokio::signal::unix::Signal>,
+}
+
+impl StopSignals {
+    fn register() -> Self {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{signal, SignalKind};
+            StopSignals {
+                term: signal(SignalKind::terminate()).ok(),
+                int: signal(SignalKind::interrupt()).ok(),
             }
         }
+        #[cfg(not(unix))]
+        {
+            StopSignals {}
+        }
     }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
+
+    async fn wait(&mut self) {
+        #[cfg(unix)]
+        {
+            async fn recv(s: &mut Option<tokio::signal::unix::Signal>) {
+                match s {
+                    Some(s) => {
+                        s.recv().await;
+                    }
+                    None => std::future::pending::<()>().await,
+                }
+            }
+            tokio::select! {
+                _ = recv(&mut self.term) => {}
+                _ = recv(&mut self.int) => {}
+            }
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = tokio::signal::ctrl_c().await;
+        }
     }
 }
 
@@ -123,6 +149,7 @@ pub async fn virtual_main(
         }
     };
     use super::DeviceError;
+    let mut signals = StopSignals::register();
     let _ = write!(out, "{}", hw.endpoints);
     let _ = writeln!(
         out,
@@ -133,11 +160,11 @@ pub async fn virtual_main(
     match args.duration_s {
         Some(d) if d.is_finite() && d >= 0.0 => {
             tokio::select! {
-                _ = stop_signal() => {}
+                _ = signals.wait() => {}
                 _ = tokio::time::sleep(std::time::Duration::from_secs_f64(d)) => {}
             }
         }
-        _ => stop_signal().await,
+        _ => signals.wait().await,
     }
     hw.shutdown().await;
     let _ = writeln!(out, "stopped");
