@@ -249,3 +249,29 @@ async fn acceleration_over_modbus() {
     );
     hw.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reconnects_when_the_server_comes_back() {
+    use northbench::device::virtual_hw::{VirtualHardware, VirtualOptions};
+    let f = common::load("virtual-modbus-tcp.toml");
+    let (hw, client) = start_virtual(&f).await;
+    let addr = hw.endpoints.modbus_tcp.unwrap();
+    let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
+    bounded(tt.command_rate(3.0, Direction::Cw)).await.unwrap();
+    hw.shutdown().await;
+    // The controller restarts on the same port while the link is down.
+    let opts = VirtualOptions {
+        tcp_bind_override: Some(addr),
+        link_paths: false,
+    };
+    let hw2 = VirtualHardware::start(&f, &opts).await.unwrap();
+    let st = bounded(tt.status()).await.unwrap();
+    assert_eq!(st.faults, 0);
+    bounded(tt.command_rate(2.0, Direction::Ccw)).await.unwrap();
+    assert_eq!(
+        hw2.bench.target_dps(),
+        -2.0,
+        "commands reach the restarted controller"
+    );
+    hw2.shutdown().await;
+}
