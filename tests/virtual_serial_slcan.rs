@@ -122,16 +122,12 @@ async fn disconnect_on_the_ptys_is_reported() {
         }
         assert!(got < 5000, "no disconnect seen");
     };
+    println!("rlg after disconnect: {err} [{}]", err.kind());
     assert!(got > 100, "{got}");
-    assert!(
-        matches!(err.kind(), ErrorKind::Disconnected | ErrorKind::Timeout),
-        "{err}"
-    );
+    assert_eq!(err.kind(), ErrorKind::Disconnected, "{err}");
     let e = bounded(d.turntable.status()).await.unwrap_err();
-    assert!(
-        matches!(e.kind(), ErrorKind::Disconnected | ErrorKind::Timeout),
-        "{e}"
-    );
+    println!("turntable after disconnect: {e} [{}]", e.kind());
+    assert_eq!(e.kind(), ErrorKind::Disconnected, "{e}");
     tokio::time::sleep(Duration::from_millis(10)).await;
     hw.shutdown().await;
 }
