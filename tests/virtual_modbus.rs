@@ -275,3 +275,27 @@ async fn reconnects_when_the_server_comes_back() {
     );
     hw2.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stalled_virtual_table_fails_the_acquisition_and_is_stopped() {
+    let f = load_edited("virtual-modbus-tcp.toml", |t| {
+        t.replace("[sim]", "[faults]\nstall = true\n\n[sim]")
+    });
+    let (hw, client) = start_virtual(&f).await;
+    let mut d = open_devices(&client).unwrap();
+    let mut cfg = AcquireConfig::new(10.0, Direction::Cw, 0.5);
+    cfg.settle_timeout_s = 1.0;
+    let e = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg,
+        std::future::pending(),
+    ))
+    .await
+    .unwrap_err();
+    assert_eq!(e.error.kind(), ErrorKind::DeviceFault, "{e}");
+    assert!(e.stop_error.is_none(), "{e}");
+    assert_eq!(hw.bench.target_dps(), 0.0, "commanded to stop over Modbus");
+    assert!(hw.bench.stop_commands() >= 1);
+    hw.shutdown().await;
+}
