@@ -11,6 +11,7 @@ pub mod device;
 pub mod error;
 pub mod model;
 pub mod plot;
+pub mod procedure;
 pub mod reproduce;
 pub mod session;
 pub mod simulate;
