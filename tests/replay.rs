@@ -52,7 +52,7 @@ fn cfg() -> AcquireConfig {
 async fn replay_is_bit_identical_latched() {
     let f = common::load("sim.toml");
     let (live, replay) = live_and_replay(&f, &cfg()).await;
-    assert_eq!(live.samples.len(), 1000);
+    assert_eq!(live.samples.len(), 1001);
     assert_eq!(live.samples, replay.samples);
     assert_eq!(live.stats, replay.stats);
 }

@@ -34,7 +34,7 @@ async fn clean_run_records_latched_samples_and_stops() {
     ))
     .await
     .unwrap();
-    assert_eq!(a.samples.len(), 2000);
+    assert_eq!(a.samples.len(), 2001);
     assert_eq!(
         a.stats.dropped + a.stats.duplicates + a.stats.out_of_order,
         0

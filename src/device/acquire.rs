@@ -14,7 +14,8 @@ pub struct AcquireConfig {
     /// Rate magnitude, deg/s.
     pub rate_dps: f64,
     pub direction: Direction,
-    /// Recording length after the rate is reached, s of sample time.
+    /// Recording length after the rate is reached, s of sample time; both ends are included,
+    /// so a clean 1 kHz stream gives `1000 × duration_s + 1` samples.
     pub duration_s: f64,
     /// The rate counts as reached within this, deg/s.
     pub rate_tolerance_dps: f64,
@@ -28,6 +29,8 @@ pub struct AcquireConfig {
     /// Ramp acceleration to set before commanding the rate, deg/s² (`None`: leave the
     /// controller's own setting).
     pub accel_dps2: Option<f64>,
+    /// Keep discarding samples this long after the rate is reached, s of sample time.
+    pub dwell_s: f64,
 }
 
 impl AcquireConfig {
@@ -41,6 +44,7 @@ impl AcquireConfig {
             poll_every_samples: 10,
             capture_block: 62,
             accel_dps2: None,
+            dwell_s: 0.0,
         }
     }
 }
@@ -158,6 +162,9 @@ async fn run(
                 .into());
             }
             if (st.rate_dps - target).abs() <= cfg.rate_tolerance_dps {
+                // Dwell at rate before recording.
+                let t_settled = s.timestamp_s;
+                while next(rlg).await?.timestamp_s - t_settled < cfg.dwell_s - 1e-9 {}
                 break;
             }
             if s.timestamp_s > give_up_s {
@@ -183,19 +190,16 @@ async fn run(
     loop {
         let s = next(rlg).await?;
         let t0 = *t_start.get_or_insert(s.timestamp_s);
-        // Timestamps are whole µs: allow for rounding in the difference.
+        // Both ends are included (N + 1 samples for N periods, the first one the reference,
+        // as in a session); timestamps are whole µs: allow for rounding in the difference.
         let done = s.timestamp_s - t0 >= cfg.duration_s - 1e-9;
         last_ts = f64::max(last_ts, s.timestamp_s);
         match (mode, s.latched_angle_deg) {
             (SyncMode::Latched, Some(a)) => {
-                if !done {
-                    out.push(PairedSample::latched(&s, a, AngleSource::Frame));
-                }
+                out.push(PairedSample::latched(&s, a, AngleSource::Frame));
             }
             (SyncMode::Latched, None) => {
-                if !done {
-                    capture.push(s);
-                }
+                capture.push(s);
                 let block = cfg.capture_block.max(1);
                 let span = capture
                     .last()
@@ -218,9 +222,7 @@ async fn run(
                 }
             }
             (SyncMode::Timestamped, _) => {
-                if !done {
-                    pairer.push_sample(s);
-                }
+                pairer.push_sample(s);
                 if k % poll == 0 || done {
                     let st = tt.status().await?;
                     pairer.push_poll(last_ts, st.angle_deg);

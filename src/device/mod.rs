@@ -16,6 +16,7 @@ pub mod counter;
 pub mod file;
 pub mod modbus;
 pub mod pairing;
+pub mod procedure;
 #[cfg(target_os = "linux")]
 pub mod replay;
 pub mod serial_template;
@@ -104,40 +105,25 @@ impl DeviceError for GenericError {
     }
 }
 
-/// Rotation direction of the turntable. `Cw` makes the angle increase.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Direction {
-    Cw,
-    Ccw,
+/// Rotation direction of the turntable (the core's type). `Cw` makes the angle increase.
+pub use crate::simulate::Direction;
+
+/// Upper-case protocol spelling of a direction: `CW` / `CCW`.
+pub fn direction_protocol_str(d: Direction) -> &'static str {
+    match d {
+        Direction::Cw => "CW",
+        Direction::Ccw => "CCW",
+    }
 }
 
-impl Direction {
-    /// +1 for `Cw`, −1 for `Ccw`.
-    pub fn sign(self) -> f64 {
-        match self {
-            Direction::Cw => 1.0,
-            Direction::Ccw => -1.0,
-        }
-    }
-
-    /// Upper-case protocol spelling: `CW` / `CCW`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Direction::Cw => "CW",
-            Direction::Ccw => "CCW",
-        }
-    }
-
-    /// Parse `CW` / `CCW` (case-insensitive).
-    pub fn parse(s: &str) -> Option<Self> {
-        if s.eq_ignore_ascii_case("cw") {
-            Some(Direction::Cw)
-        } else if s.eq_ignore_ascii_case("ccw") {
-            Some(Direction::Ccw)
-        } else {
-            None
-        }
+/// Parse `CW` / `CCW` (case-insensitive).
+pub fn parse_direction(s: &str) -> Option<Direction> {
+    if s.eq_ignore_ascii_case("cw") {
+        Some(Direction::Cw)
+    } else if s.eq_ignore_ascii_case("ccw") {
+        Some(Direction::Ccw)
+    } else {
+        None
     }
 }
 

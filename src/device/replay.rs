@@ -344,7 +344,10 @@ impl<T: Turntable> Turntable for RecordingTurntable<T> {
     }
     async fn command_rate(&mut self, rate_dps: f64, direction: Direction) -> Result<(), BoxError> {
         self.inner.command_rate(rate_dps, direction).await?;
-        self.write(&format!("command {rate_dps:?} {}", direction.as_str()));
+        self.write(&format!(
+            "command {rate_dps:?} {}",
+            super::direction_protocol_str(direction)
+        ));
         Ok(())
     }
     async fn stop(&mut self) -> Result<(), BoxError> {

@@ -322,7 +322,10 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
         self.cfg.limits().check_rate(rate_dps)?;
         let mut v = BTreeMap::new();
         v.insert("rate_dps", Value::Num(rate_dps));
-        v.insert("dir", Value::Text(direction.as_str().into()));
+        v.insert(
+            "dir",
+            Value::Text(super::direction_protocol_str(direction).into()),
+        );
         let cmd = Self::fmt(&self.tpl.set_rate.0, &v)?;
         let expect = self.tpl.set_rate.1.clone();
         self.transact(cmd, &expect).await?;

@@ -1,0 +1,228 @@
+//! Procedures over device files: an [`Acquirer`](crate::procedure::Acquirer) that records each
+//! planned run through the device layer into a session directory.
+//!
+//! Each run: set nothing but the rate and direction, wait for the rate (stall →
+//! `DeviceFault`), dwell `settle_time_s`, record `duration_s` of paired samples, always
+//! command stop (also on Ctrl-C). A failed run leaves a session marked incomplete with what
+//! was recorded, and returns `ProcedureError::Device` with the error kind.
+
+use super::acquire::{acquire, AcquireConfig, AcquireError, Acquisition};
+use super::file::DeviceFile;
+use super::pairing::{to_session_samples, PairedSample};
+use super::{open_devices, DeviceError, Devices, SyncMode};
+use crate::error::InputError;
+use crate::procedure::{Acquirer, ProcedureError, RunPlan, RunRecording};
+use crate::session::{RlgMeta, RunMeta, SamplingMeta, SessionMeta, SessionWriter, SiteMeta};
+use std::path::Path;
+
+/// Records runs on the devices of a device file.
+pub struct DeviceAcquirer {
+    file: DeviceFile,
+    source: String,
+    meta: SessionMeta,
+    rt: tokio::runtime::Runtime,
+    devices: Devices,
+}
+
+impl std::fmt::Debug for DeviceAcquirer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DeviceAcquirer")
+            .field("source", &self.source)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The session metadata a device file implies (its `[instrument]`, else its `[sim]` bench).
+pub fn session_meta(file: &DeviceFile) -> Result<SessionMeta, String> {
+    use super::file::{RlgKind, TurntableKind};
+    let counter_width_bits = file
+        .rlg
+        .frame
+        .as_ref()
+        .map(|f| f.counter_bits())
+        .filter(|&b| b >= 8);
+    let (site, rlg) = match &file.instrument {
+        Some(i) => (
+            SiteMeta { latitude_deg: i.latitude_deg, reference_azimuth_deg: i.reference_azimuth_deg },
+            RlgMeta {
+                scale_factor_arcsec_per_pulse: i.scale_factor_arcsec_per_pulse,
+                sensitive_axis_elevation_deg: i.sensitive_axis_elevation_deg,
+                axis_azimuth_offset_deg: None,
+                counter_width_bits,
+                angle_random_walk_deg_per_sqrt_h: i.angle_random_walk_deg_per_sqrt_h,
+            },
+        ),
+        None if file.rlg.kind == RlgKind::Sim || file.turntable.kind == TurntableKind::Sim || is_virtual(file) => (
+            SiteMeta { latitude_deg: file.sim.latitude_deg, reference_azimuth_deg: Some(file.sim.azimuth_deg) },
+            RlgMeta {
+                scale_factor_arcsec_per_pulse: file.sim.scale_arcsec_per_count,
+                sensitive_axis_elevation_deg: file.sim.tilt_deg,
+                axis_azimuth_offset_deg: None,
+                counter_width_bits,
+                angle_random_walk_deg_per_sqrt_h: Some(file.sim.arw_deg_per_sqrt_h).filter(|&n| n > 0.0),
+            },
+        ),
+        None => {
+            return Err("the device file needs an [instrument] table (latitude_deg, scale_factor_arcsec_per_pulse, sensitive_axis_elevation_deg) to record sessions".into())
+        }
+    };
+    Ok(SessionMeta {
+        site,
+        rlg,
+        sampling: SamplingMeta {
+            period_s: 1.0 / file.rlg.sample_rate_hz,
+        },
+        encoder: None,
+        run: None,
+    })
+}
+
+/// A device file aimed at `northbench virtual` (loopback address or a pty link under /tmp).
+fn is_virtual(file: &DeviceFile) -> bool {
+    file.turntable
+        .modbus
+        .as_ref()
+        .and_then(|m| m.address.as_deref())
+        .is_some_and(|a| a.starts_with("127.0.0.1:") || a.starts_with("localhost:"))
+}
+
+impl DeviceAcquirer {
+    pub fn new(file: DeviceFile, source: &Path) -> Result<Self, ProcedureError> {
+        if tokio::runtime::Handle::try_current().is_ok() {
+            return Err(ProcedureError::Device(
+                "DeviceAcquirer runs its own runtime: call it from synchronous code".into(),
+            ));
+        }
+        let meta = session_meta(&file).map_err(|m| InputError::file(source, m))?;
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| ProcedureError::Device(format!("async runtime: {e}")))?;
+        let devices = open_devices(&file)
+            .map_err(|e| ProcedureError::Device(format!("{e} [{}]", e.kind())))?;
+        Ok(Self {
+            file,
+            source: source.display().to_string(),
+            meta,
+            rt,
+            devices,
+        })
+    }
+
+    fn write_session(
+        &self,
+        plan: &RunPlan,
+        dir: &Path,
+        samples: &[PairedSample],
+        complete: bool,
+    ) -> Result<u64, ProcedureError> {
+        let mut meta = self.meta.clone();
+        meta.run = Some(RunMeta {
+            source: Some(format!("run (devices {})", self.source)),
+            rate_dps: Some(plan.rate_dps),
+            direction: Some(if plan.direction.sign() > 0.0 {
+                "cw".into()
+            } else {
+                "ccw".into()
+            }),
+            seed: None,
+            complete: Some(complete),
+            software_version: Some(env!("CARGO_PKG_VERSION").into()),
+        });
+        let mut w = SessionWriter::create(dir, &meta)?;
+        let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
+        let rows = to_session_samples(samples);
+        for r in &rows {
+            w.push(r).map_err(io)?;
+        }
+        w.finish(Some(&meta)).map_err(io)?;
+        Ok(rows.len() as u64)
+    }
+}
+
+fn notes(a: &Acquisition) -> Vec<String> {
+    let s = a.stats;
+    let mut n = Vec::new();
+    if s.dropped > 0 {
+        n.push(format!(
+            "{} RLG frames missing (sequence gaps); counts across them kept whole",
+            s.dropped
+        ));
+    }
+    if s.duplicates > 0 {
+        n.push(format!("{} duplicated RLG frames discarded", s.duplicates));
+    }
+    if s.out_of_order > 0 {
+        n.push(format!(
+            "{} late (out-of-order) RLG frames discarded",
+            s.out_of_order
+        ));
+    }
+    if s.decode_errors > 0 {
+        n.push(format!(
+            "{} undecodable frames or lines skipped",
+            s.decode_errors
+        ));
+    }
+    n
+}
+
+impl Acquirer for DeviceAcquirer {
+    fn describe(&self) -> String {
+        format!(
+            "devices {} (turntable {}, RLG {}, sync {})",
+            self.source,
+            self.file.turntable.kind.as_str(),
+            self.file.rlg.kind.as_str(),
+            match self.file.rlg.sync {
+                SyncMode::Latched => "latched",
+                SyncMode::Timestamped => "timestamped (weaker)",
+            }
+        )
+    }
+
+    fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError> {
+        let mut cfg = AcquireConfig::new(plan.rate_dps, plan.direction, plan.duration_s);
+        cfg.rate_tolerance_dps = plan.settle_tolerance_dps;
+        cfg.settle_timeout_s = self.file.turntable.settle_timeout_s;
+        cfg.dwell_s = plan.settle_time_s;
+        let Devices { turntable, rlg, .. } = &mut self.devices;
+        let abort = async {
+            if tokio::signal::ctrl_c().await.is_err() {
+                std::future::pending::<()>().await;
+            }
+        };
+        let res: Result<Acquisition, AcquireError> =
+            self.rt
+                .block_on(acquire(&mut **turntable, &mut **rlg, &cfg, abort));
+        match res {
+            Ok(a) => {
+                let n = self.write_session(plan, dir, &a.samples, true)?;
+                Ok(RunRecording {
+                    samples: n,
+                    sync_mode: match a.sync {
+                        SyncMode::Latched => "latched".into(),
+                        SyncMode::Timestamped => "timestamped".into(),
+                    },
+                    integrity_notes: notes(&a),
+                })
+            }
+            Err(e) => {
+                let _ = self.write_session(plan, dir, &e.partial, false);
+                Err(ProcedureError::Device(format!("{e} [{}]", e.kind())))
+            }
+        }
+    }
+}
+
+/// The acquirer for `--devices FILE`: load the file (errors with file, line and key) and
+/// open its adapters.
+pub fn acquirer_for_device_file(path: &Path) -> Result<Box<dyn Acquirer>, ProcedureError> {
+    let file = DeviceFile::load(path).map_err(|e| InputError {
+        file: e.path,
+        line: e.line,
+        key: Some(e.key),
+        message: e.message,
+    })?;
+    Ok(Box::new(DeviceAcquirer::new(file, path)?))
+}

@@ -1,0 +1,69 @@
+//! A procedure recorded through the device layer (the sim devices of a device file) instead of
+//! the core's embedded simulator: sessions are written, complete, and solve to the azimuth.
+mod common;
+use northbench::device::procedure::{acquirer_for_device_file, session_meta};
+use northbench::procedure::profile::Profile;
+use northbench::procedure::record::Outcome;
+use northbench::procedure::{run_procedure, RunContext};
+use std::path::Path;
+
+#[test]
+fn ci_smoke_procedure_over_the_sim_device_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(common::devices_dir().join("sim.toml"))
+        .unwrap()
+        .replace("latitude_deg = 30.0", "latitude_deg = 28.2");
+    // An error-free encoder: acceptance limits are for a compensated table.
+    let text = text[..text.find("[sim.encoder]").unwrap()].to_string() + "\n[faults]\n";
+    let devices = dir.path().join("devices.toml");
+    std::fs::write(&devices, &text).unwrap();
+    let file = northbench::device::file::DeviceFile::load(&devices).unwrap();
+    let meta = session_meta(&file).unwrap();
+    assert_eq!(meta.site.latitude_deg, 28.2);
+    assert_eq!(
+        meta.rlg.counter_width_bits, None,
+        "sim without a frame layout states no width"
+    );
+
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("profiles")
+        .join("ci-smoke.toml");
+    let profile = Profile::read(&p).unwrap();
+    let ctx = RunContext {
+        profile_path: p.clone(),
+        dut_serial: Some("NF-0002".into()),
+        operator: Some("test".into()),
+        station: Some("ci".into()),
+        non_interactive: true,
+    };
+    let mut acq = acquirer_for_device_file(&devices).unwrap();
+    assert!(acq
+        .describe()
+        .contains("turntable sim, RLG sim, sync latched"));
+    let out = dir.path().join("rec");
+    let rec = run_procedure(&profile, &mut *acq, &ctx, &out).unwrap();
+    assert_eq!(rec.runs.len(), 2);
+    for run in ["run-01", "run-02"] {
+        let s = northbench::session::SessionMeta::read(&out.join(run)).unwrap();
+        assert_eq!(s.run.as_ref().unwrap().complete, Some(true));
+        assert_eq!(s.site.latitude_deg, 28.2);
+    }
+    assert_eq!(rec.outcome, Outcome::Pass, "{:#?}", rec.phases);
+}
+
+#[test]
+fn bad_device_file_is_refused_with_file_line_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let devices = dir.path().join("bad.toml");
+    std::fs::write(
+        &devices,
+        "[turntable]\nkind = \"sim\"\nmax_rate_dps = 20.0\nmax_accel_dps2 = 5.0\nspeed = 1\n",
+    )
+    .unwrap();
+    let e = acquirer_for_device_file(&devices).err().unwrap();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("bad.toml") && msg.contains('5') && msg.contains("speed"),
+        "{msg}"
+    );
+}
