@@ -1,5 +1,11 @@
 //! The acquisition loop: spin the table up, wait for the rate, record paired samples, and
 //! always command stop afterwards — on success, on any device error and on abort.
+//!
+//! Time is the RLG's sample time, so the `sim` devices can run as fast as possible. In
+//! timestamped mode the turntable angle is polled every `poll_every_samples` samples and the
+//! poll is stamped with the timestamp of the latest RLG sample received before it: the
+//! pairing error is then up to one sample period plus the poll latency, which is why this mode
+//! is the weaker one and is flagged in every sample it produces (`AngleSource::Interpolated`).
 
 use super::counter::StreamStats;
 use super::pairing::{AngleSource, PairedSample, TimestampPairer};

@@ -415,14 +415,55 @@ impl ModbusTurntable {
         Ok(words)
     }
 
-    async fn read_value(&mut self, name: &str) -> Result<f64, ModbusError> {
-        let reg = self.reg(name)?;
-        let words = self.read_words(name, &reg, 0, reg.ty.words()).await?;
-        regs::decode(&reg, &words).ok_or_else(|| ModbusError::Protocol {
-            register: name.into(),
-            action: "reading",
-            message: "cannot decode value".into(),
-        })
+    /// Read several numeric registers with as few requests as possible: registers of one
+    /// table that follow each other without a gap are read together (≤ 125 a read). Exceptions name
+    /// the registers of the failed block.
+    async fn read_values<'n>(
+        &mut self,
+        names: &[&'n str],
+    ) -> Result<Vec<(&'n str, f64)>, ModbusError> {
+        let mut regs = Vec::with_capacity(names.len());
+        for &n in names {
+            regs.push((n, self.reg(n)?));
+        }
+        regs.sort_by_key(|(_, r)| (r.table == RegisterTable::Input, r.address));
+        let mut out = Vec::with_capacity(names.len());
+        let mut i = 0;
+        while i < regs.len() {
+            let (table, start) = (regs[i].1.table, regs[i].1.address);
+            let mut j = i + 1;
+            let mut end = u32::from(start) + regs[i].1.span_words();
+            // Only registers that follow each other without a gap: a device may refuse an
+            // unmapped address inside a block.
+            while j < regs.len()
+                && regs[j].1.table == table
+                && u32::from(regs[j].1.address) == end
+                && end + regs[j].1.span_words() - u32::from(start) <= u32::from(MAX_READ_REGISTERS)
+            {
+                end += regs[j].1.span_words();
+                j += 1;
+            }
+            let block = &regs[i..j];
+            let label = block
+                .iter()
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+                .join("`, `");
+            let words = self
+                .read_words(&label, &block[0].1, 0, (end - u32::from(start)) as u16)
+                .await?;
+            for (n, r) in block {
+                let off = usize::from(r.address - start);
+                let v = regs::decode(r, &words[off..]).ok_or_else(|| ModbusError::Protocol {
+                    register: (*n).into(),
+                    action: "reading",
+                    message: "cannot decode value".into(),
+                })?;
+                out.push((*n, v));
+            }
+            i = j;
+        }
+        Ok(out)
     }
 
     async fn write_value(&mut self, name: &str, value: f64) -> Result<(), ModbusError> {
@@ -511,19 +552,23 @@ impl Turntable for ModbusTurntable {
     }
 
     async fn status(&mut self) -> Result<TurntableStatus, BoxError> {
-        let rate_dps = self.read_value("rate").await?;
-        let angle_deg = super::wrap_deg(self.read_value("angle").await?);
-        let status = self.read_value("status").await? as u64;
-        let faults = if self.map.registers.contains_key("faults") {
-            self.read_value("faults").await? as u16
-        } else {
-            0
+        let mut names = vec!["rate", "angle", "status"];
+        if self.map.registers.contains_key("faults") {
+            names.push("faults");
+        }
+        let v = self.read_values(&names).await?;
+        let get = |n: &str| {
+            v.iter()
+                .find(|(k, _)| *k == n)
+                .map(|(_, x)| *x)
+                .unwrap_or(0.0)
         };
+        let status = get("status") as u64;
         Ok(TurntableStatus {
-            rate_dps,
-            angle_deg,
+            rate_dps: get("rate"),
+            angle_deg: super::wrap_deg(get("angle")),
             zero_pulse_seen: (status >> self.map.zero_pulse_bit.min(15)) & 1 == 1,
-            faults,
+            faults: get("faults") as u16,
         })
     }
 
