@@ -7,6 +7,14 @@
 //! - [`Direction::Cw`] makes the turntable angle *increase*, [`Direction::Ccw`] decrease;
 //! - an RLG sample's `counts` is the wrap-corrected change of the up/down counter since the
 //!   previous *accepted* sample (so a dropped frame loses resolution, never counts).
+//!
+//! Map: [`file`] device files → [`open_devices`] picks the adapters ([`modbus`],
+//! [`serial_turntable`], [`slcan`], `socketcan_rlg`, [`sim`]); [`can_frame`] + [`counter`]
+//! decode RLG frames for every transport; [`pairing`] and [`acquire`] turn the streams into
+//! paired samples (always stopping the table); [`procedure`] records procedure runs into
+//! sessions; `replay` records and plays back raw streams; [`virtual_hw`] serves the sim behind
+//! real protocols; [`check`] and [`cli`] are the `check` / `virtual` commands. Fault behaviour
+//! is listed in [`sim`] and `devices/README.md`.
 
 pub mod acquire;
 pub mod can_frame;
