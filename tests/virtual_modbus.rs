@@ -299,3 +299,41 @@ async fn stalled_virtual_table_fails_the_acquisition_and_is_stopped() {
     assert!(hw.bench.stop_commands() >= 1);
     hw.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn check_reads_the_capture_buffer_when_frames_carry_no_angle() {
+    use northbench::device::check::check_devices;
+    let no_angle = |t: String| {
+        t.replace(
+            "latched_angle = { offset_byte = 4, width_bytes = 4, endian = \"little\", scale_deg_per_lsb = 8.381903171539307e-8 }",
+            "",
+        )
+    };
+    let f = load_edited("virtual-modbus-tcp.toml", no_angle);
+    let (hw, client) = start_virtual(&f).await;
+    let lines = bounded(check_devices(&client, 1.0)).await;
+    assert!(lines.iter().all(|l| l.pass), "{lines:?}");
+    assert!(
+        lines[1].detail.contains("capture buffer (10 read back)"),
+        "{}",
+        lines[1]
+    );
+    hw.shutdown().await;
+
+    let f = load_edited("virtual-modbus-tcp.toml", |t| {
+        no_angle(t).replace(
+            "[sim]",
+            "[faults]\nmodbus_exception_register = \"capture_data\"\n\n[sim]",
+        )
+    });
+    let (hw, client) = start_virtual(&f).await;
+    let lines = bounded(check_devices(&client, 1.0)).await;
+    assert!(lines[0].pass, "{}", lines[0]);
+    assert!(!lines[1].pass, "{}", lines[1]);
+    assert!(
+        lines[1].detail.contains("capture buffer:") && lines[1].detail.contains("`capture_data`"),
+        "{}",
+        lines[1]
+    );
+    hw.shutdown().await;
+}

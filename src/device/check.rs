@@ -82,12 +82,14 @@ pub async fn check_devices(file: &DeviceFile, window_s: f64) -> Vec<CheckLine> {
         let mut n: u64 = 0;
         let mut t_first = None;
         let mut no_angle = 0u64;
+        let mut last_seq = 0u64;
         let t_wall = tokio::time::Instant::now();
         loop {
             let Some(s) = rlg.next_sample().await? else {
                 break;
             };
             n += 1;
+            last_seq = s.seq;
             if s.latched_angle_deg.is_none() {
                 no_angle += 1;
             }
@@ -99,14 +101,29 @@ pub async fn check_devices(file: &DeviceFile, window_s: f64) -> Vec<CheckLine> {
                 break;
             }
         }
-        Ok::<_, super::BoxError>((id, n, no_angle))
+        Ok::<_, super::BoxError>((id, n, no_angle, last_seq))
     })
     .await;
+    // Latched through the capture buffer: the turntable must serve the samples just seen.
+    let capture_check = match &res {
+        Ok(Ok((_, n, no_angle, last_seq))) if *no_angle > 0 && capture && *n > 0 => {
+            let count = (*n).min(10) as usize;
+            let first = last_seq.saturating_sub(count as u64 - 1);
+            Some(
+                devices
+                    .turntable
+                    .read_capture(first, count)
+                    .await
+                    .map(|a| a.len()),
+            )
+        }
+        _ => None,
+    };
     let stats = rlg.stats();
     lines.push(match res {
         Err(_) => CheckLine { device: "rlg", pass: false, detail: format!("{rlg_kind}: no complete second of samples within {limit:?} [timeout]") },
         Ok(Err(e)) => CheckLine { device: "rlg", pass: false, detail: format!("{rlg_kind}: {e} [{}]", e.kind()) },
-        Ok(Ok((id, n, no_angle))) => {
+        Ok(Ok((id, n, no_angle, _))) => {
             let bad = stats.dropped + stats.duplicates + stats.out_of_order + stats.decode_errors;
             let mut reasons = Vec::new();
             if n * 10 < expected * 9 {
@@ -118,13 +135,19 @@ pub async fn check_devices(file: &DeviceFile, window_s: f64) -> Vec<CheckLine> {
                     stats.dropped, stats.duplicates, stats.out_of_order, stats.decode_errors
                 ));
             }
+            if let Some(Err(e)) = &capture_check {
+                reasons.push(format!("capture buffer: {e} [{}]", e.kind()));
+            }
             if file.rlg.sync == SyncMode::Latched && no_angle > 0 && !capture {
                 reasons.push(format!("sync = latched but {no_angle} samples carry no angle and no capture buffer is configured"));
             }
-            let what = format!(
+            let mut what = format!(
                 "{rlg_kind} {}: \"{}\"; {n} samples ({} dropped, {} dup, {} late, {} undecodable), sync {:?}",
                 id.endpoint, id.description, stats.dropped, stats.duplicates, stats.out_of_order, stats.decode_errors, file.rlg.sync
             );
+            if let Some(Ok(k)) = capture_check {
+                what.push_str(&format!(", angles from the capture buffer ({k} read back)"));
+            }
             if reasons.is_empty() {
                 CheckLine { device: "rlg", pass: true, detail: what }
             } else {
