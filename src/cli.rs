@@ -314,6 +314,7 @@ fn solve_cmd(a: SolveArgs) -> Result<u8, CliError> {
         drift: !a.no_drift,
         calibration,
         harmonics: a.harmonics,
+        residual_profile: false,
     };
     let inputs = a
         .sessions
@@ -396,12 +397,7 @@ fn reproduce_cmd(a: ReproduceArgs) -> Result<u8, CliError> {
     let rep = reproduce(&a.out, fidelity).map_err(CliError::Io)?;
     println!("Fig. 2 (paper method, L = θ = 30°, 10°/s): peak azimuth error per first-harmonic amplitude");
     for (i, amp) in rep.fig2.amplitudes_arcsec.iter().enumerate() {
-        let peak = rep
-            .fig2
-            .rows
-            .iter()
-            .map(|(_, e)| e[i].abs())
-            .fold(0.0, f64::max);
+        let peak = rep.fig2.peak_deg(i);
         println!(
             "  {amp}″: {peak:.4}° simulated, {:.4}° eq. (11)",
             rep.fig2.analytic_peak_deg[i]
@@ -480,6 +476,7 @@ fn run_cmd(a: RunArgs) -> Result<u8, CliError> {
         station: None,
         non_interactive: a.non_interactive,
     };
+    crate::procedure::abort::install();
     let rec = run_procedure(&profile, acquirer.as_mut(), &ctx, &out)?;
     Ok(finish_procedure(&rec, &out))
 }
