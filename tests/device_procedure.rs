@@ -67,3 +67,33 @@ fn bad_device_file_is_refused_with_file_line_key() {
         "{msg}"
     );
 }
+
+#[test]
+fn a_device_fault_keeps_the_partial_session_and_names_the_kind() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(common::devices_dir().join("sim.toml"))
+        .unwrap()
+        .replace("[faults]\n", "[faults]\ndisconnect_after_s = 20.0\n");
+    let devices = dir.path().join("devices.toml");
+    std::fs::write(&devices, &text).unwrap();
+    let mut acq = acquirer_for_device_file(&devices).unwrap();
+    let plan = northbench::procedure::RunPlan {
+        index: 0,
+        position_index: 0,
+        base_angle_deg: 0.0,
+        direction: northbench::device::Direction::Cw,
+        rate_dps: 10.0,
+        duration_s: 36.0,
+        settle_tolerance_dps: 0.01,
+        settle_time_s: 1.0,
+    };
+    let out = dir.path().join("run-01");
+    let e = acq.record_run(&plan, &out).err().unwrap();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("[disconnected]") && msg.contains("marked incomplete"),
+        "{msg}"
+    );
+    let meta = northbench::session::SessionMeta::read(&out).unwrap();
+    assert_eq!(meta.run.unwrap().complete, Some(false));
+}

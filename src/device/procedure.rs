@@ -1,10 +1,11 @@
 //! Procedures over device files: an [`Acquirer`](crate::procedure::Acquirer) that records each
 //! planned run through the device layer into a session directory.
 //!
-//! Each run: set nothing but the rate and direction, wait for the rate (stall →
-//! `DeviceFault`), dwell `settle_time_s`, record `duration_s` of paired samples, always
-//! command stop (also on Ctrl-C). A failed run leaves a session marked incomplete with what
-//! was recorded, and returns `ProcedureError::Device` with the error kind.
+//! Each run: command the rate and direction, wait for the rate (stall → `DeviceFault`), dwell
+//! `settle_time_s`, record `duration_s` of paired samples, always command stop — also on the
+//! operator stop of [`crate::procedure::abort`]. A failed run leaves a session marked
+//! incomplete with what was recorded and returns `ProcedureError::Device` (with the error
+//! kind) or `ProcedureError::Aborted`.
 
 use super::acquire::{acquire, AcquireConfig, AcquireError, Acquisition};
 use super::file::DeviceFile;
@@ -187,9 +188,10 @@ impl Acquirer for DeviceAcquirer {
         cfg.settle_timeout_s = self.file.turntable.settle_timeout_s;
         cfg.dwell_s = plan.settle_time_s;
         let Devices { turntable, rlg, .. } = &mut self.devices;
+        // The procedure's operator stop (Ctrl-C / SIGTERM via `procedure::abort`), polled.
         let abort = async {
-            if tokio::signal::ctrl_c().await.is_err() {
-                std::future::pending::<()>().await;
+            while !crate::procedure::abort::requested() {
+                tokio::time::sleep(std::time::Duration::from_millis(20)).await;
             }
         };
         let res: Result<Acquisition, AcquireError> =
@@ -208,8 +210,22 @@ impl Acquirer for DeviceAcquirer {
                 })
             }
             Err(e) => {
-                let _ = self.write_session(plan, dir, &e.partial, false);
-                Err(ProcedureError::Device(format!("{e} [{}]", e.kind())))
+                let kept = self
+                    .write_session(plan, dir, &e.partial, false)
+                    .unwrap_or(0);
+                if crate::procedure::abort::requested() {
+                    return Err(ProcedureError::Aborted(format!(
+                        "stopped by the operator during run {}; the table was commanded to stop{}; its {kept} samples are kept in {} (marked incomplete)",
+                        plan.index + 1,
+                        e.stop_error.as_ref().map(|s| format!(" (stop failed: {s})")).unwrap_or_default(),
+                        dir.display()
+                    )));
+                }
+                Err(ProcedureError::Device(format!(
+                    "{e} [{}]; {kept} samples kept in {} (marked incomplete)",
+                    e.kind(),
+                    dir.display()
+                )))
             }
         }
     }

@@ -1,0 +1,53 @@
+//! The procedure's operator stop during a device run: the run ends as Aborted, the table is
+//! commanded to stop, the samples so far are kept. Alone in its binary: the stop flag is
+//! process-wide.
+mod common;
+use northbench::device::procedure::acquirer_for_device_file;
+
+#[test]
+fn operator_stop_aborts_the_run_and_keeps_the_samples() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(common::devices_dir().join("sim.toml"))
+        .unwrap()
+        .replace("clock = \"as-fast-as-possible\"", "clock = \"real-time\"")
+        .replace("max_accel_dps2 = 10.0", "max_accel_dps2 = 20.0");
+    let devices = dir.path().join("devices.toml");
+    std::fs::write(&devices, &text).unwrap();
+    let mut acq = acquirer_for_device_file(&devices).unwrap();
+    let plan = northbench::procedure::RunPlan {
+        index: 0,
+        position_index: 0,
+        base_angle_deg: 0.0,
+        direction: northbench::device::Direction::Ccw,
+        rate_dps: 10.0,
+        duration_s: 36.0,
+        settle_tolerance_dps: 0.01,
+        settle_time_s: 0.0,
+    };
+    let stopper = std::thread::spawn(|| {
+        std::thread::sleep(std::time::Duration::from_millis(1500));
+        northbench::procedure::abort::request();
+    });
+    let out = dir.path().join("run-01");
+    let t0 = std::time::Instant::now();
+    let e = acq.record_run(&plan, &out).err().unwrap();
+    stopper.join().unwrap();
+    assert!(
+        t0.elapsed() < std::time::Duration::from_secs(10),
+        "{:?}",
+        t0.elapsed()
+    );
+    assert!(
+        matches!(e, northbench::procedure::ProcedureError::Aborted(_)),
+        "{e}"
+    );
+    assert!(e.to_string().contains("commanded to stop"), "{e}");
+    let meta = northbench::session::SessionMeta::read(&out).unwrap();
+    assert_eq!(meta.run.unwrap().complete, Some(false));
+    let rows = std::fs::read_to_string(out.join("samples.csv")).unwrap_or_default();
+    assert!(
+        rows.lines().count() > 100,
+        "samples kept: {}",
+        rows.lines().count()
+    );
+}
