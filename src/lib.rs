@@ -7,6 +7,7 @@
 
 pub mod calibration;
 pub mod cli;
+pub mod device;
 pub mod error;
 pub mod model;
 pub mod plot;
