@@ -43,6 +43,12 @@ pub enum Command {
     Calibrate(CalibrateArgs),
     /// Run a procedure profile (acceptance, calibration) on the embedded simulator or devices.
     Run(RunArgs),
+    /// Serve simulated devices behind real protocol servers (Modbus TCP on 127.0.0.1, Modbus
+    /// RTU / serial / SLCAN on pseudo-terminals) until SIGTERM or Ctrl-C.
+    Virtual(crate::device::cli::VirtualArgs),
+    /// Connect, identify, read status and one second of samples from each device; a pass/fail
+    /// line per device.
+    Check(crate::device::cli::CheckArgs),
     /// Re-process a recorded procedure (its sessions and profile) into a new record.
     Replay(ReplayArgs),
     /// Regenerate the paper's Fig. 2, a Table 1 analogue and a Fig. 3 calibration curve from
@@ -247,6 +253,8 @@ pub fn run(cli: Cli) -> Result<u8, CliError> {
         Command::Calibrate(a) => calibrate_cmd(a),
         Command::Reproduce(a) => reproduce_cmd(a),
         Command::Run(a) => run_cmd(a),
+        Command::Virtual(a) => Ok(exit_u8(crate::device::cli::run_virtual(&a))),
+        Command::Check(a) => Ok(exit_u8(crate::device::cli::run_check(&a))),
         Command::Replay(a) => replay_cmd(a),
     }
 }
@@ -444,6 +452,11 @@ fn reproduce_cmd(a: ReproduceArgs) -> Result<u8, CliError> {
         a.out.display()
     );
     Ok(EXIT_OK)
+}
+
+/// An exit code from the device layer's `i32`.
+fn exit_u8(code: i32) -> u8 {
+    u8::try_from(code).unwrap_or(EXIT_DEVICE)
 }
 
 fn stamp() -> String {

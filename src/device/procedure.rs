@@ -169,6 +169,10 @@ fn notes(a: &Acquisition) -> Vec<String> {
 }
 
 impl Acquirer for DeviceAcquirer {
+    fn latitude_deg(&self) -> Option<f64> {
+        Some(self.meta.site.latitude_deg)
+    }
+
     fn describe(&self) -> String {
         format!(
             "devices {} (turntable {}, RLG {}, sync {})",

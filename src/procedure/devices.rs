@@ -1,15 +1,10 @@
-//! Acquirers over device files. Until the device layer lands, only the embedded simulator
-//! (no --devices) can run procedures.
+//! Acquirers over device files: the device layer's acquisition behind the procedure's
+//! [`Acquirer`] trait.
 
 use super::{Acquirer, ProcedureError};
-use crate::error::InputError;
 use std::path::Path;
 
-/// The acquirer a device file describes.
+/// The acquirer a device file describes (sim, Modbus, serial, SocketCAN, SLCAN…).
 pub fn acquirer_for(path: &Path) -> Result<Box<dyn Acquirer>, ProcedureError> {
-    Err(InputError::file(
-        path,
-        "procedures over device files are not wired yet; run without --devices to use the embedded simulator",
-    )
-    .into())
+    crate::device::procedure::acquirer_for_device_file(path)
 }

@@ -81,13 +81,15 @@ pub struct SimAcquirer {
 }
 
 impl SimAcquirer {
-    /// The default simulated bench: the paper's site, an error-free encoder and an RLG with
-    /// ARW 0.0003°/√h (what the paper's 19″ σ implies), stated in each session as a gyro's
+    /// The default simulated bench, the same as `devices/sim.toml`: the paper's site and its
+    /// turntable (encoder error of eq. 12, `calibrations/paper-eq12.toml`), an RLG with ARW
+    /// 0.0003°/√h (what the paper's 19″ σ implies), stated in each session as a gyro's
     /// datasheet value would be.
     pub fn default_world() -> Scenario {
         let mut s = Scenario::default();
         s.rlg.angle_random_walk_deg_per_sqrt_h = 0.0003;
         s.rlg.declare_arw_in_session = true;
+        s.encoder.error = crate::model::EncoderError::paper_eq12();
         s
     }
 }
