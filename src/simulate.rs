@@ -423,6 +423,7 @@ impl Scenario {
                 seed: Some(self.sampling.seed),
                 complete: Some(true),
                 software_version: Some(env!("CARGO_PKG_VERSION").into()),
+                ..RunMeta::default()
             }),
         }
     }

@@ -423,3 +423,37 @@ fn integrity_policy_marks_or_aborts_and_says_where() {
         "the data is kept"
     );
 }
+
+#[test]
+fn sessions_carry_provenance_and_device_runs_keep_raw_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = shipped("ci-smoke.toml");
+    let profile = Profile::read(&p).unwrap();
+    let out = dir.path().join("sim");
+    run_procedure(&profile, &mut sim(), &ctx(&p), &out).unwrap();
+    let meta = northbench::session::SessionMeta::read(&out.join("run-01")).unwrap();
+    let run = meta.run.unwrap();
+    assert_eq!(run.operator.as_deref(), Some("test"));
+    assert_eq!(run.dut_serial.as_deref(), Some("NF-0001"));
+    assert_eq!(run.outcome.as_deref(), Some("recorded"));
+    assert!(run.profile.unwrap().contains("ci smoke"));
+    assert!(run.started_utc.is_some() && run.ended_utc.is_some() && run.devices.is_some());
+
+    // Through the device layer (devices/sim.toml): the raw CAN frames are kept as a candump log.
+    let devices = Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/sim.toml");
+    let mut acq = northbench::procedure::devices::acquirer_for(&devices).unwrap();
+    let out = dir.path().join("dev");
+    let rec = run_procedure(&profile, acq.as_mut(), &ctx(&p), &out).unwrap();
+    assert!(rec.error.is_none(), "{:?}", rec.error);
+    let log = out
+        .join("run-01")
+        .join(northbench::device::procedure::RAW_CAN_LOG);
+    let text = std::fs::read_to_string(&log).unwrap();
+    let frames = northbench::device::replay::read_candump(text.as_bytes(), "log").unwrap();
+    assert!(
+        frames.len() as u64 >= rec.runs[0].samples,
+        "{} frames for {} samples",
+        frames.len(),
+        rec.runs[0].samples
+    );
+}

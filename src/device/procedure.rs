@@ -129,6 +129,7 @@ impl DeviceAcquirer {
             seed: None,
             complete: Some(complete),
             software_version: Some(env!("CARGO_PKG_VERSION").into()),
+            ..RunMeta::default()
         });
         let mut w = SessionWriter::create(dir, &meta)?;
         let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
@@ -168,6 +169,9 @@ fn notes(a: &Acquisition) -> Vec<String> {
     n
 }
 
+/// Name of the raw CAN frame log (candump `-L` format) in a session directory.
+pub const RAW_CAN_LOG: &str = "rlg.candump.log";
+
 impl Acquirer for DeviceAcquirer {
     fn latitude_deg(&self) -> Option<f64> {
         Some(self.meta.site.latitude_deg)
@@ -192,6 +196,17 @@ impl Acquirer for DeviceAcquirer {
         cfg.settle_timeout_s = self.file.turntable.settle_timeout_s;
         cfg.dwell_s = plan.settle_time_s;
         let Devices { turntable, rlg, .. } = &mut self.devices;
+        // The raw RLG frames go into the session directory as a candump -L log, as they arrive.
+        std::fs::create_dir_all(dir)
+            .map_err(|e| InputError::file(dir, format!("cannot create: {e}")))?;
+        let log_path = dir.join(RAW_CAN_LOG);
+        let log = std::fs::File::options()
+            .write(true)
+            .create_new(true)
+            .open(&log_path)
+            .map_err(|e| InputError::file(&log_path, format!("cannot create: {e}")))?;
+        let (tap, _errors) = super::replay::candump_tap(log, "can0");
+        rlg.set_frame_tap(tap);
         // The procedure's operator stop (Ctrl-C / SIGTERM via `procedure::abort`), polled.
         let abort = async {
             while !crate::procedure::abort::requested() {

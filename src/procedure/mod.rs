@@ -365,7 +365,10 @@ fn run_steps(
                     index + 1
                 )));
             }
-            let mut recording = acquirer.record_run(&plan, &dir)?;
+            let started = record::utc_now();
+            let recorded = acquirer.record_run(&plan, &dir);
+            stamp_session(&dir, profile, ctx, acquirer.describe(), started, &recorded);
+            let mut recording = recorded?;
             let policy = profile.integrity.clone().unwrap_or_default();
             let (events, n_events) = integrity::scan(&dir, &policy)?;
             recording
@@ -542,6 +545,47 @@ fn run_steps(
     summary.finish();
     rec.phases.push(summary);
     Ok(())
+}
+
+/// Add the procedure's provenance (profile, devices, operator, DUT, times, outcome) to a
+/// recorded session's `session.toml`. A session that cannot be re-read is left as it is: the
+/// recording matters more than its label.
+fn stamp_session(
+    dir: &Path,
+    profile: &Profile,
+    ctx: &RunContext,
+    devices: String,
+    started_utc: String,
+    result: &Result<RunRecording, ProcedureError>,
+) {
+    let Ok(mut meta) = SessionMeta::read(dir) else {
+        return;
+    };
+    let run = meta.run.get_or_insert_with(Default::default);
+    run.profile = Some(format!(
+        "{} ({})",
+        profile.procedure.name,
+        ctx.profile_path.display()
+    ));
+    run.devices = Some(devices);
+    run.operator = ctx.operator.clone();
+    run.dut_serial = ctx.dut_serial.clone();
+    run.started_utc = Some(started_utc);
+    run.ended_utc = Some(record::utc_now());
+    run.outcome = Some(
+        match result {
+            Ok(_) => "recorded",
+            Err(ProcedureError::Aborted(_)) => "aborted",
+            Err(_) => "error",
+        }
+        .into(),
+    );
+    if let Err(e) = meta.write(&dir.join(crate::session::SESSION_FILE)) {
+        tracing::warn!(
+            "{}: cannot add the provenance to session.toml: {e}",
+            dir.display()
+        );
+    }
 }
 
 /// Re-read the metadata of a recorded session (for `replay`).
