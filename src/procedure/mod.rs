@@ -34,6 +34,8 @@ pub struct RunPlan {
     pub duration_s: f64,
     pub settle_tolerance_dps: f64,
     pub settle_time_s: f64,
+    /// The encoder calibration the solves will apply (for live estimates).
+    pub calibration: Option<crate::model::EncoderError>,
 }
 
 /// What recording a run produced.
@@ -133,12 +135,33 @@ impl Acquirer for SimAcquirer {
             &format!("run {} ({})", plan.index + 1, plan.direction.as_str()),
         );
         let mut stopped = false;
+        let mut live = crate::solve::LiveEstimate::new(&meta, plan.calibration.clone());
+        let tenth = (total / 10).max(1);
         for s in Simulator::new(&sc) {
-            w.push(&s.sample()).map_err(io)?;
+            let sample = s.sample();
+            w.push(&sample).map_err(io)?;
+            live.push(&sample);
             n += 1;
             if n % flush_every == 0 {
                 w.flush().map_err(io)?;
                 bar.set_position(n);
+                let estimate = live.estimate();
+                if let Some((az, sigma)) = estimate {
+                    bar.set_message(format!(
+                        "run {} azimuth {az:.4}° ± {sigma:.0}″",
+                        plan.index + 1
+                    ));
+                }
+                if bar.is_hidden() && n % tenth < flush_every {
+                    tracing::info!(
+                        "run {}: {:.0} % recorded{}",
+                        plan.index + 1,
+                        100.0 * n as f64 / total as f64,
+                        estimate
+                            .map(|(a, s)| format!(", azimuth so far {a:.4}° ± {s:.0}″"))
+                            .unwrap_or_default()
+                    );
+                }
                 if abort::requested() {
                     stopped = true;
                     break;
@@ -345,6 +368,7 @@ fn run_steps(
                 duration_s: profile.runs.duration_s,
                 settle_tolerance_dps: profile.runs.settle_tolerance_dps,
                 settle_time_s: profile.runs.settle_time_s,
+                calibration: calibration.cloned(),
             };
             let dir = out.join(format!("run-{:02}", index + 1));
             let mut phase = Phase::start(format!(

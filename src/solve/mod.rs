@@ -1167,6 +1167,36 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
+    /// The live estimate, fed the whole run, is the final solve (same noise, same model).
+    #[test]
+    fn live_estimate_converges_to_the_solve() {
+        let mut sc = crate::simulate::Scenario::default();
+        sc.sampling.duration_s = 72.0;
+        sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.003;
+        sc.rlg.declare_arw_in_session = true;
+        let samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
+            .map(|s| s.sample())
+            .collect();
+        let mut live = LiveEstimate::new(&sc.session_meta(), None);
+        assert!(live.estimate().is_none());
+        for s in &samples {
+            live.push(s);
+        }
+        let (az, sigma) = live.estimate().unwrap();
+        let input = SessionInput {
+            name: "x".into(),
+            meta: sc.session_meta(),
+            source: samples,
+        };
+        let sol = solve(&[input], &SolveOptions::default()).unwrap();
+        assert!(
+            (az - sol.azimuth_deg).abs() < 1e-9,
+            "{az} vs {}",
+            sol.azimuth_deg
+        );
+        assert!((sigma / sol.azimuth_sigma_arcsec - 1.0).abs() < 1e-6);
+    }
+
     /// Residuals made of white noise (variance s per sample) plus differenced white noise
     /// (variance q): the block-variance estimate recovers s.
     #[test]
@@ -1194,5 +1224,56 @@ mod tests {
                 assert!(s_est < 2e-17, "s {s_est}");
             }
         }
+    }
+}
+
+/// A running azimuth estimate while a run records: the GLS accumulated sample by sample, with
+/// the noise the session states (or quantization only), solved on demand. For progress
+/// displays; the final result comes from [`solve`].
+pub struct LiveEstimate {
+    rows: RowBuilder,
+    acc: GlsAccumulator<5>,
+    row: [f64; 5],
+}
+
+impl LiveEstimate {
+    /// `compensation`: the encoder calibration the final solve will apply.
+    pub fn new(meta: &SessionMeta, compensation: Option<EncoderError>) -> Self {
+        let setup = Setup::from_meta(meta);
+        let noise = IncrementNoise {
+            arw_var_rad2_per_s: meta
+                .rlg
+                .angle_random_walk_deg_per_sqrt_h
+                .map_or(0.0, |n| crate::model::arw_rad_per_sqrt_s(n).powi(2)),
+            diff_var_rad2: prior_diff_var(meta, &setup),
+        };
+        let layout = Layout {
+            harmonics: 0,
+            bias: true,
+            drift: true,
+        };
+        LiveEstimate {
+            rows: RowBuilder::new(setup, layout, compensation),
+            acc: GlsAccumulator::new(noise, false),
+            row: [0.0; 5],
+        }
+    }
+
+    #[inline]
+    pub fn push(&mut self, s: &Sample) {
+        if let Some(dt) = self.rows.push(s, &mut self.row) {
+            self.acc.push(&self.row, dt);
+        }
+    }
+
+    /// Azimuth (deg) and formal σ (arcsec) so far, once the data can tell.
+    pub fn estimate(&self) -> Option<(f64, f64)> {
+        if self.acc.rows() < 100 {
+            return None;
+        }
+        let eq = self.acc.equations();
+        let (x, cov) = solve_normal(&eq.n, &eq.b)?;
+        let (az, sigma, _) = azimuth_from(&x, &cov);
+        Some((az, sigma))
     }
 }
