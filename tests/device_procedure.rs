@@ -10,13 +10,9 @@ use std::path::Path;
 #[test]
 fn ci_smoke_procedure_over_the_sim_device_file() {
     let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(common::devices_dir().join("sim.toml"))
-        .unwrap()
-        .replace("latitude_deg = 30.0", "latitude_deg = 28.2");
-    // An error-free encoder: acceptance limits are for a compensated table.
-    let text = text[..text.find("[sim.encoder]").unwrap()].to_string() + "\n[faults]\n";
-    let devices = dir.path().join("devices.toml");
-    std::fs::write(&devices, &text).unwrap();
+    // The shipped sim bench: the paper's site and eq. 12 turntable, which the ci-smoke profile
+    // compensates with calibrations/paper-eq12.toml.
+    let devices = common::devices_dir().join("sim.toml");
     let file = northbench::device::file::DeviceFile::load(&devices).unwrap();
     let meta = session_meta(&file).unwrap();
     assert_eq!(meta.site.latitude_deg, 28.2);
@@ -86,6 +82,7 @@ fn a_device_fault_keeps_the_partial_session_and_names_the_kind() {
         duration_s: 36.0,
         settle_tolerance_dps: 0.01,
         settle_time_s: 1.0,
+        calibration: None,
     };
     let out = dir.path().join("run-01");
     let e = acq.record_run(&plan, &out).err().unwrap();

@@ -23,6 +23,7 @@ fn operator_stop_aborts_the_run_and_keeps_the_samples() {
         duration_s: 36.0,
         settle_tolerance_dps: 0.01,
         settle_time_s: 0.0,
+        calibration: None,
     };
     let stopper = std::thread::spawn(|| {
         std::thread::sleep(std::time::Duration::from_millis(1500));
