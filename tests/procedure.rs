@@ -15,6 +15,15 @@ fn shipped(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// A shipped profile's text, its relative calibration path made absolute so that the text can
+/// be written anywhere.
+fn shipped_text(name: &str) -> String {
+    let cal = Path::new(env!("CARGO_MANIFEST_DIR")).join("calibrations");
+    std::fs::read_to_string(shipped(name))
+        .unwrap()
+        .replace("\"../calibrations/", &format!("\"{}/", cal.display()))
+}
+
 fn ctx(profile: &Path) -> RunContext {
     RunContext {
         profile_path: profile.to_owned(),
@@ -102,7 +111,7 @@ fn smoke_acceptance_passes_on_the_simulator_and_replays_bit_identically() {
 fn a_reference_ten_degrees_off_fails() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("off.toml");
-    let text = std::fs::read_to_string(shipped("ci-smoke.toml")).unwrap();
+    let text = shipped_text("ci-smoke.toml");
     std::fs::write(
         &p,
         text.replace(
@@ -131,7 +140,7 @@ fn a_reference_ten_degrees_off_fails() {
 fn multi_position_non_interactive_and_interactive_without_an_answer() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("mp.toml");
-    let text = std::fs::read_to_string(shipped("multi-position.toml")).unwrap();
+    let text = shipped_text("multi-position.toml");
     std::fs::write(&p, text.replace("duration_s = 300.0", "duration_s = 72.0")).unwrap();
     let profile = Profile::read(&p).unwrap();
     let rec = run_procedure(&profile, &mut sim(), &ctx(&p), &dir.path().join("a")).unwrap();
@@ -164,7 +173,7 @@ fn multi_position_non_interactive_and_interactive_without_an_answer() {
 fn calibration_profile_writes_a_calibration() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("cal.toml");
-    let text = std::fs::read_to_string(shipped("turntable-calibration.toml")).unwrap();
+    let text = shipped_text("turntable-calibration.toml");
     std::fs::write(&p, text.replace("duration_s = 600.0", "duration_s = 180.0")).unwrap();
     let profile = Profile::read(&p).unwrap();
     let mut world = SimAcquirer::default_world();
@@ -221,7 +230,7 @@ fn calibration_profile_writes_a_calibration() {
 fn profile_errors_name_file_line_and_key() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("bad.toml");
-    let base = std::fs::read_to_string(shipped("ci-smoke.toml")).unwrap();
+    let base = shipped_text("ci-smoke.toml");
     let cases = [
         (
             base.replace("rate_dps = 10.0", "rate_dps = 10.0\nspeed_rpm = 2"),
@@ -265,7 +274,7 @@ mod parser_fuzz {
         /// that names the file.
         #[test]
         fn profile_reader_never_panics(cut in 0usize..1200, junk in "[ -~\n]{0,40}") {
-            let base = std::fs::read_to_string(super::shipped("acceptance.toml")).unwrap();
+            let base = super::shipped_text("acceptance.toml");
             let cut = cut.min(base.len());
             let cut = (0..=cut).rev().find(|&i| base.is_char_boundary(i)).unwrap_or(0);
             let text = format!("{}{}{}", &base[..cut], junk, &base[cut..]);
@@ -339,7 +348,7 @@ fn a_run_that_cannot_be_solved_still_gets_a_record() {
 fn a_profile_at_another_latitude_than_the_bench_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("lat.toml");
-    let text = std::fs::read_to_string(shipped("ci-smoke.toml")).unwrap();
+    let text = shipped_text("ci-smoke.toml");
     std::fs::write(
         &p,
         text.replace("latitude_deg = 28.2", "latitude_deg = 45.0"),
@@ -384,7 +393,7 @@ impl northbench::procedure::Acquirer for Glitchy {
 #[test]
 fn integrity_policy_marks_or_aborts_and_says_where() {
     let dir = tempfile::tempdir().unwrap();
-    let base = std::fs::read_to_string(shipped("ci-smoke.toml")).unwrap();
+    let base = shipped_text("ci-smoke.toml");
     let mark = dir.path().join("mark.toml");
     std::fs::write(
         &mark,
