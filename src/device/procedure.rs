@@ -25,6 +25,25 @@ pub struct DeviceAcquirer {
     devices: Devices,
 }
 
+/// Whatever ends the procedure — success, an error, or a panic in processing that unwinds
+/// through the acquirer — the table is commanded to stop once more on the way out (bounded:
+/// 2 s; a stopped table ignores it).
+impl Drop for DeviceAcquirer {
+    fn drop(&mut self) {
+        if tokio::runtime::Handle::try_current().is_ok() {
+            // Inside another runtime block_on would panic; the acquisition already stopped it.
+            return;
+        }
+        let turntable = &mut self.devices.turntable;
+        let stopped = self.rt.block_on(async {
+            tokio::time::timeout(std::time::Duration::from_secs(2), turntable.stop()).await
+        });
+        if !matches!(stopped, Ok(Ok(()))) {
+            tracing::warn!("could not confirm the turntable stopped on exit: check it before leaving the bench");
+        }
+    }
+}
+
 impl std::fmt::Debug for DeviceAcquirer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("DeviceAcquirer")
