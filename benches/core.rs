@@ -63,7 +63,11 @@ fn bench_procedure(c: &mut Criterion) {
         "/profiles/acceptance.toml"
     ))
     .expect("shipped profile")
-    .replace("count = 4", "count = 1");
+    .replace("count = 4", "count = 1")
+    .replace(
+        "\"../calibrations/",
+        concat!("\"", env!("CARGO_MANIFEST_DIR"), "/calibrations/"),
+    );
     std::fs::write(&path, text).expect("write profile");
     let profile = Profile::read(&path).expect("profile");
     let ctx = RunContext {
@@ -81,7 +85,9 @@ fn bench_procedure(c: &mut Criterion) {
             let mut acq = SimAcquirer {
                 world: SimAcquirer::default_world(),
             };
-            run_procedure(&profile, &mut acq, &ctx, &out).map(|r| r.outcome)
+            let rec = run_procedure(&profile, &mut acq, &ctx, &out).expect("the mock run records");
+            assert!(rec.error.is_none(), "{:?}", rec.error);
+            rec.outcome
         })
     });
     g.finish();

@@ -205,12 +205,48 @@ impl EncoderError {
         self.error_arcsec(angle_rad) * RAD_PER_ARCSEC
     }
 
-    /// Invert `α′ = α + f(α)`: the true angle (rad) from an encoder reading (rad), by fixed-point
-    /// iteration `α ← α′ − f(α)`. f is arcsec-sized, so two iterations reach 1e-20 rad.
+    /// f(α) (rad) and its slope f′(α) (rad/rad), from one sine and cosine: the harmonics'
+    /// `e^{ikα}` are powers of `e^{iα}`.
+    pub fn error_and_slope_rad(&self, angle_rad: f64) -> (f64, f64) {
+        if self.harmonics.is_empty() {
+            return (self.a0_arcsec * RAD_PER_ARCSEC, 0.0);
+        }
+        let k_max = self.harmonics.iter().map(|h| h.k).max().unwrap_or(0) as usize;
+        if k_max > 16 {
+            // Unusual orders: evaluate directly.
+            let mut f = self.a0_arcsec;
+            let mut d = 0.0;
+            for h in &self.harmonics {
+                let k = h.k as f64;
+                let (sn, cs) = (k * angle_rad).sin_cos();
+                f += h.sin_arcsec * sn + h.cos_arcsec * cs;
+                d += k * (h.sin_arcsec * cs - h.cos_arcsec * sn);
+            }
+            return (f * RAD_PER_ARCSEC, d * RAD_PER_ARCSEC);
+        }
+        let (s1, c1) = angle_rad.sin_cos();
+        let mut powers = [(1.0f64, 0.0f64); 17];
+        for j in 1..=k_max {
+            let (c, s) = powers[j - 1];
+            powers[j] = (c * c1 - s * s1, c * s1 + s * c1);
+        }
+        let mut f = self.a0_arcsec;
+        let mut d = 0.0;
+        for h in &self.harmonics {
+            let (cs, sn) = powers[h.k as usize];
+            let k = h.k as f64;
+            f += h.sin_arcsec * sn + h.cos_arcsec * cs;
+            d += k * (h.sin_arcsec * cs - h.cos_arcsec * sn);
+        }
+        (f * RAD_PER_ARCSEC, d * RAD_PER_ARCSEC)
+    }
+
+    /// Invert `α′ = α + f(α)`: the true angle (rad) from an encoder reading (rad). With
+    /// `δ = α′ − α = f(α′ − δ) ≈ f(α′) − f′(α′)·δ`, `α = α′ − f(α′)/(1 + f′(α′))`; what is left
+    /// is of order f″·f², under 1e-12 rad (2e-7″) for arcsecond-sized errors.
     pub fn compensate_rad(&self, measured_rad: f64) -> f64 {
-        let mut a = measured_rad - self.error_rad(measured_rad);
-        a = measured_rad - self.error_rad(a);
-        measured_rad - self.error_rad(a)
+        let (f, d) = self.error_and_slope_rad(measured_rad);
+        measured_rad - f / (1.0 + d)
     }
 }
 
@@ -232,6 +268,19 @@ mod tests {
         for i in 0..20 {
             let a = i as f64 * 0.37;
             assert!((f.error_arcsec(a) - 1.5 * (a + 0.3).sin()).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn fast_evaluation_matches_direct() {
+        let f = EncoderError::paper_eq12();
+        for i in 0..100 {
+            let a = i as f64 * 0.731 - 20.0;
+            let (v, d) = f.error_and_slope_rad(a);
+            assert!((v - f.error_rad(a)).abs() < 1e-18);
+            let h = 1e-6;
+            let numeric = (f.error_rad(a + h) - f.error_rad(a - h)) / (2.0 * h);
+            assert!((d - numeric).abs() < 1e-12, "{d} vs {numeric}");
         }
     }
 
@@ -269,7 +318,7 @@ mod tests {
             let f = EncoderError::paper_eq12();
             let measured = angle + f.error_rad(angle);
             let back = f.compensate_rad(measured);
-            prop_assert!((back - angle).abs() < 1e-15);
+            prop_assert!((back - angle).abs() < 1e-12);
         }
 
         #[test]

@@ -322,7 +322,7 @@ impl Session {
 pub struct SamplesReader<R> {
     path: PathBuf,
     reader: R,
-    line_buf: String,
+    line_buf: Vec<u8>,
     line_no: usize,
     rows: usize,
     prev_t_s: f64,
@@ -371,7 +371,7 @@ impl<R: BufRead> SamplesReader<R> {
         Ok(SamplesReader {
             path: path.to_owned(),
             reader,
-            line_buf: String::with_capacity(64),
+            line_buf: Vec::with_capacity(64),
             line_no: 1,
             rows: 0,
             prev_t_s: f64::NEG_INFINITY,
@@ -396,18 +396,34 @@ impl<R: BufRead> SamplesReader<R> {
     }
 
     fn parse_line(&self, line: &str) -> Result<Sample, InputError> {
-        let mut fields = line.split(',');
+        // Byte-wise split and trim: this runs once per sample on every pass of a solve.
+        let mut rest = line;
+        let mut exhausted = false;
         let mut next = |name: &str| {
-            fields
-                .next()
-                .map(str::trim)
-                .filter(|s| !s.is_empty())
-                .ok_or_else(|| self.err(Some(name), format!("missing field `{name}`")))
+            if exhausted {
+                return Err(self.err(Some(name), format!("missing field `{name}`")));
+            }
+            let field = match rest.as_bytes().iter().position(|&b| b == b',') {
+                Some(i) => {
+                    let f = &rest[..i];
+                    rest = &rest[i + 1..];
+                    f
+                }
+                None => {
+                    exhausted = true;
+                    rest
+                }
+            };
+            let field = field.trim_ascii();
+            if field.is_empty() {
+                return Err(self.err(Some(name), format!("missing field `{name}`")));
+            }
+            Ok(field)
         };
         let t_txt = next("t_s")?;
         let a_txt = next("angle_deg")?;
         let c_txt = next("counts")?;
-        if fields.next().is_some() {
+        if !exhausted {
             return Err(self.err(None, "more than 3 fields on this row".into()));
         }
         let t_s: f64 = t_txt
@@ -444,7 +460,7 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
             return None;
         }
         self.line_buf.clear();
-        let n = match self.reader.read_line(&mut self.line_buf) {
+        let n = match self.reader.read_until(b'\n', &mut self.line_buf) {
             Ok(n) => n,
             Err(e) => {
                 self.failed = true;
@@ -462,8 +478,19 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
             return None;
         }
         self.line_no += 1;
-        let complete_line = self.line_buf.ends_with('\n');
-        let line = self.line_buf.trim_end_matches(['\n', '\r']);
+        let complete_line = self.line_buf.ends_with(b"\n");
+        let mut end = self.line_buf.len();
+        while end > 0 && matches!(self.line_buf[end - 1], b'\n' | b'\r') {
+            end -= 1;
+        }
+        let line = match std::str::from_utf8(&self.line_buf[..end]) {
+            Ok(l) => l,
+            Err(_) if !complete_line && self.rows > 0 => "",
+            Err(_) => {
+                self.failed = true;
+                return Some(Err(self.err(None, "the row is not text (UTF-8)".into())));
+            }
+        };
         if !complete_line && self.rows > 0 {
             // The tail of an interrupted write, even if what is left parses (`…,38` cut to
             // `…,3`): keep everything before it, never a half-written row.
@@ -565,10 +592,18 @@ impl SessionWriter {
 
     /// Append one row. f64 values are written in their shortest exact (round-trip) form.
     pub fn push(&mut self, s: &Sample) -> std::io::Result<()> {
-        use std::fmt::Write as _;
+        // ryu writes the shortest representation that reads back to the same f64, as `{}` does,
+        // faster; non-finite values never reach a session (the reader refuses them).
+        let mut t = ryu::Buffer::new();
+        let mut a = ryu::Buffer::new();
+        let mut c = itoa::Buffer::new();
         self.line.clear();
-        // Writing to a String cannot fail.
-        let _ = writeln!(self.line, "{},{},{}", s.t_s, s.angle_deg, s.counts);
+        self.line.push_str(t.format(s.t_s));
+        self.line.push(',');
+        self.line.push_str(a.format(s.angle_deg));
+        self.line.push(',');
+        self.line.push_str(c.format(s.counts));
+        self.line.push('\n');
         self.samples.write_all(self.line.as_bytes())
     }
 

@@ -712,7 +712,7 @@ impl Simulator {
     /// The encoder reading for a true angle (rad): α + f(α) + noise, quantized.
     #[inline]
     fn read_encoder(&mut self, alpha: f64) -> f64 {
-        let mut reading = alpha + self.scenario.encoder.error.error_rad(alpha);
+        let mut reading = alpha + self.scenario.encoder.error.error_and_slope_rad(alpha).0;
         if self.enc_noise_rad > 0.0 {
             reading += self.enc_noise_rad * self.rng.sample::<f64, _>(StandardNormal);
         }

@@ -417,6 +417,8 @@ struct Work {
     span: Span,
     /// Sample-count limit of the window (whole revolutions), if trimming.
     angle_limit_deg: Option<f64>,
+    /// False when the span was left to the final pass (one session, ARW known, no trimming).
+    span_known: bool,
 }
 
 /// Most encoder harmonics a joint solve or a calibration estimates.
@@ -638,6 +640,7 @@ fn check_same_setup<S>(inputs: &[SessionInput<S>]) -> Result<(), SolveError> {
 fn prepare<S: SampleSource>(
     input: &SessionInput<S>,
     opts: &SolveOptions,
+    need_span: bool,
     warnings: &mut Vec<String>,
 ) -> Result<Work, SolveError> {
     let setup = Setup::from_meta(&input.meta);
@@ -658,6 +661,7 @@ fn prepare<S: SampleSource>(
             "estimated"
         },
         span: Span::default(),
+        span_known: true,
         angle_limit_deg: None,
     };
     let layout = Layout {
@@ -687,28 +691,39 @@ fn prepare<S: SampleSource>(
             }
         }
         span
-    } else {
+    } else if need_span {
         let mut span = Span::default();
         for s in input.source.pass()? {
             span.push(&s?);
         }
         span
+    } else {
+        // Nothing before the final pass needs the span: it is taken from that pass.
+        work.span_known = false;
+        Span::default()
     };
+    if work.span_known {
+        check_span(&span, &input.name, warnings)?;
+    }
+    work.span = span;
+    Ok(work)
+}
+
+/// Checks on a session's samples: enough of them, and no pulse resonance.
+fn check_span(span: &Span, name: &str, warnings: &mut Vec<String>) -> Result<(), SolveError> {
     if span.n < 3 {
         return Err(SolveError::Data {
-            session: input.name.clone(),
+            session: name.to_owned(),
             message: format!("only {} samples: at least 3 are needed", span.n),
         });
     }
     if span.pulse_resonance() < 0.02 {
         warnings.push(format!(
-            "{}: the table moves a near-whole number of pulses per sample ({:.3}); quantization error is then slow and not averaged out: change the rate by a few percent",
-            input.name,
+            "{name}: the table moves a near-whole number of pulses per sample ({:.3}); quantization error is then slow and not averaged out: change the rate by a few percent",
             span.counts as f64 / (span.n - 1) as f64
         ));
     }
-    work.span = span;
-    Ok(work)
+    Ok(())
 }
 
 /// Harmonics the noise-estimation fit of a bidirectional solve removes from its residuals.
@@ -820,9 +835,10 @@ fn solve_gls<S: SampleSource>(
     opts: &SolveOptions,
 ) -> Result<Solution, SolveError> {
     let mut warnings = Vec::new();
+    let need_span = inputs.len() > 1 || opts.whole_revolutions == Some(true);
     let mut works = inputs
         .iter()
-        .map(|input| prepare(input, opts, &mut warnings))
+        .map(|input| prepare(input, opts, need_span, &mut warnings))
         .collect::<Result<Vec<_>, _>>()?;
 
     let has_cw = works.iter().any(|w| w.span.direction() == "cw");
@@ -899,6 +915,13 @@ fn solve_gls<S: SampleSource>(
         last = Some((x, cov, per_session));
     }
     let (x, cov, per_session) = last.ok_or_else(|| SolveError::Singular("no pass ran".into()))?;
+    for ((work, input), (_, span)) in works.iter_mut().zip(inputs).zip(&per_session) {
+        if !work.span_known {
+            check_span(span, &input.name, &mut warnings)?;
+            work.span = *span;
+            apply_window(work, &input.name, false, &mut warnings)?;
+        }
+    }
     // The compensation the final fit's rows were built with (before its own step was folded in).
     let extra_compensation = {
         let last_step = EncoderError {
