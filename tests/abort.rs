@@ -6,6 +6,10 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn start_run(out: &Path) -> Child {
+    start_run_with(out, &[])
+}
+
+fn start_run_with(out: &Path, extra: &[&str]) -> Child {
     let profile = Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/acceptance.toml");
     Command::new(env!("CARGO_BIN_EXE_northbench"))
         .args([
@@ -14,6 +18,7 @@ fn start_run(out: &Path) -> Child {
             "--out",
             out.to_str().unwrap(),
         ])
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -114,4 +119,26 @@ fn sigkill_leaves_a_readable_session() {
     assert!(northbench::session::SessionMeta::read(&out.join("run-01"))
         .unwrap()
         .is_complete());
+}
+
+/// Through the device layer too: samples reach the disk while the run goes on.
+#[test]
+fn sigkill_during_a_device_run_leaves_a_readable_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rec");
+    let devices = Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/sim.toml");
+    let mut child = start_run_with(&out, &["--devices", devices.to_str().unwrap()]);
+    wait_for_second_run(&out, &mut child);
+    signal(&child, "-KILL");
+    wait_bounded(&mut child);
+    let run2 = out.join("run-02");
+    let o = Command::new(env!("CARGO_BIN_EXE_northbench"))
+        .args(["solve", run2.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["sessions"][0]["complete"], false);
+    assert!(v["samples"].as_u64().unwrap() >= 1000);
+    assert!(run2.join("rlg.candump.log").exists());
 }

@@ -89,9 +89,25 @@ pub async fn acquire(
     cfg: &AcquireConfig,
     abort: impl Future<Output = ()>,
 ) -> Result<Acquisition, AcquireError> {
+    acquire_streaming(tt, rlg, cfg, abort, &mut |_| Ok(())).await
+}
+
+/// Samples handed to the sink of [`acquire_streaming`] at a time (1 s at 1 kHz).
+pub const SINK_BLOCK: usize = 1000;
+
+/// [`acquire`], handing the recorded samples to `sink` as they come, in blocks of
+/// [`SINK_BLOCK`] and once more at the end, so a recorder can write them out while the run
+/// goes on. A sink error ends the acquisition (the table is stopped).
+pub async fn acquire_streaming(
+    tt: &mut dyn Turntable,
+    rlg: &mut dyn RlgSource,
+    cfg: &AcquireConfig,
+    abort: impl Future<Output = ()>,
+    sink: &mut dyn FnMut(&[PairedSample]) -> Result<(), BoxError>,
+) -> Result<Acquisition, AcquireError> {
     let mut partial = Vec::new();
     let res = {
-        let run = run(tt, rlg, cfg, &mut partial);
+        let run = run(tt, rlg, cfg, &mut partial, sink);
         tokio::pin!(run);
         tokio::pin!(abort);
         tokio::select! {
@@ -131,6 +147,7 @@ async fn run(
     rlg: &mut dyn RlgSource,
     cfg: &AcquireConfig,
     out: &mut Vec<PairedSample>,
+    sink: &mut dyn FnMut(&[PairedSample]) -> Result<(), BoxError>,
 ) -> Result<Acquisition, BoxError> {
     tt.connect().await?;
     rlg.connect().await?;
@@ -193,6 +210,7 @@ async fn run(
     let mut t_start: Option<f64> = None;
     let mut k: u64 = 0;
     let mut last_ts = 0.0;
+    let mut handed = 0usize;
     loop {
         let s = next(rlg).await?;
         let t0 = *t_start.get_or_insert(s.timestamp_s);
@@ -237,6 +255,10 @@ async fn run(
             }
         }
         k += 1;
+        if out.len() - handed >= SINK_BLOCK || done {
+            sink(&out[handed..])?;
+            handed = out.len();
+        }
         if done {
             break;
         }

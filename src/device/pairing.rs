@@ -57,6 +57,39 @@ impl PairedSample {
 
 /// Convert paired samples to the core session format: angles unwrapped (continuous across
 /// 360°), counts of the first row set to 0 as the session format specifies.
+/// Converts paired samples to session rows block by block (the same rows as
+/// [`to_session_samples`] on the whole run).
+#[derive(Debug, Default)]
+pub struct SessionRows {
+    prev_angle_deg: Option<f64>,
+}
+
+impl SessionRows {
+    pub fn convert(&mut self, samples: &[PairedSample]) -> Vec<crate::session::Sample> {
+        let mut out = Vec::with_capacity(samples.len());
+        for s in samples {
+            let angle_deg = match self.prev_angle_deg {
+                None => s.angle_deg,
+                Some(p) => {
+                    let d = (s.angle_deg - p).rem_euclid(360.0);
+                    p + if d > 180.0 { d - 360.0 } else { d }
+                }
+            };
+            out.push(crate::session::Sample {
+                t_s: s.t_s,
+                angle_deg,
+                counts: if self.prev_angle_deg.is_none() {
+                    0
+                } else {
+                    s.counts
+                },
+            });
+            self.prev_angle_deg = Some(angle_deg);
+        }
+        out
+    }
+}
+
 pub fn to_session_samples(samples: &[PairedSample]) -> Vec<crate::session::Sample> {
     let mut out = Vec::with_capacity(samples.len());
     let mut prev: Option<f64> = None;

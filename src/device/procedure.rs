@@ -7,9 +7,11 @@
 //! incomplete with what was recorded and returns `ProcedureError::Device` (with the error
 //! kind) or `ProcedureError::Aborted`.
 
-use super::acquire::{acquire, AcquireConfig, AcquireError, Acquisition};
+use super::acquire::{acquire_streaming, AcquireConfig, AcquireError, Acquisition};
 use super::file::DeviceFile;
-use super::pairing::{to_session_samples, PairedSample};
+use super::pairing::PairedSample;
+use super::pairing::SessionRows;
+use super::BoxError;
 use super::{open_devices, DeviceError, Devices, SyncMode};
 use crate::error::InputError;
 use crate::procedure::{Acquirer, ProcedureError, RunPlan, RunRecording};
@@ -129,35 +131,19 @@ impl DeviceAcquirer {
         })
     }
 
-    fn write_session(
-        &self,
-        plan: &RunPlan,
-        dir: &Path,
-        samples: &[PairedSample],
-        complete: bool,
-    ) -> Result<u64, ProcedureError> {
+    /// The session metadata of a run (`complete` as given).
+    fn run_meta(&self, plan: &RunPlan, complete: bool) -> SessionMeta {
         let mut meta = self.meta.clone();
         meta.run = Some(RunMeta {
             source: Some(format!("run (devices {})", self.source)),
             rate_dps: Some(plan.rate_dps),
-            direction: Some(if plan.direction.sign() > 0.0 {
-                "cw".into()
-            } else {
-                "ccw".into()
-            }),
+            direction: Some(plan.direction.as_str().into()),
             seed: None,
             complete: Some(complete),
             software_version: Some(env!("CARGO_PKG_VERSION").into()),
             ..RunMeta::default()
         });
-        let mut w = SessionWriter::create(dir, &meta)?;
-        let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
-        let rows = to_session_samples(samples);
-        for r in &rows {
-            w.push(r).map_err(io)?;
-        }
-        w.finish(Some(&meta)).map_err(io)?;
-        Ok(rows.len() as u64)
+        meta
     }
 }
 
@@ -214,6 +200,7 @@ impl Acquirer for DeviceAcquirer {
         cfg.rate_tolerance_dps = plan.settle_tolerance_dps;
         cfg.settle_timeout_s = self.file.turntable.settle_timeout_s;
         cfg.dwell_s = plan.settle_time_s;
+        let (meta_recording, meta_done) = (self.run_meta(plan, false), self.run_meta(plan, true));
         let Devices { turntable, rlg, .. } = &mut self.devices;
         // The raw RLG frames go into the session directory as a candump -L log, as they arrive.
         std::fs::create_dir_all(dir)
@@ -232,14 +219,39 @@ impl Acquirer for DeviceAcquirer {
                 tokio::time::sleep(std::time::Duration::from_millis(20)).await;
             }
         };
-        let res: Result<Acquisition, AcquireError> =
-            self.rt
-                .block_on(acquire(&mut **turntable, &mut **rlg, &cfg, abort));
+        // The session is written while the run goes on, flushed every SINK_BLOCK samples
+        // (1 s at 1 kHz): a crash keeps everything up to the last block.
+        let mut writer = SessionWriter::create(dir, &meta_recording)?;
+        let mut rows = SessionRows::default();
+        let mut written = 0u64;
+        let mut sink = |block: &[PairedSample]| -> Result<(), BoxError> {
+            let disk = |e: std::io::Error| -> BoxError {
+                super::GenericError::new(
+                    super::ErrorKind::Other,
+                    format!("writing the session: {e}"),
+                )
+                .into()
+            };
+            for r in rows.convert(block) {
+                writer.push(&r).map_err(disk)?;
+            }
+            writer.flush().map_err(disk)?;
+            written += block.len() as u64;
+            Ok(())
+        };
+        let res: Result<Acquisition, AcquireError> = self.rt.block_on(acquire_streaming(
+            &mut **turntable,
+            &mut **rlg,
+            &cfg,
+            abort,
+            &mut sink,
+        ));
+        let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
         match res {
             Ok(a) => {
-                let n = self.write_session(plan, dir, &a.samples, true)?;
+                writer.finish(Some(&meta_done)).map_err(io)?;
                 Ok(RunRecording {
-                    samples: n,
+                    samples: written,
                     sync_mode: match a.sync {
                         SyncMode::Latched => "latched".into(),
                         SyncMode::Timestamped => "timestamped".into(),
@@ -248,9 +260,16 @@ impl Acquirer for DeviceAcquirer {
                 })
             }
             Err(e) => {
-                let kept = self
-                    .write_session(plan, dir, &e.partial, false)
-                    .unwrap_or(0);
+                // Keep what came after the last block, too.
+                let tail = e.partial.get(written as usize..).unwrap_or(&[]);
+                let mut kept = written;
+                for r in rows.convert(tail) {
+                    if writer.push(&r).is_err() {
+                        break;
+                    }
+                    kept += 1;
+                }
+                let _ = writer.finish(Some(&meta_recording));
                 if crate::procedure::abort::requested() {
                     return Err(ProcedureError::Aborted(format!(
                         "stopped by the operator during run {}; the table was commanded to stop{}; its {kept} samples are kept in {} (marked incomplete)",
