@@ -459,6 +459,19 @@ fn sessions_carry_provenance_and_device_runs_keep_raw_frames() {
         .join(northbench::device::procedure::RAW_CAN_LOG);
     let text = std::fs::read_to_string(&log).unwrap();
     let frames = northbench::device::replay::read_candump(text.as_bytes(), "log").unwrap();
+    let tt_log = std::fs::read_to_string(
+        out.join("run-01")
+            .join(northbench::device::procedure::TURNTABLE_LOG),
+    )
+    .unwrap();
+    let records: Vec<_> = tt_log
+        .lines()
+        .filter_map(|l| northbench::device::replay::TurntableRecord::parse(l).unwrap())
+        .collect();
+    assert!(
+        !records.is_empty(),
+        "the turntable log records the answers used"
+    );
     assert!(
         frames.len() as u64 >= rec.runs[0].samples,
         "{} frames for {} samples",

@@ -25,6 +25,32 @@ pub struct DeviceAcquirer {
     meta: SessionMeta,
     rt: tokio::runtime::Runtime,
     devices: Devices,
+    turntable_log: SwitchableLog,
+}
+
+/// A log sink that writes into the current run's file (or nowhere between runs).
+#[derive(Clone, Default)]
+struct SwitchableLog(std::sync::Arc<std::sync::Mutex<Option<std::fs::File>>>);
+
+impl SwitchableLog {
+    fn set(&self, file: Option<std::fs::File>) {
+        *self.0.lock().unwrap_or_else(|p| p.into_inner()) = file;
+    }
+}
+
+impl std::io::Write for SwitchableLog {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        match self.0.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
+            Some(f) => f.write(buf),
+            None => Ok(buf.len()),
+        }
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        match self.0.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
+            Some(f) => f.flush(),
+            None => Ok(()),
+        }
+    }
 }
 
 /// Whatever ends the procedure — success, an error, or a panic in processing that unwinds
@@ -120,14 +146,22 @@ impl DeviceAcquirer {
             .enable_all()
             .build()
             .map_err(|e| ProcedureError::Device(format!("async runtime: {e}")))?;
-        let devices = open_devices(&file)
+        let mut devices = open_devices(&file)
             .map_err(|e| ProcedureError::Device(format!("{e} [{}]", e.kind())))?;
+        // Every turntable answer the acquisition uses goes into the run's turntable log.
+        let turntable_log = SwitchableLog::default();
+        let inner = devices.turntable;
+        devices.turntable = Box::new(super::replay::RecordingTurntable::new(
+            inner,
+            Box::new(turntable_log.clone()),
+        ));
         Ok(Self {
             file,
             source: source.display().to_string(),
             meta,
             rt,
             devices,
+            turntable_log,
         })
     }
 
@@ -176,6 +210,8 @@ fn notes(a: &Acquisition) -> Vec<String> {
 
 /// Name of the raw CAN frame log (candump `-L` format) in a session directory.
 pub const RAW_CAN_LOG: &str = "rlg.candump.log";
+/// Name of the turntable log (every answer the acquisition used) in a session directory.
+pub const TURNTABLE_LOG: &str = "turntable.log";
 
 impl Acquirer for DeviceAcquirer {
     fn latitude_deg(&self) -> Option<f64> {
@@ -213,6 +249,13 @@ impl Acquirer for DeviceAcquirer {
             .map_err(|e| InputError::file(&log_path, format!("cannot create: {e}")))?;
         let (tap, _errors) = super::replay::candump_tap(log, "can0");
         rlg.set_frame_tap(tap);
+        let tt_log_path = dir.join(TURNTABLE_LOG);
+        let tt_log = std::fs::File::options()
+            .write(true)
+            .create_new(true)
+            .open(&tt_log_path)
+            .map_err(|e| InputError::file(&tt_log_path, format!("cannot create: {e}")))?;
+        self.turntable_log.set(Some(tt_log));
         // The procedure's operator stop (Ctrl-C / SIGTERM via `procedure::abort`), polled.
         let abort = async {
             while !crate::procedure::abort::requested() {
@@ -246,6 +289,7 @@ impl Acquirer for DeviceAcquirer {
             abort,
             &mut sink,
         ));
+        self.turntable_log.set(None);
         let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
         match res {
             Ok(a) => {

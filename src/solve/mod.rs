@@ -268,12 +268,19 @@ impl Span {
         self.n += 1;
     }
 
-    /// Distance of the mean pulses per sample from the nearest whole number, in pulses. Near 0,
-    /// the counter's sub-pulse phase barely moves from sample to sample: the quantization error
-    /// turns slow and correlated with the signal instead of white.
-    fn pulse_resonance(&self) -> f64 {
-        let per_sample = self.counts as f64 / (self.n.max(2) - 1) as f64;
-        (per_sample - per_sample.round()).abs()
+    /// How close the mean pulses per sample x is to a fraction p/q with q ≤ 4: the smallest
+    /// |q·x − round(q·x)| and its q. Near 0, the counter's sub-pulse phase comes back to the
+    /// same value every q samples and only drifts slowly: the quantization error turns slow and
+    /// correlated with the signal instead of white (q = 1: a near-whole number of pulses per
+    /// sample; q = 2: a near-half, …).
+    fn pulse_resonance(&self) -> (f64, u32) {
+        let x = self.counts as f64 / (self.n.max(2) - 1) as f64;
+        (1..=4u32)
+            .map(|q| {
+                let y = x * q as f64;
+                ((y - y.round()).abs(), q)
+            })
+            .fold((f64::INFINITY, 1), |a, b| if b.0 < a.0 { b } else { a })
     }
 
     fn revolutions(&self) -> f64 {
@@ -717,9 +724,15 @@ fn check_span(span: &Span, name: &str, warnings: &mut Vec<String>) -> Result<(),
             message: format!("only {} samples: at least 3 are needed", span.n),
         });
     }
-    if span.pulse_resonance() < 0.02 {
+    let (distance, q) = span.pulse_resonance();
+    if distance < 0.02 {
+        let what = if q == 1 {
+            "a near-whole number of".to_string()
+        } else {
+            format!("close to a whole number of 1/{q}")
+        };
         warnings.push(format!(
-            "{name}: the table moves a near-whole number of pulses per sample ({:.3}); quantization error is then slow and not averaged out: change the rate by a few percent",
+            "{name}: the table moves {what} pulses per sample ({:.3}); quantization error is then slow and not averaged out: change the rate by a few percent",
             span.counts as f64 / (span.n - 1) as f64
         ));
     }
