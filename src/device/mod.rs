@@ -403,12 +403,5 @@ pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
     })
 }
 
-/// Normalise an angle to [0, 360) degrees.
-pub fn wrap_deg(angle_deg: f64) -> f64 {
-    let a = angle_deg.rem_euclid(360.0);
-    if a >= 360.0 {
-        0.0
-    } else {
-        a
-    }
-}
+/// Normalise an angle to [0, 360) degrees (the core's [`crate::model::wrap_deg_0_360`]).
+pub use crate::model::wrap_deg_0_360 as wrap_deg;

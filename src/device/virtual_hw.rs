@@ -226,18 +226,9 @@ impl VirtualHardware {
             }
             TurntableKind::ModbusRtu => {
                 let map = modbus_map(file)?;
-                let (master, slave) = SerialStream::pair().map_err(|e| VirtualError::Io {
-                    what: "pty pair".into(),
-                    message: e.to_string(),
-                })?;
-                let name = pty_name(&slave)?;
-                held.push(slave);
-                endpoints.turntable_pty = Some(name.clone());
-                if opts.link_paths {
-                    if let Some(p) = &map.path {
-                        endpoints.links.push((link(p, &name)?, name.clone()));
-                    }
-                }
+                let link_to = map.path.as_deref().filter(|_| opts.link_paths);
+                let (master, name) = open_pty(&mut held, link_to, &mut endpoints.links)?;
+                endpoints.turntable_pty = Some(name);
                 let svc = TurntableService::new(bench.clone(), map, false);
                 let abort = until_down(bench.clone(), shut_rx.clone());
                 tasks.push(tokio::spawn(async move {
@@ -251,18 +242,9 @@ impl VirtualHardware {
                     .serial
                     .clone()
                     .ok_or_else(|| VirtualError::Config("missing [turntable.serial]".into()))?;
-                let (master, slave) = SerialStream::pair().map_err(|e| VirtualError::Io {
-                    what: "pty pair".into(),
-                    message: e.to_string(),
-                })?;
-                let name = pty_name(&slave)?;
-                held.push(slave);
-                endpoints.turntable_pty = Some(name.clone());
-                if opts.link_paths {
-                    endpoints
-                        .links
-                        .push((link(&cfg.path, &name)?, name.clone()));
-                }
+                let link_to = Some(cfg.path.as_str()).filter(|_| opts.link_paths);
+                let (master, name) = open_pty(&mut held, link_to, &mut endpoints.links)?;
+                endpoints.turntable_pty = Some(name);
                 let server = SerialTurntableServer::new(bench.clone(), cfg)?;
                 let shut = shut_rx.clone();
                 tasks.push(tokio::spawn(
@@ -284,16 +266,9 @@ impl VirtualHardware {
                     .slcan
                     .clone()
                     .ok_or_else(|| VirtualError::Config("missing [rlg.slcan]".into()))?;
-                let (master, slave) = SerialStream::pair().map_err(|e| VirtualError::Io {
-                    what: "pty pair".into(),
-                    message: e.to_string(),
-                })?;
-                let name = pty_name(&slave)?;
-                held.push(slave);
-                endpoints.rlg_pty = Some(name.clone());
-                if opts.link_paths {
-                    endpoints.links.push((link(&cfg.path, &name)?, name.clone()));
-                }
+                let link_to = Some(cfg.path.as_str()).filter(|_| opts.link_paths);
+                let (master, name) = open_pty(&mut held, link_to, &mut endpoints.links)?;
+                endpoints.rlg_pty = Some(name);
                 let dongle = SlcanDongle {
                     bench: bench.clone(),
                     frames: frames_tx.subscribe(),
@@ -350,6 +325,25 @@ fn modbus_map(file: &DeviceFile) -> Result<ModbusConfig, VirtualError> {
         .modbus
         .clone()
         .ok_or_else(|| VirtualError::Config("missing [turntable.modbus]".into()))
+}
+
+/// Open a pty pair for a served device: the slave end is kept open in `held` (so clients can
+/// come and go), and linked from `link_to` when given. Returns the master end and the pty path.
+fn open_pty(
+    held: &mut Vec<SerialStream>,
+    link_to: Option<&str>,
+    links: &mut Vec<(PathBuf, String)>,
+) -> Result<(SerialStream, String), VirtualError> {
+    let (master, slave) = SerialStream::pair().map_err(|e| VirtualError::Io {
+        what: "pty pair".into(),
+        message: e.to_string(),
+    })?;
+    let name = pty_name(&slave)?;
+    held.push(slave);
+    if let Some(p) = link_to {
+        links.push((link(p, &name)?, name.clone()));
+    }
+    Ok((master, name))
 }
 
 fn pty_name(s: &SerialStream) -> Result<String, VirtualError> {
