@@ -42,6 +42,16 @@ fn wait_for_second_run(out: &Path, child: &mut Child) {
     }
 }
 
+/// `northbench solve DIR --json`, which must succeed.
+fn solve_json(dir: &Path) -> serde_json::Value {
+    let o = Command::new(env!("CARGO_BIN_EXE_northbench"))
+        .args(["solve", dir.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
 fn signal(child: &Child, sig: &str) {
     let ok = Command::new("kill")
         .args([sig, &child.id().to_string()])
@@ -89,12 +99,7 @@ fn sigint_keeps_the_data_and_records_aborted() {
         .unwrap();
     let meta = northbench::session::SessionMeta::read(&interrupted).unwrap();
     assert!(!meta.is_complete());
-    let o = Command::new(env!("CARGO_BIN_EXE_northbench"))
-        .args(["solve", interrupted.to_str().unwrap(), "--json"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = solve_json(&interrupted);
     assert_eq!(v["sessions"][0]["complete"], false);
 }
 
@@ -107,12 +112,7 @@ fn sigkill_leaves_a_readable_session() {
     signal(&child, "-KILL");
     wait_bounded(&mut child);
     let run2 = out.join("run-02");
-    let o = Command::new(env!("CARGO_BIN_EXE_northbench"))
-        .args(["solve", run2.to_str().unwrap(), "--json"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = solve_json(&run2);
     assert_eq!(v["sessions"][0]["complete"], false);
     assert!(v["samples"].as_u64().unwrap() > 1000);
     // The run before it is complete.
@@ -132,12 +132,7 @@ fn sigkill_during_a_device_run_leaves_a_readable_session() {
     signal(&child, "-KILL");
     wait_bounded(&mut child);
     let run2 = out.join("run-02");
-    let o = Command::new(env!("CARGO_BIN_EXE_northbench"))
-        .args(["solve", run2.to_str().unwrap(), "--json"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = solve_json(&run2);
     assert_eq!(v["sessions"][0]["complete"], false);
     assert!(v["samples"].as_u64().unwrap() >= 1000);
     assert!(run2.join("rlg.candump.log").exists());
