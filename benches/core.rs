@@ -2,15 +2,27 @@
 //! Run with `cargo bench --bench core`; figures go into the README.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use northbench::error::InputError;
 use northbench::session::Sample;
 use northbench::simulate::{Scenario, Simulator};
-use northbench::solve::{solve, Method, SessionInput, SolveOptions};
+use northbench::solve::{solve, Method, SampleSource, SessionInput, SolveOptions};
 
 fn ten_minutes() -> Scenario {
     let mut sc = Scenario::default();
     sc.sampling.duration_s = 600.0;
     sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.003;
     sc
+}
+
+/// In-memory samples without [`SampleSource::as_slice`]: solved on one thread.
+struct OneThread(Vec<Sample>);
+
+impl SampleSource for OneThread {
+    type Iter<'a> =
+        std::iter::Map<std::slice::Iter<'a, Sample>, fn(&Sample) -> Result<Sample, InputError>>;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        Ok(self.0.iter().map(|s| Ok(*s)))
+    }
 }
 
 fn bench(c: &mut Criterion) {
@@ -38,6 +50,18 @@ fn bench(c: &mut Criterion) {
     }];
     g.bench_function("solve_gls_noise_from_session", |b| {
         b.iter(|| solve(black_box(&inputs_known), &SolveOptions::default()).map(|s| s.azimuth_deg))
+    });
+    // The same solve on one thread: a source that does not offer its samples as one slice
+    // (as a session read from disk) is not split between threads.
+    let inputs_one_thread = [SessionInput {
+        name: "bench".into(),
+        meta: inputs_known[0].meta.clone(),
+        source: OneThread(inputs_known[0].source.clone()),
+    }];
+    g.bench_function("solve_gls_noise_from_session_one_thread", |b| {
+        b.iter(|| {
+            solve(black_box(&inputs_one_thread), &SolveOptions::default()).map(|s| s.azimuth_deg)
+        })
     });
     g.bench_function("solve_gls_noise_estimated", |b| {
         b.iter(|| solve(black_box(&inputs_est), &SolveOptions::default()).map(|s| s.azimuth_deg))

@@ -3,13 +3,33 @@
 //! The noise of the preprocessed increments `Y_i` is angle random walk (white, variance
 //! `σ²·Δt_i`, σ in rad/√s) plus differenced white noise from counter quantization and encoder
 //! reading noise (`e_i − e_{i−1}`, variance `q` each, so `2q` on the diagonal and `−q` beside
-//! it). The covariance is tridiagonal, so its Cholesky factor is lower bidiagonal and can be
-//! applied on the fly: `z_i = (v_i − m_i z_{i−1}) / l_i` with `l_1² = a_1`,
-//! `m_i = −q / l_{i−1}`, `l_i² = a_i − m_i²`. Whitened rows are accumulated into normal
-//! equations: memory O(p²), time O(N p²), one pass.
+//! it). The covariance Σ is tridiagonal, so its square-root-free factor `Σ = L D Lᵀ` has a unit
+//! lower bidiagonal `L` and can be applied on the fly, one row at a time:
 //!
-//! The accumulator is generic over `M` = regressors + 1 (the observation rides in the last
-//! slot), so the hot loop is fully unrolled for each model size.
+//! - leading minors `P_i = a_i P_{i−1} − q² P_{i−2}` (`a_i` the diagonal), `d_i = P_i / P_{i−1}`;
+//! - `u_i = v_i + (q / d_{i−1}) u_{i−1}` (that is `L⁻¹ v`);
+//! - `[H y]ᵀ Σ⁻¹ [H y] += u_i u_iᵀ / d_i`.
+//!
+//! Only multiply-adds sit on the loop-carried paths (`P`, `u`, the sums); the one division per
+//! row, `1/d_i = P_{i−1}/P_i`, hangs off them. Σ is held divided by a scale `s` (2q, or σ²·1 s
+//! without quantization) so the minors stay near 1 and need rescaling only rarely. Memory
+//! O(M²), time O(N M²), one pass.
+//!
+//! **Two halves at once.** A session held in memory can be accumulated as two chunks in
+//! parallel ([`merge_halves`]). They share one quantization error `e_k` (sample `k` ends the
+//! first chunk's last row, `+e_k`, and starts the second chunk's first row, `−e_k`). Each chunk
+//! is whitened without it (`q` off those two diagonals) and `e_k` is brought back as a random
+//! effect of variance `q` and marginalised (a Schur complement): the result is the exact GLS of
+//! the whole, not an approximation.
+//!
+//! The accumulator is generic over `M` = regressors + 1 (the observation rides in slot
+//! `M − 1`) and `P` ≥ M, the row length padded with zeros to whole SIMD vectors, so the hot
+//! loop is unrolled for each model size into whole-vector multiply-adds; and over `F` (fused
+//! multiply-add available: the caller compiles the loop for AVX-512, for AVX2 + FMA and for the
+//! baseline, and picks at run time).
+
+// Index loops over fixed-size rows are how the hot loops unroll into vector code.
+#![allow(clippy::needless_range_loop)]
 
 use nalgebra::{DMatrix, DVector};
 
@@ -22,24 +42,200 @@ pub struct IncrementNoise {
     pub diff_var_rad2: f64,
 }
 
+/// The unweighted sums (for the residual RMS only) take every `RESIDUAL_STRIDE`-th row: the
+/// per-row residual is almost all quantization noise, so 1 row in 8 estimates its RMS to
+/// `1/√(2N/8)` (0.3 % on 600 k rows) at an eighth of the cost.
+pub const RESIDUAL_STRIDE: u64 = 8;
+
+/// Most 4-lane vectors in a padded row (`P ≤ 32`).
+#[cfg(target_arch = "x86_64")]
+const MAX_LANES: usize = 8;
+
+/// `a·b + c`, fused when `F` (the caller compiled with FMA), plain otherwise (a library call
+/// for a fused one would be slow).
+#[inline(always)]
+fn fma<const F: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if F {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// The scalar recursion of the factor `Σ/s = L D Lᵀ`: one step per row.
+#[derive(Debug, Clone, Copy)]
+struct Weights {
+    /// σ²/s (1/s), 2q/s, q/s and (q/s)².
+    arw_n: f64,
+    two_c: f64,
+    c: f64,
+    c2: f64,
+    /// Leading minors `P_{i−1}`, `P_{i−2}` of Σ/s (rescaled now and then; only ratios matter).
+    p1: f64,
+    p2: f64,
+    /// `q/(s·d_{i−1})` for the next row (0 before the first).
+    gain: f64,
+}
+
+impl Weights {
+    /// The next row, of `dt_s` seconds, its diagonal lowered by `adjust` (in units of s):
+    /// returns `(g, 1/d)`, the gain that row applies to `u_{i−1}` and its weight.
+    #[inline(always)]
+    fn next<const F: bool>(&mut self, dt_s: f64, adjust: f64) -> (f64, f64) {
+        let a = fma::<F>(self.arw_n, dt_s, self.two_c) - adjust;
+        let p = fma::<F>(a, self.p1, -self.c2 * self.p2);
+        let inv_d = self.p1 / p;
+        let gain = self.gain;
+        self.gain = self.c * inv_d;
+        // Keep the minors in range: rescale both by the same factor now and then.
+        if !(1e-100..=1e100).contains(&p) {
+            let k = 1.0 / p;
+            self.p2 = self.p1 * k;
+            self.p1 = 1.0;
+        } else {
+            self.p2 = self.p1;
+            self.p1 = p;
+        }
+        (gain, inv_d)
+    }
+}
+
+/// Rows for an accumulator, one at a time (the solver's pass over a session).
+pub trait RowFeed<const P: usize> {
+    /// Write the next row into `row[..M]` and return its interval (s) and the table angle at
+    /// its end (deg); `None` when the pass is over.
+    fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)>;
+}
+
+/// The body of the vector [`GlsAccumulator::push_all`] variants, stamped into each
+/// target-feature function (intrinsics only inline into functions that have the features).
+#[cfg(target_arch = "x86_64")]
+macro_rules! push_all_simd {
+    ($self:ident, $feed:ident) => {{
+        let mut feed = $feed;
+        use std::arch::x86_64::*;
+        const { assert!(P % 4 == 0 && P >= M && P <= 4 * MAX_LANES) };
+        let lanes = P / 4;
+        // Plain arrays indexed by constants once unrolled, so they can stay in registers.
+        let zero = _mm256_setzero_pd();
+        let load = |a: &[f64; P]| {
+            let mut v = [zero; MAX_LANES];
+            for q in 0..lanes {
+                v[q] = _mm256_loadu_pd(a[4 * q..].as_ptr());
+            }
+            v
+        };
+        let store = |v: &[__m256d; MAX_LANES], a: &mut [f64; P]| {
+            for q in 0..lanes {
+                _mm256_storeu_pd(a[4 * q..].as_mut_ptr(), v[q]);
+            }
+        };
+        // Lane j of a row held as vectors, broadcast.
+        let lane = |v: &[__m256d; MAX_LANES], j: usize| -> __m256d {
+            let x = v[j / 4];
+            match j % 4 {
+                0 => _mm256_permute4x64_pd::<0x00>(x),
+                1 => _mm256_permute4x64_pd::<0x55>(x),
+                2 => _mm256_permute4x64_pd::<0xAA>(x),
+                _ => _mm256_permute4x64_pd::<0xFF>(x),
+            }
+        };
+        let mut wtw = [[zero; MAX_LANES]; M];
+        let mut utu = [[zero; MAX_LANES]; M];
+        for j in 0..M {
+            wtw[j] = load(&$self.wtw[j]);
+            utu[j] = load(&$self.utu[j]);
+        }
+        let mut cross = load(&$self.cross);
+        let mut u_prev = load(&$self.u_prev);
+        let mut weights = $self.weights;
+        let (mut n, mut n_unweighted) = ($self.n, $self.n_unweighted);
+        let (mask, take_unweighted) = (
+            $self.unweighted_mask.unwrap_or(0),
+            $self.unweighted_mask.is_some(),
+        );
+        let coupled = $self.coupled;
+        let c = weights.c;
+        let (mut ug_prev, mut gg) = ($self.ug_prev, $self.gg);
+        let mut row = [0.0; P];
+        while let Some((dt, _)) = feed.next_row(&mut row) {
+            let mut v = [zero; MAX_LANES];
+            for q in 0..lanes {
+                v[q] = _mm256_set_pd(row[4 * q + 3], row[4 * q + 2], row[4 * q + 1], row[4 * q]);
+            }
+            if take_unweighted && n & mask == 0 {
+                for j in 0..M {
+                    let b = _mm256_set1_pd(row[j]);
+                    for q in 0..lanes {
+                        utu[j][q] = _mm256_fmadd_pd(b, v[q], utu[j][q]);
+                    }
+                }
+                n_unweighted += 1;
+            }
+            let adjust = if coupled && n == 0 { c } else { 0.0 };
+            let (gain, inv_d) = weights.next::<true>(dt, adjust);
+            let g = _mm256_set1_pd(gain);
+            let w = _mm256_set1_pd(inv_d);
+            let mut u = [zero; MAX_LANES];
+            let mut wu = [zero; MAX_LANES];
+            for q in 0..lanes {
+                u[q] = _mm256_fmadd_pd(g, u_prev[q], v[q]);
+                wu[q] = _mm256_mul_pd(w, u[q]);
+            }
+            for j in 0..M {
+                let b = lane(&wu, j);
+                for q in 0..lanes {
+                    wtw[j][q] = _mm256_fmadd_pd(b, u[q], wtw[j][q]);
+                }
+            }
+            if coupled {
+                let ug = if n == 0 { -1.0 } else { gain * ug_prev };
+                let wg = inv_d * ug;
+                gg += wg * ug;
+                ug_prev = if ug.abs() < 1e-150 { 0.0 } else { ug };
+                let b = _mm256_set1_pd(wg);
+                for q in 0..lanes {
+                    cross[q] = _mm256_fmadd_pd(b, u[q], cross[q]);
+                }
+            }
+            u_prev = u;
+            n += 1;
+        }
+        for j in 0..M {
+            store(&wtw[j], &mut $self.wtw[j]);
+            store(&utu[j], &mut $self.utu[j]);
+        }
+        store(&cross, &mut $self.cross);
+        store(&u_prev, &mut $self.u_prev);
+        $self.weights = weights;
+        ($self.n, $self.n_unweighted) = (n, n_unweighted);
+        ($self.ug_prev, $self.gg) = (ug_prev, gg);
+        feed
+    }};
+}
+
 /// Normal equations of a whitened fit (and optionally their unweighted twins, for residual
-/// statistics), for rows `[h_1 … h_p, y]` of length `M = p + 1`.
+/// statistics), for rows `[h_1 … h_p, y, 0 …]` of `M = p + 1` values padded to `P`.
 #[derive(Debug, Clone)]
-pub struct GlsAccumulator<const M: usize> {
-    noise: IncrementNoise,
-    unweighted: bool,
-    /// Leading principal minors of Σ: `d_prev = D_{i−1}`, `d_prev2 = D_{i−2}` (rescaled; only
-    /// their ratios matter). `l_i² = D_i / D_{i−1}` and `D_i = a_i D_{i−1} − q² D_{i−2}`: a
-    /// multiply-add chain, so no division or square root sits on the loop-carried path.
-    d_prev: f64,
-    d_prev2: f64,
-    inv_l_prev: f64,
-    z_prev: [f64; M],
-    /// [H y]ᵀ Σ⁻¹ [H y], upper triangle used.
-    wtw: [[f64; M]; M],
-    /// [H y]ᵀ [H y], upper triangle used (only when `unweighted`).
-    utu: [[f64; M]; M],
+pub struct GlsAccumulator<const M: usize, const P: usize> {
+    /// Σ is accumulated as Σ/s; `scale` is s (rad²).
+    scale: f64,
+    weights: Weights,
+    /// Take every (mask + 1)-th row into the unweighted sums; `None`: no unweighted sums.
+    unweighted_mask: Option<u64>,
+    u_prev: [f64; P],
+    /// [H y]ᵀ (Σ/s)⁻¹ [H y], full rows (the upper triangle is read).
+    wtw: [[f64; P]; M],
+    /// [H y]ᵀ [H y] over the rows taken, full rows.
+    utu: [[f64; P]; M],
     n: u64,
+    n_unweighted: u64,
+    /// Second chunk of a split pass: its first row's `−e_k` is carried as the column `g`.
+    coupled: bool,
+    ug_prev: f64,
+    /// `[H y]ᵀ (Σ/s)⁻¹ g` and `gᵀ (Σ/s)⁻¹ g`.
+    cross: [f64; P],
+    gg: f64,
 }
 
 /// The accumulated sums, sized at run time.
@@ -49,73 +245,186 @@ pub struct NormalEquations {
     pub n: DMatrix<f64>,
     /// `Hᵀ Σ⁻¹ y`.
     pub b: DVector<f64>,
-    /// `Hᵀ H`, `Hᵀ y`, `yᵀ y` (zero unless accumulated).
+    /// `Hᵀ H`, `Hᵀ y`, `yᵀ y` over the `unweighted_rows` rows taken (zero unless accumulated).
     pub un: DMatrix<f64>,
     pub ub: DVector<f64>,
     pub uyy: f64,
+    pub unweighted_rows: u64,
     /// Rows pushed.
     pub rows: u64,
 }
 
 impl NormalEquations {
-    /// Unweighted residual sum of squares for parameters `x`.
+    /// Unweighted residual sum of squares for parameters `x`, scaled to all rows (estimated
+    /// from the rows taken into the unweighted sums).
     pub fn unweighted_rss(&self, x: &DVector<f64>) -> f64 {
-        (self.uyy - 2.0 * x.dot(&self.ub) + (x.transpose() * &self.un * x)[(0, 0)]).max(0.0)
+        if self.unweighted_rows == 0 {
+            return 0.0;
+        }
+        let taken =
+            (self.uyy - 2.0 * x.dot(&self.ub) + (x.transpose() * &self.un * x)[(0, 0)]).max(0.0);
+        taken * self.rows as f64 / self.unweighted_rows as f64
     }
 }
 
-impl<const M: usize> GlsAccumulator<M> {
-    pub fn new(noise: IncrementNoise, unweighted: bool) -> Self {
+impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
+    /// `unweighted_every`: take every n-th row into the unweighted sums (a power of two; 1 =
+    /// every row, 0 = none).
+    pub fn new(noise: IncrementNoise, unweighted_every: u64) -> Self {
+        let q = noise.diff_var_rad2;
+        let scale = if q > 0.0 {
+            2.0 * q
+        } else if noise.arw_var_rad2_per_s > 0.0 {
+            noise.arw_var_rad2_per_s
+        } else {
+            1.0
+        };
+        let c = q / scale;
         GlsAccumulator {
-            noise,
-            unweighted,
-            d_prev: 1.0,
-            d_prev2: 0.0,
-            inv_l_prev: 0.0,
-            z_prev: [0.0; M],
-            wtw: [[0.0; M]; M],
-            utu: [[0.0; M]; M],
+            scale,
+            weights: Weights {
+                arw_n: noise.arw_var_rad2_per_s / scale,
+                two_c: 2.0 * c,
+                c,
+                c2: c * c,
+                p1: 1.0,
+                p2: 0.0,
+                gain: 0.0,
+            },
+            unweighted_mask: (unweighted_every > 0)
+                .then(|| unweighted_every.next_power_of_two() - 1),
+            u_prev: [0.0; P],
+            wtw: [[0.0; P]; M],
+            utu: [[0.0; P]; M],
             n: 0,
+            n_unweighted: 0,
+            coupled: false,
+            ug_prev: 0.0,
+            cross: [0.0; P],
+            gg: 0.0,
         }
     }
 
-    /// Add one row `v = [h…, y]` for an interval of `dt_s` seconds.
+    /// The accumulator of the second chunk of a split pass ([`merge_halves`]).
+    pub fn new_second_half(noise: IncrementNoise, unweighted_every: u64) -> Self {
+        GlsAccumulator {
+            coupled: true,
+            ..Self::new(noise, unweighted_every)
+        }
+    }
+
+    /// Add one row `v = [h…, y, 0…]` for an interval of `dt_s` seconds.
     #[inline(always)]
-    pub fn push(&mut self, v: &[f64; M], dt_s: f64) {
-        if self.unweighted {
-            for i in 0..M {
-                for j in i..M {
-                    self.utu[i][j] += v[i] * v[j];
+    pub fn push<const F: bool>(&mut self, v: &[f64; P], dt_s: f64) {
+        self.push_row::<F>(v, dt_s, false);
+    }
+
+    /// Add the last row of the first chunk of a split pass ([`merge_halves`]).
+    pub fn push_last_of_first_half(&mut self, v: &[f64; P], dt_s: f64) {
+        self.push_row::<false>(v, dt_s, true);
+    }
+
+    #[inline(always)]
+    fn push_row<const F: bool>(&mut self, v: &[f64; P], dt_s: f64, last_of_first: bool) {
+        if let Some(mask) = self.unweighted_mask {
+            if self.n & mask == 0 {
+                for j in 0..M {
+                    for i in 0..P {
+                        self.utu[j][i] = fma::<F>(v[j], v[i], self.utu[j][i]);
+                    }
                 }
+                self.n_unweighted += 1;
             }
         }
-        let q = self.noise.diff_var_rad2;
-        let a = self.noise.arw_var_rad2_per_s * dt_s + 2.0 * q;
-        let d = a * self.d_prev - q * q * self.d_prev2;
-        let inv_l = (self.d_prev / d).sqrt();
-        // m_i = −q / l_{i−1} (0 on the first row, where inv_l_prev is 0).
-        let m = -q * self.inv_l_prev;
-        let mut z = [0.0; M];
-        for i in 0..M {
-            z[i] = (v[i] - m * self.z_prev[i]) * inv_l;
+        let (gain, inv_d) = self
+            .weights
+            .next::<F>(dt_s, self.diag_adjust(last_of_first));
+        let mut u = [0.0; P];
+        for i in 0..P {
+            u[i] = fma::<F>(gain, self.u_prev[i], v[i]);
         }
-        for i in 0..M {
-            for j in i..M {
-                self.wtw[i][j] += z[i] * z[j];
+        for j in 0..M {
+            let wj = inv_d * u[j];
+            for i in 0..P {
+                self.wtw[j][i] = fma::<F>(wj, u[i], self.wtw[j][i]);
             }
         }
-        self.z_prev = z;
-        self.inv_l_prev = inv_l;
-        // Keep the minors in range: rescale both by the same factor now and then.
-        if !(1e-200..=1e200).contains(&d) {
-            let k = 1.0 / d;
-            self.d_prev2 = self.d_prev * k;
-            self.d_prev = 1.0;
-        } else {
-            self.d_prev2 = self.d_prev;
-            self.d_prev = d;
+        if self.coupled {
+            let wg = self.next_coupling(gain, inv_d);
+            for i in 0..P {
+                self.cross[i] = fma::<F>(wg, u[i], self.cross[i]);
+            }
         }
+        if last_of_first {
+            // g = +e_k on this row only: L⁻¹g is g itself (L is unit lower triangular).
+            for i in 0..P {
+                self.cross[i] += inv_d * u[i];
+            }
+            self.gg += inv_d;
+        }
+        self.u_prev = u;
         self.n += 1;
+    }
+
+    /// The shared e_k leaves the boundary rows' diagonals (it comes back in the merge).
+    #[inline(always)]
+    fn diag_adjust(&self, last_of_first: bool) -> f64 {
+        if (self.coupled && self.n == 0) || last_of_first {
+            self.weights.c
+        } else {
+            0.0
+        }
+    }
+
+    /// Second half: advance the whitened coupling column `g` by one row (gain and weight of
+    /// the row), add its own term; returns its weighted value for the cross terms.
+    #[inline(always)]
+    fn next_coupling(&mut self, gain: f64, inv_d: f64) -> f64 {
+        let ug = if self.n == 0 {
+            -1.0
+        } else {
+            gain * self.ug_prev
+        };
+        let wg = inv_d * ug;
+        self.gg += wg * ug;
+        // g's whitened column decays geometrically with random walk: stop before it turns
+        // subnormal (slow arithmetic; its terms are far below rounding by then).
+        self.ug_prev = if ug.abs() < 1e-150 { 0.0 } else { ug };
+        wg
+    }
+
+    /// Push every row of `feed` (the portable loop; `F`: fused multiply-adds).
+    #[inline(always)]
+    pub fn push_all<const F: bool, R: RowFeed<P>>(&mut self, mut feed: R) -> R {
+        let mut local = self.clone();
+        let mut row = [0.0; P];
+        while let Some((dt, _)) = feed.next_row(&mut row) {
+            local.push_row::<F>(&row, dt, false);
+        }
+        *self = local;
+        feed
+    }
+
+    /// [`push_all`](Self::push_all) with AVX2 vectors: the sums are held in registers as
+    /// `P/4` vectors per row.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn push_all_avx2<R: RowFeed<P>>(&mut self, feed: R) -> R {
+        push_all_simd!(self, feed)
+    }
+
+    /// [`push_all_avx2`](Self::push_all_avx2) compiled with AVX-512's 32 vector registers
+    /// (the same 4-lane arithmetic, so the same results): the sums no longer spill.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+    pub unsafe fn push_all_avx512<R: RowFeed<P>>(&mut self, feed: R) -> R {
+        push_all_simd!(self, feed)
     }
 
     pub fn rows(&self) -> u64 {
@@ -124,17 +433,68 @@ impl<const M: usize> GlsAccumulator<M> {
 
     /// The sums as run-time-sized matrices.
     pub fn equations(&self) -> NormalEquations {
-        let p = M - 1;
-        let sym = |t: &[[f64; M]; M], i: usize, j: usize| if i <= j { t[i][j] } else { t[j][i] };
-        NormalEquations {
-            n: DMatrix::from_fn(p, p, |i, j| sym(&self.wtw, i, j)),
-            b: DVector::from_fn(p, |i, _| self.wtw[i][p]),
-            un: DMatrix::from_fn(p, p, |i, j| sym(&self.utu, i, j)),
-            ub: DVector::from_fn(p, |i, _| self.utu[i][p]),
-            uyy: self.utu[p][p],
-            rows: self.n,
+        assemble(&self.wtw, self.scale, &self.utu, self.n, self.n_unweighted)
+    }
+}
+
+/// The normal equations from the (Σ/s)-weighted full square `w` and the unweighted sums.
+fn assemble<const M: usize, const P: usize>(
+    w: &[[f64; P]; M],
+    scale: f64,
+    utu: &[[f64; P]; M],
+    rows: u64,
+    unweighted_rows: u64,
+) -> NormalEquations {
+    let p = M - 1;
+    let sym = |t: &[[f64; P]; M], i: usize, j: usize| if i <= j { t[i][j] } else { t[j][i] };
+    let inv_s = 1.0 / scale;
+    NormalEquations {
+        n: DMatrix::from_fn(p, p, |i, j| sym(w, i, j) * inv_s),
+        b: DVector::from_fn(p, |i, _| w[i][p] * inv_s),
+        un: DMatrix::from_fn(p, p, |i, j| sym(utu, i, j)),
+        ub: DVector::from_fn(p, |i, _| utu[i][p]),
+        uyy: utu[p][p],
+        unweighted_rows,
+        rows,
+    }
+}
+
+/// The exact normal equations of a pass split in two at a sample `k`: `first` took the rows up
+/// to sample k (its last through [`GlsAccumulator::push_last_of_first_half`]), `second` (made
+/// with [`GlsAccumulator::new_second_half`], same noise) the rows after it.
+pub fn merge_halves<const M: usize, const P: usize>(
+    first: &GlsAccumulator<M, P>,
+    second: &GlsAccumulator<M, P>,
+) -> NormalEquations {
+    let mut w = [[0.0; P]; M];
+    let mut utu = [[0.0; P]; M];
+    for j in 0..M {
+        for i in 0..P {
+            w[j][i] = first.wtw[j][i] + second.wtw[j][i];
+            utu[j][i] = first.utu[j][i] + second.utu[j][i];
         }
     }
+    // e_k ~ N(0, q): prior precision s/q = 1/c in the scaled units. Without quantization
+    // (c = 0) the halves are independent and nothing is coupled.
+    if first.weights.c > 0.0 {
+        let gg = first.gg + second.gg + 1.0 / first.weights.c;
+        let mut cross = [0.0; P];
+        for i in 0..P {
+            cross[i] = first.cross[i] + second.cross[i];
+        }
+        for j in 0..M {
+            for i in 0..P {
+                w[j][i] -= cross[j] * cross[i] / gg;
+            }
+        }
+    }
+    assemble(
+        &w,
+        first.scale,
+        &utu,
+        first.n + second.n,
+        first.n_unweighted + second.n_unweighted,
+    )
 }
 
 /// Solve `N x = b` for a symmetric positive definite `N`, with Jacobi scaling for conditioning.
@@ -213,9 +573,9 @@ mod tests {
                 diff_var_rad2: 0.0,
             },
         ] {
-            let mut acc = GlsAccumulator::<3>::new(noise, true);
+            let mut acc = GlsAccumulator::<3, 4>::new(noise, 1);
             for i in 0..n {
-                acc.push(&[h[i][0], h[i][1], y[i]], dt[i]);
+                acc.push::<false>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
             }
             let eq = acc.equations();
             let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
@@ -245,9 +605,9 @@ mod tests {
             arw_var_rad2_per_s: 7.6e-13,
             diff_var_rad2: 4.26e-13,
         };
-        let mut acc = GlsAccumulator::<3>::new(noise, false);
+        let mut acc = GlsAccumulator::<3, 4>::new(noise, 0);
         for i in 0..n {
-            acc.push(&[h[i][0], h[i][1], y[i]], dt[i]);
+            acc.push::<false>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
         }
         let eq = acc.equations();
         let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
@@ -255,18 +615,75 @@ mod tests {
         assert!((x.clone() - &xd).norm() < 1e-8 * xd.norm(), "{x} vs {xd}");
     }
 
+    /// A pass split at any sample, the halves whitened apart and merged, is the dense GLS of
+    /// the whole (the shared quantization error marginalised, not dropped), fused or not.
     #[test]
-    fn collinear_regressors_are_reported_singular() {
-        let mut acc = GlsAccumulator::<3>::new(
+    fn split_halves_merge_to_the_dense_gls() {
+        let n = 80;
+        let h: Vec<[f64; 2]> = (0..n)
+            .map(|i| [(i as f64 * 0.21).sin(), 1.0 + 0.02 * i as f64])
+            .collect();
+        let dt: Vec<f64> = (0..n).map(|i| 0.7 + 0.03 * (i % 5) as f64).collect();
+        let y: Vec<f64> = (0..n)
+            .map(|i| 1.5 * h[i][0] + 0.25 * h[i][1] + ((i * 104_729) % 17) as f64 * 0.01)
+            .collect();
+        for noise in [
+            IncrementNoise {
+                arw_var_rad2_per_s: 0.8,
+                diff_var_rad2: 0.4,
+            },
+            IncrementNoise {
+                arw_var_rad2_per_s: 0.0,
+                diff_var_rad2: 1.0,
+            },
             IncrementNoise {
                 arw_var_rad2_per_s: 1.0,
                 diff_var_rad2: 0.0,
             },
-            false,
+        ] {
+            let xd = dense_gls(&h, &y, &dt, noise);
+            for k in [1, 2, 17, 40, n - 2, n - 1] {
+                let mut a = GlsAccumulator::<3, 4>::new(noise, 1);
+                let mut b = GlsAccumulator::<3, 4>::new_second_half(noise, 1);
+                for i in 0..k - 1 {
+                    a.push::<true>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
+                }
+                a.push_last_of_first_half(&[h[k - 1][0], h[k - 1][1], y[k - 1], 0.0], dt[k - 1]);
+                for i in k..n {
+                    b.push::<false>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
+                }
+                let eq = merge_halves(&a, &b);
+                assert_eq!(eq.rows, n as u64);
+                let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
+                assert!(
+                    (x.clone() - &xd).norm() < 1e-9 * xd.norm(),
+                    "{noise:?} k={k}: {x} vs {xd}"
+                );
+                // Dropping the coupling instead would be visibly wrong with quantization noise.
+                if noise.diff_var_rad2 > 0.0 && (10..n - 10).contains(&k) {
+                    let mut wa = a.equations();
+                    let wb = b.equations();
+                    wa.n += wb.n;
+                    wa.b += wb.b;
+                    let (xu, _) = solve_normal(&wa.n, &wa.b).unwrap();
+                    assert!((xu - &xd).norm() > 1e-6 * xd.norm(), "{noise:?} k={k}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn collinear_regressors_are_reported_singular() {
+        let mut acc = GlsAccumulator::<3, 4>::new(
+            IncrementNoise {
+                arw_var_rad2_per_s: 1.0,
+                diff_var_rad2: 0.0,
+            },
+            0,
         );
         for i in 0..10 {
             let x = i as f64;
-            acc.push(&[x, 2.0 * x, x], 1.0);
+            acc.push::<false>(&[x, 2.0 * x, x, 0.0], 1.0);
         }
         let eq = acc.equations();
         assert!(solve_normal(&eq.n, &eq.b).is_none());

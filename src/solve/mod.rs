@@ -22,7 +22,7 @@ use crate::model::{
     wrap_deg_0_360, EncoderError, Harmonic, ARCSEC_PER_RAD, RAD_PER_ARCSEC, S_PER_H,
 };
 use crate::session::{Sample, Session, SessionMeta};
-use gls::{solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
+use gls::{merge_halves, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
 use nalgebra::{DMatrix, DVector};
 use preprocess::{Layout, Preprocessor, RowBuilder, Setup};
 use serde::Serialize;
@@ -75,6 +75,11 @@ pub trait SampleSource {
     where
         Self: 'a;
     fn pass(&self) -> Result<Self::Iter<'_>, InputError>;
+    /// The samples as one slice, when they are held in memory (a pass can then be split
+    /// between threads).
+    fn as_slice(&self) -> Option<&[Sample]> {
+        None
+    }
 }
 
 /// Iterates an in-memory slice as a sample source.
@@ -96,12 +101,18 @@ impl SampleSource for &[Sample] {
     fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
         Ok(SliceIter(self.iter()))
     }
+    fn as_slice(&self) -> Option<&[Sample]> {
+        Some(self)
+    }
 }
 
 impl SampleSource for Vec<Sample> {
     type Iter<'a> = SliceIter<'a>;
     fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
         Ok(SliceIter(self.iter()))
+    }
+    fn as_slice(&self) -> Option<&[Sample]> {
+        Some(self)
     }
 }
 
@@ -283,6 +294,24 @@ impl Span {
             .fold((f64::INFINITY, 1), |a, b| if b.0 < a.0 { b } else { a })
     }
 
+    /// The span of a pass split at `shared`, the sample that ends `first` and starts `second`.
+    fn joined(first: &Span, second: &Span, shared: &Sample) -> Span {
+        if second.n == 0 {
+            return *first;
+        }
+        Span {
+            n: first.n + second.n - 1,
+            t_first: first.t_first,
+            t_last: second.t_last,
+            angle_first_deg: first.angle_first_deg,
+            angle_last_deg: second.angle_last_deg,
+            counts: first
+                .counts
+                .saturating_add(second.counts)
+                .saturating_sub(shared.counts),
+        }
+    }
+
     fn revolutions(&self) -> f64 {
         (self.angle_last_deg - self.angle_first_deg).abs() / 360.0
     }
@@ -431,19 +460,24 @@ struct Work {
 /// Most encoder harmonics a joint solve or a calibration estimates.
 pub const MAX_HARMONICS: usize = 12;
 
-/// Call `$f::<M, _>(args)` with the const `M` = `$m` (row length: columns + 1).
+/// Call `$f::<M, P, _>(args)` with the const `M` = `$m` (row length: columns + 1) and `P` the
+/// row padded to whole 4-lane vectors.
 macro_rules! with_row_len {
     ($m:expr, $f:ident ( $($arg:expr),* )) => {
         match $m {
-            4 => $f::<4, _>($($arg),*), 5 => $f::<5, _>($($arg),*), 6 => $f::<6, _>($($arg),*),
-            7 => $f::<7, _>($($arg),*), 8 => $f::<8, _>($($arg),*), 9 => $f::<9, _>($($arg),*),
-            10 => $f::<10, _>($($arg),*), 11 => $f::<11, _>($($arg),*), 12 => $f::<12, _>($($arg),*),
-            13 => $f::<13, _>($($arg),*), 14 => $f::<14, _>($($arg),*), 15 => $f::<15, _>($($arg),*),
-            16 => $f::<16, _>($($arg),*), 17 => $f::<17, _>($($arg),*), 18 => $f::<18, _>($($arg),*),
-            19 => $f::<19, _>($($arg),*), 20 => $f::<20, _>($($arg),*), 21 => $f::<21, _>($($arg),*),
-            22 => $f::<22, _>($($arg),*), 23 => $f::<23, _>($($arg),*), 24 => $f::<24, _>($($arg),*),
-            25 => $f::<25, _>($($arg),*), 26 => $f::<26, _>($($arg),*), 27 => $f::<27, _>($($arg),*),
-            28 => $f::<28, _>($($arg),*), 29 => $f::<29, _>($($arg),*),
+            4 => $f::<4, 4, _>($($arg),*), 5 => $f::<5, 8, _>($($arg),*),
+            6 => $f::<6, 8, _>($($arg),*), 7 => $f::<7, 8, _>($($arg),*),
+            8 => $f::<8, 8, _>($($arg),*), 9 => $f::<9, 12, _>($($arg),*),
+            10 => $f::<10, 12, _>($($arg),*), 11 => $f::<11, 12, _>($($arg),*),
+            12 => $f::<12, 12, _>($($arg),*), 13 => $f::<13, 16, _>($($arg),*),
+            14 => $f::<14, 16, _>($($arg),*), 15 => $f::<15, 16, _>($($arg),*),
+            16 => $f::<16, 16, _>($($arg),*), 17 => $f::<17, 20, _>($($arg),*),
+            18 => $f::<18, 20, _>($($arg),*), 19 => $f::<19, 20, _>($($arg),*),
+            20 => $f::<20, 20, _>($($arg),*), 21 => $f::<21, 24, _>($($arg),*),
+            22 => $f::<22, 24, _>($($arg),*), 23 => $f::<23, 24, _>($($arg),*),
+            24 => $f::<24, 24, _>($($arg),*), 25 => $f::<25, 28, _>($($arg),*),
+            26 => $f::<26, 28, _>($($arg),*), 27 => $f::<27, 28, _>($($arg),*),
+            28 => $f::<28, 28, _>($($arg),*), 29 => $f::<29, 32, _>($($arg),*),
             other => Err(SolveError::Singular(format!(
                 "a model with {} columns is not supported",
                 other - 1
@@ -485,23 +519,32 @@ fn run_pass<S: SampleSource>(
     )
 }
 
-fn run_pass_m<const M: usize, S: SampleSource>(
+fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
     input: &SessionInput<S>,
     work: &Work,
     layout: &Layout,
     compensation: Option<&EncoderError>,
     kind: PassKind<'_>,
 ) -> Result<(PassOutput, Span), SolveError> {
-    let mut pass = RowPass::<M> {
-        rows: RowBuilder::new(work.setup.clone(), *layout, compensation.cloned()),
-        span: Span::default(),
-        row: [0.0; M],
-        limit_deg: work.angle_limit_deg.unwrap_or(f64::INFINITY),
-    };
+    let mut pass = RowPass::<M, P>::new(work, layout, compensation);
     let out = match kind {
         PassKind::Accumulate { noise, unweighted } => {
-            let mut acc = GlsAccumulator::<M>::new(noise, unweighted);
-            pass.run(&input.source, |v, dt, _| acc.push(v, dt))?;
+            let every = if unweighted { gls::RESIDUAL_STRIDE } else { 0 };
+            if let Some(samples) = input.source.as_slice() {
+                if samples.len() >= SPLIT_MIN_SAMPLES && two_threads() {
+                    let (eq, span) = accumulate_split::<M, P>(
+                        samples,
+                        work,
+                        layout,
+                        compensation,
+                        noise,
+                        every,
+                    )?;
+                    return Ok((PassOutput::Equations(eq), span));
+                }
+            }
+            let mut acc = GlsAccumulator::<M, P>::new(noise, every);
+            accumulate_rows(&mut pass, input.source.pass()?, &mut acc)?;
             PassOutput::Equations(acc.equations())
         }
         PassKind::Residuals { x } => {
@@ -546,34 +589,248 @@ fn run_pass_m<const M: usize, S: SampleSource>(
 }
 
 /// The per-pass state of row building, with the loop generic over what consumes the rows.
-struct RowPass<const M: usize> {
+struct RowPass<const M: usize, const P: usize> {
     rows: RowBuilder,
     span: Span,
-    row: [f64; M],
+    row: [f64; P],
     limit_deg: f64,
+    /// Angle of the session's first sample (the window is measured from it), once seen.
+    first_angle_deg: Option<f64>,
+    /// The pass reached the end of the window (and stopped there).
+    cut: bool,
 }
 
-impl<const M: usize> RowPass<M> {
+impl<const M: usize, const P: usize> RowPass<M, P> {
+    fn new(work: &Work, layout: &Layout, compensation: Option<&EncoderError>) -> Self {
+        RowPass {
+            rows: RowBuilder::new(work.setup.clone(), *layout, compensation.cloned()),
+            span: Span::default(),
+            row: [0.0; P],
+            limit_deg: work.angle_limit_deg.unwrap_or(f64::INFINITY),
+            first_angle_deg: None,
+            cut: false,
+        }
+    }
+
     #[inline(always)]
     fn run<S: SampleSource>(
         &mut self,
         source: &S,
-        mut f: impl FnMut(&[f64; M], f64, f64),
+        f: impl FnMut(&[f64; P], f64, f64),
     ) -> Result<(), SolveError> {
-        let mut first_angle = None;
-        for s in source.pass()? {
-            let s = s?;
-            let a0 = *first_angle.get_or_insert(s.angle_deg);
+        self.run_iter(source.pass()?, &mut FnSink(f))
+    }
+
+    /// Feed samples until the window ends; `sink.row(row, dt, angle)` for every row.
+    #[inline(always)]
+    fn run_iter<I: Iterator<Item = Result<Sample, InputError>>>(
+        &mut self,
+        samples: I,
+        sink: &mut impl RowSink<P>,
+    ) -> Result<(), SolveError> {
+        let mut feed = Feed::new(self, samples);
+        let mut row = [0.0; P];
+        while let Some((dt, angle_deg)) = feed.next_row_m::<M, P>(&mut row) {
+            sink.row(&row, dt, angle_deg);
+        }
+        feed.finish(self)
+    }
+
+    /// Count a sample into the span, or mark the pass cut when it lies beyond the window.
+    #[inline(always)]
+    fn admit(&mut self, s: &Sample) -> bool {
+        let a0 = *self.first_angle_deg.get_or_insert(s.angle_deg);
+        if (s.angle_deg - a0).abs() > self.limit_deg {
+            self.cut = true;
+            return false;
+        }
+        self.span.push(s);
+        true
+    }
+}
+
+/// A pass's samples turned into rows, one at a time: the solver's hot loop pulls from it. It
+/// works on copies of the pass's builder and span (put back by [`Feed::finish`]) so that,
+/// owned by the loop's function, they can live in registers.
+struct Feed<I> {
+    rows: RowBuilder,
+    span: Span,
+    first_angle_deg: Option<f64>,
+    limit_deg: f64,
+    cut: bool,
+    failed: Option<InputError>,
+    samples: I,
+}
+
+impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
+    fn new<const M: usize, const P: usize>(pass: &RowPass<M, P>, samples: I) -> Self {
+        Feed {
+            rows: pass.rows.clone(),
+            span: pass.span,
+            first_angle_deg: pass.first_angle_deg,
+            limit_deg: pass.limit_deg,
+            cut: false,
+            failed: None,
+            samples,
+        }
+    }
+
+    /// Put the state back into the pass; the first bad sample, if any, as the error.
+    fn finish<const M: usize, const P: usize>(
+        self,
+        pass: &mut RowPass<M, P>,
+    ) -> Result<(), SolveError> {
+        pass.rows = self.rows;
+        pass.span = self.span;
+        pass.first_angle_deg = self.first_angle_deg;
+        pass.cut |= self.cut;
+        match self.failed {
+            Some(e) => Err(e.into()),
+            None => Ok(()),
+        }
+    }
+
+    /// The next row of a pass whose rows are `M` long (padded to `P`).
+    #[inline(always)]
+    fn next_row_m<const M: usize, const P: usize>(
+        &mut self,
+        row: &mut [f64; P],
+    ) -> Option<(f64, f64)> {
+        loop {
+            let s = match self.samples.next()? {
+                Ok(s) => s,
+                Err(e) => {
+                    self.failed = Some(e);
+                    return None;
+                }
+            };
+            let a0 = *self.first_angle_deg.get_or_insert(s.angle_deg);
             if (s.angle_deg - a0).abs() > self.limit_deg {
-                break;
+                self.cut = true;
+                return None;
             }
             self.span.push(&s);
-            if let Some(dt) = self.rows.push(&s, &mut self.row) {
-                f(&self.row, dt, s.angle_deg);
+            if let Some(dt) = self.rows.push::<M, P>(&s, row) {
+                return Some((dt, s.angle_deg));
             }
         }
-        Ok(())
     }
+}
+
+/// A [`Feed`] for rows of a fixed length `M`.
+struct FeedM<const M: usize, I>(Feed<I>);
+
+impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>> gls::RowFeed<P>
+    for FeedM<M, I>
+{
+    #[inline(always)]
+    fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)> {
+        self.0.next_row_m::<M, P>(row)
+    }
+}
+
+/// What a pass does with each row `v` (interval `dt_s`, table angle at its end).
+trait RowSink<const P: usize> {
+    fn row(&mut self, v: &[f64; P], dt_s: f64, angle_deg: f64);
+}
+
+/// A closure as a [`RowSink`].
+struct FnSink<F>(F);
+
+impl<const P: usize, F: FnMut(&[f64; P], f64, f64)> RowSink<P> for FnSink<F> {
+    #[inline(always)]
+    fn row(&mut self, v: &[f64; P], dt_s: f64, angle_deg: f64) {
+        (self.0)(v, dt_s, angle_deg)
+    }
+}
+
+/// In-memory passes at least this long are split between two threads.
+const SPLIT_MIN_SAMPLES: usize = 50_000;
+
+/// True when a second thread can run beside this one.
+fn two_threads() -> bool {
+    static N: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *N.get_or_init(|| std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2))
+}
+
+/// Accumulate the rows of `samples` (the hot loop), with AVX2 vectors when the CPU has them
+/// (and AVX-512's extra registers).
+#[inline]
+fn accumulate_rows<const M: usize, const P: usize>(
+    pass: &mut RowPass<M, P>,
+    samples: impl Iterator<Item = Result<Sample, InputError>>,
+    acc: &mut GlsAccumulator<M, P>,
+) -> Result<(), SolveError> {
+    let feed = FeedM::<M, _>(Feed::new(pass, samples));
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx2") && has!("fma") {
+            let feed = if has!("avx512f") && has!("avx512vl") {
+                // SAFETY: the CPU has the features the function is compiled for (checked above).
+                unsafe { acc.push_all_avx512(feed) }
+            } else {
+                // SAFETY: as above.
+                unsafe { acc.push_all_avx2(feed) }
+            };
+            return feed.0.finish(pass);
+        }
+    }
+    acc.push_all::<false, _>(feed).0.finish(pass)
+}
+
+/// An accumulate pass over in-memory samples as two halves on two threads, merged exactly
+/// ([`gls::merge_halves`]): the same equations as one pass, to rounding.
+fn accumulate_split<const M: usize, const P: usize>(
+    samples: &[Sample],
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    noise: IncrementNoise,
+    every: u64,
+) -> Result<(NormalEquations, Span), SolveError> {
+    let k = samples.len() / 2;
+    let as_ok = |s: &Sample| Ok(*s);
+    let (first, second) = std::thread::scope(|scope| {
+        // The second half starts at the shared sample k (it only primes the row builder).
+        let second = scope.spawn(|| {
+            let mut pass = RowPass::<M, P>::new(work, layout, compensation);
+            pass.first_angle_deg = Some(samples[0].angle_deg);
+            pass.rows.set_time_origin(samples[0].t_s);
+            let mut acc = GlsAccumulator::<M, P>::new_second_half(noise, every);
+            accumulate_rows(&mut pass, samples[k..].iter().map(as_ok), &mut acc)
+                .map(|()| (pass.span, acc))
+        });
+        let first = (|| {
+            let mut pass = RowPass::<M, P>::new(work, layout, compensation);
+            let mut acc = GlsAccumulator::<M, P>::new(noise, every);
+            accumulate_rows(&mut pass, samples[..k].iter().map(as_ok), &mut acc)?;
+            // Sample k ends the first half's last row.
+            let mut ended = pass.cut || !pass.admit(&samples[k]);
+            if !ended {
+                if let Some(dt) = pass.rows.push::<M, P>(&samples[k], &mut pass.row) {
+                    acc.push_last_of_first_half(&pass.row, dt);
+                } else {
+                    ended = true;
+                }
+            }
+            Ok::<_, SolveError>((pass.span, acc, ended))
+        })();
+        let second = second
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        (first, second)
+    });
+    let (span_a, acc_a, ended) = first?;
+    if ended {
+        // The window closed within the first half: the second contributes nothing.
+        return Ok((acc_a.equations(), span_a));
+    }
+    let (span_b, acc_b) = second?;
+    Ok((
+        merge_halves(&acc_a, &acc_b),
+        Span::joined(&span_a, &span_b, &samples[k]),
+    ))
 }
 
 /// An accumulate pass: the equations and the span.
@@ -1203,8 +1460,8 @@ pub mod paper {
 /// displays; the final result comes from [`solve`].
 pub struct LiveEstimate {
     rows: RowBuilder,
-    acc: GlsAccumulator<5>,
-    row: [f64; 5],
+    acc: GlsAccumulator<5, 8>,
+    row: [f64; 8],
 }
 
 impl LiveEstimate {
@@ -1225,15 +1482,15 @@ impl LiveEstimate {
         };
         LiveEstimate {
             rows: RowBuilder::new(setup, layout, compensation),
-            acc: GlsAccumulator::new(noise, false),
-            row: [0.0; 5],
+            acc: GlsAccumulator::new(noise, 0),
+            row: [0.0; 8],
         }
     }
 
     #[inline]
     pub fn push(&mut self, s: &Sample) {
-        if let Some(dt) = self.rows.push(s, &mut self.row) {
-            self.acc.push(&self.row, dt);
+        if let Some(dt) = self.rows.push::<5, 8>(s, &mut self.row) {
+            self.acc.push::<false>(&self.row, dt);
         }
     }
 

@@ -160,6 +160,30 @@ impl Layout {
         self.drift
             .then_some(2 + 2 * self.harmonics + self.bias as usize)
     }
+
+    /// The layout with a bias column whose rows are `m` long (columns + Y): the row length
+    /// fixes harmonics and drift, so the hot loop can know them at compile time.
+    pub const fn with_bias_for_row_len(m: usize) -> Layout {
+        let drift = (m - 4) % 2 == 1;
+        Layout {
+            harmonics: (m - 4 - drift as usize) / 2,
+            bias: true,
+            drift,
+        }
+    }
+}
+
+/// `x.sin_cos()`, never inlined (see [`RowBuilder::push`]).
+#[cold]
+#[inline(never)]
+fn sin_cos_out_of_line(x: f64) -> (f64, f64) {
+    x.sin_cos()
+}
+
+/// [`EncoderError::compensate_rad`], never inlined (see [`RowBuilder::push`]).
+#[inline(never)]
+fn compensate_out_of_line(c: &EncoderError, alpha_rad: f64) -> f64 {
+    c.compensate_rad(alpha_rad)
 }
 
 /// A unit phasor `(cos x, sin x)`.
@@ -179,6 +203,7 @@ pub struct RowBuilder {
     layout: Layout,
     compensation: Option<EncoderError>,
     psi: Phasor,
+    psi_is_zero: bool,
     started: bool,
     /// The previous sample: time (s), angle (rad), e^{iα/2}.
     prev_t_s: f64,
@@ -187,47 +212,71 @@ pub struct RowBuilder {
     /// (sin kα, cos kα) of the previous sample, k = 1..=harmonics.
     prev_harm: [(f64, f64); MAX_HARMONICS],
     t_ref_s: f64,
+    fixed_t_ref: bool,
     since_anchor: u32,
 }
 
 impl RowBuilder {
+    /// `layout` must have the bias column (every solver fit has one).
     pub fn new(setup: Setup, layout: Layout, compensation: Option<EncoderError>) -> Self {
-        assert!(layout.harmonics <= MAX_HARMONICS);
+        assert!(layout.harmonics <= MAX_HARMONICS && layout.bias);
         let psi = (setup.psi_rad.cos(), setup.psi_rad.sin());
+        let psi_is_zero = setup.psi_rad == 0.0;
         RowBuilder {
             setup,
             layout,
             compensation: compensation.filter(|c| !c.is_zero()),
             psi,
+            psi_is_zero,
             started: false,
             prev_t_s: 0.0,
             prev_alpha_rad: 0.0,
             prev_half: (1.0, 0.0),
             prev_harm: [(0.0, 0.0); MAX_HARMONICS],
             t_ref_s: 0.0,
+            fixed_t_ref: false,
             since_anchor: 0,
         }
     }
 
-    /// Feed a sample; for every one after the first, fills `out` (length columns + 1) and
-    /// returns the interval Δt (s).
+    /// Measure the drift column's time from `t_s` instead of the first sample's time (a pass
+    /// split in two keeps the whole pass's origin).
+    pub fn set_time_origin(&mut self, t_s: f64) {
+        self.t_ref_s = t_s;
+        self.fixed_t_ref = true;
+    }
+
+    /// Feed a sample; for every one after the first, fills `out[..M]` (columns, then Y; `M`
+    /// fixes the layout, see [`Layout::with_bias_for_row_len`]; the padding up to `P` is left
+    /// alone) and returns the interval Δt (s).
     #[inline(always)]
-    pub fn push<const M: usize>(&mut self, s: &Sample, out: &mut [f64; M]) -> Option<f64> {
-        debug_assert_eq!(M, self.layout.columns() + 1);
+    pub fn push<const M: usize, const P: usize>(
+        &mut self,
+        s: &Sample,
+        out: &mut [f64; P],
+    ) -> Option<f64> {
+        // Known at compile time for each M (the loops below unroll and `out` can live in
+        // registers).
+        let layout = const { Layout::with_bias_for_row_len(M) };
+        debug_assert_eq!(layout, self.layout);
+        // The rare paths (first sample, re-anchoring, large steps, compensation) are calls
+        // kept out of line, so the hot loop around this keeps its sums in registers.
         let mut alpha = s.angle_deg.to_radians();
         if let Some(c) = &self.compensation {
-            alpha = c.compensate_rad(alpha);
+            alpha = compensate_out_of_line(c, alpha);
         }
         if !self.started {
-            let (sh, ch) = (0.5 * alpha).sin_cos();
+            let (sh, ch) = sin_cos_out_of_line(0.5 * alpha);
             self.started = true;
             self.prev_t_s = s.t_s;
             self.prev_alpha_rad = alpha;
             self.prev_half = (ch, sh);
-            self.t_ref_s = s.t_s;
-            if self.layout.harmonics > 0 {
+            if !self.fixed_t_ref {
+                self.t_ref_s = s.t_s;
+            }
+            if layout.harmonics > 0 {
                 let mut h = [(0.0, 0.0); MAX_HARMONICS];
-                self.harmonics_of((ch, sh), &mut h);
+                Self::harmonics_of(layout.harmonics, (ch, sh), &mut h);
                 self.prev_harm = h;
             }
             return None;
@@ -237,12 +286,13 @@ impl RowBuilder {
         let small = half_step.abs() < 1e-3;
         let half = if small && self.since_anchor < 4096 {
             let x2 = half_step * half_step;
-            let c = 1.0 - x2 * (0.5 - x2 / 24.0);
-            let sn = half_step * (1.0 - x2 * (1.0 / 6.0 - x2 / 120.0));
+            // Multiplications by the reciprocals (a division by a constant stays a division).
+            let c = 1.0 - x2 * (0.5 - x2 * (1.0 / 24.0));
+            let sn = half_step * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0)));
             mul(self.prev_half, (c, sn))
         } else {
             self.since_anchor = 0;
-            let (sh, ch) = (0.5 * alpha).sin_cos();
+            let (sh, ch) = sin_cos_out_of_line(0.5 * alpha);
             (ch, sh)
         };
         let dt = s.t_s - self.prev_t_s;
@@ -252,32 +302,34 @@ impl RowBuilder {
             - st.vertical_rate_rad_s * dt;
         let sinc = if small {
             let x2 = half_step * half_step;
-            1.0 - x2 * (1.0 / 6.0 - x2 / 120.0)
+            1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0))
         } else {
-            half_step.sin() / half_step
+            sin_cos_out_of_line(half_step).0 / half_step
         };
         // e^{i(η+ψ)} = e^{iα_i/2} e^{iα_{i−1}/2} e^{iψ}.
-        let (c, sn) = mul(mul(half, self.prev_half), self.psi);
+        let eta = mul(half, self.prev_half);
+        let (c, sn) = if self.psi_is_zero {
+            eta
+        } else {
+            mul(eta, self.psi)
+        };
         let w = dt * sinc;
         out[0] = w * c;
         out[1] = -w * sn;
-        if self.layout.harmonics > 0 {
+        if layout.harmonics > 0 {
             let mut cur = [(0.0, 0.0); MAX_HARMONICS];
-            self.harmonics_of(half, &mut cur);
+            Self::harmonics_of(layout.harmonics, half, &mut cur);
             let scale = -st.sin_theta * crate::model::RAD_PER_ARCSEC;
-            for k in 0..self.layout.harmonics {
+            for k in 0..layout.harmonics {
                 out[2 + 2 * k] = scale * (cur[k].0 - self.prev_harm[k].0);
                 out[3 + 2 * k] = scale * (cur[k].1 - self.prev_harm[k].1);
             }
             self.prev_harm = cur;
         }
-        let mut col = 2 + 2 * self.layout.harmonics;
-        if self.layout.bias {
-            out[col] = dt;
-            col += 1;
-        }
-        if self.layout.drift {
-            out[col] = dt * (0.5 * (s.t_s + self.prev_t_s) - self.t_ref_s);
+        let col = 2 + 2 * layout.harmonics;
+        out[col] = dt;
+        if layout.drift {
+            out[col + 1] = dt * (0.5 * (s.t_s + self.prev_t_s) - self.t_ref_s);
         }
         out[M - 1] = y;
         self.prev_t_s = s.t_s;
@@ -288,10 +340,10 @@ impl RowBuilder {
 
     /// (sin kα, cos kα) for k = 1..=harmonics, from e^{iα/2}.
     #[inline(always)]
-    fn harmonics_of(&self, half: Phasor, out: &mut [(f64, f64); MAX_HARMONICS]) {
+    fn harmonics_of(harmonics: usize, half: Phasor, out: &mut [(f64, f64); MAX_HARMONICS]) {
         let full = mul(half, half);
         let mut z = full;
-        for slot in out.iter_mut().take(self.layout.harmonics) {
+        for slot in out.iter_mut().take(harmonics) {
             *slot = (z.1, z.0);
             z = mul(z, full);
         }
@@ -317,7 +369,7 @@ mod tests {
         };
         let st = setup();
         let mut rb = RowBuilder::new(st.clone(), layout, None);
-        let mut out = [0.0; 11];
+        let mut out = [0.0; 12];
         let mut prev: Option<Sample> = None;
         for i in 0..20_000 {
             let t = i as f64 * 0.001;
@@ -326,7 +378,7 @@ mod tests {
                 angle_deg: 10.0 * t + 0.3 * (7.0 * t).sin() + 1234.5,
                 counts: 77 + (i % 3),
             };
-            let got = rb.push(&s, &mut out);
+            let got = rb.push::<11, 12>(&s, &mut out);
             if let Some(p) = prev {
                 let dt = got.unwrap();
                 let (a0, a1) = (p.angle_deg.to_radians(), s.angle_deg.to_radians());
