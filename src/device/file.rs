@@ -657,6 +657,10 @@ pub struct FaultConfig {
     pub modbus_exception_register: Option<String>,
     /// The devices stop answering (connections closed) this long after start, s.
     pub disconnect_after_s: Option<f64>,
+    /// `northbench virtual`, Modbus TCP only: from this long after start (s) on, connections
+    /// opened before then get no answer any more (a stuck link: requests time out) while new
+    /// connections are served as usual.
+    pub unresponsive_after_s: Option<f64>,
     /// A garbage line is written on the serial links every n lines.
     pub garbage_every_n: u64,
     /// Each response/frame is delayed by a uniform random 0..jitter_max_s, s.
@@ -841,6 +845,11 @@ impl DeviceFile {
         if let Some(d) = self.faults.disconnect_after_s {
             if !(d.is_finite() && d >= 0.0) {
                 return Err(("faults.disconnect_after_s".into(), "must be ≥ 0".into()));
+            }
+        }
+        if let Some(d) = self.faults.unresponsive_after_s {
+            if !(d.is_finite() && d >= 0.0) {
+                return Err(("faults.unresponsive_after_s".into(), "must be ≥ 0".into()));
             }
         }
         Ok(())

@@ -270,6 +270,36 @@ pub trait Turntable: Send {
     }
     /// The limits this adapter enforces.
     fn limits(&self) -> TurntableLimits;
+    /// A way to stop the table that does not go through this adapter (whose link may be stuck
+    /// in the acquisition), for the emergency stop of a second Ctrl-C
+    /// ([`crate::procedure::abort`]). Adapters without one say why.
+    fn emergency_stop(&self) -> EmergencyStopPath {
+        EmergencyStopPath::Unavailable("this turntable adapter has no stop path of its own".into())
+    }
+}
+
+/// What [`Turntable::emergency_stop`] offers.
+pub enum EmergencyStopPath {
+    /// A stop that works on its own (a fresh connection, a shared flag): `describe` names it
+    /// in messages.
+    Available {
+        describe: String,
+        stop: crate::procedure::abort::EmergencyStop,
+    },
+    /// None; the reason goes into the warning logged when the acquirer is built.
+    Unavailable(String),
+}
+
+impl std::fmt::Debug for EmergencyStopPath {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            EmergencyStopPath::Available { describe, .. } => f
+                .debug_struct("Available")
+                .field("describe", describe)
+                .finish_non_exhaustive(),
+            EmergencyStopPath::Unavailable(why) => f.debug_tuple("Unavailable").field(why).finish(),
+        }
+    }
 }
 
 /// A source of RLG count samples.
@@ -318,6 +348,9 @@ impl<T: Turntable + ?Sized> Turntable for Box<T> {
     }
     fn limits(&self) -> TurntableLimits {
         (**self).limits()
+    }
+    fn emergency_stop(&self) -> EmergencyStopPath {
+        (**self).emergency_stop()
     }
 }
 

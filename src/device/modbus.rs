@@ -489,6 +489,96 @@ impl ModbusTurntable {
     }
 }
 
+/// The emergency stop of a Modbus TCP turntable ([`Turntable::emergency_stop`]): a fresh
+/// blocking connection to `address` (no tokio, nothing shared with the async adapter, whose
+/// link may be stuck) writing each `(name, register, value)` in turn as one request (function
+/// 06 for a one-word register, 16 for more; values through [`regs::encode`]). Every wait ends by
+/// `deadline`. All writes are attempted; the first error is returned.
+pub fn blocking_tcp_write(
+    address: &str,
+    unit: u8,
+    writes: &[(String, RegisterConfig, f64)],
+    deadline: std::time::Instant,
+) -> Result<(), String> {
+    use std::io::{Read, Write};
+    use std::net::{TcpStream, ToSocketAddrs};
+    let left = || {
+        deadline
+            .checked_duration_since(std::time::Instant::now())
+            .filter(|d| !d.is_zero())
+            .ok_or_else(|| format!("Modbus TCP {address}: out of time"))
+    };
+    let sa = address
+        .to_socket_addrs()
+        .map_err(|e| format!("cannot resolve {address}: {e}"))?
+        .next()
+        .ok_or_else(|| format!("{address} resolves to nothing"))?;
+    let mut s = TcpStream::connect_timeout(&sa, left()?)
+        .map_err(|e| format!("connect to {address}: {e}"))?;
+    let _ = s.set_nodelay(true);
+    let mut first_err = None;
+    for (i, (name, reg, value)) in writes.iter().enumerate() {
+        let mut one = || -> Result<(), String> {
+            let words = regs::encode(reg, *value).ok_or_else(|| {
+                format!(
+                    "value {value} does not fit register `{name}` ({:?})",
+                    reg.ty
+                )
+            })?;
+            let mut pdu = Vec::with_capacity(6 + 2 * words.len());
+            if words.len() == 1 {
+                pdu.push(0x06);
+                pdu.extend(reg.address.to_be_bytes());
+                pdu.extend(words[0].to_be_bytes());
+            } else {
+                pdu.push(0x10);
+                pdu.extend(reg.address.to_be_bytes());
+                pdu.extend((words.len() as u16).to_be_bytes());
+                pdu.push((2 * words.len()) as u8);
+                for w in &words {
+                    pdu.extend(w.to_be_bytes());
+                }
+            }
+            let tid = 0xE500u16.wrapping_add(i as u16).to_be_bytes();
+            let mut adu = Vec::with_capacity(7 + pdu.len());
+            adu.extend(tid);
+            adu.extend([0, 0]);
+            adu.extend(((pdu.len() + 1) as u16).to_be_bytes());
+            adu.push(unit);
+            adu.extend(&pdu);
+            let io = |e: std::io::Error| format!("writing register `{name}` on {address}: {e}");
+            s.set_write_timeout(Some(left()?)).map_err(io)?;
+            s.write_all(&adu).map_err(io)?;
+            s.set_read_timeout(Some(left()?)).map_err(io)?;
+            let mut head = [0u8; 7];
+            s.read_exact(&mut head).map_err(io)?;
+            let len = usize::from(u16::from_be_bytes([head[4], head[5]]));
+            if !(2..=254).contains(&len) || head[..2] != tid {
+                return Err(format!(
+                    "writing register `{name}` on {address}: not an answer to the request (header {head:02X?})"
+                ));
+            }
+            let mut body = vec![0u8; len - 1];
+            s.read_exact(&mut body).map_err(io)?;
+            match body.first() {
+                Some(&f) if f == pdu[0] => Ok(()),
+                Some(&f) if f == pdu[0] | 0x80 => Err(format!(
+                    "exception {:#04X} writing register `{name}` (address {}) on {address}",
+                    body.get(1).copied().unwrap_or(0),
+                    reg.address
+                )),
+                _ => Err(format!(
+                    "writing register `{name}` on {address}: unexpected answer {body:02X?}"
+                )),
+            }
+        };
+        if let Err(e) = one() {
+            first_err.get_or_insert(e);
+        }
+    }
+    first_err.map_or(Ok(()), Err)
+}
+
 /// Name of an exception code, e.g. `ServerDeviceFailure (0x04)`.
 pub fn exception_name(code: ExceptionCode) -> String {
     let n: u8 = code.into();
@@ -613,6 +703,38 @@ impl Turntable for ModbusTurntable {
 
     fn limits(&self) -> TurntableLimits {
         self.cfg.limits()
+    }
+
+    /// Modbus TCP: [`blocking_tcp_write`] of `run = 0`, then `rate_setpoint = 0` (what
+    /// [`Turntable::stop`] writes) over a fresh connection. Modbus RTU: none — the adapter holds
+    /// its serial port exclusively (TIOCEXCL and an exclusive flock), so a second opener is
+    /// refused.
+    fn emergency_stop(&self) -> super::EmergencyStopPath {
+        use super::EmergencyStopPath;
+        match &self.link {
+            Link::Tcp(addr) => {
+                let mut writes = Vec::new();
+                for name in ["run", "rate_setpoint"] {
+                    match self.reg(name) {
+                        Ok(r) => writes.push((name.to_string(), r, 0.0)),
+                        Err(e) => return EmergencyStopPath::Unavailable(e.to_string()),
+                    }
+                }
+                let (addr, unit) = (addr.clone(), self.map.slave_id);
+                EmergencyStopPath::Available {
+                    describe: format!("turntable modbus-tcp {addr} (fresh connection)"),
+                    stop: std::sync::Arc::new(move |deadline| {
+                        blocking_tcp_write(&addr, unit, &writes, deadline)
+                    }),
+                }
+            }
+            Link::Rtu { path, .. } => EmergencyStopPath::Unavailable(format!(
+                "modbus-rtu on {path}: the adapter holds the serial port exclusively (TIOCEXCL + flock), so no second path can open it"
+            )),
+            Link::Attached => EmergencyStopPath::Unavailable(
+                "an attached Modbus context has no address to reconnect to".into(),
+            ),
+        }
     }
 }
 

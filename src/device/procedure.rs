@@ -26,6 +26,9 @@ pub struct DeviceAcquirer {
     rt: tokio::runtime::Runtime,
     devices: Devices,
     turntable_log: SwitchableLog,
+    /// The turntable's emergency stop, registered with [`crate::procedure::abort`] while the
+    /// acquirer lives (None when the adapter has none: a warning said so).
+    _emergency_stop: Option<crate::procedure::abort::EmergencyStopGuard>,
 }
 
 /// A log sink that writes into the current run's file (or nowhere between runs).
@@ -155,6 +158,7 @@ impl DeviceAcquirer {
             inner,
             Box::new(turntable_log.clone()),
         ));
+        let emergency_stop = register_emergency_stop(&*devices.turntable);
         Ok(Self {
             file,
             source: source.display().to_string(),
@@ -162,6 +166,7 @@ impl DeviceAcquirer {
             rt,
             devices,
             turntable_log,
+            _emergency_stop: emergency_stop,
         })
     }
 
@@ -178,6 +183,27 @@ impl DeviceAcquirer {
             ..RunMeta::default()
         });
         meta
+    }
+}
+
+/// Register the turntable's own stop path for the second Ctrl-C; without one, say so loudly:
+/// that Ctrl-C will then exit without commanding the table to stop.
+fn register_emergency_stop(
+    tt: &dyn super::Turntable,
+) -> Option<crate::procedure::abort::EmergencyStopGuard> {
+    match tt.emergency_stop() {
+        super::EmergencyStopPath::Available { describe, stop } => {
+            tracing::debug!("emergency stop for a second Ctrl-C: {describe}");
+            Some(crate::procedure::abort::register_emergency_stop(
+                describe, stop,
+            ))
+        }
+        super::EmergencyStopPath::Unavailable(why) => {
+            tracing::warn!(
+                "no emergency stop for this turntable ({why}): a second Ctrl-C exits WITHOUT commanding the table to stop; stop with one Ctrl-C and let the run stop the table, and rely on the controller's watchdog otherwise"
+            );
+            None
+        }
     }
 }
 

@@ -379,6 +379,9 @@ impl<T: Turntable> Turntable for RecordingTurntable<T> {
     fn limits(&self) -> TurntableLimits {
         self.inner.limits()
     }
+    fn emergency_stop(&self) -> super::EmergencyStopPath {
+        self.inner.emergency_stop()
+    }
 }
 
 /// Answers from a turntable log, in order.

@@ -371,6 +371,16 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
     fn limits(&self) -> TurntableLimits {
         self.cfg.limits()
     }
+
+    /// None: the adapter holds its serial port exclusively (TIOCEXCL and an exclusive flock),
+    /// so a second path cannot open it, and writing into the adapter's own port from outside
+    /// could cut a command in flight.
+    fn emergency_stop(&self) -> super::EmergencyStopPath {
+        super::EmergencyStopPath::Unavailable(format!(
+            "serial on {}: the adapter holds the port exclusively (TIOCEXCL + flock), so no second path can open it",
+            self.scfg.path
+        ))
+    }
 }
 
 #[cfg(test)]

@@ -484,6 +484,18 @@ impl Turntable for SimTurntable {
     fn limits(&self) -> TurntableLimits {
         self.bench.limits
     }
+
+    /// Commands the shared simulated bench to stop directly (no jitter, no injected faults).
+    fn emergency_stop(&self) -> super::EmergencyStopPath {
+        let bench = self.bench.clone();
+        super::EmergencyStopPath::Available {
+            describe: "turntable sim (shared bench)".into(),
+            stop: Arc::new(move |_deadline| {
+                bench.command(0.0);
+                Ok(())
+            }),
+        }
+    }
 }
 
 /// The simulated RLG: steps the bench one sample per call (or per real-time tick).

@@ -206,11 +206,13 @@ impl VirtualHardware {
                         if bench.is_disconnected() {
                             return Ok(None);
                         }
+                        let opened_at_s = bench.lock().physics.t_s();
                         Ok(Some((
                             svc,
                             CutStream {
                                 inner: stream,
                                 bench,
+                                opened_at_s,
                             },
                         )))
                     }
@@ -383,10 +385,22 @@ async fn until_down(bench: SimBench, mut shut: watch::Receiver<bool>) {
 }
 
 /// A TCP stream that reads EOF once the injected disconnect has happened, so the server
-/// closes the connection.
+/// closes the connection, and that goes silent (never reads again) once the injected
+/// unresponsiveness has begun, if it was opened before.
 struct CutStream<T> {
     inner: T,
     bench: SimBench,
+    /// Bench time when the connection was accepted, s.
+    opened_at_s: f64,
+}
+
+impl<T> CutStream<T> {
+    fn stuck(&self) -> bool {
+        self.bench
+            .faults
+            .unresponsive_after_s
+            .is_some_and(|h| self.opened_at_s < h && self.bench.lock().physics.t_s() >= h)
+    }
 }
 
 impl<T: AsyncRead + Unpin> AsyncRead for CutStream<T> {
@@ -397,6 +411,10 @@ impl<T: AsyncRead + Unpin> AsyncRead for CutStream<T> {
     ) -> Poll<std::io::Result<()>> {
         if self.bench.is_disconnected() {
             return Poll::Ready(Ok(()));
+        }
+        if self.stuck() {
+            // Never woken: the connection hangs until the client gives up or the server stops.
+            return Poll::Pending;
         }
         Pin::new(&mut self.inner).poll_read(cx, buf)
     }
