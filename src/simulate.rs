@@ -669,6 +669,29 @@ impl Simulator {
         &self.scenario
     }
 
+    /// [`Simulator::new`], then keep turning (unrecorded) after the settling until the zero
+    /// pulse (the true angle crossing a multiple of 360°): the first recorded sample is the
+    /// first one past it, within one sample's travel, so a duration of whole revolutions
+    /// records whole revolutions from the zero reference. `None` if no zero pulse comes within
+    /// 1.5 revolutions at the scenario's rate (a rate too small for the sample period).
+    pub fn new_at_zero_pulse(scenario: &Scenario) -> Option<Self> {
+        let mut sim = Self::new(scenario);
+        let per_rev = 360.0 / (scenario.turntable.rate_dps * sim.dt);
+        let max_steps = (1.5 * per_rev).ceil();
+        if !(max_steps.is_finite() && max_steps < 1e10) {
+            return None;
+        }
+        let start = sim.prev_abs_t;
+        for k in 1..=max_steps as u64 {
+            let t = start + k as f64 * sim.dt;
+            if sim.step_to(t).3 {
+                sim.traj.record_start_s = t;
+                return Some(sim);
+            }
+        }
+        None
+    }
+
     /// Run the unrecorded acceleration and settling, in steps of one sample period.
     fn spin_up(&mut self) {
         let start = self.traj.record_start_s;
@@ -879,6 +902,31 @@ mod tests {
         let s = quiet(72.0); // two revolutions at 10°/s
         let pulses = Simulator::new(&s).filter(|x| x.zero_pulse).count();
         assert_eq!(pulses, 2);
+    }
+
+    #[test]
+    fn recording_can_start_at_the_zero_pulse() {
+        for dir in [Direction::Cw, Direction::Ccw] {
+            let mut s = quiet(36.0);
+            s.turntable.direction = dir;
+            let v: Vec<_> = Simulator::new_at_zero_pulse(&s).unwrap().collect();
+            let step = 10.0 * s.sampling.period_s;
+            let (a0, a1) = (v[0].true_angle_deg, v.last().unwrap().true_angle_deg);
+            // Just past a multiple of 360° in the direction of rotation, within one sample.
+            let past = (dir.sign() * a0).rem_euclid(360.0);
+            assert!(past <= step + 1e-9, "{dir:?}: first angle {a0}");
+            assert!(
+                a0.abs() > 300.0,
+                "{dir:?}: the zero pulse after the settling: {a0}"
+            );
+            // 36 s at 10 °/s: one revolution.
+            assert!(
+                ((a1 - a0).abs() - 360.0).abs() < 1e-9,
+                "{dir:?}: {a0} → {a1}"
+            );
+            // Only the end pulse falls inside the recording.
+            assert_eq!(v.iter().filter(|x| x.zero_pulse).count(), 1, "{dir:?}");
+        }
     }
 
     #[test]

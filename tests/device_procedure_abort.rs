@@ -10,7 +10,10 @@ fn operator_stop_aborts_the_run_and_keeps_the_samples() {
     let text = std::fs::read_to_string(common::devices_dir().join("sim.toml"))
         .unwrap()
         .replace("clock = \"as-fast-as-possible\"", "clock = \"real-time\"")
-        .replace("max_accel_dps2 = 10.0", "max_accel_dps2 = 20.0");
+        .replace("max_accel_dps2 = 10.0", "max_accel_dps2 = 20.0")
+        // Turning CCW from 20°, the table reaches its zero pulse (where recording starts)
+        // about 2.3 s in.
+        .replace("[sim]\n", "[sim]\ninitial_angle_deg = 20.0\n");
     let devices = dir.path().join("devices.toml");
     std::fs::write(&devices, &text).unwrap();
     let mut acq = acquirer_for_device_file(&devices).unwrap();
@@ -26,7 +29,7 @@ fn operator_stop_aborts_the_run_and_keeps_the_samples() {
         calibration: None,
     };
     let stopper = std::thread::spawn(|| {
-        std::thread::sleep(std::time::Duration::from_millis(1500));
+        std::thread::sleep(std::time::Duration::from_millis(4000));
         northbench::procedure::abort::request();
     });
     let out = dir.path().join("run-01");

@@ -128,7 +128,11 @@ fn second_sigint_stops_the_table_on_its_own_connection_and_exits_130() {
             .unwrap(),
     );
     let run_err = lines_of(run.0.stderr.take().unwrap());
-    wait_for(&run_err, "recording", Duration::from_secs(10));
+    wait_for(
+        &run_err,
+        "waiting for the zero pulse",
+        Duration::from_secs(15),
+    );
     // Past the spin-up (which polls the status) and into the stuck link, which the latched
     // recording does not use.
     while served.elapsed() < Duration::from_secs_f64(hang_after_s + 0.5) {

@@ -1,5 +1,7 @@
-//! The acquisition loop: spin the table up, wait for the rate, record paired samples, and
-//! always command stop afterwards — on success, on any device error and on abort.
+//! The acquisition loop: spin the table up, wait for the rate, dwell, optionally wait for the
+//! zero pulse and record whole revolutions from it ([`AcquireConfig::revolutions`]), record
+//! paired samples, and always command stop afterwards — on success, on any device error and on
+//! abort.
 //!
 //! Time is the RLG's sample time, so the `sim` devices can run as fast as possible. In
 //! timestamped mode the turntable angle is polled every `poll_every_samples` samples and the
@@ -37,6 +39,15 @@ pub struct AcquireConfig {
     pub accel_dps2: Option<f64>,
     /// Keep discarding samples this long after the rate is reached, s of sample time.
     pub dwell_s: f64,
+    /// `None`: record `duration_s` from the first sample after the dwell. `Some(n)`: after the
+    /// dwell, wait for the zero pulse (see [`ZeroPulses`]) and record from the first sample
+    /// past it to the first sample past the n-th zero pulse after it: n whole revolutions
+    /// (`duration_s` is then unused). n ≥ 1.
+    pub revolutions: Option<u64>,
+    /// With `revolutions`: give up waiting for the zero pulse after this long, s of sample
+    /// time (`DeviceFault`); `None`: 1.5 revolutions at the commanded rate + 2 s. The n
+    /// revolutions themselves must be recorded within 1.5 × their nominal time + 2 s.
+    pub zero_pulse_timeout_s: Option<f64>,
 }
 
 impl AcquireConfig {
@@ -51,7 +62,82 @@ impl AcquireConfig {
             capture_block: 62,
             accel_dps2: None,
             dwell_s: 0.0,
+            revolutions: None,
+            zero_pulse_timeout_s: None,
         }
+    }
+
+    /// Whole revolutions from the zero pulse: `ceil(duration_s · rate_dps / 360)` of them (at
+    /// least 1), i.e. the requested duration rounded up to whole revolutions.
+    pub fn whole_revolutions(rate_dps: f64, direction: Direction, duration_s: f64) -> Self {
+        let mut c = Self::new(rate_dps, direction, duration_s);
+        c.revolutions = Some(revolutions_for(duration_s, rate_dps));
+        c
+    }
+}
+
+/// Whole revolutions covering `duration_s` at `rate_dps`: `ceil(duration_s · rate_dps / 360)`,
+/// at least 1 (a product within 1e-9 of a whole number counts as that number).
+pub fn revolutions_for(duration_s: f64, rate_dps: f64) -> u64 {
+    let r = (duration_s * rate_dps.abs() / 360.0 - 1e-9).ceil();
+    if r.is_finite() && r >= 1.0 {
+        r as u64
+    } else {
+        1
+    }
+}
+
+/// Zero pulses seen in the latched encoder angle: the encoder reading (referenced to its
+/// index, in [0, 360)) passing 0° in the direction of rotation between two samples. This is
+/// what every adapter delivers at the sample instant (in the RLG frame or the capture buffer;
+/// interpolated in timestamped mode); the status flag `zero_pulse_seen` only says the index
+/// was seen once since power-up and cannot time a revolution. The angle is unwrapped and a
+/// pulse counted when it first enters a new turn, so jitter back and forth across 0° counts
+/// once.
+#[derive(Debug, Clone)]
+pub struct ZeroPulses {
+    sign: f64,
+    last_wrapped: Option<f64>,
+    /// Unwrapped angle × sign, deg (increasing in the direction of rotation).
+    travel_deg: f64,
+    start_deg: f64,
+    turn: i64,
+}
+
+impl ZeroPulses {
+    pub fn new(direction: Direction) -> Self {
+        Self {
+            sign: direction.sign(),
+            last_wrapped: None,
+            travel_deg: 0.0,
+            start_deg: 0.0,
+            turn: 0,
+        }
+    }
+
+    /// Add the next sample's angle (deg, any wrap); true when a zero pulse fell in the interval
+    /// since the previous one.
+    pub fn push(&mut self, angle_deg: f64) -> bool {
+        let a = super::wrap_deg(angle_deg);
+        let Some(p) = self.last_wrapped.replace(a) else {
+            self.travel_deg = self.sign * a;
+            self.start_deg = self.travel_deg;
+            self.turn = (self.travel_deg / 360.0).floor() as i64;
+            return false;
+        };
+        self.travel_deg += self.sign * crate::model::wrap_deg_pm180(a - p);
+        let turn = (self.travel_deg / 360.0).floor() as i64;
+        if turn > self.turn {
+            self.turn = turn;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Angle turned in the direction of rotation since the first sample, deg.
+    pub fn travel_deg(&self) -> f64 {
+        self.travel_deg - self.start_deg
     }
 }
 
@@ -158,6 +244,18 @@ async fn run(
         limits.check_accel(a)?;
         tt.set_acceleration(a).await?;
     }
+    if let Some(n) = cfg.revolutions {
+        if n == 0 || cfg.rate_dps <= 0.0 {
+            return Err(GenericError::new(
+                ErrorKind::Configuration,
+                format!(
+                    "whole revolutions need n ≥ 1 and a rate above 0 (got n = {n}, rate {} deg/s)",
+                    cfg.rate_dps
+                ),
+            )
+            .into());
+        }
+    }
     tt.command_rate(cfg.rate_dps, cfg.direction).await?;
     let target = cfg.rate_dps * cfg.direction.sign();
     let poll = cfg.poll_every_samples.max(1);
@@ -211,16 +309,54 @@ async fn run(
     let mut k: u64 = 0;
     let mut last_ts = 0.0;
     let mut handed = 0usize;
+    let mut fresh: Vec<PairedSample> = Vec::new();
+    // Whole revolutions: the zero pulses, and where the recording stands.
+    let mut pulses = ZeroPulses::new(cfg.direction);
+    let mut counted: Option<u64> = None;
+    let rev_s = 360.0 / cfg.rate_dps;
+    let wait_s = cfg.zero_pulse_timeout_s.unwrap_or(1.5 * rev_s + 2.0);
+    let mut t_recording: Option<f64> = None;
+    if cfg.revolutions.is_some() {
+        tracing::info!("at rate; waiting for the zero pulse (at most {wait_s:.1} s)");
+    }
     loop {
         let s = next(rlg).await?;
         let t0 = *t_start.get_or_insert(s.timestamp_s);
-        // Both ends are included (N + 1 samples for N periods, the first one the reference,
-        // as in a session); timestamps are whole µs: allow for rounding in the difference.
-        let done = s.timestamp_s - t0 >= cfg.duration_s - 1e-9;
+        // Duration: both ends are included (N + 1 samples for N periods, the first one the
+        // reference, as in a session); timestamps are whole µs: allow for rounding in the
+        // difference. Revolutions end on the paired angles below.
+        let done = cfg.revolutions.is_none() && s.timestamp_s - t0 >= cfg.duration_s - 1e-9;
         last_ts = f64::max(last_ts, s.timestamp_s);
+        if let Some(n) = cfg.revolutions {
+            match t_recording {
+                None if s.timestamp_s - t0 > wait_s => {
+                    return Err(GenericError::new(
+                        ErrorKind::DeviceFault,
+                        format!(
+                            "no zero pulse within {wait_s:.1} s at rate (the encoder angle moved {:.1}° in that time)",
+                            pulses.travel_deg()
+                        ),
+                    )
+                    .into())
+                }
+                Some(tr) if s.timestamp_s - tr > 1.5 * n as f64 * rev_s + 2.0 => {
+                    return Err(GenericError::new(
+                        ErrorKind::DeviceFault,
+                        format!(
+                            "only {} of {n} revolutions recorded in {:.1} s at a commanded {} deg/s",
+                            counted.unwrap_or(0),
+                            s.timestamp_s - tr,
+                            cfg.rate_dps
+                        ),
+                    )
+                    .into())
+                }
+                _ => {}
+            }
+        }
         match (mode, s.latched_angle_deg) {
             (SyncMode::Latched, Some(a)) => {
-                out.push(PairedSample::latched(&s, a, AngleSource::Frame));
+                fresh.push(PairedSample::latched(&s, a, AngleSource::Frame));
             }
             (SyncMode::Latched, None) => {
                 capture.push(s);
@@ -241,7 +377,7 @@ async fn run(
                                 "capture buffer answer too short",
                             )
                         })?;
-                        out.push(PairedSample::latched(&c, a, AngleSource::CaptureBuffer));
+                        fresh.push(PairedSample::latched(&c, a, AngleSource::CaptureBuffer));
                     }
                 }
             }
@@ -251,15 +387,46 @@ async fn run(
                     let st = tt.status().await?;
                     pairer.push_poll(last_ts, st.angle_deg);
                 }
-                pairer.drain(out);
+                pairer.drain(&mut fresh);
             }
         }
         k += 1;
-        if out.len() - handed >= SINK_BLOCK || done {
+        let mut finished = done;
+        match cfg.revolutions {
+            None => out.append(&mut fresh),
+            Some(n) => {
+                for p in fresh.drain(..) {
+                    let pulse = pulses.push(p.angle_deg);
+                    match counted {
+                        None if pulse => {
+                            tracing::info!(
+                                "zero pulse at {:.4}°: recording {n} revolution(s)",
+                                p.angle_deg
+                            );
+                            counted = Some(0);
+                            t_recording = Some(p.t_s);
+                            out.push(p);
+                        }
+                        None => {}
+                        Some(c) => {
+                            out.push(p);
+                            let c = c + u64::from(pulse);
+                            counted = Some(c);
+                            if c >= n {
+                                finished = true;
+                                break;
+                            }
+                        }
+                    }
+                }
+                fresh.clear();
+            }
+        }
+        if out.len() - handed >= SINK_BLOCK || (finished && out.len() > handed) {
             sink(&out[handed..])?;
             handed = out.len();
         }
-        if done {
+        if finished {
             break;
         }
     }

@@ -2,8 +2,9 @@
 //! planned run through the device layer into a session directory.
 //!
 //! Each run: command the rate and direction, wait for the rate (stall → `DeviceFault`), dwell
-//! `settle_time_s`, record `duration_s` of paired samples, always command stop — also on the
-//! operator stop of [`crate::procedure::abort`]. A failed run leaves a session marked
+//! `settle_time_s`, wait for the zero pulse (none within 1.5 revolutions → `DeviceFault`),
+//! record whole revolutions from it (`duration_s` rounded up, [`RunPlan::revolutions`]),
+//! always command stop — also on the operator stop of [`crate::procedure::abort`]. A failed run leaves a session marked
 //! incomplete with what was recorded and returns `ProcedureError::Device` (with the error
 //! kind) or `ProcedureError::Aborted`.
 
@@ -258,7 +259,10 @@ impl Acquirer for DeviceAcquirer {
     }
 
     fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError> {
-        let mut cfg = AcquireConfig::new(plan.rate_dps, plan.direction, plan.duration_s);
+        // Whole revolutions from the zero pulse.
+        let mut cfg =
+            AcquireConfig::whole_revolutions(plan.rate_dps, plan.direction, plan.duration_s);
+        debug_assert_eq!(cfg.revolutions, Some(plan.revolutions()));
         cfg.rate_tolerance_dps = plan.settle_tolerance_dps;
         cfg.settle_timeout_s = self.file.turntable.settle_timeout_s;
         cfg.dwell_s = plan.settle_time_s;

@@ -38,6 +38,19 @@ pub struct RunPlan {
     pub calibration: Option<crate::model::EncoderError>,
 }
 
+impl RunPlan {
+    /// Whole revolutions a run records, starting at the zero pulse: `duration_s` rounded up to
+    /// whole revolutions, `ceil(duration_s · rate_dps / 360)` (at least 1).
+    pub fn revolutions(&self) -> u64 {
+        crate::device::acquire::revolutions_for(self.duration_s, self.rate_dps)
+    }
+
+    /// The nominal recorded time, `revolutions × 360 / rate_dps`, s.
+    pub fn recorded_duration_s(&self) -> f64 {
+        self.revolutions() as f64 * 360.0 / self.rate_dps
+    }
+}
+
 /// What recording a run produced.
 #[derive(Debug, Clone, Default)]
 pub struct RunRecording {
@@ -116,7 +129,8 @@ impl Acquirer for SimAcquirer {
         sc.turntable.direction = plan.direction;
         sc.turntable.rate_dps = plan.rate_dps;
         sc.turntable.settle_s = plan.settle_time_s;
-        sc.sampling.duration_s = plan.duration_s;
+        // Whole revolutions from the zero pulse (Simulator::new_at_zero_pulse).
+        sc.sampling.duration_s = plan.recorded_duration_s();
         sc.sampling.seed = self.world.sampling.seed.wrapping_add(plan.index as u64);
         sc.validate(Path::new("the simulated bench"))?;
         let mut meta = sc.session_meta();
@@ -137,7 +151,14 @@ impl Acquirer for SimAcquirer {
         let mut stopped = false;
         let mut live = crate::solve::LiveEstimate::new(&meta, plan.calibration.clone());
         let tenth = (total / 10).max(1);
-        for s in Simulator::new(&sc) {
+        let sim = Simulator::new_at_zero_pulse(&sc).ok_or_else(|| {
+            ProcedureError::Device(format!(
+                "run {}: no zero pulse within 1.5 revolutions at {} °/s",
+                plan.index + 1,
+                plan.rate_dps
+            ))
+        })?;
+        for s in sim {
             let sample = s.sample();
             w.push(&sample).map_err(io)?;
             live.push(&sample);
@@ -378,10 +399,12 @@ fn run_steps(
                 base
             ));
             tracing::info!(
-                "{}: recording {} s at {} °/s",
+                "{}: recording {} whole revolution(s) from the zero pulse ({:.1} s at {} °/s; {} s asked)",
                 phase.name,
-                plan.duration_s,
-                plan.rate_dps
+                plan.revolutions(),
+                plan.recorded_duration_s(),
+                plan.rate_dps,
+                plan.duration_s
             );
             if abort::requested() {
                 return Err(ProcedureError::Aborted(format!(

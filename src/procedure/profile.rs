@@ -89,7 +89,8 @@ impl DirectionScheme {
 pub struct RunsSection {
     /// Runs per position.
     pub count: usize,
-    /// Recorded time per run, s.
+    /// Recorded time per run, s, rounded up to whole revolutions: each run records
+    /// `ceil(duration_s · rate_dps / 360)` revolutions starting at the zero pulse.
     pub duration_s: f64,
     /// Table rate magnitude, °/s.
     pub rate_dps: f64,

@@ -114,6 +114,10 @@ pub struct RunSummary {
     pub direction: String,
     pub base_angle_deg: f64,
     pub samples: u64,
+    /// Whole revolutions recorded from the zero pulse (the profile's duration rounded up).
+    pub revolutions: u64,
+    /// Their nominal time, `revolutions × 360 / rate`, s.
+    pub recorded_duration_s: f64,
     pub sync_mode: String,
     pub azimuth_deg: f64,
     pub azimuth_sigma_arcsec: f64,
@@ -137,6 +141,8 @@ impl RunSummary {
             direction: plan.direction.as_str().into(),
             base_angle_deg: plan.base_angle_deg,
             samples: rec.samples,
+            revolutions: plan.revolutions(),
+            recorded_duration_s: plan.recorded_duration_s(),
             sync_mode: rec.sync_mode.clone(),
             azimuth_deg: f64::NAN,
             azimuth_sigma_arcsec: f64::NAN,
@@ -163,6 +169,8 @@ impl RunSummary {
             direction: plan.direction.as_str().into(),
             base_angle_deg: plan.base_angle_deg,
             samples: rec.samples,
+            revolutions: plan.revolutions(),
+            recorded_duration_s: plan.recorded_duration_s(),
             sync_mode: rec.sync_mode.clone(),
             azimuth_deg: sol.azimuth_deg,
             azimuth_sigma_arcsec: sol.azimuth_sigma_arcsec,
