@@ -94,3 +94,52 @@ fn a_device_fault_keeps_the_partial_session_and_names_the_kind() {
     let meta = northbench::session::SessionMeta::read(&out).unwrap();
     assert_eq!(meta.run.unwrap().complete, Some(false));
 }
+
+/// A device run off a terminal reports like the simulator's: a log line every tenth of the
+/// run with the live azimuth estimate, which ends where the final solve ends.
+#[test]
+fn device_runs_log_progress_with_the_live_azimuth() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rec");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_northbench"))
+        .args([
+            "run",
+            root.join("profiles/ci-smoke.toml").to_str().unwrap(),
+            "--devices",
+            root.join("devices/sim.toml").to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("record.json")).unwrap()).unwrap();
+    for run in 1..=2 {
+        let lines: Vec<&str> = stderr
+            .lines()
+            .filter(|l| l.contains(&format!("run {run}: ")) && l.contains("% recorded"))
+            .collect();
+        assert!(
+            lines.len() >= 9,
+            "run {run}: {} progress lines\n{stderr}",
+            lines.len()
+        );
+        let last = lines.last().unwrap();
+        assert!(last.contains("100 % recorded"), "{last}");
+        let live: f64 = last
+            .split("azimuth so far ")
+            .nth(1)
+            .and_then(|r| r.split('°').next())
+            .and_then(|x| x.parse().ok())
+            .unwrap_or_else(|| panic!("no live azimuth in {last:?}"));
+        let solved = rec["runs"][run - 1]["azimuth_deg"].as_f64().unwrap();
+        assert!(
+            (live - solved).abs() * 3600.0 < 10.0,
+            "run {run}: live {live}° vs solved {solved}°"
+        );
+        assert_eq!(rec["runs"][run - 1]["revolutions"], 1);
+    }
+}

@@ -297,6 +297,10 @@ impl Acquirer for DeviceAcquirer {
         let mut writer = SessionWriter::create(dir, &meta_recording)?;
         let mut rows = SessionRows::default();
         let mut written = 0u64;
+        // The same progress bar / log lines (and live azimuth) as the embedded simulator's.
+        let expected =
+            (plan.recorded_duration_s() * self.file.rlg.sample_rate_hz).round() as u64 + 1;
+        let mut progress = crate::procedure::RunProgress::new(plan, &meta_recording, expected);
         let mut sink = |block: &[PairedSample]| -> Result<(), BoxError> {
             let disk = |e: std::io::Error| -> BoxError {
                 super::GenericError::new(
@@ -307,9 +311,11 @@ impl Acquirer for DeviceAcquirer {
             };
             for r in rows.convert(block) {
                 writer.push(&r).map_err(disk)?;
+                progress.push(&r);
             }
             writer.flush().map_err(disk)?;
             written += block.len() as u64;
+            progress.update();
             Ok(())
         };
         let res: Result<Acquisition, AcquireError> = self.rt.block_on(acquire_streaming(
@@ -320,6 +326,7 @@ impl Acquirer for DeviceAcquirer {
             &mut sink,
         ));
         self.turntable_log.set(None);
+        progress.finish();
         let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
         match res {
             Ok(a) => {

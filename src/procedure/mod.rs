@@ -138,19 +138,6 @@ impl Acquirer for SimAcquirer {
             run.complete = Some(false);
             run.source = Some("run (embedded simulator)".into());
         }
-        let mut w = SessionWriter::create(dir, &meta)?;
-        let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
-        let mut n = 0u64;
-        // Flush once per simulated second, as a live recording does.
-        let flush_every = (1.0 / sc.sampling.period_s).max(1.0) as u64;
-        let total = sc.sample_count() as u64;
-        let bar = progress_bar(
-            total,
-            &format!("run {} ({})", plan.index + 1, plan.direction.as_str()),
-        );
-        let mut stopped = false;
-        let mut live = crate::solve::LiveEstimate::new(&meta, plan.calibration.clone());
-        let tenth = (total / 10).max(1);
         let sim = Simulator::new_at_zero_pulse(&sc).ok_or_else(|| {
             ProcedureError::Device(format!(
                 "run {}: no zero pulse within 1.5 revolutions at {} °/s",
@@ -158,38 +145,29 @@ impl Acquirer for SimAcquirer {
                 plan.rate_dps
             ))
         })?;
+        let mut w = SessionWriter::create(dir, &meta)?;
+        let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
+        let mut n = 0u64;
+        // Flush once per simulated second, as a live recording does.
+        let flush_every = (1.0 / sc.sampling.period_s).max(1.0) as u64;
+        let total = sc.sample_count() as u64;
+        let mut progress = RunProgress::new(plan, &meta, total);
+        let mut stopped = false;
         for s in sim {
             let sample = s.sample();
             w.push(&sample).map_err(io)?;
-            live.push(&sample);
+            progress.push(&sample);
             n += 1;
             if n % flush_every == 0 {
                 w.flush().map_err(io)?;
-                bar.set_position(n);
-                let estimate = live.estimate();
-                if let Some((az, sigma)) = estimate {
-                    bar.set_message(format!(
-                        "run {} azimuth {az:.4}° ± {sigma:.0}″",
-                        plan.index + 1
-                    ));
-                }
-                if bar.is_hidden() && n % tenth < flush_every {
-                    tracing::info!(
-                        "run {}: {:.0} % recorded{}",
-                        plan.index + 1,
-                        100.0 * n as f64 / total as f64,
-                        estimate
-                            .map(|(a, s)| format!(", azimuth so far {a:.4}° ± {s:.0}″"))
-                            .unwrap_or_default()
-                    );
-                }
+                progress.update();
                 if abort::requested() {
                     stopped = true;
                     break;
                 }
             }
         }
-        bar.finish_and_clear();
+        progress.finish();
         if let Some(run) = meta.run.as_mut() {
             run.complete = Some(!stopped);
         }
@@ -243,6 +221,81 @@ impl Acquirer for ReplayAcquirer {
             sync_mode: "replayed".into(),
             integrity_notes: Vec::new(),
         })
+    }
+}
+
+/// How a run's recording is reported, the same on every acquirer: on a terminal a progress
+/// bar with the phase, the ETA and the live azimuth estimate ± σ (formal, arcsec) converging
+/// as data arrives; otherwise a plain log line at every tenth of the run, with the estimate.
+pub struct RunProgress {
+    bar: indicatif::ProgressBar,
+    live: crate::solve::LiveEstimate,
+    run: usize,
+    total: u64,
+    n: u64,
+    next_log: u64,
+}
+
+impl RunProgress {
+    /// For run `plan` of `total_samples` samples described by `meta` (the session's metadata,
+    /// which the live estimate uses like the final solve).
+    pub fn new(plan: &RunPlan, meta: &SessionMeta, total_samples: u64) -> Self {
+        let total = total_samples.max(1);
+        RunProgress {
+            bar: progress_bar(
+                total,
+                &format!("run {} ({})", plan.index + 1, plan.direction.as_str()),
+            ),
+            live: crate::solve::LiveEstimate::new(meta, plan.calibration.clone()),
+            run: plan.index + 1,
+            total,
+            n: 0,
+            next_log: (total / 10).max(1),
+        }
+    }
+
+    /// One recorded sample (as written to the session).
+    pub fn push(&mut self, s: &crate::session::Sample) {
+        self.live.push(s);
+        self.n += 1;
+    }
+
+    /// Samples pushed so far.
+    pub fn samples(&self) -> u64 {
+        self.n
+    }
+
+    /// Show where the run stands (call every block, e.g. once per second of data).
+    pub fn update(&mut self) {
+        self.bar.set_position(self.n.min(self.total));
+        let estimate = self.live.estimate();
+        if let Some((az, sigma)) = estimate {
+            self.bar
+                .set_message(format!("run {} azimuth {az:.4}° ± {sigma:.0}″", self.run));
+        }
+        if self.bar.is_hidden() && self.n >= self.next_log {
+            while self.next_log <= self.n {
+                self.next_log += (self.total / 10).max(1);
+            }
+            tracing::info!(
+                "run {}: {:.0} % recorded{}",
+                self.run,
+                (100.0 * self.n as f64 / self.total as f64).min(100.0),
+                estimate
+                    .map(|(a, s)| format!(", azimuth so far {a:.4}° ± {s:.0}″"))
+                    .unwrap_or_default()
+            );
+        }
+    }
+
+    /// The estimate so far: azimuth (deg) and formal σ (arcsec).
+    pub fn estimate(&self) -> Option<(f64, f64)> {
+        self.live.estimate()
+    }
+
+    /// Clear the bar.
+    pub fn finish(self) {
+        self.bar.finish_and_clear();
     }
 }
 
