@@ -49,9 +49,15 @@ fn operator_stop_aborts_the_run_and_keeps_the_samples() {
     let meta = northbench::session::SessionMeta::read(&out).unwrap();
     assert_eq!(meta.run.unwrap().complete, Some(false));
     let rows = std::fs::read_to_string(out.join("samples.csv")).unwrap_or_default();
-    assert!(
-        rows.lines().count() > 100,
-        "samples kept: {}",
-        rows.lines().count()
-    );
+    let rows = rows.lines().count() as u64 - 1;
+    assert!(rows > 100, "samples kept: {rows}");
+    // The message counts what is on disk: the blocks streamed plus the unhanded tail.
+    let kept: u64 = e
+        .to_string()
+        .split("its ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no sample count in {e}"));
+    assert_eq!(kept, rows, "{e}");
 }

@@ -314,3 +314,67 @@ async fn real_time_clock_paces_samples() {
         "300 samples at 1 kHz took {el} s"
     );
 }
+
+/// Streaming keeps only what the sink has not had: nothing is returned after a clean end,
+/// blocks stay near SINK_BLOCK, and on an abort the unhanded tail plus the handed count give
+/// every sample recorded.
+#[tokio::test]
+async fn streaming_hands_samples_on_and_keeps_none() {
+    use northbench::device::acquire::{acquire_streaming, SINK_BLOCK};
+    let f = sim_with("", "");
+    let mut d = open_devices(&f).unwrap();
+    let (mut blocks, mut total, mut largest) = (0u64, 0u64, 0usize);
+    let a = bounded(acquire_streaming(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(20.0),
+        std::future::pending(),
+        &mut |b| {
+            blocks += 1;
+            total += b.len() as u64;
+            largest = largest.max(b.len());
+            Ok(())
+        },
+    ))
+    .await
+    .unwrap();
+    assert!(a.samples.is_empty(), "{} samples kept", a.samples.len());
+    assert_eq!((a.handed, total), (20_001, 20_001));
+    assert!(
+        blocks >= 20 && largest <= SINK_BLOCK,
+        "{blocks} blocks, largest {largest}"
+    );
+
+    // Aborted mid-run: what the sink had plus what is returned is everything recorded.
+    let mut d = open_devices(&f).unwrap();
+    let seen = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let s2 = seen.clone();
+    let abort = async move {
+        while s2.load(std::sync::atomic::Ordering::SeqCst) < 5_500 {
+            tokio::task::yield_now().await;
+        }
+    };
+    let (mut total, mut last_seq) = (0u64, 0u64);
+    let e = bounded(acquire_streaming(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &cfg(20.0),
+        abort,
+        &mut |b| {
+            total += b.len() as u64;
+            last_seq = b.last().map_or(last_seq, |s| s.seq);
+            seen.store(total, std::sync::atomic::Ordering::SeqCst);
+            Ok(())
+        },
+    ))
+    .await
+    .unwrap_err();
+    assert_eq!(e.handed, total);
+    assert!(e.handed >= 5_500 && e.handed < 20_001, "{}", e.handed);
+    assert!(e.partial.len() < SINK_BLOCK, "{} kept", e.partial.len());
+    // The unhanded tail follows the last handed sample without a gap.
+    if let Some(first) = e.partial.first() {
+        assert_eq!(first.seq, last_seq + 1);
+    }
+    assert_eq!(d.bench.unwrap().target_dps(), 0.0);
+}

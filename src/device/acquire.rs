@@ -144,7 +144,11 @@ impl ZeroPulses {
 /// What was recorded.
 #[derive(Debug, Clone)]
 pub struct Acquisition {
+    /// The recorded samples [`acquire`] returns. From [`acquire_streaming`]: only those not
+    /// handed to the sink (none after a clean end): the sink has the others.
     pub samples: Vec<PairedSample>,
+    /// Samples handed to the sink ([`acquire_streaming`]; 0 from [`acquire`]).
+    pub handed: u64,
     pub stats: StreamStats,
     /// `Latched` or `Timestamped` (the weaker mode, flagged).
     pub sync: SyncMode,
@@ -157,8 +161,12 @@ pub struct Acquisition {
 pub struct AcquireError {
     pub error: BoxError,
     pub stop_error: Option<BoxError>,
-    /// Samples recorded before the failure.
+    /// Samples recorded before the failure: from [`acquire`] all of them; from
+    /// [`acquire_streaming`] only those not yet handed to the sink successfully (at most
+    /// about one [`SINK_BLOCK`]; a block the sink refused stays here).
     pub partial: Vec<PairedSample>,
+    /// Samples handed to the sink before the failure ([`acquire_streaming`]).
+    pub handed: u64,
 }
 
 impl super::DeviceError for AcquireError {
@@ -167,15 +175,35 @@ impl super::DeviceError for AcquireError {
     }
 }
 
-/// Run one acquisition. `abort` resolving (e.g. Ctrl-C) ends it with an `Other` error. The
-/// table is commanded to stop in every case.
+/// Run one acquisition and collect every sample in memory (fine for seconds or minutes; a
+/// long run should stream through [`acquire_streaming`]). `abort` resolving (e.g. Ctrl-C) ends
+/// it with an `Other` error. The table is commanded to stop in every case.
 pub async fn acquire(
     tt: &mut dyn Turntable,
     rlg: &mut dyn RlgSource,
     cfg: &AcquireConfig,
     abort: impl Future<Output = ()>,
 ) -> Result<Acquisition, AcquireError> {
-    acquire_streaming(tt, rlg, cfg, abort, &mut |_| Ok(())).await
+    let mut all: Vec<PairedSample> = Vec::new();
+    let r = acquire_streaming(tt, rlg, cfg, abort, &mut |block| {
+        all.extend_from_slice(block);
+        Ok(())
+    })
+    .await;
+    match r {
+        Ok(mut a) => {
+            all.append(&mut a.samples);
+            a.samples = all;
+            a.handed = 0;
+            Ok(a)
+        }
+        Err(mut e) => {
+            all.append(&mut e.partial);
+            e.partial = all;
+            e.handed = 0;
+            Err(e)
+        }
+    }
 }
 
 /// Samples handed to the sink of [`acquire_streaming`] at a time (1 s at 1 kHz).
@@ -183,7 +211,8 @@ pub const SINK_BLOCK: usize = 1000;
 
 /// [`acquire`], handing the recorded samples to `sink` as they come, in blocks of
 /// [`SINK_BLOCK`] and once more at the end, so a recorder can write them out while the run
-/// goes on. A sink error ends the acquisition (the table is stopped).
+/// goes on. Memory stays bounded whatever the run's length: a sample handed to the sink is not
+/// kept. A sink error ends the acquisition (the table is stopped).
 pub async fn acquire_streaming(
     tt: &mut dyn Turntable,
     rlg: &mut dyn RlgSource,
@@ -192,8 +221,9 @@ pub async fn acquire_streaming(
     sink: &mut dyn FnMut(&[PairedSample]) -> Result<(), BoxError>,
 ) -> Result<Acquisition, AcquireError> {
     let mut partial = Vec::new();
+    let mut handed = 0u64;
     let res = {
-        let run = run(tt, rlg, cfg, &mut partial, sink);
+        let run = run(tt, rlg, cfg, &mut partial, &mut handed, sink);
         tokio::pin!(run);
         tokio::pin!(abort);
         tokio::select! {
@@ -212,12 +242,14 @@ pub async fn acquire_streaming(
                 error: e,
                 stop_error: None,
                 partial: a.samples,
+                handed: a.handed,
             }),
         },
         Err(error) => Err(AcquireError {
             error,
             stop_error: stop.err(),
             partial,
+            handed,
         }),
     }
 }
@@ -233,6 +265,7 @@ async fn run(
     rlg: &mut dyn RlgSource,
     cfg: &AcquireConfig,
     out: &mut Vec<PairedSample>,
+    handed: &mut u64,
     sink: &mut dyn FnMut(&[PairedSample]) -> Result<(), BoxError>,
 ) -> Result<Acquisition, BoxError> {
     tt.connect().await?;
@@ -308,7 +341,6 @@ async fn run(
     let mut t_start: Option<f64> = None;
     let mut k: u64 = 0;
     let mut last_ts = 0.0;
-    let mut handed = 0usize;
     let mut fresh: Vec<PairedSample> = Vec::new();
     // Whole revolutions: the zero pulses, and where the recording stands.
     let mut pulses = ZeroPulses::new(cfg.direction);
@@ -422,15 +454,18 @@ async fn run(
                 fresh.clear();
             }
         }
-        if out.len() - handed >= SINK_BLOCK || (finished && out.len() > handed) {
-            sink(&out[handed..])?;
-            handed = out.len();
+        if out.len() >= SINK_BLOCK || (finished && !out.is_empty()) {
+            // Handed on, not kept: memory stays bounded on a day-long run.
+            sink(out)?;
+            *handed += out.len() as u64;
+            out.clear();
         }
         if finished {
             break;
         }
     }
     Ok(Acquisition {
+        handed: *handed,
         samples: std::mem::take(out),
         stats: rlg.stats(),
         sync: mode,

@@ -297,6 +297,7 @@ impl Acquirer for DeviceAcquirer {
         let mut writer = SessionWriter::create(dir, &meta_recording)?;
         let mut rows = SessionRows::default();
         let mut written = 0u64;
+        let mut sink_failed = false;
         // The same progress bar / log lines (and live azimuth) as the embedded simulator's.
         let expected =
             (plan.recorded_duration_s() * self.file.rlg.sample_rate_hz).round() as u64 + 1;
@@ -309,11 +310,17 @@ impl Acquirer for DeviceAcquirer {
                 )
                 .into()
             };
-            for r in rows.convert(block) {
-                writer.push(&r).map_err(disk)?;
-                progress.push(&r);
+            let mut write = || -> Result<(), BoxError> {
+                for r in rows.convert(block) {
+                    writer.push(&r).map_err(disk)?;
+                    progress.push(&r);
+                }
+                writer.flush().map_err(disk)
+            };
+            if let Err(e) = write() {
+                sink_failed = true;
+                return Err(e);
             }
-            writer.flush().map_err(disk)?;
             written += block.len() as u64;
             progress.update();
             Ok(())
@@ -330,6 +337,11 @@ impl Acquirer for DeviceAcquirer {
         let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
         match res {
             Ok(a) => {
+                // The sink had every block; anything left over is written too.
+                for r in rows.convert(&a.samples) {
+                    writer.push(&r).map_err(io)?;
+                    written += 1;
+                }
                 writer.finish(Some(&meta_done)).map_err(io)?;
                 Ok(RunRecording {
                     samples: written,
@@ -341,14 +353,17 @@ impl Acquirer for DeviceAcquirer {
                 })
             }
             Err(e) => {
-                // Keep what came after the last block, too.
-                let tail = e.partial.get(written as usize..).unwrap_or(&[]);
+                // Keep what came after the last block handed to the sink, too (unless writing
+                // is what failed: the refused block may be half written).
+                debug_assert_eq!(e.handed, written);
                 let mut kept = written;
-                for r in rows.convert(tail) {
-                    if writer.push(&r).is_err() {
-                        break;
+                if !sink_failed {
+                    for r in rows.convert(&e.partial) {
+                        if writer.push(&r).is_err() {
+                            break;
+                        }
+                        kept += 1;
                     }
-                    kept += 1;
                 }
                 let _ = writer.finish(Some(&meta_recording));
                 if crate::procedure::abort::requested() {
