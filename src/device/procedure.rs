@@ -30,7 +30,11 @@ pub struct DeviceAcquirer {
     /// The turntable's emergency stop, registered with [`crate::procedure::abort`] while the
     /// acquirer lives (None when the adapter has none: a warning said so).
     _emergency_stop: Option<crate::procedure::abort::EmergencyStopGuard>,
+    on_block: Option<BlockObserver>,
 }
+
+/// Extra processing of each recorded block, see [`DeviceAcquirer::on_block`].
+pub type BlockObserver = Box<dyn FnMut(&[PairedSample]) + Send>;
 
 /// A log sink that writes into the current run's file (or nowhere between runs).
 #[derive(Clone, Default)]
@@ -168,7 +172,20 @@ impl DeviceAcquirer {
             devices,
             turntable_log,
             _emergency_stop: emergency_stop,
+            on_block: None,
         })
+    }
+
+    /// Run `f` on every block of recorded samples (about one second each), after it is
+    /// written to the session: live displays, checks. It runs inside the acquisition; if it
+    /// panics, the table is commanded to stop (2 s at most) before the panic propagates.
+    pub fn on_block(&mut self, f: impl FnMut(&[PairedSample]) + Send + 'static) {
+        self.on_block = Some(Box::new(f));
+    }
+
+    /// The simulated bench, when the device file uses `sim` devices (tests, demonstrations).
+    pub fn sim_bench(&self) -> Option<&super::sim::SimBench> {
+        self.devices.bench.as_ref()
     }
 
     /// The session metadata of a run (`complete` as given).
@@ -268,6 +285,7 @@ impl Acquirer for DeviceAcquirer {
         cfg.dwell_s = plan.settle_time_s;
         let (meta_recording, meta_done) = (self.run_meta(plan, false), self.run_meta(plan, true));
         let Devices { turntable, rlg, .. } = &mut self.devices;
+        let on_block = &mut self.on_block;
         // The raw RLG frames go into the session directory as a candump -L log, as they arrive.
         std::fs::create_dir_all(dir)
             .map_err(|e| InputError::file(dir, format!("cannot create: {e}")))?;
@@ -323,15 +341,43 @@ impl Acquirer for DeviceAcquirer {
             }
             written += block.len() as u64;
             progress.update();
+            if let Some(f) = on_block.as_mut() {
+                f(block);
+            }
             Ok(())
         };
-        let res: Result<Acquisition, AcquireError> = self.rt.block_on(acquire_streaming(
-            &mut **turntable,
-            &mut **rlg,
-            &cfg,
-            abort,
-            &mut sink,
-        ));
+        // A panic in processing (the sink, the live estimate, an observer) unwinds out of the
+        // acquisition before it could stop the table: stop it here, then let the panic go on.
+        let rt = &self.rt;
+        let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            rt.block_on(acquire_streaming(
+                &mut **turntable,
+                &mut **rlg,
+                &cfg,
+                abort,
+                &mut sink,
+            ))
+        }));
+        let res: Result<Acquisition, AcquireError> = match res {
+            Ok(r) => r,
+            Err(panic) => {
+                self.turntable_log.set(None);
+                let stopped = rt.block_on(async {
+                    tokio::time::timeout(std::time::Duration::from_secs(2), turntable.stop()).await
+                });
+                match stopped {
+                    Ok(Ok(())) => tracing::error!(
+                        "run {}: panic in processing; the table was commanded to stop",
+                        plan.index + 1
+                    ),
+                    _ => tracing::error!(
+                        "run {}: panic in processing and the table could NOT be commanded to stop: check it before leaving the bench",
+                        plan.index + 1
+                    ),
+                }
+                std::panic::resume_unwind(panic);
+            }
+        };
         self.turntable_log.set(None);
         progress.finish();
         let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
