@@ -4,7 +4,10 @@
 //! Each run: command the rate and direction, wait for the rate (stall → `DeviceFault`), dwell
 //! `settle_time_s`, wait for the zero pulse (none within 1.5 revolutions → `DeviceFault`),
 //! record whole revolutions from it (`duration_s` rounded up, [`RunPlan::revolutions`]),
-//! always command stop — also on the operator stop of [`crate::procedure::abort`]. A failed run leaves a session marked
+//! always command stop — also on the operator stop of [`crate::procedure::abort`] and on a
+//! panic in processing (stopped before the panic propagates), and once more when the acquirer
+//! is dropped. While an acquirer lives, its turntable's emergency stop (if the adapter has
+//! one) is registered for the second Ctrl-C. A failed run leaves a session marked
 //! incomplete with what was recorded and returns `ProcedureError::Device` (with the error
 //! kind) or `ProcedureError::Aborted`.
 
