@@ -172,3 +172,49 @@ async fn acceleration_over_serial() {
     );
     hw.shutdown().await;
 }
+
+/// The serial turntable's emergency stop writes the stop command through a duplicate of the
+/// adapter's own port (a second open is refused: the port is held exclusively), with the
+/// adapter idle as if stuck; the adapter keeps working, and dropping it releases the port.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serial_emergency_stop_writes_on_the_open_port() {
+    use northbench::device::EmergencyStopPath;
+    let f = load_edited("virtual-serial-slcan.toml", fast);
+    let (hw, client) = start_virtual(&f).await;
+    let mut tt = SerialTurntable::from_config(&client.turntable).unwrap();
+    let EmergencyStopPath::Available { stop, describe } = tt.emergency_stop() else {
+        panic!("no emergency stop for the serial turntable");
+    };
+    assert!(describe.contains("serial"), "{describe}");
+    let deadline = || std::time::Instant::now() + Duration::from_secs(1);
+    // Before the port is open there is nothing to write to.
+    let s2 = stop.clone();
+    let e = tokio::task::spawn_blocking(move || s2(deadline()))
+        .await
+        .unwrap()
+        .unwrap_err();
+    assert!(e.contains("not open"), "{e}");
+    bounded(tt.command_rate(10.0, Direction::Cw)).await.unwrap();
+    assert_eq!(hw.bench.target_dps(), 10.0);
+    // A second open of the port is refused while the adapter holds it.
+    let mut other = SerialTurntable::from_config(&client.turntable).unwrap();
+    assert!(bounded(other.status()).await.is_err());
+    let s2 = stop.clone();
+    tokio::task::spawn_blocking(move || s2(deadline()))
+        .await
+        .unwrap()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while hw.bench.target_dps() != 0.0 {
+        assert!(t0.elapsed() < Duration::from_secs(2), "not stopped");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    // The adapter reads the controller's answers to the blank line (an error here) and to
+    // the stop: its next request may fail on them, the one after works.
+    let _ = bounded(tt.status()).await;
+    bounded(tt.status()).await.unwrap();
+    drop(tt);
+    let mut again = SerialTurntable::from_config(&client.turntable).unwrap();
+    bounded(again.status()).await.unwrap();
+    hw.shutdown().await;
+}

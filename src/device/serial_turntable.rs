@@ -110,6 +110,64 @@ pub struct SerialTurntable<S> {
     timeout: Duration,
     /// Lines skipped because they were neither a response nor an error.
     pub skipped_lines: u64,
+    /// A duplicate of the open port's descriptor for the emergency stop (`from_config` only;
+    /// None while the port is closed, so it never holds the port's lock across a reopen).
+    emergency_port: Option<PortDup>,
+}
+
+/// See [`SerialTurntable::emergency_stop`](Turntable::emergency_stop).
+type PortDup = std::sync::Arc<std::sync::Mutex<Option<std::fs::File>>>;
+
+fn lock_dup(d: &PortDup) -> std::sync::MutexGuard<'_, Option<std::fs::File>> {
+    d.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A blocking handle on the same open port (same open file description: it shares the
+/// adapter's exclusive lock, so it needs no second open).
+#[cfg(unix)]
+fn dup_port(port: &tokio_serial::SerialStream) -> Option<std::fs::File> {
+    use std::os::fd::{AsRawFd, BorrowedFd};
+    // SAFETY: the descriptor belongs to `port`, which is open for the duration of the borrow.
+    let fd = unsafe { BorrowedFd::borrow_raw(port.as_raw_fd()) };
+    fd.try_clone_to_owned().ok().map(std::fs::File::from)
+}
+
+#[cfg(not(unix))]
+fn dup_port(_port: &tokio_serial::SerialStream) -> Option<std::fs::File> {
+    None
+}
+
+impl<S> Drop for SerialTurntable<S> {
+    fn drop(&mut self) {
+        if let Some(d) = &self.emergency_port {
+            lock_dup(d).take();
+        }
+    }
+}
+
+/// Write all of `bytes` to a (possibly non-blocking) port by `deadline`.
+fn write_by(
+    mut f: &std::fs::File,
+    bytes: &[u8],
+    deadline: std::time::Instant,
+) -> Result<(), String> {
+    use std::io::Write;
+    let mut rest = bytes;
+    while !rest.is_empty() {
+        match f.write(rest) {
+            Ok(0) => return Err("the port accepts no more bytes".into()),
+            Ok(n) => rest = &rest[n..],
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                if std::time::Instant::now() >= deadline {
+                    return Err("out of time with the output buffer full".into());
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e.to_string()),
+        }
+    }
+    Ok(())
 }
 
 impl SerialTurntable<tokio_serial::SerialStream> {
@@ -121,14 +179,18 @@ impl SerialTurntable<tokio_serial::SerialStream> {
             .ok_or_else(|| SerialError::Config("missing [turntable.serial]".into()))?;
         let (path, baud) = (scfg.path.clone(), scfg.baud);
         let mut me = Self::build(cfg, None)?;
+        let dup: PortDup = Default::default();
+        me.emergency_port = Some(dup.clone());
         me.opener = Some(Box::new(move || {
             use tokio_serial::SerialPortBuilderExt;
-            tokio_serial::new(&path, baud)
+            let port = tokio_serial::new(&path, baud)
                 .open_native_async()
                 .map_err(|e| SerialError::Io {
                     path: path.clone(),
                     message: e.to_string(),
-                })
+                })?;
+            *lock_dup(&dup) = dup_port(&port);
+            Ok(port)
         }));
         Ok(me)
     }
@@ -167,7 +229,16 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
             timeout: Duration::from_secs_f64(cfg.request_timeout_s),
             skipped_lines: 0,
             scfg,
+            emergency_port: None,
         })
+    }
+
+    /// Drop the port (and the emergency stop's duplicate of it, which would hold its lock).
+    fn close(&mut self) {
+        self.stream = None;
+        if let Some(d) = &self.emergency_port {
+            lock_dup(d).take();
+        }
     }
 
     fn ensure(&mut self) -> Result<(), SerialError> {
@@ -216,7 +287,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
                     })
                 }
                 Ok(Err(e)) => {
-                    self.stream = None;
+                    self.close();
                     return Err(io(e));
                 }
                 Ok(Ok(())) => {}
@@ -277,14 +348,14 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
                     });
                 }
                 Ok(Ok(0)) => {
-                    self.stream = None;
+                    self.close();
                     return Err(io(std::io::Error::new(
                         std::io::ErrorKind::UnexpectedEof,
                         "port closed",
                     )));
                 }
                 Ok(Err(e)) => {
-                    self.stream = None;
+                    self.close();
                     return Err(io(e));
                 }
                 Ok(Ok(n)) => self.buf.extend_from_slice(&chunk[..n]),
@@ -372,14 +443,43 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
         self.cfg.limits()
     }
 
-    /// None: the adapter holds its serial port exclusively (TIOCEXCL and an exclusive flock),
-    /// so a second path cannot open it, and writing into the adapter's own port from outside
-    /// could cut a command in flight.
+    /// The adapter holds its port exclusively (TIOCEXCL and an exclusive flock), so a second
+    /// open is refused. Instead the stop command is written, blocking, through a duplicate of
+    /// the adapter's own descriptor, taken when the port is opened: a terminator first, to end
+    /// whatever line may be half sent, then the sealed stop command and its terminator. The
+    /// controller's answers (to the blank line, too) go to the adapter's reader, so the stop is
+    /// sent, not confirmed, and the adapter's next request may fail on them (the process exits
+    /// right after an emergency stop anyway).
+    /// Adapters over a stream of their own (`from_stream`) have none.
     fn emergency_stop(&self) -> super::EmergencyStopPath {
-        super::EmergencyStopPath::Unavailable(format!(
-            "serial on {}: the adapter holds the port exclusively (TIOCEXCL + flock), so no second path can open it",
-            self.scfg.path
-        ))
+        use super::EmergencyStopPath;
+        let Some(dup) = self.emergency_port.clone() else {
+            return EmergencyStopPath::Unavailable(
+                "a serial turntable over an attached stream has no port to write to".into(),
+            );
+        };
+        let cmd = match Self::fmt(&self.tpl.stop.0, &BTreeMap::new()) {
+            Ok(c) => c,
+            Err(e) => return EmergencyStopPath::Unavailable(e.to_string()),
+        };
+        let term = self.scfg.terminator.clone().into_bytes();
+        let mut bytes = term.clone();
+        bytes.extend(seal(self.scfg.checksum, &self.scfg.checksum_separator, &cmd).into_bytes());
+        bytes.extend(&term);
+        let path = self.scfg.path.clone();
+        EmergencyStopPath::Available {
+            describe: format!(
+                "turntable serial {path} (stop command written on the open port, unconfirmed)"
+            ),
+            stop: std::sync::Arc::new(move |deadline| {
+                let port = lock_dup(&dup);
+                let f = port
+                    .as_ref()
+                    .ok_or_else(|| format!("serial port {path} is not open"))?;
+                write_by(f, &bytes, deadline)
+                    .map_err(|e| format!("writing the stop command to {path}: {e}"))
+            }),
+        }
     }
 }
 
