@@ -337,3 +337,101 @@ async fn check_reads_the_capture_buffer_when_frames_carry_no_angle() {
     );
     hw.shutdown().await;
 }
+
+/// Modbus TCP's emergency stop: a fresh blocking connection writes run = 0 and
+/// rate_setpoint = 0; an exception on the way is reported with the register's name.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tcp_emergency_stop_uses_a_fresh_connection() {
+    use northbench::device::EmergencyStopPath;
+    let f = load_edited("virtual-modbus-tcp.toml", |t| fast(&t));
+    let (hw, client) = start_virtual(&f).await;
+    let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
+    bounded(tt.command_rate(10.0, Direction::Cw)).await.unwrap();
+    assert_eq!(hw.bench.target_dps(), 10.0);
+    let EmergencyStopPath::Available { stop, .. } = tt.emergency_stop() else {
+        panic!("no emergency stop for Modbus TCP");
+    };
+    let deadline = std::time::Instant::now() + Duration::from_secs(1);
+    tokio::task::spawn_blocking(move || stop(deadline))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(hw.bench.target_dps(), 0.0);
+    // The adapter's own connection is untouched.
+    bounded(tt.status()).await.unwrap();
+    hw.shutdown().await;
+
+    let f = load_edited("virtual-modbus-tcp.toml", |t| {
+        t.replace(
+            "[sim]",
+            "[faults]\nmodbus_exception_register = \"run\"\n\n[sim]",
+        )
+    });
+    let (hw, client) = start_virtual(&f).await;
+    let tt = ModbusTurntable::from_config(&client.turntable).unwrap();
+    let EmergencyStopPath::Available { stop, .. } = tt.emergency_stop() else {
+        panic!("no emergency stop for Modbus TCP");
+    };
+    let deadline = std::time::Instant::now() + Duration::from_secs(1);
+    let e = tokio::task::spawn_blocking(move || stop(deadline))
+        .await
+        .unwrap()
+        .unwrap_err();
+    assert!(e.contains("exception 0x04") && e.contains("`run`"), "{e}");
+    hw.shutdown().await;
+}
+
+/// Modbus RTU's emergency stop writes its frames through a duplicate of the adapter's open
+/// port (a second open is refused), with the adapter idle as if stuck.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rtu_emergency_stop_writes_on_the_open_port() {
+    use northbench::device::EmergencyStopPath;
+    let f = load_edited("virtual-modbus-tcp.toml", |t| {
+        fast(&t)
+            .replace("kind = \"modbus-tcp\"", "kind = \"modbus-rtu\"")
+            .replace(
+                "address = \"127.0.0.1:15020\"",
+                "path = \"/tmp/northbench-test-rtu-unused\"\nbaud = 115200",
+            )
+    });
+    let (hw, client) = start_virtual(&f).await;
+    let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
+    let EmergencyStopPath::Available { stop, describe } = tt.emergency_stop() else {
+        panic!("no emergency stop for Modbus RTU");
+    };
+    assert!(describe.contains("modbus-rtu"), "{describe}");
+    bounded(tt.command_rate(10.0, Direction::Cw)).await.unwrap();
+    assert_eq!(hw.bench.target_dps(), 10.0);
+    let mut other = ModbusTurntable::from_config(&client.turntable).unwrap();
+    assert!(
+        bounded(other.status()).await.is_err(),
+        "second open refused"
+    );
+    let deadline = std::time::Instant::now() + Duration::from_secs(1);
+    tokio::task::spawn_blocking(move || stop(deadline))
+        .await
+        .unwrap()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while hw.bench.target_dps() != 0.0 {
+        assert!(t0.elapsed() < Duration::from_secs(2), "not stopped");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    // Dropping the adapter releases the port: it opens again. (The controller's answers to
+    // the two emergency frames were never read; each may spoil one request, as a protocol
+    // error, never as a refused open.)
+    drop(tt);
+    let mut again = ModbusTurntable::from_config(&client.turntable).unwrap();
+    let mut ok = false;
+    for _ in 0..3 {
+        match bounded(again.status()).await {
+            Ok(_) => {
+                ok = true;
+                break;
+            }
+            Err(e) => assert_eq!(e.kind(), ErrorKind::Protocol, "{e}"),
+        }
+    }
+    assert!(ok, "the port did not work again");
+    hw.shutdown().await;
+}

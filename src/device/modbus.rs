@@ -175,6 +175,15 @@ pub struct ModbusTurntable {
     ctx: Option<Context>,
     timeout: Duration,
     endpoint: String,
+    /// RTU: a duplicate of the open port's descriptor for the emergency stop (None while the
+    /// link is down, so it never holds the port's lock across a reopen).
+    emergency_port: super::serial_turntable::PortDup,
+}
+
+impl Drop for ModbusTurntable {
+    fn drop(&mut self) {
+        super::serial_turntable::lock_dup(&self.emergency_port).take();
+    }
 }
 
 impl std::fmt::Debug for ModbusTurntable {
@@ -224,6 +233,7 @@ impl ModbusTurntable {
             ctx: None,
             timeout: Duration::from_secs_f64(cfg.request_timeout_s),
             endpoint,
+            emergency_port: Default::default(),
         })
     }
 
@@ -241,7 +251,19 @@ impl ModbusTurntable {
         Ok(me)
     }
 
-    async fn open(link: &Link, slave_id: u8, timeout: Duration) -> Result<Context, String> {
+    /// Drop the link (and the emergency stop's duplicate of an RTU port, which would hold its
+    /// lock).
+    fn drop_link(&mut self) {
+        self.ctx = None;
+        super::serial_turntable::lock_dup(&self.emergency_port).take();
+    }
+
+    /// Open the link; for RTU also a duplicate of the port's descriptor.
+    async fn open(
+        link: &Link,
+        slave_id: u8,
+        timeout: Duration,
+    ) -> Result<(Context, Option<std::fs::File>), String> {
         let slave = Slave(slave_id);
         match link {
             Link::Tcp(addr) => {
@@ -258,7 +280,7 @@ impl ModbusTurntable {
                 {
                     Err(_) => Err(format!("connect to {addr} timed out")),
                     Ok(Err(e)) => Err(format!("connect to {addr}: {e}")),
-                    Ok(Ok(c)) => Ok(c),
+                    Ok(Ok(c)) => Ok((c, None)),
                 }
             }
             Link::Rtu { path, baud } => {
@@ -266,7 +288,8 @@ impl ModbusTurntable {
                 let port = tokio_serial::new(path, *baud)
                     .open_native_async()
                     .map_err(|e| format!("open {path}: {e}"))?;
-                Ok(tokio_modbus::client::rtu::attach_slave(port, slave))
+                let dup = super::serial_turntable::dup_port(&port);
+                Ok((tokio_modbus::client::rtu::attach_slave(port, slave), dup))
             }
             Link::Attached => Err("attached context closed".into()),
         }
@@ -286,8 +309,9 @@ impl ModbusTurntable {
                 backoff = backoff.saturating_mul(2);
             }
             match Self::open(&self.link, self.map.slave_id, self.timeout).await {
-                Ok(c) => {
+                Ok((c, dup)) => {
                     self.ctx = Some(c);
+                    *super::serial_turntable::lock_dup(&self.emergency_port) = dup;
                     return Ok(());
                 }
                 Err(e) => {
@@ -335,7 +359,7 @@ impl ModbusTurntable {
             };
             match tokio::time::timeout(self.timeout, f(ctx)).await {
                 Err(_) => {
-                    self.ctx = None;
+                    self.drop_link();
                     return Err(ModbusError::Timeout {
                         register: register.into(),
                         action,
@@ -352,7 +376,7 @@ impl ModbusTurntable {
                     })
                 }
                 Ok(Err(tokio_modbus::Error::Protocol(p))) => {
-                    self.ctx = None;
+                    self.drop_link();
                     return Err(ModbusError::Protocol {
                         register: register.into(),
                         action,
@@ -360,7 +384,7 @@ impl ModbusTurntable {
                     });
                 }
                 Ok(Err(tokio_modbus::Error::Transport(e))) => {
-                    self.ctx = None;
+                    self.drop_link();
                     tries += 1;
                     if tries > attempts || matches!(self.link, Link::Attached) {
                         return Err(ModbusError::Disconnected {
@@ -579,6 +603,44 @@ pub fn blocking_tcp_write(
     first_err.map_or(Ok(()), Err)
 }
 
+/// A Modbus RTU request writing `words` at `address` of `slave` (function 06 for one word,
+/// 16 for more), CRC appended.
+pub fn rtu_write_frame(slave: u8, address: u16, words: &[u16]) -> Vec<u8> {
+    let mut f = vec![slave];
+    if words.len() == 1 {
+        f.push(0x06);
+        f.extend(address.to_be_bytes());
+        f.extend(words[0].to_be_bytes());
+    } else {
+        f.push(0x10);
+        f.extend(address.to_be_bytes());
+        f.extend((words.len() as u16).to_be_bytes());
+        f.push((2 * words.len()) as u8);
+        for w in words {
+            f.extend(w.to_be_bytes());
+        }
+    }
+    let crc = crc16_modbus(&f);
+    f.extend(crc.to_le_bytes());
+    f
+}
+
+/// CRC-16/MODBUS (reflected polynomial 0xA001, initial value 0xFFFF).
+pub fn crc16_modbus(bytes: &[u8]) -> u16 {
+    let mut crc = 0xFFFFu16;
+    for &b in bytes {
+        crc ^= u16::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 == 1 {
+                (crc >> 1) ^ 0xA001
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    crc
+}
+
 /// Name of an exception code, e.g. `ServerDeviceFailure (0x04)`.
 pub fn exception_name(code: ExceptionCode) -> String {
     let n: u8 = code.into();
@@ -706,9 +768,11 @@ impl Turntable for ModbusTurntable {
     }
 
     /// Modbus TCP: [`blocking_tcp_write`] of `run = 0`, then `rate_setpoint = 0` (what
-    /// [`Turntable::stop`] writes) over a fresh connection. Modbus RTU: none — the adapter holds
-    /// its serial port exclusively (TIOCEXCL and an exclusive flock), so a second opener is
-    /// refused.
+    /// [`Turntable::stop`] writes) over a fresh connection. Modbus RTU: the adapter holds its
+    /// port exclusively (TIOCEXCL and an exclusive flock), so a second open is refused; the
+    /// same two requests ([`rtu_write_frame`]) are written through a duplicate of the adapter's
+    /// own descriptor, after 3.5 character times of silence (at least 2 ms) and 50 ms apart;
+    /// the answers go to the adapter's reader, so the stop is sent, not confirmed.
     fn emergency_stop(&self) -> super::EmergencyStopPath {
         use super::EmergencyStopPath;
         match &self.link {
@@ -728,9 +792,45 @@ impl Turntable for ModbusTurntable {
                     }),
                 }
             }
-            Link::Rtu { path, .. } => EmergencyStopPath::Unavailable(format!(
-                "modbus-rtu on {path}: the adapter holds the serial port exclusively (TIOCEXCL + flock), so no second path can open it"
-            )),
+            Link::Rtu { path, baud } => {
+                let mut frames = Vec::new();
+                for name in ["run", "rate_setpoint"] {
+                    let words = match self.reg(name) {
+                        Ok(r) => match regs::encode(&r, 0.0) {
+                            Some(w) => (r.address, w),
+                            None => {
+                                return EmergencyStopPath::Unavailable(format!(
+                                    "0 does not fit register `{name}`"
+                                ))
+                            }
+                        },
+                        Err(e) => return EmergencyStopPath::Unavailable(e.to_string()),
+                    };
+                    frames.push(rtu_write_frame(self.map.slave_id, words.0, &words.1));
+                }
+                // 3.5 character times of silence delimit a frame (11 bits a character), at
+                // least 2 ms; the controller's answer gets 50 ms before the next request.
+                let gap =
+                    Duration::from_secs_f64((3.5 * 11.0 / f64::from(*baud.max(&1))).max(0.002));
+                let (dup, path) = (self.emergency_port.clone(), path.clone());
+                EmergencyStopPath::Available {
+                    describe: format!(
+                        "turntable modbus-rtu {path} (run = 0, rate_setpoint = 0 written on the open port, unconfirmed)"
+                    ),
+                    stop: std::sync::Arc::new(move |deadline| {
+                        let port = super::serial_turntable::lock_dup(&dup);
+                        let f = port
+                            .as_ref()
+                            .ok_or_else(|| format!("serial port {path} is not open"))?;
+                        for (i, frame) in frames.iter().enumerate() {
+                            std::thread::sleep(if i == 0 { gap } else { gap.max(Duration::from_millis(50)) });
+                            super::serial_turntable::write_by(f, frame, deadline)
+                                .map_err(|e| format!("writing the stop to {path}: {e}"))?;
+                        }
+                        Ok(())
+                    }),
+                }
+            }
             Link::Attached => EmergencyStopPath::Unavailable(
                 "an attached Modbus context has no address to reconnect to".into(),
             ),
@@ -753,6 +853,19 @@ mod tests {
             table: RegisterTable::Holding,
             count: 1,
         }
+    }
+
+    #[test]
+    fn rtu_frames_carry_the_standard_crc() {
+        // The specification's example: read 10 registers from 0x006B of slave 0x11 ends in
+        // CRC 0x8776 (sent low byte first).
+        assert_eq!(
+            crc16_modbus(&[0x11, 0x03, 0x00, 0x6B, 0x00, 0x03]).to_le_bytes(),
+            [0x76, 0x87]
+        );
+        let f = rtu_write_frame(1, 2, &[0, 0]);
+        assert_eq!(&f[..7], &[1, 0x10, 0, 2, 0, 2, 4]);
+        assert_eq!(crc16_modbus(&f), 0, "a frame with its CRC checks to 0");
     }
 
     #[test]

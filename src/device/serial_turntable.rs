@@ -116,16 +116,16 @@ pub struct SerialTurntable<S> {
 }
 
 /// See [`SerialTurntable::emergency_stop`](Turntable::emergency_stop).
-type PortDup = std::sync::Arc<std::sync::Mutex<Option<std::fs::File>>>;
+pub(crate) type PortDup = std::sync::Arc<std::sync::Mutex<Option<std::fs::File>>>;
 
-fn lock_dup(d: &PortDup) -> std::sync::MutexGuard<'_, Option<std::fs::File>> {
+pub(crate) fn lock_dup(d: &PortDup) -> std::sync::MutexGuard<'_, Option<std::fs::File>> {
     d.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 /// A blocking handle on the same open port (same open file description: it shares the
 /// adapter's exclusive lock, so it needs no second open).
 #[cfg(unix)]
-fn dup_port(port: &tokio_serial::SerialStream) -> Option<std::fs::File> {
+pub(crate) fn dup_port(port: &tokio_serial::SerialStream) -> Option<std::fs::File> {
     use std::os::fd::{AsRawFd, BorrowedFd};
     // SAFETY: the descriptor belongs to `port`, which is open for the duration of the borrow.
     let fd = unsafe { BorrowedFd::borrow_raw(port.as_raw_fd()) };
@@ -133,7 +133,7 @@ fn dup_port(port: &tokio_serial::SerialStream) -> Option<std::fs::File> {
 }
 
 #[cfg(not(unix))]
-fn dup_port(_port: &tokio_serial::SerialStream) -> Option<std::fs::File> {
+pub(crate) fn dup_port(_port: &tokio_serial::SerialStream) -> Option<std::fs::File> {
     None
 }
 
@@ -146,7 +146,7 @@ impl<S> Drop for SerialTurntable<S> {
 }
 
 /// Write all of `bytes` to a (possibly non-blocking) port by `deadline`.
-fn write_by(
+pub(crate) fn write_by(
     mut f: &std::fs::File,
     bytes: &[u8],
     deadline: std::time::Instant,
