@@ -106,6 +106,7 @@ async fn whole_revolutions_need_a_rate() {
     let f = sim_file("latched");
     let mut d = open_devices(&f).unwrap();
     let c = AcquireConfig::whole_revolutions(0.0, Direction::Cw, 36.0);
+    assert_eq!(c.revolutions, Some(0));
     let e = bounded(acquire(
         &mut *d.turntable,
         &mut *d.rlg,
@@ -115,6 +116,22 @@ async fn whole_revolutions_need_a_rate() {
     .await
     .unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::Configuration, "{e}");
+    assert_eq!(
+        d.bench.as_ref().unwrap().target_dps(),
+        0.0,
+        "nothing was commanded"
+    );
+    // A duration that is not a number gives no revolutions, refused the same way.
+    let c = AcquireConfig::whole_revolutions(10.0, Direction::Cw, f64::NAN);
+    let e = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        &c,
+        std::future::pending(),
+    ))
+    .await
+    .unwrap_err();
+    assert!(e.to_string().contains("n = 0"), "{e}");
     assert_eq!(d.bench.unwrap().target_dps(), 0.0, "nothing was commanded");
 }
 

@@ -67,8 +67,8 @@ impl AcquireConfig {
         }
     }
 
-    /// Whole revolutions from the zero pulse: `ceil(duration_s · rate_dps / 360)` of them (at
-    /// least 1), i.e. the requested duration rounded up to whole revolutions.
+    /// Whole revolutions from the zero pulse: `ceil(duration_s · rate_dps / 360)` of them
+    /// ([`revolutions_for`]), i.e. the requested duration rounded up to whole revolutions.
     pub fn whole_revolutions(rate_dps: f64, direction: Direction, duration_s: f64) -> Self {
         let mut c = Self::new(rate_dps, direction, duration_s);
         c.revolutions = Some(revolutions_for(duration_s, rate_dps));
@@ -76,14 +76,15 @@ impl AcquireConfig {
     }
 }
 
-/// Whole revolutions covering `duration_s` at `rate_dps`: `ceil(duration_s · rate_dps / 360)`,
-/// at least 1 (a product within 1e-9 of a whole number counts as that number).
+/// Whole revolutions covering `duration_s` at `rate_dps`: `ceil(duration_s · rate_dps / 360)`
+/// (a product within 1e-9 of a whole number counts as that number); 0 when that is not a
+/// positive number (NaN, a zero duration or rate), which the acquisition refuses.
 pub fn revolutions_for(duration_s: f64, rate_dps: f64) -> u64 {
     let r = (duration_s * rate_dps.abs() / 360.0 - 1e-9).ceil();
     if r.is_finite() && r >= 1.0 {
         r as u64
     } else {
-        1
+        0
     }
 }
 

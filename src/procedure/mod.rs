@@ -40,7 +40,7 @@ pub struct RunPlan {
 
 impl RunPlan {
     /// Whole revolutions a run records, starting at the zero pulse: `duration_s` rounded up to
-    /// whole revolutions, `ceil(duration_s · rate_dps / 360)` (at least 1).
+    /// whole revolutions, `ceil(duration_s · rate_dps / 360)` (≥ 1 for a validated profile).
     pub fn revolutions(&self) -> u64 {
         crate::device::acquire::revolutions_for(self.duration_s, self.rate_dps)
     }
