@@ -2,8 +2,12 @@
 //! planned run through the device layer into a session directory.
 //!
 //! Each run: command the rate and direction, wait for the rate (stall → `DeviceFault`), dwell
-//! `settle_time_s`, record `duration_s` of paired samples, always command stop — also on the
-//! operator stop of [`crate::procedure::abort`]. A failed run leaves a session marked
+//! `settle_time_s`, wait for the zero pulse (none within 1.5 revolutions → `DeviceFault`),
+//! record whole revolutions from it (`duration_s` rounded up, [`RunPlan::revolutions`]),
+//! always command stop — also on the operator stop of [`crate::procedure::abort`] and on a
+//! panic in processing (stopped before the panic propagates), and once more when the acquirer
+//! is dropped. While an acquirer lives, its turntable's emergency stop (if the adapter has
+//! one) is registered for the second Ctrl-C. A failed run leaves a session marked
 //! incomplete with what was recorded and returns `ProcedureError::Device` (with the error
 //! kind) or `ProcedureError::Aborted`.
 
@@ -26,7 +30,14 @@ pub struct DeviceAcquirer {
     rt: tokio::runtime::Runtime,
     devices: Devices,
     turntable_log: SwitchableLog,
+    /// The turntable's emergency stop, registered with [`crate::procedure::abort`] while the
+    /// acquirer lives (None when the adapter has none: a warning said so).
+    _emergency_stop: Option<crate::procedure::abort::EmergencyStopGuard>,
+    on_block: Option<BlockObserver>,
 }
+
+/// Extra processing of each recorded block, see [`DeviceAcquirer::on_block`].
+pub type BlockObserver = Box<dyn FnMut(&[PairedSample]) + Send>;
 
 /// A log sink that writes into the current run's file (or nowhere between runs).
 #[derive(Clone, Default)]
@@ -155,6 +166,7 @@ impl DeviceAcquirer {
             inner,
             Box::new(turntable_log.clone()),
         ));
+        let emergency_stop = register_emergency_stop(&*devices.turntable);
         Ok(Self {
             file,
             source: source.display().to_string(),
@@ -162,7 +174,21 @@ impl DeviceAcquirer {
             rt,
             devices,
             turntable_log,
+            _emergency_stop: emergency_stop,
+            on_block: None,
         })
+    }
+
+    /// Run `f` on every block of recorded samples (about one second each), after it is
+    /// written to the session: live displays, checks. It runs inside the acquisition; if it
+    /// panics, the table is commanded to stop (2 s at most) before the panic propagates.
+    pub fn on_block(&mut self, f: impl FnMut(&[PairedSample]) + Send + 'static) {
+        self.on_block = Some(Box::new(f));
+    }
+
+    /// The simulated bench, when the device file uses `sim` devices (tests, demonstrations).
+    pub fn sim_bench(&self) -> Option<&super::sim::SimBench> {
+        self.devices.bench.as_ref()
     }
 
     /// The session metadata of a run (`complete` as given).
@@ -178,6 +204,27 @@ impl DeviceAcquirer {
             ..RunMeta::default()
         });
         meta
+    }
+}
+
+/// Register the turntable's own stop path for the second Ctrl-C; without one, say so loudly:
+/// that Ctrl-C will then exit without commanding the table to stop.
+fn register_emergency_stop(
+    tt: &dyn super::Turntable,
+) -> Option<crate::procedure::abort::EmergencyStopGuard> {
+    match tt.emergency_stop() {
+        super::EmergencyStopPath::Available { describe, stop } => {
+            tracing::debug!("emergency stop for a second Ctrl-C: {describe}");
+            Some(crate::procedure::abort::register_emergency_stop(
+                describe, stop,
+            ))
+        }
+        super::EmergencyStopPath::Unavailable(why) => {
+            tracing::warn!(
+                "no emergency stop for this turntable ({why}): a second Ctrl-C exits WITHOUT commanding the table to stop; stop with one Ctrl-C and let the run stop the table, and rely on the controller's watchdog otherwise"
+            );
+            None
+        }
     }
 }
 
@@ -232,12 +279,16 @@ impl Acquirer for DeviceAcquirer {
     }
 
     fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError> {
-        let mut cfg = AcquireConfig::new(plan.rate_dps, plan.direction, plan.duration_s);
+        // Whole revolutions from the zero pulse.
+        let mut cfg =
+            AcquireConfig::whole_revolutions(plan.rate_dps, plan.direction, plan.duration_s);
+        debug_assert_eq!(cfg.revolutions, Some(plan.revolutions()));
         cfg.rate_tolerance_dps = plan.settle_tolerance_dps;
         cfg.settle_timeout_s = self.file.turntable.settle_timeout_s;
         cfg.dwell_s = plan.settle_time_s;
         let (meta_recording, meta_done) = (self.run_meta(plan, false), self.run_meta(plan, true));
         let Devices { turntable, rlg, .. } = &mut self.devices;
+        let on_block = &mut self.on_block;
         // The raw RLG frames go into the session directory as a candump -L log, as they arrive.
         std::fs::create_dir_all(dir)
             .map_err(|e| InputError::file(dir, format!("cannot create: {e}")))?;
@@ -267,6 +318,11 @@ impl Acquirer for DeviceAcquirer {
         let mut writer = SessionWriter::create(dir, &meta_recording)?;
         let mut rows = SessionRows::default();
         let mut written = 0u64;
+        let mut sink_failed = false;
+        // The same progress bar / log lines (and live azimuth) as the embedded simulator's.
+        let expected =
+            (plan.recorded_duration_s() * self.file.rlg.sample_rate_hz).round() as u64 + 1;
+        let mut progress = crate::procedure::RunProgress::new(plan, &meta_recording, expected);
         let mut sink = |block: &[PairedSample]| -> Result<(), BoxError> {
             let disk = |e: std::io::Error| -> BoxError {
                 super::GenericError::new(
@@ -275,24 +331,66 @@ impl Acquirer for DeviceAcquirer {
                 )
                 .into()
             };
-            for r in rows.convert(block) {
-                writer.push(&r).map_err(disk)?;
+            let mut write = || -> Result<(), BoxError> {
+                for r in rows.convert(block) {
+                    writer.push(&r).map_err(disk)?;
+                    progress.push(&r);
+                }
+                writer.flush().map_err(disk)
+            };
+            if let Err(e) = write() {
+                sink_failed = true;
+                return Err(e);
             }
-            writer.flush().map_err(disk)?;
             written += block.len() as u64;
+            progress.update();
+            if let Some(f) = on_block.as_mut() {
+                f(block);
+            }
             Ok(())
         };
-        let res: Result<Acquisition, AcquireError> = self.rt.block_on(acquire_streaming(
-            &mut **turntable,
-            &mut **rlg,
-            &cfg,
-            abort,
-            &mut sink,
-        ));
+        // A panic in processing (the sink, the live estimate, an observer) unwinds out of the
+        // acquisition before it could stop the table: stop it here, then let the panic go on.
+        let rt = &self.rt;
+        let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            rt.block_on(acquire_streaming(
+                &mut **turntable,
+                &mut **rlg,
+                &cfg,
+                abort,
+                &mut sink,
+            ))
+        }));
+        let res: Result<Acquisition, AcquireError> = match res {
+            Ok(r) => r,
+            Err(panic) => {
+                self.turntable_log.set(None);
+                let stopped = rt.block_on(async {
+                    tokio::time::timeout(std::time::Duration::from_secs(2), turntable.stop()).await
+                });
+                match stopped {
+                    Ok(Ok(())) => tracing::error!(
+                        "run {}: panic in processing; the table was commanded to stop",
+                        plan.index + 1
+                    ),
+                    _ => tracing::error!(
+                        "run {}: panic in processing and the table could NOT be commanded to stop: check it before leaving the bench",
+                        plan.index + 1
+                    ),
+                }
+                std::panic::resume_unwind(panic);
+            }
+        };
         self.turntable_log.set(None);
+        progress.finish();
         let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
         match res {
             Ok(a) => {
+                // The sink had every block; anything left over is written too.
+                for r in rows.convert(&a.samples) {
+                    writer.push(&r).map_err(io)?;
+                    written += 1;
+                }
                 writer.finish(Some(&meta_done)).map_err(io)?;
                 Ok(RunRecording {
                     samples: written,
@@ -304,14 +402,17 @@ impl Acquirer for DeviceAcquirer {
                 })
             }
             Err(e) => {
-                // Keep what came after the last block, too.
-                let tail = e.partial.get(written as usize..).unwrap_or(&[]);
+                // Keep what came after the last block handed to the sink, too (unless writing
+                // is what failed: the refused block may be half written).
+                debug_assert_eq!(e.handed, written);
                 let mut kept = written;
-                for r in rows.convert(tail) {
-                    if writer.push(&r).is_err() {
-                        break;
+                if !sink_failed {
+                    for r in rows.convert(&e.partial) {
+                        if writer.push(&r).is_err() {
+                            break;
+                        }
+                        kept += 1;
                     }
-                    kept += 1;
                 }
                 let _ = writer.finish(Some(&meta_recording));
                 if crate::procedure::abort::requested() {

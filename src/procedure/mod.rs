@@ -38,6 +38,19 @@ pub struct RunPlan {
     pub calibration: Option<crate::model::EncoderError>,
 }
 
+impl RunPlan {
+    /// Whole revolutions a run records, starting at the zero pulse: `duration_s` rounded up to
+    /// whole revolutions, `ceil(duration_s · rate_dps / 360)` (≥ 1 for a validated profile).
+    pub fn revolutions(&self) -> u64 {
+        crate::device::acquire::revolutions_for(self.duration_s, self.rate_dps)
+    }
+
+    /// The nominal recorded time, `revolutions × 360 / rate_dps`, s.
+    pub fn recorded_duration_s(&self) -> f64 {
+        self.revolutions() as f64 * 360.0 / self.rate_dps
+    }
+}
+
 /// What recording a run produced.
 #[derive(Debug, Clone, Default)]
 pub struct RunRecording {
@@ -116,7 +129,8 @@ impl Acquirer for SimAcquirer {
         sc.turntable.direction = plan.direction;
         sc.turntable.rate_dps = plan.rate_dps;
         sc.turntable.settle_s = plan.settle_time_s;
-        sc.sampling.duration_s = plan.duration_s;
+        // Whole revolutions from the zero pulse (Simulator::new_at_zero_pulse).
+        sc.sampling.duration_s = plan.recorded_duration_s();
         sc.sampling.seed = self.world.sampling.seed.wrapping_add(plan.index as u64);
         sc.validate(Path::new("the simulated bench"))?;
         let mut meta = sc.session_meta();
@@ -124,51 +138,36 @@ impl Acquirer for SimAcquirer {
             run.complete = Some(false);
             run.source = Some("run (embedded simulator)".into());
         }
+        let sim = Simulator::new_at_zero_pulse(&sc).ok_or_else(|| {
+            ProcedureError::Device(format!(
+                "run {}: no zero pulse within 1.5 revolutions at {} °/s",
+                plan.index + 1,
+                plan.rate_dps
+            ))
+        })?;
         let mut w = SessionWriter::create(dir, &meta)?;
         let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
         let mut n = 0u64;
         // Flush once per simulated second, as a live recording does.
         let flush_every = (1.0 / sc.sampling.period_s).max(1.0) as u64;
         let total = sc.sample_count() as u64;
-        let bar = progress_bar(
-            total,
-            &format!("run {} ({})", plan.index + 1, plan.direction.as_str()),
-        );
+        let mut progress = RunProgress::new(plan, &meta, total);
         let mut stopped = false;
-        let mut live = crate::solve::LiveEstimate::new(&meta, plan.calibration.clone());
-        let tenth = (total / 10).max(1);
-        for s in Simulator::new(&sc) {
+        for s in sim {
             let sample = s.sample();
             w.push(&sample).map_err(io)?;
-            live.push(&sample);
+            progress.push(&sample);
             n += 1;
             if n % flush_every == 0 {
                 w.flush().map_err(io)?;
-                bar.set_position(n);
-                let estimate = live.estimate();
-                if let Some((az, sigma)) = estimate {
-                    bar.set_message(format!(
-                        "run {} azimuth {az:.4}° ± {sigma:.0}″",
-                        plan.index + 1
-                    ));
-                }
-                if bar.is_hidden() && n % tenth < flush_every {
-                    tracing::info!(
-                        "run {}: {:.0} % recorded{}",
-                        plan.index + 1,
-                        100.0 * n as f64 / total as f64,
-                        estimate
-                            .map(|(a, s)| format!(", azimuth so far {a:.4}° ± {s:.0}″"))
-                            .unwrap_or_default()
-                    );
-                }
+                progress.update();
                 if abort::requested() {
                     stopped = true;
                     break;
                 }
             }
         }
-        bar.finish_and_clear();
+        progress.finish();
         if let Some(run) = meta.run.as_mut() {
             run.complete = Some(!stopped);
         }
@@ -222,6 +221,81 @@ impl Acquirer for ReplayAcquirer {
             sync_mode: "replayed".into(),
             integrity_notes: Vec::new(),
         })
+    }
+}
+
+/// How a run's recording is reported, the same on every acquirer: on a terminal a progress
+/// bar with the phase, the ETA and the live azimuth estimate ± σ (formal, arcsec) converging
+/// as data arrives; otherwise a plain log line at every tenth of the run, with the estimate.
+pub struct RunProgress {
+    bar: indicatif::ProgressBar,
+    live: crate::solve::LiveEstimate,
+    run: usize,
+    total: u64,
+    n: u64,
+    next_log: u64,
+}
+
+impl RunProgress {
+    /// For run `plan` of `total_samples` samples described by `meta` (the session's metadata,
+    /// which the live estimate uses like the final solve).
+    pub fn new(plan: &RunPlan, meta: &SessionMeta, total_samples: u64) -> Self {
+        let total = total_samples.max(1);
+        RunProgress {
+            bar: progress_bar(
+                total,
+                &format!("run {} ({})", plan.index + 1, plan.direction.as_str()),
+            ),
+            live: crate::solve::LiveEstimate::new(meta, plan.calibration.clone()),
+            run: plan.index + 1,
+            total,
+            n: 0,
+            next_log: (total / 10).max(1),
+        }
+    }
+
+    /// One recorded sample (as written to the session).
+    pub fn push(&mut self, s: &crate::session::Sample) {
+        self.live.push(s);
+        self.n += 1;
+    }
+
+    /// Samples pushed so far.
+    pub fn samples(&self) -> u64 {
+        self.n
+    }
+
+    /// Show where the run stands (call every block, e.g. once per second of data).
+    pub fn update(&mut self) {
+        self.bar.set_position(self.n.min(self.total));
+        let estimate = self.live.estimate();
+        if let Some((az, sigma)) = estimate {
+            self.bar
+                .set_message(format!("run {} azimuth {az:.4}° ± {sigma:.0}″", self.run));
+        }
+        if self.bar.is_hidden() && self.n >= self.next_log {
+            while self.next_log <= self.n {
+                self.next_log += (self.total / 10).max(1);
+            }
+            tracing::info!(
+                "run {}: {:.0} % recorded{}",
+                self.run,
+                (100.0 * self.n as f64 / self.total as f64).min(100.0),
+                estimate
+                    .map(|(a, s)| format!(", azimuth so far {a:.4}° ± {s:.0}″"))
+                    .unwrap_or_default()
+            );
+        }
+    }
+
+    /// The estimate so far: azimuth (deg) and formal σ (arcsec).
+    pub fn estimate(&self) -> Option<(f64, f64)> {
+        self.live.estimate()
+    }
+
+    /// Clear the bar.
+    pub fn finish(self) {
+        self.bar.finish_and_clear();
     }
 }
 
@@ -378,10 +452,12 @@ fn run_steps(
                 base
             ));
             tracing::info!(
-                "{}: recording {} s at {} °/s",
+                "{}: recording {} whole revolution(s) from the zero pulse ({:.1} s at {} °/s; {} s asked)",
                 phase.name,
-                plan.duration_s,
-                plan.rate_dps
+                plan.revolutions(),
+                plan.recorded_duration_s(),
+                plan.rate_dps,
+                plan.duration_s
             );
             if abort::requested() {
                 return Err(ProcedureError::Aborted(format!(
