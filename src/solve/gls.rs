@@ -87,17 +87,42 @@ impl Weights {
         let inv_d = self.p1 / p;
         let gain = self.gain;
         self.gain = self.c * inv_d;
-        // Keep the minors in range: rescale both by the same factor now and then.
-        if !(1e-100..=1e100).contains(&p) {
-            let k = 1.0 / p;
-            self.p2 = self.p1 * k;
-            self.p1 = 1.0;
-        } else {
-            self.p2 = self.p1;
-            self.p1 = p;
-        }
+        self.p2 = self.p1;
+        self.p1 = p;
         (gain, inv_d)
     }
+
+    /// [`next`](Self::next), keeping the minors in range on every row.
+    #[inline(always)]
+    fn next_checked<const F: bool>(&mut self, dt_s: f64, adjust: f64) -> (f64, f64) {
+        let r = self.next::<F>(dt_s, adjust);
+        self.keep_in_range(1e-250);
+        r
+    }
+
+    /// Rescale the minors when the newer one left `[tiny, 1/tiny]` (only their ratio
+    /// matters). A real (cold) branch, so the division does not become a select on the
+    /// loop-carried chain of every row. With Σ scaled by 2q the minors shrink by about 2 per
+    /// row where quantization dominates.
+    #[inline(always)]
+    fn keep_in_range(&mut self, tiny: f64) {
+        if !(tiny..=1.0 / tiny).contains(&self.p1) {
+            (self.p1, self.p2) = rescale_minors(self.p1, self.p2);
+        }
+    }
+
+    /// True while the minors are usable (no overflow or underflow happened).
+    #[inline(always)]
+    fn in_range(&self) -> bool {
+        (1e-290..=1e290).contains(&self.p1) && self.p2.is_finite()
+    }
+}
+
+/// Divide both minors by the newer one (only their ratio matters).
+#[cold]
+#[inline(never)]
+fn rescale_minors(p1: f64, p2: f64) -> (f64, f64) {
+    (1.0, p2 / p1)
 }
 
 /// Rows for an accumulator, one at a time (the solver's pass over a session).
@@ -105,14 +130,45 @@ pub trait RowFeed<const P: usize> {
     /// Write the next row into `row[..M]` and return its interval (s) and the table angle at
     /// its end (deg); `None` when the pass is over.
     fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)>;
+
+    /// Fill `rows[..k]` and `dts_s[..k]` with the next `k` rows (`k` = 0 when the pass is
+    /// over). The accumulators pull rows a block at a time: building rows and summing them
+    /// are then two tight loops instead of one with everything live at once.
+    fn fill(&mut self, rows: &mut [[f64; P]; ROW_BLOCK], dts_s: &mut [f64; ROW_BLOCK]) -> usize {
+        let mut k = 0;
+        while k < ROW_BLOCK {
+            match self.next_row(&mut rows[k]) {
+                Some((dt, _)) => dts_s[k] = dt,
+                None => break,
+            }
+            k += 1;
+        }
+        k
+    }
 }
 
-/// The body of the vector [`GlsAccumulator::push_all`] variants, stamped into each
-/// target-feature function (intrinsics only inline into functions that have the features).
+/// [`RowFeed::fill`] compiled for AVX2 + FMA, where a feed offers it.
 #[cfg(target_arch = "x86_64")]
-macro_rules! push_all_simd {
-    ($self:ident, $feed:ident) => {{
-        let mut feed = $feed;
+pub trait RowFeedAvx2<const P: usize>: RowFeed<P> {
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    unsafe fn fill_avx2(
+        &mut self,
+        rows: &mut [[f64; P]; ROW_BLOCK],
+        dts_s: &mut [f64; ROW_BLOCK],
+    ) -> usize;
+}
+
+/// Rows per block handed from a [`RowFeed`] to an accumulator.
+pub const ROW_BLOCK: usize = 128;
+
+/// The body of the vector block kernels ([`GlsAccumulator::push_all_avx2`] and its AVX-512
+/// twin), stamped into each target-feature function (intrinsics only inline into functions
+/// that have the features). The sums are loaded into registers, the block's rows added, the
+/// sums stored back: no calls in between, so nothing spills.
+#[cfg(target_arch = "x86_64")]
+macro_rules! push_block_simd {
+    ($self:ident, $rows:ident, $dts:ident, $k:ident) => {{
         use std::arch::x86_64::*;
         const { assert!(P % 4 == 0 && P >= M && P <= 4 * MAX_LANES) };
         let lanes = P / 4;
@@ -140,11 +196,13 @@ macro_rules! push_all_simd {
                 _ => _mm256_permute4x64_pd::<0xFF>(x),
             }
         };
+        // The minors are checked once per block, not per row; should they leave the range
+        // within the block (rows of very unequal noise), the block is done again from here
+        // with a check on every row.
+        let saved = $self.clone();
         let mut wtw = [[zero; MAX_LANES]; M];
-        let mut utu = [[zero; MAX_LANES]; M];
         for j in 0..M {
             wtw[j] = load(&$self.wtw[j]);
-            utu[j] = load(&$self.utu[j]);
         }
         let mut cross = load(&$self.cross);
         let mut u_prev = load(&$self.u_prev);
@@ -157,18 +215,18 @@ macro_rules! push_all_simd {
         let coupled = $self.coupled;
         let c = weights.c;
         let (mut ug_prev, mut gg) = ($self.ug_prev, $self.gg);
-        let mut row = [0.0; P];
-        while let Some((dt, _)) = feed.next_row(&mut row) {
-            let mut v = [zero; MAX_LANES];
-            for q in 0..lanes {
-                v[q] = _mm256_set_pd(row[4 * q + 3], row[4 * q + 2], row[4 * q + 1], row[4 * q]);
-            }
+        for r in 0..$k {
+            let (row, dt) = (&$rows[r], $dts[r]);
+            let v = load(row);
             if take_unweighted && n & mask == 0 {
+                // Rare (every 8th row): summed in memory, not in registers.
                 for j in 0..M {
                     let b = _mm256_set1_pd(row[j]);
+                    let mut t = load(&$self.utu[j]);
                     for q in 0..lanes {
-                        utu[j][q] = _mm256_fmadd_pd(b, v[q], utu[j][q]);
+                        t[q] = _mm256_fmadd_pd(b, v[q], t[q]);
                     }
+                    store(&t, &mut $self.utu[j]);
                 }
                 n_unweighted += 1;
             }
@@ -201,16 +259,22 @@ macro_rules! push_all_simd {
             u_prev = u;
             n += 1;
         }
-        for j in 0..M {
-            store(&wtw[j], &mut $self.wtw[j]);
-            store(&utu[j], &mut $self.utu[j]);
+        if weights.in_range() {
+            for j in 0..M {
+                store(&wtw[j], &mut $self.wtw[j]);
+            }
+            store(&cross, &mut $self.cross);
+            store(&u_prev, &mut $self.u_prev);
+            $self.weights = weights;
+            $self.weights.keep_in_range(1e-100);
+            ($self.n, $self.n_unweighted) = (n, n_unweighted);
+            ($self.ug_prev, $self.gg) = (ug_prev, gg);
+        } else {
+            *$self = saved;
+            for r in 0..$k {
+                $self.push_row::<true>(&$rows[r], $dts[r], false);
+            }
         }
-        store(&cross, &mut $self.cross);
-        store(&u_prev, &mut $self.u_prev);
-        $self.weights = weights;
-        ($self.n, $self.n_unweighted) = (n, n_unweighted);
-        ($self.ug_prev, $self.gg) = (ug_prev, gg);
-        feed
     }};
 }
 
@@ -338,7 +402,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         }
         let (gain, inv_d) = self
             .weights
-            .next::<F>(dt_s, self.diag_adjust(last_of_first));
+            .next_checked::<F>(dt_s, self.diag_adjust(last_of_first));
         let mut u = [0.0; P];
         for i in 0..P {
             u[i] = fma::<F>(gain, self.u_prev[i], v[i]);
@@ -397,34 +461,89 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     #[inline(always)]
     pub fn push_all<const F: bool, R: RowFeed<P>>(&mut self, mut feed: R) -> R {
         let mut local = self.clone();
-        let mut row = [0.0; P];
-        while let Some((dt, _)) = feed.next_row(&mut row) {
-            local.push_row::<F>(&row, dt, false);
+        let mut rows = [[0.0; P]; ROW_BLOCK];
+        let mut dts = [0.0; ROW_BLOCK];
+        loop {
+            let k = feed.fill(&mut rows, &mut dts);
+            if k == 0 {
+                break;
+            }
+            for r in 0..k {
+                local.push_row::<F>(&rows[r], dts[r], false);
+            }
         }
         *self = local;
         feed
     }
 
-    /// [`push_all`](Self::push_all) with AVX2 vectors: the sums are held in registers as
-    /// `P/4` vectors per row.
+    /// [`push_all`](Self::push_all) with AVX2 vectors, a block of rows at a time (the sums
+    /// held in registers as `P/4` vectors per row while a block is added).
     ///
     /// # Safety
     /// The CPU must have AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn push_all_avx2<R: RowFeed<P>>(&mut self, feed: R) -> R {
-        push_all_simd!(self, feed)
+    pub unsafe fn push_all_avx2<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+        let mut rows = [[0.0; P]; ROW_BLOCK];
+        let mut dts = [0.0; ROW_BLOCK];
+        loop {
+            let k = feed.fill_avx2(&mut rows, &mut dts);
+            if k == 0 {
+                return feed;
+            }
+            self.push_block_avx2(&rows, &dts, k);
+        }
     }
 
     /// [`push_all_avx2`](Self::push_all_avx2) compiled with AVX-512's 32 vector registers
-    /// (the same 4-lane arithmetic, so the same results): the sums no longer spill.
+    /// (the same 4-lane arithmetic, so the same results).
     ///
     /// # Safety
     /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-    pub unsafe fn push_all_avx512<R: RowFeed<P>>(&mut self, feed: R) -> R {
-        push_all_simd!(self, feed)
+    pub unsafe fn push_all_avx512<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+        let mut rows = [[0.0; P]; ROW_BLOCK];
+        let mut dts = [0.0; ROW_BLOCK];
+        loop {
+            let k = feed.fill_avx2(&mut rows, &mut dts);
+            if k == 0 {
+                return feed;
+            }
+            self.push_block_avx512(&rows, &dts, k);
+        }
+    }
+
+    /// The first `k` rows of a block (AVX2 + FMA).
+    ///
+    /// # Safety
+    /// As [`push_all_avx2`](Self::push_all_avx2).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline(never)]
+    unsafe fn push_block_avx2(
+        &mut self,
+        rows: &[[f64; P]; ROW_BLOCK],
+        dts: &[f64; ROW_BLOCK],
+        k: usize,
+    ) {
+        push_block_simd!(self, rows, dts, k)
+    }
+
+    /// The first `k` rows of a block (AVX-512 registers).
+    ///
+    /// # Safety
+    /// As [`push_all_avx512`](Self::push_all_avx512).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+    #[inline(never)]
+    unsafe fn push_block_avx512(
+        &mut self,
+        rows: &[[f64; P]; ROW_BLOCK],
+        dts: &[f64; ROW_BLOCK],
+        k: usize,
+    ) {
+        push_block_simd!(self, rows, dts, k)
     }
 
     pub fn rows(&self) -> u64 {
@@ -668,6 +787,92 @@ mod tests {
                     let (xu, _) = solve_normal(&wa.n, &wa.b).unwrap();
                     assert!((xu - &xd).norm() > 1e-6 * xd.norm(), "{noise:?} k={k}");
                 }
+            }
+        }
+    }
+
+    /// Rows from a vector, as a pass would hand them over.
+    struct VecFeed(std::vec::IntoIter<([f64; 4], f64)>);
+
+    impl RowFeed<4> for VecFeed {
+        fn next_row(&mut self, row: &mut [f64; 4]) -> Option<(f64, f64)> {
+            let (r, dt) = self.0.next()?;
+            *row = r;
+            Some((dt, 0.0))
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    impl RowFeedAvx2<4> for VecFeed {
+        unsafe fn fill_avx2(
+            &mut self,
+            rows: &mut [[f64; 4]; ROW_BLOCK],
+            dts_s: &mut [f64; ROW_BLOCK],
+        ) -> usize {
+            self.fill(rows, dts_s)
+        }
+    }
+
+    /// The block loops (portable, AVX2, AVX-512 registers) give the dense GLS over many
+    /// blocks, also where the minors would overflow inside a block (rows whose random walk
+    /// dwarfs the quantization: the block is redone with a check on every row).
+    #[test]
+    fn block_loops_match_the_dense_gls() {
+        let n = 700;
+        let h: Vec<[f64; 2]> = (0..n).map(|i| [(i as f64 * 0.013).cos(), 1.0]).collect();
+        let y: Vec<f64> = (0..n)
+            .map(|i| 0.7 * h[i][0] - 0.2 + (((i * 7919) % 23) as f64 - 11.0) * 0.01)
+            .collect();
+        let cases = [
+            // Quantization-dominated, even rows (the solver's case).
+            (
+                IncrementNoise {
+                    arw_var_rad2_per_s: 1e-3,
+                    diff_var_rad2: 1.0,
+                },
+                vec![1.0; n],
+            ),
+            // Random walk 1e4–1e5 times the quantization per row: minors overflow in a block.
+            (
+                IncrementNoise {
+                    arw_var_rad2_per_s: 1.0,
+                    diff_var_rad2: 1e-4,
+                },
+                (0..n).map(|i| 1.0 + 9.0 * (i % 2) as f64).collect(),
+            ),
+        ];
+        for (noise, dt) in cases {
+            let xd = dense_gls(&h, &y, &dt, noise);
+            let rows: Vec<([f64; 4], f64)> = (0..n)
+                .map(|i| ([h[i][0], h[i][1], y[i], 0.0], dt[i]))
+                .collect();
+            let mut results = Vec::new();
+            let mut a = GlsAccumulator::<3, 4>::new(noise, 0);
+            a.push_all::<false, _>(VecFeed(rows.clone().into_iter()));
+            results.push(("portable", a.equations()));
+            #[cfg(target_arch = "x86_64")]
+            {
+                use std::arch::is_x86_feature_detected as has;
+                if has!("avx2") && has!("fma") {
+                    let mut a = GlsAccumulator::<3, 4>::new(noise, 0);
+                    // SAFETY: checked just above.
+                    unsafe { a.push_all_avx2(VecFeed(rows.clone().into_iter())) };
+                    results.push(("avx2", a.equations()));
+                    if has!("avx512f") && has!("avx512vl") {
+                        let mut a = GlsAccumulator::<3, 4>::new(noise, 0);
+                        // SAFETY: checked just above.
+                        unsafe { a.push_all_avx512(VecFeed(rows.clone().into_iter())) };
+                        results.push(("avx512", a.equations()));
+                    }
+                }
+            }
+            for (name, eq) in results {
+                assert_eq!(eq.rows, n as u64);
+                let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
+                assert!(
+                    (x.clone() - &xd).norm() < 1e-8 * xd.norm(),
+                    "{name} {noise:?}: {x} vs {xd}"
+                );
             }
         }
     }

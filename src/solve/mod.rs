@@ -658,6 +658,8 @@ struct Feed<I> {
     first_angle_deg: Option<f64>,
     limit_deg: f64,
     cut: bool,
+    /// The samples ran out.
+    ended: bool,
     failed: Option<InputError>,
     samples: I,
 }
@@ -670,6 +672,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
             first_angle_deg: pass.first_angle_deg,
             limit_deg: pass.limit_deg,
             cut: false,
+            ended: false,
             failed: None,
             samples,
         }
@@ -688,6 +691,51 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
             Some(e) => Err(e.into()),
             None => Ok(()),
         }
+    }
+
+    /// Up to a block of rows (see [`gls::RowFeed::fill`]), with the builder's state and the
+    /// span held in locals (registers) for the block.
+    #[inline(always)]
+    fn fill_m<const M: usize, const P: usize>(
+        &mut self,
+        rows: &mut [[f64; P]; gls::ROW_BLOCK],
+        dts_s: &mut [f64; gls::ROW_BLOCK],
+    ) -> usize {
+        if self.ended || self.cut || self.failed.is_some() {
+            return 0;
+        }
+        let mut state = self.rows.state;
+        let mut span = self.span;
+        let mut first_angle_deg = self.first_angle_deg;
+        let limit_deg = self.limit_deg;
+        let mut k = 0;
+        while k < gls::ROW_BLOCK {
+            let s = match self.samples.next() {
+                Some(Ok(s)) => s,
+                Some(Err(e)) => {
+                    self.failed = Some(e);
+                    break;
+                }
+                None => {
+                    self.ended = true;
+                    break;
+                }
+            };
+            let a0 = *first_angle_deg.get_or_insert(s.angle_deg);
+            if (s.angle_deg - a0).abs() > limit_deg {
+                self.cut = true;
+                break;
+            }
+            span.push(&s);
+            if let Some(dt) = self.rows.push_with::<M, P>(&mut state, &s, &mut rows[k]) {
+                dts_s[k] = dt;
+                k += 1;
+            }
+        }
+        self.rows.state = state;
+        self.span = span;
+        self.first_angle_deg = first_angle_deg;
+        k
     }
 
     /// The next row of a pass whose rows are `M` long (padded to `P`).
@@ -726,6 +774,31 @@ impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputErro
     #[inline(always)]
     fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)> {
         self.0.next_row_m::<M, P>(row)
+    }
+
+    /// Out of line: one call per block, and the summing loop around it keeps its registers.
+    #[inline(never)]
+    fn fill(
+        &mut self,
+        rows: &mut [[f64; P]; gls::ROW_BLOCK],
+        dts_s: &mut [f64; gls::ROW_BLOCK],
+    ) -> usize {
+        self.0.fill_m::<M, P>(rows, dts_s)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>>
+    gls::RowFeedAvx2<P> for FeedM<M, I>
+{
+    #[target_feature(enable = "avx2,fma")]
+    #[inline(never)]
+    unsafe fn fill_avx2(
+        &mut self,
+        rows: &mut [[f64; P]; gls::ROW_BLOCK],
+        dts_s: &mut [f64; gls::ROW_BLOCK],
+    ) -> usize {
+        self.0.fill_m::<M, P>(rows, dts_s)
     }
 }
 

@@ -204,6 +204,14 @@ pub struct RowBuilder {
     compensation: Option<EncoderError>,
     psi: Phasor,
     psi_is_zero: bool,
+    fixed_t_ref: bool,
+    /// What changes from sample to sample (a hot loop copies it into registers).
+    pub(crate) state: RowState,
+}
+
+/// The per-sample state of a [`RowBuilder`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RowState {
     started: bool,
     /// The previous sample: time (s), angle (rad), e^{iα/2}.
     prev_t_s: f64,
@@ -212,7 +220,6 @@ pub struct RowBuilder {
     /// (sin kα, cos kα) of the previous sample, k = 1..=harmonics.
     prev_harm: [(f64, f64); MAX_HARMONICS],
     t_ref_s: f64,
-    fixed_t_ref: bool,
     since_anchor: u32,
 }
 
@@ -228,21 +235,23 @@ impl RowBuilder {
             compensation: compensation.filter(|c| !c.is_zero()),
             psi,
             psi_is_zero,
-            started: false,
-            prev_t_s: 0.0,
-            prev_alpha_rad: 0.0,
-            prev_half: (1.0, 0.0),
-            prev_harm: [(0.0, 0.0); MAX_HARMONICS],
-            t_ref_s: 0.0,
             fixed_t_ref: false,
-            since_anchor: 0,
+            state: RowState {
+                started: false,
+                prev_t_s: 0.0,
+                prev_alpha_rad: 0.0,
+                prev_half: (1.0, 0.0),
+                prev_harm: [(0.0, 0.0); MAX_HARMONICS],
+                t_ref_s: 0.0,
+                since_anchor: 0,
+            },
         }
     }
 
     /// Measure the drift column's time from `t_s` instead of the first sample's time (a pass
     /// split in two keeps the whole pass's origin).
     pub fn set_time_origin(&mut self, t_s: f64) {
-        self.t_ref_s = t_s;
+        self.state.t_ref_s = t_s;
         self.fixed_t_ref = true;
     }
 
@@ -252,6 +261,20 @@ impl RowBuilder {
     #[inline(always)]
     pub fn push<const M: usize, const P: usize>(
         &mut self,
+        s: &Sample,
+        out: &mut [f64; P],
+    ) -> Option<f64> {
+        let mut state = self.state;
+        let r = self.push_with::<M, P>(&mut state, s, out);
+        self.state = state;
+        r
+    }
+
+    /// [`push`](Self::push) with the state held apart (in a hot loop's registers).
+    #[inline(always)]
+    pub(crate) fn push_with<const M: usize, const P: usize>(
+        &self,
+        st: &mut RowState,
         s: &Sample,
         out: &mut [f64; P],
     ) -> Option<f64> {
@@ -265,41 +288,41 @@ impl RowBuilder {
         if let Some(c) = &self.compensation {
             alpha = compensate_out_of_line(c, alpha);
         }
-        if !self.started {
+        if !st.started {
             let (sh, ch) = sin_cos_out_of_line(0.5 * alpha);
-            self.started = true;
-            self.prev_t_s = s.t_s;
-            self.prev_alpha_rad = alpha;
-            self.prev_half = (ch, sh);
+            st.started = true;
+            st.prev_t_s = s.t_s;
+            st.prev_alpha_rad = alpha;
+            st.prev_half = (ch, sh);
             if !self.fixed_t_ref {
-                self.t_ref_s = s.t_s;
+                st.t_ref_s = s.t_s;
             }
             if layout.harmonics > 0 {
                 let mut h = [(0.0, 0.0); MAX_HARMONICS];
                 Self::harmonics_of(layout.harmonics, (ch, sh), &mut h);
-                self.prev_harm = h;
+                st.prev_harm = h;
             }
             return None;
         }
-        let half_step = 0.5 * (alpha - self.prev_alpha_rad);
-        self.since_anchor += 1;
+        let half_step = 0.5 * (alpha - st.prev_alpha_rad);
+        st.since_anchor += 1;
         let small = half_step.abs() < 1e-3;
-        let half = if small && self.since_anchor < 4096 {
+        let half = if small && st.since_anchor < 4096 {
             let x2 = half_step * half_step;
             // Multiplications by the reciprocals (a division by a constant stays a division).
             let c = 1.0 - x2 * (0.5 - x2 * (1.0 / 24.0));
             let sn = half_step * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0)));
-            mul(self.prev_half, (c, sn))
+            mul(st.prev_half, (c, sn))
         } else {
-            self.since_anchor = 0;
+            st.since_anchor = 0;
             let (sh, ch) = sin_cos_out_of_line(0.5 * alpha);
             (ch, sh)
         };
-        let dt = s.t_s - self.prev_t_s;
-        let st = &self.setup;
-        let y = s.counts as f64 * st.q_rad
-            - (alpha - self.prev_alpha_rad) * st.sin_theta
-            - st.vertical_rate_rad_s * dt;
+        let dt = s.t_s - st.prev_t_s;
+        let setup = &self.setup;
+        let y = s.counts as f64 * setup.q_rad
+            - (alpha - st.prev_alpha_rad) * setup.sin_theta
+            - setup.vertical_rate_rad_s * dt;
         let sinc = if small {
             let x2 = half_step * half_step;
             1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0))
@@ -307,7 +330,7 @@ impl RowBuilder {
             sin_cos_out_of_line(half_step).0 / half_step
         };
         // e^{i(η+ψ)} = e^{iα_i/2} e^{iα_{i−1}/2} e^{iψ}.
-        let eta = mul(half, self.prev_half);
+        let eta = mul(half, st.prev_half);
         let (c, sn) = if self.psi_is_zero {
             eta
         } else {
@@ -319,22 +342,22 @@ impl RowBuilder {
         if layout.harmonics > 0 {
             let mut cur = [(0.0, 0.0); MAX_HARMONICS];
             Self::harmonics_of(layout.harmonics, half, &mut cur);
-            let scale = -st.sin_theta * crate::model::RAD_PER_ARCSEC;
+            let scale = -setup.sin_theta * crate::model::RAD_PER_ARCSEC;
             for k in 0..layout.harmonics {
-                out[2 + 2 * k] = scale * (cur[k].0 - self.prev_harm[k].0);
-                out[3 + 2 * k] = scale * (cur[k].1 - self.prev_harm[k].1);
+                out[2 + 2 * k] = scale * (cur[k].0 - st.prev_harm[k].0);
+                out[3 + 2 * k] = scale * (cur[k].1 - st.prev_harm[k].1);
             }
-            self.prev_harm = cur;
+            st.prev_harm = cur;
         }
         let col = 2 + 2 * layout.harmonics;
         out[col] = dt;
         if layout.drift {
-            out[col + 1] = dt * (0.5 * (s.t_s + self.prev_t_s) - self.t_ref_s);
+            out[col + 1] = dt * (0.5 * (s.t_s + st.prev_t_s) - st.t_ref_s);
         }
         out[M - 1] = y;
-        self.prev_t_s = s.t_s;
-        self.prev_alpha_rad = alpha;
-        self.prev_half = half;
+        st.prev_t_s = s.t_s;
+        st.prev_alpha_rad = alpha;
+        st.prev_half = half;
         Some(dt)
     }
 
