@@ -77,7 +77,8 @@ fn bench(c: &mut Criterion) {
 }
 
 /// A mock acceptance run: one 10-min run on the embedded simulator, recorded to disk, solved,
-/// judged, with record and report. Real time is 600 s; the target is ≥ 1000× (≤ 0.6 s).
+/// judged, with record and report. It records 17 whole revolutions (612 s of real time) after
+/// the spin to the zero pulse; the target is ≥ 1000× (≤ 0.61 s).
 fn bench_procedure(c: &mut Criterion) {
     use northbench::procedure::{profile::Profile, run_procedure, RunContext, SimAcquirer};
     let dir = tempfile::tempdir().expect("tempdir");
