@@ -118,6 +118,24 @@ impl Weights {
     }
 }
 
+/// Pull blocks of rows with `fill` (its count; 0 at the end) and hand each to `add`.
+#[inline(always)]
+fn for_each_block<const P: usize>(
+    mut fill: impl FnMut(&mut [[f64; P]; ROW_BLOCK], &mut [f64; ROW_BLOCK]) -> usize,
+    mut add: impl FnMut(&[[f64; P]; ROW_BLOCK], &[f64; ROW_BLOCK], usize),
+) {
+    // The padding after M stays zero: rows only ever write their first M values.
+    let mut rows = [[0.0; P]; ROW_BLOCK];
+    let mut dts = [0.0; ROW_BLOCK];
+    loop {
+        let k = fill(&mut rows, &mut dts);
+        if k == 0 {
+            return;
+        }
+        add(&rows, &dts, k);
+    }
+}
+
 /// Divide both minors by the newer one (only their ratio matters).
 #[cold]
 #[inline(never)]
@@ -461,17 +479,14 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     #[inline(always)]
     pub fn push_all<const F: bool, R: RowFeed<P>>(&mut self, mut feed: R) -> R {
         let mut local = self.clone();
-        let mut rows = [[0.0; P]; ROW_BLOCK];
-        let mut dts = [0.0; ROW_BLOCK];
-        loop {
-            let k = feed.fill(&mut rows, &mut dts);
-            if k == 0 {
-                break;
-            }
-            for r in 0..k {
-                local.push_row::<F>(&rows[r], dts[r], false);
-            }
-        }
+        for_each_block(
+            |rows, dts| feed.fill(rows, dts),
+            |rows, dts, k| {
+                for r in 0..k {
+                    local.push_row::<F>(&rows[r], dts[r], false);
+                }
+            },
+        );
         *self = local;
         feed
     }
@@ -484,15 +499,12 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn push_all_avx2<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
-        let mut rows = [[0.0; P]; ROW_BLOCK];
-        let mut dts = [0.0; ROW_BLOCK];
-        loop {
-            let k = feed.fill_avx2(&mut rows, &mut dts);
-            if k == 0 {
-                return feed;
-            }
-            self.push_block_avx2(&rows, &dts, k);
-        }
+        for_each_block(
+            // SAFETY: the caller vouches for the CPU.
+            |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
+            |rows, dts, k| unsafe { self.push_block_avx2(rows, dts, k) },
+        );
+        feed
     }
 
     /// [`push_all_avx2`](Self::push_all_avx2) compiled with AVX-512's 32 vector registers
@@ -503,15 +515,12 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
     pub unsafe fn push_all_avx512<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
-        let mut rows = [[0.0; P]; ROW_BLOCK];
-        let mut dts = [0.0; ROW_BLOCK];
-        loop {
-            let k = feed.fill_avx2(&mut rows, &mut dts);
-            if k == 0 {
-                return feed;
-            }
-            self.push_block_avx512(&rows, &dts, k);
-        }
+        for_each_block(
+            // SAFETY: the caller vouches for the CPU.
+            |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
+            |rows, dts, k| unsafe { self.push_block_avx512(rows, dts, k) },
+        );
+        feed
     }
 
     /// The first `k` rows of a block (AVX2 + FMA).
