@@ -738,6 +738,97 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         k
     }
 
+    /// [`fill_m`](Self::fill_m), four rows at a time in vector lanes where the case is plain
+    /// ([`RowBuilder::push4_avx2`]), row by row otherwise.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn fill_m_avx2<const M: usize, const P: usize>(
+        &mut self,
+        rows: &mut [[f64; P]; gls::ROW_BLOCK],
+        dts_s: &mut [f64; gls::ROW_BLOCK],
+    ) -> usize {
+        if self.ended || self.cut || self.failed.is_some() {
+            return 0;
+        }
+        let mut state = self.rows.state;
+        let mut span = self.span;
+        let mut first_angle_deg = self.first_angle_deg;
+        let limit_deg = self.limit_deg;
+        let mut k = 0;
+        // Four samples at a time: each gives at most one row, so the block never overflows.
+        'block: while k + 4 <= gls::ROW_BLOCK {
+            // Up to four samples; whatever stops the pass ends the block after them.
+            let mut four = [Sample {
+                t_s: 0.0,
+                angle_deg: 0.0,
+                counts: 0,
+            }; 4];
+            let mut got = 0;
+            let mut stop = false;
+            while got < 4 {
+                match self.samples.next() {
+                    Some(Ok(s)) => {
+                        four[got] = s;
+                        got += 1;
+                    }
+                    Some(Err(e)) => {
+                        self.failed = Some(e);
+                        stop = true;
+                        break;
+                    }
+                    None => {
+                        self.ended = true;
+                        stop = true;
+                        break;
+                    }
+                }
+            }
+            if got == 4 {
+                if let Some(a0) = first_angle_deg {
+                    let inside = four.iter().all(|s| (s.angle_deg - a0).abs() <= limit_deg);
+                    if inside
+                        && self.rows.push4_avx2::<M, P>(
+                            &mut state,
+                            &four,
+                            &mut rows[k..k + 4],
+                            &mut dts_s[k..k + 4],
+                        )
+                    {
+                        for s in &four {
+                            span.push(s);
+                        }
+                        k += 4;
+                        continue 'block;
+                    }
+                }
+            }
+            // Row by row.
+            for s in &four[..got] {
+                let a0 = *first_angle_deg.get_or_insert(s.angle_deg);
+                if (s.angle_deg - a0).abs() > limit_deg {
+                    self.cut = true;
+                    break 'block;
+                }
+                span.push(s);
+                if let Some(dt) = self.rows.push_with::<M, P>(&mut state, s, &mut rows[k]) {
+                    dts_s[k] = dt;
+                    k += 1;
+                }
+            }
+            if stop {
+                break;
+            }
+        }
+        self.rows.state = state;
+        self.span = span;
+        self.first_angle_deg = first_angle_deg;
+        k
+    }
+
     /// The next row of a pass whose rows are `M` long (padded to `P`).
     #[inline(always)]
     fn next_row_m<const M: usize, const P: usize>(
@@ -798,7 +889,7 @@ impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputErro
         rows: &mut [[f64; P]; gls::ROW_BLOCK],
         dts_s: &mut [f64; gls::ROW_BLOCK],
     ) -> usize {
-        self.0.fill_m::<M, P>(rows, dts_s)
+        self.0.fill_m_avx2::<M, P>(rows, dts_s)
     }
 }
 
@@ -1583,6 +1674,90 @@ impl LiveEstimate {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// All rows of a pass, through the portable `fill` or the four-lane one.
+    fn rows_of<const M: usize, const P: usize>(
+        work: &Work,
+        samples: &[Sample],
+        vector: bool,
+    ) -> (Vec<[f64; P]>, Vec<f64>, Span) {
+        let layout = Layout::with_bias_for_row_len(M);
+        let pass = RowPass::<M, P>::new(work, &layout, None);
+        let mut feed = Feed::new(&pass, samples.iter().map(|s| Ok(*s)));
+        let (mut rows, mut dts) = (vec![], vec![]);
+        let mut block = [[0.0; P]; gls::ROW_BLOCK];
+        let mut block_dts = [0.0; gls::ROW_BLOCK];
+        loop {
+            let k = if vector {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: the caller checked the CPU.
+                unsafe {
+                    feed.fill_m_avx2::<M, P>(&mut block, &mut block_dts)
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                feed.fill_m::<M, P>(&mut block, &mut block_dts)
+            } else {
+                feed.fill_m::<M, P>(&mut block, &mut block_dts)
+            };
+            if k == 0 {
+                break;
+            }
+            rows.extend_from_slice(&block[..k]);
+            dts.extend_from_slice(&block_dts[..k]);
+        }
+        (rows, dts, feed.span)
+    }
+
+    /// The four-lane row builder gives the row-by-row builder's rows to rounding, with and
+    /// without drift and mount offset, over re-anchoring points and a trimmed window.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn four_lane_rows_match_row_by_row() {
+        use std::arch::is_x86_feature_detected as has;
+        if !(has!("avx2") && has!("fma")) {
+            eprintln!("no AVX2 + FMA here: nothing to compare");
+            return;
+        }
+        fn compare<const M: usize, const P: usize>(work: &Work, samples: &[Sample]) {
+            let (ra, da, sa) = rows_of::<M, P>(work, samples, false);
+            let (rb, db, sb) = rows_of::<M, P>(work, samples, true);
+            assert_eq!(ra.len(), rb.len(), "M = {M}");
+            assert_eq!((sa.n, sa.counts, sa.t_last), (sb.n, sb.counts, sb.t_last));
+            for j in 0..M {
+                let scale = ra.iter().map(|r| r[j].abs()).fold(0.0, f64::max);
+                for (i, (a, b)) in ra.iter().zip(&rb).enumerate() {
+                    assert!(
+                        (a[j] - b[j]).abs() <= 1e-12 * scale,
+                        "M = {M}, row {i}, column {j}: {} vs {}",
+                        a[j],
+                        b[j]
+                    );
+                }
+            }
+            assert!(da.iter().zip(&db).all(|(a, b)| (a - b).abs() <= 1e-15));
+        }
+        for (psi_deg, limit_deg) in [(0.0, None), (7.5, None), (0.0, Some(100.0))] {
+            let mut sc = crate::simulate::Scenario::default();
+            sc.sampling.duration_s = 12.0;
+            sc.rlg.axis_azimuth_offset_deg = psi_deg;
+            let samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
+                .map(|s| s.sample())
+                .collect();
+            let work = Work {
+                setup: Setup::from_meta(&sc.session_meta()),
+                noise: IncrementNoise {
+                    arw_var_rad2_per_s: 0.0,
+                    diff_var_rad2: 1.0,
+                },
+                noise_source: "test",
+                span: Span::default(),
+                angle_limit_deg: limit_deg,
+                span_known: true,
+            };
+            compare::<5, 8>(&work, &samples);
+            compare::<4, 4>(&work, &samples);
+        }
+    }
 
     /// The live estimate, fed the whole run, is the final solve (same noise, same model).
     #[test]

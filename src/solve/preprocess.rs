@@ -361,6 +361,147 @@ impl RowBuilder {
         Some(dt)
     }
 
+    /// Four rows at once, in 4-lane vectors, for the plain case: no encoder harmonics in the
+    /// model, no compensation, small steps, the builder started and not due to re-anchor.
+    /// Fills `rows[..4]` (first `M` values) and `dts_s[..4]` and returns true; returns false
+    /// (and changes nothing) where the case is not plain, for the caller to go row by row.
+    ///
+    /// The half-angle phasors come from the previous sample's by a 7th-order Taylor step of
+    /// up to four samples' travel, so the recurrence is carried once per four samples; the
+    /// rows agree with [`push`](Self::push)'s to rounding.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(crate) unsafe fn push4_avx2<const M: usize, const P: usize>(
+        &self,
+        st: &mut RowState,
+        s: &[Sample; 4],
+        rows: &mut [[f64; P]],
+        dts_s: &mut [f64],
+    ) -> bool {
+        use std::arch::x86_64::*;
+        let layout = const { Layout::with_bias_for_row_len(M) };
+        if layout.harmonics > 0
+            || self.compensation.is_some()
+            || !st.started
+            || st.since_anchor + 4 >= 4096
+            || rows.len() < 4
+            || dts_s.len() < 4
+        {
+            return false;
+        }
+        let set = |a: [f64; 4]| _mm256_set_pd(a[3], a[2], a[1], a[0]);
+        let one = _mm256_set1_pd;
+        let t = set([s[0].t_s, s[1].t_s, s[2].t_s, s[3].t_s]);
+        let alpha = _mm256_mul_pd(
+            set([
+                s[0].angle_deg,
+                s[1].angle_deg,
+                s[2].angle_deg,
+                s[3].angle_deg,
+            ]),
+            one(std::f64::consts::PI / 180.0),
+        );
+        // The previous sample of each lane: [prev, s0, s1, s2].
+        let shift_in = |v: __m256d, first: f64| {
+            _mm256_blend_pd::<0b0001>(_mm256_permute4x64_pd::<0b10_01_00_00>(v), one(first))
+        };
+        let alpha_prev = shift_in(alpha, st.prev_alpha_rad);
+        let t_prev = shift_in(t, st.prev_t_s);
+        let diff = _mm256_sub_pd(alpha, alpha_prev);
+        let half_step = _mm256_mul_pd(one(0.5), diff);
+        let abs = _mm256_andnot_pd(one(-0.0), half_step);
+        if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, one(1e-3))) != 0b1111 {
+            return false;
+        }
+        // e^{iδ}, δ = (α_i − α_prev)/2 ≤ 4·10⁻³: Taylor to x⁶ and x⁷ (error < 10⁻²³).
+        let delta = _mm256_mul_pd(one(0.5), _mm256_sub_pd(alpha, one(st.prev_alpha_rad)));
+        let x2 = _mm256_mul_pd(delta, delta);
+        let poly = |c: [f64; 4]| {
+            let mut r = one(c[3]);
+            for &k in c[..3].iter().rev() {
+                r = _mm256_fmadd_pd(r, x2, one(k));
+            }
+            r
+        };
+        let cd = poly([1.0, -0.5, 1.0 / 24.0, -1.0 / 720.0]);
+        let sd = _mm256_mul_pd(delta, poly([1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0]));
+        let (pc, ps) = (one(st.prev_half.0), one(st.prev_half.1));
+        let hc = _mm256_fmsub_pd(pc, cd, _mm256_mul_pd(ps, sd));
+        let hs = _mm256_fmadd_pd(pc, sd, _mm256_mul_pd(ps, cd));
+        let hpc = shift_in(hc, st.prev_half.0);
+        let hps = shift_in(hs, st.prev_half.1);
+        // e^{iη} = e^{iα_i/2} e^{iα_{i−1}/2} (then e^{iψ}).
+        let mut ec = _mm256_fmsub_pd(hc, hpc, _mm256_mul_pd(hs, hps));
+        let mut es = _mm256_fmadd_pd(hc, hps, _mm256_mul_pd(hs, hpc));
+        if !self.psi_is_zero {
+            let (c, sn) = (one(self.psi.0), one(self.psi.1));
+            let rc = _mm256_fmsub_pd(ec, c, _mm256_mul_pd(es, sn));
+            es = _mm256_fmadd_pd(ec, sn, _mm256_mul_pd(es, c));
+            ec = rc;
+        }
+        let dt = _mm256_sub_pd(t, t_prev);
+        let hx2 = _mm256_mul_pd(half_step, half_step);
+        let sinc = _mm256_fnmadd_pd(
+            hx2,
+            _mm256_fnmadd_pd(hx2, one(1.0 / 120.0), one(1.0 / 6.0)),
+            one(1.0),
+        );
+        let w = _mm256_mul_pd(dt, sinc);
+        let setup = &self.setup;
+        let counts = set([
+            s[0].counts as f64,
+            s[1].counts as f64,
+            s[2].counts as f64,
+            s[3].counts as f64,
+        ]);
+        let y = _mm256_fnmadd_pd(
+            one(setup.vertical_rate_rad_s),
+            dt,
+            _mm256_fnmadd_pd(
+                diff,
+                one(setup.sin_theta),
+                _mm256_mul_pd(counts, one(setup.q_rad)),
+            ),
+        );
+        let drift = _mm256_mul_pd(
+            dt,
+            _mm256_fmsub_pd(one(0.5), _mm256_add_pd(t, t_prev), one(st.t_ref_s)),
+        );
+        let mut cols = [[0.0; 4]; 5];
+        _mm256_storeu_pd(cols[0].as_mut_ptr(), _mm256_mul_pd(w, ec));
+        _mm256_storeu_pd(
+            cols[1].as_mut_ptr(),
+            _mm256_sub_pd(_mm256_setzero_pd(), _mm256_mul_pd(w, es)),
+        );
+        _mm256_storeu_pd(cols[2].as_mut_ptr(), dt);
+        _mm256_storeu_pd(cols[3].as_mut_ptr(), drift);
+        _mm256_storeu_pd(cols[4].as_mut_ptr(), y);
+        let mut h = [0.0; 4];
+        let mut hsn = [0.0; 4];
+        _mm256_storeu_pd(h.as_mut_ptr(), hc);
+        _mm256_storeu_pd(hsn.as_mut_ptr(), hs);
+        for i in 0..4 {
+            let row = &mut rows[i];
+            row[0] = cols[0][i];
+            row[1] = cols[1][i];
+            row[2] = cols[2][i];
+            if layout.drift {
+                row[3] = cols[3][i];
+            }
+            row[M - 1] = cols[4][i];
+            dts_s[i] = cols[2][i];
+        }
+        st.prev_t_s = s[3].t_s;
+        st.prev_alpha_rad = s[3].angle_deg.to_radians();
+        st.prev_half = (h[3], hsn[3]);
+        st.since_anchor += 4;
+        true
+    }
+
     /// (sin kα, cos kα) for k = 1..=harmonics, from e^{iα/2}.
     #[inline(always)]
     fn harmonics_of(harmonics: usize, half: Phasor, out: &mut [(f64, f64); MAX_HARMONICS]) {
