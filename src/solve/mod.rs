@@ -693,6 +693,22 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         }
     }
 
+    /// The pass's next sample; `None` at the end or at a bad sample (kept as the error).
+    #[inline(always)]
+    fn pull(&mut self) -> Option<Sample> {
+        match self.samples.next() {
+            Some(Ok(s)) => Some(s),
+            Some(Err(e)) => {
+                self.failed = Some(e);
+                None
+            }
+            None => {
+                self.ended = true;
+                None
+            }
+        }
+    }
+
     /// Up to a block of rows (see [`gls::RowFeed::fill`]), with the builder's state and the
     /// span held in locals (registers) for the block.
     #[inline(always)]
@@ -710,26 +726,25 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         let limit_deg = self.limit_deg;
         let mut k = 0;
         while k < gls::ROW_BLOCK {
-            let s = match self.samples.next() {
-                Some(Ok(s)) => s,
-                Some(Err(e)) => {
-                    self.failed = Some(e);
+            let Some(s) = self.pull() else { break };
+            match step::<M, P>(
+                &self.rows,
+                &mut state,
+                &mut span,
+                &mut first_angle_deg,
+                limit_deg,
+                &s,
+                &mut rows[k],
+            ) {
+                Step::Row(dt) => {
+                    dts_s[k] = dt;
+                    k += 1;
+                }
+                Step::NoRow => {}
+                Step::Cut => {
+                    self.cut = true;
                     break;
                 }
-                None => {
-                    self.ended = true;
-                    break;
-                }
-            };
-            let a0 = *first_angle_deg.get_or_insert(s.angle_deg);
-            if (s.angle_deg - a0).abs() > limit_deg {
-                self.cut = true;
-                break;
-            }
-            span.push(&s);
-            if let Some(dt) = self.rows.push_with::<M, P>(&mut state, &s, &mut rows[k]) {
-                dts_s[k] = dt;
-                k += 1;
             }
         }
         self.rows.state = state;
@@ -770,18 +785,12 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
             let mut got = 0;
             let mut stop = false;
             while got < 4 {
-                match self.samples.next() {
-                    Some(Ok(s)) => {
+                match self.pull() {
+                    Some(s) => {
                         four[got] = s;
                         got += 1;
                     }
-                    Some(Err(e)) => {
-                        self.failed = Some(e);
-                        stop = true;
-                        break;
-                    }
                     None => {
-                        self.ended = true;
                         stop = true;
                         break;
                     }
@@ -808,15 +817,24 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
             }
             // Row by row.
             for s in &four[..got] {
-                let a0 = *first_angle_deg.get_or_insert(s.angle_deg);
-                if (s.angle_deg - a0).abs() > limit_deg {
-                    self.cut = true;
-                    break 'block;
-                }
-                span.push(s);
-                if let Some(dt) = self.rows.push_with::<M, P>(&mut state, s, &mut rows[k]) {
-                    dts_s[k] = dt;
-                    k += 1;
+                match step::<M, P>(
+                    &self.rows,
+                    &mut state,
+                    &mut span,
+                    &mut first_angle_deg,
+                    limit_deg,
+                    s,
+                    &mut rows[k],
+                ) {
+                    Step::Row(dt) => {
+                        dts_s[k] = dt;
+                        k += 1;
+                    }
+                    Step::NoRow => {}
+                    Step::Cut => {
+                        self.cut = true;
+                        break 'block;
+                    }
                 }
             }
             if stop {
@@ -835,24 +853,65 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         &mut self,
         row: &mut [f64; P],
     ) -> Option<(f64, f64)> {
+        if self.ended || self.cut || self.failed.is_some() {
+            return None;
+        }
         loop {
-            let s = match self.samples.next()? {
-                Ok(s) => s,
-                Err(e) => {
-                    self.failed = Some(e);
+            let s = self.pull()?;
+            let mut state = self.rows.state;
+            let limit_deg = self.limit_deg;
+            let r = step::<M, P>(
+                &self.rows,
+                &mut state,
+                &mut self.span,
+                &mut self.first_angle_deg,
+                limit_deg,
+                &s,
+                row,
+            );
+            self.rows.state = state;
+            match r {
+                Step::Row(dt) => return Some((dt, s.angle_deg)),
+                Step::NoRow => {}
+                Step::Cut => {
+                    self.cut = true;
                     return None;
                 }
-            };
-            let a0 = *self.first_angle_deg.get_or_insert(s.angle_deg);
-            if (s.angle_deg - a0).abs() > self.limit_deg {
-                self.cut = true;
-                return None;
-            }
-            self.span.push(&s);
-            if let Some(dt) = self.rows.push::<M, P>(&s, row) {
-                return Some((dt, s.angle_deg));
             }
         }
+    }
+}
+
+/// What one sample did to a pass.
+enum Step {
+    /// It gave a row of this interval (s).
+    Row(f64),
+    /// It was counted but gave no row (the pass's first sample).
+    NoRow,
+    /// It lies beyond the window: the pass ends before it.
+    Cut,
+}
+
+/// One sample through a pass: the window check (angles from the pass's first sample), the span,
+/// the row.
+#[inline(always)]
+fn step<const M: usize, const P: usize>(
+    rows: &RowBuilder,
+    state: &mut preprocess::RowState,
+    span: &mut Span,
+    first_angle_deg: &mut Option<f64>,
+    limit_deg: f64,
+    s: &Sample,
+    row: &mut [f64; P],
+) -> Step {
+    let a0 = *first_angle_deg.get_or_insert(s.angle_deg);
+    if (s.angle_deg - a0).abs() > limit_deg {
+        return Step::Cut;
+    }
+    span.push(s);
+    match rows.push_with::<M, P>(state, s, row) {
+        Some(dt) => Step::Row(dt),
+        None => Step::NoRow,
     }
 }
 
