@@ -592,7 +592,6 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
 struct RowPass<const M: usize, const P: usize> {
     rows: RowBuilder,
     span: Span,
-    row: [f64; P],
     limit_deg: f64,
     /// Angle of the session's first sample (the window is measured from it), once seen.
     first_angle_deg: Option<f64>,
@@ -605,7 +604,6 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
         RowPass {
             rows: RowBuilder::new(work.setup.clone(), *layout, compensation.cloned()),
             span: Span::default(),
-            row: [0.0; P],
             limit_deg: work.angle_limit_deg.unwrap_or(f64::INFINITY),
             first_angle_deg: None,
             cut: false,
@@ -634,18 +632,6 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
             sink.row(&row, dt, angle_deg);
         }
         feed.finish(self)
-    }
-
-    /// Count a sample into the span, or mark the pass cut when it lies beyond the window.
-    #[inline(always)]
-    fn admit(&mut self, s: &Sample) -> bool {
-        let a0 = *self.first_angle_deg.get_or_insert(s.angle_deg);
-        if (s.angle_deg - a0).abs() > self.limit_deg {
-            self.cut = true;
-            return false;
-        }
-        self.span.push(s);
-        true
     }
 }
 
@@ -1028,14 +1014,25 @@ fn accumulate_split<const M: usize, const P: usize>(
             let mut pass = RowPass::<M, P>::new(work, layout, compensation);
             let mut acc = GlsAccumulator::<M, P>::new(noise, every);
             accumulate_rows(&mut pass, samples[..k].iter().map(as_ok), &mut acc)?;
-            // Sample k ends the first half's last row.
-            let mut ended = pass.cut || !pass.admit(&samples[k]);
+            // Sample k ends the first half's last row (unless the window closed before it).
+            let mut ended = pass.cut;
             if !ended {
-                if let Some(dt) = pass.rows.push::<M, P>(&samples[k], &mut pass.row) {
-                    acc.push_last_of_first_half(&pass.row, dt);
-                } else {
-                    ended = true;
+                let mut row = [0.0; P];
+                let mut state = pass.rows.state;
+                let limit_deg = pass.limit_deg;
+                match step::<M, P>(
+                    &pass.rows,
+                    &mut state,
+                    &mut pass.span,
+                    &mut pass.first_angle_deg,
+                    limit_deg,
+                    &samples[k],
+                    &mut row,
+                ) {
+                    Step::Row(dt) => acc.push_last_of_first_half(&row, dt),
+                    Step::NoRow | Step::Cut => ended = true,
                 }
+                pass.rows.state = state;
             }
             Ok::<_, SolveError>((pass.span, acc, ended))
         })();
