@@ -15,12 +15,12 @@
 //! without quantization) so the minors stay near 1 and need rescaling only rarely. Memory
 //! O(M²), time O(N M²), one pass.
 //!
-//! **Two halves at once.** A session held in memory can be accumulated as two chunks in
-//! parallel ([`merge_halves`]). They share one quantization error `e_k` (sample `k` ends the
-//! first chunk's last row, `+e_k`, and starts the second chunk's first row, `−e_k`). Each chunk
-//! is whitened without it (`q` off those two diagonals) and `e_k` is brought back as a random
-//! effect of variance `q` and marginalised (a Schur complement): the result is the exact GLS of
-//! the whole, not an approximation.
+//! **Chunks at once.** A session held in memory can be accumulated as consecutive chunks in
+//! parallel (threads, vector lanes) and merged ([`merge_chain`]). Neighbours share one
+//! quantization error `e_k` (sample `k` ends one chunk's last row, `+e_k`, and starts the next
+//! one's first row, `−e_k`). Each chunk is whitened without it (`q` off those two diagonals)
+//! and every `e_k` is brought back as a random effect of variance `q` and marginalised (a Schur
+//! complement): the result is the exact GLS of the whole, not an approximation.
 //!
 //! The accumulator is generic over `M` = regressors + 1 (the observation rides in slot
 //! `M − 1`) and `P` ≥ M, the row length padded with zeros to whole SIMD vectors, so the hot
@@ -47,6 +47,10 @@ pub struct IncrementNoise {
 /// `1/√(2N/8)` (0.3 % on 600 k rows) at an eighth of the cost.
 pub const RESIDUAL_STRIDE: u64 = 8;
 
+/// Least `σ²·T/q` (random walk over a chunk against the quantization variance) for chunks
+/// with both ends shared ([`merge_chain`]).
+pub const MIDDLE_CHUNK_MIN_WALK: f64 = 4.0;
+
 /// Most 4-lane vectors in a padded row (`P ≤ 32`).
 #[cfg(target_arch = "x86_64")]
 const MAX_LANES: usize = 8;
@@ -64,17 +68,17 @@ fn fma<const F: bool>(a: f64, b: f64, c: f64) -> f64 {
 
 /// The scalar recursion of the factor `Σ/s = L D Lᵀ`: one step per row.
 #[derive(Debug, Clone, Copy)]
-struct Weights {
+pub(super) struct Weights {
     /// σ²/s (1/s), 2q/s, q/s and (q/s)².
-    arw_n: f64,
-    two_c: f64,
-    c: f64,
-    c2: f64,
+    pub(super) arw_n: f64,
+    pub(super) two_c: f64,
+    pub(super) c: f64,
+    pub(super) c2: f64,
     /// Leading minors `P_{i−1}`, `P_{i−2}` of Σ/s (rescaled now and then; only ratios matter).
-    p1: f64,
-    p2: f64,
+    pub(super) p1: f64,
+    pub(super) p2: f64,
     /// `q/(s·d_{i−1})` for the next row (0 before the first).
-    gain: f64,
+    pub(super) gain: f64,
 }
 
 impl Weights {
@@ -222,7 +226,7 @@ macro_rules! push_block_simd {
         for j in 0..M {
             wtw[j] = load(&$self.wtw[j]);
         }
-        let mut cross = load(&$self.cross);
+        let mut cross = load(&$self.cross_front);
         let mut u_prev = load(&$self.u_prev);
         let mut weights = $self.weights;
         let (mut n, mut n_unweighted) = ($self.n, $self.n_unweighted);
@@ -230,9 +234,9 @@ macro_rules! push_block_simd {
             $self.unweighted_mask.unwrap_or(0),
             $self.unweighted_mask.is_some(),
         );
-        let coupled = $self.coupled;
+        let coupled = $self.front;
         let c = weights.c;
-        let (mut ug_prev, mut gg) = ($self.ug_prev, $self.gg);
+        let (mut ug_prev, mut gg) = ($self.ug_prev, $self.gg_front);
         for r in 0..$k {
             let (row, dt) = (&$rows[r], $dts[r]);
             let v = load(row);
@@ -281,12 +285,12 @@ macro_rules! push_block_simd {
             for j in 0..M {
                 store(&wtw[j], &mut $self.wtw[j]);
             }
-            store(&cross, &mut $self.cross);
+            store(&cross, &mut $self.cross_front);
             store(&u_prev, &mut $self.u_prev);
             $self.weights = weights;
             $self.weights.keep_in_range(1e-100);
             ($self.n, $self.n_unweighted) = (n, n_unweighted);
-            ($self.ug_prev, $self.gg) = (ug_prev, gg);
+            ($self.ug_prev, $self.gg_front) = (ug_prev, gg);
         } else {
             *$self = saved;
             for r in 0..$k {
@@ -301,23 +305,29 @@ macro_rules! push_block_simd {
 #[derive(Debug, Clone)]
 pub struct GlsAccumulator<const M: usize, const P: usize> {
     /// Σ is accumulated as Σ/s; `scale` is s (rad²).
-    scale: f64,
-    weights: Weights,
+    pub(super) scale: f64,
+    pub(super) weights: Weights,
     /// Take every (mask + 1)-th row into the unweighted sums; `None`: no unweighted sums.
-    unweighted_mask: Option<u64>,
-    u_prev: [f64; P],
+    pub(super) unweighted_mask: Option<u64>,
+    pub(super) u_prev: [f64; P],
     /// [H y]ᵀ (Σ/s)⁻¹ [H y], full rows (the upper triangle is read).
-    wtw: [[f64; P]; M],
+    pub(super) wtw: [[f64; P]; M],
     /// [H y]ᵀ [H y] over the rows taken, full rows.
-    utu: [[f64; P]; M],
-    n: u64,
-    n_unweighted: u64,
-    /// Second chunk of a split pass: its first row's `−e_k` is carried as the column `g`.
-    coupled: bool,
-    ug_prev: f64,
-    /// `[H y]ᵀ (Σ/s)⁻¹ g` and `gᵀ (Σ/s)⁻¹ g`.
-    cross: [f64; P],
-    gg: f64,
+    pub(super) utu: [[f64; P]; M],
+    pub(super) n: u64,
+    pub(super) n_unweighted: u64,
+    /// A chunk after the first of a split pass: its first row's `−e_k` is carried as the
+    /// column `g_front` (whitened, `ug_prev` its last value).
+    pub(super) front: bool,
+    pub(super) ug_prev: f64,
+    /// `[H y]ᵀ (Σ/s)⁻¹ g_front` and `g_frontᵀ (Σ/s)⁻¹ g_front`.
+    pub(super) cross_front: [f64; P],
+    pub(super) gg_front: f64,
+    /// The same for `g_back`, the `+e_k` of the chunk's last row
+    /// ([`push_last_of_chunk`](Self::push_last_of_chunk)), and `g_frontᵀ (Σ/s)⁻¹ g_back`.
+    pub(super) cross_back: [f64; P],
+    pub(super) gg_back: f64,
+    pub(super) front_back: f64,
 }
 
 /// The accumulated sums, sized at run time.
@@ -380,17 +390,21 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
             utu: [[0.0; P]; M],
             n: 0,
             n_unweighted: 0,
-            coupled: false,
+            front: false,
             ug_prev: 0.0,
-            cross: [0.0; P],
-            gg: 0.0,
+            cross_front: [0.0; P],
+            gg_front: 0.0,
+            cross_back: [0.0; P],
+            gg_back: 0.0,
+            front_back: 0.0,
         }
     }
 
-    /// The accumulator of the second chunk of a split pass ([`merge_halves`]).
-    pub fn new_second_half(noise: IncrementNoise, unweighted_every: u64) -> Self {
+    /// The accumulator of a chunk after the first of a split pass ([`merge_chain`]): its
+    /// first row shares a sample with the previous chunk's last.
+    pub fn new_chunk_after(noise: IncrementNoise, unweighted_every: u64) -> Self {
         GlsAccumulator {
-            coupled: true,
+            front: true,
             ..Self::new(noise, unweighted_every)
         }
     }
@@ -401,13 +415,14 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         self.push_row::<F>(v, dt_s, false);
     }
 
-    /// Add the last row of the first chunk of a split pass ([`merge_halves`]).
-    pub fn push_last_of_first_half(&mut self, v: &[f64; P], dt_s: f64) {
+    /// Add the last row of a chunk that the next chunk of a split pass follows
+    /// ([`merge_chain`]).
+    pub fn push_last_of_chunk(&mut self, v: &[f64; P], dt_s: f64) {
         self.push_row::<false>(v, dt_s, true);
     }
 
     #[inline(always)]
-    fn push_row<const F: bool>(&mut self, v: &[f64; P], dt_s: f64, last_of_first: bool) {
+    fn push_row<const F: bool>(&mut self, v: &[f64; P], dt_s: f64, last_of_chunk: bool) {
         if let Some(mask) = self.unweighted_mask {
             if self.n & mask == 0 {
                 for j in 0..M {
@@ -420,7 +435,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         }
         let (gain, inv_d) = self
             .weights
-            .next_checked::<F>(dt_s, self.diag_adjust(last_of_first));
+            .next_checked::<F>(dt_s, self.diag_adjust(last_of_chunk));
         let mut u = [0.0; P];
         for i in 0..P {
             u[i] = fma::<F>(gain, self.u_prev[i], v[i]);
@@ -431,34 +446,34 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
                 self.wtw[j][i] = fma::<F>(wj, u[i], self.wtw[j][i]);
             }
         }
-        if self.coupled {
+        if self.front {
             let wg = self.next_coupling(gain, inv_d);
             for i in 0..P {
-                self.cross[i] = fma::<F>(wg, u[i], self.cross[i]);
+                self.cross_front[i] = fma::<F>(wg, u[i], self.cross_front[i]);
+            }
+            if last_of_chunk {
+                self.front_back += wg;
             }
         }
-        if last_of_first {
-            // g = +e_k on this row only: L⁻¹g is g itself (L is unit lower triangular).
+        if last_of_chunk {
+            // g_back = +e_k on this row only: L⁻¹g is g itself (L is unit lower triangular).
             for i in 0..P {
-                self.cross[i] += inv_d * u[i];
+                self.cross_back[i] += inv_d * u[i];
             }
-            self.gg += inv_d;
+            self.gg_back += inv_d;
         }
         self.u_prev = u;
         self.n += 1;
     }
 
-    /// The shared e_k leaves the boundary rows' diagonals (it comes back in the merge).
+    /// The shared e_k leave the boundary rows' diagonals (they come back in the merge).
     #[inline(always)]
-    fn diag_adjust(&self, last_of_first: bool) -> f64 {
-        if (self.coupled && self.n == 0) || last_of_first {
-            self.weights.c
-        } else {
-            0.0
-        }
+    fn diag_adjust(&self, last_of_chunk: bool) -> f64 {
+        let shared = (self.front && self.n == 0) as u32 + last_of_chunk as u32;
+        self.weights.c * shared as f64
     }
 
-    /// Second half: advance the whitened coupling column `g` by one row (gain and weight of
+    /// A chunk after the first: advance the whitened coupling column `g` by one row (gain and weight of
     /// the row), add its own term; returns its weighted value for the cross terms.
     #[inline(always)]
     fn next_coupling(&mut self, gain: f64, inv_d: f64) -> f64 {
@@ -468,7 +483,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
             gain * self.ug_prev
         };
         let wg = inv_d * ug;
-        self.gg += wg * ug;
+        self.gg_front += wg * ug;
         // g's whitened column decays geometrically with random walk: stop before it turns
         // subnormal (slow arithmetic; its terms are far below rounding by then).
         self.ug_prev = if ug.abs() < 1e-150 { 0.0 } else { ug };
@@ -587,42 +602,69 @@ fn assemble<const M: usize, const P: usize>(
     }
 }
 
-/// The exact normal equations of a pass split in two at a sample `k`: `first` took the rows up
-/// to sample k (its last through [`GlsAccumulator::push_last_of_first_half`]), `second` (made
-/// with [`GlsAccumulator::new_second_half`], same noise) the rows after it.
-pub fn merge_halves<const M: usize, const P: usize>(
-    first: &GlsAccumulator<M, P>,
-    second: &GlsAccumulator<M, P>,
+/// The exact normal equations of a pass split into consecutive `chunks` that share their
+/// boundary samples: each chunk but the last took its last row through
+/// [`GlsAccumulator::push_last_of_chunk`], each but the first was made with
+/// [`GlsAccumulator::new_chunk_after`]; all with the same noise.
+///
+/// With `G` the columns of the shared errors (`e` of variance `q` each, prior precision `1/c`
+/// in the scaled units), `Σ = Σ' + q G Gᵀ` and Woodbury gives
+/// `[H y]ᵀ Σ⁻¹ [H y] = W' − C (I/c + Gᵀ Σ'⁻¹ G)⁻¹ Cᵀ`, `C = [H y]ᵀ Σ'⁻¹ G`. `Gᵀ Σ'⁻¹ G` is
+/// tridiagonal: an error meets only its two chunks, and neighbouring errors meet within the
+/// chunk between them.
+///
+/// A middle chunk (both ends shared) needs random walk: its rows sum to the difference of its
+/// two shared errors plus the random walk over it, so with too little of it (against `q`) its
+/// own covariance is near singular. [`MIDDLE_CHUNK_MIN_WALK`] is the floor a caller keeps.
+pub fn merge_chain<const M: usize, const P: usize>(
+    chunks: &[&GlsAccumulator<M, P>],
 ) -> NormalEquations {
     let mut w = [[0.0; P]; M];
     let mut utu = [[0.0; P]; M];
-    for j in 0..M {
-        for i in 0..P {
-            w[j][i] = first.wtw[j][i] + second.wtw[j][i];
-            utu[j][i] = first.utu[j][i] + second.utu[j][i];
-        }
-    }
-    // e_k ~ N(0, q): prior precision s/q = 1/c in the scaled units. Without quantization
-    // (c = 0) the halves are independent and nothing is coupled.
-    if first.weights.c > 0.0 {
-        let gg = first.gg + second.gg + 1.0 / first.weights.c;
-        let mut cross = [0.0; P];
-        for i in 0..P {
-            cross[i] = first.cross[i] + second.cross[i];
-        }
+    let (mut rows, mut unweighted_rows) = (0, 0);
+    for a in chunks {
         for j in 0..M {
             for i in 0..P {
-                w[j][i] -= cross[j] * cross[i] / gg;
+                w[j][i] += a.wtw[j][i];
+                utu[j][i] += a.utu[j][i];
+            }
+        }
+        rows += a.n;
+        unweighted_rows += a.n_unweighted;
+    }
+    let Some(first) = chunks.first() else {
+        return assemble(&w, 1.0, &utu, 0, 0);
+    };
+    // Without quantization (c = 0) the chunks are independent and nothing is coupled.
+    let c = first.weights.c;
+    let b = chunks.len() - 1;
+    if c > 0.0 && b > 0 {
+        let s = DMatrix::from_fn(b, b, |i, j| match j as isize - i as isize {
+            0 => 1.0 / c + chunks[i].gg_back + chunks[i + 1].gg_front,
+            1 => chunks[j].front_back,
+            -1 => chunks[i].front_back,
+            _ => 0.0,
+        });
+        let cross = DMatrix::from_fn(b, M, |e, j| {
+            chunks[e].cross_back[j] + chunks[e + 1].cross_front[j]
+        });
+        // S is I/c plus a Gram matrix: positive definite, so Cholesky fails only on
+        // non-finite sums, which then stay non-finite (and the solve reports them).
+        let x = nalgebra::linalg::Cholesky::new(s).map_or_else(
+            || DMatrix::from_element(b, M, f64::NAN),
+            |ch| ch.solve(&cross),
+        );
+        for j in 0..M {
+            for i in j..M {
+                let mut t = 0.0;
+                for e in 0..b {
+                    t += cross[(e, j)] * x[(e, i)];
+                }
+                w[j][i] -= t;
             }
         }
     }
-    assemble(
-        &w,
-        first.scale,
-        &utu,
-        first.n + second.n,
-        first.n_unweighted + second.n_unweighted,
-    )
+    assemble(&w, first.scale, &utu, rows, unweighted_rows)
 }
 
 /// Solve `N x = b` for a symmetric positive definite `N`, with Jacobi scaling for conditioning.
@@ -743,10 +785,10 @@ mod tests {
         assert!((x.clone() - &xd).norm() < 1e-8 * xd.norm(), "{x} vs {xd}");
     }
 
-    /// A pass split at any sample, the halves whitened apart and merged, is the dense GLS of
-    /// the whole (the shared quantization error marginalised, not dropped), fused or not.
+    /// A pass split at any samples, the chunks whitened apart and merged, is the dense GLS of
+    /// the whole (the shared quantization errors marginalised, not dropped), fused or not.
     #[test]
-    fn split_halves_merge_to_the_dense_gls() {
+    fn split_chunks_merge_to_the_dense_gls() {
         let n = 80;
         let h: Vec<[f64; 2]> = (0..n)
             .map(|i| [(i as f64 * 0.21).sin(), 1.0 + 0.02 * i as f64])
@@ -755,6 +797,7 @@ mod tests {
         let y: Vec<f64> = (0..n)
             .map(|i| 1.5 * h[i][0] + 0.25 * h[i][1] + ((i * 104_729) % 17) as f64 * 0.01)
             .collect();
+        let row = |i: usize| [h[i][0], h[i][1], y[i], 0.0];
         for noise in [
             IncrementNoise {
                 arw_var_rad2_per_s: 0.8,
@@ -770,31 +813,66 @@ mod tests {
             },
         ] {
             let xd = dense_gls(&h, &y, &dt, noise);
-            for k in [1, 2, 17, 40, n - 2, n - 1] {
-                let mut a = GlsAccumulator::<3, 4>::new(noise, 1);
-                let mut b = GlsAccumulator::<3, 4>::new_second_half(noise, 1);
-                for i in 0..k - 1 {
-                    a.push::<true>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
+            // Each list: the rows that start a new chunk (one-row chunks included).
+            let splits: [&[usize]; 9] = [
+                &[1],
+                &[2],
+                &[17],
+                &[40],
+                &[n - 2],
+                &[n - 1],
+                &[10, 20, 30, 40, 50, 60, 70],
+                &[1, 2, 3, 40, 41, 79],
+                &[5, 6, 7, 8],
+            ];
+            for starts in splits {
+                // A middle chunk (both ends shared) needs random walk: its rows sum to the
+                // difference of its two shared errors plus random walk, so without any its
+                // whitened rows are singular (the solver splits such passes in two at most).
+                if starts.len() > 1 && noise.arw_var_rad2_per_s == 0.0 {
+                    continue;
                 }
-                a.push_last_of_first_half(&[h[k - 1][0], h[k - 1][1], y[k - 1], 0.0], dt[k - 1]);
-                for i in k..n {
-                    b.push::<false>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
-                }
-                let eq = merge_halves(&a, &b);
+                let mut bounds = vec![0];
+                bounds.extend_from_slice(starts);
+                bounds.push(n);
+                let chunks: Vec<GlsAccumulator<3, 4>> = bounds
+                    .windows(2)
+                    .enumerate()
+                    .map(|(ci, w)| {
+                        let mut a = if ci == 0 {
+                            GlsAccumulator::new(noise, 1)
+                        } else {
+                            GlsAccumulator::new_chunk_after(noise, 1)
+                        };
+                        let last = ci + 2 < bounds.len();
+                        for i in w[0]..w[1] {
+                            if last && i + 1 == w[1] {
+                                a.push_last_of_chunk(&row(i), dt[i]);
+                            } else if ci % 2 == 0 {
+                                a.push::<true>(&row(i), dt[i]);
+                            } else {
+                                a.push::<false>(&row(i), dt[i]);
+                            }
+                        }
+                        a
+                    })
+                    .collect();
+                let refs: Vec<_> = chunks.iter().collect();
+                let eq = merge_chain(&refs);
                 assert_eq!(eq.rows, n as u64);
                 let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
                 assert!(
                     (x.clone() - &xd).norm() < 1e-9 * xd.norm(),
-                    "{noise:?} k={k}: {x} vs {xd}"
+                    "{noise:?} {starts:?}: {x} vs {xd}"
                 );
                 // Dropping the coupling instead would be visibly wrong with quantization noise.
-                if noise.diff_var_rad2 > 0.0 && (10..n - 10).contains(&k) {
-                    let mut wa = a.equations();
-                    let wb = b.equations();
+                if noise.diff_var_rad2 > 0.0 && starts == [40] {
+                    let mut wa = chunks[0].equations();
+                    let wb = chunks[1].equations();
                     wa.n += wb.n;
                     wa.b += wb.b;
                     let (xu, _) = solve_normal(&wa.n, &wa.b).unwrap();
-                    assert!((xu - &xd).norm() > 1e-6 * xd.norm(), "{noise:?} k={k}");
+                    assert!((xu - &xd).norm() > 1e-6 * xd.norm(), "{noise:?}");
                 }
             }
         }

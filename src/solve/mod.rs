@@ -15,6 +15,7 @@
 //! η-iteration).
 
 pub mod gls;
+mod lanes;
 pub mod preprocess;
 
 use crate::error::InputError;
@@ -22,7 +23,7 @@ use crate::model::{
     wrap_deg_0_360, EncoderError, Harmonic, ARCSEC_PER_RAD, RAD_PER_ARCSEC, S_PER_H,
 };
 use crate::session::{Sample, Session, SessionMeta};
-use gls::{merge_halves, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
+use gls::{merge_chain, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
 use nalgebra::{DMatrix, DVector};
 use preprocess::{Layout, Preprocessor, RowBuilder, Setup};
 use serde::Serialize;
@@ -268,6 +269,15 @@ struct Span {
 }
 
 impl Span {
+    /// `n` more samples after those pushed (at least one), `last` the last of them, `counts`
+    /// their sum.
+    fn extend(&mut self, last: &Sample, n: u64, counts: i64) {
+        self.t_last = last.t_s;
+        self.angle_last_deg = last.angle_deg;
+        self.counts = self.counts.saturating_add(counts);
+        self.n += n;
+    }
+
     fn push(&mut self, s: &Sample) {
         if self.n == 0 {
             self.t_first = s.t_s;
@@ -531,16 +541,17 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
         PassKind::Accumulate { noise, unweighted } => {
             let every = if unweighted { gls::RESIDUAL_STRIDE } else { 0 };
             if let Some(samples) = input.source.as_slice() {
-                if samples.len() >= SPLIT_MIN_SAMPLES && two_threads() {
-                    let (eq, span) = accumulate_split::<M, P>(
-                        samples,
-                        work,
-                        layout,
-                        compensation,
-                        noise,
-                        every,
-                    )?;
-                    return Ok((PassOutput::Equations(eq), span));
+                let split =
+                    accumulate_split::<M, P>(samples, work, layout, compensation, noise, every);
+                if let Some(r) = split {
+                    let split = r?;
+                    tracing::debug!(
+                        chunks = split.chunks,
+                        rows_in_lanes = 4 * split.lane_steps,
+                        rows = split.equations.rows,
+                        "pass split"
+                    );
+                    return Ok((PassOutput::Equations(split.equations), split.span));
                 }
             }
             let mut acc = GlsAccumulator::<M, P>::new(noise, every);
@@ -953,7 +964,7 @@ impl<const P: usize, F: FnMut(&[f64; P], f64, f64)> RowSink<P> for FnSink<F> {
     }
 }
 
-/// In-memory passes at least this long are split between two threads.
+/// In-memory passes at least this long are split into chunks (threads, vector lanes).
 const SPLIT_MIN_SAMPLES: usize = 50_000;
 
 /// True when a second thread can run beside this one.
@@ -988,8 +999,176 @@ fn accumulate_rows<const M: usize, const P: usize>(
     acc.push_all::<false, _>(feed).0.finish(pass)
 }
 
-/// An accumulate pass over in-memory samples as two halves on two threads, merged exactly
-/// ([`gls::merge_halves`]): the same equations as one pass, to rounding.
+/// One chunk of a split pass: the rows from sample `start` to sample `end`, which the next
+/// chunk (if `followed`) shares as its first.
+struct Chunk<const M: usize, const P: usize> {
+    pass: RowPass<M, P>,
+    acc: GlsAccumulator<M, P>,
+    start: usize,
+    end: usize,
+    /// The next sample to take.
+    next: usize,
+    followed: bool,
+}
+
+impl<const M: usize, const P: usize> Chunk<M, P> {
+    /// A chunk of `samples`, already cut to the pass's window.
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        samples: &[Sample],
+        work: &Work,
+        layout: &Layout,
+        compensation: Option<&EncoderError>,
+        noise: IncrementNoise,
+        every: u64,
+        start: usize,
+        end: usize,
+    ) -> Self {
+        let mut pass = RowPass::<M, P>::new(work, layout, compensation);
+        // The whole pass's window origin and time origin; the window is applied already.
+        pass.first_angle_deg = Some(samples[0].angle_deg);
+        pass.rows.set_time_origin(samples[0].t_s);
+        pass.limit_deg = f64::INFINITY;
+        let acc = if start == 0 {
+            GlsAccumulator::new(noise, every)
+        } else {
+            GlsAccumulator::new_chunk_after(noise, every)
+        };
+        Chunk {
+            pass,
+            acc,
+            start,
+            end,
+            next: start,
+            followed: end + 1 < samples.len(),
+        }
+    }
+
+    /// The last sample of the chunk's ordinary rows (a followed chunk's last row is special).
+    fn last_plain(&self) -> usize {
+        self.end - self.followed as usize
+    }
+
+    /// Take samples `next..to` one at a time.
+    fn step_to(&mut self, samples: &[Sample], to: usize) {
+        let mut row = [0.0; P];
+        let limit_deg = self.pass.limit_deg;
+        for s in &samples[self.next..to] {
+            let mut state = self.pass.rows.state;
+            let r = step::<M, P>(
+                &self.pass.rows,
+                &mut state,
+                &mut self.pass.span,
+                &mut self.pass.first_angle_deg,
+                limit_deg,
+                s,
+                &mut row,
+            );
+            self.pass.rows.state = state;
+            // (No cut: the window was applied before the split.)
+            if let Step::Row(dt) = r {
+                self.acc.push::<false>(&row, dt);
+            }
+        }
+        self.next = self.next.max(to);
+    }
+
+    /// The rest of the chunk: its ordinary rows by the block loops, then the shared last row.
+    fn finish(&mut self, samples: &[Sample]) -> Result<(), SolveError> {
+        let to = self.last_plain() + 1;
+        let rest = samples[self.next.min(to)..to].iter().map(|s| Ok(*s));
+        accumulate_rows(&mut self.pass, rest, &mut self.acc)?;
+        self.next = to;
+        if self.followed {
+            let mut row = [0.0; P];
+            let mut state = self.pass.rows.state;
+            let limit_deg = self.pass.limit_deg;
+            let r = step::<M, P>(
+                &self.pass.rows,
+                &mut state,
+                &mut self.pass.span,
+                &mut self.pass.first_angle_deg,
+                limit_deg,
+                &samples[self.end],
+                &mut row,
+            );
+            self.pass.rows.state = state;
+            if let Step::Row(dt) = r {
+                self.acc.push_last_of_chunk(&row, dt);
+            }
+            self.next = self.end + 1;
+        }
+        Ok(())
+    }
+}
+
+/// Accumulate a thread's chunks: four side by side in vector lanes where [`lanes`] can take
+/// them, each after the other otherwise.
+/// Returns the steps taken in lanes (four rows each).
+fn run_chunks<const M: usize, const P: usize>(
+    samples: &[Sample],
+    chunks: &mut [Chunk<M, P>],
+) -> Result<u64, SolveError> {
+    let mut lane_steps = 0;
+    // The first sample and the first row (the chunk's shared one) row by row.
+    for c in chunks.iter_mut() {
+        c.step_to(samples, c.start + 2);
+    }
+    if let Ok(four) = <&mut [Chunk<M, P>; 4]>::try_from(&mut *chunks) {
+        let config = four[0].pass.rows.clone();
+        loop {
+            let steps = four
+                .iter()
+                .map(|c| c.last_plain() + 1 - c.next)
+                .min()
+                .unwrap_or(0);
+            if steps == 0 {
+                break;
+            }
+            let done = lanes::advance::<M, P>(
+                &config,
+                four.each_mut().map(|c| lanes::Lane {
+                    state: &mut c.pass.rows.state,
+                    acc: &mut c.acc,
+                    samples: &samples[c.next..],
+                }),
+                steps,
+            );
+            lane_steps += done.steps as u64;
+            for (c, counts) in four.iter_mut().zip(done.counts) {
+                if done.steps > 0 {
+                    let last = &samples[c.next + done.steps - 1];
+                    c.pass.span.extend(last, done.steps as u64, counts);
+                }
+                c.next += done.steps;
+            }
+            if done.steps == steps {
+                break;
+            }
+            // A step the lanes do not take: one row by row in every chunk, then on.
+            for c in four.iter_mut() {
+                c.step_to(samples, c.next + 1);
+            }
+        }
+    }
+    for c in chunks.iter_mut() {
+        c.finish(samples)?;
+    }
+    Ok(lane_steps)
+}
+
+/// What a split pass gives.
+struct Split {
+    equations: NormalEquations,
+    span: Span,
+    /// Chunks, and the steps taken in vector lanes (four rows each).
+    chunks: usize,
+    lane_steps: u64,
+}
+
+/// An accumulate pass over in-memory samples in chunks, merged exactly ([`merge_chain`]): the
+/// same equations as one pass, to rounding. Two threads of one chunk each, or of four in
+/// vector lanes where the model is plain; `None` where the pass is not worth splitting.
 fn accumulate_split<const M: usize, const P: usize>(
     samples: &[Sample],
     work: &Work,
@@ -997,60 +1176,79 @@ fn accumulate_split<const M: usize, const P: usize>(
     compensation: Option<&EncoderError>,
     noise: IncrementNoise,
     every: u64,
-) -> Result<(NormalEquations, Span), SolveError> {
-    let k = samples.len() / 2;
-    let as_ok = |s: &Sample| Ok(*s);
-    let (first, second) = std::thread::scope(|scope| {
-        // The second half starts at the shared sample k (it only primes the row builder).
-        let second = scope.spawn(|| {
-            let mut pass = RowPass::<M, P>::new(work, layout, compensation);
-            pass.first_angle_deg = Some(samples[0].angle_deg);
-            pass.rows.set_time_origin(samples[0].t_s);
-            let mut acc = GlsAccumulator::<M, P>::new_second_half(noise, every);
-            accumulate_rows(&mut pass, samples[k..].iter().map(as_ok), &mut acc)
-                .map(|()| (pass.span, acc))
-        });
-        let first = (|| {
-            let mut pass = RowPass::<M, P>::new(work, layout, compensation);
-            let mut acc = GlsAccumulator::<M, P>::new(noise, every);
-            accumulate_rows(&mut pass, samples[..k].iter().map(as_ok), &mut acc)?;
-            // Sample k ends the first half's last row (unless the window closed before it).
-            let mut ended = pass.cut;
-            if !ended {
-                let mut row = [0.0; P];
-                let mut state = pass.rows.state;
-                let limit_deg = pass.limit_deg;
-                match step::<M, P>(
-                    &pass.rows,
-                    &mut state,
-                    &mut pass.span,
-                    &mut pass.first_angle_deg,
-                    limit_deg,
-                    &samples[k],
-                    &mut row,
-                ) {
-                    Step::Row(dt) => acc.push_last_of_first_half(&row, dt),
-                    Step::NoRow | Step::Cut => ended = true,
-                }
-                pass.rows.state = state;
-            }
-            Ok::<_, SolveError>((pass.span, acc, ended))
-        })();
-        let second = second
-            .join()
-            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-        (first, second)
-    });
-    let (span_a, acc_a, ended) = first?;
-    if ended {
-        // The window closed within the first half: the second contributes nothing.
-        return Ok((acc_a.equations(), span_a));
+) -> Option<Result<Split, SolveError>> {
+    // The window first, so the chunks need no check of their own.
+    let cut = match (work.angle_limit_deg, samples.first()) {
+        (Some(limit_deg), Some(first)) => samples
+            .iter()
+            .position(|s| (s.angle_deg - first.angle_deg).abs() > limit_deg)
+            .unwrap_or(samples.len()),
+        _ => samples.len(),
+    };
+    if cut < SPLIT_MIN_SAMPLES {
+        return None;
     }
-    let (span_b, acc_b) = second?;
-    Ok((
-        merge_halves(&acc_a, &acc_b),
-        Span::joined(&span_a, &span_b, &samples[k]),
-    ))
+    let samples = &samples[..cut];
+    let threads = if two_threads() { 2 } else { 1 };
+    let probe = RowBuilder::new(work.setup.clone(), *layout, compensation.cloned());
+    // Four chunks a thread, in vector lanes, where the model is plain and the middle chunks
+    // have enough random walk to be whitened apart (see `merge_chain`).
+    let walk_s = (samples[cut - 1].t_s - samples[0].t_s) / (4 * threads) as f64;
+    let walk = noise.arw_var_rad2_per_s * walk_s;
+    let lanes_fit = walk >= gls::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
+    let per_thread = if lanes_fit && lanes::usable::<M>(&probe) {
+        4
+    } else {
+        1
+    };
+    let k = threads * per_thread;
+    if k < 2 {
+        return None;
+    }
+    let rows = samples.len() - 1;
+    let bounds: Vec<usize> = (0..=k)
+        .map(|i| if i == k { rows } else { i * (rows / k) })
+        .collect();
+    let mut chunks: Vec<Chunk<M, P>> = bounds
+        .windows(2)
+        .map(|b| {
+            Chunk::new(
+                samples,
+                work,
+                layout,
+                compensation,
+                noise,
+                every,
+                b[0],
+                b[1],
+            )
+        })
+        .collect();
+    let result = std::thread::scope(|scope| {
+        let (mine, theirs) = chunks.split_at_mut(per_thread);
+        let other = (!theirs.is_empty()).then(|| scope.spawn(|| run_chunks(samples, theirs)));
+        let a = run_chunks(samples, mine);
+        let b = other.map_or(Ok(0), |h| {
+            h.join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+        });
+        Ok::<_, SolveError>(a? + b?)
+    });
+    let lane_steps = match result {
+        Ok(n) => n,
+        Err(e) => return Some(Err(e)),
+    };
+    let accs: Vec<&GlsAccumulator<M, P>> = chunks.iter().map(|c| &c.acc).collect();
+    let eq = merge_chain(&accs);
+    let span = chunks[1..].iter().fold(chunks[0].pass.span, |span, c| {
+        Span::joined(&span, &c.pass.span, &samples[c.start])
+    });
+    Some(Ok(Split {
+        equations: eq,
+        span,
+        chunks: k,
+        lane_steps,
+    }))
 }
 
 /// An accumulate pass: the equations and the span.
@@ -1812,6 +2010,178 @@ mod tests {
             };
             compare::<5, 8>(&work, &samples);
             compare::<4, 4>(&work, &samples);
+        }
+    }
+
+    /// A pass split into chunks (in vector lanes where it can) gives the one-pass equations
+    /// to rounding and the same span: with and without drift, mount offset, either direction,
+    /// over steps the lanes do not take, with a trimmed window, and without random walk (two
+    /// chunks, no lanes).
+    #[test]
+    fn split_pass_matches_one_pass() {
+        struct Case {
+            name: &'static str,
+            drift: bool,
+            psi_deg: f64,
+            ccw: bool,
+            arw: bool,
+            glitches: bool,
+            limit_deg: Option<f64>,
+        }
+        let base = Case {
+            name: "plain",
+            drift: true,
+            psi_deg: 0.0,
+            ccw: false,
+            arw: true,
+            glitches: false,
+            limit_deg: None,
+        };
+        let cases = [
+            Case { ..base },
+            Case {
+                name: "no drift, offset, ccw",
+                drift: false,
+                psi_deg: 7.5,
+                ccw: true,
+                ..base
+            },
+            Case {
+                name: "glitches",
+                glitches: true,
+                ..base
+            },
+            Case {
+                name: "window",
+                limit_deg: Some(600.0),
+                ..base
+            },
+            Case {
+                name: "no random walk",
+                arw: false,
+                ..base
+            },
+        ];
+        for case in cases {
+            let mut sc = crate::simulate::Scenario::default();
+            sc.sampling.duration_s = 90.0;
+            sc.rlg.axis_azimuth_offset_deg = case.psi_deg;
+            if case.ccw {
+                sc.turntable.direction = crate::simulate::Direction::Ccw;
+            }
+            let mut samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
+                .map(|s| s.sample())
+                .collect();
+            if case.glitches {
+                // A jump the lanes leave to the row-by-row builder, and an outsize count.
+                let sign = if case.ccw { -1.0 } else { 1.0 };
+                for s in &mut samples[30_001..] {
+                    s.angle_deg += 0.5 * sign;
+                }
+                samples[61_234].counts += 1 << 26;
+            }
+            let noise = IncrementNoise {
+                arw_var_rad2_per_s: if case.arw { 2.0e-12 } else { 0.0 },
+                diff_var_rad2: 4.3e-13,
+            };
+            let work = Work {
+                setup: Setup::from_meta(&sc.session_meta()),
+                noise,
+                noise_source: "test",
+                span: Span::default(),
+                angle_limit_deg: case.limit_deg,
+                span_known: true,
+            };
+            let layout = Layout {
+                harmonics: 0,
+                bias: true,
+                drift: case.drift,
+            };
+            fn both<const M: usize, const P: usize>(
+                samples: &[Sample],
+                work: &Work,
+                layout: &Layout,
+                noise: IncrementNoise,
+            ) -> (NormalEquations, Span, Split) {
+                let mut pass = RowPass::<M, P>::new(work, layout, None);
+                let mut acc = GlsAccumulator::<M, P>::new(noise, gls::RESIDUAL_STRIDE);
+                accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
+                let split = accumulate_split::<M, P>(
+                    samples,
+                    work,
+                    layout,
+                    None,
+                    noise,
+                    gls::RESIDUAL_STRIDE,
+                )
+                .expect("long enough to split")
+                .unwrap();
+                (acc.equations(), pass.span, split)
+            }
+            let (one, span, split) = if case.drift {
+                both::<5, 8>(&samples, &work, &layout, noise)
+            } else {
+                both::<4, 4>(&samples, &work, &layout, noise)
+            };
+            let name = case.name;
+            let rows = one.rows;
+            assert_eq!(split.equations.rows, rows, "{name}");
+            assert_eq!(
+                (span.n, span.counts, span.t_first, span.t_last),
+                (
+                    split.span.n,
+                    split.span.counts,
+                    split.span.t_first,
+                    split.span.t_last
+                ),
+                "{name}"
+            );
+            assert_eq!(span.angle_last_deg, split.span.angle_last_deg, "{name}");
+            // The lanes took (nearly) every row where they could.
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                if case.arw {
+                    assert!(split.chunks >= 4, "{name}: {} chunks", split.chunks);
+                    assert!(
+                        4 * split.lane_steps + 64 >= rows,
+                        "{name}: {} lane steps for {rows} rows",
+                        split.lane_steps
+                    );
+                } else {
+                    assert!(split.chunks <= 2, "{name}: {} chunks", split.chunks);
+                }
+            }
+            let p = one.n.nrows();
+            for i in 0..p {
+                for j in 0..p {
+                    let scale = (one.n[(i, i)] * one.n[(j, j)]).sqrt();
+                    let d = (one.n[(i, j)] - split.equations.n[(i, j)]).abs();
+                    assert!(
+                        d <= 1e-9 * scale,
+                        "{name}: N[{i},{j}] {} vs {}",
+                        one.n[(i, j)],
+                        split.equations.n[(i, j)]
+                    );
+                }
+            }
+            let (x1, cov) = solve_normal(&one.n, &one.b).unwrap();
+            let (x2, _) = solve_normal(&split.equations.n, &split.equations.b).unwrap();
+            // (The outsize count, 2²⁶ pulses against ~10, magnifies rounding.)
+            let tol = if case.glitches { 1e-4 } else { 1e-6 };
+            for i in 0..p {
+                let sigma = cov[(i, i)].sqrt();
+                assert!(
+                    (x1[i] - x2[i]).abs() <= tol * sigma,
+                    "{name}: x[{i}] {} vs {} (σ {sigma})",
+                    x1[i],
+                    x2[i]
+                );
+            }
+            // The residual RMS comes from every 8th row of each (other rows, same estimate).
+            let (r1, r2) = (one.unweighted_rss(&x1), split.equations.unweighted_rss(&x2));
+            assert!((r1 / r2 - 1.0).abs() < 0.02, "{name}: RSS {r1} vs {r2}");
         }
     }
 

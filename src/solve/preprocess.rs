@@ -199,12 +199,12 @@ fn mul(a: Phasor, b: Phasor) -> Phasor {
 /// machine precision) and is re-anchored exactly every 4096 samples or on large steps.
 #[derive(Debug, Clone)]
 pub struct RowBuilder {
-    setup: Setup,
-    layout: Layout,
-    compensation: Option<EncoderError>,
-    psi: Phasor,
-    psi_is_zero: bool,
-    fixed_t_ref: bool,
+    pub(super) setup: Setup,
+    pub(super) layout: Layout,
+    pub(super) compensation: Option<EncoderError>,
+    pub(super) psi: Phasor,
+    pub(super) psi_is_zero: bool,
+    pub(super) fixed_t_ref: bool,
     /// What changes from sample to sample (a hot loop copies it into registers).
     pub(crate) state: RowState,
 }
@@ -212,15 +212,15 @@ pub struct RowBuilder {
 /// The per-sample state of a [`RowBuilder`].
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct RowState {
-    started: bool,
+    pub(super) started: bool,
     /// The previous sample: time (s), angle (rad), e^{iα/2}.
-    prev_t_s: f64,
-    prev_alpha_rad: f64,
-    prev_half: Phasor,
+    pub(super) prev_t_s: f64,
+    pub(super) prev_alpha_rad: f64,
+    pub(super) prev_half: Phasor,
     /// (sin kα, cos kα) of the previous sample, k = 1..=harmonics.
-    prev_harm: [(f64, f64); MAX_HARMONICS],
-    t_ref_s: f64,
-    since_anchor: u32,
+    pub(super) prev_harm: [(f64, f64); MAX_HARMONICS],
+    pub(super) t_ref_s: f64,
+    pub(super) since_anchor: u32,
 }
 
 impl RowBuilder {

@@ -1,0 +1,483 @@
+//! Four chunks of a split pass side by side, one in each lane of 4-lane (AVX2) vectors.
+//!
+//! Lane ℓ carries chunk ℓ's own recursion: its row builder's previous sample and half-angle
+//! phasor, its whitening (leading minors, gain, previous whitened row) and its sums. One step
+//! takes the next sample of every chunk, builds the four rows, whitens and sums them, with no
+//! shuffle between lanes: the lanes never meet until [`super::gls::merge_chain`] joins the
+//! chunks. Rows, whitening and sums are those of [`RowBuilder::push`] and
+//! [`GlsAccumulator::push`], to rounding, so a pass gives the same equations either way.
+//!
+//! It covers the plain case only: no encoder harmonics in the model (`M` ≤ 5), no
+//! compensation, steps below 10⁻³ rad, |counts| < 2²⁴ a sample, intervals that keep the minors
+//! in range. [`advance`] stops before the first step that is not plain, for the caller to take
+//! that one row by row.
+
+// Index loops over fixed-size rows are how the loops unroll into register code.
+#![allow(clippy::needless_range_loop)]
+
+use super::gls::GlsAccumulator;
+use super::preprocess::{RowBuilder, RowState};
+use crate::session::Sample;
+
+/// One lane: a chunk's builder state, its accumulator and the samples it takes next.
+pub(super) struct Lane<'a, const M: usize, const P: usize> {
+    pub state: &'a mut RowState,
+    pub acc: &'a mut GlsAccumulator<M, P>,
+    pub samples: &'a [Sample],
+}
+
+/// What [`advance`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Advanced {
+    /// Samples taken, the same in every lane.
+    pub steps: usize,
+    /// Sum of their counts, per lane.
+    pub counts: [i64; 4],
+}
+
+/// Most columns + Y the lanes handle (Earth cos, sin, bias, drift, Y).
+const MAX_M: usize = 5;
+
+/// The phasors are re-anchored exactly (a `sin_cos`) every this many steps.
+const ANCHOR_STEPS: usize = 1024;
+
+/// Minors are renormalised (by a power of two, exactly) every this many steps.
+const NORMALISE_STEPS: usize = 8;
+
+/// True when [`advance`] can take this pass's rows: the plain model, and a CPU with AVX2 and
+/// FMA.
+pub(super) fn usable<const M: usize>(builder: &RowBuilder) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        M <= MAX_M
+            && builder.layout.harmonics == 0
+            && builder.compensation.is_none()
+            && has!("avx2")
+            && has!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = builder;
+        false
+    }
+}
+
+/// Take up to `steps` samples in every lane (each lane's `samples` at least that long), while
+/// every step is plain; returns how many were taken. The lanes must be started (a row each
+/// already pushed, the same number of rows in each) and `builder` their common configuration.
+/// Takes nothing where [`usable`] is false or the lanes do not fit.
+pub(super) fn advance<const M: usize, const P: usize>(
+    builder: &RowBuilder,
+    lanes: [Lane<'_, M, P>; 4],
+    steps: usize,
+) -> Advanced {
+    let none = Advanced {
+        steps: 0,
+        counts: [0; 4],
+    };
+    let n = lanes[0].acc.n;
+    let fits = usable::<M>(builder)
+        && lanes.iter().all(|l| {
+            l.state.started
+                && l.acc.n == n
+                && n > 0
+                && l.samples.len() >= steps
+                && l.acc.unweighted_mask == lanes[0].acc.unweighted_mask
+                && l.acc.weights.c == lanes[0].acc.weights.c
+                && l.acc.weights.arw_n == lanes[0].acc.weights.arw_n
+        });
+    if !fits {
+        return none;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx512f") && has!("avx512vl") {
+            // SAFETY: the CPU has the features (checked here and in `usable`).
+            return unsafe { advance_avx512(builder, lanes, steps) };
+        }
+        // SAFETY: `usable` checked AVX2 and FMA.
+        unsafe { advance_avx2(builder, lanes, steps) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    none
+}
+
+/// `sin_cos`, out of line (rare: the anchors).
+#[cold]
+#[inline(never)]
+fn half_phasor(alpha_rad: f64) -> (f64, f64) {
+    let (s, c) = (0.5 * alpha_rad).sin_cos();
+    (c, s)
+}
+
+/// The body of [`advance_avx2`] and its AVX-512 twin (the same 4-lane arithmetic; AVX-512
+/// gives it 32 registers), stamped into each target-feature function.
+#[cfg(target_arch = "x86_64")]
+macro_rules! advance_body {
+    ($builder:ident, $lanes:ident, $steps:ident) => {{
+        use std::arch::x86_64::*;
+        let m = M.min(MAX_M);
+        let drift = m == 5;
+        let zero = _mm256_setzero_pd();
+        let one = _mm256_set1_pd;
+        let gather = |f: &dyn Fn(usize) -> f64| _mm256_set_pd(f(3), f(2), f(1), f(0));
+        let lanes_of = |v: __m256d| {
+            let mut a = [0.0; 4];
+            _mm256_storeu_pd(a.as_mut_ptr(), v);
+            a
+        };
+        let mut ls = $lanes;
+        let samples: [&[Sample]; 4] = [
+            &ls[0].samples[..$steps],
+            &ls[1].samples[..$steps],
+            &ls[2].samples[..$steps],
+            &ls[3].samples[..$steps],
+        ];
+
+        // Configuration (the same in every lane).
+        let setup = &$builder.setup;
+        let (q_rad, sin_theta, vertical) = (
+            one(setup.q_rad),
+            one(setup.sin_theta),
+            one(setup.vertical_rate_rad_s),
+        );
+        let psi_is_zero = $builder.psi_is_zero;
+        let (psi_c, psi_s) = (one($builder.psi.0), one($builder.psi.1));
+        let w0 = ls[0].acc.weights;
+        let (arw_n, two_c, c, c2) = (one(w0.arw_n), one(w0.two_c), one(w0.c), one(w0.c2));
+        let mask = ls[0].acc.unweighted_mask;
+        let mut n = ls[0].acc.n;
+
+        // Per-lane state into vectors.
+        let mut t_prev = gather(&|l| ls[l].state.prev_t_s);
+        let mut alpha_prev = gather(&|l| ls[l].state.prev_alpha_rad);
+        let t_ref = gather(&|l| ls[l].state.t_ref_s);
+        let mut hc_prev = zero;
+        let mut hs_prev = zero;
+        let mut p1 = gather(&|l| ls[l].acc.weights.p1);
+        let mut p2 = gather(&|l| ls[l].acc.weights.p2);
+        let mut gain = gather(&|l| ls[l].acc.weights.gain);
+        let mut ug_prev = gather(&|l| ls[l].acc.ug_prev);
+        let mut gg = gather(&|l| ls[l].acc.gg_front);
+        let mut u_prev = [zero; MAX_M];
+        let mut cross = [zero; MAX_M];
+        let mut wtw = [[zero; MAX_M]; MAX_M];
+        let mut utu = [[zero; MAX_M]; MAX_M];
+        for j in 0..m {
+            u_prev[j] = gather(&|l| ls[l].acc.u_prev[j]);
+            cross[j] = gather(&|l| ls[l].acc.cross_front[j]);
+            for k in j..m {
+                wtw[j][k] = gather(&|l| ls[l].acc.wtw[j][k]);
+                utu[j][k] = gather(&|l| ls[l].acc.utu[j][k]);
+            }
+        }
+        let mut counts_sum = _mm256_setzero_si256();
+        let mut unweighted_taken = 0;
+
+        // 1.5·2⁵²: adding an integer |x| < 2⁵¹ to its bits gives x + 1.5·2⁵² as a double.
+        let magic_i = _mm256_set1_epi64x(0x4338_0000_0000_0000);
+        let magic_d = one(6_755_399_441_055_744.0);
+        let abs_mask = one(-0.0);
+        let deg = one(std::f64::consts::PI / 180.0);
+
+        let mut k = 0;
+        while k < $steps {
+            if k % ANCHOR_STEPS == 0 {
+                let a = lanes_of(alpha_prev);
+                let h = [
+                    half_phasor(a[0]),
+                    half_phasor(a[1]),
+                    half_phasor(a[2]),
+                    half_phasor(a[3]),
+                ];
+                hc_prev = _mm256_set_pd(h[3].0, h[2].0, h[1].0, h[0].0);
+                hs_prev = _mm256_set_pd(h[3].1, h[2].1, h[1].1, h[0].1);
+            }
+            if k % NORMALISE_STEPS == 0 {
+                // Multiply both minors by 2^−e, e the newer one's exponent: exact, and only
+                // their ratio matters.
+                let e = _mm256_srli_epi64::<52>(_mm256_castpd_si256(p1));
+                let scale = _mm256_castsi256_pd(_mm256_slli_epi64::<52>(_mm256_sub_epi64(
+                    _mm256_set1_epi64x(2046),
+                    e,
+                )));
+                p1 = _mm256_mul_pd(p1, scale);
+                p2 = _mm256_mul_pd(p2, scale);
+            }
+            let s = [&samples[0][k], &samples[1][k], &samples[2][k], &samples[3][k]];
+            let t = _mm256_set_pd(s[3].t_s, s[2].t_s, s[1].t_s, s[0].t_s);
+            let alpha = _mm256_mul_pd(
+                _mm256_set_pd(
+                    s[3].angle_deg,
+                    s[2].angle_deg,
+                    s[1].angle_deg,
+                    s[0].angle_deg,
+                ),
+                deg,
+            );
+            let counts_i = _mm256_set_epi64x(s[3].counts, s[2].counts, s[1].counts, s[0].counts);
+            let counts = _mm256_sub_pd(
+                _mm256_castsi256_pd(_mm256_add_epi64(counts_i, magic_i)),
+                magic_d,
+            );
+            let diff = _mm256_sub_pd(alpha, alpha_prev);
+            let half_step = _mm256_mul_pd(one(0.5), diff);
+            let dt = _mm256_sub_pd(t, t_prev);
+            let a = _mm256_fmadd_pd(arw_n, dt, two_c);
+            let plain = _mm256_and_pd(
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(abs_mask, half_step), one(1e-3)),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(abs_mask, counts), one(16_777_216.0)),
+                ),
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(a, one(1e-30)),
+                    _mm256_cmp_pd::<_CMP_LE_OQ>(a, one(1e30)),
+                ),
+            );
+            if _mm256_movemask_pd(plain) != 0b1111 {
+                break;
+            }
+
+            // The row (as RowBuilder::push_with).
+            let x2 = _mm256_mul_pd(half_step, half_step);
+            let cd = _mm256_fnmadd_pd(x2, _mm256_fnmadd_pd(x2, one(1.0 / 24.0), one(0.5)), one(1.0));
+            let sinc =
+                _mm256_fnmadd_pd(x2, _mm256_fnmadd_pd(x2, one(1.0 / 120.0), one(1.0 / 6.0)), one(1.0));
+            let sd = _mm256_mul_pd(half_step, sinc);
+            let hc = _mm256_fmsub_pd(hc_prev, cd, _mm256_mul_pd(hs_prev, sd));
+            let hs = _mm256_fmadd_pd(hc_prev, sd, _mm256_mul_pd(hs_prev, cd));
+            let mut ec = _mm256_fmsub_pd(hc, hc_prev, _mm256_mul_pd(hs, hs_prev));
+            let mut es = _mm256_fmadd_pd(hc, hs_prev, _mm256_mul_pd(hs, hc_prev));
+            if !psi_is_zero {
+                let rc = _mm256_fmsub_pd(ec, psi_c, _mm256_mul_pd(es, psi_s));
+                es = _mm256_fmadd_pd(ec, psi_s, _mm256_mul_pd(es, psi_c));
+                ec = rc;
+            }
+            let w = _mm256_mul_pd(dt, sinc);
+            let y = _mm256_fnmadd_pd(
+                vertical,
+                dt,
+                _mm256_fnmadd_pd(diff, sin_theta, _mm256_mul_pd(counts, q_rad)),
+            );
+            let mut v = [zero; MAX_M];
+            v[0] = _mm256_mul_pd(w, ec);
+            v[1] = _mm256_xor_pd(_mm256_mul_pd(w, es), abs_mask);
+            v[2] = dt;
+            if drift {
+                v[3] = _mm256_mul_pd(
+                    dt,
+                    _mm256_fmsub_pd(one(0.5), _mm256_add_pd(t, t_prev), t_ref),
+                );
+            }
+            v[m - 1] = y;
+
+            // Unweighted sums of the raw rows (every (mask + 1)-th row, as the accumulator).
+            if let Some(mask) = mask {
+                if n & mask == 0 {
+                    for j in 0..m {
+                        for i in j..m {
+                            utu[j][i] = _mm256_fmadd_pd(v[j], v[i], utu[j][i]);
+                        }
+                    }
+                    unweighted_taken += 1;
+                }
+            }
+
+            // Whitening (as GlsAccumulator::push_row): the minors, the gain, the row.
+            let p = _mm256_fmsub_pd(a, p1, _mm256_mul_pd(c2, p2));
+            let inv_d = _mm256_div_pd(p1, p);
+            let g = gain;
+            gain = _mm256_mul_pd(c, inv_d);
+            p2 = p1;
+            p1 = p;
+            let mut u = [zero; MAX_M];
+            for j in 0..m {
+                u[j] = _mm256_fmadd_pd(g, u_prev[j], v[j]);
+            }
+            for j in 0..m {
+                let wu = _mm256_mul_pd(inv_d, u[j]);
+                for i in j..m {
+                    wtw[j][i] = _mm256_fmadd_pd(wu, u[i], wtw[j][i]);
+                }
+            }
+            // The coupling column of chunks after the first (zero in the first's lane).
+            let ug = _mm256_mul_pd(g, ug_prev);
+            let wg = _mm256_mul_pd(inv_d, ug);
+            gg = _mm256_fmadd_pd(wg, ug, gg);
+            for j in 0..m {
+                cross[j] = _mm256_fmadd_pd(wg, u[j], cross[j]);
+            }
+            // Stop before it turns subnormal (as the accumulator).
+            let tiny = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(abs_mask, ug), one(1e-150));
+            ug_prev = _mm256_andnot_pd(tiny, ug);
+
+            counts_sum = _mm256_add_epi64(counts_sum, counts_i);
+            u_prev = u;
+            alpha_prev = alpha;
+            t_prev = t;
+            hc_prev = hc;
+            hs_prev = hs;
+            n += 1;
+            k += 1;
+        }
+
+        // Vectors back into the lanes.
+        let mut counts = [0i64; 4];
+        _mm256_storeu_si256(counts.as_mut_ptr().cast(), counts_sum);
+        let (t_prev, alpha_prev) = (lanes_of(t_prev), lanes_of(alpha_prev));
+        let (hc_prev, hs_prev) = (lanes_of(hc_prev), lanes_of(hs_prev));
+        let (p1, p2, gain) = (lanes_of(p1), lanes_of(p2), lanes_of(gain));
+        let (ug_prev, gg) = (lanes_of(ug_prev), lanes_of(gg));
+        let u_prev = u_prev.map(lanes_of);
+        let cross = cross.map(lanes_of);
+        let wtw = wtw.map(|r| r.map(lanes_of));
+        let utu = utu.map(|r| r.map(lanes_of));
+        for (l, lane) in ls.iter_mut().enumerate() {
+            let st = &mut *lane.state;
+            st.prev_t_s = t_prev[l];
+            st.prev_alpha_rad = alpha_prev[l];
+            st.prev_half = (hc_prev[l], hs_prev[l]);
+            // Steps since the last exact phasor (at k = 0 and every ANCHOR_STEPS).
+            st.since_anchor = if k == 0 { 0 } else { ((k - 1) % ANCHOR_STEPS + 1) as u32 };
+            let acc = &mut *lane.acc;
+            acc.weights.p1 = p1[l];
+            acc.weights.p2 = p2[l];
+            acc.weights.gain = gain[l];
+            acc.ug_prev = ug_prev[l];
+            acc.gg_front = gg[l];
+            for j in 0..m {
+                acc.u_prev[j] = u_prev[j][l];
+                acc.cross_front[j] = cross[j][l];
+                for i in j..m {
+                    acc.wtw[j][i] = wtw[j][i][l];
+                    acc.utu[j][i] = utu[j][i][l];
+                }
+            }
+            acc.n = n;
+            acc.n_unweighted += unweighted_taken;
+        }
+        Advanced { steps: k, counts }
+    }};
+}
+
+/// [`advance`] with AVX2 + FMA.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+unsafe fn advance_avx2<const M: usize, const P: usize>(
+    builder: &RowBuilder,
+    lanes: [Lane<'_, M, P>; 4],
+    steps: usize,
+) -> Advanced {
+    advance_body!(builder, lanes, steps)
+}
+
+/// [`advance`] with AVX-512's registers.
+///
+/// # Safety
+/// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+#[inline(never)]
+unsafe fn advance_avx512<const M: usize, const P: usize>(
+    builder: &RowBuilder,
+    lanes: [Lane<'_, M, P>; 4],
+    steps: usize,
+) -> Advanced {
+    advance_body!(builder, lanes, steps)
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+    use crate::solve::gls::IncrementNoise;
+    use crate::solve::preprocess::{Layout, Setup};
+
+    /// The AVX2 and AVX-512 builds of the kernel are the same arithmetic: the same sums to
+    /// the bit, and the steps they take stop at the same non-plain sample.
+    #[test]
+    fn both_builds_agree_to_the_bit() {
+        use std::arch::is_x86_feature_detected as has;
+        if !(has!("avx2") && has!("fma") && has!("avx512f") && has!("avx512vl")) {
+            eprintln!("no AVX-512 here: nothing to compare");
+            return;
+        }
+        let mut sc = crate::simulate::Scenario::default();
+        sc.sampling.duration_s = 8.0;
+        sc.rlg.axis_azimuth_offset_deg = 3.0;
+        let mut samples: Vec<crate::session::Sample> = crate::simulate::Simulator::new(&sc)
+            .map(|s| s.sample())
+            .collect();
+        // A jump in lane 2's chunk: the kernel stops before it.
+        let chunk = samples.len() / 4;
+        let jump_at = 2 * chunk + 1500;
+        for s in &mut samples[jump_at..] {
+            s.angle_deg += 0.5;
+        }
+        let layout = Layout::with_bias_for_row_len(5);
+        let builder = RowBuilder::new(Setup::from_meta(&sc.session_meta()), layout, None);
+        let noise = IncrementNoise {
+            arw_var_rad2_per_s: 2e-12,
+            diff_var_rad2: 4.3e-13,
+        };
+        // Each lane primed with its chunk's first sample and first row.
+        let mut states = [builder.state; 4];
+        let mut accs: [GlsAccumulator<5, 8>; 4] = std::array::from_fn(|l| {
+            if l == 0 {
+                GlsAccumulator::new(noise, 8)
+            } else {
+                GlsAccumulator::new_chunk_after(noise, 8)
+            }
+        });
+        for l in 0..4 {
+            let mut row = [0.0; 8];
+            for s in &samples[l * chunk..l * chunk + 2] {
+                if let Some(dt) = builder.push_with::<5, 8>(&mut states[l], s, &mut row) {
+                    accs[l].push::<false>(&row, dt);
+                }
+            }
+        }
+        let steps = chunk - 2;
+        let run = |avx512: bool| {
+            let mut st = states;
+            let mut ac = accs.clone();
+            let lanes: [Lane<'_, 5, 8>; 4] = {
+                let mut it = st.iter_mut().zip(ac.iter_mut()).enumerate();
+                std::array::from_fn(|_| {
+                    let (l, (state, acc)) = it.next().unwrap();
+                    Lane {
+                        state,
+                        acc,
+                        samples: &samples[l * chunk + 2..],
+                    }
+                })
+            };
+            // SAFETY: the features were checked above.
+            let done = unsafe {
+                if avx512 {
+                    advance_avx512(&builder, lanes, steps)
+                } else {
+                    advance_avx2(&builder, lanes, steps)
+                }
+            };
+            (done, st, ac)
+        };
+        let (da, sa, aa) = run(false);
+        let (db, sb, ab) = run(true);
+        assert_eq!(da, db);
+        assert_eq!(da.steps, jump_at - (2 * chunk + 2));
+        for l in 0..4 {
+            assert_eq!(sa[l].prev_half, sb[l].prev_half);
+            assert_eq!(aa[l].wtw, ab[l].wtw);
+            assert_eq!(aa[l].utu, ab[l].utu);
+            assert_eq!(aa[l].cross_front, ab[l].cross_front);
+            assert_eq!((aa[l].n, aa[l].n_unweighted), (ab[l].n, ab[l].n_unweighted));
+        }
+        assert!(aa[1].wtw[0][0] > 0.0 && aa[1].cross_front[0] != 0.0);
+    }
+}
