@@ -48,8 +48,9 @@ pub struct IncrementNoise {
 pub const RESIDUAL_STRIDE: u64 = 8;
 
 /// Least `σ²·T/q` (random walk over a chunk against the quantization variance) for chunks
-/// with both ends shared ([`merge_chain`]).
-pub const MIDDLE_CHUNK_MIN_WALK: f64 = 4.0;
+/// with both ends shared ([`merge_chain`]). The merge loses about `log10(q/σ²T)` digits to
+/// cancellation; at 5·10⁻⁴ it still gives the one-pass solution to 10⁻⁶ σ.
+pub const MIDDLE_CHUNK_MIN_WALK: f64 = 0.01;
 
 /// Most 4-lane vectors in a padded row (`P ≤ 32`).
 #[cfg(target_arch = "x86_64")]

@@ -2024,7 +2024,8 @@ mod tests {
             drift: bool,
             psi_deg: f64,
             ccw: bool,
-            arw: bool,
+            /// Random walk σ² (rad²/s).
+            arw: f64,
             glitches: bool,
             limit_deg: Option<f64>,
         }
@@ -2033,7 +2034,7 @@ mod tests {
             drift: true,
             psi_deg: 0.0,
             ccw: false,
-            arw: true,
+            arw: 2.0e-12,
             glitches: false,
             limit_deg: None,
         };
@@ -2058,7 +2059,13 @@ mod tests {
             },
             Case {
                 name: "no random walk",
-                arw: false,
+                arw: 0.0,
+                ..base
+            },
+            // σ²T/q ≈ 0.02 over a chunk of 11 s: just above the floor for lanes.
+            Case {
+                name: "little random walk",
+                arw: 8.0e-16,
                 ..base
             },
         ];
@@ -2081,7 +2088,7 @@ mod tests {
                 samples[61_234].counts += 1 << 26;
             }
             let noise = IncrementNoise {
-                arw_var_rad2_per_s: if case.arw { 2.0e-12 } else { 0.0 },
+                arw_var_rad2_per_s: case.arw,
                 diff_var_rad2: 4.3e-13,
             };
             let work = Work {
@@ -2142,7 +2149,7 @@ mod tests {
             if std::arch::is_x86_feature_detected!("avx2")
                 && std::arch::is_x86_feature_detected!("fma")
             {
-                if case.arw {
+                if case.arw > 0.0 {
                     assert!(split.chunks >= 4, "{name}: {} chunks", split.chunks);
                     assert!(
                         4 * split.lane_steps + 64 >= rows,
