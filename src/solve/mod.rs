@@ -541,9 +541,14 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
         PassKind::Accumulate { noise, unweighted } => {
             let every = if unweighted { gls::RESIDUAL_STRIDE } else { 0 };
             if let Some(samples) = input.source.as_slice() {
-                let split =
-                    accumulate_split::<M, P>(samples, work, layout, compensation, noise, every);
-                if let Some(r) = split {
+                let setup = ChunkSetup {
+                    work,
+                    layout,
+                    compensation,
+                    noise,
+                    every,
+                };
+                if let Some(r) = accumulate_split::<M, P>(samples, &setup) {
                     let split = r?;
                     tracing::debug!(
                         chunks = split.chunks,
@@ -628,6 +633,23 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
         f: impl FnMut(&[f64; P], f64, f64),
     ) -> Result<(), SolveError> {
         self.run_iter(source.pass()?, &mut FnSink(f))
+    }
+
+    /// One sample through the pass ([`step`]).
+    #[inline(always)]
+    fn step_one(&mut self, s: &Sample, row: &mut [f64; P]) -> Step {
+        let mut state = self.rows.state;
+        let r = step::<M, P>(
+            &self.rows,
+            &mut state,
+            &mut self.span,
+            &mut self.first_angle_deg,
+            self.limit_deg,
+            s,
+            row,
+        );
+        self.rows.state = state;
+        r
     }
 
     /// Feed samples until the window ends; `sink.row(row, dt, angle)` for every row.
@@ -1011,20 +1033,21 @@ struct Chunk<const M: usize, const P: usize> {
     followed: bool,
 }
 
+/// What every chunk of an accumulate pass is built with.
+struct ChunkSetup<'a> {
+    work: &'a Work,
+    layout: &'a Layout,
+    compensation: Option<&'a EncoderError>,
+    noise: IncrementNoise,
+    /// Take every n-th row into the unweighted sums (0: none).
+    every: u64,
+}
+
 impl<const M: usize, const P: usize> Chunk<M, P> {
     /// A chunk of `samples`, already cut to the pass's window.
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        samples: &[Sample],
-        work: &Work,
-        layout: &Layout,
-        compensation: Option<&EncoderError>,
-        noise: IncrementNoise,
-        every: u64,
-        start: usize,
-        end: usize,
-    ) -> Self {
-        let mut pass = RowPass::<M, P>::new(work, layout, compensation);
+    fn new(samples: &[Sample], setup: &ChunkSetup<'_>, start: usize, end: usize) -> Self {
+        let (noise, every) = (setup.noise, setup.every);
+        let mut pass = RowPass::<M, P>::new(setup.work, setup.layout, setup.compensation);
         // The whole pass's window origin and time origin; the window is applied already.
         pass.first_angle_deg = Some(samples[0].angle_deg);
         pass.rows.set_time_origin(samples[0].t_s);
@@ -1052,21 +1075,9 @@ impl<const M: usize, const P: usize> Chunk<M, P> {
     /// Take samples `next..to` one at a time.
     fn step_to(&mut self, samples: &[Sample], to: usize) {
         let mut row = [0.0; P];
-        let limit_deg = self.pass.limit_deg;
         for s in &samples[self.next..to] {
-            let mut state = self.pass.rows.state;
-            let r = step::<M, P>(
-                &self.pass.rows,
-                &mut state,
-                &mut self.pass.span,
-                &mut self.pass.first_angle_deg,
-                limit_deg,
-                s,
-                &mut row,
-            );
-            self.pass.rows.state = state;
             // (No cut: the window was applied before the split.)
-            if let Step::Row(dt) = r {
+            if let Step::Row(dt) = self.pass.step_one(s, &mut row) {
                 self.acc.push::<false>(&row, dt);
             }
         }
@@ -1081,19 +1092,7 @@ impl<const M: usize, const P: usize> Chunk<M, P> {
         self.next = to;
         if self.followed {
             let mut row = [0.0; P];
-            let mut state = self.pass.rows.state;
-            let limit_deg = self.pass.limit_deg;
-            let r = step::<M, P>(
-                &self.pass.rows,
-                &mut state,
-                &mut self.pass.span,
-                &mut self.pass.first_angle_deg,
-                limit_deg,
-                &samples[self.end],
-                &mut row,
-            );
-            self.pass.rows.state = state;
-            if let Step::Row(dt) = r {
+            if let Step::Row(dt) = self.pass.step_one(&samples[self.end], &mut row) {
                 self.acc.push_last_of_chunk(&row, dt);
             }
             self.next = self.end + 1;
@@ -1171,12 +1170,9 @@ struct Split {
 /// vector lanes where the model is plain; `None` where the pass is not worth splitting.
 fn accumulate_split<const M: usize, const P: usize>(
     samples: &[Sample],
-    work: &Work,
-    layout: &Layout,
-    compensation: Option<&EncoderError>,
-    noise: IncrementNoise,
-    every: u64,
+    setup: &ChunkSetup<'_>,
 ) -> Option<Result<Split, SolveError>> {
+    let (work, noise) = (setup.work, setup.noise);
     // The window first, so the chunks need no check of their own.
     let cut = match (work.angle_limit_deg, samples.first()) {
         (Some(limit_deg), Some(first)) => samples
@@ -1190,7 +1186,11 @@ fn accumulate_split<const M: usize, const P: usize>(
     }
     let samples = &samples[..cut];
     let threads = if two_threads() { 2 } else { 1 };
-    let probe = RowBuilder::new(work.setup.clone(), *layout, compensation.cloned());
+    let probe = RowBuilder::new(
+        work.setup.clone(),
+        *setup.layout,
+        setup.compensation.cloned(),
+    );
     // Four chunks a thread, in vector lanes, where the model is plain and the middle chunks
     // have enough random walk to be whitened apart (see `merge_chain`).
     let walk_s = (samples[cut - 1].t_s - samples[0].t_s) / (4 * threads) as f64;
@@ -1211,18 +1211,7 @@ fn accumulate_split<const M: usize, const P: usize>(
         .collect();
     let mut chunks: Vec<Chunk<M, P>> = bounds
         .windows(2)
-        .map(|b| {
-            Chunk::new(
-                samples,
-                work,
-                layout,
-                compensation,
-                noise,
-                every,
-                b[0],
-                b[1],
-            )
-        })
+        .map(|b| Chunk::new(samples, setup, b[0], b[1]))
         .collect();
     let result = std::thread::scope(|scope| {
         let (mine, theirs) = chunks.split_at_mut(per_thread);
@@ -2113,16 +2102,16 @@ mod tests {
                 let mut pass = RowPass::<M, P>::new(work, layout, None);
                 let mut acc = GlsAccumulator::<M, P>::new(noise, gls::RESIDUAL_STRIDE);
                 accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
-                let split = accumulate_split::<M, P>(
-                    samples,
+                let setup = ChunkSetup {
                     work,
                     layout,
-                    None,
+                    compensation: None,
                     noise,
-                    gls::RESIDUAL_STRIDE,
-                )
-                .expect("long enough to split")
-                .unwrap();
+                    every: gls::RESIDUAL_STRIDE,
+                };
+                let split = accumulate_split::<M, P>(samples, &setup)
+                    .expect("long enough to split")
+                    .unwrap();
                 (acc.equations(), pass.span, split)
             }
             let (one, span, split) = if case.drift {
