@@ -8,8 +8,8 @@
 //! [`GlsAccumulator::push`], to rounding, so a pass gives the same equations either way.
 //!
 //! It covers the plain case only: no encoder harmonics in the model (`M` ≤ 5), no
-//! compensation, steps below 10⁻³ rad, |counts| < 2²⁴ a sample, intervals that keep the minors
-//! in range. [`advance`] stops before the first step that is not plain, for the caller to take
+//! compensation, steps below 10⁻³ rad, |counts| < 2²⁴ a sample, intervals Δt ≥ 0 that keep the
+//! minors in range. [`advance`] stops before the first step that is not plain, for the caller to take
 //! that one row by row.
 
 // Index loops over fixed-size rows are how the loops unroll into register code.
@@ -69,7 +69,7 @@ pub(super) fn usable<const M: usize>(builder: &RowBuilder) -> bool {
 /// Takes nothing where [`usable`] is false or the lanes do not fit.
 pub(super) fn advance<const M: usize, const P: usize>(
     builder: &RowBuilder,
-    lanes: [Lane<'_, M, P>; 4],
+    mut lanes: [Lane<'_, M, P>; 4],
     steps: usize,
 ) -> Advanced {
     let none = Advanced {
@@ -93,15 +93,38 @@ pub(super) fn advance<const M: usize, const P: usize>(
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::is_x86_feature_detected as has;
-        if has!("avx512f") && has!("avx512vl") {
-            // SAFETY: the CPU has the features (checked here and in `usable`).
-            return unsafe { advance_avx512(builder, lanes, steps) };
+        let avx512 = has!("avx512f") && has!("avx512vl");
+        // SAFETY (both calls): the CPU has the features (checked here and in `usable`).
+        let run = |lanes: &mut [Lane<'_, M, P>; 4], from: usize, coupled: bool| unsafe {
+            match (avx512, coupled) {
+                (true, true) => advance_avx512::<M, P, true>(builder, lanes, from, steps - from),
+                (true, false) => advance_avx512::<M, P, false>(builder, lanes, from, steps - from),
+                (false, true) => advance_avx2::<M, P, true>(builder, lanes, from, steps - from),
+                (false, false) => advance_avx2::<M, P, false>(builder, lanes, from, steps - from),
+            }
+        };
+        let coupled = |lanes: &[Lane<'_, M, P>; 4]| lanes.iter().any(|l| l.acc.ug_prev != 0.0);
+        let was_coupled = coupled(&lanes);
+        let first = run(&mut lanes, 0, was_coupled);
+        if first.steps == steps || !was_coupled || coupled(&lanes) {
+            return first;
         }
-        // SAFETY: `usable` checked AVX2 and FMA.
-        unsafe { advance_avx2(builder, lanes, steps) }
+        // The coupling columns died away (or were never there): on without them.
+        let rest = run(&mut lanes, first.steps, false);
+        let mut counts = first.counts;
+        for (c, r) in counts.iter_mut().zip(rest.counts) {
+            *c += r;
+        }
+        Advanced {
+            steps: first.steps + rest.steps,
+            counts,
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    none
+    {
+        let _ = &mut lanes;
+        none
+    }
 }
 
 /// `sin_cos`, out of line (rare: the anchors).
@@ -113,10 +136,13 @@ fn half_phasor(alpha_rad: f64) -> (f64, f64) {
 }
 
 /// The body of [`advance_avx2`] and its AVX-512 twin (the same 4-lane arithmetic; AVX-512
-/// gives it 32 registers), stamped into each target-feature function.
+/// gives it 32 registers), stamped into each target-feature function: take samples
+/// `from..from + steps` of every lane. With `COUPLED` the chunks' coupling columns are carried
+/// too, until they have died away in every lane (then it stops, for the caller to go on
+/// without them and their seven registers).
 #[cfg(target_arch = "x86_64")]
 macro_rules! advance_body {
-    ($builder:ident, $lanes:ident, $steps:ident) => {{
+    ($builder:ident, $lanes:ident, $from:ident, $steps:ident) => {{
         use std::arch::x86_64::*;
         let m = M.min(MAX_M);
         let drift = m == 5;
@@ -128,12 +154,13 @@ macro_rules! advance_body {
             _mm256_storeu_pd(a.as_mut_ptr(), v);
             a
         };
-        let mut ls = $lanes;
+        let ls = $lanes;
+        let range = $from..$from + $steps;
         let samples: [&[Sample]; 4] = [
-            &ls[0].samples[..$steps],
-            &ls[1].samples[..$steps],
-            &ls[2].samples[..$steps],
-            &ls[3].samples[..$steps],
+            &ls[0].samples[range.clone()],
+            &ls[1].samples[range.clone()],
+            &ls[2].samples[range.clone()],
+            &ls[3].samples[range],
         ];
 
         // Configuration (the same in every lane).
@@ -147,6 +174,9 @@ macro_rules! advance_body {
         let (psi_c, psi_s) = (one($builder.psi.0), one($builder.psi.1));
         let w0 = ls[0].acc.weights;
         let (arw_n, two_c, c, c2) = (one(w0.arw_n), one(w0.two_c), one(w0.c), one(w0.c2));
+        // The diagonal must not fall below 2c/s (that is Δt ≥ 0: Σ stays positive definite)
+        // nor leave [10⁻³⁰, 10³⁰] (the minors stay in range between renormalisations).
+        let a_min = one(w0.two_c.max(1e-30));
         let mask = ls[0].acc.unweighted_mask;
         let mut n = ls[0].acc.n;
 
@@ -184,6 +214,12 @@ macro_rules! advance_body {
 
         let mut k = 0;
         while k < $steps {
+            if COUPLED
+                && k % NORMALISE_STEPS == 0
+                && _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_EQ_OQ>(ug_prev, zero)) == 0b1111
+            {
+                break;
+            }
             if k % ANCHOR_STEPS == 0 {
                 let a = lanes_of(alpha_prev);
                 let h = [
@@ -232,7 +268,7 @@ macro_rules! advance_body {
                     _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(abs_mask, counts), one(16_777_216.0)),
                 ),
                 _mm256_and_pd(
-                    _mm256_cmp_pd::<_CMP_GE_OQ>(a, one(1e-30)),
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(a, a_min),
                     _mm256_cmp_pd::<_CMP_LE_OQ>(a, one(1e30)),
                 ),
             );
@@ -302,16 +338,19 @@ macro_rules! advance_body {
                     wtw[j][i] = _mm256_fmadd_pd(wu, u[i], wtw[j][i]);
                 }
             }
-            // The coupling column of chunks after the first (zero in the first's lane).
-            let ug = _mm256_mul_pd(g, ug_prev);
-            let wg = _mm256_mul_pd(inv_d, ug);
-            gg = _mm256_fmadd_pd(wg, ug, gg);
-            for j in 0..m {
-                cross[j] = _mm256_fmadd_pd(wg, u[j], cross[j]);
+            if COUPLED {
+                // The coupling column of chunks after the first (zero in the first's lane).
+                let ug = _mm256_mul_pd(g, ug_prev);
+                let wg = _mm256_mul_pd(inv_d, ug);
+                gg = _mm256_fmadd_pd(wg, ug, gg);
+                for j in 0..m {
+                    cross[j] = _mm256_fmadd_pd(wg, u[j], cross[j]);
+                }
+                // Stop before it turns subnormal (as the accumulator).
+                let tiny =
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(abs_mask, ug), one(1e-150));
+                ug_prev = _mm256_andnot_pd(tiny, ug);
             }
-            // Stop before it turns subnormal (as the accumulator).
-            let tiny = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(abs_mask, ug), one(1e-150));
-            ug_prev = _mm256_andnot_pd(tiny, ug);
 
             counts_sum = _mm256_add_epi64(counts_sum, counts_i);
             u_prev = u;
@@ -345,11 +384,15 @@ macro_rules! advance_body {
             acc.weights.p1 = p1[l];
             acc.weights.p2 = p2[l];
             acc.weights.gain = gain[l];
-            acc.ug_prev = ug_prev[l];
-            acc.gg_front = gg[l];
+            if COUPLED {
+                acc.ug_prev = ug_prev[l];
+                acc.gg_front = gg[l];
+            }
             for j in 0..m {
                 acc.u_prev[j] = u_prev[j][l];
-                acc.cross_front[j] = cross[j][l];
+                if COUPLED {
+                    acc.cross_front[j] = cross[j][l];
+                }
                 for i in j..m {
                     acc.wtw[j][i] = wtw[j][i][l];
                     acc.utu[j][i] = utu[j][i][l];
@@ -369,12 +412,13 @@ macro_rules! advance_body {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-unsafe fn advance_avx2<const M: usize, const P: usize>(
+unsafe fn advance_avx2<const M: usize, const P: usize, const COUPLED: bool>(
     builder: &RowBuilder,
-    lanes: [Lane<'_, M, P>; 4],
+    lanes: &mut [Lane<'_, M, P>; 4],
+    from: usize,
     steps: usize,
 ) -> Advanced {
-    advance_body!(builder, lanes, steps)
+    advance_body!(builder, lanes, from, steps)
 }
 
 /// [`advance`] with AVX-512's registers.
@@ -384,12 +428,13 @@ unsafe fn advance_avx2<const M: usize, const P: usize>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
 #[inline(never)]
-unsafe fn advance_avx512<const M: usize, const P: usize>(
+unsafe fn advance_avx512<const M: usize, const P: usize, const COUPLED: bool>(
     builder: &RowBuilder,
-    lanes: [Lane<'_, M, P>; 4],
+    lanes: &mut [Lane<'_, M, P>; 4],
+    from: usize,
     steps: usize,
 ) -> Advanced {
-    advance_body!(builder, lanes, steps)
+    advance_body!(builder, lanes, from, steps)
 }
 
 #[cfg(all(test, target_arch = "x86_64"))]
@@ -399,7 +444,8 @@ mod tests {
     use crate::solve::preprocess::{Layout, Setup};
 
     /// The AVX2 and AVX-512 builds of the kernel are the same arithmetic: the same sums to
-    /// the bit, and the steps they take stop at the same non-plain sample.
+    /// the bit, with and without the coupling columns, and the steps they take stop at the
+    /// same non-plain sample.
     #[test]
     fn both_builds_agree_to_the_bit() {
         use std::arch::is_x86_feature_detected as has;
@@ -421,8 +467,10 @@ mod tests {
         }
         let layout = Layout::with_bias_for_row_len(5);
         let builder = RowBuilder::new(Setup::from_meta(&sc.session_meta()), layout, None);
+        // Random walk enough for the coupling columns to die away (below 1e-150) within
+        // some 700 steps, well before the jump.
         let noise = IncrementNoise {
-            arw_var_rad2_per_s: 2e-12,
+            arw_var_rad2_per_s: 1e-10,
             diff_var_rad2: 4.3e-13,
         };
         // Each lane primed with its chunk's first sample and first row.
@@ -457,20 +505,37 @@ mod tests {
                     }
                 })
             };
+            let mut lanes = lanes;
             // SAFETY: the features were checked above.
-            let done = unsafe {
-                if avx512 {
-                    advance_avx512(&builder, lanes, steps)
-                } else {
-                    advance_avx2(&builder, lanes, steps)
+            let kernel = |lanes: &mut [Lane<'_, 5, 8>; 4], from: usize, coupled: bool| unsafe {
+                let n = steps - from;
+                match (avx512, coupled) {
+                    (true, true) => advance_avx512::<5, 8, true>(&builder, lanes, from, n),
+                    (true, false) => advance_avx512::<5, 8, false>(&builder, lanes, from, n),
+                    (false, true) => advance_avx2::<5, 8, true>(&builder, lanes, from, n),
+                    (false, false) => advance_avx2::<5, 8, false>(&builder, lanes, from, n),
                 }
             };
-            (done, st, ac)
+            // With the coupling columns until they die away (lane 0 has none), then without.
+            let first = kernel(&mut lanes, 0, true);
+            let rest = kernel(&mut lanes, first.steps, false);
+            let counts = std::array::from_fn(|l| first.counts[l] + rest.counts[l]);
+            let done = Advanced {
+                steps: first.steps + rest.steps,
+                counts,
+            };
+            drop(lanes);
+            (done, first.steps, st, ac)
         };
-        let (da, sa, aa) = run(false);
-        let (db, sb, ab) = run(true);
-        assert_eq!(da, db);
+        let (da, coupled_a, sa, aa) = run(false);
+        let (db, coupled_b, sb, ab) = run(true);
+        assert_eq!((da, coupled_a), (db, coupled_b));
         assert_eq!(da.steps, jump_at - (2 * chunk + 2));
+        assert!(
+            coupled_a < da.steps,
+            "{coupled_a} of {} steps coupled",
+            da.steps
+        );
         for l in 0..4 {
             assert_eq!(sa[l].prev_half, sb[l].prev_half);
             assert_eq!(aa[l].wtw, ab[l].wtw);

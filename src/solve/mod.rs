@@ -1118,7 +1118,7 @@ fn run_chunks<const M: usize, const P: usize>(
         loop {
             let steps = four
                 .iter()
-                .map(|c| c.last_plain() + 1 - c.next)
+                .map(|c| (c.last_plain() + 1).saturating_sub(c.next))
                 .min()
                 .unwrap_or(0);
             if steps == 0 {
