@@ -524,7 +524,6 @@ mod tests {
                 steps: first.steps + rest.steps,
                 counts,
             };
-            drop(lanes);
             (done, first.steps, st, ac)
         };
         let (da, coupled_a, sa, aa) = run(false);
