@@ -2,10 +2,10 @@
 //! behaviour (clear error kind, table commanded to stop, no panic, no hang).
 mod common;
 use common::bounded;
-use northbench::device::acquire::{acquire, AcquireConfig};
+use northbench::device::acquire::{acquire, AcquireConfig, AcquireError, Acquisition};
 use northbench::device::file::DeviceFile;
 use northbench::device::sim::BenchPhysics;
-use northbench::device::{open_devices, Direction, ErrorKind};
+use northbench::device::{open_devices, Devices, Direction, ErrorKind};
 
 fn sim_with(faults: &str, extra_sim: &str) -> DeviceFile {
     let base = std::fs::read_to_string(common::devices_dir().join("sim.toml")).unwrap();
@@ -13,6 +13,23 @@ fn sim_with(faults: &str, extra_sim: &str) -> DeviceFile {
         .replace("[sim]\n", &format!("[sim]\n{extra_sim}\n"))
         .replace("[faults]\n", &format!("[faults]\n{faults}\n"));
     DeviceFile::parse(&base, std::path::Path::new("sim-faults.toml")).unwrap()
+}
+
+/// Open the file's devices and acquire once with `c`, to completion (bounded in time);
+/// the devices come back for a look at the bench afterwards.
+async fn acquire_for(
+    f: &DeviceFile,
+    c: &AcquireConfig,
+) -> (Result<Acquisition, AcquireError>, Devices) {
+    let mut d = open_devices(f).unwrap();
+    let r = bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        c,
+        std::future::pending(),
+    ))
+    .await;
+    (r, d)
 }
 
 fn cfg(duration_s: f64) -> AcquireConfig {
@@ -25,15 +42,8 @@ fn cfg(duration_s: f64) -> AcquireConfig {
 #[tokio::test]
 async fn clean_run_records_latched_samples_and_stops() {
     let f = sim_with("", "");
-    let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg(2.0),
-        std::future::pending(),
-    ))
-    .await
-    .unwrap();
+    let (r, d) = acquire_for(&f, &cfg(2.0)).await;
+    let a = r.unwrap();
     assert_eq!(a.samples.len(), 2001);
     assert_eq!(
         a.stats.dropped + a.stats.duplicates + a.stats.out_of_order,
@@ -57,15 +67,8 @@ async fn dropped_duplicated_reordered_frames_are_counted_and_counts_conserved() 
         "drop_every_n = 50\nduplicate_every_n = 70\nreorder_every_n = 90",
         "",
     );
-    let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg(2.0),
-        std::future::pending(),
-    ))
-    .await
-    .unwrap();
+    let (r, _devices) = acquire_for(&f, &cfg(2.0)).await;
+    let a = r.unwrap();
     assert!(a.stats.dropped >= 30, "{:?}", a.stats);
     assert!(a.stats.duplicates >= 20, "{:?}", a.stats);
     assert!(a.stats.out_of_order >= 15, "{:?}", a.stats);
@@ -93,15 +96,8 @@ async fn dropped_duplicated_reordered_frames_are_counted_and_counts_conserved() 
 async fn counter_wrap_is_corrected() {
     // Start 100 counts below the 16-bit wrap: the counter wraps within 3 ms and then every ~1.7 s.
     let f = sim_with("", "counter_start_raw = 65436");
-    let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg(4.0),
-        std::future::pending(),
-    ))
-    .await
-    .unwrap();
+    let (r, _devices) = acquire_for(&f, &cfg(4.0)).await;
+    let a = r.unwrap();
     assert!(
         a.samples.iter().all(|s| (30..=48).contains(&s.counts)),
         "a wrap leaked into the counts"
@@ -111,15 +107,8 @@ async fn counter_wrap_is_corrected() {
 #[tokio::test]
 async fn stall_is_a_device_fault_and_the_table_is_stopped() {
     let f = sim_with("stall = true", "");
-    let mut d = open_devices(&f).unwrap();
-    let e = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg(1.0),
-        std::future::pending(),
-    ))
-    .await
-    .unwrap_err();
+    let (r, d) = acquire_for(&f, &cfg(1.0)).await;
+    let e = r.unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::DeviceFault, "{e}");
     assert!(
         e.to_string().contains("faults") || e.to_string().contains("stalled"),
@@ -132,15 +121,8 @@ async fn stall_is_a_device_fault_and_the_table_is_stopped() {
 #[tokio::test]
 async fn modbus_exception_names_the_register_and_stops() {
     let f = sim_with("modbus_exception_register = \"angle\"", "");
-    let mut d = open_devices(&f).unwrap();
-    let e = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg(1.0),
-        std::future::pending(),
-    ))
-    .await
-    .unwrap_err();
+    let (r, d) = acquire_for(&f, &cfg(1.0)).await;
+    let e = r.unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::DeviceFault);
     assert!(e.to_string().contains("`angle`"), "{e}");
     assert_eq!(d.bench.unwrap().target_dps(), 0.0);
@@ -149,15 +131,8 @@ async fn modbus_exception_names_the_register_and_stops() {
 #[tokio::test]
 async fn disconnect_is_reported_and_the_watchdog_stops_the_table() {
     let f = sim_with("disconnect_after_s = 3.0", "");
-    let mut d = open_devices(&f).unwrap();
-    let e = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg(10.0),
-        std::future::pending(),
-    ))
-    .await
-    .unwrap_err();
+    let (r, d) = acquire_for(&f, &cfg(10.0)).await;
+    let e = r.unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::Disconnected, "{e}");
     // stop could not be sent over the dead link: reported, not hidden.
     assert_eq!(
@@ -175,15 +150,8 @@ async fn disconnect_is_reported_and_the_watchdog_stops_the_table() {
 #[tokio::test]
 async fn jitter_delays_but_completes() {
     let f = sim_with("jitter_max_s = 0.002", "");
-    let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg(0.5),
-        std::future::pending(),
-    ))
-    .await
-    .unwrap();
+    let (r, _devices) = acquire_for(&f, &cfg(0.5)).await;
+    let a = r.unwrap();
     assert!(a.samples.len() >= 495, "{}", a.samples.len());
     // Receive timestamps are late by up to 2 ms but never earlier than the sample.
     for s in &a.samples {
@@ -235,15 +203,8 @@ async fn timestamped_mode_interpolates_polled_angles() {
         .unwrap()
         .replace("sync = \"latched\"", "sync = \"timestamped\"");
     let f = DeviceFile::parse(&text, std::path::Path::new("t.toml")).unwrap();
-    let mut d = open_devices(&f).unwrap();
-    let a = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg(1.0),
-        std::future::pending(),
-    ))
-    .await
-    .unwrap();
+    let (r, d) = acquire_for(&f, &cfg(1.0)).await;
+    let a = r.unwrap();
     assert_eq!(a.sync, northbench::device::SyncMode::Timestamped);
     assert!(a.samples.len() >= 990, "{}", a.samples.len());
     assert!(a
@@ -281,16 +242,9 @@ async fn acceleration_is_limited_and_applied() {
         a.samples[0].t_s
     );
     // An acquisition whose acceleration is beyond the limit sends nothing.
-    let mut d2 = open_devices(&f).unwrap();
     c.accel_dps2 = Some(11.0);
-    let e = bounded(acquire(
-        &mut *d2.turntable,
-        &mut *d2.rlg,
-        &c,
-        std::future::pending(),
-    ))
-    .await
-    .unwrap_err();
+    let (r, d2) = acquire_for(&f, &c).await;
+    let e = r.unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::LimitExceeded);
     assert_eq!(d2.bench.unwrap().accel_dps2(), 10.0);
 }
