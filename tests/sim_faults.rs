@@ -203,7 +203,7 @@ async fn timestamped_mode_interpolates_polled_angles() {
         .unwrap()
         .replace("sync = \"latched\"", "sync = \"timestamped\"");
     let f = DeviceFile::parse(&text, std::path::Path::new("t.toml")).unwrap();
-    let (r, d) = acquire_for(&f, &cfg(1.0)).await;
+    let (r, _devices) = acquire_for(&f, &cfg(1.0)).await;
     let a = r.unwrap();
     assert_eq!(a.sync, northbench::device::SyncMode::Timestamped);
     assert!(a.samples.len() >= 990, "{}", a.samples.len());
