@@ -22,13 +22,7 @@ async fn acquire_for(
     c: &AcquireConfig,
 ) -> (Result<Acquisition, AcquireError>, Devices) {
     let mut d = open_devices(f).unwrap();
-    let r = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        c,
-        std::future::pending(),
-    ))
-    .await;
+    let r = common::acquire_once(&mut d, c).await;
     (r, d)
 }
 
@@ -225,14 +219,7 @@ async fn acceleration_is_limited_and_applied() {
     assert_eq!(e.kind(), ErrorKind::LimitExceeded);
     let mut c = cfg(0.2);
     c.accel_dps2 = Some(2.0);
-    let a = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &c,
-        std::future::pending(),
-    ))
-    .await
-    .unwrap();
+    let a = common::acquire_once(&mut d, &c).await.unwrap();
     let bench = d.bench.unwrap();
     assert_eq!(bench.accel_dps2(), 2.0);
     // Ramp 0 → 10 °/s at 2 °/s² takes 5 s: the recording starts after ≈ 5 s of samples.

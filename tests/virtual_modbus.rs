@@ -2,7 +2,7 @@
 //! (Modbus RTU), and its failure behaviour.
 mod common;
 use common::{bounded, load_edited, start_virtual};
-use northbench::device::acquire::{acquire, AcquireConfig};
+use northbench::device::acquire::AcquireConfig;
 use northbench::device::modbus::ModbusTurntable;
 use northbench::device::pairing::AngleSource;
 use northbench::device::{open_devices, Direction, ErrorKind, Turntable};
@@ -23,14 +23,7 @@ async fn acquire_over_modbus_tcp_and_slcan_and_capture_buffer_matches_frames() {
     let mut cfg = AcquireConfig::new(10.0, Direction::Ccw, 0.5);
     cfg.rate_tolerance_dps = 0.01;
     cfg.settle_timeout_s = 5.0;
-    let a = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg,
-        std::future::pending(),
-    ))
-    .await
-    .unwrap();
+    let a = common::acquire_once(&mut d, &cfg).await.unwrap();
     assert!(a.samples.len() >= 450, "{} samples", a.samples.len());
     assert!(a.samples.iter().all(|s| s.source == AngleSource::Frame));
     // CCW at 10 °/s: −0.01° per sample (allowing for dropped frames: per seq step).
@@ -73,14 +66,7 @@ async fn latched_pairing_from_the_capture_buffer_when_frames_carry_no_angle() {
     let mut d = open_devices(&client).unwrap();
     let mut cfg = AcquireConfig::new(10.0, Direction::Cw, 0.5);
     cfg.rate_tolerance_dps = 0.01;
-    let a = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg,
-        std::future::pending(),
-    ))
-    .await
-    .unwrap();
+    let a = common::acquire_once(&mut d, &cfg).await.unwrap();
     assert!(a.samples.len() >= 450, "{}", a.samples.len());
     assert!(a
         .samples
@@ -285,14 +271,7 @@ async fn stalled_virtual_table_fails_the_acquisition_and_is_stopped() {
     let mut d = open_devices(&client).unwrap();
     let mut cfg = AcquireConfig::new(10.0, Direction::Cw, 0.5);
     cfg.settle_timeout_s = 1.0;
-    let e = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg,
-        std::future::pending(),
-    ))
-    .await
-    .unwrap_err();
+    let e = common::acquire_once(&mut d, &cfg).await.unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::DeviceFault, "{e}");
     assert!(e.stop_error.is_none(), "{e}");
     assert_eq!(hw.bench.target_dps(), 0.0, "commanded to stop over Modbus");

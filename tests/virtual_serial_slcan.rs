@@ -2,7 +2,7 @@
 //! `check`, and the serial-link faults.
 mod common;
 use common::{bounded, load_edited, start_virtual};
-use northbench::device::acquire::{acquire, AcquireConfig};
+use northbench::device::acquire::AcquireConfig;
 use northbench::device::check::check_devices;
 use northbench::device::serial_turntable::SerialTurntable;
 use northbench::device::{open_devices, Direction, ErrorKind, Turntable};
@@ -36,14 +36,7 @@ async fn acquire_over_serial_ascii_and_slcan() {
     let mut d = open_devices(&client).unwrap();
     let mut cfg = AcquireConfig::new(10.0, Direction::Cw, 0.5);
     cfg.rate_tolerance_dps = 0.01;
-    let a = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &cfg,
-        std::future::pending(),
-    ))
-    .await
-    .unwrap();
+    let a = common::acquire_once(&mut d, &cfg).await.unwrap();
     assert!(a.samples.len() >= 450, "{}", a.samples.len());
     for w in a.samples.windows(2) {
         let da = (w[1].angle_deg - w[0].angle_deg + 180.0).rem_euclid(360.0) - 180.0;

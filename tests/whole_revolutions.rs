@@ -2,8 +2,7 @@
 //! (latched and timestamped), through a device-file procedure run, and on the embedded
 //! simulator. No zero pulse in time is a clear `DeviceFault` with the table stopped.
 mod common;
-use common::bounded;
-use northbench::device::acquire::{acquire, AcquireConfig};
+use northbench::device::acquire::AcquireConfig;
 use northbench::device::file::DeviceFile;
 use northbench::device::pairing::to_session_samples;
 use northbench::device::{open_devices, Direction, ErrorKind};
@@ -38,14 +37,7 @@ async fn acquisition_starts_at_the_zero_pulse_and_records_whole_revolutions() {
             assert_eq!(c.revolutions, Some(2));
             c.rate_tolerance_dps = 0.01;
             c.dwell_s = 1.0;
-            let a = bounded(acquire(
-                &mut *d.turntable,
-                &mut *d.rlg,
-                &c,
-                std::future::pending(),
-            ))
-            .await
-            .unwrap();
+            let a = common::acquire_once(&mut d, &c).await.unwrap();
             let first = a.samples[0].angle_deg;
             assert!(
                 past_zero(first, dir) <= tol,
@@ -77,14 +69,7 @@ async fn no_zero_pulse_in_time_is_a_device_fault_and_the_table_stops() {
     c.rate_tolerance_dps = 0.01;
     // The table starts at 0° and needs ≈ 34 s after settling to reach the next zero pulse.
     c.zero_pulse_timeout_s = Some(2.0);
-    let e = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &c,
-        std::future::pending(),
-    ))
-    .await
-    .unwrap_err();
+    let e = common::acquire_once(&mut d, &c).await.unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::DeviceFault, "{e}");
     let msg = e.to_string();
     assert!(msg.contains("no zero pulse within 2.0 s"), "{msg}");
@@ -107,14 +92,7 @@ async fn whole_revolutions_need_a_rate() {
     let mut d = open_devices(&f).unwrap();
     let c = AcquireConfig::whole_revolutions(0.0, Direction::Cw, 36.0);
     assert_eq!(c.revolutions, Some(0));
-    let e = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &c,
-        std::future::pending(),
-    ))
-    .await
-    .unwrap_err();
+    let e = common::acquire_once(&mut d, &c).await.unwrap_err();
     assert_eq!(e.error.kind(), ErrorKind::Configuration, "{e}");
     assert_eq!(
         d.bench.as_ref().unwrap().target_dps(),
@@ -123,14 +101,7 @@ async fn whole_revolutions_need_a_rate() {
     );
     // A duration that is not a number gives no revolutions, refused the same way.
     let c = AcquireConfig::whole_revolutions(10.0, Direction::Cw, f64::NAN);
-    let e = bounded(acquire(
-        &mut *d.turntable,
-        &mut *d.rlg,
-        &c,
-        std::future::pending(),
-    ))
-    .await
-    .unwrap_err();
+    let e = common::acquire_once(&mut d, &c).await.unwrap_err();
     assert!(e.to_string().contains("n = 0"), "{e}");
     assert_eq!(d.bench.unwrap().target_dps(), 0.0, "nothing was commanded");
 }

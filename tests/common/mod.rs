@@ -24,6 +24,21 @@ pub async fn bounded<F: std::future::Future>(f: F) -> F::Output {
         .expect("test step timed out")
 }
 
+/// One acquisition with the devices, to completion (bounded in time).
+pub async fn acquire_once(
+    d: &mut northbench::device::Devices,
+    cfg: &northbench::device::acquire::AcquireConfig,
+) -> Result<northbench::device::acquire::Acquisition, northbench::device::acquire::AcquireError> {
+    use northbench::device::acquire::acquire;
+    bounded(acquire(
+        &mut *d.turntable,
+        &mut *d.rlg,
+        cfg,
+        std::future::pending(),
+    ))
+    .await
+}
+
 /// Whether python3 can import pymodbus. With `CI` set, a missing pymodbus is a failure
 /// (CI installs it from tests/peers/requirements.txt); otherwise the caller skips.
 pub fn pymodbus_available() -> bool {
