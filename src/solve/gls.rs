@@ -42,9 +42,12 @@ pub struct IncrementNoise {
     pub diff_var_rad2: f64,
 }
 
-/// The unweighted sums (for the residual RMS only) take every `RESIDUAL_STRIDE`-th row: the
-/// per-row residual is almost all quantization noise, so 1 row in 8 estimates its RMS to
-/// `1/√(2N/8)` (0.3 % on 600 k rows) at an eighth of the cost.
+/// The unweighted sums (for the residual RMS only) take `Hᵀy` and `yᵀy`, where the noise is,
+/// on every row, and `HᵀH` on every `RESIDUAL_STRIDE`-th row, scaled up: its terms are smooth
+/// in the rows (functions of the angle, Δt, time), so a regular eighth of them gives the sums
+/// to far better than the residual needs, at an eighth of the cost. Taking an eighth of the
+/// `y` terms instead would not do: near a pulse resonance the quantization residual is a few
+/// rare jumps, and a subsample misses them.
 pub const RESIDUAL_STRIDE: u64 = 8;
 
 /// Least `σ²·T/q` (random walk over a chunk against the quantization variance) for chunks
@@ -229,6 +232,7 @@ macro_rules! push_block_simd {
         }
         let mut cross = load(&$self.cross_front);
         let mut u_prev = load(&$self.u_prev);
+        let mut uy = load(&$self.uy);
         let mut weights = $self.weights;
         let (mut n, mut n_unweighted) = ($self.n, $self.n_unweighted);
         let (mask, take_unweighted) = (
@@ -241,6 +245,12 @@ macro_rules! push_block_simd {
         for r in 0..$k {
             let (row, dt) = (&$rows[r], $dts[r]);
             let v = load(row);
+            if take_unweighted {
+                let y = lane(&v, M - 1);
+                for q in 0..lanes {
+                    uy[q] = _mm256_fmadd_pd(y, v[q], uy[q]);
+                }
+            }
             if take_unweighted && n & mask == 0 {
                 // Rare (every 8th row): summed in memory, not in registers.
                 for j in 0..M {
@@ -288,6 +298,7 @@ macro_rules! push_block_simd {
             }
             store(&cross, &mut $self.cross_front);
             store(&u_prev, &mut $self.u_prev);
+            store(&uy, &mut $self.uy);
             $self.weights = weights;
             $self.weights.keep_in_range(1e-100);
             ($self.n, $self.n_unweighted) = (n, n_unweighted);
@@ -313,8 +324,10 @@ pub struct GlsAccumulator<const M: usize, const P: usize> {
     pub(super) u_prev: [f64; P],
     /// [H y]ᵀ (Σ/s)⁻¹ [H y], full rows (the upper triangle is read).
     pub(super) wtw: [[f64; P]; M],
-    /// [H y]ᵀ [H y] over the rows taken, full rows.
+    /// [H y]ᵀ [H y] over the rows taken, full rows (only the H block is read).
     pub(super) utu: [[f64; P]; M],
+    /// `y·[H y]` over every row (with the unweighted sums).
+    pub(super) uy: [f64; P],
     pub(super) n: u64,
     pub(super) n_unweighted: u64,
     /// A chunk after the first of a split pass: its first row's `−e_k` is carried as the
@@ -338,7 +351,8 @@ pub struct NormalEquations {
     pub n: DMatrix<f64>,
     /// `Hᵀ Σ⁻¹ y`.
     pub b: DVector<f64>,
-    /// `Hᵀ H`, `Hᵀ y`, `yᵀ y` over the `unweighted_rows` rows taken (zero unless accumulated).
+    /// `Hᵀ H` (estimated from the `unweighted_rows` rows taken, scaled to all rows), `Hᵀ y`
+    /// and `yᵀ y` over all rows (all zero unless accumulated).
     pub un: DMatrix<f64>,
     pub ub: DVector<f64>,
     pub uyy: f64,
@@ -348,15 +362,13 @@ pub struct NormalEquations {
 }
 
 impl NormalEquations {
-    /// Unweighted residual sum of squares for parameters `x`, scaled to all rows (estimated
-    /// from the rows taken into the unweighted sums).
+    /// Unweighted residual sum of squares for parameters `x` over all rows (0 without the
+    /// unweighted sums).
     pub fn unweighted_rss(&self, x: &DVector<f64>) -> f64 {
         if self.unweighted_rows == 0 {
             return 0.0;
         }
-        let taken =
-            (self.uyy - 2.0 * x.dot(&self.ub) + (x.transpose() * &self.un * x)[(0, 0)]).max(0.0);
-        taken * self.rows as f64 / self.unweighted_rows as f64
+        (self.uyy - 2.0 * x.dot(&self.ub) + (x.transpose() * &self.un * x)[(0, 0)]).max(0.0)
     }
 }
 
@@ -389,6 +401,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
             u_prev: [0.0; P],
             wtw: [[0.0; P]; M],
             utu: [[0.0; P]; M],
+            uy: [0.0; P],
             n: 0,
             n_unweighted: 0,
             front: false,
@@ -425,6 +438,10 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     #[inline(always)]
     fn push_row<const F: bool>(&mut self, v: &[f64; P], dt_s: f64, last_of_chunk: bool) {
         if let Some(mask) = self.unweighted_mask {
+            let y = v[M - 1];
+            for i in 0..P {
+                self.uy[i] = fma::<F>(y, v[i], self.uy[i]);
+            }
             if self.n & mask == 0 {
                 for j in 0..M {
                     for i in 0..P {
@@ -577,27 +594,41 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// The sums as run-time-sized matrices.
     pub fn equations(&self) -> NormalEquations {
-        assemble(&self.wtw, self.scale, &self.utu, self.n, self.n_unweighted)
+        assemble(
+            &self.wtw,
+            self.scale,
+            &self.utu,
+            &self.uy,
+            self.n,
+            self.n_unweighted,
+        )
     }
 }
 
-/// The normal equations from the (Σ/s)-weighted full square `w` and the unweighted sums.
+/// The normal equations from the (Σ/s)-weighted full square `w` and the unweighted sums
+/// (`utu` over the `unweighted_rows` rows taken, `uy` = `y·[H y]` over all rows).
 fn assemble<const M: usize, const P: usize>(
     w: &[[f64; P]; M],
     scale: f64,
     utu: &[[f64; P]; M],
+    uy: &[f64; P],
     rows: u64,
     unweighted_rows: u64,
 ) -> NormalEquations {
     let p = M - 1;
     let sym = |t: &[[f64; P]; M], i: usize, j: usize| if i <= j { t[i][j] } else { t[j][i] };
     let inv_s = 1.0 / scale;
+    let up = if unweighted_rows > 0 {
+        rows as f64 / unweighted_rows as f64
+    } else {
+        0.0
+    };
     NormalEquations {
         n: DMatrix::from_fn(p, p, |i, j| sym(w, i, j) * inv_s),
         b: DVector::from_fn(p, |i, _| w[i][p] * inv_s),
-        un: DMatrix::from_fn(p, p, |i, j| sym(utu, i, j)),
-        ub: DVector::from_fn(p, |i, _| utu[i][p]),
-        uyy: utu[p][p],
+        un: DMatrix::from_fn(p, p, |i, j| sym(utu, i, j) * up),
+        ub: DVector::from_fn(p, |i, _| uy[i]),
+        uyy: uy[p],
         unweighted_rows,
         rows,
     }
@@ -622,6 +653,7 @@ pub fn merge_chain<const M: usize, const P: usize>(
 ) -> NormalEquations {
     let mut w = [[0.0; P]; M];
     let mut utu = [[0.0; P]; M];
+    let mut uy = [0.0; P];
     let (mut rows, mut unweighted_rows) = (0, 0);
     for a in chunks {
         for j in 0..M {
@@ -630,11 +662,14 @@ pub fn merge_chain<const M: usize, const P: usize>(
                 utu[j][i] += a.utu[j][i];
             }
         }
+        for i in 0..P {
+            uy[i] += a.uy[i];
+        }
         rows += a.n;
         unweighted_rows += a.n_unweighted;
     }
     let Some(first) = chunks.first() else {
-        return assemble(&w, 1.0, &utu, 0, 0);
+        return assemble(&w, 1.0, &utu, &uy, 0, 0);
     };
     // Without quantization (c = 0) the chunks are independent and nothing is coupled.
     let c = first.weights.c;
@@ -665,7 +700,7 @@ pub fn merge_chain<const M: usize, const P: usize>(
             }
         }
     }
-    assemble(&w, first.scale, &utu, rows, unweighted_rows)
+    assemble(&w, first.scale, &utu, &uy, rows, unweighted_rows)
 }
 
 /// Solve `N x = b` for a symmetric positive definite `N`, with Jacobi scaling for conditioning.

@@ -195,7 +195,9 @@ macro_rules! advance_body {
         let mut cross = [zero; MAX_M];
         let mut wtw = [[zero; MAX_M]; MAX_M];
         let mut utu = [[zero; MAX_M]; MAX_M];
+        let mut uy = [zero; MAX_M];
         for j in 0..m {
+            uy[j] = gather(&|l| ls[l].acc.uy[j]);
             u_prev[j] = gather(&|l| ls[l].acc.u_prev[j]);
             cross[j] = gather(&|l| ls[l].acc.cross_front[j]);
             for k in j..m {
@@ -309,8 +311,12 @@ macro_rules! advance_body {
             }
             v[m - 1] = y;
 
-            // Unweighted sums of the raw rows (every (mask + 1)-th row, as the accumulator).
+            // Unweighted sums of the raw rows (as the accumulator: y·[H y] on every row, the
+            // rest on every (mask + 1)-th).
             if let Some(mask) = mask {
+                for j in 0..m {
+                    uy[j] = _mm256_fmadd_pd(v[m - 1], v[j], uy[j]);
+                }
                 if n & mask == 0 {
                     for j in 0..m {
                         for i in j..m {
@@ -373,6 +379,7 @@ macro_rules! advance_body {
         let cross = cross.map(lanes_of);
         let wtw = wtw.map(|r| r.map(lanes_of));
         let utu = utu.map(|r| r.map(lanes_of));
+        let uy = uy.map(lanes_of);
         for (l, lane) in ls.iter_mut().enumerate() {
             let st = &mut *lane.state;
             st.prev_t_s = t_prev[l];
@@ -390,6 +397,7 @@ macro_rules! advance_body {
             }
             for j in 0..m {
                 acc.u_prev[j] = u_prev[j][l];
+                acc.uy[j] = uy[j][l];
                 if COUPLED {
                     acc.cross_front[j] = cross[j][l];
                 }
@@ -539,6 +547,7 @@ mod tests {
             assert_eq!(sa[l].prev_half, sb[l].prev_half);
             assert_eq!(aa[l].wtw, ab[l].wtw);
             assert_eq!(aa[l].utu, ab[l].utu);
+            assert_eq!(aa[l].uy, ab[l].uy);
             assert_eq!(aa[l].cross_front, ab[l].cross_front);
             assert_eq!((aa[l].n, aa[l].n_unweighted), (ab[l].n, ab[l].n_unweighted));
         }

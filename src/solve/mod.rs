@@ -2093,91 +2093,218 @@ mod tests {
                 bias: true,
                 drift: case.drift,
             };
-            fn both<const M: usize, const P: usize>(
-                samples: &[Sample],
-                work: &Work,
-                layout: &Layout,
-                noise: IncrementNoise,
-            ) -> (NormalEquations, Span, Split) {
-                let mut pass = RowPass::<M, P>::new(work, layout, None);
-                let mut acc = GlsAccumulator::<M, P>::new(noise, gls::RESIDUAL_STRIDE);
-                accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
-                let setup = ChunkSetup {
-                    work,
-                    layout,
-                    compensation: None,
-                    noise,
-                    every: gls::RESIDUAL_STRIDE,
-                };
-                let split = accumulate_split::<M, P>(samples, &setup)
-                    .expect("long enough to split")
-                    .unwrap();
-                (acc.equations(), pass.span, split)
-            }
-            let (one, span, split) = if case.drift {
-                both::<5, 8>(&samples, &work, &layout, noise)
-            } else {
-                both::<4, 4>(&samples, &work, &layout, noise)
-            };
-            let name = case.name;
-            let rows = one.rows;
-            assert_eq!(split.equations.rows, rows, "{name}");
-            assert_eq!(
-                (span.n, span.counts, span.t_first, span.t_last),
-                (
-                    split.span.n,
-                    split.span.counts,
-                    split.span.t_first,
-                    split.span.t_last
-                ),
-                "{name}"
+            compare_split(
+                case.name,
+                &samples,
+                &work,
+                &layout,
+                !case.glitches,
+                Some(case.arw > 0.0),
             );
-            assert_eq!(span.angle_last_deg, split.span.angle_last_deg, "{name}");
-            // The lanes took (nearly) every row where they could.
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                if case.arw > 0.0 {
-                    assert!(split.chunks >= 4, "{name}: {} chunks", split.chunks);
-                    assert!(
-                        4 * split.lane_steps + 64 >= rows,
-                        "{name}: {} lane steps for {rows} rows",
-                        split.lane_steps
-                    );
-                } else {
-                    assert!(split.chunks <= 2, "{name}: {} chunks", split.chunks);
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(10))]
+
+        /// The same for random runs: rate, direction, mount offset, drift column, noise level
+        /// given to the solver, jumps and outsize counts anywhere, a window or none.
+        #[test]
+        fn split_pass_matches_one_pass_for_random_runs(
+            samples_n in 57_000usize..66_000,
+            rate_dps in 3.0f64..30.0,
+            ccw: bool,
+            psi_deg in -180.0f64..180.0,
+            drift: bool,
+            log_arw in -16.0f64..-10.0,
+            jumps in proptest::collection::vec((0.0f64..1.0, 0.05f64..2.0), 0..3),
+            outsize in proptest::collection::vec(0.0f64..1.0, 0..2),
+            window_fraction in proptest::option::of(0.93f64..1.0),
+        ) {
+            let mut sc = crate::simulate::Scenario::default();
+            sc.sampling.duration_s = (samples_n - 1) as f64 * sc.sampling.period_s;
+            sc.turntable.rate_dps = rate_dps;
+            sc.rlg.axis_azimuth_offset_deg = psi_deg;
+            sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.003;
+            if ccw {
+                sc.turntable.direction = crate::simulate::Direction::Ccw;
+            }
+            let mut samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
+                .map(|s| s.sample())
+                .collect();
+            let n = samples.len();
+            let sign = if ccw { -1.0 } else { 1.0 };
+            for &(at, deg) in &jumps {
+                for s in &mut samples[1 + (at * (n - 2) as f64) as usize..] {
+                    s.angle_deg += sign * deg;
                 }
             }
-            let p = one.n.nrows();
-            for i in 0..p {
-                for j in 0..p {
-                    let scale = (one.n[(i, i)] * one.n[(j, j)]).sqrt();
-                    let d = (one.n[(i, j)] - split.equations.n[(i, j)]).abs();
-                    assert!(
-                        d <= 1e-9 * scale,
-                        "{name}: N[{i},{j}] {} vs {}",
-                        one.n[(i, j)],
-                        split.equations.n[(i, j)]
-                    );
-                }
+            for &at in &outsize {
+                samples[1 + (at * (n - 2) as f64) as usize].counts += 1 << 25;
             }
-            let (x1, cov) = solve_normal(&one.n, &one.b).unwrap();
-            let (x2, _) = solve_normal(&split.equations.n, &split.equations.b).unwrap();
-            // (The outsize count, 2²⁶ pulses against ~10, magnifies rounding.)
-            let tol = if case.glitches { 1e-4 } else { 1e-6 };
-            for i in 0..p {
-                let sigma = cov[(i, i)].sqrt();
+            let span_deg = (samples[n - 1].angle_deg - samples[0].angle_deg).abs();
+            let noise = IncrementNoise {
+                arw_var_rad2_per_s: 10f64.powf(log_arw),
+                diff_var_rad2: 4.3e-13,
+            };
+            let work = Work {
+                setup: Setup::from_meta(&sc.session_meta()),
+                noise,
+                noise_source: "test",
+                span: Span::default(),
+                angle_limit_deg: window_fraction.map(|f| f * span_deg),
+                span_known: true,
+            };
+            let layout = Layout { harmonics: 0, bias: true, drift };
+            // Lanes where a chunk of an eighth has walk enough (a window makes it shorter:
+            // no claim then).
+            let chunk_s = sc.sampling.duration_s / 8.0;
+            let enough = noise.arw_var_rad2_per_s * chunk_s
+                >= gls::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
+            let expect = (window_fraction.is_none() && enough).then_some(true);
+            let clean = jumps.is_empty() && outsize.is_empty();
+            compare_split("random run", &samples, &work, &layout, clean, expect);
+        }
+    }
+
+    /// Check that the split pass of `samples` gives the one-pass equations, solution, span
+    /// and (for `clean` data) residual RMS; `expect_lanes`: whether the lanes must have taken
+    /// it. Data with outliers (jumps, outsize counts) are not `clean`: the outliers pull the
+    /// solution off, and rounding grows with it.
+    fn compare_split(
+        name: &str,
+        samples: &[Sample],
+        work: &Work,
+        layout: &Layout,
+        clean: bool,
+        expect_lanes: Option<bool>,
+    ) {
+        // Outliers pull the solution far off, and rounding scales with it.
+        let (tol, rel) = if clean { (1e-6, 0.0) } else { (1e-4, 1e-9) };
+        fn both<const M: usize, const P: usize>(
+            samples: &[Sample],
+            work: &Work,
+            layout: &Layout,
+            noise: IncrementNoise,
+        ) -> (NormalEquations, Span, Split) {
+            let mut pass = RowPass::<M, P>::new(work, layout, None);
+            let mut acc = GlsAccumulator::<M, P>::new(noise, gls::RESIDUAL_STRIDE);
+            accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
+            let setup = ChunkSetup {
+                work,
+                layout,
+                compensation: None,
+                noise,
+                every: gls::RESIDUAL_STRIDE,
+            };
+            let split = accumulate_split::<M, P>(samples, &setup)
+                .expect("long enough to split")
+                .unwrap();
+            (acc.equations(), pass.span, split)
+        }
+        let (one, span, split) = if layout.drift {
+            both::<5, 8>(samples, work, layout, work.noise)
+        } else {
+            both::<4, 4>(samples, work, layout, work.noise)
+        };
+        let rows = one.rows;
+        assert_eq!(split.equations.rows, rows, "{name}");
+        assert_eq!(
+            (span.n, span.counts, span.t_first, span.t_last),
+            (
+                split.span.n,
+                split.span.counts,
+                split.span.t_first,
+                split.span.t_last
+            ),
+            "{name}"
+        );
+        assert_eq!(span.angle_last_deg, split.span.angle_last_deg, "{name}");
+        // The lanes took (nearly) every row where they could.
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            if let Some(true) = expect_lanes {
+                assert!(split.chunks >= 4, "{name}: {} chunks", split.chunks);
                 assert!(
-                    (x1[i] - x2[i]).abs() <= tol * sigma,
-                    "{name}: x[{i}] {} vs {} (σ {sigma})",
-                    x1[i],
-                    x2[i]
+                    4 * split.lane_steps + 64 >= rows,
+                    "{name}: {} lane steps for {rows} rows",
+                    split.lane_steps
+                );
+            } else if let Some(false) = expect_lanes {
+                assert!(split.chunks <= 2, "{name}: {} chunks", split.chunks);
+            }
+        }
+        let p = one.n.nrows();
+        for i in 0..p {
+            for j in 0..p {
+                let scale = (one.n[(i, i)] * one.n[(j, j)]).sqrt();
+                let d = (one.n[(i, j)] - split.equations.n[(i, j)]).abs();
+                assert!(
+                    d <= 1e-9 * scale,
+                    "{name}: N[{i},{j}] {} vs {}",
+                    one.n[(i, j)],
+                    split.equations.n[(i, j)]
                 );
             }
-            // The residual RMS comes from every 8th row of each (other rows, same estimate).
-            let (r1, r2) = (one.unweighted_rss(&x1), split.equations.unweighted_rss(&x2));
-            assert!((r1 / r2 - 1.0).abs() < 0.02, "{name}: RSS {r1} vs {r2}");
+        }
+        let (x1, cov) = solve_normal(&one.n, &one.b).unwrap();
+        let (x2, _) = solve_normal(&split.equations.n, &split.equations.b).unwrap();
+        for i in 0..p {
+            let sigma = cov[(i, i)].sqrt();
+            assert!(
+                (x1[i] - x2[i]).abs() <= tol * sigma + rel * x1[i].abs(),
+                "{name}: x[{i}] {} vs {} (σ {sigma})",
+                x1[i],
+                x2[i]
+            );
+        }
+        // The residual RMS: y's sums over every row, HᵀH from every 8th row of each (other
+        // rows, the same sums to far better than 0.1 %).
+        let (r1, r2) = (one.unweighted_rss(&x1), split.equations.unweighted_rss(&x2));
+        assert!((r1 / r2 - 1.0).abs() < 1e-3, "{name}: RSS {r1} vs {r2}");
+    }
+
+    /// Near a pulse resonance the quantization residual is a pattern of the counter's
+    /// sub-pulse phase, or a few rare jumps (near a whole number of pulses a sample), which a
+    /// subsample of rows would alias with or miss. Noise-free runs at about 38.5, 71.9, 72.0
+    /// and 100.0 pulses a sample: the residual sums with `HᵀH` from an eighth of the rows
+    /// give the RMS over every row to 0.1 %.
+    #[test]
+    fn residual_rms_does_not_alias_with_the_counter_phase() {
+        for rate_dps in [9.967, 18.614, 18.64, 25.885] {
+            let mut sc = crate::simulate::Scenario::default();
+            sc.sampling.duration_s = 60.0;
+            sc.turntable.rate_dps = rate_dps;
+            let samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
+                .map(|s| s.sample())
+                .collect();
+            let noise = IncrementNoise {
+                arw_var_rad2_per_s: 1e-13,
+                diff_var_rad2: 4.3e-13,
+            };
+            let work = Work {
+                setup: Setup::from_meta(&sc.session_meta()),
+                noise,
+                noise_source: "test",
+                span: Span::default(),
+                angle_limit_deg: None,
+                span_known: true,
+            };
+            let layout = Layout::with_bias_for_row_len(4);
+            let eq = |every: u64| {
+                let mut pass = RowPass::<4, 4>::new(&work, &layout, None);
+                let mut acc = GlsAccumulator::<4, 4>::new(noise, every);
+                accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
+                acc.equations()
+            };
+            let (all, eighth) = (eq(1), eq(gls::RESIDUAL_STRIDE));
+            let (x, _) = solve_normal(&all.n, &all.b).unwrap();
+            let (exact, estimate) = (all.unweighted_rss(&x), eighth.unweighted_rss(&x));
+            assert!(
+                (estimate / exact - 1.0).abs() < 1e-3,
+                "{rate_dps} °/s: RSS {estimate} from an eighth of the rows, {exact} from all"
+            );
         }
     }
 
