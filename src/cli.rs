@@ -69,7 +69,7 @@ pub struct RunArgs {
     /// Who runs it.
     #[arg(long)]
     pub operator: Option<String>,
-    /// Output directory (new or empty); default records/<profile>-<UTC time>.
+    /// Output directory (new or empty); default `records/<profile>-<UTC time>`.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Answer operator prompts from the profile.
@@ -81,7 +81,7 @@ pub struct RunArgs {
 pub struct ReplayArgs {
     /// A procedure directory written by `northbench run` (with record.json and run-NN/).
     pub record: PathBuf,
-    /// Output directory; default RECORD/replay-<UTC time>.
+    /// Output directory; default `RECORD/replay-<UTC time>`.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -144,7 +144,7 @@ pub struct SimulateArgs {
     /// Random seed.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Encoder periodic error from a calibration file (its [encoder_error] table).
+    /// Encoder periodic error from a calibration file (its `[encoder_error]` table).
     #[arg(long)]
     pub encoder_error: Option<PathBuf>,
 }

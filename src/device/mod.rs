@@ -8,7 +8,7 @@
 //! - an RLG sample's `counts` is the wrap-corrected change of the up/down counter since the
 //!   previous *accepted* sample (so a dropped frame loses resolution, never counts).
 //!
-//! Map: [`file`] device files → [`open_devices`] picks the adapters ([`modbus`],
+//! Map: [`file`](mod@file) device files → [`open_devices`] picks the adapters ([`modbus`],
 //! [`serial_turntable`], [`slcan`], `socketcan_rlg`, [`sim`]); [`can_frame`] + [`counter`]
 //! decode RLG frames for every transport; [`pairing`] and [`acquire`] turn the streams into
 //! paired samples (always stopping the table); [`procedure`] records procedure runs into

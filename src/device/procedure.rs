@@ -1,4 +1,4 @@
-//! Procedures over device files: an [`Acquirer`](crate::procedure::Acquirer) that records each
+//! Procedures over device files: an [`Acquirer`] that records each
 //! planned run through the device layer into a session directory.
 //!
 //! Each run: command the rate and direction, wait for the rate (stall → `DeviceFault`), dwell
