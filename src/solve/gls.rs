@@ -42,14 +42,6 @@ pub struct IncrementNoise {
     pub diff_var_rad2: f64,
 }
 
-/// The unweighted sums (for the residual RMS only) take `Hᵀy` and `yᵀy`, where the noise is,
-/// on every row, and `HᵀH` on every `RESIDUAL_STRIDE`-th row, scaled up: its terms are smooth
-/// in the rows (functions of the angle, Δt, time), so a regular eighth of them gives the sums
-/// to far better than the residual needs, at an eighth of the cost. Taking an eighth of the
-/// `y` terms instead would not do: near a pulse resonance the quantization residual is a few
-/// rare jumps, and a subsample misses them.
-pub const RESIDUAL_STRIDE: u64 = 8;
-
 /// Least `σ²·T/q` (random walk over a chunk against the quantization variance) for chunks
 /// with both ends shared ([`merge_chain`]). The merge loses about `log10(q/σ²T)` digits to
 /// cancellation; at 5·10⁻⁴ it still gives the one-pass solution to 10⁻⁶ σ.
@@ -232,13 +224,9 @@ macro_rules! push_block_simd {
         }
         let mut cross = load(&$self.cross_front);
         let mut u_prev = load(&$self.u_prev);
-        let mut uy = load(&$self.uy);
         let mut weights = $self.weights;
-        let (mut n, mut n_unweighted) = ($self.n, $self.n_unweighted);
-        let (mask, take_unweighted) = (
-            $self.unweighted_mask.unwrap_or(0),
-            $self.unweighted_mask.is_some(),
-        );
+        let mut n = $self.n;
+        let take_unweighted = $self.unweighted;
         let coupled = $self.front;
         let c = weights.c;
         let (mut ug_prev, mut gg) = ($self.ug_prev, $self.gg_front);
@@ -246,13 +234,7 @@ macro_rules! push_block_simd {
             let (row, dt) = (&$rows[r], $dts[r]);
             let v = load(row);
             if take_unweighted {
-                let y = lane(&v, M - 1);
-                for q in 0..lanes {
-                    uy[q] = _mm256_fmadd_pd(y, v[q], uy[q]);
-                }
-            }
-            if take_unweighted && n & mask == 0 {
-                // Rare (every 8th row): summed in memory, not in registers.
+                // Summed in memory, not in registers (the registers hold the weighted sums).
                 for j in 0..M {
                     let b = _mm256_set1_pd(row[j]);
                     let mut t = load(&$self.utu[j]);
@@ -261,7 +243,6 @@ macro_rules! push_block_simd {
                     }
                     store(&t, &mut $self.utu[j]);
                 }
-                n_unweighted += 1;
             }
             let adjust = if coupled && n == 0 { c } else { 0.0 };
             let (gain, inv_d) = weights.next::<true>(dt, adjust);
@@ -298,10 +279,9 @@ macro_rules! push_block_simd {
             }
             store(&cross, &mut $self.cross_front);
             store(&u_prev, &mut $self.u_prev);
-            store(&uy, &mut $self.uy);
             $self.weights = weights;
             $self.weights.keep_in_range(1e-100);
-            ($self.n, $self.n_unweighted) = (n, n_unweighted);
+            $self.n = n;
             ($self.ug_prev, $self.gg_front) = (ug_prev, gg);
         } else {
             *$self = saved;
@@ -319,17 +299,14 @@ pub struct GlsAccumulator<const M: usize, const P: usize> {
     /// Σ is accumulated as Σ/s; `scale` is s (rad²).
     pub(super) scale: f64,
     pub(super) weights: Weights,
-    /// Take every (mask + 1)-th row into the unweighted sums; `None`: no unweighted sums.
-    pub(super) unweighted_mask: Option<u64>,
+    /// Also sum the unweighted `[H y]ᵀ [H y]` (for the residual RMS).
+    pub(super) unweighted: bool,
     pub(super) u_prev: [f64; P],
-    /// [H y]ᵀ (Σ/s)⁻¹ [H y], full rows (the upper triangle is read).
+    /// [H y]ᵀ (Σ/s)⁻¹ [H y] (the upper triangle is read; the lanes keep only that).
     pub(super) wtw: [[f64; P]; M],
-    /// [H y]ᵀ [H y] over the rows taken, full rows (only the H block is read).
+    /// [H y]ᵀ [H y] (the upper triangle is read).
     pub(super) utu: [[f64; P]; M],
-    /// `y·[H y]` over every row (with the unweighted sums).
-    pub(super) uy: [f64; P],
     pub(super) n: u64,
-    pub(super) n_unweighted: u64,
     /// A chunk after the first of a split pass: its first row's `−e_k` is carried as the
     /// column `g_front` (whitened, `ug_prev` its last value).
     pub(super) front: bool,
@@ -351,8 +328,7 @@ pub struct NormalEquations {
     pub n: DMatrix<f64>,
     /// `Hᵀ Σ⁻¹ y`.
     pub b: DVector<f64>,
-    /// `Hᵀ H` (estimated from the `unweighted_rows` rows taken, scaled to all rows), `Hᵀ y`
-    /// and `yᵀ y` over all rows (all zero unless accumulated).
+    /// `Hᵀ H`, `Hᵀ y`, `yᵀ y` over the `unweighted_rows` rows (all rows, or none and zero).
     pub un: DMatrix<f64>,
     pub ub: DVector<f64>,
     pub uyy: f64,
@@ -373,9 +349,8 @@ impl NormalEquations {
 }
 
 impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
-    /// `unweighted_every`: take every n-th row into the unweighted sums (a power of two; 1 =
-    /// every row, 0 = none).
-    pub fn new(noise: IncrementNoise, unweighted_every: u64) -> Self {
+    /// `unweighted`: also sum the unweighted equations (for the residual RMS).
+    pub fn new(noise: IncrementNoise, unweighted: bool) -> Self {
         let q = noise.diff_var_rad2;
         let scale = if q > 0.0 {
             2.0 * q
@@ -396,14 +371,11 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
                 p2: 0.0,
                 gain: 0.0,
             },
-            unweighted_mask: (unweighted_every > 0)
-                .then(|| unweighted_every.next_power_of_two() - 1),
+            unweighted,
             u_prev: [0.0; P],
             wtw: [[0.0; P]; M],
             utu: [[0.0; P]; M],
-            uy: [0.0; P],
             n: 0,
-            n_unweighted: 0,
             front: false,
             ug_prev: 0.0,
             cross_front: [0.0; P],
@@ -416,10 +388,10 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// The accumulator of a chunk after the first of a split pass ([`merge_chain`]): its
     /// first row shares a sample with the previous chunk's last.
-    pub fn new_chunk_after(noise: IncrementNoise, unweighted_every: u64) -> Self {
+    pub fn new_chunk_after(noise: IncrementNoise, unweighted: bool) -> Self {
         GlsAccumulator {
             front: true,
-            ..Self::new(noise, unweighted_every)
+            ..Self::new(noise, unweighted)
         }
     }
 
@@ -437,18 +409,11 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     #[inline(always)]
     fn push_row<const F: bool>(&mut self, v: &[f64; P], dt_s: f64, last_of_chunk: bool) {
-        if let Some(mask) = self.unweighted_mask {
-            let y = v[M - 1];
-            for i in 0..P {
-                self.uy[i] = fma::<F>(y, v[i], self.uy[i]);
-            }
-            if self.n & mask == 0 {
-                for j in 0..M {
-                    for i in 0..P {
-                        self.utu[j][i] = fma::<F>(v[j], v[i], self.utu[j][i]);
-                    }
+        if self.unweighted {
+            for j in 0..M {
+                for i in 0..P {
+                    self.utu[j][i] = fma::<F>(v[j], v[i], self.utu[j][i]);
                 }
-                self.n_unweighted += 1;
             }
         }
         let (gain, inv_d) = self
@@ -594,41 +559,28 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// The sums as run-time-sized matrices.
     pub fn equations(&self) -> NormalEquations {
-        assemble(
-            &self.wtw,
-            self.scale,
-            &self.utu,
-            &self.uy,
-            self.n,
-            self.n_unweighted,
-        )
+        let unweighted_rows = if self.unweighted { self.n } else { 0 };
+        assemble(&self.wtw, self.scale, &self.utu, self.n, unweighted_rows)
     }
 }
 
-/// The normal equations from the (Σ/s)-weighted full square `w` and the unweighted sums
-/// (`utu` over the `unweighted_rows` rows taken, `uy` = `y·[H y]` over all rows).
+/// The normal equations from the (Σ/s)-weighted full square `w` and the unweighted sums.
 fn assemble<const M: usize, const P: usize>(
     w: &[[f64; P]; M],
     scale: f64,
     utu: &[[f64; P]; M],
-    uy: &[f64; P],
     rows: u64,
     unweighted_rows: u64,
 ) -> NormalEquations {
     let p = M - 1;
     let sym = |t: &[[f64; P]; M], i: usize, j: usize| if i <= j { t[i][j] } else { t[j][i] };
     let inv_s = 1.0 / scale;
-    let up = if unweighted_rows > 0 {
-        rows as f64 / unweighted_rows as f64
-    } else {
-        0.0
-    };
     NormalEquations {
         n: DMatrix::from_fn(p, p, |i, j| sym(w, i, j) * inv_s),
         b: DVector::from_fn(p, |i, _| w[i][p] * inv_s),
-        un: DMatrix::from_fn(p, p, |i, j| sym(utu, i, j) * up),
-        ub: DVector::from_fn(p, |i, _| uy[i]),
-        uyy: uy[p],
+        un: DMatrix::from_fn(p, p, |i, j| sym(utu, i, j)),
+        ub: DVector::from_fn(p, |i, _| utu[i][p]),
+        uyy: utu[p][p],
         unweighted_rows,
         rows,
     }
@@ -653,7 +605,6 @@ pub fn merge_chain<const M: usize, const P: usize>(
 ) -> NormalEquations {
     let mut w = [[0.0; P]; M];
     let mut utu = [[0.0; P]; M];
-    let mut uy = [0.0; P];
     let (mut rows, mut unweighted_rows) = (0, 0);
     for a in chunks {
         for j in 0..M {
@@ -662,14 +613,11 @@ pub fn merge_chain<const M: usize, const P: usize>(
                 utu[j][i] += a.utu[j][i];
             }
         }
-        for i in 0..P {
-            uy[i] += a.uy[i];
-        }
         rows += a.n;
-        unweighted_rows += a.n_unweighted;
+        unweighted_rows += if a.unweighted { a.n } else { 0 };
     }
     let Some(first) = chunks.first() else {
-        return assemble(&w, 1.0, &utu, &uy, 0, 0);
+        return assemble(&w, 1.0, &utu, 0, 0);
     };
     // Without quantization (c = 0) the chunks are independent and nothing is coupled.
     let c = first.weights.c;
@@ -700,7 +648,7 @@ pub fn merge_chain<const M: usize, const P: usize>(
             }
         }
     }
-    assemble(&w, first.scale, &utu, &uy, rows, unweighted_rows)
+    assemble(&w, first.scale, &utu, rows, unweighted_rows)
 }
 
 /// Solve `N x = b` for a symmetric positive definite `N`, with Jacobi scaling for conditioning.
@@ -779,7 +727,7 @@ mod tests {
                 diff_var_rad2: 0.0,
             },
         ] {
-            let mut acc = GlsAccumulator::<3, 4>::new(noise, 1);
+            let mut acc = GlsAccumulator::<3, 4>::new(noise, true);
             for i in 0..n {
                 acc.push::<false>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
             }
@@ -811,7 +759,7 @@ mod tests {
             arw_var_rad2_per_s: 7.6e-13,
             diff_var_rad2: 4.26e-13,
         };
-        let mut acc = GlsAccumulator::<3, 4>::new(noise, 0);
+        let mut acc = GlsAccumulator::<3, 4>::new(noise, false);
         for i in 0..n {
             acc.push::<false>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
         }
@@ -876,9 +824,9 @@ mod tests {
                     .enumerate()
                     .map(|(ci, w)| {
                         let mut a = if ci == 0 {
-                            GlsAccumulator::new(noise, 1)
+                            GlsAccumulator::new(noise, true)
                         } else {
-                            GlsAccumulator::new_chunk_after(noise, 1)
+                            GlsAccumulator::new_chunk_after(noise, true)
                         };
                         let last = ci + 2 < bounds.len();
                         for i in w[0]..w[1] {
@@ -970,19 +918,19 @@ mod tests {
                 .map(|i| ([h[i][0], h[i][1], y[i], 0.0], dt[i]))
                 .collect();
             let mut results = Vec::new();
-            let mut a = GlsAccumulator::<3, 4>::new(noise, 0);
+            let mut a = GlsAccumulator::<3, 4>::new(noise, false);
             a.push_all::<false, _>(VecFeed(rows.clone().into_iter()));
             results.push(("portable", a.equations()));
             #[cfg(target_arch = "x86_64")]
             {
                 use std::arch::is_x86_feature_detected as has;
                 if has!("avx2") && has!("fma") {
-                    let mut a = GlsAccumulator::<3, 4>::new(noise, 0);
+                    let mut a = GlsAccumulator::<3, 4>::new(noise, false);
                     // SAFETY: checked just above.
                     unsafe { a.push_all_avx2(VecFeed(rows.clone().into_iter())) };
                     results.push(("avx2", a.equations()));
                     if has!("avx512f") && has!("avx512vl") {
-                        let mut a = GlsAccumulator::<3, 4>::new(noise, 0);
+                        let mut a = GlsAccumulator::<3, 4>::new(noise, false);
                         // SAFETY: checked just above.
                         unsafe { a.push_all_avx512(VecFeed(rows.clone().into_iter())) };
                         results.push(("avx512", a.equations()));
@@ -1007,7 +955,7 @@ mod tests {
                 arw_var_rad2_per_s: 1.0,
                 diff_var_rad2: 0.0,
             },
-            0,
+            false,
         );
         for i in 0..10 {
             let x = i as f64;

@@ -8,8 +8,8 @@
 //! [`GlsAccumulator::push`], to rounding, so a pass gives the same equations either way.
 //!
 //! It covers the plain case only: no encoder harmonics in the model (`M` ≤ 5), no
-//! compensation, steps below 10⁻³ rad, |counts| < 2²⁴ a sample, intervals Δt ≥ 0 that keep the
-//! minors in range. [`advance`] stops before the first step that is not plain, for the caller to take
+//! compensation, half-steps below 10⁻³ rad (as the row builder's Taylor step), |counts| < 2²⁴
+//! a sample, intervals Δt ≥ 0 that keep the minors in range. [`advance`] stops before the first step that is not plain, for the caller to take
 //! that one row by row.
 
 // Index loops over fixed-size rows are how the loops unroll into register code.
@@ -83,7 +83,7 @@ pub(super) fn advance<const M: usize, const P: usize>(
                 && l.acc.n == n
                 && n > 0
                 && l.samples.len() >= steps
-                && l.acc.unweighted_mask == lanes[0].acc.unweighted_mask
+                && l.acc.unweighted == lanes[0].acc.unweighted
                 && l.acc.weights.c == lanes[0].acc.weights.c
                 && l.acc.weights.arw_n == lanes[0].acc.weights.arw_n
         });
@@ -177,15 +177,16 @@ macro_rules! advance_body {
         // The diagonal must not fall below 2c/s (that is Δt ≥ 0: Σ stays positive definite)
         // nor leave [10⁻³⁰, 10³⁰] (the minors stay in range between renormalisations).
         let a_min = one(w0.two_c.max(1e-30));
-        let mask = ls[0].acc.unweighted_mask;
+        let unweighted = ls[0].acc.unweighted;
         let mut n = ls[0].acc.n;
 
         // Per-lane state into vectors.
         let mut t_prev = gather(&|l| ls[l].state.prev_t_s);
         let mut alpha_prev = gather(&|l| ls[l].state.prev_alpha_rad);
         let t_ref = gather(&|l| ls[l].state.t_ref_s);
-        let mut hc_prev = zero;
-        let mut hs_prev = zero;
+        // (Re-anchored exactly at the first step.)
+        let mut hc_prev = gather(&|l| ls[l].state.prev_half.0);
+        let mut hs_prev = gather(&|l| ls[l].state.prev_half.1);
         let mut p1 = gather(&|l| ls[l].acc.weights.p1);
         let mut p2 = gather(&|l| ls[l].acc.weights.p2);
         let mut gain = gather(&|l| ls[l].acc.weights.gain);
@@ -195,9 +196,7 @@ macro_rules! advance_body {
         let mut cross = [zero; MAX_M];
         let mut wtw = [[zero; MAX_M]; MAX_M];
         let mut utu = [[zero; MAX_M]; MAX_M];
-        let mut uy = [zero; MAX_M];
         for j in 0..m {
-            uy[j] = gather(&|l| ls[l].acc.uy[j]);
             u_prev[j] = gather(&|l| ls[l].acc.u_prev[j]);
             cross[j] = gather(&|l| ls[l].acc.cross_front[j]);
             for k in j..m {
@@ -206,7 +205,6 @@ macro_rules! advance_body {
             }
         }
         let mut counts_sum = _mm256_setzero_si256();
-        let mut unweighted_taken = 0;
 
         // 1.5·2⁵²: adding an integer |x| < 2⁵¹ to its bits gives x + 1.5·2⁵² as a double.
         let magic_i = _mm256_set1_epi64x(0x4338_0000_0000_0000);
@@ -311,19 +309,12 @@ macro_rules! advance_body {
             }
             v[m - 1] = y;
 
-            // Unweighted sums of the raw rows (as the accumulator: y·[H y] on every row, the
-            // rest on every (mask + 1)-th).
-            if let Some(mask) = mask {
+            // Unweighted sums of the raw rows (for the residual RMS).
+            if unweighted {
                 for j in 0..m {
-                    uy[j] = _mm256_fmadd_pd(v[m - 1], v[j], uy[j]);
-                }
-                if n & mask == 0 {
-                    for j in 0..m {
-                        for i in j..m {
-                            utu[j][i] = _mm256_fmadd_pd(v[j], v[i], utu[j][i]);
-                        }
+                    for i in j..m {
+                        utu[j][i] = _mm256_fmadd_pd(v[j], v[i], utu[j][i]);
                     }
-                    unweighted_taken += 1;
                 }
             }
 
@@ -379,7 +370,6 @@ macro_rules! advance_body {
         let cross = cross.map(lanes_of);
         let wtw = wtw.map(|r| r.map(lanes_of));
         let utu = utu.map(|r| r.map(lanes_of));
-        let uy = uy.map(lanes_of);
         for (l, lane) in ls.iter_mut().enumerate() {
             let st = &mut *lane.state;
             st.prev_t_s = t_prev[l];
@@ -397,7 +387,6 @@ macro_rules! advance_body {
             }
             for j in 0..m {
                 acc.u_prev[j] = u_prev[j][l];
-                acc.uy[j] = uy[j][l];
                 if COUPLED {
                     acc.cross_front[j] = cross[j][l];
                 }
@@ -407,7 +396,6 @@ macro_rules! advance_body {
                 }
             }
             acc.n = n;
-            acc.n_unweighted += unweighted_taken;
         }
         Advanced { steps: k, counts }
     }};
@@ -485,9 +473,9 @@ mod tests {
         let mut states = [builder.state; 4];
         let mut accs: [GlsAccumulator<5, 8>; 4] = std::array::from_fn(|l| {
             if l == 0 {
-                GlsAccumulator::new(noise, 8)
+                GlsAccumulator::new(noise, true)
             } else {
-                GlsAccumulator::new_chunk_after(noise, 8)
+                GlsAccumulator::new_chunk_after(noise, true)
             }
         });
         for l in 0..4 {
@@ -547,9 +535,8 @@ mod tests {
             assert_eq!(sa[l].prev_half, sb[l].prev_half);
             assert_eq!(aa[l].wtw, ab[l].wtw);
             assert_eq!(aa[l].utu, ab[l].utu);
-            assert_eq!(aa[l].uy, ab[l].uy);
             assert_eq!(aa[l].cross_front, ab[l].cross_front);
-            assert_eq!((aa[l].n, aa[l].n_unweighted), (ab[l].n, ab[l].n_unweighted));
+            assert_eq!(aa[l].n, ab[l].n);
         }
         assert!(aa[1].wtw[0][0] > 0.0 && aa[1].cross_front[0] != 0.0);
     }

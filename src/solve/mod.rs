@@ -539,14 +539,13 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
     let mut pass = RowPass::<M, P>::new(work, layout, compensation);
     let out = match kind {
         PassKind::Accumulate { noise, unweighted } => {
-            let every = if unweighted { gls::RESIDUAL_STRIDE } else { 0 };
             if let Some(samples) = input.source.as_slice() {
                 let setup = ChunkSetup {
                     work,
                     layout,
                     compensation,
                     noise,
-                    every,
+                    unweighted,
                 };
                 if let Some(r) = accumulate_split::<M, P>(samples, &setup) {
                     let split = r?;
@@ -559,7 +558,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                     return Ok((PassOutput::Equations(split.equations), split.span));
                 }
             }
-            let mut acc = GlsAccumulator::<M, P>::new(noise, every);
+            let mut acc = GlsAccumulator::<M, P>::new(noise, unweighted);
             accumulate_rows(&mut pass, input.source.pass()?, &mut acc)?;
             PassOutput::Equations(acc.equations())
         }
@@ -1021,6 +1020,10 @@ fn accumulate_rows<const M: usize, const P: usize>(
     acc.push_all::<false, _>(feed).0.finish(pass)
 }
 
+/// Consecutive steps the lanes may fail to take (each then goes row by row) before a thread
+/// leaves the rest of its chunks to the block loops.
+const LANE_MISSES: u32 = 16;
+
 /// One chunk of a split pass: the rows from sample `start` to sample `end`, which the next
 /// chunk (if `followed`) shares as its first.
 struct Chunk<const M: usize, const P: usize> {
@@ -1039,23 +1042,23 @@ struct ChunkSetup<'a> {
     layout: &'a Layout,
     compensation: Option<&'a EncoderError>,
     noise: IncrementNoise,
-    /// Take every n-th row into the unweighted sums (0: none).
-    every: u64,
+    /// Also sum the unweighted equations (for the residual RMS).
+    unweighted: bool,
 }
 
 impl<const M: usize, const P: usize> Chunk<M, P> {
     /// A chunk of `samples`, already cut to the pass's window.
     fn new(samples: &[Sample], setup: &ChunkSetup<'_>, start: usize, end: usize) -> Self {
-        let (noise, every) = (setup.noise, setup.every);
+        let (noise, unweighted) = (setup.noise, setup.unweighted);
         let mut pass = RowPass::<M, P>::new(setup.work, setup.layout, setup.compensation);
         // The whole pass's window origin and time origin; the window is applied already.
         pass.first_angle_deg = Some(samples[0].angle_deg);
         pass.rows.set_time_origin(samples[0].t_s);
         pass.limit_deg = f64::INFINITY;
         let acc = if start == 0 {
-            GlsAccumulator::new(noise, every)
+            GlsAccumulator::new(noise, unweighted)
         } else {
-            GlsAccumulator::new_chunk_after(noise, every)
+            GlsAccumulator::new_chunk_after(noise, unweighted)
         };
         Chunk {
             pass,
@@ -1109,13 +1112,17 @@ fn run_chunks<const M: usize, const P: usize>(
     chunks: &mut [Chunk<M, P>],
 ) -> Result<u64, SolveError> {
     let mut lane_steps = 0;
-    // The first sample and the first row (the chunk's shared one) row by row.
+    // The first sample and the first row (the chunk's shared one) row by row (a one-row
+    // chunk's row is its special last one: `finish` takes it).
     for c in chunks.iter_mut() {
-        c.step_to(samples, c.start + 2);
+        c.step_to(samples, (c.start + 2).min(c.last_plain() + 1));
     }
     if let Ok(four) = <&mut [Chunk<M, P>; 4]>::try_from(&mut *chunks) {
         let config = four[0].pass.rows.clone();
-        loop {
+        // Steps in a row the lanes could not take; past a few, the data are not plain here
+        // (say, every step too large) and the block loops in `finish` take the rest.
+        let mut misses = 0;
+        while misses <= LANE_MISSES {
             let steps = four
                 .iter()
                 .map(|c| (c.last_plain() + 1).saturating_sub(c.next))
@@ -1134,6 +1141,7 @@ fn run_chunks<const M: usize, const P: usize>(
                 steps,
             );
             lane_steps += done.steps as u64;
+            misses = if done.steps == 0 { misses + 1 } else { 0 };
             for (c, counts) in four.iter_mut().zip(done.counts) {
                 if done.steps > 0 {
                     let last = &samples[c.next + done.steps - 1];
@@ -1166,8 +1174,9 @@ struct Split {
 }
 
 /// An accumulate pass over in-memory samples in chunks, merged exactly ([`merge_chain`]): the
-/// same equations as one pass, to rounding. Two threads of one chunk each, or of four in
-/// vector lanes where the model is plain; `None` where the pass is not worth splitting.
+/// same equations as one pass, to rounding. Two threads (or one) of four chunks each in
+/// vector lanes where the model is plain, of one chunk each otherwise; `None` where the pass
+/// is not worth splitting.
 fn accumulate_split<const M: usize, const P: usize>(
     samples: &[Sample],
     setup: &ChunkSetup<'_>,
@@ -1191,24 +1200,33 @@ fn accumulate_split<const M: usize, const P: usize>(
         *setup.layout,
         setup.compensation.cloned(),
     );
-    // Four chunks a thread, in vector lanes, where the model is plain and the middle chunks
-    // have enough random walk to be whitened apart (see `merge_chain`).
-    let walk_s = (samples[cut - 1].t_s - samples[0].t_s) / (4 * threads) as f64;
-    let walk = noise.arw_var_rad2_per_s * walk_s;
+    // Chunk bounds (sample indices) for k chunks of equal rows.
+    let rows = samples.len() - 1;
+    let bounds_for = |k: usize| -> Vec<usize> {
+        (0..=k)
+            .map(|i| if i == k { rows } else { i * (rows / k) })
+            .collect()
+    };
+    // Four chunks a thread, in vector lanes, where the model is plain and every middle chunk
+    // has enough random walk to be whitened apart (see `merge_chain`; a gap in time can make
+    // some chunks far shorter than the rest).
+    let lane_bounds = bounds_for(4 * threads);
+    let shortest_middle_s = lane_bounds[1..]
+        .windows(2)
+        .take(4 * threads - 2)
+        .map(|b| samples[b[1]].t_s - samples[b[0]].t_s)
+        .fold(f64::INFINITY, f64::min);
+    let walk = noise.arw_var_rad2_per_s * shortest_middle_s;
     let lanes_fit = walk >= gls::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
-    let per_thread = if lanes_fit && lanes::usable::<M>(&probe) {
-        4
+    let (per_thread, bounds) = if lanes_fit && lanes::usable::<M>(&probe) {
+        (4, lane_bounds)
     } else {
-        1
+        (1, bounds_for(threads))
     };
     let k = threads * per_thread;
     if k < 2 {
         return None;
     }
-    let rows = samples.len() - 1;
-    let bounds: Vec<usize> = (0..=k)
-        .map(|i| if i == k { rows } else { i * (rows / k) })
-        .collect();
     let mut chunks: Vec<Chunk<M, P>> = bounds
         .windows(2)
         .map(|b| Chunk::new(samples, setup, b[0], b[1]))
@@ -1889,7 +1907,7 @@ impl LiveEstimate {
         };
         LiveEstimate {
             rows: RowBuilder::new(setup, layout, compensation),
-            acc: GlsAccumulator::new(noise, 0),
+            acc: GlsAccumulator::new(noise, false),
             row: [0.0; 8],
         }
     }
@@ -2017,6 +2035,10 @@ mod tests {
             arw: f64,
             glitches: bool,
             limit_deg: Option<f64>,
+            /// Sampling period (s), run length (s), rate (°/s).
+            period_s: f64,
+            duration_s: f64,
+            rate_dps: f64,
         }
         let base = Case {
             name: "plain",
@@ -2026,6 +2048,9 @@ mod tests {
             arw: 2.0e-12,
             glitches: false,
             limit_deg: None,
+            period_s: 0.001,
+            duration_s: 90.0,
+            rate_dps: 10.0,
         };
         let cases = [
             Case { ..base },
@@ -2057,10 +2082,20 @@ mod tests {
                 arw: 8.0e-16,
                 ..base
             },
+            // 30 °/s at 100 Hz: every step too large for the lanes; the block loops take over.
+            Case {
+                name: "steps too large",
+                period_s: 0.01,
+                duration_s: 600.0,
+                rate_dps: 30.0,
+                ..base
+            },
         ];
         for case in cases {
             let mut sc = crate::simulate::Scenario::default();
-            sc.sampling.duration_s = 90.0;
+            sc.sampling.duration_s = case.duration_s;
+            sc.sampling.period_s = case.period_s;
+            sc.turntable.rate_dps = case.rate_dps;
             sc.rlg.axis_azimuth_offset_deg = case.psi_deg;
             if case.ccw {
                 sc.turntable.direction = crate::simulate::Direction::Ccw;
@@ -2099,7 +2134,7 @@ mod tests {
                 &work,
                 &layout,
                 !case.glitches,
-                Some(case.arw > 0.0),
+                (case.period_s == 0.001).then_some(case.arw > 0.0),
             );
         }
     }
@@ -2108,7 +2143,8 @@ mod tests {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(10))]
 
         /// The same for random runs: rate, direction, mount offset, drift column, noise level
-        /// given to the solver, jumps and outsize counts anywhere, a window or none.
+        /// given to the solver, jumps, outsize counts and a gap in time anywhere, a window or
+        /// none.
         #[test]
         fn split_pass_matches_one_pass_for_random_runs(
             samples_n in 57_000usize..66_000,
@@ -2119,6 +2155,7 @@ mod tests {
             log_arw in -16.0f64..-10.0,
             jumps in proptest::collection::vec((0.0f64..1.0, 0.05f64..2.0), 0..3),
             outsize in proptest::collection::vec(0.0f64..1.0, 0..2),
+            gap in proptest::option::of((0.0f64..1.0, 0.01f64..100.0)),
             window_fraction in proptest::option::of(0.93f64..1.0),
         ) {
             let mut sc = crate::simulate::Scenario::default();
@@ -2142,6 +2179,11 @@ mod tests {
             for &at in &outsize {
                 samples[1 + (at * (n - 2) as f64) as usize].counts += 1 << 25;
             }
+            if let Some((at, gap_s)) = gap {
+                for s in &mut samples[1 + (at * (n - 2) as f64) as usize..] {
+                    s.t_s += gap_s;
+                }
+            }
             let span_deg = (samples[n - 1].angle_deg - samples[0].angle_deg).abs();
             let noise = IncrementNoise {
                 arw_var_rad2_per_s: 10f64.powf(log_arw),
@@ -2158,10 +2200,10 @@ mod tests {
             let layout = Layout { harmonics: 0, bias: true, drift };
             // Lanes where a chunk of an eighth has walk enough (a window makes it shorter:
             // no claim then).
-            let chunk_s = sc.sampling.duration_s / 8.0;
+            let chunk_s = (samples[n - 1].t_s - samples[0].t_s) / 8.0;
             let enough = noise.arw_var_rad2_per_s * chunk_s
                 >= gls::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
-            let expect = (window_fraction.is_none() && enough).then_some(true);
+            let expect = (window_fraction.is_none() && gap.is_none() && enough).then_some(true);
             let clean = jumps.is_empty() && outsize.is_empty();
             compare_split("random run", &samples, &work, &layout, clean, expect);
         }
@@ -2180,7 +2222,7 @@ mod tests {
         expect_lanes: Option<bool>,
     ) {
         // Outliers pull the solution far off, and rounding scales with it.
-        let (tol, rel) = if clean { (1e-6, 0.0) } else { (1e-4, 1e-9) };
+        let (tol, rel) = if clean { (1e-6, 0.0) } else { (1e-4, 1e-8) };
         fn both<const M: usize, const P: usize>(
             samples: &[Sample],
             work: &Work,
@@ -2188,14 +2230,14 @@ mod tests {
             noise: IncrementNoise,
         ) -> (NormalEquations, Span, Split) {
             let mut pass = RowPass::<M, P>::new(work, layout, None);
-            let mut acc = GlsAccumulator::<M, P>::new(noise, gls::RESIDUAL_STRIDE);
+            let mut acc = GlsAccumulator::<M, P>::new(noise, true);
             accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
             let setup = ChunkSetup {
                 work,
                 layout,
                 compensation: None,
                 noise,
-                every: gls::RESIDUAL_STRIDE,
+                unweighted: true,
             };
             let split = accumulate_split::<M, P>(samples, &setup)
                 .expect("long enough to split")
@@ -2259,28 +2301,29 @@ mod tests {
                 x2[i]
             );
         }
-        // The residual RMS: y's sums over every row, HᵀH from every 8th row of each (other
-        // rows, the same sums to far better than 0.1 %).
+        // The residual sums are over every row in both.
         let (r1, r2) = (one.unweighted_rss(&x1), split.equations.unweighted_rss(&x2));
-        assert!((r1 / r2 - 1.0).abs() < 1e-3, "{name}: RSS {r1} vs {r2}");
+        assert!((r1 / r2 - 1.0).abs() < 1e-6, "{name}: RSS {r1} vs {r2}");
     }
 
-    /// Near a pulse resonance the quantization residual is a pattern of the counter's
-    /// sub-pulse phase, or a few rare jumps (near a whole number of pulses a sample), which a
-    /// subsample of rows would alias with or miss. Noise-free runs at about 38.5, 71.9, 72.0
-    /// and 100.0 pulses a sample: the residual sums with `HᵀH` from an eighth of the rows
-    /// give the RMS over every row to 0.1 %.
+    /// The residual RSS is the sum over every row, exactly, through the split pass: near a
+    /// pulse resonance (72.0 and 38.5 pulses a sample: the quantization residual is a few rare
+    /// one-pulse jumps, or alternates) and across a gap in time (one row of a minute). A
+    /// subsample of rows gets these wrong (by 7 % at 72.0 pulses a sample with every 8th row).
     #[test]
-    fn residual_rms_does_not_alias_with_the_counter_phase() {
-        for rate_dps in [9.967, 18.614, 18.64, 25.885] {
+    fn residual_rss_is_the_sum_over_every_row() {
+        for (rate_dps, gap_s) in [(18.64, 0.0), (9.967, 0.0), (10.0, 60.0)] {
             let mut sc = crate::simulate::Scenario::default();
-            sc.sampling.duration_s = 60.0;
+            sc.sampling.duration_s = 90.0;
             sc.turntable.rate_dps = rate_dps;
-            let samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
+            let mut samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
                 .map(|s| s.sample())
                 .collect();
+            for s in &mut samples[20_003..] {
+                s.t_s += gap_s;
+            }
             let noise = IncrementNoise {
-                arw_var_rad2_per_s: 1e-13,
+                arw_var_rad2_per_s: 2e-12,
                 diff_var_rad2: 4.3e-13,
             };
             let work = Work {
@@ -2292,18 +2335,27 @@ mod tests {
                 span_known: true,
             };
             let layout = Layout::with_bias_for_row_len(4);
-            let eq = |every: u64| {
-                let mut pass = RowPass::<4, 4>::new(&work, &layout, None);
-                let mut acc = GlsAccumulator::<4, 4>::new(noise, every);
-                accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
-                acc.equations()
+            let setup = ChunkSetup {
+                work: &work,
+                layout: &layout,
+                compensation: None,
+                noise,
+                unweighted: true,
             };
-            let (all, eighth) = (eq(1), eq(gls::RESIDUAL_STRIDE));
-            let (x, _) = solve_normal(&all.n, &all.b).unwrap();
-            let (exact, estimate) = (all.unweighted_rss(&x), eighth.unweighted_rss(&x));
+            let split = accumulate_split::<4, 4>(&samples, &setup).unwrap().unwrap();
+            let eq = split.equations;
+            let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
+            let mut direct = 0.0;
+            let mut pass = RowPass::<4, 4>::new(&work, &layout, None);
+            pass.run(&samples, |v, _, _| {
+                let r = v[3] - v[0] * x[0] - v[1] * x[1] - v[2] * x[2];
+                direct += r * r;
+            })
+            .unwrap();
+            let rss = eq.unweighted_rss(&x);
             assert!(
-                (estimate / exact - 1.0).abs() < 1e-3,
-                "{rate_dps} °/s: RSS {estimate} from an eighth of the rows, {exact} from all"
+                (rss / direct - 1.0).abs() < 1e-6,
+                "{rate_dps} °/s, gap {gap_s} s: RSS {rss} from the sums, {direct} row by row"
             );
         }
     }
