@@ -2001,9 +2001,7 @@ mod tests {
             let mut sc = crate::simulate::Scenario::default();
             sc.sampling.duration_s = 12.0;
             sc.rlg.axis_azimuth_offset_deg = psi_deg;
-            let samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
-                .map(|s| s.sample())
-                .collect();
+            let samples = simulated(&sc);
             let work = Work {
                 setup: Setup::from_meta(&sc.session_meta()),
                 noise: IncrementNoise {
@@ -2017,6 +2015,29 @@ mod tests {
             };
             compare::<5, 8>(&work, &samples);
             compare::<4, 4>(&work, &samples);
+        }
+    }
+
+    /// The samples of a simulated run.
+    fn simulated(sc: &crate::simulate::Scenario) -> Vec<Sample> {
+        crate::simulate::Simulator::new(sc)
+            .map(|s| s.sample())
+            .collect()
+    }
+
+    /// A pass's working state for a simulated run, with the noise and window given.
+    fn test_work(
+        sc: &crate::simulate::Scenario,
+        noise: IncrementNoise,
+        angle_limit_deg: Option<f64>,
+    ) -> Work {
+        Work {
+            setup: Setup::from_meta(&sc.session_meta()),
+            noise,
+            noise_source: "test",
+            span: Span::default(),
+            angle_limit_deg,
+            span_known: true,
         }
     }
 
@@ -2100,9 +2121,7 @@ mod tests {
             if case.ccw {
                 sc.turntable.direction = crate::simulate::Direction::Ccw;
             }
-            let mut samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
-                .map(|s| s.sample())
-                .collect();
+            let mut samples = simulated(&sc);
             if case.glitches {
                 // A jump the lanes leave to the row-by-row builder, and an outsize count.
                 let sign = if case.ccw { -1.0 } else { 1.0 };
@@ -2115,14 +2134,7 @@ mod tests {
                 arw_var_rad2_per_s: case.arw,
                 diff_var_rad2: 4.3e-13,
             };
-            let work = Work {
-                setup: Setup::from_meta(&sc.session_meta()),
-                noise,
-                noise_source: "test",
-                span: Span::default(),
-                angle_limit_deg: case.limit_deg,
-                span_known: true,
-            };
+            let work = test_work(&sc, noise, case.limit_deg);
             let layout = Layout {
                 harmonics: 0,
                 bias: true,
@@ -2166,9 +2178,7 @@ mod tests {
             if ccw {
                 sc.turntable.direction = crate::simulate::Direction::Ccw;
             }
-            let mut samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
-                .map(|s| s.sample())
-                .collect();
+            let mut samples = simulated(&sc);
             let n = samples.len();
             let sign = if ccw { -1.0 } else { 1.0 };
             for &(at, deg) in &jumps {
@@ -2189,14 +2199,7 @@ mod tests {
                 arw_var_rad2_per_s: 10f64.powf(log_arw),
                 diff_var_rad2: 4.3e-13,
             };
-            let work = Work {
-                setup: Setup::from_meta(&sc.session_meta()),
-                noise,
-                noise_source: "test",
-                span: Span::default(),
-                angle_limit_deg: window_fraction.map(|f| f * span_deg),
-                span_known: true,
-            };
+            let work = test_work(&sc, noise, window_fraction.map(|f| f * span_deg));
             let layout = Layout { harmonics: 0, bias: true, drift };
             // Lanes where a chunk of an eighth has walk enough (a window makes it shorter:
             // no claim then).
@@ -2316,9 +2319,7 @@ mod tests {
             let mut sc = crate::simulate::Scenario::default();
             sc.sampling.duration_s = 90.0;
             sc.turntable.rate_dps = rate_dps;
-            let mut samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
-                .map(|s| s.sample())
-                .collect();
+            let mut samples = simulated(&sc);
             for s in &mut samples[20_003..] {
                 s.t_s += gap_s;
             }
@@ -2326,14 +2327,7 @@ mod tests {
                 arw_var_rad2_per_s: 2e-12,
                 diff_var_rad2: 4.3e-13,
             };
-            let work = Work {
-                setup: Setup::from_meta(&sc.session_meta()),
-                noise,
-                noise_source: "test",
-                span: Span::default(),
-                angle_limit_deg: None,
-                span_known: true,
-            };
+            let work = test_work(&sc, noise, None);
             let layout = Layout::with_bias_for_row_len(4);
             let setup = ChunkSetup {
                 work: &work,
@@ -2367,9 +2361,7 @@ mod tests {
         sc.sampling.duration_s = 72.0;
         sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.003;
         sc.rlg.declare_arw_in_session = true;
-        let samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
-            .map(|s| s.sample())
-            .collect();
+        let samples = simulated(&sc);
         let mut live = LiveEstimate::new(&sc.session_meta(), None);
         assert!(live.estimate().is_none());
         for s in &samples {
