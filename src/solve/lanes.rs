@@ -9,8 +9,9 @@
 //!
 //! It covers the plain case only: no encoder harmonics in the model (`M` ≤ 5), no
 //! compensation, half-steps below 10⁻³ rad (as the row builder's Taylor step), |counts| < 2²⁴
-//! a sample, intervals Δt ≥ 0 that keep the minors in range. [`advance`] stops before the first step that is not plain, for the caller to take
-//! that one row by row.
+//! a sample, intervals Δt ≥ 0 that keep the minors in range. [`advance`] stops before the
+//! first step that is not plain, for the caller to take that one row by row. The unweighted
+//! sums (for the residual RMS) are taken on every row, as in the accumulator.
 
 // Index loops over fixed-size rows are how the loops unroll into register code.
 #![allow(clippy::needless_range_loop)]
