@@ -8,6 +8,18 @@ use northbench::device::pairing::AngleSource;
 use northbench::device::{open_devices, Direction, ErrorKind, Turntable};
 use std::time::Duration;
 
+/// The Modbus TCP device file made Modbus RTU on a pty (the virtual bench links the path).
+fn rtu_file() -> northbench::device::file::DeviceFile {
+    load_edited("virtual-modbus-tcp.toml", |t| {
+        fast(&t)
+            .replace("kind = \"modbus-tcp\"", "kind = \"modbus-rtu\"")
+            .replace(
+                "address = \"127.0.0.1:15020\"",
+                "path = \"/tmp/northbench-test-rtu-unused\"\nbaud = 115200",
+            )
+    })
+}
+
 fn fast(file: &str) -> String {
     // Faster ramp so real-time tests stay short.
     file.replace("max_accel_dps2 = 10.0", "max_accel_dps2 = 100.0")
@@ -169,14 +181,7 @@ async fn silent_server_times_out_and_over_limit_sends_nothing() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn modbus_rtu_over_a_pty() {
-    let f = load_edited("virtual-modbus-tcp.toml", |t| {
-        fast(&t)
-            .replace("kind = \"modbus-tcp\"", "kind = \"modbus-rtu\"")
-            .replace(
-                "address = \"127.0.0.1:15020\"",
-                "path = \"/tmp/northbench-test-rtu-unused\"\nbaud = 115200",
-            )
-    });
+    let f = rtu_file();
     let (hw, client) = start_virtual(&f).await;
     let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
     let id = bounded(tt.identify()).await.unwrap();
@@ -365,14 +370,7 @@ async fn tcp_emergency_stop_uses_a_fresh_connection() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rtu_emergency_stop_writes_on_the_open_port() {
     use northbench::device::EmergencyStopPath;
-    let f = load_edited("virtual-modbus-tcp.toml", |t| {
-        fast(&t)
-            .replace("kind = \"modbus-tcp\"", "kind = \"modbus-rtu\"")
-            .replace(
-                "address = \"127.0.0.1:15020\"",
-                "path = \"/tmp/northbench-test-rtu-unused\"\nbaud = 115200",
-            )
-    });
+    let f = rtu_file();
     let (hw, client) = start_virtual(&f).await;
     let mut tt = ModbusTurntable::from_config(&client.turntable).unwrap();
     let EmergencyStopPath::Available { stop, describe } = tt.emergency_stop() else {
@@ -391,11 +389,7 @@ async fn rtu_emergency_stop_writes_on_the_open_port() {
         .await
         .unwrap()
         .unwrap();
-    let t0 = std::time::Instant::now();
-    while hw.bench.target_dps() != 0.0 {
-        assert!(t0.elapsed() < Duration::from_secs(2), "not stopped");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+    common::wait_stopped(&hw.bench).await;
     // Dropping the adapter releases the port: it opens again. (The controller's answers to
     // the two emergency frames were never read; each may spoil one request, as a protocol
     // error, never as a refused open.)

@@ -197,11 +197,7 @@ async fn serial_emergency_stop_writes_on_the_open_port() {
         .await
         .unwrap()
         .unwrap();
-    let t0 = std::time::Instant::now();
-    while hw.bench.target_dps() != 0.0 {
-        assert!(t0.elapsed() < Duration::from_secs(2), "not stopped");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+    common::wait_stopped(&hw.bench).await;
     // The adapter reads the controller's answers to the blank line (an error here) and to
     // the stop: its next request may fail on them, the one after works.
     let _ = bounded(tt.status()).await;

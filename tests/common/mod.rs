@@ -39,6 +39,15 @@ pub async fn acquire_once(
     .await
 }
 
+/// Wait (at most 2 s) until the bench's table is commanded to rest.
+pub async fn wait_stopped(bench: &northbench::device::sim::SimBench) {
+    let t0 = std::time::Instant::now();
+    while bench.target_dps() != 0.0 {
+        assert!(t0.elapsed() < Duration::from_secs(2), "not stopped");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
 /// Whether python3 can import pymodbus. With `CI` set, a missing pymodbus is a failure
 /// (CI installs it from tests/peers/requirements.txt); otherwise the caller skips.
 pub fn pymodbus_available() -> bool {
