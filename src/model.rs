@@ -19,6 +19,9 @@
 
 use serde::{Deserialize, Serialize};
 
+mod direction;
+pub use direction::Direction;
+
 /// Earth rotation rate, WGS-84, rad/s.
 pub const EARTH_RATE_RAD_PER_S: f64 = 7.292_115_146_7e-5;
 /// Arcseconds in one radian.

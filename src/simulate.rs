@@ -26,37 +26,7 @@ use serde::{Deserialize, Serialize};
 use std::f64::consts::TAU;
 use std::path::Path;
 
-/// Rotation direction. `Cw` turns the encoder angle up, `Ccw` down.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Direction {
-    Cw,
-    Ccw,
-}
-
-impl Direction {
-    /// +1 for `Cw`, −1 for `Ccw`.
-    pub fn sign(self) -> f64 {
-        match self {
-            Direction::Cw => 1.0,
-            Direction::Ccw => -1.0,
-        }
-    }
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Direction::Cw => "cw",
-            Direction::Ccw => "ccw",
-        }
-    }
-
-    pub fn reversed(self) -> Self {
-        match self {
-            Direction::Cw => Direction::Ccw,
-            Direction::Ccw => Direction::Cw,
-        }
-    }
-}
+pub use crate::model::Direction;
 
 /// A simulation scenario (TOML). Every key has the documented default (the paper's setup at
 /// its test site, noise-free), so a scenario file lists only what it changes.

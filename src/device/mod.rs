@@ -113,27 +113,7 @@ impl DeviceError for GenericError {
     }
 }
 
-/// Rotation direction of the turntable (the core's type). `Cw` makes the angle increase.
-pub use crate::simulate::Direction;
-
-/// Upper-case protocol spelling of a direction: `CW` / `CCW`.
-pub fn direction_protocol_str(d: Direction) -> &'static str {
-    match d {
-        Direction::Cw => "CW",
-        Direction::Ccw => "CCW",
-    }
-}
-
-/// Parse `CW` / `CCW` (case-insensitive).
-pub fn parse_direction(s: &str) -> Option<Direction> {
-    if s.eq_ignore_ascii_case("cw") {
-        Some(Direction::Cw)
-    } else if s.eq_ignore_ascii_case("ccw") {
-        Some(Direction::Ccw)
-    } else {
-        None
-    }
-}
+pub use crate::model::Direction;
 
 /// What a device says it is.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]

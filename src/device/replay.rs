@@ -346,7 +346,7 @@ impl<T: Turntable> Turntable for RecordingTurntable<T> {
         self.inner.command_rate(rate_dps, direction).await?;
         self.write(&format!(
             "command {rate_dps:?} {}",
-            super::direction_protocol_str(direction)
+            direction.as_protocol_str()
         ));
         Ok(())
     }

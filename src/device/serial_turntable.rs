@@ -393,10 +393,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
         self.cfg.limits().check_rate(rate_dps)?;
         let mut v = BTreeMap::new();
         v.insert("rate_dps", Value::Num(rate_dps));
-        v.insert(
-            "dir",
-            Value::Text(super::direction_protocol_str(direction).into()),
-        );
+        v.insert("dir", Value::Text(direction.as_protocol_str().into()));
         let cmd = Self::fmt(&self.tpl.set_rate.0, &v)?;
         let expect = self.tpl.set_rate.1.clone();
         self.transact(cmd, &expect).await?;

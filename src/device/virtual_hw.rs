@@ -775,7 +775,7 @@ impl SerialTurntableServer {
         if let Some(c) = self.set_rate.0.capture(msg) {
             let rate = c.get("rate_dps").and_then(|s| s.trim().parse::<f64>().ok());
             let dir = match c.get("dir") {
-                Some(d) => super::parse_direction(d.trim()),
+                Some(d) => Direction::parse(d.trim()),
                 None => Some(Direction::Cw),
             };
             return match (rate, dir) {
