@@ -80,6 +80,11 @@ pub struct HarmonicSigma {
     pub cos_sigma_arcsec: f64,
 }
 
+/// Read the encoder error model of a calibration file.
+pub fn read_encoder_error(path: &Path) -> Result<EncoderError, InputError> {
+    Ok(CalibrationFile::read(path)?.encoder_error)
+}
+
 impl CalibrationFile {
     /// Read and validate a calibration file; errors name the file, line and key.
     pub fn read(path: &Path) -> Result<Self, InputError> {
@@ -132,7 +137,7 @@ impl Calibration {
             encoder_error: self.encoder_error.clone(),
             metadata: Some(CalibrationMetadata {
                 turntable_id,
-                date: Some(crate::procedure::record::utc_now()),
+                date: Some(crate::time::utc_now()),
                 method: Some("rlg-reference".into()),
                 sessions,
                 harmonic_sigmas: self.sigmas.clone(),

@@ -16,3 +16,5 @@ pub mod reproduce;
 pub mod session;
 pub mod simulate;
 pub mod solve;
+pub mod stop;
+pub mod time;

@@ -1,12 +1,10 @@
 //! `northbench check` and `northbench virtual` through their library entry points.
 mod common;
 use common::bounded;
-use northbench::device::cli::{
-    check_main, virtual_main, CheckArgs, VirtualArgs, EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_OK,
-};
+use northbench::cli::{check_main, virtual_main, CheckArgs, ExitStatus, VirtualArgs};
 use std::time::Duration;
 
-async fn check(path: &std::path::Path) -> (i32, String, String) {
+async fn check(path: &std::path::Path) -> (ExitStatus, String, String) {
     let mut out = Vec::new();
     let mut err = Vec::new();
     let args = CheckArgs {
@@ -24,7 +22,7 @@ async fn check(path: &std::path::Path) -> (i32, String, String) {
 #[tokio::test]
 async fn check_passes_on_the_embedded_simulator() {
     let (code, out, _) = check(&common::devices_dir().join("sim.toml")).await;
-    assert_eq!(code, EXIT_OK, "{out}");
+    assert_eq!(code, ExitStatus::Ok, "{out}");
     let lines: Vec<&str> = out.lines().collect();
     assert_eq!(lines.len(), 2, "{out}");
     assert!(
@@ -43,7 +41,7 @@ async fn check_exit_codes_for_bad_file_and_unreachable_device() {
     let bad = dir.path().join("bad.toml");
     std::fs::write(&bad, "[turntable]\nkind = \"warp-drive\"\n").unwrap();
     let (code, _, err) = check(&bad).await;
-    assert_eq!(code, EXIT_BAD_INPUT);
+    assert_eq!(code, ExitStatus::BadInput);
     assert!(err.contains("bad.toml:2:") && err.contains("kind"), "{err}");
 
     // Nothing listens on this port (bound then released).
@@ -59,7 +57,7 @@ async fn check_exit_codes_for_bad_file_and_unreachable_device() {
     let unreachable = dir.path().join("unreachable.toml");
     std::fs::write(&unreachable, text).unwrap();
     let (code, out, _) = check(&unreachable).await;
-    assert_eq!(code, EXIT_DEVICE, "{out}");
+    assert_eq!(code, ExitStatus::Device, "{out}");
     assert!(
         out.contains("FAIL turntable: modbus-tcp:") && out.contains("[disconnected]"),
         "{out}"
@@ -105,13 +103,13 @@ async fn virtual_serves_what_check_then_passes_with_the_same_file() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let (code, out, _) = check(&file).await;
-    assert_eq!(code, EXIT_OK, "{out}");
+    assert_eq!(code, ExitStatus::Ok, "{out}");
     assert!(
         out.contains("PASS turntable: modbus-tcp") && out.contains("PASS rlg: slcan"),
         "{out}"
     );
     let (vcode, vout, verr) = bounded(server).await.unwrap();
-    assert_eq!(vcode, EXIT_OK, "{verr}");
+    assert_eq!(vcode, ExitStatus::Ok, "{verr}");
     assert!(
         vout.contains(&format!("turntable: Modbus TCP on 127.0.0.1:{port}")),
         "{vout}"
@@ -140,7 +138,7 @@ async fn virtual_refuses_non_loopback_and_socketcan() {
     let mut out = Vec::new();
     let mut err = Vec::new();
     let code = bounded(virtual_main(&vargs, &mut out, &mut err)).await;
-    assert_eq!(code, EXIT_BAD_INPUT);
+    assert_eq!(code, ExitStatus::BadInput);
     assert!(String::from_utf8(err).unwrap().contains("loopback only"));
 
     let text = std::fs::read_to_string(common::devices_dir().join("socketcan-rlg.toml"))
@@ -157,7 +155,7 @@ async fn virtual_refuses_non_loopback_and_socketcan() {
     let mut err = Vec::new();
     let code = bounded(virtual_main(&vargs, &mut out, &mut err)).await;
     let err = String::from_utf8(err).unwrap();
-    assert_eq!(code, EXIT_BAD_INPUT, "{err}");
+    assert_eq!(code, ExitStatus::BadInput, "{err}");
     assert!(
         err.contains("socketcan") && err.contains("use \"slcan\""),
         "{err}"

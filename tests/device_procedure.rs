@@ -1,9 +1,9 @@
 //! A procedure recorded through the device layer (the sim devices of a device file) instead of
 //! the core's embedded simulator: sessions are written, complete, and solve to the azimuth.
 mod common;
-use northbench::device::procedure::{acquirer_for_device_file, session_meta};
 use northbench::procedure::profile::Profile;
 use northbench::procedure::record::Outcome;
+use northbench::procedure::{acquirer_for_device_file, device_session_meta};
 use northbench::procedure::{run_procedure, RunContext};
 use std::path::Path;
 
@@ -14,7 +14,7 @@ fn ci_smoke_procedure_over_the_sim_device_file() {
     // compensates with calibrations/paper-eq12.toml.
     let devices = common::devices_dir().join("sim.toml");
     let file = northbench::device::file::DeviceFile::load(&devices).unwrap();
-    let meta = session_meta(&file).unwrap();
+    let meta = device_session_meta(&file).unwrap();
     assert_eq!(meta.site.latitude_deg, 28.2);
     assert_eq!(
         meta.rlg.counter_width_bits, None,
@@ -31,6 +31,7 @@ fn ci_smoke_procedure_over_the_sim_device_file() {
         operator: Some("test".into()),
         station: Some("ci".into()),
         non_interactive: true,
+        stop: Default::default(),
     };
     let mut acq = acquirer_for_device_file(&devices).unwrap();
     assert!(acq
@@ -85,7 +86,10 @@ fn a_device_fault_keeps_the_partial_session_and_names_the_kind() {
         calibration: None,
     };
     let out = dir.path().join("run-01");
-    let e = acq.record_run(&plan, &out).err().unwrap();
+    let e = acq
+        .record_run(&plan, &out, &Default::default())
+        .err()
+        .unwrap();
     let msg = e.to_string();
     assert!(
         msg.contains("[disconnected]") && msg.contains("marked incomplete"),

@@ -1,8 +1,7 @@
 //! The procedure's operator stop during a device run: the run ends as Aborted, the table is
-//! commanded to stop, the samples so far are kept. Alone in its binary: the stop flag is
-//! process-wide.
+//! commanded to stop, the samples so far are kept.
 mod common;
-use northbench::device::procedure::acquirer_for_device_file;
+use northbench::procedure::acquirer_for_device_file;
 
 #[test]
 fn operator_stop_aborts_the_run_and_keeps_the_samples() {
@@ -28,13 +27,15 @@ fn operator_stop_aborts_the_run_and_keeps_the_samples() {
         settle_time_s: 0.0,
         calibration: None,
     };
-    let stopper = std::thread::spawn(|| {
+    let stop = northbench::stop::StopToken::new();
+    let operator = stop.clone();
+    let stopper = std::thread::spawn(move || {
         std::thread::sleep(std::time::Duration::from_millis(4000));
-        northbench::procedure::abort::request();
+        operator.request();
     });
     let out = dir.path().join("run-01");
     let t0 = std::time::Instant::now();
-    let e = acq.record_run(&plan, &out).err().unwrap();
+    let e = acq.record_run(&plan, &out, &stop).err().unwrap();
     stopper.join().unwrap();
     assert!(
         t0.elapsed() < std::time::Duration::from_secs(10),

@@ -3,8 +3,8 @@
 //! the acquirer (its Drop commands stop).
 mod common;
 use northbench::device::file::DeviceFile;
-use northbench::device::procedure::DeviceAcquirer;
 use northbench::device::Direction;
+use northbench::procedure::DeviceAcquirer;
 use northbench::procedure::{Acquirer, RunPlan};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
@@ -44,7 +44,9 @@ fn a_panic_in_processing_stops_the_table_before_it_propagates() {
             panic!("processing failed on block 3");
         }
     });
-    let r = catch_unwind(AssertUnwindSafe(|| acq.record_run(&plan(), &out)));
+    let r = catch_unwind(AssertUnwindSafe(|| {
+        acq.record_run(&plan(), &out, &Default::default())
+    }));
     let payload = r.expect_err("the panic propagates");
     let msg = payload
         .downcast_ref::<&str>()
@@ -63,7 +65,7 @@ fn a_panic_in_processing_stops_the_table_before_it_propagates() {
     // The acquirer still works afterwards.
     let mut acq2 = acq;
     acq2.on_block(|_| {});
-    acq2.record_run(&plan(), &dir.path().join("run-02"))
+    acq2.record_run(&plan(), &dir.path().join("run-02"), &Default::default())
         .unwrap();
 }
 

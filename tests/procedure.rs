@@ -31,6 +31,7 @@ fn ctx(profile: &Path) -> RunContext {
         operator: Some("test".into()),
         station: Some("ci".into()),
         non_interactive: true,
+        stop: Default::default(),
     }
 }
 
@@ -299,6 +300,7 @@ impl northbench::procedure::Acquirer for TooShort {
         &mut self,
         _plan: &northbench::procedure::RunPlan,
         dir: &Path,
+        _stop: &northbench::stop::StopToken,
     ) -> Result<northbench::procedure::RunRecording, northbench::procedure::ProcedureError> {
         let meta = northbench::simulate::Scenario::default().session_meta();
         let mut w = northbench::session::SessionWriter::create(dir, &meta)?;
@@ -370,6 +372,7 @@ impl northbench::procedure::Acquirer for Glitchy {
         &mut self,
         plan: &northbench::procedure::RunPlan,
         dir: &Path,
+        _stop: &northbench::stop::StopToken,
     ) -> Result<northbench::procedure::RunRecording, northbench::procedure::ProcedureError> {
         let mut sc = SimAcquirer::default_world();
         sc.turntable.direction = plan.direction;
@@ -450,18 +453,16 @@ fn sessions_carry_provenance_and_device_runs_keep_raw_frames() {
 
     // Through the device layer (devices/sim.toml): the raw CAN frames are kept as a candump log.
     let devices = Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/sim.toml");
-    let mut acq = northbench::procedure::devices::acquirer_for(&devices).unwrap();
+    let mut acq = northbench::procedure::acquirer_for_device_file(&devices).unwrap();
     let out = dir.path().join("dev");
     let rec = run_procedure(&profile, acq.as_mut(), &ctx(&p), &out).unwrap();
     assert!(rec.error.is_none(), "{:?}", rec.error);
-    let log = out
-        .join("run-01")
-        .join(northbench::device::procedure::RAW_CAN_LOG);
+    let log = out.join("run-01").join(northbench::procedure::RAW_CAN_LOG);
     let text = std::fs::read_to_string(&log).unwrap();
     let frames = northbench::device::replay::read_candump(text.as_bytes(), "log").unwrap();
     let tt_log = std::fs::read_to_string(
         out.join("run-01")
-            .join(northbench::device::procedure::TURNTABLE_LOG),
+            .join(northbench::procedure::TURNTABLE_LOG),
     )
     .unwrap();
     let records: Vec<_> = tt_log

@@ -2,7 +2,7 @@
 //! goes to the whole test process.
 mod common;
 use common::bounded;
-use northbench::device::cli::{virtual_main, VirtualArgs, EXIT_OK};
+use northbench::cli::{virtual_main, ExitStatus, VirtualArgs};
 use std::time::Duration;
 
 #[derive(Clone, Default)]
@@ -49,6 +49,6 @@ async fn virtual_stops_on_sigterm() {
         .unwrap();
     assert!(status.success());
     let code = bounded(server).await.unwrap();
-    assert_eq!(code, EXIT_OK);
+    assert_eq!(code, ExitStatus::Ok);
     assert!(String::from_utf8_lossy(&out.0.lock().unwrap()).ends_with("stopped\n"));
 }

@@ -135,7 +135,7 @@ fn session_ends(dir: &Path) -> (f64, f64, u64) {
 fn procedure_runs_record_whole_revolutions_from_the_zero_pulse() {
     let dir = tempfile::tempdir().unwrap();
     let devices = common::devices_dir().join("sim.toml");
-    let mut on_devices = northbench::device::procedure::acquirer_for_device_file(&devices).unwrap();
+    let mut on_devices = northbench::procedure::acquirer_for_device_file(&devices).unwrap();
     let mut on_sim = SimAcquirer {
         world: SimAcquirer::default_world(),
     };
@@ -147,7 +147,7 @@ fn procedure_runs_record_whole_revolutions_from_the_zero_pulse() {
             let p = plan(dir_, 40.0);
             assert_eq!((p.revolutions(), p.recorded_duration_s()), (2, 72.0));
             let out = dir.path().join(format!("{name}-{i}"));
-            let rec = acq.record_run(&p, &out).unwrap();
+            let rec = acq.record_run(&p, &out, &Default::default()).unwrap();
             let (first, last, rows) = session_ends(&out);
             assert_eq!(rows, rec.samples, "{name} {dir_:?}");
             let at_zero = if name == "devices" {

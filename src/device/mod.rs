@@ -11,20 +11,17 @@
 //! Map: [`file`](mod@file) device files → [`open_devices`] picks the adapters ([`modbus`],
 //! [`serial_turntable`], [`slcan`], `socketcan_rlg`, [`sim`]); [`can_frame`] + [`counter`]
 //! decode RLG frames for every transport; [`pairing`] and [`acquire`] turn the streams into
-//! paired samples (always stopping the table); [`procedure`] records procedure runs into
-//! sessions; `replay` records and plays back raw streams; [`virtual_hw`] serves the sim behind
-//! real protocols; [`check`] and [`cli`] are the `check` / `virtual` commands. Fault behaviour
+//! paired samples (always stopping the table); `replay` records and plays back raw streams;
+//! [`virtual_hw`] serves the sim behind real protocols; [`check`] is what `check` runs. Fault behaviour
 //! is listed in [`sim`] and `devices/README.md`.
 
 pub mod acquire;
 pub mod can_frame;
 pub mod check;
-pub mod cli;
 pub mod counter;
 pub mod file;
 pub mod modbus;
 pub mod pairing;
-pub mod procedure;
 #[cfg(target_os = "linux")]
 pub mod replay;
 pub mod serial_template;
@@ -252,7 +249,7 @@ pub trait Turntable: Send {
     fn limits(&self) -> TurntableLimits;
     /// A way to stop the table that does not go through this adapter (whose link may be stuck
     /// in the acquisition), for the emergency stop of a second Ctrl-C
-    /// ([`crate::procedure::abort`]). Adapters without one say why.
+    /// ([`crate::stop`]). Adapters without one say why.
     fn emergency_stop(&self) -> EmergencyStopPath {
         EmergencyStopPath::Unavailable("this turntable adapter has no stop path of its own".into())
     }
@@ -264,7 +261,7 @@ pub enum EmergencyStopPath {
     /// in messages.
     Available {
         describe: String,
-        stop: crate::procedure::abort::EmergencyStop,
+        stop: crate::stop::EmergencyStop,
     },
     /// None; the reason goes into the warning logged when the acquirer is built.
     Unavailable(String),

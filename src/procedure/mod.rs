@@ -3,12 +3,16 @@
 //! the measurements judged against the limits, and a JSON test record plus a self-contained
 //! HTML report are written next to the sessions.
 
-pub mod abort;
-pub mod devices;
+mod device_acquirer;
 pub mod integrity;
 pub mod profile;
 pub mod record;
 pub mod report;
+
+pub use device_acquirer::{
+    acquirer_for_device_file, device_session_meta, BlockObserver, DeviceAcquirer, RAW_CAN_LOG,
+    TURNTABLE_LOG,
+};
 
 use crate::calibration::calibrate;
 use crate::error::InputError;
@@ -16,6 +20,7 @@ use crate::model::wrap_deg_pm180;
 use crate::session::{SessionMeta, SessionWriter};
 use crate::simulate::{Direction, Scenario, Simulator};
 use crate::solve::{solve, SessionInput, Solution, SolveOptions};
+use crate::stop::StopToken;
 use profile::{Limit, ProcedureKind, Profile};
 use record::{Measurement, Outcome, Phase, RunSummary, TestRecord};
 use std::io::BufRead;
@@ -81,7 +86,14 @@ pub trait Acquirer {
     /// A one-line description for the record.
     fn describe(&self) -> String;
     /// Record one run into the session directory `dir` (created; never overwritten).
-    fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError>;
+    /// `stop` is the operator's stop: once requested, end the run as soon as is safe (table
+    /// commanded to stop, what was recorded kept) and return [`ProcedureError::Aborted`].
+    fn record_run(
+        &mut self,
+        plan: &RunPlan,
+        dir: &Path,
+        stop: &StopToken,
+    ) -> Result<RunRecording, ProcedureError>;
     /// The latitude the bench is at, when it knows (a simulator does): checked against the
     /// profile.
     fn latitude_deg(&self) -> Option<f64> {
@@ -123,7 +135,12 @@ impl Acquirer for SimAcquirer {
         )
     }
 
-    fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError> {
+    fn record_run(
+        &mut self,
+        plan: &RunPlan,
+        dir: &Path,
+        stop: &StopToken,
+    ) -> Result<RunRecording, ProcedureError> {
         let mut sc = self.world.clone();
         sc.site.azimuth_deg = self.world.site.azimuth_deg + plan.base_angle_deg;
         sc.turntable.direction = plan.direction;
@@ -161,7 +178,7 @@ impl Acquirer for SimAcquirer {
             if n % flush_every == 0 {
                 w.flush().map_err(io)?;
                 progress.update();
-                if abort::requested() {
+                if stop.is_requested() {
                     stopped = true;
                     break;
                 }
@@ -200,7 +217,12 @@ impl Acquirer for ReplayAcquirer {
         format!("replay of {}", self.source.display())
     }
 
-    fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError> {
+    fn record_run(
+        &mut self,
+        plan: &RunPlan,
+        dir: &Path,
+        _stop: &StopToken,
+    ) -> Result<RunRecording, ProcedureError> {
         let src = self.source.join(format!("run-{:02}", plan.index + 1));
         if !src.is_dir() {
             return Err(InputError::file(
@@ -323,6 +345,9 @@ pub struct RunContext {
     pub operator: Option<String>,
     pub station: Option<String>,
     pub non_interactive: bool,
+    /// The operator's stop (the CLI's Ctrl-C handler owns it), checked between runs and
+    /// handed to each [`Acquirer::record_run`].
+    pub stop: StopToken,
 }
 
 /// Judge a value against a limit.
@@ -393,7 +418,7 @@ pub fn run_procedure(
         } else {
             Outcome::Error
         };
-        phase.end_utc = Some(record::utc_now());
+        phase.end_utc = Some(crate::time::utc_now());
         rec.phases.push(phase);
         rec.error = Some(e.to_string());
     }
@@ -459,14 +484,14 @@ fn run_steps(
                 plan.rate_dps,
                 plan.duration_s
             );
-            if abort::requested() {
+            if ctx.stop.is_requested() {
                 return Err(ProcedureError::Aborted(format!(
                     "stopped by the operator before run {}",
                     index + 1
                 )));
             }
-            let started = record::utc_now();
-            let recorded = acquirer.record_run(&plan, &dir);
+            let started = crate::time::utc_now();
+            let recorded = acquirer.record_run(&plan, &dir, &ctx.stop);
             stamp_session(&dir, profile, ctx, acquirer.describe(), started, &recorded);
             let mut recording = recorded?;
             let policy = profile.integrity.clone().unwrap_or_default();
@@ -531,7 +556,7 @@ fn run_steps(
         }
     }
 
-    if abort::requested() {
+    if ctx.stop.is_requested() {
         return Err(ProcedureError::Aborted(
             "stopped by the operator before the evaluation; every run is kept".into(),
         ));
@@ -671,7 +696,7 @@ fn stamp_session(
     run.operator = ctx.operator.clone();
     run.dut_serial = ctx.dut_serial.clone();
     run.started_utc = Some(started_utc);
-    run.ended_utc = Some(record::utc_now());
+    run.ended_utc = Some(crate::time::utc_now());
     run.outcome = Some(
         match result {
             Ok(_) => "recorded",
@@ -686,9 +711,4 @@ fn stamp_session(
             dir.display()
         );
     }
-}
-
-/// Re-read the metadata of a recorded session (for `replay`).
-pub fn session_meta(dir: &Path) -> Result<SessionMeta, InputError> {
-    SessionMeta::read(dir)
 }

@@ -4,22 +4,24 @@
 //! Each run: command the rate and direction, wait for the rate (stall → `DeviceFault`), dwell
 //! `settle_time_s`, wait for the zero pulse (none within 1.5 revolutions → `DeviceFault`),
 //! record whole revolutions from it (`duration_s` rounded up, [`RunPlan::revolutions`]),
-//! always command stop — also on the operator stop of [`crate::procedure::abort`] and on a
-//! panic in processing (stopped before the panic propagates), and once more when the acquirer
-//! is dropped. While an acquirer lives, its turntable's emergency stop (if the adapter has
-//! one) is registered for the second Ctrl-C. A failed run leaves a session marked
+//! always command stop — also on the operator stop (the [`StopToken`] handed to each run) and on
+//! a panic in processing (stopped before the panic propagates), and once more when the acquirer
+//! is dropped. While a run records, its turntable's emergency stop (if the adapter has one) is
+//! registered with that token, for the second Ctrl-C. A failed run leaves a session marked
 //! incomplete with what was recorded and returns `ProcedureError::Device` (with the error
 //! kind) or `ProcedureError::Aborted`.
 
-use super::acquire::{acquire_streaming, AcquireConfig, AcquireError, Acquisition};
-use super::file::DeviceFile;
-use super::pairing::PairedSample;
-use super::pairing::SessionRows;
-use super::BoxError;
-use super::{open_devices, DeviceError, Devices, SyncMode};
+use super::{Acquirer, ProcedureError, RunPlan, RunRecording};
+use crate::device::acquire::{acquire_streaming, AcquireConfig, AcquireError, Acquisition};
+use crate::device::file::DeviceFile;
+use crate::device::pairing::{PairedSample, SessionRows};
+use crate::device::{
+    open_devices, BoxError, DeviceError, Devices, EmergencyStopPath, ErrorKind, GenericError,
+    SyncMode, Turntable,
+};
 use crate::error::InputError;
-use crate::procedure::{Acquirer, ProcedureError, RunPlan, RunRecording};
 use crate::session::{RlgMeta, RunMeta, SamplingMeta, SessionMeta, SessionWriter, SiteMeta};
+use crate::stop::{EmergencyStopGuard, StopToken};
 use std::path::Path;
 
 /// Records runs on the devices of a device file.
@@ -30,9 +32,6 @@ pub struct DeviceAcquirer {
     rt: tokio::runtime::Runtime,
     devices: Devices,
     turntable_log: SwitchableLog,
-    /// The turntable's emergency stop, registered with [`crate::procedure::abort`] while the
-    /// acquirer lives (None when the adapter has none: a warning said so).
-    _emergency_stop: Option<crate::procedure::abort::EmergencyStopGuard>,
     on_block: Option<BlockObserver>,
 }
 
@@ -92,8 +91,8 @@ impl std::fmt::Debug for DeviceAcquirer {
 }
 
 /// The session metadata a device file implies (its `[instrument]`, else its `[sim]` bench).
-pub fn session_meta(file: &DeviceFile) -> Result<SessionMeta, String> {
-    use super::file::{RlgKind, TurntableKind};
+pub fn device_session_meta(file: &DeviceFile) -> Result<SessionMeta, String> {
+    use crate::device::file::{RlgKind, TurntableKind};
     let counter_width_bits = file
         .rlg
         .frame
@@ -152,7 +151,7 @@ impl DeviceAcquirer {
                 "DeviceAcquirer runs its own runtime: call it from synchronous code".into(),
             ));
         }
-        let meta = session_meta(&file).map_err(|m| InputError::file(source, m))?;
+        let meta = device_session_meta(&file).map_err(|m| InputError::file(source, m))?;
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
@@ -162,11 +161,10 @@ impl DeviceAcquirer {
         // Every turntable answer the acquisition uses goes into the run's turntable log.
         let turntable_log = SwitchableLog::default();
         let inner = devices.turntable;
-        devices.turntable = Box::new(super::replay::RecordingTurntable::new(
+        devices.turntable = Box::new(crate::device::replay::RecordingTurntable::new(
             inner,
             Box::new(turntable_log.clone()),
         ));
-        let emergency_stop = register_emergency_stop(&*devices.turntable);
         Ok(Self {
             file,
             source: source.display().to_string(),
@@ -174,7 +172,6 @@ impl DeviceAcquirer {
             rt,
             devices,
             turntable_log,
-            _emergency_stop: emergency_stop,
             on_block: None,
         })
     }
@@ -187,7 +184,7 @@ impl DeviceAcquirer {
     }
 
     /// The simulated bench, when the device file uses `sim` devices (tests, demonstrations).
-    pub fn sim_bench(&self) -> Option<&super::sim::SimBench> {
+    pub fn sim_bench(&self) -> Option<&crate::device::sim::SimBench> {
         self.devices.bench.as_ref()
     }
 
@@ -209,17 +206,13 @@ impl DeviceAcquirer {
 
 /// Register the turntable's own stop path for the second Ctrl-C; without one, say so loudly:
 /// that Ctrl-C will then exit without commanding the table to stop.
-fn register_emergency_stop(
-    tt: &dyn super::Turntable,
-) -> Option<crate::procedure::abort::EmergencyStopGuard> {
+fn register_emergency_stop(tt: &dyn Turntable, token: &StopToken) -> Option<EmergencyStopGuard> {
     match tt.emergency_stop() {
-        super::EmergencyStopPath::Available { describe, stop } => {
+        EmergencyStopPath::Available { describe, stop } => {
             tracing::debug!("emergency stop for a second Ctrl-C: {describe}");
-            Some(crate::procedure::abort::register_emergency_stop(
-                describe, stop,
-            ))
+            Some(token.register_emergency_stop(describe, stop))
         }
-        super::EmergencyStopPath::Unavailable(why) => {
+        EmergencyStopPath::Unavailable(why) => {
             tracing::warn!(
                 "no emergency stop for this turntable ({why}): a second Ctrl-C exits WITHOUT commanding the table to stop; stop with one Ctrl-C and let the run stop the table, and rely on the controller's watchdog otherwise"
             );
@@ -278,7 +271,14 @@ impl Acquirer for DeviceAcquirer {
         )
     }
 
-    fn record_run(&mut self, plan: &RunPlan, dir: &Path) -> Result<RunRecording, ProcedureError> {
+    fn record_run(
+        &mut self,
+        plan: &RunPlan,
+        dir: &Path,
+        stop: &StopToken,
+    ) -> Result<RunRecording, ProcedureError> {
+        // The table's own stop path, for a second Ctrl-C while this run moves it.
+        let _emergency_stop = register_emergency_stop(&*self.devices.turntable, stop);
         // Whole revolutions from the zero pulse.
         let mut cfg =
             AcquireConfig::whole_revolutions(plan.rate_dps, plan.direction, plan.duration_s);
@@ -298,7 +298,7 @@ impl Acquirer for DeviceAcquirer {
             .create_new(true)
             .open(&log_path)
             .map_err(|e| InputError::file(&log_path, format!("cannot create: {e}")))?;
-        let (tap, _errors) = super::replay::candump_tap(log, "can0");
+        let (tap, _errors) = crate::device::replay::candump_tap(log, "can0");
         rlg.set_frame_tap(tap);
         let tt_log_path = dir.join(TURNTABLE_LOG);
         let tt_log = std::fs::File::options()
@@ -307,12 +307,8 @@ impl Acquirer for DeviceAcquirer {
             .open(&tt_log_path)
             .map_err(|e| InputError::file(&tt_log_path, format!("cannot create: {e}")))?;
         self.turntable_log.set(Some(tt_log));
-        // The procedure's operator stop (Ctrl-C / SIGTERM via `procedure::abort`), polled.
-        let abort = async {
-            while !crate::procedure::abort::requested() {
-                tokio::time::sleep(std::time::Duration::from_millis(20)).await;
-            }
-        };
+        // The operator's stop (Ctrl-C / SIGTERM through the token), polled.
+        let abort = stop.requested();
         // The session is written while the run goes on, flushed every SINK_BLOCK samples
         // (1 s at 1 kHz): a crash keeps everything up to the last block.
         let mut writer = SessionWriter::create(dir, &meta_recording)?;
@@ -322,14 +318,10 @@ impl Acquirer for DeviceAcquirer {
         // The same progress bar / log lines (and live azimuth) as the embedded simulator's.
         let expected =
             (plan.recorded_duration_s() * self.file.rlg.sample_rate_hz).round() as u64 + 1;
-        let mut progress = crate::procedure::RunProgress::new(plan, &meta_recording, expected);
+        let mut progress = super::RunProgress::new(plan, &meta_recording, expected);
         let mut sink = |block: &[PairedSample]| -> Result<(), BoxError> {
             let disk = |e: std::io::Error| -> BoxError {
-                super::GenericError::new(
-                    super::ErrorKind::Other,
-                    format!("writing the session: {e}"),
-                )
-                .into()
+                GenericError::new(ErrorKind::Other, format!("writing the session: {e}")).into()
             };
             let mut write = || -> Result<(), BoxError> {
                 for r in rows.convert(block) {
@@ -415,7 +407,7 @@ impl Acquirer for DeviceAcquirer {
                     }
                 }
                 let _ = writer.finish(Some(&meta_recording));
-                if crate::procedure::abort::requested() {
+                if stop.is_requested() {
                     return Err(ProcedureError::Aborted(format!(
                         "stopped by the operator during run {}; the table was commanded to stop{}; its {kept} samples are kept in {} (marked incomplete)",
                         plan.index + 1,

@@ -1,15 +1,12 @@
-//! Command-line entry points of the device layer: `northbench virtual` and `northbench check`.
-//! Exit codes: 0 ok, 2 bad input (device file), 3 device error / check failed.
+//! `northbench virtual`: serve simulated devices behind real protocol servers until SIGTERM
+//! or Ctrl-C.
 
-use super::check::check_devices;
-use super::file::DeviceFile;
-use super::virtual_hw::{VirtualHardware, VirtualOptions};
+use super::exit::ExitStatus;
+use crate::device::file::DeviceFile;
+use crate::device::virtual_hw::{VirtualHardware, VirtualOptions};
+use crate::device::{DeviceError, ErrorKind};
 use std::io::Write;
 use std::path::PathBuf;
-
-pub const EXIT_OK: i32 = 0;
-pub const EXIT_BAD_INPUT: i32 = 2;
-pub const EXIT_DEVICE: i32 = 3;
 
 /// `northbench virtual`: serve simulated devices over real protocols until SIGTERM/Ctrl-C.
 #[derive(Debug, Clone, clap::Args)]
@@ -25,25 +22,15 @@ pub struct VirtualArgs {
     pub no_links: bool,
 }
 
-/// `northbench check`: connect, identify, read status and one second of samples.
-#[derive(Debug, Clone, clap::Args)]
-pub struct CheckArgs {
-    /// Device file (e.g. devices/sim.toml).
-    #[arg(long)]
-    pub devices: PathBuf,
-    /// Seconds of RLG samples to read.
-    #[arg(long, default_value_t = 1.0)]
-    pub window_s: f64,
-}
-
-fn runtime() -> Result<tokio::runtime::Runtime, std::io::Error> {
+/// The multi-threaded runtime the device commands run in.
+pub(super) fn runtime() -> Result<tokio::runtime::Runtime, std::io::Error> {
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
 }
 
 /// Blocking entry for `northbench virtual`.
-pub fn run_virtual(args: &VirtualArgs) -> i32 {
+pub fn run_virtual(args: &VirtualArgs) -> ExitStatus {
     match runtime() {
         Ok(rt) => rt.block_on(virtual_main(
             args,
@@ -52,22 +39,7 @@ pub fn run_virtual(args: &VirtualArgs) -> i32 {
         )),
         Err(e) => {
             eprintln!("error: cannot start the async runtime: {e}");
-            EXIT_DEVICE
-        }
-    }
-}
-
-/// Blocking entry for `northbench check`.
-pub fn run_check(args: &CheckArgs) -> i32 {
-    match runtime() {
-        Ok(rt) => rt.block_on(check_main(
-            args,
-            &mut std::io::stdout(),
-            &mut std::io::stderr(),
-        )),
-        Err(e) => {
-            eprintln!("error: cannot start the async runtime: {e}");
-            EXIT_DEVICE
+            ExitStatus::Device
         }
     }
 }
@@ -125,12 +97,12 @@ pub async fn virtual_main(
     args: &VirtualArgs,
     out: &mut (dyn Write + Send),
     err: &mut (dyn Write + Send),
-) -> i32 {
+) -> ExitStatus {
     let file = match DeviceFile::load(&args.devices) {
         Ok(f) => f,
         Err(e) => {
             let _ = writeln!(err, "error: {e}");
-            return EXIT_BAD_INPUT;
+            return ExitStatus::BadInput;
         }
     };
     let opts = VirtualOptions {
@@ -141,14 +113,13 @@ pub async fn virtual_main(
         Ok(h) => h,
         Err(e) => {
             let _ = writeln!(err, "error: {e}");
-            return if e.kind() == super::ErrorKind::Configuration {
-                EXIT_BAD_INPUT
+            return if e.kind() == ErrorKind::Configuration {
+                ExitStatus::BadInput
             } else {
-                EXIT_DEVICE
+                ExitStatus::Device
             };
         }
     };
-    use super::DeviceError;
     let mut signals = StopSignals::register();
     let _ = write!(out, "{}", hw.endpoints);
     let _ = writeln!(
@@ -168,33 +139,5 @@ pub async fn virtual_main(
     }
     hw.shutdown().await;
     let _ = writeln!(out, "stopped");
-    EXIT_OK
-}
-
-/// `northbench check` inside a runtime.
-pub async fn check_main(
-    args: &CheckArgs,
-    out: &mut (dyn Write + Send),
-    err: &mut (dyn Write + Send),
-) -> i32 {
-    let file = match DeviceFile::load(&args.devices) {
-        Ok(f) => f,
-        Err(e) => {
-            let _ = writeln!(err, "error: {e}");
-            return EXIT_BAD_INPUT;
-        }
-    };
-    if !(args.window_s.is_finite() && args.window_s > 0.0 && args.window_s <= 60.0) {
-        let _ = writeln!(err, "error: --window-s must be in (0, 60]");
-        return EXIT_BAD_INPUT;
-    }
-    let lines = check_devices(&file, args.window_s).await;
-    for l in &lines {
-        let _ = writeln!(out, "{l}");
-    }
-    if lines.iter().all(|l| l.pass) {
-        EXIT_OK
-    } else {
-        EXIT_DEVICE
-    }
+    ExitStatus::Ok
 }

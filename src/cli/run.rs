@@ -1,0 +1,90 @@
+//! `northbench run`: a procedure on the embedded simulator or on devices.
+
+use super::exit::ExitStatus;
+use super::CliError;
+use crate::procedure::profile::Profile;
+use crate::procedure::record::{Outcome, TestRecord};
+use crate::procedure::{
+    acquirer_for_device_file, run_procedure, Acquirer, RunContext, SimAcquirer,
+};
+use crate::stop::StopToken;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Procedure profile (TOML), e.g. profiles/acceptance.toml.
+    pub profile: PathBuf,
+    /// Device file; default: the embedded simulator.
+    #[arg(long)]
+    pub devices: Option<PathBuf>,
+    /// Serial number of the unit under test.
+    #[arg(long)]
+    pub dut: Option<String>,
+    /// Who runs it.
+    #[arg(long)]
+    pub operator: Option<String>,
+    /// Output directory (new or empty); default `records/<profile>-<UTC time>`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Answer operator prompts from the profile.
+    #[arg(long)]
+    pub non_interactive: bool,
+}
+
+pub(super) fn run_cmd(a: RunArgs) -> Result<ExitStatus, CliError> {
+    let profile = Profile::read(&a.profile)?;
+    let mut acquirer: Box<dyn Acquirer> = match &a.devices {
+        None => Box::new(SimAcquirer {
+            world: SimAcquirer::default_world(),
+        }),
+        Some(path) => acquirer_for_device_file(path)?,
+    };
+    let stem = a
+        .profile
+        .file_stem()
+        .map_or("run".into(), |s| s.to_string_lossy().into_owned());
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("records").join(format!("{stem}-{}", stamp())));
+    let ctx = RunContext {
+        profile_path: std::fs::canonicalize(&a.profile).unwrap_or(a.profile.clone()),
+        dut_serial: a.dut.clone(),
+        operator: a.operator.clone(),
+        station: None,
+        non_interactive: a.non_interactive,
+        stop: StopToken::new(),
+    };
+    super::stop_handler::install(&ctx.stop);
+    let rec = run_procedure(&profile, acquirer.as_mut(), &ctx, &out)?;
+    Ok(finish_procedure(&rec, &out))
+}
+
+/// The UTC time for a directory name: `YYYYMMDDTHHMMSSZ`.
+pub(super) fn stamp() -> String {
+    crate::time::utc_now().replace([':', '-'], "")
+}
+
+/// Print the measurements and the outcome; the exit status of the outcome.
+pub(super) fn finish_procedure(rec: &TestRecord, out: &Path) -> ExitStatus {
+    for p in &rec.phases {
+        for m in &p.measurements {
+            if m.outcome != Outcome::Info {
+                println!(
+                    "  {:<48} {:>12.4} {:<7} {}",
+                    m.name, m.value, m.unit, m.outcome
+                );
+            }
+        }
+    }
+    if let Some(e) = &rec.error {
+        eprintln!("{}: {e}", rec.outcome);
+    }
+    println!(
+        "{}: record {}, report {}",
+        rec.outcome,
+        out.join("record.json").display(),
+        out.join("report.html").display()
+    );
+    ExitStatus::of_outcome(rec.outcome)
+}
