@@ -4,11 +4,11 @@
 //! Run with `cargo bench --bench devices`.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
-use northbench::device::can_frame::RlgDecoder;
 use northbench::device::file::{FrameLayout, SimConfig};
 use northbench::device::pairing::{AngleSource, PairedSample, TimestampPairer};
+use northbench::device::rlg::can_frame::RlgDecoder;
+use northbench::device::rlg::slcan::{encode_frame, parse_incoming, Incoming, LineSplitter, Token};
 use northbench::device::sim::{tick_frame, BenchPhysics};
-use northbench::device::slcan::{encode_frame, parse_incoming, Incoming, LineSplitter, Token};
 
 const N: usize = 60_000;
 

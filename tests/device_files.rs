@@ -48,12 +48,15 @@ fn error_names_file_line_and_key() {
     );
     let e = DeviceFile::parse(&bad, std::path::Path::new("x.toml")).unwrap_err();
     assert!(e.message.contains("missing register `status`"), "{e}");
-    assert_eq!(e.key, "turntable.modbus.registers");
+    assert_eq!(e.key.as_deref(), Some("turntable.modbus.registers"));
 
     // Capture block beyond 125 registers.
     let bad = good.replace("count = 62", "count = 63");
     let e = DeviceFile::parse(&bad, std::path::Path::new("x.toml")).unwrap_err();
     assert!(e.message.contains("at most 125"), "{e}");
-    assert_eq!(e.key, "turntable.modbus.registers.capture_data");
+    assert_eq!(
+        e.key.as_deref(),
+        Some("turntable.modbus.registers.capture_data")
+    );
     assert!(e.line.is_some());
 }

@@ -58,7 +58,8 @@ fn rate_dps(file: &DeviceFile) -> f64 {
         .unwrap();
     rt.block_on(async {
         let mut tt =
-            northbench::device::modbus::ModbusTurntable::from_config(&file.turntable).unwrap();
+            northbench::device::turntable::modbus::ModbusTurntable::from_config(&file.turntable)
+                .unwrap();
         common::bounded(tt.status()).await.unwrap().rate_dps
     })
 }

@@ -3,7 +3,7 @@
 //! tokio-modbus's own client.
 mod common;
 use common::{bounded, load_edited, peer, pymodbus_available, start_virtual};
-use northbench::device::modbus::ModbusTurntable;
+use northbench::device::turntable::modbus::ModbusTurntable;
 use northbench::device::{Direction, ErrorKind, Turntable};
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};

@@ -3,8 +3,8 @@
 mod common;
 use common::{bounded, load_edited, start_virtual};
 use northbench::device::acquire::AcquireConfig;
-use northbench::device::modbus::ModbusTurntable;
 use northbench::device::pairing::AngleSource;
+use northbench::device::turntable::modbus::ModbusTurntable;
 use northbench::device::{open_devices, Direction, ErrorKind, Turntable};
 use std::time::Duration;
 

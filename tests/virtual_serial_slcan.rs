@@ -4,7 +4,7 @@ mod common;
 use common::{bounded, load_edited, start_virtual};
 use northbench::device::acquire::AcquireConfig;
 use northbench::device::check::check_devices;
-use northbench::device::serial_turntable::SerialTurntable;
+use northbench::device::turntable::serial::SerialTurntable;
 use northbench::device::{open_devices, Direction, ErrorKind, Turntable};
 use std::time::Duration;
 

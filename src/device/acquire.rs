@@ -9,8 +9,8 @@
 //! pairing error is then up to one sample period plus the poll latency, which is why this mode
 //! is the weaker one and is flagged in every sample it produces (`AngleSource::Interpolated`).
 
-use super::counter::StreamStats;
 use super::pairing::{AngleSource, PairedSample, TimestampPairer};
+use super::rlg::counter::StreamStats;
 use super::{
     BoxError, Direction, ErrorKind, GenericError, RlgSample, RlgSource, SyncMode, Turntable,
 };

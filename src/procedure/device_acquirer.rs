@@ -428,11 +428,6 @@ impl Acquirer for DeviceAcquirer {
 /// The acquirer for `--devices FILE`: load the file (errors with file, line and key) and
 /// open its adapters.
 pub fn acquirer_for_device_file(path: &Path) -> Result<Box<dyn Acquirer>, ProcedureError> {
-    let file = DeviceFile::load(path).map_err(|e| InputError {
-        file: e.path,
-        line: e.line,
-        key: Some(e.key),
-        message: e.message,
-    })?;
+    let file = DeviceFile::load(path)?;
     Ok(Box::new(DeviceAcquirer::new(file, path)?))
 }

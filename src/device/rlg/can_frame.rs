@@ -3,8 +3,8 @@
 //! hardware).
 
 use super::counter::{mask, Accept, SampleTracker, StreamStats};
-use super::file::{Endian, FrameLayout};
-use super::{DeviceError, ErrorKind, RlgSample};
+use crate::device::file::{Endian, FrameLayout};
+use crate::device::{DeviceError, ErrorKind, RlgSample};
 
 /// A classic CAN frame, independent of the transport.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -133,7 +133,7 @@ impl FrameLayout {
             .unwrap_or(0);
         let latched_angle_deg = self.latched_angle.as_ref().map(|a| {
             let raw = read_uint(data, a.offset_byte, a.width_bytes, a.endian);
-            super::wrap_deg(raw as f64 * a.scale_deg_per_lsb)
+            crate::device::wrap_deg(raw as f64 * a.scale_deg_per_lsb)
         });
         Ok(RawFields {
             counter_raw,
@@ -179,7 +179,7 @@ impl FrameLayout {
         }
         if let Some(a) = &self.latched_angle {
             let bits = u32::from(a.width_bytes) * 8;
-            let lsb = (super::wrap_deg(angle_deg) / a.scale_deg_per_lsb).round();
+            let lsb = (crate::device::wrap_deg(angle_deg) / a.scale_deg_per_lsb).round();
             let raw = if lsb.is_finite() && lsb >= 0.0 {
                 lsb as u64
             } else {

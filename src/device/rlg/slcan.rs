@@ -5,10 +5,10 @@
 //! (remote), optionally followed by a 4-hex-digit millisecond timestamp. Commands used here:
 //! `C` close, `S0`…`S8` bit rate, `O` open, `V` version, `N` serial number.
 
-use super::can_frame::{CanFrame, RlgDecoder};
 use super::counter::StreamStats;
-use super::file::{FrameLayout, RlgConfig, SlcanConfig};
-use super::{BoxError, DeviceError, ErrorKind, Identity, RlgSample, RlgSource, SyncMode};
+use crate::device::file::{FrameLayout, RlgConfig, SlcanConfig};
+use crate::device::rlg::can_frame::{CanFrame, RlgDecoder};
+use crate::device::{BoxError, DeviceError, ErrorKind, Identity, RlgSample, RlgSource, SyncMode};
 use async_trait::async_trait;
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
@@ -64,7 +64,7 @@ pub enum SlcanError {
     #[error("SLCAN: I/O error on {path}: {message}")]
     Io { path: String, message: String },
     #[error("SLCAN frame: {0}")]
-    Frame(#[from] super::can_frame::FrameError),
+    Frame(#[from] crate::device::rlg::can_frame::FrameError),
     #[error("SLCAN: {0}")]
     Config(String),
 }
@@ -510,7 +510,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> RlgSource for SlcanRlg<S> {
         self.sync
     }
 
-    fn set_frame_tap(&mut self, tap: super::can_frame::FrameTap) {
+    fn set_frame_tap(&mut self, tap: crate::device::rlg::can_frame::FrameTap) {
         self.decoder.set_tap(tap);
     }
 }

@@ -4,12 +4,12 @@
 //! This machine's kernel has no CAN, so only compilation and the frame conversion are tested
 //! here; tests that open an interface are behind the `hardware_tests` feature.
 
-use super::can_frame::{CanFrame, FrameTap, RlgDecoder};
 use super::counter::StreamStats;
-use super::file::RlgConfig;
-use super::{BoxError, DeviceError, ErrorKind, Identity, RlgSample, RlgSource, SyncMode};
+use crate::device::file::RlgConfig;
+use crate::device::rlg::can_frame::{CanFrame, FrameTap, RlgDecoder};
+use crate::device::{BoxError, DeviceError, ErrorKind, Identity, RlgSample, RlgSource, SyncMode};
+use ::socketcan::{EmbeddedFrame, Frame, Id};
 use async_trait::async_trait;
-use socketcan::{EmbeddedFrame, Frame, Id};
 use std::time::Duration;
 use tokio::sync::mpsc;
 use tokio::time::Instant;
@@ -25,7 +25,7 @@ pub enum SocketcanError {
     #[error("SocketCAN: {0}")]
     Config(String),
     #[error("SocketCAN frame: {0}")]
-    Frame(#[from] super::can_frame::FrameError),
+    Frame(#[from] crate::device::rlg::can_frame::FrameError),
 }
 
 impl DeviceError for SocketcanError {
@@ -231,13 +231,13 @@ mod tests {
         // in the default virtual layout.
         let iface = std::env::var("NORTHBENCH_CAN_IFACE").unwrap_or_else(|_| "can0".into());
         let cfg = RlgConfig {
-            kind: super::super::file::RlgKind::Socketcan,
+            kind: crate::device::file::RlgKind::Socketcan,
             sync: SyncMode::Latched,
             sample_rate_hz: 1000.0,
             receive_timeout_s: 2.0,
-            frame: Some(super::super::file::FrameLayout::default_virtual()),
+            frame: Some(crate::device::file::FrameLayout::default_virtual()),
             slcan: None,
-            socketcan: Some(super::super::file::SocketcanConfig { interface: iface }),
+            socketcan: Some(crate::device::file::SocketcanConfig { interface: iface }),
         };
         let mut r = SocketcanRlg::from_config(&cfg).unwrap();
         r.connect().await.unwrap();

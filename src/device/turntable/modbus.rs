@@ -15,21 +15,20 @@
 //! zero-pulse flag; `faults` (optional) are fault bits. The capture buffer: write the first
 //! sample number to `capture_select` (u32), then read up to `capture_data.count` angles.
 
-use super::file::{
-    ModbusConfig, RegisterConfig, RegisterTable, RegisterType, TurntableConfig, TurntableKind,
-    WordOrder,
+use super::modbus_map::{self as regs, exception_name, MAX_READ_REGISTERS};
+use super::modbus_stop::{blocking_tcp_write, rtu_write_frame};
+use super::serial::{dup_port, lock_dup, write_by, PortDup};
+use crate::device::file::{
+    ModbusConfig, RegisterConfig, RegisterTable, TurntableConfig, TurntableKind,
 };
-use super::{
+use crate::device::{
     BoxError, DeviceError, Direction, ErrorKind, Identity, Turntable, TurntableLimits,
     TurntableStatus,
 };
 use async_trait::async_trait;
 use std::time::Duration;
 use tokio_modbus::client::{Context, Reader, Writer};
-use tokio_modbus::{ExceptionCode, Slave};
-
-/// Most registers one read may ask for (Modbus spec).
-pub const MAX_READ_REGISTERS: u16 = 125;
+use tokio_modbus::Slave;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ModbusError {
@@ -77,86 +76,6 @@ impl DeviceError for ModbusError {
     }
 }
 
-/// Register value codec, shared with the virtual server.
-pub mod regs {
-    use super::*;
-
-    fn join(words: &[u16], order: WordOrder) -> u32 {
-        let (hi, lo) = match order {
-            WordOrder::Big => (words[0], words[1]),
-            WordOrder::Little => (words[1], words[0]),
-        };
-        (u32::from(hi) << 16) | u32::from(lo)
-    }
-
-    fn split(v: u32, order: WordOrder) -> [u16; 2] {
-        let (hi, lo) = ((v >> 16) as u16, v as u16);
-        match order {
-            WordOrder::Big => [hi, lo],
-            WordOrder::Little => [lo, hi],
-        }
-    }
-
-    /// Physical value of one (numeric) register value; `words` must hold `ty.words()` words.
-    pub fn decode(reg: &RegisterConfig, words: &[u16]) -> Option<f64> {
-        if words.len() < usize::from(reg.ty.words()) {
-            return None;
-        }
-        let raw = match reg.ty {
-            RegisterType::U16 => f64::from(words[0]),
-            RegisterType::I16 => f64::from(words[0] as i16),
-            RegisterType::U32 => f64::from(join(words, reg.word_order)),
-            RegisterType::I32 => f64::from(join(words, reg.word_order) as i32),
-            RegisterType::F32 => f64::from(f32::from_bits(join(words, reg.word_order))),
-            RegisterType::String => return None,
-        };
-        Some(raw * reg.scale)
-    }
-
-    /// Words of a physical value; `None` when it does not fit the type.
-    pub fn encode(reg: &RegisterConfig, value: f64) -> Option<Vec<u16>> {
-        let raw = value / reg.scale;
-        if !raw.is_finite() {
-            return None;
-        }
-        let r = raw.round();
-        let in_range = |lo: f64, hi: f64| r >= lo && r <= hi;
-        Some(match reg.ty {
-            RegisterType::U16 if in_range(0.0, 65535.0) => vec![r as u16],
-            RegisterType::I16 if in_range(-32768.0, 32767.0) => vec![(r as i16) as u16],
-            RegisterType::U32 if in_range(0.0, 4_294_967_295.0) => {
-                split(r as u32, reg.word_order).to_vec()
-            }
-            RegisterType::I32 if in_range(-2_147_483_648.0, 2_147_483_647.0) => {
-                split((r as i32) as u32, reg.word_order).to_vec()
-            }
-            RegisterType::F32 => split((raw as f32).to_bits(), reg.word_order).to_vec(),
-            _ => return None,
-        })
-    }
-
-    /// ASCII string, two characters per register (high byte first), NULs trimmed.
-    pub fn decode_string(words: &[u16]) -> String {
-        let bytes: Vec<u8> = words
-            .iter()
-            .flat_map(|w| [(w >> 8) as u8, *w as u8])
-            .collect();
-        String::from_utf8_lossy(&bytes)
-            .trim_end_matches('\0')
-            .chars()
-            .map(|c| if c.is_control() { '?' } else { c })
-            .collect()
-    }
-
-    pub fn encode_string(s: &str, count: u16) -> Vec<u16> {
-        let mut b: Vec<u8> = s.bytes().take(usize::from(count) * 2).collect();
-        b.resize(usize::from(count) * 2, 0);
-        b.chunks(2)
-            .map(|c| (u16::from(c[0]) << 8) | u16::from(c[1]))
-            .collect()
-    }
-}
-
 enum Link {
     Tcp(String),
     Rtu {
@@ -177,12 +96,12 @@ pub struct ModbusTurntable {
     endpoint: String,
     /// RTU: a duplicate of the open port's descriptor for the emergency stop (None while the
     /// link is down, so it never holds the port's lock across a reopen).
-    emergency_port: super::serial_turntable::PortDup,
+    emergency_port: PortDup,
 }
 
 impl Drop for ModbusTurntable {
     fn drop(&mut self) {
-        super::serial_turntable::lock_dup(&self.emergency_port).take();
+        lock_dup(&self.emergency_port).take();
     }
 }
 
@@ -255,7 +174,7 @@ impl ModbusTurntable {
     /// lock).
     fn drop_link(&mut self) {
         self.ctx = None;
-        super::serial_turntable::lock_dup(&self.emergency_port).take();
+        lock_dup(&self.emergency_port).take();
     }
 
     /// Open the link; for RTU also a duplicate of the port's descriptor.
@@ -288,7 +207,7 @@ impl ModbusTurntable {
                 let port = tokio_serial::new(path, *baud)
                     .open_native_async()
                     .map_err(|e| format!("open {path}: {e}"))?;
-                let dup = super::serial_turntable::dup_port(&port);
+                let dup = dup_port(&port);
                 Ok((tokio_modbus::client::rtu::attach_slave(port, slave), dup))
             }
             Link::Attached => Err("attached context closed".into()),
@@ -311,7 +230,7 @@ impl ModbusTurntable {
             match Self::open(&self.link, self.map.slave_id, self.timeout).await {
                 Ok((c, dup)) => {
                     self.ctx = Some(c);
-                    *super::serial_turntable::lock_dup(&self.emergency_port) = dup;
+                    *lock_dup(&self.emergency_port) = dup;
                     return Ok(());
                 }
                 Err(e) => {
@@ -513,140 +432,6 @@ impl ModbusTurntable {
     }
 }
 
-/// The emergency stop of a Modbus TCP turntable ([`Turntable::emergency_stop`]): a fresh
-/// blocking connection to `address` (no tokio, nothing shared with the async adapter, whose
-/// link may be stuck) writing each `(name, register, value)` in turn as one request (function
-/// 06 for a one-word register, 16 for more; values through [`regs::encode`]). Every wait ends by
-/// `deadline`. All writes are attempted; the first error is returned.
-pub fn blocking_tcp_write(
-    address: &str,
-    unit: u8,
-    writes: &[(String, RegisterConfig, f64)],
-    deadline: std::time::Instant,
-) -> Result<(), String> {
-    use std::io::{Read, Write};
-    use std::net::{TcpStream, ToSocketAddrs};
-    let left = || {
-        deadline
-            .checked_duration_since(std::time::Instant::now())
-            .filter(|d| !d.is_zero())
-            .ok_or_else(|| format!("Modbus TCP {address}: out of time"))
-    };
-    let sa = address
-        .to_socket_addrs()
-        .map_err(|e| format!("cannot resolve {address}: {e}"))?
-        .next()
-        .ok_or_else(|| format!("{address} resolves to nothing"))?;
-    let mut s = TcpStream::connect_timeout(&sa, left()?)
-        .map_err(|e| format!("connect to {address}: {e}"))?;
-    let _ = s.set_nodelay(true);
-    let mut first_err = None;
-    for (i, (name, reg, value)) in writes.iter().enumerate() {
-        let mut one = || -> Result<(), String> {
-            let words = regs::encode(reg, *value).ok_or_else(|| {
-                format!(
-                    "value {value} does not fit register `{name}` ({:?})",
-                    reg.ty
-                )
-            })?;
-            let mut pdu = Vec::with_capacity(6 + 2 * words.len());
-            if words.len() == 1 {
-                pdu.push(0x06);
-                pdu.extend(reg.address.to_be_bytes());
-                pdu.extend(words[0].to_be_bytes());
-            } else {
-                pdu.push(0x10);
-                pdu.extend(reg.address.to_be_bytes());
-                pdu.extend((words.len() as u16).to_be_bytes());
-                pdu.push((2 * words.len()) as u8);
-                for w in &words {
-                    pdu.extend(w.to_be_bytes());
-                }
-            }
-            let tid = 0xE500u16.wrapping_add(i as u16).to_be_bytes();
-            let mut adu = Vec::with_capacity(7 + pdu.len());
-            adu.extend(tid);
-            adu.extend([0, 0]);
-            adu.extend(((pdu.len() + 1) as u16).to_be_bytes());
-            adu.push(unit);
-            adu.extend(&pdu);
-            let io = |e: std::io::Error| format!("writing register `{name}` on {address}: {e}");
-            s.set_write_timeout(Some(left()?)).map_err(io)?;
-            s.write_all(&adu).map_err(io)?;
-            s.set_read_timeout(Some(left()?)).map_err(io)?;
-            let mut head = [0u8; 7];
-            s.read_exact(&mut head).map_err(io)?;
-            let len = usize::from(u16::from_be_bytes([head[4], head[5]]));
-            if !(2..=254).contains(&len) || head[..2] != tid {
-                return Err(format!(
-                    "writing register `{name}` on {address}: not an answer to the request (header {head:02X?})"
-                ));
-            }
-            let mut body = vec![0u8; len - 1];
-            s.read_exact(&mut body).map_err(io)?;
-            match body.first() {
-                Some(&f) if f == pdu[0] => Ok(()),
-                Some(&f) if f == pdu[0] | 0x80 => Err(format!(
-                    "exception {:#04X} writing register `{name}` (address {}) on {address}",
-                    body.get(1).copied().unwrap_or(0),
-                    reg.address
-                )),
-                _ => Err(format!(
-                    "writing register `{name}` on {address}: unexpected answer {body:02X?}"
-                )),
-            }
-        };
-        if let Err(e) = one() {
-            first_err.get_or_insert(e);
-        }
-    }
-    first_err.map_or(Ok(()), Err)
-}
-
-/// A Modbus RTU request writing `words` at `address` of `slave` (function 06 for one word,
-/// 16 for more), CRC appended.
-pub fn rtu_write_frame(slave: u8, address: u16, words: &[u16]) -> Vec<u8> {
-    let mut f = vec![slave];
-    if words.len() == 1 {
-        f.push(0x06);
-        f.extend(address.to_be_bytes());
-        f.extend(words[0].to_be_bytes());
-    } else {
-        f.push(0x10);
-        f.extend(address.to_be_bytes());
-        f.extend((words.len() as u16).to_be_bytes());
-        f.push((2 * words.len()) as u8);
-        for w in words {
-            f.extend(w.to_be_bytes());
-        }
-    }
-    let crc = crc16_modbus(&f);
-    f.extend(crc.to_le_bytes());
-    f
-}
-
-/// CRC-16/MODBUS (reflected polynomial 0xA001, initial value 0xFFFF).
-pub fn crc16_modbus(bytes: &[u8]) -> u16 {
-    let mut crc = 0xFFFFu16;
-    for &b in bytes {
-        crc ^= u16::from(b);
-        for _ in 0..8 {
-            crc = if crc & 1 == 1 {
-                (crc >> 1) ^ 0xA001
-            } else {
-                crc >> 1
-            };
-        }
-    }
-    crc
-}
-
-/// Name of an exception code, e.g. `ServerDeviceFailure (0x04)`.
-pub fn exception_name(code: ExceptionCode) -> String {
-    let n: u8 = code.into();
-    format!("{code:?} ({n:#04X})")
-}
-
 #[async_trait]
 impl Turntable for ModbusTurntable {
     async fn connect(&mut self) -> Result<(), BoxError> {
@@ -718,7 +503,7 @@ impl Turntable for ModbusTurntable {
         let status = get("status") as u64;
         Ok(TurntableStatus {
             rate_dps: get("rate"),
-            angle_deg: super::wrap_deg(get("angle")),
+            angle_deg: crate::device::wrap_deg(get("angle")),
             zero_pulse_seen: (status >> self.map.zero_pulse_bit.min(15)) & 1 == 1,
             faults: get("faults") as u16,
         })
@@ -757,7 +542,7 @@ impl Turntable for ModbusTurntable {
                     action: "reading",
                     message: "cannot decode value".into(),
                 })?;
-                out.push(super::wrap_deg(v));
+                out.push(crate::device::wrap_deg(v));
             }
         }
         Ok(out)
@@ -773,8 +558,8 @@ impl Turntable for ModbusTurntable {
     /// same two requests ([`rtu_write_frame`]) are written through a duplicate of the adapter's
     /// own descriptor, after 3.5 character times of silence (at least 2 ms) and 50 ms apart;
     /// the answers go to the adapter's reader, so the stop is sent, not confirmed.
-    fn emergency_stop(&self) -> super::EmergencyStopPath {
-        use super::EmergencyStopPath;
+    fn emergency_stop(&self) -> crate::device::EmergencyStopPath {
+        use crate::device::EmergencyStopPath;
         match &self.link {
             Link::Tcp(addr) => {
                 let mut writes = Vec::new();
@@ -818,13 +603,13 @@ impl Turntable for ModbusTurntable {
                         "turntable modbus-rtu {path} (run = 0, rate_setpoint = 0 written on the open port, unconfirmed)"
                     ),
                     stop: std::sync::Arc::new(move |deadline| {
-                        let port = super::serial_turntable::lock_dup(&dup);
+                        let port = lock_dup(&dup);
                         let f = port
                             .as_ref()
                             .ok_or_else(|| format!("serial port {path} is not open"))?;
                         for (i, frame) in frames.iter().enumerate() {
                             std::thread::sleep(if i == 0 { gap } else { gap.max(Duration::from_millis(50)) });
-                            super::serial_turntable::write_by(f, frame, deadline)
+                            write_by(f, frame, deadline)
                                 .map_err(|e| format!("writing the stop to {path}: {e}"))?;
                         }
                         Ok(())
@@ -834,66 +619,6 @@ impl Turntable for ModbusTurntable {
             Link::Attached => EmergencyStopPath::Unavailable(
                 "an attached Modbus context has no address to reconnect to".into(),
             ),
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::regs::*;
-    use super::*;
-    use proptest::prelude::*;
-
-    fn reg(ty: RegisterType, scale: f64, word_order: WordOrder) -> RegisterConfig {
-        RegisterConfig {
-            address: 0,
-            ty,
-            scale,
-            word_order,
-            table: RegisterTable::Holding,
-            count: 1,
-        }
-    }
-
-    #[test]
-    fn rtu_frames_carry_the_standard_crc() {
-        // The specification's example: read 10 registers from 0x006B of slave 0x11 ends in
-        // CRC 0x8776 (sent low byte first).
-        assert_eq!(
-            crc16_modbus(&[0x11, 0x03, 0x00, 0x6B, 0x00, 0x03]).to_le_bytes(),
-            [0x76, 0x87]
-        );
-        let f = rtu_write_frame(1, 2, &[0, 0]);
-        assert_eq!(&f[..7], &[1, 0x10, 0, 2, 0, 2, 4]);
-        assert_eq!(crc16_modbus(&f), 0, "a frame with its CRC checks to 0");
-    }
-
-    #[test]
-    fn word_orders() {
-        let r = reg(RegisterType::U32, 1.0, WordOrder::Big);
-        assert_eq!(encode(&r, 0x0001_0002 as f64).unwrap(), vec![1, 2]);
-        let r = reg(RegisterType::U32, 1.0, WordOrder::Little);
-        assert_eq!(encode(&r, 0x0001_0002 as f64).unwrap(), vec![2, 1]);
-        let r = reg(RegisterType::I16, 0.01, WordOrder::Big);
-        assert_eq!(decode(&r, &[0xFFFF]).unwrap(), -0.01);
-        assert!(encode(&r, 400.0).is_none());
-        assert_eq!(decode_string(&encode_string("NB-1", 4)), "NB-1");
-    }
-
-    proptest! {
-        #[test]
-        fn encode_decode_roundtrip(v in -1.0e5f64..1.0e5, ty in prop_oneof![Just(RegisterType::I32), Just(RegisterType::F32)], big in any::<bool>()) {
-            let r = reg(ty, 1e-4, if big { WordOrder::Big } else { WordOrder::Little });
-            let w = encode(&r, v).unwrap();
-            let back = decode(&r, &w).unwrap();
-            let tol = if ty == RegisterType::F32 { v.abs() * 1e-6 + 1e-4 } else { 1e-4 };
-            prop_assert!((back - v).abs() <= tol, "{} vs {}", back, v);
-        }
-
-        #[test]
-        fn decode_never_panics(words in proptest::collection::vec(any::<u16>(), 0..4), ty in prop_oneof![Just(RegisterType::U16), Just(RegisterType::I16), Just(RegisterType::U32), Just(RegisterType::I32), Just(RegisterType::F32), Just(RegisterType::String)]) {
-            let _ = decode(&reg(ty, 1.0, WordOrder::Big), &words);
-            let _ = decode_string(&words);
         }
     }
 }

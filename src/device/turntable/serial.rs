@@ -6,9 +6,9 @@
 //! counted; if no valid response arrives in time the error is `Timeout` (or `Protocol` when
 //! only unparsable lines came).
 
-use super::file::{SerialTurntableConfig, TurntableConfig};
 use super::serial_template::{seal, unseal, Template, Value};
-use super::{
+use crate::device::file::{SerialTurntableConfig, TurntableConfig};
+use crate::device::{
     BoxError, DeviceError, Direction, ErrorKind, Identity, Turntable, TurntableLimits,
     TurntableStatus,
 };
@@ -93,7 +93,7 @@ pub fn parse_status(fields: &BTreeMap<String, &str>) -> Result<TurntableStatus, 
     };
     Ok(TurntableStatus {
         rate_dps: num("rate_dps")?.unwrap_or(0.0),
-        angle_deg: super::wrap_deg(num("angle_deg")?.unwrap_or(0.0)),
+        angle_deg: crate::device::wrap_deg(num("angle_deg")?.unwrap_or(0.0)),
         zero_pulse_seen: zero,
         faults,
     })
@@ -448,8 +448,8 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
     /// sent, not confirmed, and the adapter's next request may fail on them (the process exits
     /// right after an emergency stop anyway).
     /// Adapters over a stream of their own (`from_stream`) have none.
-    fn emergency_stop(&self) -> super::EmergencyStopPath {
-        use super::EmergencyStopPath;
+    fn emergency_stop(&self) -> crate::device::EmergencyStopPath {
+        use crate::device::EmergencyStopPath;
         let Some(dup) = self.emergency_port.clone() else {
             return EmergencyStopPath::Unavailable(
                 "a serial turntable over an attached stream has no port to write to".into(),

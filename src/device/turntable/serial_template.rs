@@ -4,7 +4,7 @@
 //! Formatting substitutes values; matching a response captures each field as the text up to
 //! the next literal (two fields must be separated by a literal).
 
-use super::file::Checksum;
+use crate::device::file::Checksum;
 use std::collections::BTreeMap;
 
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -1,0 +1,81 @@
+//! `[sim]` and `[faults]`: the physics and fault injection of the simulated bench.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum SimClock {
+    /// Samples are produced as fast as they are consumed; time is simulated.
+    #[default]
+    AsFastAsPossible,
+    /// Samples are paced by the wall clock at `sample_rate_hz`.
+    RealTime,
+}
+
+/// Physics of the simulated bench (eq. 1 of DOMAIN.md), with an encoder error of harmonics.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    pub clock: SimClock,
+    pub latitude_deg: f64,
+    /// Tilt θ of the RLG sensitive axis above the turntable plane.
+    pub tilt_deg: f64,
+    /// Azimuth φ of the turntable zero reference from true north.
+    pub azimuth_deg: f64,
+    /// RLG pulse weight Q, arcsec per count.
+    pub scale_arcsec_per_count: f64,
+    /// Angle random walk, deg/√h (0 = noise-free).
+    pub arw_deg_per_sqrt_h: f64,
+    pub seed: u64,
+    pub initial_angle_deg: f64,
+    /// Raw counter value at t = 0 (set near the wrap to exercise it).
+    pub counter_start_raw: u64,
+    /// Encoder error f(α) (core `model::EncoderError`): `[sim.encoder]` with `a0_arcsec` and
+    /// `harmonics = [{ k, sin_arcsec, cos_arcsec }, …]`.
+    pub encoder: crate::model::EncoderError,
+    /// Identification string the simulated controller reports.
+    pub identity: String,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            clock: SimClock::AsFastAsPossible,
+            latitude_deg: 30.0,
+            tilt_deg: 30.0,
+            azimuth_deg: 226.54,
+            scale_arcsec_per_count: 0.466,
+            arw_deg_per_sqrt_h: 0.0,
+            seed: 1,
+            initial_angle_deg: 0.0,
+            counter_start_raw: 0,
+            encoder: crate::model::EncoderError::default(),
+            identity: "northbench virtual turntable v1".into(),
+        }
+    }
+}
+
+/// Faults injected by the simulated bench (0 / absent = off). "Every n" counts RLG frames.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct FaultConfig {
+    pub drop_every_n: u64,
+    pub duplicate_every_n: u64,
+    /// Swap frame n with frame n+1 every n frames.
+    pub reorder_every_n: u64,
+    /// The table never reaches the commanded rate (it stays at rest).
+    pub stall: bool,
+    /// The Modbus server answers requests touching this register with a device-failure
+    /// exception (the sim turntable fails likewise).
+    pub modbus_exception_register: Option<String>,
+    /// The devices stop answering (connections closed) this long after start, s.
+    pub disconnect_after_s: Option<f64>,
+    /// `northbench virtual`, Modbus TCP only: from this long after start (s) on, connections
+    /// opened before then get no answer any more (a stuck link: requests time out) while new
+    /// connections are served as usual.
+    pub unresponsive_after_s: Option<f64>,
+    /// A garbage line is written on the serial links every n lines.
+    pub garbage_every_n: u64,
+    /// Each response/frame is delayed by a uniform random 0..jitter_max_s, s.
+    pub jitter_max_s: f64,
+}

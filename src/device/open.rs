@@ -1,0 +1,68 @@
+//! [`open_devices`]: the adapters a device file names, as [`Devices`] (nothing is opened until
+//! `connect`).
+
+use super::file;
+use super::rlg::{slcan, RlgSource};
+use super::turntable::{modbus, serial, Turntable};
+use super::{sim, BoxError, ErrorKind, GenericError};
+use std::fmt;
+
+/// The adapters a device file selects, ready to connect.
+pub struct Devices {
+    pub turntable: Box<dyn Turntable>,
+    pub rlg: Box<dyn RlgSource>,
+    /// The simulated bench, when either device is `sim`.
+    pub bench: Option<sim::SimBench>,
+}
+
+impl std::fmt::Debug for Devices {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Devices").finish_non_exhaustive()
+    }
+}
+
+/// Create the adapters named in a device file (nothing is opened until `connect`).
+pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
+    use file::{RlgKind, TurntableKind};
+    let needs_bench = file.turntable.kind == TurntableKind::Sim || file.rlg.kind == RlgKind::Sim;
+    let bench = needs_bench.then(|| sim::SimBench::new(file));
+    let turntable: Box<dyn Turntable> = match file.turntable.kind {
+        TurntableKind::Sim => match &bench {
+            Some(b) => Box::new(sim::SimTurntable::new(b.clone())),
+            None => return Err(GenericError::new(ErrorKind::Other, "no sim bench").into()),
+        },
+        TurntableKind::ModbusTcp | TurntableKind::ModbusRtu => {
+            Box::new(modbus::ModbusTurntable::from_config(&file.turntable)?)
+        }
+        TurntableKind::Serial => Box::new(serial::SerialTurntable::from_config(&file.turntable)?),
+    };
+    let rlg: Box<dyn RlgSource> = match file.rlg.kind {
+        RlgKind::Sim => match &bench {
+            Some(b) => Box::new(sim::SimRlg::new(
+                b.clone(),
+                file.rlg
+                    .frame
+                    .clone()
+                    .unwrap_or_else(file::FrameLayout::default_virtual),
+                file.rlg.sync,
+            )),
+            None => return Err(GenericError::new(ErrorKind::Other, "no sim bench").into()),
+        },
+        RlgKind::Slcan => Box::new(slcan::SlcanRlg::from_config(&file.rlg)?),
+        #[cfg(target_os = "linux")]
+        RlgKind::Socketcan => {
+            Box::new(super::rlg::socketcan::SocketcanRlg::from_config(&file.rlg)?)
+        }
+        #[cfg(not(target_os = "linux"))]
+        RlgKind::Socketcan => {
+            return Err(
+                GenericError::new(ErrorKind::Configuration, "SocketCAN is Linux-only").into(),
+            )
+        }
+    };
+    Ok(Devices {
+        turntable,
+        rlg,
+        bench,
+    })
+}
