@@ -2,7 +2,7 @@
 //! stateful tracker that turns raw (sequence, counter) pairs into accepted samples.
 
 /// Mask with the low `bits` bits set (`bits` in 1..=64).
-pub fn mask(bits: u32) -> u64 {
+pub(crate) fn mask(bits: u32) -> u64 {
     if bits >= 64 {
         u64::MAX
     } else {
@@ -13,7 +13,7 @@ pub fn mask(bits: u32) -> u64 {
 /// Signed change from `prev_raw` to `raw` of a `bits`-wide counter that wraps, taking the
 /// shortest way round: the result is in `[-2^(bits-1), 2^(bits-1))`. Inputs are masked first.
 /// `bits` is clamped to 1..=64.
-pub fn wrap_delta(prev_raw: u64, raw: u64, bits: u32) -> i64 {
+pub(crate) fn wrap_delta(prev_raw: u64, raw: u64, bits: u32) -> i64 {
     let bits = bits.clamp(1, 64);
     if bits == 64 {
         return raw.wrapping_sub(prev_raw) as i64;
@@ -49,7 +49,7 @@ pub struct StreamStats {
 
 /// Outcome of offering a frame to the [`SampleTracker`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Accept {
+pub(crate) enum Accept {
     /// A new sample: unwrapped sequence number and wrap-corrected counter delta.
     New {
         seq: u64,
@@ -68,7 +68,7 @@ pub enum Accept {
 /// accepted frame, so counts over a gap are kept whole as long as the counter moved less than
 /// half its range.
 #[derive(Debug, Clone)]
-pub struct SampleTracker {
+pub(crate) struct SampleTracker {
     seq_bits: u32,
     counter_bits: u32,
     last: Option<(u64, u64, u64)>, // (raw seq, unwrapped seq, raw counter)

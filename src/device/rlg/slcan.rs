@@ -15,7 +15,7 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::time::Instant;
 
 /// Longest line accepted; longer input is garbage and is dropped up to the next `\r`.
-pub const MAX_LINE: usize = 64;
+pub(crate) const MAX_LINE: usize = 64;
 const BEL: u8 = 0x07;
 
 /// One token from the device.
@@ -37,7 +37,7 @@ pub enum Incoming {
 
 /// A command sent to the device (parsed by the virtual dongle).
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Command {
+pub(crate) enum Command {
     Open,
     Close,
     Bitrate(u8),
@@ -100,7 +100,7 @@ fn hex_num(s: &[u8]) -> Option<u32> {
 }
 
 /// Parse a frame line (`t`, `T`, `r`, `R`), without the terminating `\r`.
-pub fn parse_frame(line: &[u8]) -> Result<(CanFrame, Option<u16>), SlcanError> {
+pub(crate) fn parse_frame(line: &[u8]) -> Result<(CanFrame, Option<u16>), SlcanError> {
     let bad = || SlcanError::Malformed(String::from_utf8_lossy(line).into_owned());
     let (&kind, rest) = line.split_first().ok_or_else(bad)?;
     let (extended, rtr) = match kind {
@@ -171,7 +171,7 @@ pub fn parse_incoming(line: &[u8]) -> Result<Incoming, SlcanError> {
 }
 
 /// Parse one command line (without `\r`) sent by the host.
-pub fn parse_command(line: &[u8]) -> Result<Command, SlcanError> {
+pub(crate) fn parse_command(line: &[u8]) -> Result<Command, SlcanError> {
     let bad = || SlcanError::Malformed(String::from_utf8_lossy(line).into_owned());
     if line.len() > MAX_LINE {
         return Err(SlcanError::TooLong);

@@ -41,7 +41,7 @@ impl DeviceError for SocketcanError {
 
 /// Convert a socketcan frame to ours; error frames and CAN FD frames (more than 8 bytes)
 /// give `None`.
-pub fn convert<F: EmbeddedFrame + Frame>(f: &F) -> Option<CanFrame> {
+pub(crate) fn convert<F: EmbeddedFrame + Frame>(f: &F) -> Option<CanFrame> {
     if f.is_error_frame() {
         return None;
     }

@@ -7,10 +7,10 @@
 //! deg/s² (`_dps2`).
 
 pub mod modbus;
-pub mod modbus_map;
-pub mod modbus_stop;
+pub(crate) mod modbus_map;
+pub(crate) mod modbus_stop;
 pub mod serial;
-pub mod serial_template;
+pub(crate) mod serial_template;
 
 use super::{BoxError, Direction, ErrorKind, GenericError, Identity};
 use async_trait::async_trait;

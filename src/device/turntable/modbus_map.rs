@@ -6,7 +6,7 @@ use crate::device::file::{RegisterConfig, RegisterType, WordOrder};
 use tokio_modbus::ExceptionCode;
 
 /// Most registers one read may ask for (Modbus spec).
-pub const MAX_READ_REGISTERS: u16 = 125;
+pub(crate) const MAX_READ_REGISTERS: u16 = 125;
 
 fn join(words: &[u16], order: WordOrder) -> u32 {
     let (hi, lo) = match order {
@@ -25,7 +25,7 @@ fn split(v: u32, order: WordOrder) -> [u16; 2] {
 }
 
 /// Physical value of one (numeric) register value; `words` must hold `ty.words()` words.
-pub fn decode(reg: &RegisterConfig, words: &[u16]) -> Option<f64> {
+pub(crate) fn decode(reg: &RegisterConfig, words: &[u16]) -> Option<f64> {
     if words.len() < usize::from(reg.ty.words()) {
         return None;
     }
@@ -41,7 +41,7 @@ pub fn decode(reg: &RegisterConfig, words: &[u16]) -> Option<f64> {
 }
 
 /// Words of a physical value; `None` when it does not fit the type.
-pub fn encode(reg: &RegisterConfig, value: f64) -> Option<Vec<u16>> {
+pub(crate) fn encode(reg: &RegisterConfig, value: f64) -> Option<Vec<u16>> {
     let raw = value / reg.scale;
     if !raw.is_finite() {
         return None;
@@ -63,7 +63,7 @@ pub fn encode(reg: &RegisterConfig, value: f64) -> Option<Vec<u16>> {
 }
 
 /// ASCII string, two characters per register (high byte first), NULs trimmed.
-pub fn decode_string(words: &[u16]) -> String {
+pub(crate) fn decode_string(words: &[u16]) -> String {
     let bytes: Vec<u8> = words
         .iter()
         .flat_map(|w| [(w >> 8) as u8, *w as u8])
@@ -75,7 +75,7 @@ pub fn decode_string(words: &[u16]) -> String {
         .collect()
 }
 
-pub fn encode_string(s: &str, count: u16) -> Vec<u16> {
+pub(crate) fn encode_string(s: &str, count: u16) -> Vec<u16> {
     let mut b: Vec<u8> = s.bytes().take(usize::from(count) * 2).collect();
     b.resize(usize::from(count) * 2, 0);
     b.chunks(2)
@@ -84,7 +84,7 @@ pub fn encode_string(s: &str, count: u16) -> Vec<u16> {
 }
 
 /// Name of an exception code, e.g. `ServerDeviceFailure (0x04)`.
-pub fn exception_name(code: ExceptionCode) -> String {
+pub(crate) fn exception_name(code: ExceptionCode) -> String {
     let n: u8 = code.into();
     format!("{code:?} ({n:#04X})")
 }

@@ -10,7 +10,7 @@ use crate::device::file::RegisterConfig;
 /// link may be stuck) writing each `(name, register, value)` in turn as one request (function
 /// 06 for a one-word register, 16 for more; values through [`regs::encode`]). Every wait ends by
 /// `deadline`. All writes are attempted; the first error is returned.
-pub fn blocking_tcp_write(
+pub(crate) fn blocking_tcp_write(
     address: &str,
     unit: u8,
     writes: &[(String, RegisterConfig, f64)],
@@ -97,7 +97,7 @@ pub fn blocking_tcp_write(
 
 /// A Modbus RTU request writing `words` at `address` of `slave` (function 06 for one word,
 /// 16 for more), CRC appended.
-pub fn rtu_write_frame(slave: u8, address: u16, words: &[u16]) -> Vec<u8> {
+pub(crate) fn rtu_write_frame(slave: u8, address: u16, words: &[u16]) -> Vec<u8> {
     let mut f = vec![slave];
     if words.len() == 1 {
         f.push(0x06);
@@ -118,7 +118,7 @@ pub fn rtu_write_frame(slave: u8, address: u16, words: &[u16]) -> Vec<u8> {
 }
 
 /// CRC-16/MODBUS (reflected polynomial 0xA001, initial value 0xFFFF).
-pub fn crc16_modbus(bytes: &[u8]) -> u16 {
+pub(crate) fn crc16_modbus(bytes: &[u8]) -> u16 {
     let mut crc = 0xFFFFu16;
     for &b in bytes {
         crc ^= u16::from(b);

@@ -19,7 +19,7 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::time::Instant;
 
 /// Longest response line accepted, bytes.
-pub const MAX_RESPONSE: usize = 512;
+pub(crate) const MAX_RESPONSE: usize = 512;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SerialError {
@@ -64,7 +64,7 @@ struct Templates {
 }
 
 /// Parse a captured status into a [`TurntableStatus`]. Missing fields default (0/false).
-pub fn parse_status(fields: &BTreeMap<String, &str>) -> Result<TurntableStatus, String> {
+pub(crate) fn parse_status(fields: &BTreeMap<String, &str>) -> Result<TurntableStatus, String> {
     let num = |k: &str| -> Result<Option<f64>, String> {
         match fields.get(k) {
             None => Ok(None),

@@ -8,7 +8,7 @@ use crate::device::file::Checksum;
 use std::collections::BTreeMap;
 
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Segment {
+pub(crate) enum Segment {
     Literal(String),
     Field {
         name: String,
@@ -17,7 +17,7 @@ pub enum Segment {
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Template {
+pub(crate) struct Template {
     pub segments: Vec<Segment>,
 }
 
@@ -88,14 +88,6 @@ impl Template {
         Ok(Template { segments })
     }
 
-    /// Names of the fields, in order.
-    pub fn fields(&self) -> impl Iterator<Item = &str> {
-        self.segments.iter().filter_map(|s| match s {
-            Segment::Field { name, .. } => Some(name.as_str()),
-            Segment::Literal(_) => None,
-        })
-    }
-
     /// Substitute values. Numeric values are given as f64 and honour `:.N`; a missing value is
     /// an error naming the field.
     pub fn format(&self, values: &BTreeMap<&str, Value>) -> Result<String, String> {
@@ -153,13 +145,13 @@ impl Template {
 
 /// A value to substitute into a template.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Value {
+pub(crate) enum Value {
     Num(f64),
     Text(String),
 }
 
 /// Checksum of a message as two upper-case hex digits (None for [`Checksum::None`]).
-pub fn checksum_hex(kind: Checksum, msg: &str) -> Option<String> {
+pub(crate) fn checksum_hex(kind: Checksum, msg: &str) -> Option<String> {
     match kind {
         Checksum::None => None,
         Checksum::Xor8 => Some(format!("{:02X}", msg.bytes().fold(0u8, |a, b| a ^ b))),
@@ -171,7 +163,7 @@ pub fn checksum_hex(kind: Checksum, msg: &str) -> Option<String> {
 }
 
 /// Append the checksum (if any) to a message.
-pub fn seal(kind: Checksum, separator: &str, msg: &str) -> String {
+pub(crate) fn seal(kind: Checksum, separator: &str, msg: &str) -> String {
     match checksum_hex(kind, msg) {
         Some(h) => format!("{msg}{separator}{h}"),
         None => msg.to_string(),
@@ -179,7 +171,11 @@ pub fn seal(kind: Checksum, separator: &str, msg: &str) -> String {
 }
 
 /// Verify and strip the checksum of a received line. Err carries a message.
-pub fn unseal<'a>(kind: Checksum, separator: &str, line: &'a str) -> Result<&'a str, String> {
+pub(crate) fn unseal<'a>(
+    kind: Checksum,
+    separator: &str,
+    line: &'a str,
+) -> Result<&'a str, String> {
     if kind == Checksum::None {
         return Ok(line);
     }

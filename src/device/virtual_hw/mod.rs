@@ -16,18 +16,16 @@
 //! [`serial`] (serial ASCII controller), [`slcan`] (SLCAN dongle); `pty.rs` makes the ptys and
 //! their links. This file starts them on one shared simulated bench and clock.
 
-pub mod modbus;
+mod modbus;
 mod pty;
-pub mod serial;
-pub mod slcan;
-
-pub use modbus::TurntableService;
+mod serial;
+mod slcan;
 
 use crate::device::file::{DeviceFile, RlgKind, TurntableKind};
 use crate::device::rlg::can_frame::CanFrame;
 use crate::device::sim::{tick_frame, FrameFaults, SimBench};
 use crate::device::{DeviceError, ErrorKind};
-use modbus::{modbus_map, CutStream};
+use modbus::{modbus_map, CutStream, TurntableService};
 use pty::open_pty;
 use serial::SerialTurntableServer;
 use slcan::SlcanDongle;

@@ -84,7 +84,7 @@ struct Holding {
 
 /// The simulated turntable controller as a Modbus slave.
 #[derive(Clone)]
-pub struct TurntableService {
+pub(super) struct TurntableService {
     bench: SimBench,
     map: Arc<ModbusConfig>,
     holding: Arc<Mutex<Holding>>,
