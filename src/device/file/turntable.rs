@@ -98,6 +98,7 @@ pub struct ModbusConfig {
     pub registers: BTreeMap<String, RegisterConfig>,
 }
 
+/// Default serial baud rate (Modbus RTU, serial turntable, SLCAN), bit/s.
 pub(super) fn default_baud() -> u32 {
     115_200
 }

@@ -1,7 +1,7 @@
 //! The turntable family: the [`Turntable`] trait every table adapter implements, and the
-//! adapters — Modbus TCP/RTU ([`modbus`], register codec in [`modbus_map`], the out-of-band
-//! emergency-stop writes in [`modbus_stop`]) and serial ASCII ([`serial`], its templates in
-//! [`serial_template`]). The virtual servers mirroring them are in `device::virtual_hw`.
+//! adapters — Modbus TCP/RTU ([`modbus`], register codec in `modbus_map`, the out-of-band
+//! emergency-stop writes in `modbus_stop`) and serial ASCII ([`serial`], its templates in
+//! `serial_template`). The virtual servers mirroring them are in `device::virtual_hw`.
 //!
 //! Conventions: degrees (`_deg`), degrees per second (`_dps`, signed: positive = CW),
 //! deg/s² (`_dps2`).

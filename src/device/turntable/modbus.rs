@@ -552,10 +552,10 @@ impl Turntable for ModbusTurntable {
         self.cfg.limits()
     }
 
-    /// Modbus TCP: [`blocking_tcp_write`] of `run = 0`, then `rate_setpoint = 0` (what
+    /// Modbus TCP: `blocking_tcp_write` of `run = 0`, then `rate_setpoint = 0` (what
     /// [`Turntable::stop`] writes) over a fresh connection. Modbus RTU: the adapter holds its
     /// port exclusively (TIOCEXCL and an exclusive flock), so a second open is refused; the
-    /// same two requests ([`rtu_write_frame`]) are written through a duplicate of the adapter's
+    /// same two requests (`rtu_write_frame`) are written through a duplicate of the adapter's
     /// own descriptor, after 3.5 character times of silence (at least 2 ms) and 50 ms apart;
     /// the answers go to the adapter's reader, so the stop is sent, not confirmed.
     fn emergency_stop(&self) -> crate::device::EmergencyStopPath {

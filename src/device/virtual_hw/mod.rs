@@ -12,8 +12,8 @@
 //! after N s (TCP connections are closed and refused, ptys are closed), garbage lines on the
 //! serial links, latency jitter on responses.
 //!
-//! One file per served protocol, mirroring the adapters: [`modbus`] (Modbus TCP/RTU slave),
-//! [`serial`] (serial ASCII controller), [`slcan`] (SLCAN dongle); `pty.rs` makes the ptys and
+//! One file per served protocol, mirroring the adapters: `modbus.rs` (Modbus TCP/RTU slave),
+//! `serial.rs` (serial ASCII controller), `slcan.rs` (SLCAN dongle); `pty.rs` makes the ptys and
 //! their links. This file starts them on one shared simulated bench and clock.
 
 mod modbus;
