@@ -19,6 +19,7 @@ pub mod acquire;
 pub mod can_frame;
 pub mod check;
 pub mod counter;
+pub mod expect;
 pub mod file;
 pub mod modbus;
 pub mod pairing;

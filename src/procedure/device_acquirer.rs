@@ -145,7 +145,20 @@ fn is_virtual(file: &DeviceFile) -> bool {
 }
 
 impl DeviceAcquirer {
+    /// Open the adapters of `file` (read from `source`, named in messages) and record on them.
     pub fn new(file: DeviceFile, source: &Path) -> Result<Self, ProcedureError> {
+        let devices = open_devices(&file)
+            .map_err(|e| ProcedureError::Device(format!("{e} [{}]", e.kind())))?;
+        Self::with_devices(file, source, devices)
+    }
+
+    /// Record on `devices` already opened (adapters of a library user's own, mocks); `file`
+    /// still gives the session metadata, the sample rate and the settle timeout.
+    pub fn with_devices(
+        file: DeviceFile,
+        source: &Path,
+        mut devices: Devices,
+    ) -> Result<Self, ProcedureError> {
         if tokio::runtime::Handle::try_current().is_ok() {
             return Err(ProcedureError::Device(
                 "DeviceAcquirer runs its own runtime: call it from synchronous code".into(),
@@ -156,8 +169,6 @@ impl DeviceAcquirer {
             .enable_all()
             .build()
             .map_err(|e| ProcedureError::Device(format!("async runtime: {e}")))?;
-        let mut devices = open_devices(&file)
-            .map_err(|e| ProcedureError::Device(format!("{e} [{}]", e.kind())))?;
         // Every turntable answer the acquisition uses goes into the run's turntable log.
         let turntable_log = SwitchableLog::default();
         let inner = devices.turntable;

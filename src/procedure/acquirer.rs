@@ -1,0 +1,82 @@
+//! What a procedure asks of whatever records its runs: the [`Acquirer`] trait, the
+//! [`RunPlan`] it is handed and the [`RunRecording`] it returns.
+
+use crate::error::InputError;
+use crate::model::Direction;
+use crate::stop::StopToken;
+use std::path::Path;
+
+/// One run to record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunPlan {
+    /// 0-based over the whole procedure.
+    pub index: usize,
+    pub position_index: usize,
+    /// Base angle of this position, degrees.
+    pub base_angle_deg: f64,
+    pub direction: Direction,
+    pub rate_dps: f64,
+    pub duration_s: f64,
+    pub settle_tolerance_dps: f64,
+    pub settle_time_s: f64,
+    /// The encoder calibration the solves will apply (for live estimates).
+    pub calibration: Option<crate::model::EncoderError>,
+}
+
+impl RunPlan {
+    /// Whole revolutions a run records, starting at the zero pulse: `duration_s` rounded up to
+    /// whole revolutions, `ceil(duration_s · rate_dps / 360)` (≥ 1 for a validated profile).
+    pub fn revolutions(&self) -> u64 {
+        crate::device::acquire::revolutions_for(self.duration_s, self.rate_dps)
+    }
+
+    /// The nominal recorded time, `revolutions × 360 / rate_dps`, s.
+    pub fn recorded_duration_s(&self) -> f64 {
+        self.revolutions() as f64 * 360.0 / self.rate_dps
+    }
+}
+
+/// What recording a run produced.
+#[derive(Debug, Clone, Default)]
+pub struct RunRecording {
+    pub samples: u64,
+    /// `"latched"` or `"timestamped"` (the weaker mode).
+    pub sync_mode: String,
+    /// Integrity events (gaps, duplicates, wraps), each with where it happened.
+    pub integrity_notes: Vec<String>,
+}
+
+/// Why a procedure could not finish. Device problems map to exit code 3.
+#[derive(Debug, thiserror::Error)]
+pub enum ProcedureError {
+    #[error(transparent)]
+    Input(#[from] InputError),
+    #[error("device: {0}")]
+    Device(String),
+    #[error("aborted: {0}")]
+    Aborted(String),
+    #[error("data integrity: {0}")]
+    Integrity(String),
+    #[error("{0}")]
+    Solve(#[from] crate::solve::SolveError),
+}
+
+/// Records runs: the embedded simulator, or real devices.
+pub trait Acquirer {
+    /// A one-line description for the record.
+    fn describe(&self) -> String;
+    /// Record one run into the session directory `dir` (created; never overwritten).
+    /// `stop` is the operator's stop: once requested, end the run as soon as is safe (table
+    /// commanded to stop, what was recorded kept) and return [`ProcedureError::Aborted`].
+    fn record_run(
+        &mut self,
+        plan: &RunPlan,
+        dir: &Path,
+        stop: &StopToken,
+    ) -> Result<RunRecording, ProcedureError>;
+    /// The latitude the bench is at, when it knows (a simulator does): checked against the
+    /// profile.
+    fn latitude_deg(&self) -> Option<f64> {
+        None
+    }
+}
