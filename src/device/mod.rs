@@ -21,6 +21,7 @@
 //! | [`turntable`]`/` | the [`Turntable`] trait; `modbus.rs` (+ `modbus_map.rs` register codec, `modbus_stop.rs` emergency stop), `serial.rs` (+ `serial_template.rs`) |
 //! | [`rlg`]`/` | the [`RlgSource`] trait; `can_frame.rs` + `counter.rs` decode frames for every transport; `slcan.rs`; `socketcan.rs` (Linux) |
 //! | [`sim`] | the `sim` mock: a simulated bench behind both traits, with fault injection |
+//! | [`expect`] | the expectation mock of a turntable: scripted calls, `done()` |
 //! | [`replay`]`/` | recording (candump log, turntable log) and the `replay` mocks |
 //! | [`virtual_hw`]`/` | the sim served over real protocols, mirroring the adapters: `modbus.rs`, `serial.rs`, `slcan.rs` |
 //! | [`pairing`] | RLG samples + encoder angles → paired samples |
@@ -32,6 +33,7 @@
 pub mod acquire;
 pub mod check;
 pub mod error;
+pub mod expect;
 pub mod file;
 pub mod identity;
 pub mod open;
