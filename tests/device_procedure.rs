@@ -90,11 +90,17 @@ fn a_device_fault_keeps_the_partial_session_and_names_the_kind() {
         .record_run(&plan, &out, &Default::default())
         .err()
         .unwrap();
-    let msg = e.to_string();
     assert!(
-        msg.contains("[disconnected]") && msg.contains("marked incomplete"),
-        "{msg}"
+        matches!(
+            e,
+            northbench::procedure::ProcedureError::Device {
+                kind: northbench::device::ErrorKind::Disconnected,
+                ..
+            }
+        ),
+        "{e}"
     );
+    assert!(e.to_string().contains("marked incomplete"), "{e}");
     let meta = northbench::session::SessionMeta::read(&out).unwrap();
     assert_eq!(meta.run.unwrap().complete, Some(false));
 }

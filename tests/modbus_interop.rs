@@ -3,7 +3,7 @@
 //! tokio-modbus's own client.
 mod common;
 use common::{bounded, load_edited, peer, pymodbus_available, start_virtual};
-use northbench::device::turntable::modbus::ModbusTurntable;
+use northbench::device::turntable::modbus::{ModbusError, ModbusTurntable};
 use northbench::device::{Direction, ErrorKind, Turntable};
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -100,10 +100,13 @@ async fn our_modbus_client_against_a_pymodbus_server() {
     let mut tt2 = ModbusTurntable::from_config(&f2).unwrap();
     let e = bounded(tt2.status()).await.unwrap_err();
     assert_eq!(e.kind(), ErrorKind::DeviceFault);
-    assert!(
-        e.to_string().contains("`faults`") && e.to_string().contains("IllegalDataAddress"),
-        "{e}"
-    );
+    match e.downcast_ref::<ModbusError>() {
+        Some(ModbusError::Exception { register, code, .. }) => {
+            assert_eq!(register, "faults");
+            assert_eq!(*code, tokio_modbus::ExceptionCode::IllegalDataAddress);
+        }
+        other => panic!("not a Modbus exception: {other:?} ({e})"),
+    }
 
     // What the peer received: exactly our writes, in the documented encoding.
     drop(p.child.stdin.take());

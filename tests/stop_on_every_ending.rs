@@ -89,7 +89,16 @@ fn a_device_fault_commands_stop() {
     let e = acq
         .record_run(&plan(), &dir.path().join("run-01"), &StopToken::new())
         .unwrap_err();
-    assert!(matches!(e, ProcedureError::Device(_)), "{e}");
+    assert!(
+        matches!(
+            e,
+            ProcedureError::Device {
+                kind: ErrorKind::DeviceFault,
+                ..
+            }
+        ),
+        "{e}"
+    );
     finish(acq, mock);
 }
 
@@ -105,7 +114,16 @@ fn a_refused_rate_command_still_commands_stop() {
     let e = acq
         .record_run(&plan(), &dir.path().join("run-01"), &StopToken::new())
         .unwrap_err();
-    assert!(matches!(e, ProcedureError::Device(_)), "{e}");
+    assert!(
+        matches!(
+            e,
+            ProcedureError::Device {
+                kind: ErrorKind::Timeout,
+                ..
+            }
+        ),
+        "{e}"
+    );
     finish(acq, mock);
 }
 

@@ -4,7 +4,7 @@ mod common;
 use common::{bounded, load_edited, start_virtual};
 use northbench::device::acquire::AcquireConfig;
 use northbench::device::pairing::AngleSource;
-use northbench::device::turntable::modbus::ModbusTurntable;
+use northbench::device::turntable::modbus::{ModbusError, ModbusTurntable};
 use northbench::device::{open_devices, Direction, ErrorKind, Turntable};
 use std::time::Duration;
 
@@ -106,11 +106,13 @@ async fn modbus_exception_is_reported_with_the_register_name() {
         .await
         .unwrap_err();
     assert_eq!(e.kind(), ErrorKind::DeviceFault);
-    let msg = e.to_string();
-    assert!(
-        msg.contains("`rate_setpoint`") && msg.contains("ServerDeviceFailure"),
-        "{msg}"
-    );
+    match e.downcast_ref::<ModbusError>() {
+        Some(ModbusError::Exception { register, code, .. }) => {
+            assert_eq!(register, "rate_setpoint");
+            assert_eq!(*code, tokio_modbus::ExceptionCode::ServerDeviceFailure);
+        }
+        other => panic!("not a Modbus exception: {other:?} ({e})"),
+    }
     // Other registers still work.
     bounded(tt.status()).await.unwrap();
     hw.shutdown().await;

@@ -48,6 +48,20 @@ pub trait DeviceError: std::error::Error + Send + Sync + 'static {
 /// A type-erased device error, as returned through the object-safe traits.
 pub type BoxError = Box<dyn DeviceError>;
 
+impl dyn DeviceError {
+    /// The adapter's own error behind a [`BoxError`], when it is a `T` (e.g.
+    /// `ModbusError::Exception`), so callers and tests match variants, not message text.
+    pub fn downcast_ref<T: DeviceError>(&self) -> Option<&T> {
+        let e: &(dyn std::error::Error + 'static) = self;
+        e.downcast_ref::<T>()
+    }
+
+    /// Is the error behind a [`BoxError`] a `T`?
+    pub fn is<T: DeviceError>(&self) -> bool {
+        self.downcast_ref::<T>().is_some()
+    }
+}
+
 impl<E: DeviceError> From<E> for BoxError {
     fn from(e: E) -> Self {
         Box::new(e)

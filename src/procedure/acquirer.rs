@@ -1,10 +1,11 @@
 //! What a procedure asks of whatever records its runs: the [`Acquirer`] trait, the
 //! [`RunPlan`] it is handed and the [`RunRecording`] it returns.
 
+use crate::device::ErrorKind;
 use crate::error::InputError;
 use crate::model::Direction;
 use crate::stop::StopToken;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// One run to record.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,16 +50,38 @@ pub struct RunRecording {
 /// Why a procedure could not finish. Device problems map to exit code 3.
 #[derive(Debug, thiserror::Error)]
 pub enum ProcedureError {
+    /// Bad input: a profile, device file, calibration or session (file, line, key).
     #[error(transparent)]
     Input(#[from] InputError),
-    #[error("device: {0}")]
-    Device(String),
+    /// A device failed; `kind` says how (the adapter's [`ErrorKind`]), `message` what and where.
+    #[error("device: {message}")]
+    Device { kind: ErrorKind, message: String },
+    /// Writing the recording failed (a full disk, a vanished folder): `path` is the file or
+    /// folder the write failed on.
+    #[error("recording to {}: {source}", path.display())]
+    Recording {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// The operator stopped the procedure; what was recorded is kept.
     #[error("aborted: {0}")]
     Aborted(String),
+    /// A recorded session failed its integrity checks.
     #[error("data integrity: {0}")]
     Integrity(String),
+    /// A session could not be solved.
     #[error("{0}")]
     Solve(#[from] crate::solve::SolveError),
+}
+
+impl ProcedureError {
+    /// A device error of `kind` with `message`.
+    pub fn device(kind: ErrorKind, message: impl Into<String>) -> Self {
+        ProcedureError::Device {
+            kind,
+            message: message.into(),
+        }
+    }
 }
 
 /// Records runs: the embedded simulator, or real devices.

@@ -148,7 +148,7 @@ impl DeviceAcquirer {
     /// Open the adapters of `file` (read from `source`, named in messages) and record on them.
     pub fn new(file: DeviceFile, source: &Path) -> Result<Self, ProcedureError> {
         let devices = open_devices(&file)
-            .map_err(|e| ProcedureError::Device(format!("{e} [{}]", e.kind())))?;
+            .map_err(|e| ProcedureError::device(e.kind(), format!("{e} [{}]", e.kind())))?;
         Self::with_devices(file, source, devices)
     }
 
@@ -160,15 +160,16 @@ impl DeviceAcquirer {
         mut devices: Devices,
     ) -> Result<Self, ProcedureError> {
         if tokio::runtime::Handle::try_current().is_ok() {
-            return Err(ProcedureError::Device(
-                "DeviceAcquirer runs its own runtime: call it from synchronous code".into(),
+            return Err(ProcedureError::device(
+                ErrorKind::Configuration,
+                "DeviceAcquirer runs its own runtime: call it from synchronous code",
             ));
         }
         let meta = device_session_meta(&file).map_err(|m| InputError::file(source, m))?;
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
-            .map_err(|e| ProcedureError::Device(format!("async runtime: {e}")))?;
+            .map_err(|e| ProcedureError::device(ErrorKind::Other, format!("async runtime: {e}")))?;
         // Every turntable answer the acquisition uses goes into the run's turntable log.
         let turntable_log = SwitchableLog::default();
         let inner = devices.turntable;
@@ -386,7 +387,10 @@ impl Acquirer for DeviceAcquirer {
         };
         self.turntable_log.set(None);
         progress.finish();
-        let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
+        let io = |e: std::io::Error| ProcedureError::Recording {
+            path: dir.join(crate::session::SAMPLES_FILE),
+            source: e,
+        };
         match res {
             Ok(a) => {
                 // The sink had every block; anything left over is written too.
@@ -426,11 +430,14 @@ impl Acquirer for DeviceAcquirer {
                         dir.display()
                     )));
                 }
-                Err(ProcedureError::Device(format!(
-                    "{e} [{}]; {kept} samples kept in {} (marked incomplete)",
+                Err(ProcedureError::device(
                     e.kind(),
-                    dir.display()
-                )))
+                    format!(
+                        "{e} [{}]; {kept} samples kept in {} (marked incomplete)",
+                        e.kind(),
+                        dir.display()
+                    ),
+                ))
             }
         }
     }

@@ -1,6 +1,7 @@
 //! The embedded simulator as an [`Acquirer`]: runs as fast as the machine goes.
 
 use super::{Acquirer, ProcedureError, RunPlan, RunProgress, RunRecording};
+use crate::device::ErrorKind;
 use crate::session::SessionWriter;
 use crate::simulate::{Scenario, Simulator};
 use crate::stop::StopToken;
@@ -61,14 +62,20 @@ impl Acquirer for SimAcquirer {
             run.source = Some("run (embedded simulator)".into());
         }
         let sim = Simulator::new_at_zero_pulse(&sc).ok_or_else(|| {
-            ProcedureError::Device(format!(
-                "run {}: no zero pulse within 1.5 revolutions at {} °/s",
-                plan.index + 1,
-                plan.rate_dps
-            ))
+            ProcedureError::device(
+                ErrorKind::DeviceFault,
+                format!(
+                    "run {}: no zero pulse within 1.5 revolutions at {} °/s",
+                    plan.index + 1,
+                    plan.rate_dps
+                ),
+            )
         })?;
         let mut w = SessionWriter::create(dir, &meta)?;
-        let io = |e: std::io::Error| ProcedureError::Device(format!("{}: {e}", dir.display()));
+        let io = |e: std::io::Error| ProcedureError::Recording {
+            path: dir.join(crate::session::SAMPLES_FILE),
+            source: e,
+        };
         let mut n = 0u64;
         // Flush once per simulated second, as a live recording does.
         let flush_every = (1.0 / sc.sampling.period_s).max(1.0) as u64;

@@ -38,12 +38,13 @@ pub enum ModbusError {
         action: &'static str,
         after: Duration,
     },
-    #[error("Modbus: exception {code} {action} register `{register}` (address {address})")]
+    #[error("Modbus: exception {} {action} register `{register}` (address {address})", exception_name(*code))]
     Exception {
         register: String,
         action: &'static str,
         address: u16,
-        code: String,
+        /// The exception the controller answered.
+        code: tokio_modbus::ExceptionCode,
     },
     #[error("Modbus: link to {endpoint} lost after {attempts} reconnect attempt(s): {last}")]
     Disconnected {
@@ -291,7 +292,7 @@ impl ModbusTurntable {
                         register: register.into(),
                         action,
                         address,
-                        code: exception_name(code),
+                        code,
                     })
                 }
                 Ok(Err(tokio_modbus::Error::Protocol(p))) => {
