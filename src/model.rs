@@ -19,7 +19,11 @@
 
 use serde::{Deserialize, Serialize};
 
+mod bench;
+pub mod counter;
 mod direction;
+pub use bench::{gaussian, integral_cos_sin, BenchParams, EncoderModel, GyroModel, DEFAULT_SEED};
+pub use counter::RlgCounter;
 pub use direction::Direction;
 
 /// Earth rotation rate, WGS-84, rad/s.

@@ -1,20 +1,20 @@
 //! Deterministic simulator of the bench: turntable, encoder and RLG.
 //!
-//! Physics per sample interval `(t_{i−1}, t_i]` (paper eqs. 1–4, sign conventions of
-//! [`crate::model`]):
-//! * the true table angle α(t): acceleration from rest, settle, then constant rate with an
-//!   optional sinusoidal rate ripple; `cw` means the encoder angle increases, `ccw` decreases;
-//! * the gyro angle increment `ΔG = (1 + k_sf)·[Δα sinθ + sinθ ω_z Δt
-//!   + cosθ (ω_x ∫cos(α+ψ+φ) dt + ω_y ∫sin(α+ψ+φ) dt)] + bias·Δt + ARW`, with the Earth rate
-//!   `(ω_x, ω_y, ω_z)` expressed in the (optionally tilted) table frame;
-//! * the RLG counter `⌊G/Q⌋` from a random sub-pulse start phase, wrapped at the counter width;
-//! * the encoder reading `α′ = α + f(α) + noise`, rounded to its resolution.
+//! Per sample interval `(t_{i−1}, t_i]` (paper eqs. 1–4, sign conventions of [`crate::model`]):
+//! * the true table angle α(t) ([`Trajectory`]): acceleration from rest, settle, then constant
+//!   rate with an optional sinusoidal rate ripple; `cw` means the encoder angle increases;
+//! * the gyro angle increment ΔG ([`crate::model::GyroModel`], shared with the `sim` device)
+//!   plus a Gauss–Markov bias instability and the ARW;
+//! * the RLG counter `⌊G/Q⌋` from a random sub-pulse start phase, wrapped at the counter width
+//!   ([`crate::model::RlgCounter`]);
+//! * the encoder reading `α′ = α + f(α) + noise`, rounded to its resolution
+//!   ([`crate::model::EncoderModel`]).
 //!
 //! Only the part after acceleration and settling is recorded; its first sample is `t = 0`.
 
 use crate::error::{check_latitude, check_range, read_toml, InputError};
 use crate::model::{
-    arw_rad_per_sqrt_s, EncoderError, EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC, S_PER_H,
+    gaussian, BenchParams, EncoderError, EncoderModel, GyroModel, RlgCounter, DEFAULT_SEED, S_PER_H,
 };
 use crate::session::{
     EncoderMeta, RlgMeta, RunMeta, Sample, SamplingMeta, SessionMeta, SessionWriter, SiteMeta,
@@ -117,27 +117,32 @@ pub struct ScenarioSampling {
     pub seed: u64,
 }
 
+// The bench's numbers default to `BenchParams::default()`, the one set shared with the `sim`
+// device; only what the device bench lacks is defaulted here.
+
 impl Default for ScenarioSite {
     fn default() -> Self {
+        let b = BenchParams::default();
         ScenarioSite {
-            latitude_deg: 28.2,
-            azimuth_deg: 226.540,
+            latitude_deg: b.latitude_deg,
+            azimuth_deg: b.azimuth_deg,
         }
     }
 }
 
 impl Default for ScenarioRlg {
     fn default() -> Self {
+        let b = BenchParams::default();
         ScenarioRlg {
-            scale_factor_arcsec_per_pulse: 0.466,
-            sensitive_axis_elevation_deg: 30.0,
-            axis_azimuth_offset_deg: 0.0,
+            scale_factor_arcsec_per_pulse: b.scale_factor_arcsec_per_pulse,
+            sensitive_axis_elevation_deg: b.sensitive_axis_elevation_deg,
+            axis_azimuth_offset_deg: b.axis_azimuth_offset_deg,
             counter_width_bits: 32,
-            bias_deg_per_h: 0.0,
-            angle_random_walk_deg_per_sqrt_h: 0.0,
+            bias_deg_per_h: b.bias_deg_per_h,
+            angle_random_walk_deg_per_sqrt_h: b.angle_random_walk_deg_per_sqrt_h,
             bias_instability_deg_per_h: 0.0,
             bias_instability_correlation_s: 100.0,
-            scale_factor_error_ppm: 0.0,
+            scale_factor_error_ppm: b.scale_factor_error_ppm,
             declare_arw_in_session: false,
         }
     }
@@ -152,18 +157,19 @@ impl Default for ScenarioTurntable {
             settle_s: 1.0,
             rate_ripple_dps: 0.0,
             rate_ripple_hz: 1.0,
-            tilt_arcsec: 0.0,
-            tilt_azimuth_deg: 0.0,
+            tilt_arcsec: BenchParams::default().level_tilt_arcsec,
+            tilt_azimuth_deg: BenchParams::default().level_tilt_azimuth_deg,
         }
     }
 }
 
 impl Default for ScenarioEncoder {
     fn default() -> Self {
+        let b = BenchParams::default();
         ScenarioEncoder {
-            resolution_arcsec: 0.0,
-            noise_arcsec: 0.0,
-            error: EncoderError::default(),
+            resolution_arcsec: b.encoder_resolution_arcsec,
+            noise_arcsec: b.encoder_noise_arcsec,
+            error: b.encoder_error,
         }
     }
 }
@@ -173,7 +179,7 @@ impl Default for ScenarioSampling {
         ScenarioSampling {
             period_s: 0.001,
             duration_s: 600.0,
-            seed: 1,
+            seed: DEFAULT_SEED,
         }
     }
 }
@@ -355,6 +361,26 @@ impl Scenario {
         Ok(())
     }
 
+    /// The bench physics this scenario describes (the turntable's motion and the bias
+    /// instability stay with the [`Simulator`]).
+    pub fn bench_params(&self) -> BenchParams {
+        BenchParams {
+            latitude_deg: self.site.latitude_deg,
+            azimuth_deg: self.site.azimuth_deg,
+            sensitive_axis_elevation_deg: self.rlg.sensitive_axis_elevation_deg,
+            axis_azimuth_offset_deg: self.rlg.axis_azimuth_offset_deg,
+            scale_factor_arcsec_per_pulse: self.rlg.scale_factor_arcsec_per_pulse,
+            scale_factor_error_ppm: self.rlg.scale_factor_error_ppm,
+            bias_deg_per_h: self.rlg.bias_deg_per_h,
+            angle_random_walk_deg_per_sqrt_h: self.rlg.angle_random_walk_deg_per_sqrt_h,
+            level_tilt_arcsec: self.turntable.tilt_arcsec,
+            level_tilt_azimuth_deg: self.turntable.tilt_azimuth_deg,
+            encoder_error: self.encoder.error.clone(),
+            encoder_resolution_arcsec: self.encoder.resolution_arcsec,
+            encoder_noise_arcsec: self.encoder.noise_arcsec,
+        }
+    }
+
     /// Number of recorded samples (rows of samples.csv).
     pub fn sample_count(&self) -> usize {
         (self.sampling.duration_s / self.sampling.period_s).round() as usize + 1
@@ -479,71 +505,6 @@ impl Trajectory {
     }
 }
 
-/// `∫ (cos, sin)(α + β) dt` over an interval where α goes linearly from `a0` to `a1` in `dt`.
-#[inline]
-pub fn integral_cos_sin(a0: f64, a1: f64, beta: f64, dt: f64) -> (f64, f64) {
-    let half = 0.5 * (a1 - a0);
-    let sinc = if half.abs() < 1e-4 {
-        1.0 - half * half / 6.0
-    } else {
-        half.sin() / half
-    };
-    let (s, c) = (0.5 * (a0 + a1) + beta).sin_cos();
-    (dt * sinc * c, dt * sinc * s)
-}
-
-/// The RLG's cumulative up/down counter: `⌊G/Q⌋` from a sub-pulse start phase, wrapped.
-#[derive(Debug, Clone)]
-pub struct RlgCounter {
-    q_rad: f64,
-    /// Accumulated angle in pulses (fractional), as the optics see it.
-    phase_pulses: f64,
-    last_count: i64,
-    width_mask: u64,
-    raw_offset: u64,
-}
-
-impl RlgCounter {
-    /// `start_phase` in [0, 1) pulses; `raw_offset` the counter's power-on value.
-    pub fn new(q_arcsec: f64, width_bits: u32, start_phase: f64, raw_offset: u64) -> Self {
-        let width_mask = if width_bits >= 64 {
-            u64::MAX
-        } else {
-            (1u64 << width_bits) - 1
-        };
-        RlgCounter {
-            q_rad: q_arcsec * RAD_PER_ARCSEC,
-            phase_pulses: start_phase,
-            last_count: 0,
-            width_mask,
-            raw_offset: raw_offset & width_mask,
-        }
-    }
-
-    /// Add a gyro angle increment (rad); returns the pulses counted since the last call.
-    #[inline]
-    pub fn advance(&mut self, dg_rad: f64) -> i64 {
-        self.phase_pulses += dg_rad / self.q_rad;
-        let count = self.phase_pulses.floor() as i64;
-        let d = count - self.last_count;
-        self.last_count = count;
-        d
-    }
-
-    /// The raw hardware counter value, wrapped to the counter width.
-    pub fn raw(&self) -> u64 {
-        (self.raw_offset.wrapping_add(self.last_count as u64)) & self.width_mask
-    }
-}
-
-/// Signed difference `cur − prev` of a wrapping up/down counter of `width_bits` bits.
-#[inline]
-pub fn wrapping_counter_delta(prev: u64, cur: u64, width_bits: u32) -> i64 {
-    let shift = 64 - width_bits.clamp(1, 64);
-    // Sign-extend the low `width_bits` bits of the difference.
-    ((cur.wrapping_sub(prev) << shift) as i64) >> shift
-}
-
 /// Streams the recorded samples of a scenario.
 pub struct Simulator {
     scenario: Scenario,
@@ -553,19 +514,14 @@ pub struct Simulator {
     n_total: usize,
     i: usize,
     dt: f64,
-    // Physics constants.
-    sin_theta: f64,
-    cos_theta: f64,
-    earth_table: [f64; 3],
-    beta: f64,
-    sf: f64,
-    bias_rad_s: f64,
+    // Physics (shared with the `sim` device).
+    gyro: GyroModel,
+    encoder: EncoderModel,
     arw_step_rad: f64,
+    // Bias instability (first-order Gauss–Markov), rad/s.
     gm_state_rad_s: f64,
     gm_decay: f64,
     gm_drive: f64,
-    enc_res_rad: f64,
-    enc_noise_rad: f64,
     // State at the previous sample.
     prev_abs_t: f64,
     prev_alpha: f64,
@@ -576,26 +532,8 @@ impl Simulator {
     pub fn new(scenario: &Scenario) -> Self {
         let sc = scenario.clone();
         let mut rng = ChaCha8Rng::seed_from_u64(sc.sampling.seed);
-        let theta = sc.rlg.sensitive_axis_elevation_deg.to_radians();
-        let lat = sc.site.latitude_deg.to_radians();
-        // Earth rate in the level frame (x: north, y: 90° from north in the α sense, z: up),
-        // then in the table frame tilted by δ towards tilt_azimuth.
-        let w_level = nalgebra::Vector3::new(
-            EARTH_RATE_RAD_PER_S * lat.cos(),
-            0.0,
-            EARTH_RATE_RAD_PER_S * lat.sin(),
-        );
-        let tilt = sc.turntable.tilt_arcsec * RAD_PER_ARCSEC;
-        let w_table = if tilt > 0.0 {
-            let g = sc.turntable.tilt_azimuth_deg.to_radians();
-            // Tilting the z axis towards horizontal direction g: rotate about (−sin g, cos g, 0).
-            let axis =
-                nalgebra::Unit::new_normalize(nalgebra::Vector3::new(-g.sin(), g.cos(), 0.0));
-            let rot = nalgebra::Rotation3::from_axis_angle(&axis, tilt);
-            rot.inverse() * w_level
-        } else {
-            w_level
-        };
+        let params = sc.bench_params();
+        let gyro = GyroModel::new(&params);
         let dt = sc.sampling.period_s;
         let tau = sc.rlg.bias_instability_correlation_s;
         let gm_decay = (-dt / tau).exp();
@@ -615,18 +553,12 @@ impl Simulator {
             counter,
             i: 0,
             dt,
-            sin_theta: theta.sin(),
-            cos_theta: theta.cos(),
-            earth_table: [w_table.x, w_table.y, w_table.z],
-            beta: (sc.site.azimuth_deg + sc.rlg.axis_azimuth_offset_deg).to_radians(),
-            sf: 1.0 + sc.rlg.scale_factor_error_ppm * 1e-6,
-            bias_rad_s: sc.rlg.bias_deg_per_h.to_radians() / S_PER_H,
-            arw_step_rad: arw_rad_per_sqrt_s(sc.rlg.angle_random_walk_deg_per_sqrt_h) * dt.sqrt(),
+            gyro,
+            encoder: EncoderModel::new(&params),
+            arw_step_rad: gyro.arw_step_rad(dt),
             gm_state_rad_s: gm_state,
             gm_decay,
             gm_drive: gm_sigma * (1.0 - gm_decay * gm_decay).sqrt(),
-            enc_res_rad: sc.encoder.resolution_arcsec * RAD_PER_ARCSEC,
-            enc_noise_rad: sc.encoder.noise_arcsec * RAD_PER_ARCSEC,
             prev_abs_t: 0.0,
             prev_alpha: 0.0,
             scenario: sc,
@@ -681,38 +613,18 @@ impl Simulator {
     fn step_to(&mut self, t: f64) -> (f64, f64, i64, bool) {
         let (alpha, rate) = self.traj.at(t.max(0.0));
         let dt = t - self.prev_abs_t;
-        let (ic, is) = integral_cos_sin(self.prev_alpha, alpha, self.beta, dt);
-        let [wx, wy, wz] = self.earth_table;
-        let rate_term = (alpha - self.prev_alpha) * self.sin_theta
-            + self.sin_theta * wz * dt
-            + self.cos_theta * (wx * ic + wy * is);
-        let mut dg = self.sf * rate_term + self.bias_rad_s * dt;
+        let mut dg = self.gyro.increment_rad(self.prev_alpha, alpha, dt);
         if self.gm_drive > 0.0 {
             dg += self.gm_state_rad_s * dt;
             self.gm_state_rad_s = self.gm_decay * self.gm_state_rad_s
                 + self.gm_drive * self.rng.sample::<f64, _>(StandardNormal);
         }
-        if self.arw_step_rad > 0.0 {
-            dg += self.arw_step_rad * self.rng.sample::<f64, _>(StandardNormal);
-        }
+        dg += gaussian(self.arw_step_rad, &mut self.rng);
         let counts = self.counter.advance(dg);
         let zero_pulse = (alpha / TAU).floor() != (self.prev_alpha / TAU).floor();
         self.prev_abs_t = t;
         self.prev_alpha = alpha;
         (alpha, rate, counts, zero_pulse)
-    }
-
-    /// The encoder reading for a true angle (rad): α + f(α) + noise, quantized.
-    #[inline]
-    fn read_encoder(&mut self, alpha: f64) -> f64 {
-        let mut reading = alpha + self.scenario.encoder.error.error_and_slope_rad(alpha).0;
-        if self.enc_noise_rad > 0.0 {
-            reading += self.enc_noise_rad * self.rng.sample::<f64, _>(StandardNormal);
-        }
-        if self.enc_res_rad > 0.0 {
-            reading = (reading / self.enc_res_rad).round() * self.enc_res_rad;
-        }
-        reading
     }
 
     /// Write the whole run as a session directory; returns the number of samples.
@@ -753,7 +665,7 @@ impl Iterator for Simulator {
             self.step_to(self.traj.record_start_s + t_rec)
         };
         self.i += 1;
-        let enc = self.read_encoder(alpha);
+        let enc = self.encoder.read_rad(alpha, &mut self.rng);
         Some(SimSample {
             t_s: t_rec,
             true_angle_deg: alpha.to_degrees(),
@@ -786,7 +698,8 @@ impl crate::solve::SampleSource for Scenario {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
+    use crate::model::counter::wrap_delta;
+    use crate::model::{EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC};
 
     fn quiet(duration_s: f64) -> Scenario {
         let mut s = Scenario::default();
@@ -861,7 +774,7 @@ mod tests {
         );
         for w in v.windows(2) {
             assert_eq!(
-                wrapping_counter_delta(w[0].counter_raw, w[1].counter_raw, 16),
+                wrap_delta(w[0].counter_raw, w[1].counter_raw, 16),
                 w[1].counts
             );
         }
@@ -942,15 +855,5 @@ mod tests {
         std::fs::write(&p, "[encoder.error]\na0_arcsec = 1.0\nharmonics = [{ k = 1, sin_arcsec = 1.0, cos_arcsec = 0.0 }]\n").unwrap();
         let sc = Scenario::read(&p).unwrap();
         assert_eq!(sc.encoder.error.harmonics.len(), 1);
-    }
-
-    proptest! {
-        #[test]
-        fn counter_delta_inverts_wrapping(start in any::<u64>(), d in -30000i64..30000, width in 16u32..=64) {
-            let mask = if width == 64 { u64::MAX } else { (1u64 << width) - 1 };
-            let a = start & mask;
-            let b = a.wrapping_add(d as u64) & mask;
-            prop_assert_eq!(wrapping_counter_delta(a, b, width), d);
-        }
     }
 }

@@ -1,33 +1,9 @@
 //! Wrap-aware arithmetic on fixed-width up/down counters and sequence numbers, and the
 //! stateful tracker that turns raw (sequence, counter) pairs into accepted samples.
 
-/// Mask with the low `bits` bits set (`bits` in 1..=64).
-pub fn mask(bits: u32) -> u64 {
-    if bits >= 64 {
-        u64::MAX
-    } else {
-        (1u64 << bits) - 1
-    }
-}
-
-/// Signed change from `prev_raw` to `raw` of a `bits`-wide counter that wraps, taking the
-/// shortest way round: the result is in `[-2^(bits-1), 2^(bits-1))`. Inputs are masked first.
-/// `bits` is clamped to 1..=64.
-pub fn wrap_delta(prev_raw: u64, raw: u64, bits: u32) -> i64 {
-    let bits = bits.clamp(1, 64);
-    if bits == 64 {
-        return raw.wrapping_sub(prev_raw) as i64;
-    }
-    let m = mask(bits);
-    let d = raw.wrapping_sub(prev_raw) & m;
-    let half = 1u64 << (bits - 1);
-    if d >= half {
-        // Sign-extend: d − 2^bits in two's complement.
-        (d | !m) as i64
-    } else {
-        d as i64
-    }
-}
+/// The wrap arithmetic is the core's, shared with the simulated RLG: `mask(bits)` and
+/// `wrap_delta(prev_raw, raw, bits)` (shortest way round, in `[-2^(bits-1), 2^(bits-1))`).
+pub use crate::model::counter::{mask, wrap_delta};
 
 /// Counters of what happened on an RLG stream.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

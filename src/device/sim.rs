@@ -2,10 +2,12 @@
 //! the same [`Turntable`] and [`RlgSource`] traits, with fault injection.
 //!
 //! The physics is a small internal step ([`BenchPhysics`]): the table ramps to the commanded
-//! rate at `max_accel_dps2`, the RLG integrates Ω sinθ + ω_ie sinL sinθ + ω_ie cosL cosθ cos(α+φ)
-//! exactly over each step (constant rate within a step), the counter is ⌊G/Q⌋ and the encoder
-//! reads α + f(α) with the device file's harmonics. Frames go through the real CAN encoding
-//! and [`RlgDecoder`], so drops, duplicates, reorders and counter wrap exercise the real code.
+//! rate at `max_accel_dps2`; the RLG increment (eq. 1 integrated exactly over each step, the
+//! rate linear in α within a step), the ARW, the counter ⌊G/Q⌋ and the encoder reading α + f(α)
+//! are the core simulator's ([`crate::model::GyroModel`], [`crate::model::RlgCounter`],
+//! [`crate::model::EncoderModel`]), with the bench numbers of [`bench_params`]. Frames go
+//! through the real CAN encoding and [`RlgDecoder`], so drops, duplicates, reorders and
+//! counter wrap exercise the real code.
 //!
 //! Fault behaviour (see [`FaultConfig`]):
 //! - dropped / duplicated / reordered frames: discarded by the decoder and counted in
@@ -34,8 +36,7 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-pub use crate::model::EARTH_RATE_RAD_PER_S;
-use crate::simulate::{integral_cos_sin, RlgCounter};
+use crate::model::{gaussian, BenchParams, EncoderModel, GyroModel, RlgCounter};
 
 /// Fault bit set in `TurntableStatus::faults` by the simulated controller when stalled.
 pub const FAULT_STALL: u16 = 0x0001;
@@ -59,18 +60,35 @@ pub struct SimTick {
     pub zero_pulse: bool,
 }
 
+/// The bench physics a `[sim]` table describes; `tilt_deg` is the sensitive-axis elevation θ
+/// (not a level error: the device bench is level).
+pub fn bench_params(cfg: &SimConfig) -> BenchParams {
+    BenchParams {
+        latitude_deg: cfg.latitude_deg,
+        azimuth_deg: cfg.azimuth_deg,
+        sensitive_axis_elevation_deg: cfg.tilt_deg,
+        scale_factor_arcsec_per_pulse: cfg.scale_arcsec_per_count,
+        angle_random_walk_deg_per_sqrt_h: cfg.arw_deg_per_sqrt_h,
+        encoder_error: cfg.encoder.clone(),
+        ..BenchParams::default()
+    }
+}
+
 /// The bench physics.
 #[derive(Debug, Clone)]
 pub struct BenchPhysics {
-    cfg: SimConfig,
+    gyro: GyroModel,
+    encoder: EncoderModel,
+    /// 1σ of the ARW increment per step, rad.
+    arw_step_rad: f64,
     max_accel_dps2: f64,
     dt_s: f64,
     t_s: f64,
     angle_deg: f64,
     rate_dps: f64,
     target_dps: f64,
+    /// Not masked (64 bits): the frame encoding wraps it at the layout's width.
     counter: RlgCounter,
-    counter_total: i64,
     seq: u64,
     zero_seen: bool,
     stall: bool,
@@ -79,16 +97,25 @@ pub struct BenchPhysics {
 
 impl BenchPhysics {
     pub fn new(cfg: &SimConfig, max_accel_dps2: f64, sample_rate_hz: f64, stall: bool) -> Self {
+        let params = bench_params(cfg);
+        let gyro = GyroModel::new(&params);
+        let dt_s = 1.0 / sample_rate_hz;
         Self {
-            cfg: cfg.clone(),
+            gyro,
+            encoder: EncoderModel::new(&params),
+            arw_step_rad: gyro.arw_step_rad(dt_s),
             max_accel_dps2,
-            dt_s: 1.0 / sample_rate_hz,
+            dt_s,
             t_s: 0.0,
             angle_deg: cfg.initial_angle_deg,
             rate_dps: 0.0,
             target_dps: 0.0,
-            counter: RlgCounter::new(cfg.scale_arcsec_per_count, 64, 0.0, 0),
-            counter_total: 0,
+            counter: RlgCounter::new(
+                params.scale_factor_arcsec_per_pulse,
+                64,
+                0.0,
+                cfg.counter_start_raw,
+            ),
             seq: 0,
             zero_seen: false,
             stall,
@@ -98,12 +125,19 @@ impl BenchPhysics {
 
     /// Encoder error f(α), arcsec.
     pub fn encoder_error_arcsec(&self, angle_rad: f64) -> f64 {
-        self.cfg.encoder.error_arcsec(angle_rad)
+        self.encoder.error().error_arcsec(angle_rad)
     }
 
+    /// The encoder reading α + f(α) for a true angle, degrees, unwrapped.
+    fn read_encoder_deg(&self, true_deg: f64) -> f64 {
+        self.encoder
+            .read_noise_free_rad(true_deg.to_radians())
+            .to_degrees()
+    }
+
+    /// The encoder reading α + f(α) now, degrees in [0, 360).
     pub fn encoder_angle_deg(&self) -> f64 {
-        let a = self.angle_deg.to_radians();
-        super::wrap_deg(self.angle_deg + self.encoder_error_arcsec(a) / 3600.0)
+        super::wrap_deg(self.read_encoder_deg(self.angle_deg))
     }
 
     pub fn t_s(&self) -> f64 {
@@ -158,30 +192,19 @@ impl BenchPhysics {
         let a0 = self.angle_deg;
         let da = 0.5 * (r0 + r1) * dt;
         let a1 = a0 + da;
-        let lat = self.cfg.latitude_deg.to_radians();
-        let th = self.cfg.tilt_deg.to_radians();
-        let phi = self.cfg.azimuth_deg.to_radians();
-        let (a0r, a1r) = (a0.to_radians(), a1.to_radians());
-        // ∫cos(α+φ)dt over the step with α linear in t (core simulator building block).
-        let dar = a1r - a0r;
-        let (icos, _) = integral_cos_sin(a0r, a1r, phi, dt);
-        let w = EARTH_RATE_RAD_PER_S;
-        let mut dg =
-            dar * th.sin() + w * lat.sin() * th.sin() * dt + w * lat.cos() * th.cos() * icos;
-        if self.cfg.arw_deg_per_sqrt_h > 0.0 {
-            let n = crate::model::arw_rad_per_sqrt_s(self.cfg.arw_deg_per_sqrt_h);
-            let z: f64 = self.rng.sample(rand_distr::StandardNormal);
-            dg += n * dt.sqrt() * z;
-        }
-        self.counter_total += self.counter.advance(dg);
-        let e0 = a0 + self.encoder_error_arcsec(a0r) / 3600.0;
-        let e1 = a1 + self.encoder_error_arcsec(a1r) / 3600.0;
+        let dg = self
+            .gyro
+            .increment_rad(a0.to_radians(), a1.to_radians(), dt)
+            + gaussian(self.arw_step_rad, &mut self.rng);
+        self.counter.advance(dg);
+        let e0 = self.read_encoder_deg(a0);
+        let e1 = self.read_encoder_deg(a1);
         let zero_pulse = (e0 / 360.0).floor() != (e1 / 360.0).floor();
         self.zero_seen |= zero_pulse;
         self.rate_dps = r1;
         self.angle_deg = a1;
         self.t_s += dt;
-        let counter_total = (self.cfg.counter_start_raw as i64).wrapping_add(self.counter_total);
+        let counter_total = self.counter.raw() as i64;
         let tick = SimTick {
             seq: self.seq,
             t_s: self.t_s,
