@@ -100,12 +100,12 @@ fn second_sigint_stops_the_table_on_its_own_connection_and_exits_130() {
     wait_for(&virt_out, "serving", Duration::from_secs(10));
     let served = Instant::now();
 
-    // One run at the virtual bench's site (its [sim] defaults: latitude 30°).
+    // One run at the virtual bench's site (its [sim] defaults: latitude 28.2°).
     let profile = dir.path().join("profile.toml");
     std::fs::write(
         &profile,
         "[procedure]\nname = \"emergency stop\"\nkind = \"acceptance\"\n\
-         [site]\nlatitude_deg = 30.0\nreference_azimuth_deg = 0.0\n\
+         [site]\nlatitude_deg = 28.2\nreference_azimuth_deg = 0.0\n\
          [runs]\ncount = 1\nduration_s = 36.0\nrate_dps = 10.0\ndirections = \"cw\"\n\
          [limits]\nazimuth_error_arcsec = { max = 600.0 }\n",
     )

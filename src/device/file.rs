@@ -604,10 +604,12 @@ pub enum SimClock {
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
     pub clock: SimClock,
+    /// Latitude L, degrees.
     pub latitude_deg: f64,
-    /// Tilt θ of the RLG sensitive axis above the turntable plane.
+    /// Sensitive-axis elevation θ of the RLG above the turntable plane, degrees (the name
+    /// notwithstanding, not a level error: the simulated table is level).
     pub tilt_deg: f64,
-    /// Azimuth φ of the turntable zero reference from true north.
+    /// Azimuth φ of the turntable zero reference from true north, degrees.
     pub azimuth_deg: f64,
     /// RLG pulse weight Q, arcsec per count.
     pub scale_arcsec_per_count: f64,
@@ -624,19 +626,22 @@ pub struct SimConfig {
     pub identity: String,
 }
 
+/// The bench's numbers default to the core's `model::BenchParams::default()` (what
+/// `device::sim::bench_params` converts back to), so `[sim]` and a simulate scenario agree.
 impl Default for SimConfig {
     fn default() -> Self {
+        let b = crate::model::BenchParams::default();
         SimConfig {
             clock: SimClock::AsFastAsPossible,
-            latitude_deg: 30.0,
-            tilt_deg: 30.0,
-            azimuth_deg: 226.54,
-            scale_arcsec_per_count: 0.466,
-            arw_deg_per_sqrt_h: 0.0,
-            seed: 1,
+            latitude_deg: b.latitude_deg,
+            tilt_deg: b.sensitive_axis_elevation_deg,
+            azimuth_deg: b.azimuth_deg,
+            scale_arcsec_per_count: b.scale_factor_arcsec_per_pulse,
+            arw_deg_per_sqrt_h: b.angle_random_walk_deg_per_sqrt_h,
+            seed: crate::model::DEFAULT_SEED,
             initial_angle_deg: 0.0,
             counter_start_raw: 0,
-            encoder: crate::model::EncoderError::default(),
+            encoder: b.encoder_error,
             identity: "northbench virtual turntable v1".into(),
         }
     }

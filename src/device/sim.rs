@@ -60,8 +60,8 @@ pub struct SimTick {
     pub zero_pulse: bool,
 }
 
-/// The bench physics a `[sim]` table describes; `tilt_deg` is the sensitive-axis elevation θ
-/// (not a level error: the device bench is level).
+/// The bench physics a `[sim]` table describes. Its defaults are [`BenchParams::default`];
+/// `tilt_deg` is the sensitive-axis elevation θ (not a level error: the device bench is level).
 pub fn bench_params(cfg: &SimConfig) -> BenchParams {
     BenchParams {
         latitude_deg: cfg.latitude_deg,
@@ -665,6 +665,30 @@ mod tests {
             std::path::Path::new("t.toml"),
         )
         .unwrap()
+    }
+
+    #[test]
+    fn sim_defaults_are_the_core_bench_and_the_scenario_defaults() {
+        let b = bench_params(&SimConfig::default());
+        assert_eq!(b, BenchParams::default());
+        assert_eq!(b, crate::simulate::Scenario::default().bench_params());
+        // The shipped file states the same bench plus the paper's ARW and eq. 12 encoder.
+        let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/devices/sim.toml"));
+        let shipped = bench_params(&DeviceFile::parse(text, "sim.toml".as_ref()).unwrap().sim);
+        assert_eq!(shipped.latitude_deg, b.latitude_deg);
+        assert_eq!(
+            shipped.sensitive_axis_elevation_deg,
+            b.sensitive_axis_elevation_deg
+        );
+        assert_eq!(shipped.azimuth_deg, b.azimuth_deg);
+        assert_eq!(
+            shipped.scale_factor_arcsec_per_pulse,
+            b.scale_factor_arcsec_per_pulse
+        );
+        assert_eq!(
+            shipped.encoder_error,
+            crate::model::EncoderError::paper_eq12()
+        );
     }
 
     #[test]
