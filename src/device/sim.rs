@@ -22,8 +22,8 @@
 //!   timestamp is late by U(0, jitter);
 //! - garbage bytes: only on serial links of the virtual hardware (see `virtual_hw`).
 
-use super::can_frame::{CanFrame, RlgDecoder};
-use super::counter::StreamStats;
+use super::rlg::can_frame::{CanFrame, RlgDecoder};
+use super::rlg::counter::StreamStats;
 use super::file::{DeviceFile, FaultConfig, FrameLayout, SimClock, SimConfig};
 use super::{
     BoxError, Direction, ErrorKind, GenericError, Identity, RlgSample, RlgSource, SyncMode,
@@ -650,7 +650,7 @@ impl RlgSource for SimRlg {
         self.sync
     }
 
-    fn set_frame_tap(&mut self, tap: super::can_frame::FrameTap) {
+    fn set_frame_tap(&mut self, tap: super::rlg::can_frame::FrameTap) {
         self.decoder.set_tap(tap);
     }
 }

@@ -3,7 +3,7 @@
 
 /// The wrap arithmetic is the core's, shared with the simulated RLG: `mask(bits)` and
 /// `wrap_delta(prev_raw, raw, bits)` (shortest way round, in `[-2^(bits-1), 2^(bits-1))`).
-pub use crate::model::counter::{mask, wrap_delta};
+pub(crate) use crate::model::counter::{mask, wrap_delta};
 
 /// Counters of what happened on an RLG stream.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -25,7 +25,7 @@ pub struct StreamStats {
 
 /// Outcome of offering a frame to the [`SampleTracker`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Accept {
+pub(crate) enum Accept {
     /// A new sample: unwrapped sequence number and wrap-corrected counter delta.
     New {
         seq: u64,
@@ -44,7 +44,7 @@ pub enum Accept {
 /// accepted frame, so counts over a gap are kept whole as long as the counter moved less than
 /// half its range.
 #[derive(Debug, Clone)]
-pub struct SampleTracker {
+pub(crate) struct SampleTracker {
     seq_bits: u32,
     counter_bits: u32,
     last: Option<(u64, u64, u64)>, // (raw seq, unwrapped seq, raw counter)

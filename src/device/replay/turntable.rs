@@ -1,222 +1,13 @@
-//! Recording and replay of a session's raw streams.
-//!
-//! - The RLG stream is recorded as a candump `-L` log (`(t.tttttt) iface ID#DATA`), one line
-//!   per raw frame, through [`RlgSource::set_frame_tap`]; it is read back with socketcan's
-//!   `dump::Reader`. Timestamps are whole microseconds on both sides, so the replayed samples
-//!   are bit-identical to the live ones.
-//! - The turntable is recorded as a text log of every answer the acquisition used
-//!   (`status …`, `capture …`, in call order, floats written in shortest round-trip form);
-//!   [`ReplayTurntable`] answers the same calls with the same values in the same order.
-//!
-//! Replay runs as fast as possible or at the recorded timing ([`Pace`]).
+//! The turntable side of a recording: [`RecordingTurntable`] logs every answer the acquisition
+//! used, one [`TurntableRecord`] a line; [`ReplayTurntable`] answers the same calls with the
+//! same values in the same order.
 
-use super::can_frame::{CanFrame, RlgDecoder};
-use super::counter::StreamStats;
-use super::file::{FrameLayout, TurntableConfig};
-use super::{
-    BoxError, DeviceError, Direction, ErrorKind, Identity, RlgSample, RlgSource, SyncMode,
-    Turntable, TurntableLimits, TurntableStatus,
-};
+use super::ReplayError;
+use crate::device::file::TurntableConfig;
+use crate::device::{BoxError, Direction, Identity, Turntable, TurntableLimits, TurntableStatus};
 use async_trait::async_trait;
 use std::collections::VecDeque;
-use std::io::{BufRead, Write};
-use std::sync::{Arc, Mutex};
-use std::time::Duration;
-
-#[derive(Debug, thiserror::Error)]
-pub enum ReplayError {
-    #[error("replay: {path}: {message}")]
-    Io { path: String, message: String },
-    #[error("replay: {path}:{line}: {message}")]
-    Parse {
-        path: String,
-        line: usize,
-        message: String,
-    },
-    #[error("replay: the turntable log has no more `{0}` records")]
-    Exhausted(&'static str),
-    #[error("replay: call does not match the log: {0}")]
-    Mismatch(String),
-}
-
-impl DeviceError for ReplayError {
-    fn kind(&self) -> ErrorKind {
-        match self {
-            ReplayError::Io { .. } => ErrorKind::Other,
-            ReplayError::Parse { .. } | ReplayError::Mismatch(_) => ErrorKind::Protocol,
-            ReplayError::Exhausted(_) => ErrorKind::Disconnected,
-        }
-    }
-}
-
-/// Replay timing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Pace {
-    AsFastAsPossible,
-    /// Sleep so that frames come at their recorded spacing.
-    Recorded,
-}
-
-/// One candump `-L` line for a frame at `t_s` (quantised to µs) on `iface`.
-pub fn candump_line(t_s: f64, iface: &str, f: &CanFrame) -> String {
-    use std::fmt::Write as _;
-    let t_us = (t_s * 1e6).round().max(0.0) as u64;
-    let mut s = format!("({}.{:06}) {iface} ", t_us / 1_000_000, t_us % 1_000_000);
-    if f.extended {
-        let _ = write!(s, "{:08X}#", f.id);
-    } else {
-        let _ = write!(s, "{:03X}#", f.id);
-    }
-    if f.rtr {
-        s.push('R');
-        if f.len > 0 {
-            let _ = write!(s, "{}", f.len.min(8));
-        }
-    } else {
-        for b in f.payload() {
-            let _ = write!(s, "{b:02X}");
-        }
-    }
-    s
-}
-
-/// A frame tap writing a candump log into `w` (errors are counted, not fatal).
-pub fn candump_tap<W: Write + Send + 'static>(
-    w: W,
-    iface: &str,
-) -> (super::can_frame::FrameTap, Arc<Mutex<u64>>) {
-    let errors = Arc::new(Mutex::new(0u64));
-    let e2 = errors.clone();
-    let iface = iface.to_string();
-    let mut w = std::io::BufWriter::new(w);
-    let tap = Box::new(move |t: f64, f: &CanFrame| {
-        if writeln!(w, "{}", candump_line(t, &iface, f))
-            .and_then(|()| w.flush())
-            .is_err()
-        {
-            *e2.lock().unwrap_or_else(|p| p.into_inner()) += 1;
-        }
-    });
-    (tap, errors)
-}
-
-/// Read a candump `-L` log: (t_us, frame) per line; error and CAN FD frames are skipped.
-pub fn read_candump<R: BufRead>(r: R, path: &str) -> Result<Vec<(u64, CanFrame)>, ReplayError> {
-    use socketcan::dump::Reader;
-    use socketcan::CanAnyFrame;
-    let mut rd = Reader::from_reader(r);
-    let mut out = Vec::new();
-    let mut line = 0usize;
-    loop {
-        line += 1;
-        match rd.next_record() {
-            Ok(None) => return Ok(out),
-            Ok(Some(rec)) => {
-                let f = match &rec.frame {
-                    CanAnyFrame::Normal(f) => super::socketcan_rlg::convert(f),
-                    CanAnyFrame::Remote(f) => super::socketcan_rlg::convert(f),
-                    CanAnyFrame::Error(_) | CanAnyFrame::Fd(_) => None,
-                };
-                if let Some(f) = f {
-                    out.push((rec.t_us, f));
-                }
-            }
-            Err(e) => {
-                return Err(ReplayError::Parse {
-                    path: path.into(),
-                    line,
-                    message: e.to_string(),
-                })
-            }
-        }
-    }
-}
-
-/// Plays back a candump log as an [`RlgSource`].
-#[derive(Debug)]
-pub struct ReplayRlg {
-    frames: VecDeque<(u64, CanFrame)>,
-    decoder: RlgDecoder,
-    pace: Pace,
-    sync: SyncMode,
-    source: String,
-    start: Option<(tokio::time::Instant, u64)>,
-}
-
-impl ReplayRlg {
-    pub fn from_file(
-        path: &std::path::Path,
-        layout: FrameLayout,
-        sync: SyncMode,
-        pace: Pace,
-    ) -> Result<Self, ReplayError> {
-        let p = path.display().to_string();
-        let f = std::fs::File::open(path).map_err(|e| ReplayError::Io {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
-        let frames = read_candump(std::io::BufReader::new(f), &p)?;
-        Ok(Self::from_frames(frames, layout, sync, pace, p))
-    }
-
-    pub fn from_frames(
-        frames: Vec<(u64, CanFrame)>,
-        layout: FrameLayout,
-        sync: SyncMode,
-        pace: Pace,
-        source: String,
-    ) -> Self {
-        Self {
-            frames: frames.into(),
-            decoder: RlgDecoder::new(layout),
-            pace,
-            sync,
-            source,
-            start: None,
-        }
-    }
-}
-
-#[async_trait]
-impl RlgSource for ReplayRlg {
-    async fn connect(&mut self) -> Result<(), BoxError> {
-        Ok(())
-    }
-
-    async fn identify(&mut self) -> Result<Identity, BoxError> {
-        Ok(Identity {
-            adapter: "replay".into(),
-            endpoint: self.source.clone(),
-            description: format!("candump log, {} frames left", self.frames.len()),
-        })
-    }
-
-    async fn next_sample(&mut self) -> Result<Option<RlgSample>, BoxError> {
-        while let Some((t_us, f)) = self.frames.pop_front() {
-            if self.pace == Pace::Recorded {
-                let (t0, first) = *self
-                    .start
-                    .get_or_insert((tokio::time::Instant::now(), t_us));
-                tokio::time::sleep_until(t0 + Duration::from_micros(t_us.saturating_sub(first)))
-                    .await;
-            } else if self.frames.len() % 256 == 0 {
-                tokio::task::yield_now().await;
-            }
-            if let Some(s) = self.decoder.push(&f, t_us as f64 / 1e6)? {
-                return Ok(Some(s));
-            }
-        }
-        Ok(None)
-    }
-
-    fn stats(&self) -> StreamStats {
-        self.decoder.stats()
-    }
-
-    fn sync_mode(&self) -> SyncMode {
-        self.sync
-    }
-}
+use std::io::Write;
 
 /// One record of the turntable log.
 #[derive(Debug, Clone, PartialEq)]
@@ -379,7 +170,7 @@ impl<T: Turntable> Turntable for RecordingTurntable<T> {
     fn limits(&self) -> TurntableLimits {
         self.inner.limits()
     }
-    fn emergency_stop(&self) -> super::EmergencyStopPath {
+    fn emergency_stop(&self) -> crate::device::EmergencyStopPath {
         self.inner.emergency_stop()
     }
 }
@@ -480,37 +271,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    #[test]
-    fn candump_line_roundtrips_through_socketcan_reader() {
-        let frames = [
-            CanFrame::new(0x101, false, &[0x34, 0x12, 7, 1, 0, 0, 0, 0x40]).unwrap(),
-            CanFrame::new(0x1ABCDEF0, true, &[]).unwrap(),
-        ];
-        let text: String = frames
-            .iter()
-            .enumerate()
-            .map(|(i, f)| candump_line(1.000001 + i as f64, "can0", f) + "\n")
-            .collect();
-        let back = read_candump(text.as_bytes(), "mem").unwrap();
-        assert_eq!(back.len(), 2);
-        assert_eq!(back[0].0, 1_000_001);
-        assert_eq!(back[0].1, frames[0]);
-        assert_eq!(back[1].1, frames[1]);
-        assert!(read_candump("(1.5) can0 101#00\n".as_bytes(), "mem").is_err());
-    }
-
     proptest! {
-        #[test]
-        fn candump_parser_never_panics(s in "\\PC{0,120}") {
-            let _ = read_candump(s.as_bytes(), "mem");
-        }
-
-        #[test]
-        fn candump_like_lines_never_panic(t in "[0-9.()]{0,20}", id in "[0-9A-Fa-f]{0,9}", d in "[0-9A-FR#.a-f]{0,20}") {
-            let line = format!("{t} can0 {id}#{d}\n");
-            let _ = read_candump(line.as_bytes(), "mem");
-        }
-
         #[test]
         fn turntable_log_roundtrip(rate in -100.0f64..100.0, angle in 0.0f64..360.0, z in any::<bool>(), f in any::<u16>(), seq in any::<u32>(), a in proptest::collection::vec(0.0f64..360.0, 0..10)) {
             let r = TurntableRecord::Status(TurntableStatus { rate_dps: rate, angle_deg: angle, zero_pulse_seen: z, faults: f });

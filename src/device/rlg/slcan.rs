@@ -5,17 +5,17 @@
 //! (remote), optionally followed by a 4-hex-digit millisecond timestamp. Commands used here:
 //! `C` close, `S0`…`S8` bit rate, `O` open, `V` version, `N` serial number.
 
-use super::can_frame::{CanFrame, RlgDecoder};
 use super::counter::StreamStats;
-use super::file::{FrameLayout, RlgConfig, SlcanConfig};
-use super::{BoxError, DeviceError, ErrorKind, Identity, RlgSample, RlgSource, SyncMode};
+use crate::device::file::{FrameLayout, RlgConfig, SlcanConfig};
+use crate::device::rlg::can_frame::{CanFrame, RlgDecoder};
+use crate::device::{BoxError, DeviceError, ErrorKind, Identity, RlgSample, RlgSource, SyncMode};
 use async_trait::async_trait;
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::time::Instant;
 
 /// Longest line accepted; longer input is garbage and is dropped up to the next `\r`.
-pub const MAX_LINE: usize = 64;
+pub(crate) const MAX_LINE: usize = 64;
 const BEL: u8 = 0x07;
 
 /// One token from the device.
@@ -37,7 +37,7 @@ pub enum Incoming {
 
 /// A command sent to the device (parsed by the virtual dongle).
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Command {
+pub(crate) enum Command {
     Open,
     Close,
     Bitrate(u8),
@@ -64,7 +64,7 @@ pub enum SlcanError {
     #[error("SLCAN: I/O error on {path}: {message}")]
     Io { path: String, message: String },
     #[error("SLCAN frame: {0}")]
-    Frame(#[from] super::can_frame::FrameError),
+    Frame(#[from] crate::device::rlg::can_frame::FrameError),
     #[error("SLCAN: {0}")]
     Config(String),
 }
@@ -100,7 +100,7 @@ fn hex_num(s: &[u8]) -> Option<u32> {
 }
 
 /// Parse a frame line (`t`, `T`, `r`, `R`), without the terminating `\r`.
-pub fn parse_frame(line: &[u8]) -> Result<(CanFrame, Option<u16>), SlcanError> {
+pub(crate) fn parse_frame(line: &[u8]) -> Result<(CanFrame, Option<u16>), SlcanError> {
     let bad = || SlcanError::Malformed(String::from_utf8_lossy(line).into_owned());
     let (&kind, rest) = line.split_first().ok_or_else(bad)?;
     let (extended, rtr) = match kind {
@@ -171,7 +171,7 @@ pub fn parse_incoming(line: &[u8]) -> Result<Incoming, SlcanError> {
 }
 
 /// Parse one command line (without `\r`) sent by the host.
-pub fn parse_command(line: &[u8]) -> Result<Command, SlcanError> {
+pub(crate) fn parse_command(line: &[u8]) -> Result<Command, SlcanError> {
     let bad = || SlcanError::Malformed(String::from_utf8_lossy(line).into_owned());
     if line.len() > MAX_LINE {
         return Err(SlcanError::TooLong);
@@ -510,7 +510,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> RlgSource for SlcanRlg<S> {
         self.sync
     }
 
-    fn set_frame_tap(&mut self, tap: super::can_frame::FrameTap) {
+    fn set_frame_tap(&mut self, tap: crate::device::rlg::can_frame::FrameTap) {
         self.decoder.set_tap(tap);
     }
 }
