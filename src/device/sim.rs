@@ -22,9 +22,9 @@
 //!   timestamp is late by U(0, jitter);
 //! - garbage bytes: only on serial links of the virtual hardware (see `virtual_hw`).
 
+use super::file::{DeviceFile, FaultConfig, FrameLayout, SimClock, SimConfig};
 use super::rlg::can_frame::{CanFrame, RlgDecoder};
 use super::rlg::counter::StreamStats;
-use super::file::{DeviceFile, FaultConfig, FrameLayout, SimClock, SimConfig};
 use super::{
     BoxError, Direction, ErrorKind, GenericError, Identity, RlgSample, RlgSource, SyncMode,
     Turntable, TurntableLimits, TurntableStatus,
