@@ -54,7 +54,3 @@ pub use crate::model::Direction;
 
 /// Normalise an angle to [0, 360) degrees (the core's [`crate::model::wrap_deg_0_360`]).
 pub use crate::model::wrap_deg_0_360 as wrap_deg;
-
-// `sim.rs` names these as `super::can_frame` / `super::counter`; kept until its physics
-// unification (another branch) lands and its `use` lines can follow the move.
-use rlg::{can_frame, counter};
