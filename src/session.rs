@@ -549,6 +549,62 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
     }
 }
 
+/// Samples that can be read from the start, as often as needed: each [`pass`](Self::pass) is
+/// a fresh iterator over the same samples (the solvers make several passes).
+pub trait SampleSource {
+    type Iter<'a>: Iterator<Item = Result<Sample, InputError>>
+    where
+        Self: 'a;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError>;
+    /// The samples as one slice, when they are held in memory (a pass can then be split
+    /// between threads).
+    fn as_slice(&self) -> Option<&[Sample]> {
+        None
+    }
+}
+
+/// Iterates an in-memory slice as a sample source.
+pub struct SliceIter<'a>(std::slice::Iter<'a, Sample>);
+
+impl Iterator for SliceIter<'_> {
+    type Item = Result<Sample, InputError>;
+    #[inline(always)]
+    fn next(&mut self) -> Option<Self::Item> {
+        self.0.next().map(|s| Ok(*s))
+    }
+}
+
+impl SampleSource for &[Sample] {
+    type Iter<'a>
+        = SliceIter<'a>
+    where
+        Self: 'a;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        Ok(SliceIter(self.iter()))
+    }
+    fn as_slice(&self) -> Option<&[Sample]> {
+        Some(self)
+    }
+}
+
+impl SampleSource for Vec<Sample> {
+    type Iter<'a> = SliceIter<'a>;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        Ok(SliceIter(self.iter()))
+    }
+    fn as_slice(&self) -> Option<&[Sample]> {
+        Some(self)
+    }
+}
+
+/// A session on disk streams its samples file afresh on every pass.
+impl SampleSource for Session {
+    type Iter<'a> = SamplesReader<BufReader<File>>;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        self.samples()
+    }
+}
+
 /// Writes a session directory incrementally. Refuses to overwrite an existing session.
 pub struct SessionWriter {
     dir: PathBuf,

@@ -773,7 +773,7 @@ impl Iterator for Simulator {
 
 /// A scenario is a sample source that regenerates its samples on every pass, bit for bit:
 /// solvers can stream a day-long simulated session without holding it in memory or on disk.
-impl crate::solve::SampleSource for Scenario {
+impl crate::session::SampleSource for Scenario {
     type Iter<'a> = std::iter::Map<Simulator, fn(SimSample) -> Result<Sample, InputError>>;
     fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
         fn to_sample(s: SimSample) -> Result<Sample, InputError> {

@@ -22,6 +22,7 @@ use crate::error::InputError;
 use crate::model::{
     wrap_deg_0_360, EncoderError, Harmonic, ARCSEC_PER_RAD, RAD_PER_ARCSEC, S_PER_H,
 };
+pub use crate::session::{SampleSource, SliceIter};
 use crate::session::{Sample, Session, SessionMeta};
 use gls::{merge_chain, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
 use nalgebra::{DMatrix, DVector};
@@ -67,60 +68,6 @@ impl Default for SolveOptions {
             harmonics: None,
             residual_profile: false,
         }
-    }
-}
-
-/// Something that can be read from the start, as often as needed.
-pub trait SampleSource {
-    type Iter<'a>: Iterator<Item = Result<Sample, InputError>>
-    where
-        Self: 'a;
-    fn pass(&self) -> Result<Self::Iter<'_>, InputError>;
-    /// The samples as one slice, when they are held in memory (a pass can then be split
-    /// between threads).
-    fn as_slice(&self) -> Option<&[Sample]> {
-        None
-    }
-}
-
-/// Iterates an in-memory slice as a sample source.
-pub struct SliceIter<'a>(std::slice::Iter<'a, Sample>);
-
-impl Iterator for SliceIter<'_> {
-    type Item = Result<Sample, InputError>;
-    #[inline(always)]
-    fn next(&mut self) -> Option<Self::Item> {
-        self.0.next().map(|s| Ok(*s))
-    }
-}
-
-impl SampleSource for &[Sample] {
-    type Iter<'a>
-        = SliceIter<'a>
-    where
-        Self: 'a;
-    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
-        Ok(SliceIter(self.iter()))
-    }
-    fn as_slice(&self) -> Option<&[Sample]> {
-        Some(self)
-    }
-}
-
-impl SampleSource for Vec<Sample> {
-    type Iter<'a> = SliceIter<'a>;
-    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
-        Ok(SliceIter(self.iter()))
-    }
-    fn as_slice(&self) -> Option<&[Sample]> {
-        Some(self)
-    }
-}
-
-impl SampleSource for Session {
-    type Iter<'a> = crate::session::SamplesReader<std::io::BufReader<std::fs::File>>;
-    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
-        self.samples()
     }
 }
 
