@@ -1,0 +1,498 @@
+//! The GLS estimator: per-session preparation (span, noise, window), the joint fit over
+//! sessions, the η-iteration with estimated harmonics, and the [`Solution`].
+
+use super::gls::{solve_normal, IncrementNoise, NormalEquations};
+use super::noise::{arw_deg_per_sqrt_h, prior_diff_var};
+use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work};
+use super::preprocess::{Layout, Setup};
+use super::span::{whole_revolutions_deg, Span};
+use super::{
+    paper, HarmonicEstimate, Method, NoiseLevels, SampleSource, SessionInput, SessionResult,
+    Solution, SolveError, SolveOptions, MAX_HARMONICS,
+};
+use crate::model::{wrap_deg_0_360, EncoderError, Harmonic, ARCSEC_PER_RAD, S_PER_H};
+use nalgebra::{DMatrix, DVector};
+
+/// Sum two encoder error models (coefficients add per order).
+pub fn add_encoder_errors(a: &EncoderError, b: &EncoderError) -> EncoderError {
+    let mut out = a.clone();
+    out.a0_arcsec += b.a0_arcsec;
+    for h in &b.harmonics {
+        match out.harmonics.iter_mut().find(|x| x.k == h.k) {
+            Some(x) => {
+                x.sin_arcsec += h.sin_arcsec;
+                x.cos_arcsec += h.cos_arcsec;
+            }
+            None => out.harmonics.push(*h),
+        }
+    }
+    out.harmonics.sort_by_key(|h| h.k);
+    out
+}
+
+/// Solve one or more sessions of one setup.
+pub fn solve<S: SampleSource>(
+    inputs: &[SessionInput<S>],
+    opts: &SolveOptions,
+) -> Result<Solution, SolveError> {
+    if inputs.is_empty() {
+        return Err(SolveError::Singular("no sessions given".into()));
+    }
+    check_same_setup(inputs)?;
+    match opts.method {
+        Method::Paper => paper::solve_paper(inputs, opts),
+        Method::Gls => solve_gls(inputs, opts),
+    }
+}
+
+fn check_same_setup<S>(inputs: &[SessionInput<S>]) -> Result<(), SolveError> {
+    let first = &inputs[0];
+    for other in &inputs[1..] {
+        let same = first.meta.site.latitude_deg == other.meta.site.latitude_deg
+            && first.meta.rlg.sensitive_axis_elevation_deg
+                == other.meta.rlg.sensitive_axis_elevation_deg
+            && first.meta.rlg.axis_azimuth_offset_deg == other.meta.rlg.axis_azimuth_offset_deg
+            && first.meta.site.reference_azimuth_deg == other.meta.site.reference_azimuth_deg;
+        if !same {
+            return Err(SolveError::Data {
+                session: other.name.clone(),
+                message: format!(
+                    "its latitude, sensitive-axis elevation, axis offset or reference azimuth differs from {}: a joint solve needs one setup (the base must not have been turned)",
+                    first.name
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Per-session preparation: the span, the noise levels (from the session, or estimated from a
+/// first fit's residuals) and the whole-revolution window.
+fn prepare<S: SampleSource>(
+    input: &SessionInput<S>,
+    opts: &SolveOptions,
+    need_span: bool,
+    warnings: &mut Vec<String>,
+) -> Result<Work, SolveError> {
+    let setup = Setup::from_meta(&input.meta);
+    let q0 = prior_diff_var(&input.meta, &setup);
+    let known_arw = input.meta.rlg.angle_random_walk_deg_per_sqrt_h;
+    let prior = IncrementNoise {
+        arw_var_rad2_per_s: known_arw
+            .map(|n| crate::model::arw_rad_per_sqrt_s(n).powi(2))
+            .unwrap_or(0.0),
+        diff_var_rad2: q0,
+    };
+    let mut work = Work {
+        setup,
+        noise: prior,
+        noise_source: if known_arw.is_some() {
+            "session"
+        } else {
+            "estimated"
+        },
+        span: Span::default(),
+        span_known: true,
+        angle_limit_deg: None,
+    };
+    let layout = Layout {
+        harmonics: 0,
+        bias: true,
+        drift: opts.drift,
+    };
+    let cal = opts.calibration.as_ref();
+    let span = if known_arw.is_none() {
+        let (eq, span) = accumulate(input, &work, &layout, cal, prior, false)?;
+        let (x, _) = solve_normal(&eq.n, &eq.b).ok_or_else(|| SolveError::Data {
+            session: input.name.clone(),
+            message: format!(
+                "the fit is singular ({} samples: too few, or the table did not turn?)",
+                span.n
+            ),
+        })?;
+        let stats = residuals(input, &work, &layout, cal, &x)?;
+        match stats.estimate(q0) {
+            Some(est) => work.noise = est,
+            None => {
+                work.noise_source = "assumed none (too few samples to estimate)";
+                warnings.push(format!(
+                    "{}: too few samples ({}) to estimate the random walk; assuming none (σ is then optimistic)",
+                    input.name, span.n
+                ))
+            }
+        }
+        span
+    } else if need_span {
+        let mut span = Span::default();
+        for s in input.source.pass()? {
+            span.push(&s?);
+        }
+        span
+    } else {
+        // Nothing before the final pass needs the span: it is taken from that pass.
+        work.span_known = false;
+        Span::default()
+    };
+    if work.span_known {
+        check_span(&span, &input.name, warnings)?;
+    }
+    work.span = span;
+    Ok(work)
+}
+
+/// Checks on a session's samples: enough of them, and no pulse resonance.
+fn check_span(span: &Span, name: &str, warnings: &mut Vec<String>) -> Result<(), SolveError> {
+    if span.n < 3 {
+        return Err(SolveError::Data {
+            session: name.to_owned(),
+            message: format!("only {} samples: at least 3 are needed", span.n),
+        });
+    }
+    let (distance, q) = span.pulse_resonance();
+    if distance < 0.02 {
+        let what = if q == 1 {
+            "a near-whole number of".to_string()
+        } else {
+            format!("close to a whole number of 1/{q}")
+        };
+        warnings.push(format!(
+            "{name}: the table moves {what} pulses per sample ({:.3}); quantization error is then slow and not averaged out: change the rate by a few percent",
+            span.counts as f64 / (span.n - 1) as f64
+        ));
+    }
+    Ok(())
+}
+
+/// Harmonics the noise-estimation fit of a bidirectional solve removes from its residuals.
+const NOISE_HARMONICS: usize = 8;
+
+/// How a per-session layout maps into a joint parameter vector: the Earth and harmonic columns
+/// are shared, bias and drift are per session.
+struct JointLayout {
+    layout: Layout,
+    shared: usize,
+    local: usize,
+    sessions: usize,
+}
+
+impl JointLayout {
+    fn new(layout: Layout, sessions: usize) -> Self {
+        let shared = 2 + 2 * layout.harmonics;
+        JointLayout {
+            layout,
+            shared,
+            local: layout.columns() - shared,
+            sessions,
+        }
+    }
+
+    fn params(&self) -> usize {
+        self.shared + self.local * self.sessions
+    }
+
+    /// Index in the joint vector of column `j` of session `si`.
+    fn global(&self, si: usize, j: usize) -> usize {
+        if j < self.shared {
+            j
+        } else {
+            self.shared + si * self.local + (j - self.shared)
+        }
+    }
+
+    /// Session `si`'s parameter vector, in its own column order.
+    fn local(&self, x: &DVector<f64>, si: usize) -> DVector<f64> {
+        DVector::from_fn(self.layout.columns(), |j, _| x[self.global(si, j)])
+    }
+}
+
+/// Accumulate every session with its own noise and solve jointly.
+#[allow(clippy::type_complexity)]
+fn joint_fit<S: SampleSource>(
+    inputs: &[SessionInput<S>],
+    works: &[Work],
+    joint: &JointLayout,
+    compensation: Option<&EncoderError>,
+) -> Result<(DVector<f64>, DMatrix<f64>, Vec<(NormalEquations, Span)>), SolveError> {
+    let p = joint.params();
+    let cols = joint.layout.columns();
+    let mut big_n = DMatrix::zeros(p, p);
+    let mut big_b = DVector::zeros(p);
+    let mut per_session = Vec::with_capacity(works.len());
+    for (si, (input, work)) in inputs.iter().zip(works).enumerate() {
+        let (eq, span) = accumulate(input, work, &joint.layout, compensation, work.noise, true)?;
+        for i in 0..cols {
+            big_b[joint.global(si, i)] += eq.b[i];
+            for j in 0..cols {
+                big_n[(joint.global(si, i), joint.global(si, j))] += eq.n[(i, j)];
+            }
+        }
+        per_session.push((eq, span));
+    }
+    let (x, cov) = solve_normal(&big_n, &big_b).ok_or_else(|| {
+        SolveError::Singular(
+            "the regressors cannot be told apart (too little data, or a direction missing)".into(),
+        )
+    })?;
+    Ok((x, cov, per_session))
+}
+
+/// Restrict a session to whole revolutions, or warn that it is not made of them.
+fn apply_window(
+    work: &mut Work,
+    name: &str,
+    trim: bool,
+    warnings: &mut Vec<String>,
+) -> Result<(), SolveError> {
+    let revs = work.span.revolutions();
+    if trim {
+        if whole_revolutions_deg(revs) < 360.0 {
+            return Err(SolveError::Data {
+                session: name.to_owned(),
+                message: format!("only {revs:.3} revolutions: cannot trim to whole revolutions"),
+            });
+        }
+        work.angle_limit_deg = Some(whole_revolutions_deg(revs));
+    } else if (revs - revs.round()).abs() > 0.02 {
+        warnings.push(format!(
+            "{name}: {revs:.2} revolutions, not whole: unmodelled encoder harmonics leak into the azimuth (--whole-revolutions trims)"
+        ));
+    }
+    Ok(())
+}
+
+fn solve_gls<S: SampleSource>(
+    inputs: &[SessionInput<S>],
+    opts: &SolveOptions,
+) -> Result<Solution, SolveError> {
+    let mut warnings = Vec::new();
+    let need_span = inputs.len() > 1 || opts.whole_revolutions == Some(true);
+    let mut works = inputs
+        .iter()
+        .map(|input| prepare(input, opts, need_span, &mut warnings))
+        .collect::<Result<Vec<_>, _>>()?;
+
+    let has_cw = works.iter().any(|w| w.span.direction() == "cw");
+    let has_ccw = works.iter().any(|w| w.span.direction() == "ccw");
+    let trim = opts.whole_revolutions.unwrap_or(has_cw && has_ccw);
+    for (work, input) in works.iter_mut().zip(inputs) {
+        apply_window(work, &input.name, trim, &mut warnings)?;
+    }
+    let harmonics = opts
+        .harmonics
+        .unwrap_or(if has_cw && has_ccw { 1 } else { 0 });
+    if harmonics > 0 && !(has_cw && has_ccw) {
+        return Err(SolveError::Singular(format!(
+            "estimating {harmonics} encoder harmonic(s) needs sessions in both directions (cw and ccw); the first harmonic cannot be told from the Earth rate otherwise"
+        )));
+    }
+    if harmonics > MAX_HARMONICS {
+        return Err(SolveError::Singular(format!(
+            "{harmonics} harmonics asked for; at most {MAX_HARMONICS} are supported"
+        )));
+    }
+    let layout = Layout {
+        harmonics,
+        bias: true,
+        drift: opts.drift,
+    };
+    let joint = JointLayout::new(layout, works.len());
+
+    // With both directions, re-estimate the noise of sessions that do not state it from the
+    // residuals of a joint fit with NOISE_HARMONICS encoder harmonics: a fit without them
+    // leaves the encoder error in its residuals, where it passes for random walk.
+    if has_cw && has_ccw && works.iter().any(|w| w.noise_source == "estimated") {
+        let noise_layout = Layout {
+            harmonics: harmonics.max(NOISE_HARMONICS),
+            ..layout
+        };
+        let nj = JointLayout::new(noise_layout, works.len());
+        let (x, _, _) = joint_fit(inputs, &works, &nj, opts.calibration.as_ref())?;
+        for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
+            if work.noise_source != "estimated" {
+                continue;
+            }
+            let xs = nj.local(&x, si);
+            let stats = residuals(input, work, &noise_layout, opts.calibration.as_ref(), &xs)?;
+            if let Some(est) = stats.estimate(work.noise.diff_var_rad2) {
+                work.noise = est;
+            }
+        }
+    }
+
+    // Final pass(es). With harmonics, iterate once more with the estimate compensated, so the
+    // encoder error also leaves the regressor angle η.
+    let iterations = if harmonics > 0 { 2 } else { 1 };
+    let mut extra = EncoderError::default();
+    let mut last = None;
+    for _ in 0..iterations {
+        let compensation = match &opts.calibration {
+            Some(c) => add_encoder_errors(c, &extra),
+            None => extra.clone(),
+        };
+        let (x, cov, per_session) = joint_fit(inputs, &works, &joint, Some(&compensation))?;
+        // Fold the harmonic estimate into the compensation for the next iteration.
+        let step = EncoderError {
+            a0_arcsec: 0.0,
+            harmonics: (1..=harmonics)
+                .map(|k| Harmonic {
+                    k: k as u32,
+                    sin_arcsec: x[layout.harmonic_col(k)],
+                    cos_arcsec: x[layout.harmonic_col(k) + 1],
+                })
+                .collect(),
+        };
+        extra = add_encoder_errors(&extra, &step);
+        last = Some((x, cov, per_session));
+    }
+    let (x, cov, per_session) = last.ok_or_else(|| SolveError::Singular("no pass ran".into()))?;
+    for ((work, input), (_, span)) in works.iter_mut().zip(inputs).zip(&per_session) {
+        if !work.span_known {
+            check_span(span, &input.name, &mut warnings)?;
+            work.span = *span;
+            apply_window(work, &input.name, false, &mut warnings)?;
+        }
+    }
+    // The compensation the final fit's rows were built with (before its own step was folded in).
+    let extra_compensation = {
+        let last_step = EncoderError {
+            a0_arcsec: 0.0,
+            harmonics: (1..=harmonics)
+                .map(|k| Harmonic {
+                    k: k as u32,
+                    sin_arcsec: -x[layout.harmonic_col(k)],
+                    cos_arcsec: -x[layout.harmonic_col(k) + 1],
+                })
+                .collect(),
+        };
+        let e = add_encoder_errors(&extra, &last_step);
+        match &opts.calibration {
+            Some(c) => add_encoder_errors(c, &e),
+            None => e,
+        }
+    };
+
+    let (azimuth_deg, sigma_arcsec, amplitude) = azimuth_from(&x, &cov);
+    let mut sessions = Vec::new();
+    for (si, ((input, work), (eq, span))) in inputs.iter().zip(&works).zip(&per_session).enumerate()
+    {
+        let xs = joint.local(&x, si);
+        let rss = eq.unweighted_rss(&xs);
+        let bias = layout.bias_col().map(|c| xs[c].to_degrees() * S_PER_H);
+        let drift = layout
+            .drift_col()
+            .map(|c| xs[c].to_degrees() * S_PER_H * S_PER_H);
+        let complete = input.meta.is_complete();
+        if !complete {
+            warnings.push(format!(
+                "{}: the recording is marked incomplete",
+                input.name
+            ));
+        }
+        let residual_profile = if opts.residual_profile {
+            let kind = PassKind::Profile { x: &xs, bins: 72 };
+            match run_pass(input, work, &layout, Some(&extra_compensation), kind)? {
+                (PassOutput::Profile(p), _) => p,
+                _ => Vec::new(),
+            }
+        } else {
+            Vec::new()
+        };
+        sessions.push(SessionResult {
+            residual_profile,
+            name: input.name.clone(),
+            direction: span.direction().into(),
+            samples_used: span.n,
+            samples_total: work.span.n,
+            duration_s: span.t_last - span.t_first,
+            revolutions: span.revolutions(),
+            gyro_bias_deg_per_h: bias,
+            gyro_drift_deg_per_h2: drift,
+            residual_rms_arcsec: (rss / eq.rows.max(1) as f64).sqrt() * ARCSEC_PER_RAD,
+            noise: NoiseLevels {
+                arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(work.noise.arw_var_rad2_per_s),
+                quantization_sigma_arcsec: work.noise.diff_var_rad2.sqrt() * ARCSEC_PER_RAD,
+                source: work.noise_source.into(),
+            },
+            complete,
+        });
+    }
+    let encoder_harmonics = (1..=harmonics)
+        .map(|k| {
+            let c = layout.harmonic_col(k);
+            let h = extra.harmonics.iter().find(|h| h.k == k as u32);
+            HarmonicEstimate {
+                k: k as u32,
+                sin_arcsec: h.map_or(0.0, |h| h.sin_arcsec),
+                cos_arcsec: h.map_or(0.0, |h| h.cos_arcsec),
+                sin_sigma_arcsec: cov[(c, c)].sqrt(),
+                cos_sigma_arcsec: cov[(c + 1, c + 1)].sqrt(),
+            }
+        })
+        .collect();
+    Ok(finish(
+        Method::Gls,
+        inputs,
+        &works[0].setup,
+        azimuth_deg,
+        sigma_arcsec,
+        amplitude,
+        encoder_harmonics,
+        opts.calibration.is_some(),
+        sessions,
+        warnings,
+    ))
+}
+
+/// Azimuth (deg, [0,360)), its 1σ (arcsec) and the amplitude from `X = [A cosφ, A sinφ, …]`.
+pub(super) fn azimuth_from(x: &DVector<f64>, cov: &DMatrix<f64>) -> (f64, f64, f64) {
+    let (x1, x2) = (x[0], x[1]);
+    let a2 = x1 * x1 + x2 * x2;
+    let phi = x2.atan2(x1);
+    // Var φ = J C Jᵀ with J = [−x2, x1] / A².
+    let var =
+        (x2 * x2 * cov[(0, 0)] - 2.0 * x1 * x2 * cov[(0, 1)] + x1 * x1 * cov[(1, 1)]) / (a2 * a2);
+    (
+        wrap_deg_0_360(phi.to_degrees()),
+        var.max(0.0).sqrt() * ARCSEC_PER_RAD,
+        a2.sqrt(),
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(super) fn finish<S>(
+    method: Method,
+    inputs: &[SessionInput<S>],
+    setup: &Setup,
+    azimuth_deg: f64,
+    sigma_arcsec: f64,
+    amplitude: f64,
+    encoder_harmonics: Vec<HarmonicEstimate>,
+    calibration_applied: bool,
+    sessions: Vec<SessionResult>,
+    mut warnings: Vec<String>,
+) -> Solution {
+    let reference = inputs[0].meta.site.reference_azimuth_deg;
+    let expected = setup.expected_amplitude_rad_s;
+    let ratio = amplitude / expected;
+    if (ratio - 1.0).abs() > 0.05 {
+        warnings.push(format!(
+            "the fitted Earth-rate amplitude is {ratio:.3}× the expected ω_ie·cosL·cosθ: check the latitude, the axis elevation and the scale factor"
+        ));
+    }
+    Solution {
+        method,
+        azimuth_deg,
+        azimuth_sigma_arcsec: sigma_arcsec,
+        earth_amplitude_rad_per_s: amplitude,
+        expected_earth_amplitude_rad_per_s: expected,
+        earth_amplitude_ratio: ratio,
+        samples: sessions.iter().map(|s| s.samples_used).sum(),
+        reference_azimuth_deg: reference,
+        error_vs_reference_arcsec: reference
+            .map(|r| crate::model::wrap_deg_pm180(azimuth_deg - r) * 3600.0),
+        encoder_harmonics,
+        calibration_applied,
+        sessions,
+        warnings,
+    }
+}

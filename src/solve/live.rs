@@ -1,0 +1,59 @@
+//! The running estimate shown while a run records.
+
+use super::estimator::azimuth_from;
+use super::gls::{solve_normal, GlsAccumulator, IncrementNoise};
+use super::noise::prior_diff_var;
+use super::preprocess::{Layout, RowBuilder, Setup};
+use crate::model::EncoderError;
+use crate::session::{Sample, SessionMeta};
+
+/// A running azimuth estimate while a run records: the GLS accumulated sample by sample, with
+/// the noise the session states (or quantization only), solved on demand. For progress
+/// displays; the final result comes from [`solve`].
+pub struct LiveEstimate {
+    rows: RowBuilder,
+    acc: GlsAccumulator<5, 8>,
+    row: [f64; 8],
+}
+
+impl LiveEstimate {
+    /// `compensation`: the encoder calibration the final solve will apply.
+    pub fn new(meta: &SessionMeta, compensation: Option<EncoderError>) -> Self {
+        let setup = Setup::from_meta(meta);
+        let noise = IncrementNoise {
+            arw_var_rad2_per_s: meta
+                .rlg
+                .angle_random_walk_deg_per_sqrt_h
+                .map_or(0.0, |n| crate::model::arw_rad_per_sqrt_s(n).powi(2)),
+            diff_var_rad2: prior_diff_var(meta, &setup),
+        };
+        let layout = Layout {
+            harmonics: 0,
+            bias: true,
+            drift: true,
+        };
+        LiveEstimate {
+            rows: RowBuilder::new(setup, layout, compensation),
+            acc: GlsAccumulator::new(noise, false),
+            row: [0.0; 8],
+        }
+    }
+
+    #[inline]
+    pub fn push(&mut self, s: &Sample) {
+        if let Some(dt) = self.rows.push::<5, 8>(s, &mut self.row) {
+            self.acc.push::<false>(&self.row, dt);
+        }
+    }
+
+    /// Azimuth (deg) and formal σ (arcsec) so far, once the data can tell.
+    pub fn estimate(&self) -> Option<(f64, f64)> {
+        if self.acc.rows() < 100 {
+            return None;
+        }
+        let eq = self.acc.equations();
+        let (x, cov) = solve_normal(&eq.n, &eq.b)?;
+        let (az, sigma, _) = azimuth_from(&x, &cov);
+        Some((az, sigma))
+    }
+}

@@ -1,0 +1,597 @@
+//! One pass over a session: samples through the window, into rows, into a consumer (the
+//! whitening accumulator, residual statistics, the residual profile). The per-sample step and
+//! the row feed the hot loops pull from live here.
+
+use super::gls::{self, GlsAccumulator, IncrementNoise, NormalEquations};
+use super::noise::ResidualStats;
+use super::preprocess::{self, Layout, RowBuilder, Setup};
+use super::span::Span;
+use super::split::{accumulate_split, ChunkSetup};
+use super::{SampleSource, SessionInput, SolveError};
+use crate::error::InputError;
+use crate::model::{EncoderError, ARCSEC_PER_RAD};
+use crate::session::Sample;
+use nalgebra::DVector;
+
+/// Per-session working state of the GLS solve.
+pub(super) struct Work {
+    pub(super) setup: Setup,
+    pub(super) noise: IncrementNoise,
+    pub(super) noise_source: &'static str,
+    pub(super) span: Span,
+    /// Sample-count limit of the window (whole revolutions), if trimming.
+    pub(super) angle_limit_deg: Option<f64>,
+    /// False when the span was left to the final pass (one session, ARW known, no trimming).
+    pub(super) span_known: bool,
+}
+
+/// Call `$f::<M, P, _>(args)` with the const `M` = `$m` (row length: columns + 1) and `P` the
+/// row padded to whole 4-lane vectors.
+macro_rules! with_row_len {
+    ($m:expr, $f:ident ( $($arg:expr),* )) => {
+        match $m {
+            4 => $f::<4, 4, _>($($arg),*), 5 => $f::<5, 8, _>($($arg),*),
+            6 => $f::<6, 8, _>($($arg),*), 7 => $f::<7, 8, _>($($arg),*),
+            8 => $f::<8, 8, _>($($arg),*), 9 => $f::<9, 12, _>($($arg),*),
+            10 => $f::<10, 12, _>($($arg),*), 11 => $f::<11, 12, _>($($arg),*),
+            12 => $f::<12, 12, _>($($arg),*), 13 => $f::<13, 16, _>($($arg),*),
+            14 => $f::<14, 16, _>($($arg),*), 15 => $f::<15, 16, _>($($arg),*),
+            16 => $f::<16, 16, _>($($arg),*), 17 => $f::<17, 20, _>($($arg),*),
+            18 => $f::<18, 20, _>($($arg),*), 19 => $f::<19, 20, _>($($arg),*),
+            20 => $f::<20, 20, _>($($arg),*), 21 => $f::<21, 24, _>($($arg),*),
+            22 => $f::<22, 24, _>($($arg),*), 23 => $f::<23, 24, _>($($arg),*),
+            24 => $f::<24, 24, _>($($arg),*), 25 => $f::<25, 28, _>($($arg),*),
+            26 => $f::<26, 28, _>($($arg),*), 27 => $f::<27, 28, _>($($arg),*),
+            28 => $f::<28, 28, _>($($arg),*), 29 => $f::<29, 32, _>($($arg),*),
+            other => Err(SolveError::Singular(format!(
+                "a model with {} columns is not supported",
+                other - 1
+            ))),
+        }
+    };
+}
+
+/// What one pass over a session computes.
+pub(super) enum PassKind<'a> {
+    /// Whitened normal equations (and unweighted ones when `unweighted`).
+    Accumulate {
+        noise: IncrementNoise,
+        unweighted: bool,
+    },
+    /// Residual statistics against parameters `x`.
+    Residuals { x: &'a DVector<f64> },
+    /// Mean residual against table angle, in `bins` bins over a revolution.
+    Profile { x: &'a DVector<f64>, bins: usize },
+}
+
+pub(super) enum PassOutput {
+    Equations(NormalEquations),
+    Residuals(ResidualStats),
+    Profile(Vec<(f64, f64)>),
+}
+
+/// One pass over a session with a layout: preprocess, build rows, accumulate.
+pub(super) fn run_pass<S: SampleSource>(
+    input: &SessionInput<S>,
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    kind: PassKind<'_>,
+) -> Result<(PassOutput, Span), SolveError> {
+    with_row_len!(
+        layout.columns() + 1,
+        run_pass_m(input, work, layout, compensation, kind)
+    )
+}
+
+fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
+    input: &SessionInput<S>,
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    kind: PassKind<'_>,
+) -> Result<(PassOutput, Span), SolveError> {
+    let mut pass = RowPass::<M, P>::new(work, layout, compensation);
+    let out = match kind {
+        PassKind::Accumulate { noise, unweighted } => {
+            if let Some(samples) = input.source.as_slice() {
+                let setup = ChunkSetup {
+                    work,
+                    layout,
+                    compensation,
+                    noise,
+                    unweighted,
+                };
+                if let Some(r) = accumulate_split::<M, P>(samples, &setup) {
+                    let split = r?;
+                    tracing::debug!(
+                        chunks = split.chunks,
+                        rows_in_lanes = 4 * split.lane_steps,
+                        rows = split.equations.rows,
+                        "pass split"
+                    );
+                    return Ok((PassOutput::Equations(split.equations), split.span));
+                }
+            }
+            let mut acc = GlsAccumulator::<M, P>::new(noise, unweighted);
+            accumulate_rows(&mut pass, input.source.pass()?, &mut acc)?;
+            PassOutput::Equations(acc.equations())
+        }
+        PassKind::Residuals { x } => {
+            let mut stats = ResidualStats::new();
+            pass.run(&input.source, |v, dt, _| {
+                let mut r = v[M - 1];
+                for j in 0..M - 1 {
+                    r -= v[j] * x[j];
+                }
+                stats.push(r, dt);
+            })?;
+            PassOutput::Residuals(stats)
+        }
+        PassKind::Profile { x, bins } => {
+            // The cumulative residual is the gyro angle the model leaves unexplained; an encoder
+            // error f puts −sinθ·(f(α) − f(α₀)) there, so −R/sinθ shows f against angle.
+            let mut sum = vec![0.0; bins];
+            let mut n = vec![0u64; bins];
+            let mut cumulative = 0.0;
+            pass.run(&input.source, |v, _, angle_deg| {
+                let mut r = v[M - 1];
+                for j in 0..M - 1 {
+                    r -= v[j] * x[j];
+                }
+                cumulative += r;
+                let b = ((crate::model::wrap_deg_0_360(angle_deg) / 360.0 * bins as f64) as usize)
+                    .min(bins - 1);
+                sum[b] += cumulative;
+                n[b] += 1;
+            })?;
+            let width = 360.0 / bins as f64;
+            let scale = -ARCSEC_PER_RAD / work.setup.sin_theta;
+            let means: Vec<(f64, f64)> = (0..bins)
+                .filter(|&b| n[b] > 0)
+                .map(|b| ((b as f64 + 0.5) * width, sum[b] / n[b] as f64 * scale))
+                .collect();
+            let mean = means.iter().map(|p| p.1).sum::<f64>() / means.len().max(1) as f64;
+            PassOutput::Profile(means.into_iter().map(|(a, r)| (a, r - mean)).collect())
+        }
+    };
+    Ok((out, pass.span))
+}
+
+/// The per-pass state of row building, with the loop generic over what consumes the rows.
+pub(super) struct RowPass<const M: usize, const P: usize> {
+    pub(super) rows: RowBuilder,
+    pub(super) span: Span,
+    pub(super) limit_deg: f64,
+    /// Angle of the session's first sample (the window is measured from it), once seen.
+    pub(super) first_angle_deg: Option<f64>,
+    /// The pass reached the end of the window (and stopped there).
+    cut: bool,
+}
+
+impl<const M: usize, const P: usize> RowPass<M, P> {
+    pub(super) fn new(work: &Work, layout: &Layout, compensation: Option<&EncoderError>) -> Self {
+        RowPass {
+            rows: RowBuilder::new(work.setup.clone(), *layout, compensation.cloned()),
+            span: Span::default(),
+            limit_deg: work.angle_limit_deg.unwrap_or(f64::INFINITY),
+            first_angle_deg: None,
+            cut: false,
+        }
+    }
+
+    #[inline(always)]
+    pub(super) fn run<S: SampleSource>(
+        &mut self,
+        source: &S,
+        f: impl FnMut(&[f64; P], f64, f64),
+    ) -> Result<(), SolveError> {
+        self.run_iter(source.pass()?, &mut FnSink(f))
+    }
+
+    /// One sample through the pass ([`step`]).
+    #[inline(always)]
+    pub(super) fn step_one(&mut self, s: &Sample, row: &mut [f64; P]) -> Step {
+        let mut state = self.rows.state;
+        let r = step::<M, P>(
+            &self.rows,
+            &mut state,
+            &mut self.span,
+            &mut self.first_angle_deg,
+            self.limit_deg,
+            s,
+            row,
+        );
+        self.rows.state = state;
+        r
+    }
+
+    /// Feed samples until the window ends; `sink.row(row, dt, angle)` for every row.
+    #[inline(always)]
+    fn run_iter<I: Iterator<Item = Result<Sample, InputError>>>(
+        &mut self,
+        samples: I,
+        sink: &mut impl RowSink<P>,
+    ) -> Result<(), SolveError> {
+        let mut feed = Feed::new(self, samples);
+        let mut row = [0.0; P];
+        while let Some((dt, angle_deg)) = feed.next_row_m::<M, P>(&mut row) {
+            sink.row(&row, dt, angle_deg);
+        }
+        feed.finish(self)
+    }
+}
+
+/// A pass's samples turned into rows, one at a time: the solver's hot loop pulls from it. It
+/// works on copies of the pass's builder and span (put back by [`Feed::finish`]) so that,
+/// owned by the loop's function, they can live in registers.
+pub(super) struct Feed<I> {
+    rows: RowBuilder,
+    pub(super) span: Span,
+    first_angle_deg: Option<f64>,
+    limit_deg: f64,
+    cut: bool,
+    /// The samples ran out.
+    ended: bool,
+    failed: Option<InputError>,
+    samples: I,
+}
+
+impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
+    pub(super) fn new<const M: usize, const P: usize>(pass: &RowPass<M, P>, samples: I) -> Self {
+        Feed {
+            rows: pass.rows.clone(),
+            span: pass.span,
+            first_angle_deg: pass.first_angle_deg,
+            limit_deg: pass.limit_deg,
+            cut: false,
+            ended: false,
+            failed: None,
+            samples,
+        }
+    }
+
+    /// Put the state back into the pass; the first bad sample, if any, as the error.
+    fn finish<const M: usize, const P: usize>(
+        self,
+        pass: &mut RowPass<M, P>,
+    ) -> Result<(), SolveError> {
+        pass.rows = self.rows;
+        pass.span = self.span;
+        pass.first_angle_deg = self.first_angle_deg;
+        pass.cut |= self.cut;
+        match self.failed {
+            Some(e) => Err(e.into()),
+            None => Ok(()),
+        }
+    }
+
+    /// The pass's next sample; `None` at the end or at a bad sample (kept as the error).
+    #[inline(always)]
+    fn pull(&mut self) -> Option<Sample> {
+        match self.samples.next() {
+            Some(Ok(s)) => Some(s),
+            Some(Err(e)) => {
+                self.failed = Some(e);
+                None
+            }
+            None => {
+                self.ended = true;
+                None
+            }
+        }
+    }
+
+    /// Up to a block of rows (see [`gls::RowFeed::fill`]), with the builder's state and the
+    /// span held in locals (registers) for the block.
+    #[inline(always)]
+    pub(super) fn fill_m<const M: usize, const P: usize>(
+        &mut self,
+        rows: &mut [[f64; P]; gls::ROW_BLOCK],
+        dts_s: &mut [f64; gls::ROW_BLOCK],
+    ) -> usize {
+        if self.ended || self.cut || self.failed.is_some() {
+            return 0;
+        }
+        let mut state = self.rows.state;
+        let mut span = self.span;
+        let mut first_angle_deg = self.first_angle_deg;
+        let limit_deg = self.limit_deg;
+        let mut k = 0;
+        while k < gls::ROW_BLOCK {
+            let Some(s) = self.pull() else { break };
+            match step::<M, P>(
+                &self.rows,
+                &mut state,
+                &mut span,
+                &mut first_angle_deg,
+                limit_deg,
+                &s,
+                &mut rows[k],
+            ) {
+                Step::Row(dt) => {
+                    dts_s[k] = dt;
+                    k += 1;
+                }
+                Step::NoRow => {}
+                Step::Cut => {
+                    self.cut = true;
+                    break;
+                }
+            }
+        }
+        self.rows.state = state;
+        self.span = span;
+        self.first_angle_deg = first_angle_deg;
+        k
+    }
+
+    /// [`fill_m`](Self::fill_m), four rows at a time in vector lanes where the case is plain
+    /// ([`RowBuilder::push4_avx2`]), row by row otherwise.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(super) unsafe fn fill_m_avx2<const M: usize, const P: usize>(
+        &mut self,
+        rows: &mut [[f64; P]; gls::ROW_BLOCK],
+        dts_s: &mut [f64; gls::ROW_BLOCK],
+    ) -> usize {
+        if self.ended || self.cut || self.failed.is_some() {
+            return 0;
+        }
+        let mut state = self.rows.state;
+        let mut span = self.span;
+        let mut first_angle_deg = self.first_angle_deg;
+        let limit_deg = self.limit_deg;
+        let mut k = 0;
+        // Four samples at a time: each gives at most one row, so the block never overflows.
+        'block: while k + 4 <= gls::ROW_BLOCK {
+            // Up to four samples; whatever stops the pass ends the block after them.
+            let mut four = [Sample {
+                t_s: 0.0,
+                angle_deg: 0.0,
+                counts: 0,
+            }; 4];
+            let mut got = 0;
+            let mut stop = false;
+            while got < 4 {
+                match self.pull() {
+                    Some(s) => {
+                        four[got] = s;
+                        got += 1;
+                    }
+                    None => {
+                        stop = true;
+                        break;
+                    }
+                }
+            }
+            if got == 4 {
+                if let Some(a0) = first_angle_deg {
+                    let inside = four.iter().all(|s| (s.angle_deg - a0).abs() <= limit_deg);
+                    if inside
+                        && self.rows.push4_avx2::<M, P>(
+                            &mut state,
+                            &four,
+                            &mut rows[k..k + 4],
+                            &mut dts_s[k..k + 4],
+                        )
+                    {
+                        for s in &four {
+                            span.push(s);
+                        }
+                        k += 4;
+                        continue 'block;
+                    }
+                }
+            }
+            // Row by row.
+            for s in &four[..got] {
+                match step::<M, P>(
+                    &self.rows,
+                    &mut state,
+                    &mut span,
+                    &mut first_angle_deg,
+                    limit_deg,
+                    s,
+                    &mut rows[k],
+                ) {
+                    Step::Row(dt) => {
+                        dts_s[k] = dt;
+                        k += 1;
+                    }
+                    Step::NoRow => {}
+                    Step::Cut => {
+                        self.cut = true;
+                        break 'block;
+                    }
+                }
+            }
+            if stop {
+                break;
+            }
+        }
+        self.rows.state = state;
+        self.span = span;
+        self.first_angle_deg = first_angle_deg;
+        k
+    }
+
+    /// The next row of a pass whose rows are `M` long (padded to `P`).
+    #[inline(always)]
+    fn next_row_m<const M: usize, const P: usize>(
+        &mut self,
+        row: &mut [f64; P],
+    ) -> Option<(f64, f64)> {
+        if self.ended || self.cut || self.failed.is_some() {
+            return None;
+        }
+        loop {
+            let s = self.pull()?;
+            let mut state = self.rows.state;
+            let limit_deg = self.limit_deg;
+            let r = step::<M, P>(
+                &self.rows,
+                &mut state,
+                &mut self.span,
+                &mut self.first_angle_deg,
+                limit_deg,
+                &s,
+                row,
+            );
+            self.rows.state = state;
+            match r {
+                Step::Row(dt) => return Some((dt, s.angle_deg)),
+                Step::NoRow => {}
+                Step::Cut => {
+                    self.cut = true;
+                    return None;
+                }
+            }
+        }
+    }
+}
+
+/// What one sample did to a pass.
+pub(super) enum Step {
+    /// It gave a row of this interval (s).
+    Row(f64),
+    /// It was counted but gave no row (the pass's first sample).
+    NoRow,
+    /// It lies beyond the window: the pass ends before it.
+    Cut,
+}
+
+/// One sample through a pass: the window check (angles from the pass's first sample), the span,
+/// the row.
+#[inline(always)]
+fn step<const M: usize, const P: usize>(
+    rows: &RowBuilder,
+    state: &mut preprocess::RowState,
+    span: &mut Span,
+    first_angle_deg: &mut Option<f64>,
+    limit_deg: f64,
+    s: &Sample,
+    row: &mut [f64; P],
+) -> Step {
+    let a0 = *first_angle_deg.get_or_insert(s.angle_deg);
+    if (s.angle_deg - a0).abs() > limit_deg {
+        return Step::Cut;
+    }
+    span.push(s);
+    match rows.push_with::<M, P>(state, s, row) {
+        Some(dt) => Step::Row(dt),
+        None => Step::NoRow,
+    }
+}
+
+/// A [`Feed`] for rows of a fixed length `M`.
+struct FeedM<const M: usize, I>(Feed<I>);
+
+impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>> gls::RowFeed<P>
+    for FeedM<M, I>
+{
+    #[inline(always)]
+    fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)> {
+        self.0.next_row_m::<M, P>(row)
+    }
+
+    /// Out of line: one call per block, and the summing loop around it keeps its registers.
+    #[inline(never)]
+    fn fill(
+        &mut self,
+        rows: &mut [[f64; P]; gls::ROW_BLOCK],
+        dts_s: &mut [f64; gls::ROW_BLOCK],
+    ) -> usize {
+        self.0.fill_m::<M, P>(rows, dts_s)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>>
+    gls::RowFeedAvx2<P> for FeedM<M, I>
+{
+    #[target_feature(enable = "avx2,fma")]
+    #[inline(never)]
+    unsafe fn fill_avx2(
+        &mut self,
+        rows: &mut [[f64; P]; gls::ROW_BLOCK],
+        dts_s: &mut [f64; gls::ROW_BLOCK],
+    ) -> usize {
+        self.0.fill_m_avx2::<M, P>(rows, dts_s)
+    }
+}
+
+/// What a pass does with each row `v` (interval `dt_s`, table angle at its end).
+trait RowSink<const P: usize> {
+    fn row(&mut self, v: &[f64; P], dt_s: f64, angle_deg: f64);
+}
+
+/// A closure as a [`RowSink`].
+struct FnSink<F>(F);
+
+impl<const P: usize, F: FnMut(&[f64; P], f64, f64)> RowSink<P> for FnSink<F> {
+    #[inline(always)]
+    fn row(&mut self, v: &[f64; P], dt_s: f64, angle_deg: f64) {
+        (self.0)(v, dt_s, angle_deg)
+    }
+}
+
+/// Accumulate the rows of `samples` (the hot loop), with AVX2 vectors when the CPU has them
+/// (and AVX-512's extra registers).
+#[inline]
+pub(super) fn accumulate_rows<const M: usize, const P: usize>(
+    pass: &mut RowPass<M, P>,
+    samples: impl Iterator<Item = Result<Sample, InputError>>,
+    acc: &mut GlsAccumulator<M, P>,
+) -> Result<(), SolveError> {
+    let feed = FeedM::<M, _>(Feed::new(pass, samples));
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx2") && has!("fma") {
+            let feed = if has!("avx512f") && has!("avx512vl") {
+                // SAFETY: the CPU has the features the function is compiled for (checked above).
+                unsafe { acc.push_all_avx512(feed) }
+            } else {
+                // SAFETY: as above.
+                unsafe { acc.push_all_avx2(feed) }
+            };
+            return feed.0.finish(pass);
+        }
+    }
+    acc.push_all::<false, _>(feed).0.finish(pass)
+}
+
+/// An accumulate pass: the equations and the span.
+pub(super) fn accumulate<S: SampleSource>(
+    input: &SessionInput<S>,
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    noise: IncrementNoise,
+    unweighted: bool,
+) -> Result<(NormalEquations, Span), SolveError> {
+    let kind = PassKind::Accumulate { noise, unweighted };
+    match run_pass(input, work, layout, compensation, kind)? {
+        (PassOutput::Equations(e), span) => Ok((e, span)),
+        _ => Err(SolveError::Singular("internal: wrong pass".into())),
+    }
+}
+
+/// A residual pass against `x`: the residual statistics.
+pub(super) fn residuals<S: SampleSource>(
+    input: &SessionInput<S>,
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    x: &DVector<f64>,
+) -> Result<ResidualStats, SolveError> {
+    match run_pass(input, work, layout, compensation, PassKind::Residuals { x })? {
+        (PassOutput::Residuals(r), _) => Ok(r),
+        _ => Err(SolveError::Singular("internal: wrong pass".into())),
+    }
+}

@@ -1,0 +1,486 @@
+//! Unit tests of the passes: row feeds, split passes against one pass, residual sums, the
+//! live estimate and the noise estimate. Fixtures come from the simulator.
+
+use super::gls::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
+use super::noise::ResidualStats;
+use super::passes::{accumulate_rows, Feed, RowPass, Work};
+use super::preprocess::{Layout, Setup};
+use super::span::Span;
+use super::split::{accumulate_split, ChunkSetup, Split};
+use super::{solve, LiveEstimate, SessionInput, SolveOptions};
+use crate::session::Sample;
+use rand::{Rng, SeedableRng};
+
+/// All rows of a pass, through the portable `fill` or the four-lane one.
+fn rows_of<const M: usize, const P: usize>(
+    work: &Work,
+    samples: &[Sample],
+    vector: bool,
+) -> (Vec<[f64; P]>, Vec<f64>, Span) {
+    let layout = Layout::with_bias_for_row_len(M);
+    let pass = RowPass::<M, P>::new(work, &layout, None);
+    let mut feed = Feed::new(&pass, samples.iter().map(|s| Ok(*s)));
+    let (mut rows, mut dts) = (vec![], vec![]);
+    let mut block = [[0.0; P]; gls::ROW_BLOCK];
+    let mut block_dts = [0.0; gls::ROW_BLOCK];
+    loop {
+        let k = if vector {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the caller checked the CPU.
+            unsafe {
+                feed.fill_m_avx2::<M, P>(&mut block, &mut block_dts)
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            feed.fill_m::<M, P>(&mut block, &mut block_dts)
+        } else {
+            feed.fill_m::<M, P>(&mut block, &mut block_dts)
+        };
+        if k == 0 {
+            break;
+        }
+        rows.extend_from_slice(&block[..k]);
+        dts.extend_from_slice(&block_dts[..k]);
+    }
+    (rows, dts, feed.span)
+}
+
+/// The four-lane row builder gives the row-by-row builder's rows to rounding, with and
+/// without drift and mount offset, over re-anchoring points and a trimmed window.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn four_lane_rows_match_row_by_row() {
+    use std::arch::is_x86_feature_detected as has;
+    if !(has!("avx2") && has!("fma")) {
+        eprintln!("no AVX2 + FMA here: nothing to compare");
+        return;
+    }
+    fn compare<const M: usize, const P: usize>(work: &Work, samples: &[Sample]) {
+        let (ra, da, sa) = rows_of::<M, P>(work, samples, false);
+        let (rb, db, sb) = rows_of::<M, P>(work, samples, true);
+        assert_eq!(ra.len(), rb.len(), "M = {M}");
+        assert_eq!((sa.n, sa.counts, sa.t_last), (sb.n, sb.counts, sb.t_last));
+        for j in 0..M {
+            let scale = ra.iter().map(|r| r[j].abs()).fold(0.0, f64::max);
+            for (i, (a, b)) in ra.iter().zip(&rb).enumerate() {
+                assert!(
+                    (a[j] - b[j]).abs() <= 1e-12 * scale,
+                    "M = {M}, row {i}, column {j}: {} vs {}",
+                    a[j],
+                    b[j]
+                );
+            }
+        }
+        assert!(da.iter().zip(&db).all(|(a, b)| (a - b).abs() <= 1e-15));
+    }
+    for (psi_deg, limit_deg) in [(0.0, None), (7.5, None), (0.0, Some(100.0))] {
+        let mut sc = crate::simulate::Scenario::default();
+        sc.sampling.duration_s = 12.0;
+        sc.rlg.axis_azimuth_offset_deg = psi_deg;
+        let samples = simulated(&sc);
+        let work = Work {
+            setup: Setup::from_meta(&sc.session_meta()),
+            noise: IncrementNoise {
+                arw_var_rad2_per_s: 0.0,
+                diff_var_rad2: 1.0,
+            },
+            noise_source: "test",
+            span: Span::default(),
+            angle_limit_deg: limit_deg,
+            span_known: true,
+        };
+        compare::<5, 8>(&work, &samples);
+        compare::<4, 4>(&work, &samples);
+    }
+}
+
+/// The samples of a simulated run.
+fn simulated(sc: &crate::simulate::Scenario) -> Vec<Sample> {
+    crate::simulate::Simulator::new(sc)
+        .map(|s| s.sample())
+        .collect()
+}
+
+/// A pass's working state for a simulated run, with the noise and window given.
+fn test_work(
+    sc: &crate::simulate::Scenario,
+    noise: IncrementNoise,
+    angle_limit_deg: Option<f64>,
+) -> Work {
+    Work {
+        setup: Setup::from_meta(&sc.session_meta()),
+        noise,
+        noise_source: "test",
+        span: Span::default(),
+        angle_limit_deg,
+        span_known: true,
+    }
+}
+
+/// A pass split into chunks (in vector lanes where it can) gives the one-pass equations
+/// to rounding and the same span: with and without drift, mount offset, either direction,
+/// over steps the lanes do not take, with a trimmed window, and without random walk (two
+/// chunks, no lanes).
+#[test]
+fn split_pass_matches_one_pass() {
+    struct Case {
+        name: &'static str,
+        drift: bool,
+        psi_deg: f64,
+        ccw: bool,
+        /// Random walk σ² (rad²/s).
+        arw: f64,
+        glitches: bool,
+        limit_deg: Option<f64>,
+        /// Sampling period (s), run length (s), rate (°/s).
+        period_s: f64,
+        duration_s: f64,
+        rate_dps: f64,
+    }
+    let base = Case {
+        name: "plain",
+        drift: true,
+        psi_deg: 0.0,
+        ccw: false,
+        arw: 2.0e-12,
+        glitches: false,
+        limit_deg: None,
+        period_s: 0.001,
+        duration_s: 90.0,
+        rate_dps: 10.0,
+    };
+    let cases = [
+        Case { ..base },
+        Case {
+            name: "no drift, offset, ccw",
+            drift: false,
+            psi_deg: 7.5,
+            ccw: true,
+            ..base
+        },
+        Case {
+            name: "glitches",
+            glitches: true,
+            ..base
+        },
+        Case {
+            name: "window",
+            limit_deg: Some(600.0),
+            ..base
+        },
+        Case {
+            name: "no random walk",
+            arw: 0.0,
+            ..base
+        },
+        // σ²T/q ≈ 0.02 over a chunk of 11 s: just above the floor for lanes.
+        Case {
+            name: "little random walk",
+            arw: 8.0e-16,
+            ..base
+        },
+        // 30 °/s at 100 Hz: every step too large for the lanes; the block loops take over.
+        Case {
+            name: "steps too large",
+            period_s: 0.01,
+            duration_s: 600.0,
+            rate_dps: 30.0,
+            ..base
+        },
+    ];
+    for case in cases {
+        let mut sc = crate::simulate::Scenario::default();
+        sc.sampling.duration_s = case.duration_s;
+        sc.sampling.period_s = case.period_s;
+        sc.turntable.rate_dps = case.rate_dps;
+        sc.rlg.axis_azimuth_offset_deg = case.psi_deg;
+        if case.ccw {
+            sc.turntable.direction = crate::simulate::Direction::Ccw;
+        }
+        let mut samples = simulated(&sc);
+        if case.glitches {
+            // A jump the lanes leave to the row-by-row builder, and an outsize count.
+            let sign = if case.ccw { -1.0 } else { 1.0 };
+            for s in &mut samples[30_001..] {
+                s.angle_deg += 0.5 * sign;
+            }
+            samples[61_234].counts += 1 << 26;
+        }
+        let noise = IncrementNoise {
+            arw_var_rad2_per_s: case.arw,
+            diff_var_rad2: 4.3e-13,
+        };
+        let work = test_work(&sc, noise, case.limit_deg);
+        let layout = Layout {
+            harmonics: 0,
+            bias: true,
+            drift: case.drift,
+        };
+        compare_split(
+            case.name,
+            &samples,
+            &work,
+            &layout,
+            !case.glitches,
+            (case.period_s == 0.001).then_some(case.arw > 0.0),
+        );
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(10))]
+
+    /// The same for random runs: rate, direction, mount offset, drift column, noise level
+    /// given to the solver, jumps, outsize counts and a gap in time anywhere, a window or
+    /// none.
+    #[test]
+    fn split_pass_matches_one_pass_for_random_runs(
+        samples_n in 57_000usize..66_000,
+        rate_dps in 3.0f64..30.0,
+        ccw: bool,
+        psi_deg in -180.0f64..180.0,
+        drift: bool,
+        log_arw in -16.0f64..-10.0,
+        jumps in proptest::collection::vec((0.0f64..1.0, 0.05f64..2.0), 0..3),
+        outsize in proptest::collection::vec(0.0f64..1.0, 0..2),
+        gap in proptest::option::of((0.0f64..1.0, 0.01f64..100.0)),
+        window_fraction in proptest::option::of(0.93f64..1.0),
+    ) {
+        let mut sc = crate::simulate::Scenario::default();
+        sc.sampling.duration_s = (samples_n - 1) as f64 * sc.sampling.period_s;
+        sc.turntable.rate_dps = rate_dps;
+        sc.rlg.axis_azimuth_offset_deg = psi_deg;
+        sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.003;
+        if ccw {
+            sc.turntable.direction = crate::simulate::Direction::Ccw;
+        }
+        let mut samples = simulated(&sc);
+        let n = samples.len();
+        let sign = if ccw { -1.0 } else { 1.0 };
+        for &(at, deg) in &jumps {
+            for s in &mut samples[1 + (at * (n - 2) as f64) as usize..] {
+                s.angle_deg += sign * deg;
+            }
+        }
+        for &at in &outsize {
+            samples[1 + (at * (n - 2) as f64) as usize].counts += 1 << 25;
+        }
+        if let Some((at, gap_s)) = gap {
+            for s in &mut samples[1 + (at * (n - 2) as f64) as usize..] {
+                s.t_s += gap_s;
+            }
+        }
+        let span_deg = (samples[n - 1].angle_deg - samples[0].angle_deg).abs();
+        let noise = IncrementNoise {
+            arw_var_rad2_per_s: 10f64.powf(log_arw),
+            diff_var_rad2: 4.3e-13,
+        };
+        let work = test_work(&sc, noise, window_fraction.map(|f| f * span_deg));
+        let layout = Layout { harmonics: 0, bias: true, drift };
+        // Lanes where a chunk of an eighth has walk enough (a window makes it shorter:
+        // no claim then).
+        let chunk_s = (samples[n - 1].t_s - samples[0].t_s) / 8.0;
+        let enough = noise.arw_var_rad2_per_s * chunk_s
+            >= gls::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
+        let expect = (window_fraction.is_none() && gap.is_none() && enough).then_some(true);
+        let clean = jumps.is_empty() && outsize.is_empty();
+        compare_split("random run", &samples, &work, &layout, clean, expect);
+    }
+}
+
+/// Check that the split pass of `samples` gives the one-pass equations, solution, span
+/// and (for `clean` data) residual RMS; `expect_lanes`: whether the lanes must have taken
+/// it. Data with outliers (jumps, outsize counts) are not `clean`: the outliers pull the
+/// solution off, and rounding grows with it.
+fn compare_split(
+    name: &str,
+    samples: &[Sample],
+    work: &Work,
+    layout: &Layout,
+    clean: bool,
+    expect_lanes: Option<bool>,
+) {
+    // Outliers pull the solution far off, and rounding scales with it.
+    let (tol, rel) = if clean { (1e-6, 0.0) } else { (1e-4, 1e-8) };
+    fn both<const M: usize, const P: usize>(
+        samples: &[Sample],
+        work: &Work,
+        layout: &Layout,
+        noise: IncrementNoise,
+    ) -> (NormalEquations, Span, Split) {
+        let mut pass = RowPass::<M, P>::new(work, layout, None);
+        let mut acc = GlsAccumulator::<M, P>::new(noise, true);
+        accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
+        let setup = ChunkSetup {
+            work,
+            layout,
+            compensation: None,
+            noise,
+            unweighted: true,
+        };
+        let split = accumulate_split::<M, P>(samples, &setup)
+            .expect("long enough to split")
+            .unwrap();
+        (acc.equations(), pass.span, split)
+    }
+    let (one, span, split) = if layout.drift {
+        both::<5, 8>(samples, work, layout, work.noise)
+    } else {
+        both::<4, 4>(samples, work, layout, work.noise)
+    };
+    let rows = one.rows;
+    assert_eq!(split.equations.rows, rows, "{name}");
+    assert_eq!(
+        (span.n, span.counts, span.t_first, span.t_last),
+        (
+            split.span.n,
+            split.span.counts,
+            split.span.t_first,
+            split.span.t_last
+        ),
+        "{name}"
+    );
+    assert_eq!(span.angle_last_deg, split.span.angle_last_deg, "{name}");
+    // The lanes took (nearly) every row where they could.
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if let Some(true) = expect_lanes {
+            assert!(split.chunks >= 4, "{name}: {} chunks", split.chunks);
+            assert!(
+                4 * split.lane_steps + 64 >= rows,
+                "{name}: {} lane steps for {rows} rows",
+                split.lane_steps
+            );
+        } else if let Some(false) = expect_lanes {
+            assert!(split.chunks <= 2, "{name}: {} chunks", split.chunks);
+        }
+    }
+    let p = one.n.nrows();
+    for i in 0..p {
+        for j in 0..p {
+            let scale = (one.n[(i, i)] * one.n[(j, j)]).sqrt();
+            let d = (one.n[(i, j)] - split.equations.n[(i, j)]).abs();
+            assert!(
+                d <= 1e-9 * scale,
+                "{name}: N[{i},{j}] {} vs {}",
+                one.n[(i, j)],
+                split.equations.n[(i, j)]
+            );
+        }
+    }
+    let (x1, cov) = solve_normal(&one.n, &one.b).unwrap();
+    let (x2, _) = solve_normal(&split.equations.n, &split.equations.b).unwrap();
+    for i in 0..p {
+        let sigma = cov[(i, i)].sqrt();
+        assert!(
+            (x1[i] - x2[i]).abs() <= tol * sigma + rel * x1[i].abs(),
+            "{name}: x[{i}] {} vs {} (σ {sigma})",
+            x1[i],
+            x2[i]
+        );
+    }
+    // The residual sums are over every row in both.
+    let (r1, r2) = (one.unweighted_rss(&x1), split.equations.unweighted_rss(&x2));
+    assert!((r1 / r2 - 1.0).abs() < 1e-6, "{name}: RSS {r1} vs {r2}");
+}
+
+/// The residual RSS is the sum over every row, exactly, through the split pass: near a
+/// pulse resonance (72.0 and 38.5 pulses a sample: the quantization residual is a few rare
+/// one-pulse jumps, or alternates) and across a gap in time (one row of a minute). A
+/// subsample of rows gets these wrong (by 7 % at 72.0 pulses a sample with every 8th row).
+#[test]
+fn residual_rss_is_the_sum_over_every_row() {
+    for (rate_dps, gap_s) in [(18.64, 0.0), (9.967, 0.0), (10.0, 60.0)] {
+        let mut sc = crate::simulate::Scenario::default();
+        sc.sampling.duration_s = 90.0;
+        sc.turntable.rate_dps = rate_dps;
+        let mut samples = simulated(&sc);
+        for s in &mut samples[20_003..] {
+            s.t_s += gap_s;
+        }
+        let noise = IncrementNoise {
+            arw_var_rad2_per_s: 2e-12,
+            diff_var_rad2: 4.3e-13,
+        };
+        let work = test_work(&sc, noise, None);
+        let layout = Layout::with_bias_for_row_len(4);
+        let setup = ChunkSetup {
+            work: &work,
+            layout: &layout,
+            compensation: None,
+            noise,
+            unweighted: true,
+        };
+        let split = accumulate_split::<4, 4>(&samples, &setup).unwrap().unwrap();
+        let eq = split.equations;
+        let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
+        let mut direct = 0.0;
+        let mut pass = RowPass::<4, 4>::new(&work, &layout, None);
+        pass.run(&samples, |v, _, _| {
+            let r = v[3] - v[0] * x[0] - v[1] * x[1] - v[2] * x[2];
+            direct += r * r;
+        })
+        .unwrap();
+        let rss = eq.unweighted_rss(&x);
+        assert!(
+            (rss / direct - 1.0).abs() < 1e-6,
+            "{rate_dps} °/s, gap {gap_s} s: RSS {rss} from the sums, {direct} row by row"
+        );
+    }
+}
+
+/// The live estimate, fed the whole run, is the final solve (same noise, same model).
+#[test]
+fn live_estimate_converges_to_the_solve() {
+    let mut sc = crate::simulate::Scenario::default();
+    sc.sampling.duration_s = 72.0;
+    sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.003;
+    sc.rlg.declare_arw_in_session = true;
+    let samples = simulated(&sc);
+    let mut live = LiveEstimate::new(&sc.session_meta(), None);
+    assert!(live.estimate().is_none());
+    for s in &samples {
+        live.push(s);
+    }
+    let (az, sigma) = live.estimate().unwrap();
+    let input = SessionInput {
+        name: "x".into(),
+        meta: sc.session_meta(),
+        source: samples,
+    };
+    let sol = solve(&[input], &SolveOptions::default()).unwrap();
+    assert!(
+        (az - sol.azimuth_deg).abs() < 1e-9,
+        "{az} vs {}",
+        sol.azimuth_deg
+    );
+    assert!((sigma / sol.azimuth_sigma_arcsec - 1.0).abs() < 1e-6);
+}
+
+/// Residuals made of white noise (variance s per sample) plus differenced white noise
+/// (variance q): the block-variance estimate recovers s.
+#[test]
+fn noise_estimate_separates_random_walk_from_quantization() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    for (s, q) in [
+        (7.6e-16f64, 4.26e-13f64),
+        (1e-14, 4.26e-13),
+        (0.0, 4.26e-13),
+    ] {
+        let mut stats = ResidualStats::new();
+        let mut e_prev: f64 = rng.sample(rand_distr::StandardNormal);
+        for _ in 0..600_000 {
+            let w: f64 = rng.sample(rand_distr::StandardNormal);
+            let e: f64 = rng.sample(rand_distr::StandardNormal);
+            let r = w * f64::sqrt(s) + (e - e_prev) * q.sqrt();
+            e_prev = e;
+            stats.push(r, 0.001);
+        }
+        let est = stats.estimate(q).unwrap();
+        let s_est = est.arw_var_rad2_per_s * 0.001;
+        if s > 0.0 {
+            assert!((s_est / s - 1.0).abs() < 0.3, "s {s_est} vs {s}");
+        } else {
+            assert!(s_est < 2e-17, "s {s_est}");
+        }
+    }
+}
