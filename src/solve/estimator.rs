@@ -1,11 +1,11 @@
 //! The GLS estimator: per-session preparation (span, noise, window), the joint fit over
 //! sessions, the η-iteration with estimated harmonics, and the [`Solution`].
 
-use super::gls::{solve_normal, IncrementNoise, NormalEquations};
 use super::noise::{arw_deg_per_sqrt_h, prior_diff_var};
 use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work};
 use super::preprocess::{Layout, Setup};
 use super::span::{whole_revolutions_deg, Span};
+use super::whitening::{solve_normal, IncrementNoise, NormalEquations};
 use super::{
     paper, HarmonicEstimate, Method, NoiseLevels, SampleSource, SessionInput, SessionResult,
     Solution, SolveError, SolveOptions, MAX_HARMONICS,

@@ -3,7 +3,7 @@
 //! Lane ℓ carries chunk ℓ's own recursion: its row builder's previous sample and half-angle
 //! phasor, its whitening (leading minors, gain, previous whitened row) and its sums. One step
 //! takes the next sample of every chunk, builds the four rows, whitens and sums them, with no
-//! shuffle between lanes: the lanes never meet until [`super::gls::merge_chain`] joins the
+//! shuffle between lanes: the lanes never meet until [`super::whitening::merge_chain`] joins the
 //! chunks. Rows, whitening and sums are those of [`RowBuilder::push`] and
 //! [`GlsAccumulator::push`], to rounding, so a pass gives the same equations either way.
 //!
@@ -16,8 +16,8 @@
 // Index loops over fixed-size rows are how the loops unroll into register code.
 #![allow(clippy::needless_range_loop)]
 
-use super::gls::GlsAccumulator;
 use super::preprocess::{RowBuilder, RowState};
+use super::whitening::GlsAccumulator;
 use crate::session::Sample;
 
 /// One lane: a chunk's builder state, its accumulator and the samples it takes next.
@@ -437,8 +437,8 @@ unsafe fn advance_avx512<const M: usize, const P: usize, const COUPLED: bool>(
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
     use super::*;
-    use crate::solve::gls::IncrementNoise;
     use crate::solve::preprocess::{Layout, Setup};
+    use crate::solve::whitening::IncrementNoise;
 
     /// The AVX2 and AVX-512 builds of the kernel are the same arithmetic: the same sums to
     /// the bit, with and without the coupling columns, and the steps they take stop at the

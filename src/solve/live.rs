@@ -1,9 +1,9 @@
 //! The running estimate shown while a run records.
 
 use super::estimator::azimuth_from;
-use super::gls::{solve_normal, GlsAccumulator, IncrementNoise};
 use super::noise::prior_diff_var;
 use super::preprocess::{Layout, RowBuilder, Setup};
+use super::whitening::{solve_normal, GlsAccumulator, IncrementNoise};
 use crate::model::EncoderError;
 use crate::session::{Sample, SessionMeta};
 

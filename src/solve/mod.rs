@@ -3,7 +3,7 @@
 //! * [`Method::Paper`]: the paper's eqs. (5)–(7) exactly — plain least squares of `Y` on
 //!   `[cos η, −sin η]`, `φ = atan2(X2, X1)`. Kept for comparison with the paper.
 //! * [`Method::Gls`] (default): generalized least squares with the angle-random-walk plus
-//!   quantization covariance ([`gls`]), exact interval averaging (`sinc`), gyro bias and drift
+//!   quantization covariance ([`whitening`]), exact interval averaging (`sinc`), gyro bias and drift
 //!   regressors, noise levels from the session or estimated from the data, optional trimming to
 //!   whole revolutions. Several sessions of one setup are solved jointly; when they include both
 //!   directions, the encoder's first harmonic (or more) is estimated with the azimuth.
@@ -16,7 +16,6 @@
 
 mod api;
 mod estimator;
-pub mod gls;
 mod lanes;
 mod live;
 mod noise;
@@ -27,6 +26,7 @@ mod span;
 mod split;
 #[cfg(test)]
 mod tests;
+pub mod whitening;
 
 pub use crate::session::{SampleSource, SliceIter};
 pub use api::{

@@ -1,8 +1,8 @@
 //! Noise levels: the white (quantization + encoder) variance the metadata implies, and the
 //! angle random walk estimated from a fit's residuals by block variances.
 
-use super::gls::IncrementNoise;
 use super::preprocess::Setup;
+use super::whitening::IncrementNoise;
 use crate::model::{RAD_PER_ARCSEC, S_PER_H};
 use crate::session::SessionMeta;
 

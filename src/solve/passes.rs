@@ -2,11 +2,11 @@
 //! whitening accumulator, residual statistics, the residual profile). The per-sample step and
 //! the row feed the hot loops pull from live here.
 
-use super::gls::{self, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::noise::ResidualStats;
 use super::preprocess::{self, Layout, RowBuilder, Setup};
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup};
+use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::{SampleSource, SessionInput, SolveError};
 use crate::error::InputError;
 use crate::model::{EncoderError, ARCSEC_PER_RAD};
@@ -282,13 +282,13 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         }
     }
 
-    /// Up to a block of rows (see [`gls::RowFeed::fill`]), with the builder's state and the
+    /// Up to a block of rows (see [`whitening::RowFeed::fill`]), with the builder's state and the
     /// span held in locals (registers) for the block.
     #[inline(always)]
     pub(super) fn fill_m<const M: usize, const P: usize>(
         &mut self,
-        rows: &mut [[f64; P]; gls::ROW_BLOCK],
-        dts_s: &mut [f64; gls::ROW_BLOCK],
+        rows: &mut [[f64; P]; whitening::ROW_BLOCK],
+        dts_s: &mut [f64; whitening::ROW_BLOCK],
     ) -> usize {
         if self.ended || self.cut || self.failed.is_some() {
             return 0;
@@ -298,7 +298,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         let mut first_angle_deg = self.first_angle_deg;
         let limit_deg = self.limit_deg;
         let mut k = 0;
-        while k < gls::ROW_BLOCK {
+        while k < whitening::ROW_BLOCK {
             let Some(s) = self.pull() else { break };
             match step::<M, P>(
                 &self.rows,
@@ -336,8 +336,8 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
     #[inline]
     pub(super) unsafe fn fill_m_avx2<const M: usize, const P: usize>(
         &mut self,
-        rows: &mut [[f64; P]; gls::ROW_BLOCK],
-        dts_s: &mut [f64; gls::ROW_BLOCK],
+        rows: &mut [[f64; P]; whitening::ROW_BLOCK],
+        dts_s: &mut [f64; whitening::ROW_BLOCK],
     ) -> usize {
         if self.ended || self.cut || self.failed.is_some() {
             return 0;
@@ -348,7 +348,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         let limit_deg = self.limit_deg;
         let mut k = 0;
         // Four samples at a time: each gives at most one row, so the block never overflows.
-        'block: while k + 4 <= gls::ROW_BLOCK {
+        'block: while k + 4 <= whitening::ROW_BLOCK {
             // Up to four samples; whatever stops the pass ends the block after them.
             let mut four = [Sample {
                 t_s: 0.0,
@@ -491,8 +491,8 @@ fn step<const M: usize, const P: usize>(
 /// A [`Feed`] for rows of a fixed length `M`.
 struct FeedM<const M: usize, I>(Feed<I>);
 
-impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>> gls::RowFeed<P>
-    for FeedM<M, I>
+impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>>
+    whitening::RowFeed<P> for FeedM<M, I>
 {
     #[inline(always)]
     fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)> {
@@ -503,8 +503,8 @@ impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputErro
     #[inline(never)]
     fn fill(
         &mut self,
-        rows: &mut [[f64; P]; gls::ROW_BLOCK],
-        dts_s: &mut [f64; gls::ROW_BLOCK],
+        rows: &mut [[f64; P]; whitening::ROW_BLOCK],
+        dts_s: &mut [f64; whitening::ROW_BLOCK],
     ) -> usize {
         self.0.fill_m::<M, P>(rows, dts_s)
     }
@@ -512,14 +512,14 @@ impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputErro
 
 #[cfg(target_arch = "x86_64")]
 impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>>
-    gls::RowFeedAvx2<P> for FeedM<M, I>
+    whitening::RowFeedAvx2<P> for FeedM<M, I>
 {
     #[target_feature(enable = "avx2,fma")]
     #[inline(never)]
     unsafe fn fill_avx2(
         &mut self,
-        rows: &mut [[f64; P]; gls::ROW_BLOCK],
-        dts_s: &mut [f64; gls::ROW_BLOCK],
+        rows: &mut [[f64; P]; whitening::ROW_BLOCK],
+        dts_s: &mut [f64; whitening::ROW_BLOCK],
     ) -> usize {
         self.0.fill_m_avx2::<M, P>(rows, dts_s)
     }

@@ -2,11 +2,11 @@
 //! side in vector lanes ([`lanes`]) where the model is plain, merged exactly
 //! ([`merge_chain`]).
 
-use super::gls::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::lanes;
 use super::passes::{accumulate_rows, RowPass, Step, Work};
 use super::preprocess::{Layout, RowBuilder};
 use super::span::Span;
+use super::whitening::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::SolveError;
 use crate::model::EncoderError;
 use crate::session::Sample;
@@ -217,7 +217,7 @@ pub(super) fn accumulate_split<const M: usize, const P: usize>(
         .map(|b| samples[b[1]].t_s - samples[b[0]].t_s)
         .fold(f64::INFINITY, f64::min);
     let walk = noise.arw_var_rad2_per_s * shortest_middle_s;
-    let lanes_fit = walk >= gls::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
+    let lanes_fit = walk >= whitening::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
     let (per_thread, bounds) = if lanes_fit && lanes::usable::<M>(&probe) {
         (4, lane_bounds)
     } else {

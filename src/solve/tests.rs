@@ -1,12 +1,12 @@
 //! Unit tests of the passes: row feeds, split passes against one pass, residual sums, the
 //! live estimate and the noise estimate. Fixtures come from the simulator.
 
-use super::gls::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::noise::ResidualStats;
 use super::passes::{accumulate_rows, Feed, RowPass, Work};
 use super::preprocess::{Layout, Setup};
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup, Split};
+use super::whitening::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::{solve, LiveEstimate, SessionInput, SolveOptions};
 use crate::session::Sample;
 use rand::{Rng, SeedableRng};
@@ -21,8 +21,8 @@ fn rows_of<const M: usize, const P: usize>(
     let pass = RowPass::<M, P>::new(work, &layout, None);
     let mut feed = Feed::new(&pass, samples.iter().map(|s| Ok(*s)));
     let (mut rows, mut dts) = (vec![], vec![]);
-    let mut block = [[0.0; P]; gls::ROW_BLOCK];
-    let mut block_dts = [0.0; gls::ROW_BLOCK];
+    let mut block = [[0.0; P]; whitening::ROW_BLOCK];
+    let mut block_dts = [0.0; whitening::ROW_BLOCK];
     loop {
         let k = if vector {
             #[cfg(target_arch = "x86_64")]
@@ -280,7 +280,7 @@ proptest::proptest! {
         // no claim then).
         let chunk_s = (samples[n - 1].t_s - samples[0].t_s) / 8.0;
         let enough = noise.arw_var_rad2_per_s * chunk_s
-            >= gls::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
+            >= whitening::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
         let expect = (window_fraction.is_none() && gap.is_none() && enough).then_some(true);
         let clean = jumps.is_empty() && outsize.is_empty();
         compare_split("random run", &samples, &work, &layout, clean, expect);

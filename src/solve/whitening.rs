@@ -1,4 +1,6 @@
-//! Streaming generalized least squares for differenced RLG counts.
+//! The whitening accumulator of the GLS fit: the increments' tridiagonal covariance factored
+//! square-root-free (`Σ = L D Lᵀ`) and applied row by row as the normal equations are summed;
+//! the exact merge of chunks ([`merge_chain`]) and the solve of the result ([`solve_normal`]).
 //!
 //! The noise of the preprocessed increments `Y_i` is angle random walk (white, variance
 //! `σ²·Δt_i`, σ in rad/√s) plus differenced white noise from counter quantization and encoder
