@@ -3,7 +3,8 @@
 
 use super::noise::{arw_deg_per_sqrt_h, prior_diff_var};
 use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work};
-use super::preprocess::{Layout, Setup};
+use super::preprocess::Setup;
+use super::rows::Layout;
 use super::span::{whole_revolutions_deg, Span};
 use super::whitening::{solve_normal, IncrementNoise, NormalEquations};
 use super::{

@@ -2,7 +2,8 @@
 
 use super::estimator::azimuth_from;
 use super::noise::prior_diff_var;
-use super::preprocess::{Layout, RowBuilder, Setup};
+use super::preprocess::Setup;
+use super::rows::{Layout, RowBuilder};
 use super::whitening::{solve_normal, GlsAccumulator, IncrementNoise};
 use crate::model::EncoderError;
 use crate::session::{Sample, SessionMeta};

@@ -22,6 +22,7 @@ mod noise;
 mod paper;
 mod passes;
 pub mod preprocess;
+mod rows;
 mod span;
 mod split;
 #[cfg(test)]

@@ -3,7 +3,8 @@
 //! the row feed the hot loops pull from live here.
 
 use super::noise::ResidualStats;
-use super::preprocess::{self, Layout, RowBuilder, Setup};
+use super::preprocess::Setup;
+use super::rows::{Layout, RowBuilder, RowState};
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations};
@@ -470,7 +471,7 @@ pub(super) enum Step {
 #[inline(always)]
 fn step<const M: usize, const P: usize>(
     rows: &RowBuilder,
-    state: &mut preprocess::RowState,
+    state: &mut RowState,
     span: &mut Span,
     first_angle_deg: &mut Option<f64>,
     limit_deg: f64,

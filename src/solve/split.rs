@@ -4,7 +4,7 @@
 
 use super::lanes;
 use super::passes::{accumulate_rows, RowPass, Step, Work};
-use super::preprocess::{Layout, RowBuilder};
+use super::rows::{Layout, RowBuilder};
 use super::span::Span;
 use super::whitening::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::SolveError;

@@ -3,7 +3,8 @@
 
 use super::noise::ResidualStats;
 use super::passes::{accumulate_rows, Feed, RowPass, Work};
-use super::preprocess::{Layout, Setup};
+use super::preprocess::Setup;
+use super::rows::Layout;
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup, Split};
 use super::whitening::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};

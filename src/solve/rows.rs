@@ -1,0 +1,398 @@
+//! The GLS regressor rows `[h…, Y]`, one per increment: which columns ([`Layout`]) and how
+//! they are built ([`RowBuilder`]: a phasor recurrence instead of a sine and cosine per
+//! sample, and four rows at once in AVX2 vectors).
+
+use super::preprocess::Setup;
+use crate::model::EncoderError;
+use crate::session::Sample;
+
+/// Most encoder harmonics a row can carry.
+pub const MAX_HARMONICS: usize = 16;
+
+/// Which columns a regressor row has, in order: Earth cos, Earth sin, encoder harmonics
+/// (sin k, cos k for k = 1..=harmonics), then bias, then drift. The observation Y follows as
+/// the last element of every row.
+///
+/// Parameter units: Earth columns `A cos φ`, `A sin φ` (rad/s); harmonic columns the encoder
+/// coefficients in arcsec; bias rad/s; drift rad/s².
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Layout {
+    pub harmonics: usize,
+    pub bias: bool,
+    pub drift: bool,
+}
+
+impl Layout {
+    pub fn columns(&self) -> usize {
+        2 + 2 * self.harmonics + self.bias as usize + self.drift as usize
+    }
+
+    /// Column of the sin kα coefficient (cos kα is the next one).
+    pub fn harmonic_col(&self, k: usize) -> usize {
+        2 + 2 * (k - 1)
+    }
+
+    pub fn bias_col(&self) -> Option<usize> {
+        self.bias.then_some(2 + 2 * self.harmonics)
+    }
+
+    pub fn drift_col(&self) -> Option<usize> {
+        self.drift
+            .then_some(2 + 2 * self.harmonics + self.bias as usize)
+    }
+
+    /// The layout with a bias column whose rows are `m` long (columns + Y): the row length
+    /// fixes harmonics and drift, so the hot loop can know them at compile time.
+    pub const fn with_bias_for_row_len(m: usize) -> Layout {
+        let drift = (m - 4) % 2 == 1;
+        Layout {
+            harmonics: (m - 4 - drift as usize) / 2,
+            bias: true,
+            drift,
+        }
+    }
+}
+
+/// `x.sin_cos()`, never inlined (see [`RowBuilder::push`]).
+#[cold]
+#[inline(never)]
+fn sin_cos_out_of_line(x: f64) -> (f64, f64) {
+    x.sin_cos()
+}
+
+/// [`EncoderError::compensate_rad`], never inlined (see [`RowBuilder::push`]).
+#[inline(never)]
+fn compensate_out_of_line(c: &EncoderError, alpha_rad: f64) -> f64 {
+    c.compensate_rad(alpha_rad)
+}
+
+/// A unit phasor `(cos x, sin x)`.
+type Phasor = (f64, f64);
+
+#[inline(always)]
+fn mul(a: Phasor, b: Phasor) -> Phasor {
+    (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0)
+}
+
+/// Builds regressor rows `[h…, Y]` from samples, one per increment, without a sine or cosine
+/// per sample: the half-angle phasor `e^{iα/2}` advances by the small increment (Taylor to
+/// machine precision) and is re-anchored exactly every 4096 samples or on large steps.
+#[derive(Debug, Clone)]
+pub struct RowBuilder {
+    pub(super) setup: Setup,
+    pub(super) layout: Layout,
+    pub(super) compensation: Option<EncoderError>,
+    pub(super) psi: Phasor,
+    pub(super) psi_is_zero: bool,
+    pub(super) fixed_t_ref: bool,
+    /// What changes from sample to sample (a hot loop copies it into registers).
+    pub(crate) state: RowState,
+}
+
+/// The per-sample state of a [`RowBuilder`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RowState {
+    pub(super) started: bool,
+    /// The previous sample: time (s), angle (rad), e^{iα/2}.
+    pub(super) prev_t_s: f64,
+    pub(super) prev_alpha_rad: f64,
+    pub(super) prev_half: Phasor,
+    /// (sin kα, cos kα) of the previous sample, k = 1..=harmonics.
+    pub(super) prev_harm: [(f64, f64); MAX_HARMONICS],
+    pub(super) t_ref_s: f64,
+    pub(super) since_anchor: u32,
+}
+
+impl RowBuilder {
+    /// `layout` must have the bias column (every solver fit has one).
+    pub fn new(setup: Setup, layout: Layout, compensation: Option<EncoderError>) -> Self {
+        assert!(layout.harmonics <= MAX_HARMONICS && layout.bias);
+        let psi = (setup.psi_rad.cos(), setup.psi_rad.sin());
+        let psi_is_zero = setup.psi_rad == 0.0;
+        RowBuilder {
+            setup,
+            layout,
+            compensation: compensation.filter(|c| !c.is_zero()),
+            psi,
+            psi_is_zero,
+            fixed_t_ref: false,
+            state: RowState {
+                started: false,
+                prev_t_s: 0.0,
+                prev_alpha_rad: 0.0,
+                prev_half: (1.0, 0.0),
+                prev_harm: [(0.0, 0.0); MAX_HARMONICS],
+                t_ref_s: 0.0,
+                since_anchor: 0,
+            },
+        }
+    }
+
+    /// Measure the drift column's time from `t_s` instead of the first sample's time (a pass
+    /// split in two keeps the whole pass's origin).
+    pub fn set_time_origin(&mut self, t_s: f64) {
+        self.state.t_ref_s = t_s;
+        self.fixed_t_ref = true;
+    }
+
+    /// Feed a sample; for every one after the first, fills `out[..M]` (columns, then Y; `M`
+    /// fixes the layout, see [`Layout::with_bias_for_row_len`]; the padding up to `P` is left
+    /// alone) and returns the interval Δt (s).
+    #[inline(always)]
+    pub fn push<const M: usize, const P: usize>(
+        &mut self,
+        s: &Sample,
+        out: &mut [f64; P],
+    ) -> Option<f64> {
+        let mut state = self.state;
+        let r = self.push_with::<M, P>(&mut state, s, out);
+        self.state = state;
+        r
+    }
+
+    /// [`push`](Self::push) with the state held apart (in a hot loop's registers).
+    #[inline(always)]
+    pub(crate) fn push_with<const M: usize, const P: usize>(
+        &self,
+        st: &mut RowState,
+        s: &Sample,
+        out: &mut [f64; P],
+    ) -> Option<f64> {
+        // Known at compile time for each M (the loops below unroll and `out` can live in
+        // registers).
+        let layout = const { Layout::with_bias_for_row_len(M) };
+        debug_assert_eq!(layout, self.layout);
+        // The rare paths (first sample, re-anchoring, large steps, compensation) are calls
+        // kept out of line, so the hot loop around this keeps its sums in registers.
+        let mut alpha = s.angle_deg.to_radians();
+        if let Some(c) = &self.compensation {
+            alpha = compensate_out_of_line(c, alpha);
+        }
+        if !st.started {
+            let (sh, ch) = sin_cos_out_of_line(0.5 * alpha);
+            st.started = true;
+            st.prev_t_s = s.t_s;
+            st.prev_alpha_rad = alpha;
+            st.prev_half = (ch, sh);
+            if !self.fixed_t_ref {
+                st.t_ref_s = s.t_s;
+            }
+            if layout.harmonics > 0 {
+                let mut h = [(0.0, 0.0); MAX_HARMONICS];
+                Self::harmonics_of(layout.harmonics, (ch, sh), &mut h);
+                st.prev_harm = h;
+            }
+            return None;
+        }
+        let half_step = 0.5 * (alpha - st.prev_alpha_rad);
+        st.since_anchor += 1;
+        let small = half_step.abs() < 1e-3;
+        let half = if small && st.since_anchor < 4096 {
+            let x2 = half_step * half_step;
+            // Multiplications by the reciprocals (a division by a constant stays a division).
+            let c = 1.0 - x2 * (0.5 - x2 * (1.0 / 24.0));
+            let sn = half_step * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0)));
+            mul(st.prev_half, (c, sn))
+        } else {
+            st.since_anchor = 0;
+            let (sh, ch) = sin_cos_out_of_line(0.5 * alpha);
+            (ch, sh)
+        };
+        let dt = s.t_s - st.prev_t_s;
+        let setup = &self.setup;
+        let y = s.counts as f64 * setup.q_rad
+            - (alpha - st.prev_alpha_rad) * setup.sin_theta
+            - setup.vertical_rate_rad_s * dt;
+        let sinc = if small {
+            let x2 = half_step * half_step;
+            1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0))
+        } else {
+            sin_cos_out_of_line(half_step).0 / half_step
+        };
+        // e^{i(η+ψ)} = e^{iα_i/2} e^{iα_{i−1}/2} e^{iψ}.
+        let eta = mul(half, st.prev_half);
+        let (c, sn) = if self.psi_is_zero {
+            eta
+        } else {
+            mul(eta, self.psi)
+        };
+        let w = dt * sinc;
+        out[0] = w * c;
+        out[1] = -w * sn;
+        if layout.harmonics > 0 {
+            let mut cur = [(0.0, 0.0); MAX_HARMONICS];
+            Self::harmonics_of(layout.harmonics, half, &mut cur);
+            let scale = -setup.sin_theta * crate::model::RAD_PER_ARCSEC;
+            for k in 0..layout.harmonics {
+                out[2 + 2 * k] = scale * (cur[k].0 - st.prev_harm[k].0);
+                out[3 + 2 * k] = scale * (cur[k].1 - st.prev_harm[k].1);
+            }
+            st.prev_harm = cur;
+        }
+        let col = 2 + 2 * layout.harmonics;
+        out[col] = dt;
+        if layout.drift {
+            out[col + 1] = dt * (0.5 * (s.t_s + st.prev_t_s) - st.t_ref_s);
+        }
+        out[M - 1] = y;
+        st.prev_t_s = s.t_s;
+        st.prev_alpha_rad = alpha;
+        st.prev_half = half;
+        Some(dt)
+    }
+
+    /// Four rows at once, in 4-lane vectors, for the plain case: no encoder harmonics in the
+    /// model, no compensation, small steps, the builder started and not due to re-anchor.
+    /// Fills `rows[..4]` (first `M` values) and `dts_s[..4]` and returns true; returns false
+    /// (and changes nothing) where the case is not plain, for the caller to go row by row.
+    ///
+    /// The half-angle phasors come from the previous sample's by a 7th-order Taylor step of
+    /// up to four samples' travel, so the recurrence is carried once per four samples; the
+    /// rows agree with [`push`](Self::push)'s to rounding.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(crate) unsafe fn push4_avx2<const M: usize, const P: usize>(
+        &self,
+        st: &mut RowState,
+        s: &[Sample; 4],
+        rows: &mut [[f64; P]],
+        dts_s: &mut [f64],
+    ) -> bool {
+        use std::arch::x86_64::*;
+        let layout = const { Layout::with_bias_for_row_len(M) };
+        if layout.harmonics > 0
+            || self.compensation.is_some()
+            || !st.started
+            || st.since_anchor + 4 >= 4096
+            || rows.len() < 4
+            || dts_s.len() < 4
+        {
+            return false;
+        }
+        let set = |a: [f64; 4]| _mm256_set_pd(a[3], a[2], a[1], a[0]);
+        let one = _mm256_set1_pd;
+        let t = set([s[0].t_s, s[1].t_s, s[2].t_s, s[3].t_s]);
+        let alpha = _mm256_mul_pd(
+            set([
+                s[0].angle_deg,
+                s[1].angle_deg,
+                s[2].angle_deg,
+                s[3].angle_deg,
+            ]),
+            one(std::f64::consts::PI / 180.0),
+        );
+        // The previous sample of each lane: [prev, s0, s1, s2].
+        let shift_in = |v: __m256d, first: f64| {
+            _mm256_blend_pd::<0b0001>(_mm256_permute4x64_pd::<0b10_01_00_00>(v), one(first))
+        };
+        let alpha_prev = shift_in(alpha, st.prev_alpha_rad);
+        let t_prev = shift_in(t, st.prev_t_s);
+        let diff = _mm256_sub_pd(alpha, alpha_prev);
+        let half_step = _mm256_mul_pd(one(0.5), diff);
+        let abs = _mm256_andnot_pd(one(-0.0), half_step);
+        if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, one(1e-3))) != 0b1111 {
+            return false;
+        }
+        // e^{iδ}, δ = (α_i − α_prev)/2 ≤ 4·10⁻³: Taylor to x⁶ and x⁷ (error < 10⁻²³).
+        let delta = _mm256_mul_pd(one(0.5), _mm256_sub_pd(alpha, one(st.prev_alpha_rad)));
+        let x2 = _mm256_mul_pd(delta, delta);
+        let poly = |c: [f64; 4]| {
+            let mut r = one(c[3]);
+            for &k in c[..3].iter().rev() {
+                r = _mm256_fmadd_pd(r, x2, one(k));
+            }
+            r
+        };
+        let cd = poly([1.0, -0.5, 1.0 / 24.0, -1.0 / 720.0]);
+        let sd = _mm256_mul_pd(delta, poly([1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0]));
+        let (pc, ps) = (one(st.prev_half.0), one(st.prev_half.1));
+        let hc = _mm256_fmsub_pd(pc, cd, _mm256_mul_pd(ps, sd));
+        let hs = _mm256_fmadd_pd(pc, sd, _mm256_mul_pd(ps, cd));
+        let hpc = shift_in(hc, st.prev_half.0);
+        let hps = shift_in(hs, st.prev_half.1);
+        // e^{iη} = e^{iα_i/2} e^{iα_{i−1}/2} (then e^{iψ}).
+        let mut ec = _mm256_fmsub_pd(hc, hpc, _mm256_mul_pd(hs, hps));
+        let mut es = _mm256_fmadd_pd(hc, hps, _mm256_mul_pd(hs, hpc));
+        if !self.psi_is_zero {
+            let (c, sn) = (one(self.psi.0), one(self.psi.1));
+            let rc = _mm256_fmsub_pd(ec, c, _mm256_mul_pd(es, sn));
+            es = _mm256_fmadd_pd(ec, sn, _mm256_mul_pd(es, c));
+            ec = rc;
+        }
+        let dt = _mm256_sub_pd(t, t_prev);
+        let hx2 = _mm256_mul_pd(half_step, half_step);
+        let sinc = _mm256_fnmadd_pd(
+            hx2,
+            _mm256_fnmadd_pd(hx2, one(1.0 / 120.0), one(1.0 / 6.0)),
+            one(1.0),
+        );
+        let w = _mm256_mul_pd(dt, sinc);
+        let setup = &self.setup;
+        let counts = set([
+            s[0].counts as f64,
+            s[1].counts as f64,
+            s[2].counts as f64,
+            s[3].counts as f64,
+        ]);
+        let y = _mm256_fnmadd_pd(
+            one(setup.vertical_rate_rad_s),
+            dt,
+            _mm256_fnmadd_pd(
+                diff,
+                one(setup.sin_theta),
+                _mm256_mul_pd(counts, one(setup.q_rad)),
+            ),
+        );
+        let drift = _mm256_mul_pd(
+            dt,
+            _mm256_fmsub_pd(one(0.5), _mm256_add_pd(t, t_prev), one(st.t_ref_s)),
+        );
+        let mut cols = [[0.0; 4]; 5];
+        _mm256_storeu_pd(cols[0].as_mut_ptr(), _mm256_mul_pd(w, ec));
+        _mm256_storeu_pd(
+            cols[1].as_mut_ptr(),
+            _mm256_sub_pd(_mm256_setzero_pd(), _mm256_mul_pd(w, es)),
+        );
+        _mm256_storeu_pd(cols[2].as_mut_ptr(), dt);
+        _mm256_storeu_pd(cols[3].as_mut_ptr(), drift);
+        _mm256_storeu_pd(cols[4].as_mut_ptr(), y);
+        let mut h = [0.0; 4];
+        let mut hsn = [0.0; 4];
+        _mm256_storeu_pd(h.as_mut_ptr(), hc);
+        _mm256_storeu_pd(hsn.as_mut_ptr(), hs);
+        for i in 0..4 {
+            let row = &mut rows[i];
+            row[0] = cols[0][i];
+            row[1] = cols[1][i];
+            row[2] = cols[2][i];
+            if layout.drift {
+                row[3] = cols[3][i];
+            }
+            row[M - 1] = cols[4][i];
+            dts_s[i] = cols[2][i];
+        }
+        st.prev_t_s = s[3].t_s;
+        st.prev_alpha_rad = s[3].angle_deg.to_radians();
+        st.prev_half = (h[3], hsn[3]);
+        st.since_anchor += 4;
+        true
+    }
+
+    /// (sin kα, cos kα) for k = 1..=harmonics, from e^{iα/2}.
+    #[inline(always)]
+    fn harmonics_of(harmonics: usize, half: Phasor, out: &mut [(f64, f64); MAX_HARMONICS]) {
+        let full = mul(half, half);
+        let mut z = full;
+        for slot in out.iter_mut().take(harmonics) {
+            *slot = (z.1, z.0);
+            z = mul(z, full);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
