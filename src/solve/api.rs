@@ -48,7 +48,9 @@ impl Default for SolveOptions {
     }
 }
 
-/// Most encoder harmonics a joint solve or a calibration estimates.
+/// Most encoder harmonics a solve or a calibration estimates (`harmonics` here, `--harmonics`,
+/// a calibration profile's `harmonics`): 12 sin/cos pairs with Earth, bias and drift are the
+/// longest row the solver compiles (28 columns), and the row builder holds as many.
 pub const MAX_HARMONICS: usize = 12;
 
 /// One session to solve: its metadata, its samples, a name for messages.

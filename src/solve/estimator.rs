@@ -166,6 +166,7 @@ fn check_span(span: &Span, name: &str, warnings: &mut Vec<String>) -> Result<(),
 
 /// Harmonics the noise-estimation fit of a bidirectional solve removes from its residuals.
 const NOISE_HARMONICS: usize = 8;
+const _: () = assert!(NOISE_HARMONICS <= MAX_HARMONICS);
 
 /// How a per-session layout maps into a joint parameter vector: the Earth and harmonic columns
 /// are shared, bias and drift are per session.

@@ -8,7 +8,7 @@ use super::rows::{Layout, RowBuilder, RowState};
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations};
-use super::{SampleSource, SessionInput, SolveError};
+use super::{SampleSource, SessionInput, SolveError, MAX_HARMONICS};
 use crate::error::InputError;
 use crate::model::{EncoderError, ARCSEC_PER_RAD};
 use crate::session::Sample;
@@ -26,8 +26,15 @@ pub(super) struct Work {
     pub(super) span_known: bool,
 }
 
-/// Call `$f::<M, P, _>(args)` with the const `M` = `$m` (row length: columns + 1) and `P` the
-/// row padded to whole 4-lane vectors.
+/// Longest row (columns + 1) [`with_row_len!`] dispatches: its last arm.
+const MAX_ROW_LEN: usize = 29;
+
+// The longest row is the model with the most harmonics, bias and drift.
+const _: () = assert!(Layout::with_bias_for_row_len(MAX_ROW_LEN).harmonics == MAX_HARMONICS);
+const _: () = assert!(Layout::with_bias_for_row_len(MAX_ROW_LEN).drift);
+
+/// Call `$f::<M, P, _>(args)` with the const `M` = `$m` (row length: columns + 1, at most
+/// [`MAX_ROW_LEN`]) and `P` the row padded to whole 4-lane vectors.
 macro_rules! with_row_len {
     ($m:expr, $f:ident ( $($arg:expr),* )) => {
         match $m {

@@ -3,11 +3,9 @@
 //! sample, and four rows at once in AVX2 vectors).
 
 use super::preprocess::Setup;
+use super::MAX_HARMONICS;
 use crate::model::EncoderError;
 use crate::session::Sample;
-
-/// Most encoder harmonics a row can carry.
-pub const MAX_HARMONICS: usize = 16;
 
 /// Which columns a regressor row has, in order: Earth cos, Earth sin, encoder harmonics
 /// (sin k, cos k for k = 1..=harmonics), then bias, then drift. The observation Y follows as
@@ -97,7 +95,8 @@ pub(crate) struct RowState {
     pub(super) prev_t_s: f64,
     pub(super) prev_alpha_rad: f64,
     pub(super) prev_half: Phasor,
-    /// (sin kα, cos kα) of the previous sample, k = 1..=harmonics.
+    /// (sin kα, cos kα) of the previous sample, k = 1..=harmonics (room for
+    /// [`MAX_HARMONICS`]).
     pub(super) prev_harm: [(f64, f64); MAX_HARMONICS],
     pub(super) t_ref_s: f64,
     pub(super) since_anchor: u32,
