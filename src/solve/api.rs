@@ -108,15 +108,54 @@ pub struct NoiseLevels {
     /// 1σ of the differenced white term (quantization + encoder noise), arcsec. Pure counter
     /// quantization gives Q/√12.
     pub quantization_sigma_arcsec: f64,
-    /// `"session"`, `"estimated"` or `"assumed"` (paper method: white).
-    pub source: String,
+    /// Where the ARW came from.
+    pub source: NoiseSource,
+}
+
+/// Where a session's noise levels came from. JSON and the text report spell it
+/// [`NoiseSource::as_str`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NoiseSource {
+    /// The ARW the session states (the white term always comes from the metadata).
+    Session,
+    /// The ARW estimated from the residuals of a first fit.
+    Estimated,
+    /// Too few samples to estimate the ARW: none assumed (σ is then optimistic).
+    AssumedNone,
+    /// The paper method: its whole residual taken as white noise.
+    PaperWhite,
+}
+
+impl NoiseSource {
+    /// The spelling in `solve --json` and the text report.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            NoiseSource::Session => "session",
+            NoiseSource::Estimated => "estimated",
+            NoiseSource::AssumedNone => "assumed none (too few samples to estimate)",
+            NoiseSource::PaperWhite => "paper method: the whole residual taken as white noise",
+        }
+    }
+}
+
+impl std::fmt::Display for NoiseSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Serialize for NoiseSource {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
 }
 
 /// Per-session part of a solution.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct SessionResult {
     pub name: String,
-    /// `"cw"` (angle increasing) or `"ccw"`.
+    /// `"cw"` (angle increasing) or `"ccw"`: [`Direction::as_str`](crate::model::Direction::as_str)
+    /// of the samples used.
     pub direction: String,
     pub samples_used: u64,
     pub samples_total: u64,

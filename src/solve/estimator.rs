@@ -8,10 +8,10 @@ use super::rows::Layout;
 use super::span::{whole_revolutions_deg, Span};
 use super::whitening::{solve_normal, IncrementNoise, NormalEquations};
 use super::{
-    paper, HarmonicEstimate, Method, NoiseLevels, SampleSource, SessionInput, SessionResult,
-    Solution, SolveError, SolveOptions, MAX_HARMONICS,
+    paper, HarmonicEstimate, Method, NoiseLevels, NoiseSource, SampleSource, SessionInput,
+    SessionResult, Solution, SolveError, SolveOptions, MAX_HARMONICS,
 };
-use crate::model::{wrap_deg_0_360, EncoderError, Harmonic, ARCSEC_PER_RAD, S_PER_H};
+use crate::model::{wrap_deg_0_360, Direction, EncoderError, Harmonic, ARCSEC_PER_RAD, S_PER_H};
 use nalgebra::{DMatrix, DVector};
 
 /// Sum two encoder error models (coefficients add per order).
@@ -88,9 +88,9 @@ fn prepare<S: SampleSource>(
         setup,
         noise: prior,
         noise_source: if known_arw.is_some() {
-            "session"
+            NoiseSource::Session
         } else {
-            "estimated"
+            NoiseSource::Estimated
         },
         span: Span::default(),
         span_known: true,
@@ -115,7 +115,7 @@ fn prepare<S: SampleSource>(
         match stats.estimate(q0) {
             Some(est) => work.noise = est,
             None => {
-                work.noise_source = "assumed none (too few samples to estimate)";
+                work.noise_source = NoiseSource::AssumedNone;
                 warnings.push(format!(
                     "{}: too few samples ({}) to estimate the random walk; assuming none (σ is then optimistic)",
                     input.name, span.n
@@ -273,8 +273,8 @@ fn solve_gls<S: SampleSource>(
         .map(|input| prepare(input, opts, need_span, &mut warnings))
         .collect::<Result<Vec<_>, _>>()?;
 
-    let has_cw = works.iter().any(|w| w.span.direction() == "cw");
-    let has_ccw = works.iter().any(|w| w.span.direction() == "ccw");
+    let has_cw = works.iter().any(|w| w.span.direction() == Direction::Cw);
+    let has_ccw = works.iter().any(|w| w.span.direction() == Direction::Ccw);
     let trim = opts.whole_revolutions.unwrap_or(has_cw && has_ccw);
     for (work, input) in works.iter_mut().zip(inputs) {
         apply_window(work, &input.name, trim, &mut warnings)?;
@@ -302,7 +302,12 @@ fn solve_gls<S: SampleSource>(
     // With both directions, re-estimate the noise of sessions that do not state it from the
     // residuals of a joint fit with NOISE_HARMONICS encoder harmonics: a fit without them
     // leaves the encoder error in its residuals, where it passes for random walk.
-    if has_cw && has_ccw && works.iter().any(|w| w.noise_source == "estimated") {
+    if has_cw
+        && has_ccw
+        && works
+            .iter()
+            .any(|w| w.noise_source == NoiseSource::Estimated)
+    {
         let noise_layout = Layout {
             harmonics: harmonics.max(NOISE_HARMONICS),
             ..layout
@@ -310,7 +315,7 @@ fn solve_gls<S: SampleSource>(
         let nj = JointLayout::new(noise_layout, works.len());
         let (x, _, _) = joint_fit(inputs, &works, &nj, opts.calibration.as_ref())?;
         for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
-            if work.noise_source != "estimated" {
+            if work.noise_source != NoiseSource::Estimated {
                 continue;
             }
             let xs = nj.local(&x, si);
@@ -402,7 +407,7 @@ fn solve_gls<S: SampleSource>(
         sessions.push(SessionResult {
             residual_profile,
             name: input.name.clone(),
-            direction: span.direction().into(),
+            direction: span.direction().as_str().into(),
             samples_used: span.n,
             samples_total: work.span.n,
             duration_s: span.t_last - span.t_first,
@@ -413,7 +418,7 @@ fn solve_gls<S: SampleSource>(
             noise: NoiseLevels {
                 arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(work.noise.arw_var_rad2_per_s),
                 quantization_sigma_arcsec: work.noise.diff_var_rad2.sqrt() * ARCSEC_PER_RAD,
-                source: work.noise_source.into(),
+                source: work.noise_source,
             },
             complete,
         });

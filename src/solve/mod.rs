@@ -31,8 +31,8 @@ pub mod whitening;
 
 pub use crate::session::{SampleSource, SliceIter};
 pub use api::{
-    HarmonicEstimate, Method, NoiseLevels, SessionInput, SessionResult, Solution, SolveError,
-    SolveOptions, MAX_HARMONICS,
+    HarmonicEstimate, Method, NoiseLevels, NoiseSource, SessionInput, SessionResult, Solution,
+    SolveError, SolveOptions, MAX_HARMONICS,
 };
 pub use estimator::{add_encoder_errors, solve};
 pub use live::LiveEstimate;

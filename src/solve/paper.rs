@@ -6,8 +6,8 @@ use super::preprocess::{Preprocessor, Setup};
 use super::span::{whole_revolutions_deg, Span};
 use super::whitening::solve_normal;
 use super::{
-    Method, NoiseLevels, SampleSource, SessionInput, SessionResult, Solution, SolveError,
-    SolveOptions,
+    Method, NoiseLevels, NoiseSource, SampleSource, SessionInput, SessionResult, Solution,
+    SolveError, SolveOptions,
 };
 use crate::model::ARCSEC_PER_RAD;
 use nalgebra::{DMatrix, DVector};
@@ -95,7 +95,7 @@ pub(super) fn solve_paper<S: SampleSource>(
     }
     let session = SessionResult {
         name: input.name.clone(),
-        direction: span.direction().into(),
+        direction: span.direction().as_str().into(),
         samples_used: span.n,
         samples_total: total.unwrap_or(span.n),
         duration_s: span.t_last - span.t_first,
@@ -107,7 +107,7 @@ pub(super) fn solve_paper<S: SampleSource>(
         noise: NoiseLevels {
             arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(s2 / mean_dt),
             quantization_sigma_arcsec: 0.0,
-            source: "paper method: the whole residual taken as white noise".into(),
+            source: NoiseSource::PaperWhite,
         },
         complete,
     };

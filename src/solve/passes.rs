@@ -8,7 +8,7 @@ use super::rows::{Layout, RowBuilder, RowState};
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations};
-use super::{SampleSource, SessionInput, SolveError, MAX_HARMONICS};
+use super::{NoiseSource, SampleSource, SessionInput, SolveError, MAX_HARMONICS};
 use crate::error::InputError;
 use crate::model::{EncoderError, ARCSEC_PER_RAD};
 use crate::session::Sample;
@@ -18,7 +18,7 @@ use nalgebra::DVector;
 pub(super) struct Work {
     pub(super) setup: Setup,
     pub(super) noise: IncrementNoise,
-    pub(super) noise_source: &'static str,
+    pub(super) noise_source: NoiseSource,
     pub(super) span: Span,
     /// Sample-count limit of the window (whole revolutions), if trimming.
     pub(super) angle_limit_deg: Option<f64>,

@@ -1,6 +1,7 @@
 //! The extent of a pass over a session: sample count, first and last time and angle, total
 //! counts; and the whole-revolution window.
 
+use crate::model::Direction;
 use crate::session::Sample;
 
 /// Counts and extremes of a pass.
@@ -73,12 +74,9 @@ impl Span {
         (self.angle_last_deg - self.angle_first_deg).abs() / 360.0
     }
 
-    pub(super) fn direction(&self) -> &'static str {
-        if self.angle_last_deg >= self.angle_first_deg {
-            "cw"
-        } else {
-            "ccw"
-        }
+    /// `Cw` when the angle rose (or stayed), `Ccw` when it fell.
+    pub(super) fn direction(&self) -> Direction {
+        Direction::of_change(self.angle_last_deg - self.angle_first_deg)
     }
 }
 

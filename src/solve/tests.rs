@@ -8,7 +8,7 @@ use super::rows::Layout;
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup, Split};
 use super::whitening::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
-use super::{solve, LiveEstimate, SessionInput, SolveOptions};
+use super::{solve, LiveEstimate, NoiseSource, SessionInput, SolveOptions};
 use crate::session::Sample;
 use rand::{Rng, SeedableRng};
 
@@ -84,7 +84,7 @@ fn four_lane_rows_match_row_by_row() {
                 arw_var_rad2_per_s: 0.0,
                 diff_var_rad2: 1.0,
             },
-            noise_source: "test",
+            noise_source: NoiseSource::Session,
             span: Span::default(),
             angle_limit_deg: limit_deg,
             span_known: true,
@@ -110,7 +110,7 @@ fn test_work(
     Work {
         setup: Setup::from_meta(&sc.session_meta()),
         noise,
-        noise_source: "test",
+        noise_source: NoiseSource::Session,
         span: Span::default(),
         angle_limit_deg,
         span_known: true,
