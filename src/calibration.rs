@@ -156,9 +156,7 @@ pub fn calibrate<S: SampleSource>(
     prior: Option<&EncoderError>,
 ) -> Result<Calibration, SolveError> {
     if harmonics == 0 {
-        return Err(SolveError::Singular(
-            "calibrate needs at least 1 harmonic (--harmonics)".into(),
-        ));
+        return Err(SolveError::NoHarmonicsToCalibrate);
     }
     let opts = SolveOptions {
         whole_revolutions: Some(true),

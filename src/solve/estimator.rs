@@ -37,7 +37,7 @@ pub fn solve<S: SampleSource>(
     opts: &SolveOptions,
 ) -> Result<Solution, SolveError> {
     if inputs.is_empty() {
-        return Err(SolveError::Singular("no sessions given".into()));
+        return Err(SolveError::NoSessions);
     }
     check_same_setup(inputs)?;
     match opts.method {
@@ -55,12 +55,9 @@ fn check_same_setup<S>(inputs: &[SessionInput<S>]) -> Result<(), SolveError> {
             && first.meta.rlg.axis_azimuth_offset_deg == other.meta.rlg.axis_azimuth_offset_deg
             && first.meta.site.reference_azimuth_deg == other.meta.site.reference_azimuth_deg;
         if !same {
-            return Err(SolveError::Data {
+            return Err(SolveError::MismatchedSetup {
                 session: other.name.clone(),
-                message: format!(
-                    "its latitude, sensitive-axis elevation, axis offset or reference azimuth differs from {}: a joint solve needs one setup (the base must not have been turned)",
-                    first.name
-                ),
+                first: first.name.clone(),
             });
         }
     }
@@ -104,12 +101,9 @@ fn prepare<S: SampleSource>(
     let cal = opts.calibration.as_ref();
     let span = if known_arw.is_none() {
         let (eq, span) = accumulate(input, &work, &layout, cal, prior, false)?;
-        let (x, _) = solve_normal(&eq.n, &eq.b).ok_or_else(|| SolveError::Data {
+        let (x, _) = solve_normal(&eq.n, &eq.b).ok_or_else(|| SolveError::SingularSession {
             session: input.name.clone(),
-            message: format!(
-                "the fit is singular ({} samples: too few, or the table did not turn?)",
-                span.n
-            ),
+            samples: span.n,
         })?;
         let stats = residuals(input, &work, &layout, cal, &x)?;
         match stats.estimate(q0) {
@@ -144,9 +138,10 @@ fn prepare<S: SampleSource>(
 /// Checks on a session's samples: enough of them, and no pulse resonance.
 fn check_span(span: &Span, name: &str, warnings: &mut Vec<String>) -> Result<(), SolveError> {
     if span.n < 3 {
-        return Err(SolveError::Data {
+        return Err(SolveError::TooFewSamples {
             session: name.to_owned(),
-            message: format!("only {} samples: at least 3 are needed", span.n),
+            samples: span.n,
+            needed: 3,
         });
     }
     let (distance, q) = span.pulse_resonance();
@@ -230,11 +225,7 @@ fn joint_fit<S: SampleSource>(
         }
         per_session.push((eq, span));
     }
-    let (x, cov) = solve_normal(&big_n, &big_b).ok_or_else(|| {
-        SolveError::Singular(
-            "the regressors cannot be told apart (too little data, or a direction missing)".into(),
-        )
-    })?;
+    let (x, cov) = solve_normal(&big_n, &big_b).ok_or(SolveError::Singular)?;
     Ok((x, cov, per_session))
 }
 
@@ -248,9 +239,9 @@ fn apply_window(
     let revs = work.span.revolutions();
     if trim {
         if whole_revolutions_deg(revs) < 360.0 {
-            return Err(SolveError::Data {
+            return Err(SolveError::TooFewRevolutions {
                 session: name.to_owned(),
-                message: format!("only {revs:.3} revolutions: cannot trim to whole revolutions"),
+                revolutions: revs,
             });
         }
         work.angle_limit_deg = Some(whole_revolutions_deg(revs));
@@ -283,14 +274,10 @@ fn solve_gls<S: SampleSource>(
         .harmonics
         .unwrap_or(if has_cw && has_ccw { 1 } else { 0 });
     if harmonics > 0 && !(has_cw && has_ccw) {
-        return Err(SolveError::Singular(format!(
-            "estimating {harmonics} encoder harmonic(s) needs sessions in both directions (cw and ccw); the first harmonic cannot be told from the Earth rate otherwise"
-        )));
+        return Err(SolveError::NeedsBothDirections { harmonics });
     }
     if harmonics > MAX_HARMONICS {
-        return Err(SolveError::Singular(format!(
-            "{harmonics} harmonics asked for; at most {MAX_HARMONICS} are supported"
-        )));
+        return Err(SolveError::TooManyHarmonics { harmonics });
     }
     let layout = Layout {
         harmonics,
@@ -351,7 +338,7 @@ fn solve_gls<S: SampleSource>(
         extra = add_encoder_errors(&extra, &step);
         last = Some((x, cov, per_session));
     }
-    let (x, cov, per_session) = last.ok_or_else(|| SolveError::Singular("no pass ran".into()))?;
+    let (x, cov, per_session) = last.ok_or(SolveError::Internal("no pass ran"))?;
     for ((work, input), (_, span)) in works.iter_mut().zip(inputs).zip(&per_session) {
         if !work.span_known {
             check_span(span, &input.name, &mut warnings)?;

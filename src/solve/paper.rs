@@ -17,10 +17,7 @@ pub(super) fn solve_paper<S: SampleSource>(
     opts: &SolveOptions,
 ) -> Result<Solution, SolveError> {
     if inputs.len() != 1 {
-        return Err(SolveError::Singular(
-            "the paper method solves one session at a time; use --method gls for a joint solve"
-                .into(),
-        ));
+        return Err(SolveError::PaperNeedsOneSession);
     }
     let input = &inputs[0];
     let setup = Setup::from_meta(&input.meta);
@@ -35,9 +32,9 @@ pub(super) fn solve_paper<S: SampleSource>(
         }
         let revs = span.revolutions();
         if whole_revolutions_deg(revs) < 360.0 {
-            return Err(SolveError::Data {
+            return Err(SolveError::TooFewRevolutions {
                 session: input.name.clone(),
-                message: "less than one revolution: cannot trim to whole revolutions".into(),
+                revolutions: revs,
             });
         }
         limit = Some(whole_revolutions_deg(revs));
@@ -69,16 +66,17 @@ pub(super) fn solve_paper<S: SampleSource>(
     }
     let n_inc = span.n.saturating_sub(1);
     if n_inc < 3 {
-        return Err(SolveError::Data {
+        return Err(SolveError::TooFewSamples {
             session: input.name.clone(),
-            message: format!("only {} samples: at least 4 are needed", span.n),
+            samples: span.n,
+            needed: 4,
         });
     }
     let nm = DMatrix::from_fn(2, 2, |i, j| hh[i][j]);
     let b = DVector::from_fn(2, |i, _| hy[i]);
-    let (x, inv) = solve_normal(&nm, &b).ok_or_else(|| SolveError::Data {
+    let (x, inv) = solve_normal(&nm, &b).ok_or_else(|| SolveError::SingularSession {
         session: input.name.clone(),
-        message: "the fit is singular: did the table turn?".into(),
+        samples: span.n,
     })?;
     let rss = (yy - 2.0 * x.dot(&b) + (x.transpose() * &nm * &x)[(0, 0)]).max(0.0);
     let s2 = rss / (n_inc as f64 - 2.0);

@@ -51,10 +51,7 @@ macro_rules! with_row_len {
             24 => $f::<24, 24, _>($($arg),*), 25 => $f::<25, 28, _>($($arg),*),
             26 => $f::<26, 28, _>($($arg),*), 27 => $f::<27, 28, _>($($arg),*),
             28 => $f::<28, 28, _>($($arg),*), 29 => $f::<29, 32, _>($($arg),*),
-            other => Err(SolveError::Singular(format!(
-                "a model with {} columns is not supported",
-                other - 1
-            ))),
+            other => Err(SolveError::UnsupportedModel { columns: other - 1 }),
         }
     };
 }
@@ -586,7 +583,7 @@ pub(super) fn accumulate<S: SampleSource>(
     let kind = PassKind::Accumulate { noise, unweighted };
     match run_pass(input, work, layout, compensation, kind)? {
         (PassOutput::Equations(e), span) => Ok((e, span)),
-        _ => Err(SolveError::Singular("internal: wrong pass".into())),
+        _ => Err(SolveError::Internal("wrong pass")),
     }
 }
 
@@ -600,6 +597,6 @@ pub(super) fn residuals<S: SampleSource>(
 ) -> Result<ResidualStats, SolveError> {
     match run_pass(input, work, layout, compensation, PassKind::Residuals { x })? {
         (PassOutput::Residuals(r), _) => Ok(r),
-        _ => Err(SolveError::Singular("internal: wrong pass".into())),
+        _ => Err(SolveError::Internal("wrong pass")),
     }
 }
