@@ -3,7 +3,7 @@
 //! * [`Method::Paper`]: the paper's eqs. (5)–(7) exactly — plain least squares of `Y` on
 //!   `[cos η, −sin η]`, `φ = atan2(X2, X1)`. Kept for comparison with the paper.
 //! * [`Method::Gls`] (default): generalized least squares with the angle-random-walk plus
-//!   quantization covariance ([`whitening`]), exact interval averaging (`sinc`), gyro bias and drift
+//!   quantization covariance, exact interval averaging (`sinc`), gyro bias and drift
 //!   regressors, noise levels from the session or estimated from the data, optional trimming to
 //!   whole revolutions. Several sessions of one setup are solved jointly; when they include both
 //!   directions, the encoder's first harmonic (or more) is estimated with the azimuth.
@@ -21,13 +21,13 @@ mod live;
 mod noise;
 mod paper;
 mod passes;
-pub mod preprocess;
+mod preprocess;
 mod rows;
 mod span;
 mod split;
 #[cfg(test)]
 mod tests;
-pub mod whitening;
+mod whitening;
 
 pub use crate::session::{SampleSource, SliceIter};
 pub use api::{

@@ -6,34 +6,29 @@
 //! `A cos(η_i + ψ + φ)·Δt·sinc(Δα/2)` with `η_i = (α_i + α_{i−1})/2` remaining.
 
 use crate::model::{
-    expected_earth_amplitude_rad_per_s, vertical_earth_rate_rad_per_s, EncoderError, Mount, Site,
-    RAD_PER_ARCSEC,
+    expected_earth_amplitude_rad_per_s, vertical_earth_rate_rad_per_s, EncoderError, RAD_PER_ARCSEC,
 };
 use crate::session::{Sample, SessionMeta};
 
 /// The constants a preprocessor needs, from the session metadata.
 #[derive(Debug, Clone)]
-pub struct Setup {
-    pub site: Site,
-    pub mount: Mount,
+pub(crate) struct Setup {
     /// Scale factor Q, rad per pulse.
-    pub q_rad: f64,
-    pub sin_theta: f64,
+    pub(crate) q_rad: f64,
+    pub(crate) sin_theta: f64,
     /// ω_ie sinL sinθ, rad/s.
-    pub vertical_rate_rad_s: f64,
+    pub(crate) vertical_rate_rad_s: f64,
     /// ω_ie cosL cosθ, rad/s.
-    pub expected_amplitude_rad_s: f64,
+    pub(crate) expected_amplitude_rad_s: f64,
     /// Mount offset ψ, rad.
-    pub psi_rad: f64,
+    pub(crate) psi_rad: f64,
 }
 
 impl Setup {
-    pub fn from_meta(meta: &SessionMeta) -> Self {
+    pub(crate) fn from_meta(meta: &SessionMeta) -> Self {
         let site = meta.site();
         let mount = meta.mount();
         Setup {
-            site,
-            mount,
             q_rad: meta.rlg.scale_factor_arcsec_per_pulse * RAD_PER_ARCSEC,
             sin_theta: mount.sensitive_axis_elevation_deg.to_radians().sin(),
             vertical_rate_rad_s: vertical_earth_rate_rad_per_s(&site, &mount),
@@ -45,37 +40,24 @@ impl Setup {
 
 /// One preprocessed increment between two samples.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Increment {
+pub(crate) struct Increment {
     /// Interval Δt, s.
-    pub dt_s: f64,
+    pub(crate) dt_s: f64,
     /// Y, rad.
-    pub y_rad: f64,
+    pub(crate) y_rad: f64,
     /// Mid-interval angle η, rad (compensated encoder).
-    pub eta_rad: f64,
+    pub(crate) eta_rad: f64,
     /// Angle at the end of the interval (compensated), rad.
-    pub alpha_rad: f64,
+    pub(crate) alpha_rad: f64,
     /// Angle at the start of the interval (compensated), rad.
-    pub alpha_prev_rad: f64,
+    pub(crate) alpha_prev_rad: f64,
     /// Mid-interval time, s.
-    pub t_mid_s: f64,
-}
-
-impl Increment {
-    /// `sin(Δα/2)/(Δα/2)`: the averaging of cos over the interval.
-    #[inline]
-    pub fn sinc(&self) -> f64 {
-        let half = 0.5 * (self.alpha_rad - self.alpha_prev_rad);
-        if half.abs() < 1e-4 {
-            1.0 - half * half / 6.0
-        } else {
-            half.sin() / half
-        }
-    }
+    pub(crate) t_mid_s: f64,
 }
 
 /// Turns samples into increments; keeps the previous sample.
 #[derive(Debug, Clone)]
-pub struct Preprocessor {
+pub(crate) struct Preprocessor {
     setup: Setup,
     compensation: Option<EncoderError>,
     prev: Option<(f64, f64)>,
@@ -83,7 +65,7 @@ pub struct Preprocessor {
 
 impl Preprocessor {
     /// `compensation`: the encoder error to remove from every reading (α = α′ − f(α)).
-    pub fn new(setup: Setup, compensation: Option<EncoderError>) -> Self {
+    pub(crate) fn new(setup: Setup, compensation: Option<EncoderError>) -> Self {
         let compensation = compensation.filter(|c| !c.is_zero());
         Preprocessor {
             setup,
@@ -92,13 +74,9 @@ impl Preprocessor {
         }
     }
 
-    pub fn setup(&self) -> &Setup {
-        &self.setup
-    }
-
     /// The compensated table angle (rad) of a sample.
     #[inline]
-    pub fn angle_rad(&self, s: &Sample) -> f64 {
+    pub(crate) fn angle_rad(&self, s: &Sample) -> f64 {
         let a = s.angle_deg.to_radians();
         match &self.compensation {
             Some(c) => c.compensate_rad(a),
@@ -108,7 +86,7 @@ impl Preprocessor {
 
     /// Feed the next sample; the first gives no increment.
     #[inline]
-    pub fn push(&mut self, s: &Sample) -> Option<Increment> {
+    pub(crate) fn push(&mut self, s: &Sample) -> Option<Increment> {
         let alpha = self.angle_rad(s);
         let prev = self.prev.replace((s.t_s, alpha));
         let (t0, a0) = prev?;

@@ -14,34 +14,34 @@ use crate::session::Sample;
 /// Parameter units: Earth columns `A cos φ`, `A sin φ` (rad/s); harmonic columns the encoder
 /// coefficients in arcsec; bias rad/s; drift rad/s².
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Layout {
-    pub harmonics: usize,
-    pub bias: bool,
-    pub drift: bool,
+pub(crate) struct Layout {
+    pub(crate) harmonics: usize,
+    pub(crate) bias: bool,
+    pub(crate) drift: bool,
 }
 
 impl Layout {
-    pub fn columns(&self) -> usize {
+    pub(crate) fn columns(&self) -> usize {
         2 + 2 * self.harmonics + self.bias as usize + self.drift as usize
     }
 
     /// Column of the sin kα coefficient (cos kα is the next one).
-    pub fn harmonic_col(&self, k: usize) -> usize {
+    pub(crate) fn harmonic_col(&self, k: usize) -> usize {
         2 + 2 * (k - 1)
     }
 
-    pub fn bias_col(&self) -> Option<usize> {
+    pub(crate) fn bias_col(&self) -> Option<usize> {
         self.bias.then_some(2 + 2 * self.harmonics)
     }
 
-    pub fn drift_col(&self) -> Option<usize> {
+    pub(crate) fn drift_col(&self) -> Option<usize> {
         self.drift
             .then_some(2 + 2 * self.harmonics + self.bias as usize)
     }
 
     /// The layout with a bias column whose rows are `m` long (columns + Y): the row length
     /// fixes harmonics and drift, so the hot loop can know them at compile time.
-    pub const fn with_bias_for_row_len(m: usize) -> Layout {
+    pub(crate) const fn with_bias_for_row_len(m: usize) -> Layout {
         let drift = (m - 4) % 2 == 1;
         Layout {
             harmonics: (m - 4 - drift as usize) / 2,
@@ -76,7 +76,7 @@ fn mul(a: Phasor, b: Phasor) -> Phasor {
 /// per sample: the half-angle phasor `e^{iα/2}` advances by the small increment (Taylor to
 /// machine precision) and is re-anchored exactly every 4096 samples or on large steps.
 #[derive(Debug, Clone)]
-pub struct RowBuilder {
+pub(crate) struct RowBuilder {
     pub(super) setup: Setup,
     pub(super) layout: Layout,
     pub(super) compensation: Option<EncoderError>,
@@ -104,7 +104,7 @@ pub(crate) struct RowState {
 
 impl RowBuilder {
     /// `layout` must have the bias column (every solver fit has one).
-    pub fn new(setup: Setup, layout: Layout, compensation: Option<EncoderError>) -> Self {
+    pub(crate) fn new(setup: Setup, layout: Layout, compensation: Option<EncoderError>) -> Self {
         assert!(layout.harmonics <= MAX_HARMONICS && layout.bias);
         let psi = (setup.psi_rad.cos(), setup.psi_rad.sin());
         let psi_is_zero = setup.psi_rad == 0.0;
@@ -129,7 +129,7 @@ impl RowBuilder {
 
     /// Measure the drift column's time from `t_s` instead of the first sample's time (a pass
     /// split in two keeps the whole pass's origin).
-    pub fn set_time_origin(&mut self, t_s: f64) {
+    pub(crate) fn set_time_origin(&mut self, t_s: f64) {
         self.state.t_ref_s = t_s;
         self.fixed_t_ref = true;
     }
@@ -138,7 +138,7 @@ impl RowBuilder {
     /// fixes the layout, see [`Layout::with_bias_for_row_len`]; the padding up to `P` is left
     /// alone) and returns the interval Δt (s).
     #[inline(always)]
-    pub fn push<const M: usize, const P: usize>(
+    pub(crate) fn push<const M: usize, const P: usize>(
         &mut self,
         s: &Sample,
         out: &mut [f64; P],

@@ -37,17 +37,17 @@ use nalgebra::{DMatrix, DVector};
 
 /// Noise model of the increments (all in rad², rad²/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct IncrementNoise {
+pub(crate) struct IncrementNoise {
     /// White rate noise density σ² (angle random walk squared), rad²/s.
-    pub arw_var_rad2_per_s: f64,
+    pub(crate) arw_var_rad2_per_s: f64,
     /// Variance q of the differenced white term (quantization + encoder), rad².
-    pub diff_var_rad2: f64,
+    pub(crate) diff_var_rad2: f64,
 }
 
 /// Least `σ²·T/q` (random walk over a chunk against the quantization variance) for chunks
 /// with both ends shared ([`merge_chain`]). The merge loses about `log10(q/σ²T)` digits to
 /// cancellation; at 5·10⁻⁴ it still gives the one-pass solution to 10⁻⁶ σ.
-pub const MIDDLE_CHUNK_MIN_WALK: f64 = 0.01;
+pub(crate) const MIDDLE_CHUNK_MIN_WALK: f64 = 0.01;
 
 /// Most 4-lane vectors in a padded row (`P ≤ 32`).
 #[cfg(target_arch = "x86_64")]
@@ -146,7 +146,7 @@ fn rescale_minors(p1: f64, p2: f64) -> (f64, f64) {
 }
 
 /// Rows for an accumulator, one at a time (the solver's pass over a session).
-pub trait RowFeed<const P: usize> {
+pub(crate) trait RowFeed<const P: usize> {
     /// Write the next row into `row[..M]` and return its interval (s) and the table angle at
     /// its end (deg); `None` when the pass is over.
     fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)>;
@@ -169,7 +169,7 @@ pub trait RowFeed<const P: usize> {
 
 /// [`RowFeed::fill`] compiled for AVX2 + FMA, where a feed offers it.
 #[cfg(target_arch = "x86_64")]
-pub trait RowFeedAvx2<const P: usize>: RowFeed<P> {
+pub(crate) trait RowFeedAvx2<const P: usize>: RowFeed<P> {
     /// # Safety
     /// The CPU must have AVX2 and FMA.
     unsafe fn fill_avx2(
@@ -180,7 +180,7 @@ pub trait RowFeedAvx2<const P: usize>: RowFeed<P> {
 }
 
 /// Rows per block handed from a [`RowFeed`] to an accumulator.
-pub const ROW_BLOCK: usize = 128;
+pub(crate) const ROW_BLOCK: usize = 128;
 
 /// The body of the vector block kernels ([`GlsAccumulator::push_all_avx2`] and its AVX-512
 /// twin), stamped into each target-feature function (intrinsics only inline into functions
@@ -297,7 +297,7 @@ macro_rules! push_block_simd {
 /// Normal equations of a whitened fit (and optionally their unweighted twins, for residual
 /// statistics), for rows `[h_1 … h_p, y, 0 …]` of `M = p + 1` values padded to `P`.
 #[derive(Debug, Clone)]
-pub struct GlsAccumulator<const M: usize, const P: usize> {
+pub(crate) struct GlsAccumulator<const M: usize, const P: usize> {
     /// Σ is accumulated as Σ/s; `scale` is s (rad²).
     pub(super) scale: f64,
     pub(super) weights: Weights,
@@ -325,24 +325,24 @@ pub struct GlsAccumulator<const M: usize, const P: usize> {
 
 /// The accumulated sums, sized at run time.
 #[derive(Debug, Clone)]
-pub struct NormalEquations {
+pub(crate) struct NormalEquations {
     /// `Hᵀ Σ⁻¹ H`.
-    pub n: DMatrix<f64>,
+    pub(crate) n: DMatrix<f64>,
     /// `Hᵀ Σ⁻¹ y`.
-    pub b: DVector<f64>,
+    pub(crate) b: DVector<f64>,
     /// `Hᵀ H`, `Hᵀ y`, `yᵀ y` over the `unweighted_rows` rows (all rows, or none and zero).
-    pub un: DMatrix<f64>,
-    pub ub: DVector<f64>,
-    pub uyy: f64,
-    pub unweighted_rows: u64,
+    pub(crate) un: DMatrix<f64>,
+    pub(crate) ub: DVector<f64>,
+    pub(crate) uyy: f64,
+    pub(crate) unweighted_rows: u64,
     /// Rows pushed.
-    pub rows: u64,
+    pub(crate) rows: u64,
 }
 
 impl NormalEquations {
     /// Unweighted residual sum of squares for parameters `x` over all rows (0 without the
     /// unweighted sums).
-    pub fn unweighted_rss(&self, x: &DVector<f64>) -> f64 {
+    pub(crate) fn unweighted_rss(&self, x: &DVector<f64>) -> f64 {
         if self.unweighted_rows == 0 {
             return 0.0;
         }
@@ -352,7 +352,7 @@ impl NormalEquations {
 
 impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     /// `unweighted`: also sum the unweighted equations (for the residual RMS).
-    pub fn new(noise: IncrementNoise, unweighted: bool) -> Self {
+    pub(crate) fn new(noise: IncrementNoise, unweighted: bool) -> Self {
         let q = noise.diff_var_rad2;
         let scale = if q > 0.0 {
             2.0 * q
@@ -390,7 +390,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// The accumulator of a chunk after the first of a split pass ([`merge_chain`]): its
     /// first row shares a sample with the previous chunk's last.
-    pub fn new_chunk_after(noise: IncrementNoise, unweighted: bool) -> Self {
+    pub(crate) fn new_chunk_after(noise: IncrementNoise, unweighted: bool) -> Self {
         GlsAccumulator {
             front: true,
             ..Self::new(noise, unweighted)
@@ -399,13 +399,13 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// Add one row `v = [h…, y, 0…]` for an interval of `dt_s` seconds.
     #[inline(always)]
-    pub fn push<const F: bool>(&mut self, v: &[f64; P], dt_s: f64) {
+    pub(crate) fn push<const F: bool>(&mut self, v: &[f64; P], dt_s: f64) {
         self.push_row::<F>(v, dt_s, false);
     }
 
     /// Add the last row of a chunk that the next chunk of a split pass follows
     /// ([`merge_chain`]).
-    pub fn push_last_of_chunk(&mut self, v: &[f64; P], dt_s: f64) {
+    pub(crate) fn push_last_of_chunk(&mut self, v: &[f64; P], dt_s: f64) {
         self.push_row::<false>(v, dt_s, true);
     }
 
@@ -477,7 +477,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// Push every row of `feed` (the portable loop; `F`: fused multiply-adds).
     #[inline(always)]
-    pub fn push_all<const F: bool, R: RowFeed<P>>(&mut self, mut feed: R) -> R {
+    pub(crate) fn push_all<const F: bool, R: RowFeed<P>>(&mut self, mut feed: R) -> R {
         let mut local = self.clone();
         for_each_block(
             |rows, dts| feed.fill(rows, dts),
@@ -498,7 +498,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     /// The CPU must have AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn push_all_avx2<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+    pub(crate) unsafe fn push_all_avx2<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
         for_each_block(
             // SAFETY: the caller vouches for the CPU.
             |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
@@ -514,7 +514,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-    pub unsafe fn push_all_avx512<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+    pub(crate) unsafe fn push_all_avx512<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
         for_each_block(
             // SAFETY: the caller vouches for the CPU.
             |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
@@ -555,12 +555,12 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         push_block_simd!(self, rows, dts, k)
     }
 
-    pub fn rows(&self) -> u64 {
+    pub(crate) fn rows(&self) -> u64 {
         self.n
     }
 
     /// The sums as run-time-sized matrices.
-    pub fn equations(&self) -> NormalEquations {
+    pub(crate) fn equations(&self) -> NormalEquations {
         let unweighted_rows = if self.unweighted { self.n } else { 0 };
         assemble(&self.wtw, self.scale, &self.utu, self.n, unweighted_rows)
     }
@@ -602,7 +602,7 @@ fn assemble<const M: usize, const P: usize>(
 /// A middle chunk (both ends shared) needs random walk: its rows sum to the difference of its
 /// two shared errors plus the random walk over it, so with too little of it (against `q`) its
 /// own covariance is near singular. [`MIDDLE_CHUNK_MIN_WALK`] is the floor a caller keeps.
-pub fn merge_chain<const M: usize, const P: usize>(
+pub(crate) fn merge_chain<const M: usize, const P: usize>(
     chunks: &[&GlsAccumulator<M, P>],
 ) -> NormalEquations {
     let mut w = [[0.0; P]; M];
@@ -656,7 +656,10 @@ pub fn merge_chain<const M: usize, const P: usize>(
 /// Solve `N x = b` for a symmetric positive definite `N`, with Jacobi scaling for conditioning.
 /// Returns the solution and `N⁻¹` (the covariance when N is a weighted normal matrix), or
 /// `None` when N is singular (a regressor the data cannot tell apart from the others).
-pub fn solve_normal(n: &DMatrix<f64>, b: &DVector<f64>) -> Option<(DVector<f64>, DMatrix<f64>)> {
+pub(crate) fn solve_normal(
+    n: &DMatrix<f64>,
+    b: &DVector<f64>,
+) -> Option<(DVector<f64>, DMatrix<f64>)> {
     let p = n.nrows();
     let mut d = Vec::with_capacity(p);
     for i in 0..p {
