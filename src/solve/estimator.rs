@@ -1,17 +1,18 @@
 //! The GLS estimator: per-session preparation (span, noise, window), the joint fit over
-//! sessions, the η-iteration with estimated harmonics, and the [`Solution`].
+//! sessions, the η-iteration with estimated harmonics; and [`solve`], which picks the method.
 
 use super::noise::{arw_deg_per_sqrt_h, prior_diff_var};
 use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work};
 use super::preprocess::Setup;
 use super::rows::Layout;
+use super::solution::{azimuth_from, finish};
 use super::span::{whole_revolutions_deg, Span};
 use super::whitening::{solve_normal, IncrementNoise, NormalEquations};
 use super::{
     paper, HarmonicEstimate, Method, NoiseLevels, NoiseSource, SampleSource, SessionInput,
     SessionResult, Solution, SolveError, SolveOptions, MAX_HARMONICS,
 };
-use crate::model::{wrap_deg_0_360, Direction, EncoderError, Harmonic, ARCSEC_PER_RAD, S_PER_H};
+use crate::model::{Direction, EncoderError, Harmonic, ARCSEC_PER_RAD, S_PER_H};
 use nalgebra::{DMatrix, DVector};
 
 /// Sum two encoder error models (coefficients add per order).
@@ -435,58 +436,4 @@ fn solve_gls<S: SampleSource>(
         sessions,
         warnings,
     ))
-}
-
-/// Azimuth (deg, [0,360)), its 1σ (arcsec) and the amplitude from `X = [A cosφ, A sinφ, …]`.
-pub(super) fn azimuth_from(x: &DVector<f64>, cov: &DMatrix<f64>) -> (f64, f64, f64) {
-    let (x1, x2) = (x[0], x[1]);
-    let a2 = x1 * x1 + x2 * x2;
-    let phi = x2.atan2(x1);
-    // Var φ = J C Jᵀ with J = [−x2, x1] / A².
-    let var =
-        (x2 * x2 * cov[(0, 0)] - 2.0 * x1 * x2 * cov[(0, 1)] + x1 * x1 * cov[(1, 1)]) / (a2 * a2);
-    (
-        wrap_deg_0_360(phi.to_degrees()),
-        var.max(0.0).sqrt() * ARCSEC_PER_RAD,
-        a2.sqrt(),
-    )
-}
-
-#[allow(clippy::too_many_arguments)]
-pub(super) fn finish<S>(
-    method: Method,
-    inputs: &[SessionInput<S>],
-    setup: &Setup,
-    azimuth_deg: f64,
-    sigma_arcsec: f64,
-    amplitude: f64,
-    encoder_harmonics: Vec<HarmonicEstimate>,
-    calibration_applied: bool,
-    sessions: Vec<SessionResult>,
-    mut warnings: Vec<String>,
-) -> Solution {
-    let reference = inputs[0].meta.site.reference_azimuth_deg;
-    let expected = setup.expected_amplitude_rad_s;
-    let ratio = amplitude / expected;
-    if (ratio - 1.0).abs() > 0.05 {
-        warnings.push(format!(
-            "the fitted Earth-rate amplitude is {ratio:.3}× the expected ω_ie·cosL·cosθ: check the latitude, the axis elevation and the scale factor"
-        ));
-    }
-    Solution {
-        method,
-        azimuth_deg,
-        azimuth_sigma_arcsec: sigma_arcsec,
-        earth_amplitude_rad_per_s: amplitude,
-        expected_earth_amplitude_rad_per_s: expected,
-        earth_amplitude_ratio: ratio,
-        samples: sessions.iter().map(|s| s.samples_used).sum(),
-        reference_azimuth_deg: reference,
-        error_vs_reference_arcsec: reference
-            .map(|r| crate::model::wrap_deg_pm180(azimuth_deg - r) * 3600.0),
-        encoder_harmonics,
-        calibration_applied,
-        sessions,
-        warnings,
-    }
 }

@@ -1,9 +1,9 @@
 //! The running estimate shown while a run records.
 
-use super::estimator::azimuth_from;
 use super::noise::prior_diff_var;
 use super::preprocess::Setup;
 use super::rows::{Layout, RowBuilder};
+use super::solution::azimuth_from;
 use super::whitening::{solve_normal, GlsAccumulator, IncrementNoise};
 use crate::model::EncoderError;
 use crate::session::{Sample, SessionMeta};

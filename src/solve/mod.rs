@@ -1,4 +1,5 @@
-//! North-finding solvers.
+//! North-finding solvers: the azimuth of the turntable's zero reference from RLG counts and
+//! encoder angles.
 //!
 //! * [`Method::Paper`]: the paper's eqs. (5)–(7) exactly — plain least squares of `Y` on
 //!   `[cos η, −sin η]`, `φ = atan2(X2, X1)`. Kept for comparison with the paper.
@@ -6,23 +7,50 @@
 //!   quantization covariance, exact interval averaging (`sinc`), gyro bias and drift
 //!   regressors, noise levels from the session or estimated from the data, optional trimming to
 //!   whole revolutions. Several sessions of one setup are solved jointly; when they include both
-//!   directions, the encoder's first harmonic (or more) is estimated with the azimuth.
+//!   directions, the encoder's first harmonic (or more, up to [`MAX_HARMONICS`]) is estimated
+//!   with the azimuth.
 //!
 //! Everything streams: memory is O(1) in the number of samples; a session file is read once per
 //! pass: 2 for one session whose ARW is known (span, fit), 3 when it is estimated (fit,
 //! residuals, fit), and for a joint CW+CCW solve with estimated noise 6 per session (those 2,
 //! a joint fit with 8 harmonics and its residuals for the noise, then the fit and its
-//! η-iteration).
+//! η-iteration). Samples held in memory ([`SampleSource::as_slice`]) are accumulated in
+//! chunks on two threads, to the same equations.
+//!
+//! **Units and conventions.** At the API: azimuth in degrees from true north to the table's
+//! zero reference, `[0, 360)`; its σ and the encoder harmonics in arcsec; ARW in °/√h; gyro
+//! bias in °/h. Inside: radians, seconds, rad/s, variances in rad² and rad²/s. `cw` means the
+//! encoder angle increases ([`crate::model::Direction`]). A regressor row is its columns
+//! (Earth `A cos φ` and `A sin φ` terms, encoder harmonics sin kα and cos kα for k = 1..=K,
+//! bias, drift) then `Y`; the kernels are generic over its length `M` and that length padded
+//! to whole 4-lane vectors, `P`.
+//!
+//! **Map.** Each file uses only those in its row or below (the public types are used
+//! throughout):
+//!
+//! | files | hold |
+//! |---|---|
+//! | `options.rs`, `solution.rs`, `error.rs` | the public types: what to solve ([`SolveOptions`], [`SessionInput`], [`MAX_HARMONICS`]), what comes back ([`Solution`], and how it is assembled from the fitted parameters), why it fails ([`SolveError`]) |
+//! | `estimator.rs`, `paper.rs`, `live.rs` | [`solve`] and the GLS estimator (per-session span, noise and window; the joint fit; the η-iteration with harmonics); [`Method::Paper`]; [`LiveEstimate`] |
+//! | `passes.rs`, `split.rs`, `lanes.rs` | one pass over a session (window, rows, what consumes them: accumulator, residual statistics, residual profile); the same pass over in-memory samples in chunks on two threads; four chunks side by side in AVX2 lanes |
+//! | `span.rs`, `noise.rs` | a pass's extent and the whole-revolution window; noise levels (the prior white term, the ARW from residual block variances) |
+//! | `rows.rs`, `preprocess.rs` | the GLS regressor rows (which columns, and the row builder); the setup constants and the eq. (5) increments |
+//! | `whitening.rs` | the `L D Lᵀ` whitening accumulator, its normal equations, the exact merge of chunks, their solve |
+//!
+//! Unit tests are in `tests.rs` (passes, split, live, noise) and in `whitening/`, `rows/` and
+//! `lanes/` `tests.rs`; their fixtures come from the simulator.
 
-mod api;
+mod error;
 mod estimator;
 mod lanes;
 mod live;
 mod noise;
+mod options;
 mod paper;
 mod passes;
 mod preprocess;
 mod rows;
+mod solution;
 mod span;
 mod split;
 #[cfg(test)]
@@ -30,9 +58,8 @@ mod tests;
 mod whitening;
 
 pub use crate::session::{SampleSource, SliceIter};
-pub use api::{
-    HarmonicEstimate, Method, NoiseLevels, NoiseSource, SessionInput, SessionResult, Solution,
-    SolveError, SolveOptions, MAX_HARMONICS,
-};
+pub use error::SolveError;
 pub use estimator::{add_encoder_errors, solve};
 pub use live::LiveEstimate;
+pub use options::{Method, SessionInput, SolveOptions, MAX_HARMONICS};
+pub use solution::{HarmonicEstimate, NoiseLevels, NoiseSource, SessionResult, Solution};

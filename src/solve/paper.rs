@@ -1,8 +1,8 @@
 //! The paper's method, eqs. (5)–(7): plain least squares on `[cos η, −sin η]`.
 
-use super::estimator::{azimuth_from, finish};
 use super::noise::arw_deg_per_sqrt_h;
 use super::preprocess::{Preprocessor, Setup};
+use super::solution::{azimuth_from, finish};
 use super::span::{whole_revolutions_deg, Span};
 use super::whitening::solve_normal;
 use super::{
