@@ -10,7 +10,7 @@ use crate::session::{Sample, SessionMeta};
 
 /// A running azimuth estimate while a run records: the GLS accumulated sample by sample, with
 /// the noise the session states (or quantization only), solved on demand. For progress
-/// displays; the final result comes from [`solve`].
+/// displays; the final result comes from [`solve`](super::solve).
 pub struct LiveEstimate {
     rows: RowBuilder,
     acc: GlsAccumulator<5, 8>,

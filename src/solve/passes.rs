@@ -26,7 +26,7 @@ pub(super) struct Work {
     pub(super) span_known: bool,
 }
 
-/// Longest row (columns + 1) [`with_row_len!`] dispatches: its last arm.
+/// Longest row (columns + 1) `with_row_len!` dispatches: its last arm.
 const MAX_ROW_LEN: usize = 29;
 
 // The longest row is the model with the most harmonics, bias and drift.
