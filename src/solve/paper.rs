@@ -12,6 +12,8 @@ use super::{
 use crate::model::ARCSEC_PER_RAD;
 use nalgebra::{DMatrix, DVector};
 
+/// Solve one session by eqs. (5)–(7): `φ = atan2(X2, X1)` of the plain least-squares fit,
+/// its σ from the whole residual taken as white noise (optionally over whole revolutions).
 pub(super) fn solve_paper<S: SampleSource>(
     inputs: &[SessionInput<S>],
     opts: &SolveOptions,
