@@ -1,4 +1,6 @@
-//! Streaming generalized least squares for differenced RLG counts.
+//! The whitening accumulator of the GLS fit: the increments' tridiagonal covariance factored
+//! square-root-free (`Σ = L D Lᵀ`) and applied row by row as the normal equations are summed;
+//! the exact merge of chunks ([`merge_chain`]) and the solve of the result ([`solve_normal`]).
 //!
 //! The noise of the preprocessed increments `Y_i` is angle random walk (white, variance
 //! `σ²·Δt_i`, σ in rad/√s) plus differenced white noise from counter quantization and encoder
@@ -35,17 +37,17 @@ use nalgebra::{DMatrix, DVector};
 
 /// Noise model of the increments (all in rad², rad²/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct IncrementNoise {
+pub(crate) struct IncrementNoise {
     /// White rate noise density σ² (angle random walk squared), rad²/s.
-    pub arw_var_rad2_per_s: f64,
+    pub(crate) arw_var_rad2_per_s: f64,
     /// Variance q of the differenced white term (quantization + encoder), rad².
-    pub diff_var_rad2: f64,
+    pub(crate) diff_var_rad2: f64,
 }
 
 /// Least `σ²·T/q` (random walk over a chunk against the quantization variance) for chunks
 /// with both ends shared ([`merge_chain`]). The merge loses about `log10(q/σ²T)` digits to
 /// cancellation; at 5·10⁻⁴ it still gives the one-pass solution to 10⁻⁶ σ.
-pub const MIDDLE_CHUNK_MIN_WALK: f64 = 0.01;
+pub(crate) const MIDDLE_CHUNK_MIN_WALK: f64 = 0.01;
 
 /// Most 4-lane vectors in a padded row (`P ≤ 32`).
 #[cfg(target_arch = "x86_64")]
@@ -144,7 +146,7 @@ fn rescale_minors(p1: f64, p2: f64) -> (f64, f64) {
 }
 
 /// Rows for an accumulator, one at a time (the solver's pass over a session).
-pub trait RowFeed<const P: usize> {
+pub(crate) trait RowFeed<const P: usize> {
     /// Write the next row into `row[..M]` and return its interval (s) and the table angle at
     /// its end (deg); `None` when the pass is over.
     fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)>;
@@ -167,7 +169,7 @@ pub trait RowFeed<const P: usize> {
 
 /// [`RowFeed::fill`] compiled for AVX2 + FMA, where a feed offers it.
 #[cfg(target_arch = "x86_64")]
-pub trait RowFeedAvx2<const P: usize>: RowFeed<P> {
+pub(crate) trait RowFeedAvx2<const P: usize>: RowFeed<P> {
     /// # Safety
     /// The CPU must have AVX2 and FMA.
     unsafe fn fill_avx2(
@@ -178,7 +180,7 @@ pub trait RowFeedAvx2<const P: usize>: RowFeed<P> {
 }
 
 /// Rows per block handed from a [`RowFeed`] to an accumulator.
-pub const ROW_BLOCK: usize = 128;
+pub(crate) const ROW_BLOCK: usize = 128;
 
 /// The body of the vector block kernels ([`GlsAccumulator::push_all_avx2`] and its AVX-512
 /// twin), stamped into each target-feature function (intrinsics only inline into functions
@@ -295,7 +297,7 @@ macro_rules! push_block_simd {
 /// Normal equations of a whitened fit (and optionally their unweighted twins, for residual
 /// statistics), for rows `[h_1 … h_p, y, 0 …]` of `M = p + 1` values padded to `P`.
 #[derive(Debug, Clone)]
-pub struct GlsAccumulator<const M: usize, const P: usize> {
+pub(crate) struct GlsAccumulator<const M: usize, const P: usize> {
     /// Σ is accumulated as Σ/s; `scale` is s (rad²).
     pub(super) scale: f64,
     pub(super) weights: Weights,
@@ -323,24 +325,24 @@ pub struct GlsAccumulator<const M: usize, const P: usize> {
 
 /// The accumulated sums, sized at run time.
 #[derive(Debug, Clone)]
-pub struct NormalEquations {
+pub(crate) struct NormalEquations {
     /// `Hᵀ Σ⁻¹ H`.
-    pub n: DMatrix<f64>,
+    pub(crate) n: DMatrix<f64>,
     /// `Hᵀ Σ⁻¹ y`.
-    pub b: DVector<f64>,
+    pub(crate) b: DVector<f64>,
     /// `Hᵀ H`, `Hᵀ y`, `yᵀ y` over the `unweighted_rows` rows (all rows, or none and zero).
-    pub un: DMatrix<f64>,
-    pub ub: DVector<f64>,
-    pub uyy: f64,
-    pub unweighted_rows: u64,
+    pub(crate) un: DMatrix<f64>,
+    pub(crate) ub: DVector<f64>,
+    pub(crate) uyy: f64,
+    pub(crate) unweighted_rows: u64,
     /// Rows pushed.
-    pub rows: u64,
+    pub(crate) rows: u64,
 }
 
 impl NormalEquations {
     /// Unweighted residual sum of squares for parameters `x` over all rows (0 without the
     /// unweighted sums).
-    pub fn unweighted_rss(&self, x: &DVector<f64>) -> f64 {
+    pub(crate) fn unweighted_rss(&self, x: &DVector<f64>) -> f64 {
         if self.unweighted_rows == 0 {
             return 0.0;
         }
@@ -350,7 +352,7 @@ impl NormalEquations {
 
 impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     /// `unweighted`: also sum the unweighted equations (for the residual RMS).
-    pub fn new(noise: IncrementNoise, unweighted: bool) -> Self {
+    pub(crate) fn new(noise: IncrementNoise, unweighted: bool) -> Self {
         let q = noise.diff_var_rad2;
         let scale = if q > 0.0 {
             2.0 * q
@@ -388,7 +390,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// The accumulator of a chunk after the first of a split pass ([`merge_chain`]): its
     /// first row shares a sample with the previous chunk's last.
-    pub fn new_chunk_after(noise: IncrementNoise, unweighted: bool) -> Self {
+    pub(crate) fn new_chunk_after(noise: IncrementNoise, unweighted: bool) -> Self {
         GlsAccumulator {
             front: true,
             ..Self::new(noise, unweighted)
@@ -397,13 +399,13 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// Add one row `v = [h…, y, 0…]` for an interval of `dt_s` seconds.
     #[inline(always)]
-    pub fn push<const F: bool>(&mut self, v: &[f64; P], dt_s: f64) {
+    pub(crate) fn push<const F: bool>(&mut self, v: &[f64; P], dt_s: f64) {
         self.push_row::<F>(v, dt_s, false);
     }
 
     /// Add the last row of a chunk that the next chunk of a split pass follows
     /// ([`merge_chain`]).
-    pub fn push_last_of_chunk(&mut self, v: &[f64; P], dt_s: f64) {
+    pub(crate) fn push_last_of_chunk(&mut self, v: &[f64; P], dt_s: f64) {
         self.push_row::<false>(v, dt_s, true);
     }
 
@@ -475,7 +477,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// Push every row of `feed` (the portable loop; `F`: fused multiply-adds).
     #[inline(always)]
-    pub fn push_all<const F: bool, R: RowFeed<P>>(&mut self, mut feed: R) -> R {
+    pub(crate) fn push_all<const F: bool, R: RowFeed<P>>(&mut self, mut feed: R) -> R {
         let mut local = self.clone();
         for_each_block(
             |rows, dts| feed.fill(rows, dts),
@@ -496,7 +498,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     /// The CPU must have AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn push_all_avx2<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+    pub(crate) unsafe fn push_all_avx2<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
         for_each_block(
             // SAFETY: the caller vouches for the CPU.
             |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
@@ -512,7 +514,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-    pub unsafe fn push_all_avx512<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+    pub(crate) unsafe fn push_all_avx512<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
         for_each_block(
             // SAFETY: the caller vouches for the CPU.
             |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
@@ -553,12 +555,12 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         push_block_simd!(self, rows, dts, k)
     }
 
-    pub fn rows(&self) -> u64 {
+    pub(crate) fn rows(&self) -> u64 {
         self.n
     }
 
     /// The sums as run-time-sized matrices.
-    pub fn equations(&self) -> NormalEquations {
+    pub(crate) fn equations(&self) -> NormalEquations {
         let unweighted_rows = if self.unweighted { self.n } else { 0 };
         assemble(&self.wtw, self.scale, &self.utu, self.n, unweighted_rows)
     }
@@ -600,7 +602,7 @@ fn assemble<const M: usize, const P: usize>(
 /// A middle chunk (both ends shared) needs random walk: its rows sum to the difference of its
 /// two shared errors plus the random walk over it, so with too little of it (against `q`) its
 /// own covariance is near singular. [`MIDDLE_CHUNK_MIN_WALK`] is the floor a caller keeps.
-pub fn merge_chain<const M: usize, const P: usize>(
+pub(crate) fn merge_chain<const M: usize, const P: usize>(
     chunks: &[&GlsAccumulator<M, P>],
 ) -> NormalEquations {
     let mut w = [[0.0; P]; M];
@@ -654,7 +656,10 @@ pub fn merge_chain<const M: usize, const P: usize>(
 /// Solve `N x = b` for a symmetric positive definite `N`, with Jacobi scaling for conditioning.
 /// Returns the solution and `N⁻¹` (the covariance when N is a weighted normal matrix), or
 /// `None` when N is singular (a regressor the data cannot tell apart from the others).
-pub fn solve_normal(n: &DMatrix<f64>, b: &DVector<f64>) -> Option<(DVector<f64>, DMatrix<f64>)> {
+pub(crate) fn solve_normal(
+    n: &DMatrix<f64>,
+    b: &DVector<f64>,
+) -> Option<(DVector<f64>, DMatrix<f64>)> {
     let p = n.nrows();
     let mut d = Vec::with_capacity(p);
     for i in 0..p {
@@ -681,287 +686,4 @@ pub fn solve_normal(n: &DMatrix<f64>, b: &DVector<f64>) -> Option<(DVector<f64>,
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Dense reference: build Σ and solve (HᵀΣ⁻¹H) x = HᵀΣ⁻¹y directly.
-    fn dense_gls(h: &[[f64; 2]], y: &[f64], dt: &[f64], noise: IncrementNoise) -> DVector<f64> {
-        let n = y.len();
-        let mut s = DMatrix::zeros(n, n);
-        for i in 0..n {
-            s[(i, i)] = noise.arw_var_rad2_per_s * dt[i] + 2.0 * noise.diff_var_rad2;
-            if i + 1 < n {
-                s[(i, i + 1)] = -noise.diff_var_rad2;
-                s[(i + 1, i)] = -noise.diff_var_rad2;
-            }
-        }
-        let hm = DMatrix::from_fn(n, 2, |i, j| h[i][j]);
-        let yv = DVector::from_column_slice(y);
-        let si = s.try_inverse().unwrap();
-        let nm = hm.transpose() * &si * &hm;
-        let b = hm.transpose() * &si * yv;
-        nm.try_inverse().unwrap() * b
-    }
-
-    #[test]
-    fn streaming_whitening_matches_dense_gls() {
-        let n = 60;
-        let h: Vec<[f64; 2]> = (0..n)
-            .map(|i| [(i as f64 * 0.3).cos(), 1.0 + 0.01 * i as f64])
-            .collect();
-        let dt: Vec<f64> = (0..n).map(|i| 0.5 + 0.01 * (i % 7) as f64).collect();
-        let y: Vec<f64> = (0..n)
-            .map(|i| 2.0 * h[i][0] - 0.5 * h[i][1] + ((i * 7919) % 13) as f64 * 0.01)
-            .collect();
-        for noise in [
-            IncrementNoise {
-                arw_var_rad2_per_s: 1.0,
-                diff_var_rad2: 0.3,
-            },
-            IncrementNoise {
-                arw_var_rad2_per_s: 0.0,
-                diff_var_rad2: 1.0,
-            },
-            IncrementNoise {
-                arw_var_rad2_per_s: 1.0,
-                diff_var_rad2: 0.0,
-            },
-        ] {
-            let mut acc = GlsAccumulator::<3, 4>::new(noise, true);
-            for i in 0..n {
-                acc.push::<false>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
-            }
-            let eq = acc.equations();
-            let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
-            let xd = dense_gls(&h, &y, &dt, noise);
-            assert!((x.clone() - &xd).norm() < 1e-9 * xd.norm(), "{noise:?}");
-            // The unweighted sums give the ordinary residual.
-            let rss: f64 = (0..n)
-                .map(|i| (y[i] - x[0] * h[i][0] - x[1] * h[i][1]).powi(2))
-                .sum();
-            assert!((eq.unweighted_rss(&x) - rss).abs() < 1e-9 * rss.max(1e-12));
-        }
-    }
-
-    /// Real noise levels (q ≈ 4e-13 rad²) drive the minors through the rescaling branch every
-    /// few rows; the result still matches the dense solution.
-    #[test]
-    fn rescaling_at_real_noise_levels_matches_dense_gls() {
-        let n = 300;
-        let h: Vec<[f64; 2]> = (0..n)
-            .map(|i| [(i as f64 * 0.05).cos() * 1e-3, 1e-3])
-            .collect();
-        let dt = vec![1e-3; n];
-        let y: Vec<f64> = (0..n)
-            .map(|i| 5e-5 * h[i][0] + 1e-7 * h[i][1] + (((i * 7919) % 13) as f64 - 6.0) * 1e-7)
-            .collect();
-        let noise = IncrementNoise {
-            arw_var_rad2_per_s: 7.6e-13,
-            diff_var_rad2: 4.26e-13,
-        };
-        let mut acc = GlsAccumulator::<3, 4>::new(noise, false);
-        for i in 0..n {
-            acc.push::<false>(&[h[i][0], h[i][1], y[i], 0.0], dt[i]);
-        }
-        let eq = acc.equations();
-        let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
-        let xd = dense_gls(&h, &y, &dt, noise);
-        assert!((x.clone() - &xd).norm() < 1e-8 * xd.norm(), "{x} vs {xd}");
-    }
-
-    /// A pass split at any samples, the chunks whitened apart and merged, is the dense GLS of
-    /// the whole (the shared quantization errors marginalised, not dropped), fused or not.
-    #[test]
-    fn split_chunks_merge_to_the_dense_gls() {
-        let n = 80;
-        let h: Vec<[f64; 2]> = (0..n)
-            .map(|i| [(i as f64 * 0.21).sin(), 1.0 + 0.02 * i as f64])
-            .collect();
-        let dt: Vec<f64> = (0..n).map(|i| 0.7 + 0.03 * (i % 5) as f64).collect();
-        let y: Vec<f64> = (0..n)
-            .map(|i| 1.5 * h[i][0] + 0.25 * h[i][1] + ((i * 104_729) % 17) as f64 * 0.01)
-            .collect();
-        let row = |i: usize| [h[i][0], h[i][1], y[i], 0.0];
-        for noise in [
-            IncrementNoise {
-                arw_var_rad2_per_s: 0.8,
-                diff_var_rad2: 0.4,
-            },
-            IncrementNoise {
-                arw_var_rad2_per_s: 0.0,
-                diff_var_rad2: 1.0,
-            },
-            IncrementNoise {
-                arw_var_rad2_per_s: 1.0,
-                diff_var_rad2: 0.0,
-            },
-        ] {
-            let xd = dense_gls(&h, &y, &dt, noise);
-            // Each list: the rows that start a new chunk (one-row chunks included).
-            let splits: [&[usize]; 9] = [
-                &[1],
-                &[2],
-                &[17],
-                &[40],
-                &[n - 2],
-                &[n - 1],
-                &[10, 20, 30, 40, 50, 60, 70],
-                &[1, 2, 3, 40, 41, 79],
-                &[5, 6, 7, 8],
-            ];
-            for starts in splits {
-                // A middle chunk (both ends shared) needs random walk: its rows sum to the
-                // difference of its two shared errors plus random walk, so without any its
-                // whitened rows are singular (the solver splits such passes in two at most).
-                if starts.len() > 1 && noise.arw_var_rad2_per_s == 0.0 {
-                    continue;
-                }
-                let mut bounds = vec![0];
-                bounds.extend_from_slice(starts);
-                bounds.push(n);
-                let chunks: Vec<GlsAccumulator<3, 4>> = bounds
-                    .windows(2)
-                    .enumerate()
-                    .map(|(ci, w)| {
-                        let mut a = if ci == 0 {
-                            GlsAccumulator::new(noise, true)
-                        } else {
-                            GlsAccumulator::new_chunk_after(noise, true)
-                        };
-                        let last = ci + 2 < bounds.len();
-                        for i in w[0]..w[1] {
-                            if last && i + 1 == w[1] {
-                                a.push_last_of_chunk(&row(i), dt[i]);
-                            } else if ci % 2 == 0 {
-                                a.push::<true>(&row(i), dt[i]);
-                            } else {
-                                a.push::<false>(&row(i), dt[i]);
-                            }
-                        }
-                        a
-                    })
-                    .collect();
-                let refs: Vec<_> = chunks.iter().collect();
-                let eq = merge_chain(&refs);
-                assert_eq!(eq.rows, n as u64);
-                let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
-                assert!(
-                    (x.clone() - &xd).norm() < 1e-9 * xd.norm(),
-                    "{noise:?} {starts:?}: {x} vs {xd}"
-                );
-                // Dropping the coupling instead would be visibly wrong with quantization noise.
-                if noise.diff_var_rad2 > 0.0 && starts == [40] {
-                    let mut wa = chunks[0].equations();
-                    let wb = chunks[1].equations();
-                    wa.n += wb.n;
-                    wa.b += wb.b;
-                    let (xu, _) = solve_normal(&wa.n, &wa.b).unwrap();
-                    assert!((xu - &xd).norm() > 1e-6 * xd.norm(), "{noise:?}");
-                }
-            }
-        }
-    }
-
-    /// Rows from a vector, as a pass would hand them over.
-    struct VecFeed(std::vec::IntoIter<([f64; 4], f64)>);
-
-    impl RowFeed<4> for VecFeed {
-        fn next_row(&mut self, row: &mut [f64; 4]) -> Option<(f64, f64)> {
-            let (r, dt) = self.0.next()?;
-            *row = r;
-            Some((dt, 0.0))
-        }
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    impl RowFeedAvx2<4> for VecFeed {
-        unsafe fn fill_avx2(
-            &mut self,
-            rows: &mut [[f64; 4]; ROW_BLOCK],
-            dts_s: &mut [f64; ROW_BLOCK],
-        ) -> usize {
-            self.fill(rows, dts_s)
-        }
-    }
-
-    /// The block loops (portable, AVX2, AVX-512 registers) give the dense GLS over many
-    /// blocks, also where the minors would overflow inside a block (rows whose random walk
-    /// dwarfs the quantization: the block is redone with a check on every row).
-    #[test]
-    fn block_loops_match_the_dense_gls() {
-        let n = 700;
-        let h: Vec<[f64; 2]> = (0..n).map(|i| [(i as f64 * 0.013).cos(), 1.0]).collect();
-        let y: Vec<f64> = (0..n)
-            .map(|i| 0.7 * h[i][0] - 0.2 + (((i * 7919) % 23) as f64 - 11.0) * 0.01)
-            .collect();
-        let cases = [
-            // Quantization-dominated, even rows (the solver's case).
-            (
-                IncrementNoise {
-                    arw_var_rad2_per_s: 1e-3,
-                    diff_var_rad2: 1.0,
-                },
-                vec![1.0; n],
-            ),
-            // Random walk 1e4–1e5 times the quantization per row: minors overflow in a block.
-            (
-                IncrementNoise {
-                    arw_var_rad2_per_s: 1.0,
-                    diff_var_rad2: 1e-4,
-                },
-                (0..n).map(|i| 1.0 + 9.0 * (i % 2) as f64).collect(),
-            ),
-        ];
-        for (noise, dt) in cases {
-            let xd = dense_gls(&h, &y, &dt, noise);
-            let rows: Vec<([f64; 4], f64)> = (0..n)
-                .map(|i| ([h[i][0], h[i][1], y[i], 0.0], dt[i]))
-                .collect();
-            let mut results = Vec::new();
-            let mut a = GlsAccumulator::<3, 4>::new(noise, false);
-            a.push_all::<false, _>(VecFeed(rows.clone().into_iter()));
-            results.push(("portable", a.equations()));
-            #[cfg(target_arch = "x86_64")]
-            {
-                use std::arch::is_x86_feature_detected as has;
-                if has!("avx2") && has!("fma") {
-                    let mut a = GlsAccumulator::<3, 4>::new(noise, false);
-                    // SAFETY: checked just above.
-                    unsafe { a.push_all_avx2(VecFeed(rows.clone().into_iter())) };
-                    results.push(("avx2", a.equations()));
-                    if has!("avx512f") && has!("avx512vl") {
-                        let mut a = GlsAccumulator::<3, 4>::new(noise, false);
-                        // SAFETY: checked just above.
-                        unsafe { a.push_all_avx512(VecFeed(rows.clone().into_iter())) };
-                        results.push(("avx512", a.equations()));
-                    }
-                }
-            }
-            for (name, eq) in results {
-                assert_eq!(eq.rows, n as u64);
-                let (x, _) = solve_normal(&eq.n, &eq.b).unwrap();
-                assert!(
-                    (x.clone() - &xd).norm() < 1e-8 * xd.norm(),
-                    "{name} {noise:?}: {x} vs {xd}"
-                );
-            }
-        }
-    }
-
-    #[test]
-    fn collinear_regressors_are_reported_singular() {
-        let mut acc = GlsAccumulator::<3, 4>::new(
-            IncrementNoise {
-                arw_var_rad2_per_s: 1.0,
-                diff_var_rad2: 0.0,
-            },
-            false,
-        );
-        for i in 0..10 {
-            let x = i as f64;
-            acc.push::<false>(&[x, 2.0 * x, x, 0.0], 1.0);
-        }
-        let eq = acc.equations();
-        assert!(solve_normal(&eq.n, &eq.b).is_none());
-    }
-}
+mod tests;
