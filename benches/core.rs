@@ -2,7 +2,7 @@
 //! Run with `cargo bench --bench core`; figures go into the README.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use northbench::error::InputError;
+use northbench::input::InputError;
 use northbench::session::Sample;
 use northbench::simulate::{Scenario, Simulator};
 use northbench::solve::{solve, Method, SampleSource, SessionInput, SolveOptions};

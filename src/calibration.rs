@@ -10,7 +10,7 @@
 //! quantization + ARW noise model as the north-finding solver. A0 is not observable from
 //! increments: it is written as 0 and the file says so.
 
-use crate::error::{read_toml, InputError};
+use crate::input::{read_toml, InputError};
 use crate::model::{EncoderError, Harmonic};
 use crate::solve::{self, SampleSource, SessionInput, Solution, SolveError, SolveOptions};
 use serde::{Deserialize, Serialize};

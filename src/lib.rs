@@ -2,19 +2,53 @@
 //! continuous-rotation north-finders.
 //!
 //! The pipeline is the same with or without hardware: samples (from the simulator, a mock or a
-//! device) → [`session`] directory → [`solve`] → azimuth. Physics and sign conventions live in
-//! [`model`].
+//! device) → [`session`] directory → [`solve()`] → azimuth. Physics and sign conventions live in
+//! [`model`] (and `docs/physics.md`).
+//!
+//! # The API
+//!
+//! The entry types are re-exported here; each layer module's own docs list the rest of what it
+//! offers. The layers, bottom to top (a module uses only those below it; `.ci/run` checks):
+//!
+//! | layer | modules |
+//! |---|---|
+//! | plumbing | [`input`] (user-input errors with file, line, key), [`stop`] (the operator's stop token), `time`, `plot` |
+//! | physics | [`model`]: constants, conventions, [`Direction`], the encoder error, the bench physics |
+//! | interchange | [`session`]: the session directory format, [`SampleSource`] |
+//! | producers and solvers | [`simulate`] · [`solve`](mod@solve) (neither uses the other) |
+//! | calibration | [`calibration`]: encoder periodic error from CW + CCW runs |
+//! | hardware and figures | [`device`]: adapters, mocks, virtual servers · [`reproduce`]: the paper's figures |
+//! | procedures | [`procedure`]: profiles, runs, records, reports |
+//! | command line | [`cli`]: one file per subcommand, the exit codes |
+
+#![warn(unreachable_pub)]
 
 pub mod calibration;
 pub mod cli;
 pub mod device;
-pub mod error;
+pub mod input;
 pub mod model;
-pub mod plot;
+mod plot;
 pub mod procedure;
 pub mod reproduce;
 pub mod session;
 pub mod simulate;
 pub mod solve;
 pub mod stop;
-pub mod time;
+mod time;
+
+pub use calibration::{calibrate, CalibrationFile};
+pub use device::file::DeviceFile;
+pub use device::{open_devices, BoxError, DeviceError, Devices, ErrorKind, RlgSource, Turntable};
+pub use input::InputError;
+pub use model::{Direction, EncoderError};
+pub use procedure::profile::Profile;
+pub use procedure::record::{Outcome, TestRecord};
+pub use procedure::{
+    acquirer_for_device_file, run_procedure, Acquirer, DeviceAcquirer, ProcedureError, RunContext,
+    SimAcquirer,
+};
+pub use session::{Sample, SampleSource, Session, SessionMeta, SessionWriter};
+pub use simulate::{Scenario, Simulator};
+pub use solve::{solve, Method, SessionInput, Solution, SolveError, SolveOptions};
+pub use stop::StopToken;

@@ -3,15 +3,15 @@
 use plotters::prelude::*;
 
 /// One named series of (x, y) points.
-pub struct Series {
-    pub name: String,
-    pub points: Vec<(f64, f64)>,
+pub(crate) struct Series {
+    pub(crate) name: String,
+    pub(crate) points: Vec<(f64, f64)>,
     /// Draw markers instead of a line.
-    pub markers: bool,
+    pub(crate) markers: bool,
 }
 
 impl Series {
-    pub fn line(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+    pub(crate) fn line(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
         Series {
             name: name.into(),
             points,
@@ -19,7 +19,7 @@ impl Series {
         }
     }
 
-    pub fn markers(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+    pub(crate) fn markers(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
         Series {
             name: name.into(),
             points,
@@ -38,7 +38,7 @@ const COLOURS: [RGBColor; 6] = [
 ];
 
 /// Render a chart to an SVG string.
-pub fn line_chart_svg(
+pub(crate) fn line_chart_svg(
     title: &str,
     x_label: &str,
     y_label: &str,

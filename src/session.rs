@@ -17,7 +17,7 @@
 //! decreasing angles) and the RLG pulses counted over (t_{i−1}, t_i] (row 0: 0), the paper's
 //! Gy_i. Optional keys northbench adds are documented on each field below.
 
-use crate::error::{check_latitude, check_range, read_toml, InputError};
+use crate::input::{check_latitude, check_range, read_toml, InputError};
 use crate::model::{EncoderError, Mount, Site};
 use serde::{Deserialize, Serialize};
 use std::fs::File;

@@ -12,7 +12,7 @@
 //!
 //! Only the part after acceleration and settling is recorded; its first sample is `t = 0`.
 
-use crate::error::{check_latitude, check_range, read_toml, InputError};
+use crate::input::{check_latitude, check_range, read_toml, InputError};
 use crate::model::{
     gaussian, BenchParams, EncoderError, EncoderModel, GyroModel, RlgCounter, DEFAULT_SEED, S_PER_H,
 };

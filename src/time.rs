@@ -1,7 +1,7 @@
 //! Wall-clock time for records and file names: UTC, RFC 3339 to the second.
 
 /// Now, UTC, RFC 3339 to the second (`YYYY-MM-DDTHH:MM:SSZ`).
-pub fn utc_now() -> String {
+pub(crate) fn utc_now() -> String {
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
@@ -10,7 +10,7 @@ pub fn utc_now() -> String {
 
 /// Seconds since the Unix epoch as `YYYY-MM-DDTHH:MM:SSZ` (civil-from-days, proleptic
 /// Gregorian).
-pub fn format_utc(secs: u64) -> String {
+pub(crate) fn format_utc(secs: u64) -> String {
     let days = (secs / 86400) as i64;
     let rem = secs % 86400;
     let z = days + 719_468;

@@ -112,7 +112,7 @@ fn one_arcsec_first_harmonic_gives_0_44_deg_with_the_paper_method() {
 }
 
 /// The paper's calibrated turntable (eq. 12) at its site: the paper method, uncompensated, is
-/// ≈ 0.49° off (DOMAIN.md; the paper's Table 1 shows 0.55° with its own θ and L).
+/// ≈ 0.49° off (docs/physics.md; the paper's Table 1 shows 0.55° with its own θ and L).
 #[test]
 fn eq12_uncompensated_is_half_a_degree_off() {
     let mut sc = scenario(226.540, 600.0);

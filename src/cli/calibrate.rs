@@ -3,7 +3,7 @@
 use super::exit::ExitStatus;
 use super::CliError;
 use crate::calibration::read_encoder_error;
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::solve::SessionInput;
 use std::path::PathBuf;
 

@@ -18,7 +18,7 @@ pub struct CheckArgs {
 }
 
 /// Blocking entry for `northbench check`.
-pub fn run_check(args: &CheckArgs) -> ExitStatus {
+pub(crate) fn run_check(args: &CheckArgs) -> ExitStatus {
     match super::virtual_cmd::runtime() {
         Ok(rt) => rt.block_on(check_main(
             args,

@@ -1,5 +1,5 @@
-//! The `northbench` command line: one file per subcommand, the exit codes in [`exit`], the
-//! Ctrl-C handler (which owns the stop token) in `stop_handler`.
+//! The `northbench` command line: one file per subcommand, the exit codes in `exit`
+//! ([`ExitStatus`]), the Ctrl-C handler (which owns the stop token) in `stop_handler`.
 
 mod calibrate;
 mod check;
@@ -17,7 +17,7 @@ pub use exit::ExitStatus;
 pub use solve::format_solution;
 pub use virtual_cmd::{virtual_main, VirtualArgs};
 
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::procedure::ProcedureError;
 use crate::solve::SolveError;
 use clap::{Parser, Subcommand};

@@ -2,7 +2,7 @@
 
 use super::exit::ExitStatus;
 use super::CliError;
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::procedure::profile::Profile;
 use crate::procedure::{run_procedure, ReplayAcquirer, RunContext};
 use crate::stop::StopToken;

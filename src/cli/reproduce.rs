@@ -2,7 +2,7 @@
 
 use super::exit::ExitStatus;
 use super::CliError;
-use crate::error::InputError;
+use crate::input::InputError;
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]

@@ -30,7 +30,7 @@ pub(super) fn runtime() -> Result<tokio::runtime::Runtime, std::io::Error> {
 }
 
 /// Blocking entry for `northbench virtual`.
-pub fn run_virtual(args: &VirtualArgs) -> ExitStatus {
+pub(crate) fn run_virtual(args: &VirtualArgs) -> ExitStatus {
     match runtime() {
         Ok(rt) => rt.block_on(virtual_main(
             args,

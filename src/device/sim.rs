@@ -1,4 +1,4 @@
-//! The `sim` devices: a simulated bench (turntable + encoder + RLG, eq. 1 of DOMAIN.md) behind
+//! The `sim` devices: a simulated bench (turntable + encoder + RLG, eq. 1 of docs/physics.md) behind
 //! the same [`Turntable`] and [`RlgSource`] traits, with fault injection.
 //!
 //! The physics is a small internal step ([`BenchPhysics`]): the table ramps to the commanded

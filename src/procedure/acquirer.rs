@@ -2,7 +2,7 @@
 //! [`RunPlan`] it is handed and the [`RunRecording`] it returns.
 
 use crate::device::ErrorKind;
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::model::Direction;
 use crate::stop::StopToken;
 use std::path::{Path, PathBuf};

@@ -19,7 +19,7 @@ use crate::device::{
     open_devices, BoxError, DeviceError, Devices, EmergencyStopPath, ErrorKind, GenericError,
     SyncMode, Turntable,
 };
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::session::{RlgMeta, RunMeta, SamplingMeta, SessionMeta, SessionWriter, SiteMeta};
 use crate::stop::{EmergencyStopGuard, StopToken};
 use std::path::Path;

@@ -3,7 +3,7 @@
 //! pulses of each sample must match the table motion `Δα·sinθ/Q` to within a tolerance, since
 //! the Earth term is a small fraction of a pulse per sample.
 
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::session::Session;
 use serde::{Deserialize, Serialize};
 use std::path::Path;

@@ -1,7 +1,7 @@
 //! Procedure profiles (`profiles/*.toml`): what a technician runs. User input: unknown keys are
 //! errors, units are in the key names, and impossible limits are refused with file and key.
 
-use crate::error::{check_latitude, check_range, read_toml, InputError};
+use crate::input::{check_latitude, check_range, read_toml, InputError};
 use crate::simulate::Direction;
 use crate::solve::Method;
 use serde::{Deserialize, Serialize};

@@ -4,7 +4,7 @@
 
 use super::profile::{Limit, Profile};
 use super::{RunContext, RunPlan, RunRecording};
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::model::EncoderError;
 use crate::solve::Solution;
 use crate::time::utc_now;

@@ -1,7 +1,7 @@
 //! Replays a finished procedure's recorded sessions as an [`Acquirer`].
 
 use super::{Acquirer, ProcedureError, RunPlan, RunRecording};
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::stop::StopToken;
 use std::path::{Path, PathBuf};
 

@@ -6,7 +6,7 @@ use super::record::{Measurement, Outcome, Phase, RunSummary, TestRecord};
 use super::report;
 use super::{integrity, Acquirer, ProcedureError, RunPlan, RunRecording};
 use crate::calibration::calibrate;
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::model::wrap_deg_pm180;
 use crate::session::SessionMeta;
 use crate::solve::{solve, SessionInput, Solution, SolveOptions};

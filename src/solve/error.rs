@@ -1,7 +1,7 @@
 //! Why a solve fails.
 
 use super::MAX_HARMONICS;
-use crate::error::InputError;
+use crate::input::InputError;
 
 /// Why a solve failed. Each variant's message is its `#[error]` text.
 #[derive(Debug, thiserror::Error)]

@@ -1,7 +1,7 @@
 //! What to solve: the estimator and its options ([`SolveOptions`]), and the sessions
 //! ([`SessionInput`]).
 
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::model::EncoderError;
 use crate::session::{Session, SessionMeta};
 use serde::Serialize;

@@ -9,7 +9,7 @@ use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::{NoiseSource, SampleSource, SessionInput, SolveError, MAX_HARMONICS};
-use crate::error::InputError;
+use crate::input::InputError;
 use crate::model::{EncoderError, ARCSEC_PER_RAD};
 use crate::session::Sample;
 use nalgebra::DVector;

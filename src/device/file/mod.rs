@@ -26,7 +26,7 @@ pub use turntable::{
 };
 
 use super::SyncMode;
-use crate::error::InputError;
+use crate::input::InputError;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

@@ -12,7 +12,7 @@ pub enum SimClock {
     RealTime,
 }
 
-/// Physics of the simulated bench (eq. 1 of DOMAIN.md), with an encoder error of harmonics.
+/// Physics of the simulated bench (eq. 1 of docs/physics.md), with an encoder error of harmonics.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {

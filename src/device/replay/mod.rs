@@ -1,7 +1,7 @@
 //! Recording and replay of a session's raw streams.
 //!
 //! - The RLG stream is recorded as a candump `-L` log (`(t.tttttt) iface ID#DATA`), one line
-//!   per raw frame, through [`RlgSource::set_frame_tap`]; it is read back with socketcan's
+//!   per raw frame, through [`RlgSource::set_frame_tap`](crate::device::RlgSource::set_frame_tap); it is read back with socketcan's
 //!   `dump::Reader`. Timestamps are whole microseconds on both sides, so the replayed samples
 //!   are bit-identical to the live ones.
 //! - The turntable is recorded as a text log of every answer the acquisition used

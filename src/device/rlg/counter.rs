@@ -52,7 +52,7 @@ pub(crate) struct SampleTracker {
 }
 
 impl SampleTracker {
-    pub fn new(seq_bits: u32, counter_bits: u32) -> Self {
+    pub(crate) fn new(seq_bits: u32, counter_bits: u32) -> Self {
         Self {
             seq_bits: seq_bits.clamp(1, 64),
             counter_bits: counter_bits.clamp(1, 64),
@@ -62,7 +62,7 @@ impl SampleTracker {
     }
 
     /// Offer a frame's raw sequence number and raw counter.
-    pub fn offer(&mut self, raw_seq: u64, raw_counter: u64) -> Accept {
+    pub(crate) fn offer(&mut self, raw_seq: u64, raw_counter: u64) -> Accept {
         let raw_seq = raw_seq & mask(self.seq_bits);
         let raw_counter = raw_counter & mask(self.counter_bits);
         match self.last {

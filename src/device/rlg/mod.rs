@@ -53,7 +53,7 @@ pub trait RlgSource: Send {
     /// What the source is.
     async fn identify(&mut self) -> Result<Identity, BoxError>;
     /// The next sample. `Ok(None)` means the stream has ended (replay finished). Waits at most
-    /// the adapter's configured receive timeout, then fails with [`ErrorKind::Timeout`].
+    /// the adapter's configured receive timeout, then fails with [`ErrorKind::Timeout`](crate::device::ErrorKind::Timeout).
     async fn next_sample(&mut self) -> Result<Option<RlgSample>, BoxError>;
     /// Stream statistics so far (drops, duplicates, out-of-order frames, decode errors).
     fn stats(&self) -> counter::StreamStats;

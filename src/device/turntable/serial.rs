@@ -1,5 +1,5 @@
 //! Turntable over a serial ASCII command protocol: command and response templates,
-//! terminator and optional checksum from the device file (see [`super::serial_template`]).
+//! terminator and optional checksum from the device file (see `serial_template.rs`).
 //!
 //! Each command waits for one response line under `request_timeout_s`. Lines that match
 //! neither the expected template nor the error prefix (noise, garbage bytes) are skipped and

@@ -23,7 +23,7 @@ pub(crate) struct Template {
 
 impl Template {
     /// Parse a template; the error is a human-readable message.
-    pub fn parse(s: &str) -> Result<Template, String> {
+    pub(crate) fn parse(s: &str) -> Result<Template, String> {
         let mut segments = Vec::new();
         let mut lit = String::new();
         let mut chars = s.chars().peekable();
@@ -90,7 +90,7 @@ impl Template {
 
     /// Substitute values. Numeric values are given as f64 and honour `:.N`; a missing value is
     /// an error naming the field.
-    pub fn format(&self, values: &BTreeMap<&str, Value>) -> Result<String, String> {
+    pub(crate) fn format(&self, values: &BTreeMap<&str, Value>) -> Result<String, String> {
         let mut out = String::new();
         for seg in &self.segments {
             match seg {
@@ -111,7 +111,7 @@ impl Template {
     }
 
     /// Match `s` against the template, returning the captured fields.
-    pub fn capture<'a>(&self, s: &'a str) -> Option<BTreeMap<String, &'a str>> {
+    pub(crate) fn capture<'a>(&self, s: &'a str) -> Option<BTreeMap<String, &'a str>> {
         let mut out = BTreeMap::new();
         let mut rest = s;
         let mut i = 0;

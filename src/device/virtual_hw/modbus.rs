@@ -95,7 +95,7 @@ pub(super) struct TurntableService {
 type ServiceFuture = Pin<Box<dyn Future<Output = Result<Option<Response>, ExceptionCode>> + Send>>;
 
 impl TurntableService {
-    pub fn new(bench: SimBench, map: ModbusConfig, tcp: bool) -> Self {
+    pub(crate) fn new(bench: SimBench, map: ModbusConfig, tcp: bool) -> Self {
         Self {
             bench,
             map: Arc::new(map),
@@ -290,7 +290,7 @@ impl TurntableService {
     }
 
     /// Answer one request (what the Modbus servers call).
-    pub fn handle(&self, req: &Request<'_>) -> Result<Response, ExceptionCode> {
+    pub(crate) fn handle(&self, req: &Request<'_>) -> Result<Response, ExceptionCode> {
         match req {
             Request::ReadHoldingRegisters(a, n) => self
                 .read(RegisterTable::Holding, *a, *n)

@@ -1,4 +1,4 @@
-//! Errors about user input (session files, scenarios, calibration files, profiles): each says
+//! User input and its errors (session files, scenarios, calibration files, profiles): each says
 //! which file, which line and which key or column, so a technician can go and fix it.
 
 use std::fmt;
