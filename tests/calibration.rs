@@ -6,7 +6,7 @@ use northbench::model::{
     arw_rad_per_sqrt_s, wrap_deg_pm180, EncoderError, ARCSEC_PER_RAD, EARTH_RATE_RAD_PER_S,
 };
 use northbench::simulate::{Direction, Scenario};
-use northbench::solve::{solve, Method, SessionInput, Solution, SolveOptions};
+use northbench::solve::{solve, Method, SessionInput, Solution, SolveError, SolveOptions};
 
 const PAPER_AZ: f64 = 226.540;
 
@@ -154,6 +154,10 @@ fn bidirectional_solve_needs_no_calibration() {
         ..SolveOptions::default()
     };
     let e = solve(&[input(&cw, "cw")], &opts).unwrap_err();
+    assert!(
+        matches!(e, SolveError::NeedsBothDirections { harmonics: 1 }),
+        "{e}"
+    );
     assert!(e.to_string().contains("both directions"), "{e}");
 }
 
