@@ -60,6 +60,13 @@ fn spin_up_then_stops(status: TurntableStatus) -> Vec<Expect> {
     ]
 }
 
+fn assert_device_error(e: &ProcedureError, expected: ErrorKind) {
+    assert!(
+        matches!(e, ProcedureError::Device { kind, .. } if *kind == expected),
+        "{e}"
+    );
+}
+
 fn finish(acq: DeviceAcquirer, mut mock: ExpectTurntable) {
     drop(acq);
     let calls = mock.calls();
@@ -89,16 +96,7 @@ fn a_device_fault_commands_stop() {
     let e = acq
         .record_run(&plan(), &dir.path().join("run-01"), &StopToken::new())
         .unwrap_err();
-    assert!(
-        matches!(
-            e,
-            ProcedureError::Device {
-                kind: ErrorKind::DeviceFault,
-                ..
-            }
-        ),
-        "{e}"
-    );
+    assert_device_error(&e, ErrorKind::DeviceFault);
     finish(acq, mock);
 }
 
@@ -114,16 +112,7 @@ fn a_refused_rate_command_still_commands_stop() {
     let e = acq
         .record_run(&plan(), &dir.path().join("run-01"), &StopToken::new())
         .unwrap_err();
-    assert!(
-        matches!(
-            e,
-            ProcedureError::Device {
-                kind: ErrorKind::Timeout,
-                ..
-            }
-        ),
-        "{e}"
-    );
+    assert_device_error(&e, ErrorKind::Timeout);
     finish(acq, mock);
 }
 

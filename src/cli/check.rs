@@ -1,8 +1,8 @@
 //! `northbench check`: connect, identify, read status and a second of samples per device.
 
+use super::device_command::{load_device_file, runtime};
 use super::exit::ExitStatus;
 use crate::device::check::check_devices;
-use crate::device::file::DeviceFile;
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -19,16 +19,13 @@ pub struct CheckArgs {
 
 /// Blocking entry for `northbench check`.
 pub(crate) fn run_check(args: &CheckArgs) -> ExitStatus {
-    match super::virtual_cmd::runtime() {
+    match runtime() {
         Ok(rt) => rt.block_on(check_main(
             args,
             &mut std::io::stdout(),
             &mut std::io::stderr(),
         )),
-        Err(e) => {
-            eprintln!("error: cannot start the async runtime: {e}");
-            ExitStatus::Device
-        }
+        Err(status) => status,
     }
 }
 
@@ -38,12 +35,9 @@ pub async fn check_main(
     out: &mut (dyn Write + Send),
     err: &mut (dyn Write + Send),
 ) -> ExitStatus {
-    let file = match DeviceFile::load(&args.devices) {
+    let file = match load_device_file(&args.devices, err) {
         Ok(f) => f,
-        Err(e) => {
-            let _ = writeln!(err, "error: {e}");
-            return ExitStatus::BadInput;
-        }
+        Err(status) => return status,
     };
     if !(args.window_s.is_finite() && args.window_s > 0.0 && args.window_s <= 60.0) {
         let _ = writeln!(err, "error: --window-s must be in (0, 60]");

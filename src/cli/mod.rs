@@ -3,6 +3,7 @@
 
 mod calibrate;
 mod check;
+mod device_command;
 mod exit;
 mod replay;
 mod reproduce;

@@ -1,8 +1,8 @@
 //! `northbench virtual`: serve simulated devices behind real protocol servers until SIGTERM
 //! or Ctrl-C.
 
+use super::device_command::{load_device_file, runtime};
 use super::exit::ExitStatus;
-use crate::device::file::DeviceFile;
 use crate::device::virtual_hw::{VirtualHardware, VirtualOptions};
 use crate::device::{DeviceError, ErrorKind};
 use std::io::Write;
@@ -22,13 +22,6 @@ pub struct VirtualArgs {
     pub no_links: bool,
 }
 
-/// The multi-threaded runtime the device commands run in.
-pub(super) fn runtime() -> Result<tokio::runtime::Runtime, std::io::Error> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-}
-
 /// Blocking entry for `northbench virtual`.
 pub(crate) fn run_virtual(args: &VirtualArgs) -> ExitStatus {
     match runtime() {
@@ -37,10 +30,7 @@ pub(crate) fn run_virtual(args: &VirtualArgs) -> ExitStatus {
             &mut std::io::stdout(),
             &mut std::io::stderr(),
         )),
-        Err(e) => {
-            eprintln!("error: cannot start the async runtime: {e}");
-            ExitStatus::Device
-        }
+        Err(status) => status,
     }
 }
 
@@ -98,12 +88,9 @@ pub async fn virtual_main(
     out: &mut (dyn Write + Send),
     err: &mut (dyn Write + Send),
 ) -> ExitStatus {
-    let file = match DeviceFile::load(&args.devices) {
+    let file = match load_device_file(&args.devices, err) {
         Ok(f) => f,
-        Err(e) => {
-            let _ = writeln!(err, "error: {e}");
-            return ExitStatus::BadInput;
-        }
+        Err(status) => return status,
     };
     let opts = VirtualOptions {
         tcp_bind_override: None,
