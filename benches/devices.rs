@@ -31,7 +31,7 @@ fn stream() -> (Vec<u8>, Vec<(f64, f64)>) {
 
 fn decode_pair(bytes: &[u8], polls: Option<&[(f64, f64)]>) -> usize {
     let mut splitter = LineSplitter::default();
-    let mut dec = RlgDecoder::new(FrameLayout::default_virtual());
+    let mut dec = RlgDecoder::new(FrameLayout::default_virtual(), 0.001);
     let mut pairer = TimestampPairer::new();
     let mut toks = Vec::with_capacity(4096);
     let mut out: Vec<PairedSample> = Vec::with_capacity(N);

@@ -325,10 +325,73 @@ pub struct SamplesReader<R> {
     line_buf: Vec<u8>,
     line_no: usize,
     rows: usize,
-    prev_t_s: f64,
-    prev_angle_deg: f64,
+    rules: RowRules,
     failed: bool,
     truncated_tail: bool,
+}
+
+/// The rules every row of `samples.csv` obeys, checked row by row in order — by the reader on
+/// what it reads and by [`SessionWriter`] on what it writes (one code path: a recorder never
+/// writes a row its reader would reject).
+#[derive(Debug, Clone, Copy)]
+pub struct RowRules {
+    rows: usize,
+    prev_t_s: f64,
+    prev_angle_deg: f64,
+}
+
+impl Default for RowRules {
+    fn default() -> Self {
+        Self {
+            rows: 0,
+            prev_t_s: f64::NEG_INFINITY,
+            prev_angle_deg: 0.0,
+        }
+    }
+}
+
+impl RowRules {
+    /// Check the next row; `Err((column, message))` says which rule it breaks (the state does
+    /// not advance then).
+    pub fn check(&mut self, sample: &Sample) -> Result<(), (&'static str, String)> {
+        for (key, v) in [("t_s", sample.t_s), ("angle_deg", sample.angle_deg)] {
+            if !v.is_finite() {
+                return Err((key, format!("`{v}` is not finite")));
+            }
+        }
+        if self.rows == 0 && sample.counts != 0 {
+            return Err((
+                "counts",
+                format!(
+                    "the first row must count 0 pulses (nothing is counted before the first sample), found {}",
+                    sample.counts
+                ),
+            ));
+        }
+        if self.rows > 0 && (sample.angle_deg - self.prev_angle_deg).abs() > 90.0 {
+            return Err((
+                "angle_deg",
+                format!(
+                    "the angle jumps by {:.3}° from the previous row ({}°): angles must be unwrapped (no wrap at 360°), and no more than 90° per sample",
+                    sample.angle_deg - self.prev_angle_deg,
+                    self.prev_angle_deg
+                ),
+            ));
+        }
+        if sample.t_s <= self.prev_t_s {
+            return Err((
+                "t_s",
+                format!(
+                    "time {} s does not increase (previous row: {} s)",
+                    sample.t_s, self.prev_t_s
+                ),
+            ));
+        }
+        self.prev_t_s = sample.t_s;
+        self.prev_angle_deg = sample.angle_deg;
+        self.rows += 1;
+        Ok(())
+    }
 }
 
 impl SamplesReader<BufReader<File>> {
@@ -374,8 +437,7 @@ impl<R: BufRead> SamplesReader<R> {
             line_buf: Vec::with_capacity(64),
             line_no: 1,
             rows: 0,
-            prev_t_s: f64::NEG_INFINITY,
-            prev_angle_deg: 0.0,
+            rules: RowRules::default(),
             failed: false,
             truncated_tail: false,
         })
@@ -511,39 +573,10 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
                 return Some(Err(e));
             }
         };
-        if self.rows == 0 && sample.counts != 0 {
+        if let Err((key, message)) = self.rules.check(&sample) {
             self.failed = true;
-            return Some(Err(self.err(
-                Some("counts"),
-                format!(
-                    "the first row must count 0 pulses (nothing is counted before the first sample), found {}",
-                    sample.counts
-                ),
-            )));
+            return Some(Err(self.err(Some(key), message)));
         }
-        if self.rows > 0 && (sample.angle_deg - self.prev_angle_deg).abs() > 90.0 {
-            self.failed = true;
-            return Some(Err(self.err(
-                Some("angle_deg"),
-                format!(
-                    "the angle jumps by {:.3}° from the previous row ({}°): angles must be unwrapped (no wrap at 360°), and no more than 90° per sample",
-                    sample.angle_deg - self.prev_angle_deg,
-                    self.prev_angle_deg
-                ),
-            )));
-        }
-        if sample.t_s <= self.prev_t_s {
-            self.failed = true;
-            return Some(Err(self.err(
-                Some("t_s"),
-                format!(
-                    "time {} s does not increase (previous row: {} s)",
-                    sample.t_s, self.prev_t_s
-                ),
-            )));
-        }
-        self.prev_t_s = sample.t_s;
-        self.prev_angle_deg = sample.angle_deg;
         self.rows += 1;
         Some(Ok(sample))
     }
@@ -610,6 +643,7 @@ pub struct SessionWriter {
     dir: PathBuf,
     samples: BufWriter<File>,
     line: String,
+    rules: RowRules,
 }
 
 impl SessionWriter {
@@ -639,6 +673,7 @@ impl SessionWriter {
             dir: dir.to_owned(),
             samples,
             line: String::with_capacity(64),
+            rules: RowRules::default(),
         })
     }
 
@@ -646,8 +681,20 @@ impl SessionWriter {
         &self.dir
     }
 
-    /// Append one row. f64 values are written in their shortest exact (round-trip) form.
+    /// Append one row. f64 values are written in their shortest exact (round-trip) form. A
+    /// row the reader would reject ([`RowRules`]) is refused (`InvalidData`, naming the line
+    /// and the rule) and nothing is written.
     pub fn push(&mut self, s: &Sample) -> std::io::Result<()> {
+        if let Err((key, message)) = self.rules.check(s) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!(
+                    "{}:{}: key {key}: {message} (refused: the reader would reject it)",
+                    SAMPLES_FILE,
+                    self.rules.rows + 1 + 1
+                ),
+            ));
+        }
         // ryu writes the shortest representation that reads back to the same f64, as `{}` does,
         // faster; non-finite values never reach a session (the reader refuses them).
         let mut t = ryu::Buffer::new();
@@ -829,6 +876,43 @@ mod tests {
     }
 
     proptest! {
+        /// One code path: whatever rows the writer accepts, the reader reads back, exactly
+        /// and all of them; whatever it refuses (equal or falling times — a burst of frames
+        /// stamped alike —, a jump over 90°, counts on the first row, non-finite values), it
+        /// never wrote.
+        #[test]
+        fn writer_never_writes_what_the_reader_rejects(
+            rows in proptest::collection::vec(
+                (prop_oneof![Just(0.0), Just(-0.001), 0.0f64..0.002, Just(f64::NAN)],
+                 prop_oneof![-0.5f64..0.5, Just(120.0), Just(f64::INFINITY)],
+                 prop_oneof![Just(0i64), -50i64..50]),
+                1..60)
+        ) {
+            let dir = tempfile::tempdir().unwrap();
+            let out = dir.path().join("s");
+            let meta: SessionMeta = toml::from_str("[site]\nlatitude_deg = 28.2\n[rlg]\nscale_factor_arcsec_per_pulse = 0.466\nsensitive_axis_elevation_deg = 30.0\n[sampling]\nperiod_s = 0.001\n").unwrap();
+            let mut w = SessionWriter::create(&out, &meta).unwrap();
+            let (mut t, mut a) = (0.0, 0.0);
+            let mut accepted = Vec::new();
+            for (dt, da, counts) in rows {
+                let s = Sample { t_s: t + dt, angle_deg: a + da, counts };
+                match w.push(&s) {
+                    Ok(()) => {
+                        accepted.push(s);
+                        (t, a) = (s.t_s, s.angle_deg);
+                    }
+                    Err(e) => prop_assert_eq!(e.kind(), std::io::ErrorKind::InvalidData),
+                }
+            }
+            w.finish(None).unwrap();
+            let back: Result<Vec<Sample>, _> = SamplesReader::open(&out.join(SAMPLES_FILE)).unwrap().collect();
+            if accepted.is_empty() {
+                prop_assert!(back.is_err());
+            } else {
+                prop_assert_eq!(back.unwrap(), accepted);
+            }
+        }
+
         #[test]
         fn reader_never_panics(text in "[-0-9a-z.,\\n]{0,200}") {
             let _ = read(&format!("t_s,angle_deg,counts\n{text}"));

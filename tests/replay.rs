@@ -34,7 +34,13 @@ async fn live_and_replay(f: &DeviceFile, cfg: &AcquireConfig) -> (Acquisition, A
         .clone()
         .unwrap_or_else(FrameLayout::default_virtual);
     let mut rrlg =
-        ReplayRlg::from_file(&can_log, layout, f.rlg.sync, Pace::AsFastAsPossible).unwrap();
+        ReplayRlg::from_file(
+            &can_log,
+            layout,
+            1.0 / f.rlg.sample_rate_hz,
+            f.rlg.sync,
+            Pace::AsFastAsPossible,
+        ).unwrap();
     let mut rtt = ReplayTurntable::from_file(&tt_log, &f.turntable).unwrap();
     let replay = bounded(acquire(&mut rtt, &mut rrlg, cfg, std::future::pending()))
         .await
@@ -86,6 +92,7 @@ async fn recorded_pace_follows_the_log_timing() {
     let mut r = ReplayRlg::from_frames(
         frames,
         FrameLayout::default_virtual(),
+        0.001,
         northbench::device::SyncMode::Latched,
         Pace::Recorded,
         "mem".into(),

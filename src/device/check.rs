@@ -120,6 +120,10 @@ pub async fn check_devices(file: &DeviceFile, window_s: f64) -> Vec<CheckLine> {
         _ => None,
     };
     let stats = rlg.stats();
+    // Leave the adapter as found (an SLCAN dongle closed), whatever the read gave.
+    if let Err(e) = rlg.close().await {
+        tracing::warn!("{rlg_kind}: could not close the adapter after the check: {e}");
+    }
     lines.push(match res {
         Err(_) => CheckLine { device: "rlg", pass: false, detail: format!("{rlg_kind}: no complete second of samples within {limit:?} [timeout]") },
         Ok(Err(e)) => CheckLine { device: "rlg", pass: false, detail: format!("{rlg_kind}: {e} [{}]", e.kind()) },

@@ -539,7 +539,7 @@ impl SimRlg {
     pub fn new(bench: SimBench, layout: FrameLayout, sync: SyncMode) -> Self {
         let faults = FrameFaults::new(&bench.faults);
         Self {
-            decoder: RlgDecoder::new(layout.clone()),
+            decoder: RlgDecoder::new(layout.clone(), 1.0 / bench.sample_rate_hz),
             layout,
             faults,
             bench,

@@ -72,12 +72,19 @@ impl Drop for DeviceAcquirer {
             // Inside another runtime block_on would panic; the acquisition already stopped it.
             return;
         }
-        let turntable = &mut self.devices.turntable;
+        let Devices { turntable, rlg, .. } = &mut self.devices;
         let stopped = self.rt.block_on(async {
             tokio::time::timeout(std::time::Duration::from_secs(2), turntable.stop()).await
         });
         if !matches!(stopped, Ok(Ok(()))) {
             tracing::warn!("could not confirm the turntable stopped on exit: check it before leaving the bench");
+        }
+        // Leave the RLG adapter as found (an SLCAN dongle closed).
+        let closed = self.rt.block_on(async {
+            tokio::time::timeout(std::time::Duration::from_secs(1), rlg.close()).await
+        });
+        if !matches!(closed, Ok(Ok(()))) {
+            tracing::debug!("the RLG adapter did not confirm closing");
         }
     }
 }
@@ -90,7 +97,11 @@ impl std::fmt::Debug for DeviceAcquirer {
     }
 }
 
-/// The session metadata a device file implies (its `[instrument]`, else its `[sim]` bench).
+/// The session metadata a device file implies: its `[instrument]`, or — only when a device
+/// is the embedded simulator (`kind = "sim"`) — the simulated bench of its `[sim]` table.
+/// Anything else must state the instrument: nothing is guessed from an address (a real
+/// controller may well sit behind a gateway on loopback), and `northbench virtual` files state
+/// theirs like any other.
 pub fn device_session_meta(file: &DeviceFile) -> Result<SessionMeta, String> {
     use crate::device::file::{RlgKind, TurntableKind};
     let counter_width_bits = file
@@ -110,7 +121,7 @@ pub fn device_session_meta(file: &DeviceFile) -> Result<SessionMeta, String> {
                 angle_random_walk_deg_per_sqrt_h: i.angle_random_walk_deg_per_sqrt_h,
             },
         ),
-        None if file.rlg.kind == RlgKind::Sim || file.turntable.kind == TurntableKind::Sim || is_virtual(file) => (
+        None if file.rlg.kind == RlgKind::Sim || file.turntable.kind == TurntableKind::Sim => (
             SiteMeta { latitude_deg: file.sim.latitude_deg, reference_azimuth_deg: Some(file.sim.azimuth_deg) },
             RlgMeta {
                 scale_factor_arcsec_per_pulse: file.sim.scale_arcsec_per_count,
@@ -121,7 +132,7 @@ pub fn device_session_meta(file: &DeviceFile) -> Result<SessionMeta, String> {
             },
         ),
         None => {
-            return Err("the device file needs an [instrument] table (latitude_deg, scale_factor_arcsec_per_pulse, sensitive_axis_elevation_deg) to record sessions".into())
+            return Err("needs an [instrument] table (latitude_deg, scale_factor_arcsec_per_pulse, sensitive_axis_elevation_deg) to record sessions: only the embedded simulator (kind = \"sim\") implies one".into())
         }
     };
     Ok(SessionMeta {
@@ -133,15 +144,6 @@ pub fn device_session_meta(file: &DeviceFile) -> Result<SessionMeta, String> {
         encoder: None,
         run: None,
     })
-}
-
-/// A device file aimed at `northbench virtual` (loopback address or a pty link under /tmp).
-fn is_virtual(file: &DeviceFile) -> bool {
-    file.turntable
-        .modbus
-        .as_ref()
-        .and_then(|m| m.address.as_deref())
-        .is_some_and(|a| a.starts_with("127.0.0.1:") || a.starts_with("localhost:"))
 }
 
 impl DeviceAcquirer {

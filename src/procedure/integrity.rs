@@ -1,7 +1,11 @@
-//! Data-integrity scan of a recorded session: timestamp jumps (lost or late samples) and
-//! angle/count mismatches (a lost or duplicated RLG frame, a wrong counter wrap) — the RLG
-//! pulses of each sample must match the table motion `Δα·sinθ/Q` to within a tolerance, since
-//! the Earth term is a small fraction of a pulse per sample.
+//! Data-integrity scan of a recorded session: lost samples and angle/count mismatches (a
+//! duplicated RLG frame, a wrong counter wrap) — the RLG pulses of each sample must match the
+//! table motion `Δα·sinθ/Q` to within a tolerance, since the Earth term is a small fraction of
+//! a pulse per sample.
+//!
+//! Sample times are on the RLG's clock (sequence number × period, see the device layer's
+//! `SampleClock`), so a time step of k periods means k − 1 frames never arrived: data lost,
+//! counted in samples. Host scheduling jitter never reaches the session and is not an event.
 
 use crate::input::InputError;
 use crate::session::Session;
@@ -19,7 +23,7 @@ pub struct IntegrityPolicy {
     /// Events a run may have under `"mark"`.
     #[serde(default = "default_max")]
     pub max_events: usize,
-    /// A sample interval longer than this many nominal periods is a timestamp jump.
+    /// A sample interval longer than this many nominal periods means samples were lost.
     #[serde(default = "default_jump")]
     pub timestamp_jump_periods: f64,
     /// |counts − Δα·sinθ/Q| above this many pulses is an angle/count mismatch.
@@ -64,7 +68,7 @@ pub struct IntegrityEvent {
     /// 1-based line of samples.csv.
     pub line: usize,
     pub t_s: f64,
-    /// `"timestamp-jump"` or `"angle-count-mismatch"`.
+    /// `"samples-lost"`, `"irregular-time-step"` or `"angle-count-mismatch"`.
     pub kind: String,
     pub detail: String,
 }
@@ -108,10 +112,26 @@ pub fn scan(
                     });
                 }
             };
-            if dt > policy.timestamp_jump_periods * period {
+            let periods = dt / period;
+            let whole = periods.round();
+            if (periods - whole).abs() > 0.01 {
+                // Not a whole number of periods: not the RLG's clock (a hand-edited or
+                // foreign session).
                 push(
-                    "timestamp-jump",
-                    format!("{dt} s since the previous sample (period {period} s)"),
+                    "irregular-time-step",
+                    format!(
+                        "{} s since the previous sample: {periods:.3} periods of {period} s",
+                        fmt_s(dt)
+                    ),
+                );
+            } else if periods > policy.timestamp_jump_periods {
+                push(
+                    "samples-lost",
+                    format!(
+                        "{} sample(s) missing: {} s since the previous sample (period {period} s)",
+                        whole as u64 - 1,
+                        fmt_s(dt)
+                    ),
                 );
             }
             let expected = (s.angle_deg - p.angle_deg) * 3600.0 * sin_theta / q;
@@ -129,6 +149,11 @@ pub fn scan(
         prev = Some(s);
     }
     Ok((events, count))
+}
+
+/// A time difference to the microsecond (the difference of two times carries their rounding).
+fn fmt_s(dt: f64) -> String {
+    format!("{:.6}", dt)
 }
 
 #[cfg(test)]
@@ -157,8 +182,9 @@ mod tests {
         w.finish(None).unwrap();
         let (events, n) = scan(&out, &IntegrityPolicy::default()).unwrap();
         assert_eq!(n, 3, "{events:?}"); // the gap also doubles that row's counts
-        assert_eq!(events[0].kind, "timestamp-jump");
+        assert_eq!(events[0].kind, "samples-lost");
         assert_eq!(events[0].line, 1001 + 1);
+        assert!(events[0].detail.starts_with("1 sample(s) missing"), "{}", events[0]);
         assert!(events
             .iter()
             .any(|e| e.kind == "angle-count-mismatch" && e.line == 3000 + 1));

@@ -27,6 +27,7 @@ impl ReplayRlg {
     pub fn from_file(
         path: &std::path::Path,
         layout: FrameLayout,
+        period_s: f64,
         sync: SyncMode,
         pace: Pace,
     ) -> Result<Self, ReplayError> {
@@ -36,7 +37,7 @@ impl ReplayRlg {
             message: e.to_string(),
         })?;
         let frames = super::read_candump(std::io::BufReader::new(f), &p)?;
-        Ok(Self::from_frames(frames, layout, sync, pace, p))
+        Ok(Self::from_frames(frames, layout, period_s, sync, pace, p))
     }
 
     /// Play back `(t_us, frame)` pairs, e.g. from [`super::read_candump`]; `source` names them
@@ -44,13 +45,14 @@ impl ReplayRlg {
     pub fn from_frames(
         frames: Vec<(u64, CanFrame)>,
         layout: FrameLayout,
+        period_s: f64,
         sync: SyncMode,
         pace: Pace,
         source: String,
     ) -> Self {
         Self {
             frames: frames.into(),
-            decoder: RlgDecoder::new(layout),
+            decoder: RlgDecoder::new(layout, period_s),
             pace,
             sync,
             source,

@@ -201,14 +201,60 @@ impl FrameLayout {
 /// record the raw CAN stream as a candump log.
 pub type FrameTap = Box<dyn FnMut(f64, &CanFrame) + Send>;
 
-/// Stateful decoder of one RLG stream: layout + sequence/counter tracking.
+/// Stateful decoder of one RLG stream: layout + sequence/counter tracking + the sample clock.
 ///
-/// Timestamps are quantised to whole microseconds (the candump resolution), so a replay of a
-/// recorded log reproduces them bit for bit.
+/// A sample's time is on the RLG's own clock ([`SampleClock`]): its sequence number × the
+/// nominal period, anchored once to the host receive time of the first frame. Host receive
+/// times (quantised to whole microseconds, the candump resolution) go only to the frame tap,
+/// i.e. the raw log, so a replay of a recorded log reproduces the sample times bit for bit.
 pub struct RlgDecoder {
     layout: FrameLayout,
     tracker: SampleTracker,
+    clock: SampleClock,
     tap: Option<FrameTap>,
+}
+
+/// Sample times on the RLG's clock: `t = t₀ + (seq − seq₀) · period_s`, with `(seq₀, t₀)` the
+/// first accepted frame (t₀ its host receive time, s since connect). Sequence numbers only
+/// ever increase (the tracker discards duplicates and late frames), so times strictly increase
+/// by construction, whatever the host does: bursts of frames read at one instant, scheduling
+/// jitter, a stall. A lost frame shows as a step of whole periods.
+#[derive(Debug, Clone, Copy)]
+pub struct SampleClock {
+    period_s: f64,
+    anchor: Option<(u64, f64)>,
+    last_host_s: f64,
+}
+
+impl SampleClock {
+    /// A clock of nominal period `period_s` (s, finite and > 0; the device file checks it).
+    pub fn new(period_s: f64) -> Self {
+        Self {
+            period_s,
+            anchor: None,
+            last_host_s: f64::NAN,
+        }
+    }
+
+    /// Nominal period, s.
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+
+    /// Time of the accepted sample `seq` received at host time `host_s` (s since connect),
+    /// rounded to whole nanoseconds (so a session reads `0.123457`, not `0.12345699999999998`;
+    /// periods are ≥ 1 µs, so rounding never merges two samples).
+    pub fn time_of(&mut self, seq: u64, host_s: f64) -> f64 {
+        let (seq0, t0) = *self.anchor.get_or_insert((seq, host_s));
+        self.last_host_s = host_s;
+        let t = t0 + seq.saturating_sub(seq0) as f64 * self.period_s;
+        (t * 1e9).round() / 1e9
+    }
+
+    /// Host time since the previous accepted sample, s (NaN before the first).
+    fn host_gap_s(&self, host_s: f64) -> f64 {
+        host_s - self.last_host_s
+    }
 }
 
 impl std::fmt::Debug for RlgDecoder {
@@ -226,11 +272,13 @@ pub fn quantize_us(t_s: f64) -> f64 {
 }
 
 impl RlgDecoder {
-    pub fn new(layout: FrameLayout) -> Self {
+    /// A decoder for frames of `layout` from an RLG sampling every `period_s` seconds.
+    pub fn new(layout: FrameLayout, period_s: f64) -> Self {
         let tracker = SampleTracker::new(layout.sequence_bits(), layout.counter_bits());
         Self {
             layout,
             tracker,
+            clock: SampleClock::new(period_s),
             tap: None,
         }
     }
@@ -253,18 +301,15 @@ impl RlgDecoder {
         self.tracker.stats.decode_errors += 1;
     }
 
-    /// Feed one frame received at `timestamp_s`. Returns a sample for a new in-order frame of
-    /// our id; `Ok(None)` for frames of other ids, duplicates and late frames (counted in
-    /// [`stats`](Self::stats)); `Err` for a frame of our id that does not fit the layout, or
-    /// whose status has a bit of the layout's `fault_mask` set (`DeviceFault`).
-    pub fn push(
-        &mut self,
-        frame: &CanFrame,
-        timestamp_s: f64,
-    ) -> Result<Option<RlgSample>, FrameError> {
-        let timestamp_s = quantize_us(timestamp_s);
+    /// Feed one frame received at host time `host_s` (s since connect). Returns a sample for
+    /// a new in-order frame of our id, timed on the RLG clock ([`SampleClock`]); `Ok(None)` for
+    /// frames of other ids, duplicates and late frames (counted in [`stats`](Self::stats));
+    /// `Err` for a frame of our id that does not fit the layout, or whose status has a bit of
+    /// the layout's `fault_mask` set (`DeviceFault`).
+    pub fn push(&mut self, frame: &CanFrame, host_s: f64) -> Result<Option<RlgSample>, FrameError> {
+        let host_s = quantize_us(host_s);
         if let Some(tap) = self.tap.as_mut() {
-            tap(timestamp_s, frame);
+            tap(host_s, frame);
         }
         if !self.layout.matches(frame) {
             self.tracker.stats.ignored += 1;
@@ -297,14 +342,23 @@ impl RlgDecoder {
                     seq,
                 })
             }
-            Accept::New { seq, counts, .. } => Ok(Some(RlgSample {
+            Accept::New { seq, counts, .. } => {
+                // More host time since the previous frame than half the sequence range spans:
+                // whole turns of the sequence number may have been lost with it, and nothing
+                // in the frames can tell. Counted, never guessed at.
+                let half_range_s = (1u128 << self.layout.sequence_bits().saturating_sub(1)) as f64 * self.clock.period_s();
+                if self.clock.host_gap_s(host_s) > half_range_s {
+                    self.tracker.stats.possible_lost_wraps += 1;
+                }
+                Ok(Some(RlgSample {
                 seq,
-                timestamp_s,
+                timestamp_s: self.clock.time_of(seq, host_s),
                 counter_raw: raw.counter_raw,
                 counts,
                 latched_angle_deg: raw.latched_angle_deg,
                 status: raw.status,
-            })),
+            }))
+            }
             Accept::Duplicate | Accept::OutOfOrder => Ok(None),
         }
     }
@@ -333,10 +387,48 @@ mod tests {
         ));
     }
 
+    /// Times come from the sequence number: a burst read at one host instant, host jitter
+    /// and a stall all give the exact period grid; a lost frame gives a step of two periods;
+    /// only a host gap longer than half the sequence range is flagged (wraps may be lost).
+    #[test]
+    fn sample_times_are_on_the_rlg_clock() {
+        let l = FrameLayout::default_virtual(); // 8-bit sequence: 256 × 1 ms range
+        let mut d = RlgDecoder::new(l.clone(), 0.001);
+        let mut times = Vec::new();
+        let mut push = |d: &mut RlgDecoder, seq: u64, host_s: f64| {
+            let f = l.encode(seq * 39, seq, 0x01, 0.0);
+            d.push(&f, host_s).unwrap().map(|s| s.timestamp_s)
+        };
+        // Anchored once, at the first frame's receive time.
+        times.push(push(&mut d, 0, 10.000_417).unwrap());
+        // Ten frames in one burst, all received at the same instant.
+        for seq in 1..=10 {
+            times.push(push(&mut d, seq, 10.011).unwrap());
+        }
+        // Jitter of a few ms either way.
+        for (seq, late) in (11..=20).zip([0.004, 0.0, 0.0058, 0.0015, 0.0, 0.003, 0.0, 0.0, 0.005, 0.0]) {
+            times.push(push(&mut d, seq, 10.000_417 + seq as f64 * 0.001 + late).unwrap());
+        }
+        for (k, t) in times.iter().enumerate() {
+            let want = ((10.000_417 + k as f64 * 0.001) * 1e9).round() / 1e9;
+            assert_eq!(*t, want, "sample {k}");
+        }
+        // Frame 21 lost: 22 lands two periods after 20.
+        let t22 = push(&mut d, 22, 10.1).unwrap();
+        assert_eq!(t22, ((10.000_417 + 22.0 * 0.001) * 1e9_f64).round() / 1e9);
+        assert_eq!(d.stats().dropped, 1);
+        assert_eq!(d.stats().possible_lost_wraps, 0);
+        // A duplicate is discarded, never given the same time.
+        assert_eq!(push(&mut d, 22, 10.1), None);
+        // 0.2 s of host silence then frame 23: within half the 0.256 s range? No: 0.2 > 0.128.
+        assert!(push(&mut d, 23, 10.3).is_some());
+        assert_eq!(d.stats().possible_lost_wraps, 1);
+    }
+
     #[test]
     fn fault_bits_are_a_device_fault() {
         let l = FrameLayout::default_virtual(); // fault_mask 0xF0
-        let mut d = RlgDecoder::new(l.clone());
+        let mut d = RlgDecoder::new(l.clone(), 0.001);
         assert!(d.push(&l.encode(1, 0, 0x01, 0.0), 0.0).unwrap().is_some());
         let e = d.push(&l.encode(2, 1, 0x21, 0.0), 0.001).unwrap_err();
         assert_eq!(e.kind(), ErrorKind::DeviceFault);
@@ -367,7 +459,7 @@ mod tests {
             latched_angle: None,
         };
         l.validate().unwrap();
-        let mut d = RlgDecoder::new(l.clone());
+        let mut d = RlgDecoder::new(l.clone(), 0.001);
         let a = d
             .push(&l.encode(0xF_FFFE, 0, 0, 0.0), 0.0)
             .unwrap()
@@ -469,7 +561,7 @@ mod tests {
         fn decode_arbitrary_never_panics(l in arb_layout(), data in proptest::collection::vec(any::<u8>(), 0..=8), rtr in any::<bool>()) {
             let mut f = CanFrame::new(l.can_id, l.extended, &data).unwrap();
             f.rtr = rtr;
-            let mut d = RlgDecoder::new(l);
+            let mut d = RlgDecoder::new(l, 0.001);
             let _ = d.push(&f, 0.0);
         }
     }

@@ -64,6 +64,11 @@ pub trait RlgSource: Send {
     fn set_frame_tap(&mut self, tap: can_frame::FrameTap) {
         let _ = tap;
     }
+    /// Stop the stream and leave the adapter as found (an SLCAN dongle is closed with `C`);
+    /// `connect` opens it again. Sources with nothing to close do nothing.
+    async fn close(&mut self) -> Result<(), BoxError> {
+        Ok(())
+    }
 }
 
 #[async_trait]
@@ -85,5 +90,8 @@ impl<T: RlgSource + ?Sized> RlgSource for Box<T> {
     }
     fn set_frame_tap(&mut self, tap: can_frame::FrameTap) {
         (**self).set_frame_tap(tap)
+    }
+    async fn close(&mut self) -> Result<(), BoxError> {
+        (**self).close().await
     }
 }

@@ -318,6 +318,7 @@ impl SlcanRlg<tokio_serial::SerialStream> {
             None,
             cfg.path.clone(),
             layout,
+            1.0 / rlg.sample_rate_hz,
             cfg.bitrate_code,
             Duration::from_secs_f64(rlg.receive_timeout_s),
             rlg.sync,
@@ -328,11 +329,13 @@ impl SlcanRlg<tokio_serial::SerialStream> {
 }
 
 impl<S: AsyncRead + AsyncWrite + Unpin + Send> SlcanRlg<S> {
-    /// An adapter over an already open stream (e.g. one end of a pty pair).
+    /// An adapter over an already open stream (e.g. one end of a pty pair), for an RLG
+    /// sampling every `period_s` seconds.
     pub fn from_stream(
         stream: S,
         endpoint: impl Into<String>,
         layout: FrameLayout,
+        period_s: f64,
         bitrate_code: u8,
         receive_timeout: Duration,
         sync: SyncMode,
@@ -341,6 +344,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SlcanRlg<S> {
             Some(stream),
             endpoint.into(),
             layout,
+            period_s,
             bitrate_code,
             receive_timeout,
             sync,
@@ -351,6 +355,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SlcanRlg<S> {
         stream: Option<S>,
         endpoint: String,
         layout: FrameLayout,
+        period_s: f64,
         bitrate_code: u8,
         receive_timeout: Duration,
         sync: SyncMode,
@@ -359,7 +364,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SlcanRlg<S> {
             stream,
             endpoint,
             bitrate_code,
-            decoder: RlgDecoder::new(layout),
+            decoder: RlgDecoder::new(layout, period_s),
             splitter: LineSplitter::default(),
             pending: Default::default(),
             receive_timeout,
@@ -489,6 +494,9 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> RlgSource for SlcanRlg<S> {
                 None => return Err(SlcanError::NoFrame(self.receive_timeout).into()),
                 Some(Token::Bel) | Some(Token::TooLong) => self.decoder.note_decode_error(),
                 Some(Token::Line(l)) => match parse_incoming(&l) {
+                    // The dongle's own `Z1` timestamp has 1 ms resolution and wraps each
+                    // minute: no use at 1 kHz. The sample time comes from the RLG's sequence
+                    // number (the decoder's clock); the receive time goes to the raw log.
                     Ok(Incoming::Frame(f, _ts)) => {
                         let t = self.t0.elapsed().as_secs_f64();
                         if let Some(s) = self.decoder.push(&f, t)? {
@@ -512,6 +520,16 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> RlgSource for SlcanRlg<S> {
 
     fn set_frame_tap(&mut self, tap: crate::device::rlg::can_frame::FrameTap) {
         self.decoder.set_tap(tap);
+    }
+
+    async fn close(&mut self) -> Result<(), BoxError> {
+        if !self.opened {
+            return Ok(());
+        }
+        self.opened = false;
+        // Frames keep streaming until the dongle takes the `C`; `command` skips them.
+        self.command("C", |i| matches!(i, Incoming::Ack)).await?;
+        Ok(())
     }
 }
 

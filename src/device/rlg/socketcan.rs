@@ -86,7 +86,7 @@ impl SocketcanRlg {
             .ok_or_else(|| SocketcanError::Config("missing [rlg.frame]".into()))?;
         Ok(Self {
             iface,
-            decoder: RlgDecoder::new(layout),
+            decoder: RlgDecoder::new(layout, 1.0 / rlg.sample_rate_hz),
             rx: None,
             receive_timeout: Duration::from_secs_f64(rlg.receive_timeout_s),
             sync: rlg.sync,

@@ -136,6 +136,15 @@ impl VirtualHardware {
         opts: &VirtualOptions,
     ) -> Result<VirtualHardware, VirtualError> {
         let bench = SimBench::new(file);
+        // The sessions are recorded with what `[instrument]` states; say so where that is not
+        // what this bench simulates (the solve would then be off by design).
+        for d in file
+            .instrument
+            .iter()
+            .flat_map(|i| i.differences_from_sim(&file.sim))
+        {
+            tracing::warn!("{d}: sessions recorded on this virtual bench will say so");
+        }
         let (shutdown, shut_rx) = watch::channel(false);
         let (frames_tx, _) = broadcast::channel::<CanFrame>(8192);
         let mut tasks = Vec::new();
