@@ -33,14 +33,14 @@ async fn live_and_replay(f: &DeviceFile, cfg: &AcquireConfig) -> (Acquisition, A
         .frame
         .clone()
         .unwrap_or_else(FrameLayout::default_virtual);
-    let mut rrlg =
-        ReplayRlg::from_file(
-            &can_log,
-            layout,
-            1.0 / f.rlg.sample_rate_hz,
-            f.rlg.sync,
-            Pace::AsFastAsPossible,
-        ).unwrap();
+    let mut rrlg = ReplayRlg::from_file(
+        &can_log,
+        layout,
+        1.0 / f.rlg.sample_rate_hz,
+        f.rlg.sync,
+        Pace::AsFastAsPossible,
+    )
+    .unwrap();
     let mut rtt = ReplayTurntable::from_file(&tt_log, &f.turntable).unwrap();
     let replay = bounded(acquire(&mut rtt, &mut rrlg, cfg, std::future::pending()))
         .await

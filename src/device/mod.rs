@@ -31,6 +31,7 @@
 //! Fault behaviour is listed in [`sim`] and `devices/README.md`.
 
 pub mod acquire;
+pub mod awake_timeout;
 pub mod check;
 pub mod error;
 pub mod expect;

@@ -184,7 +184,11 @@ mod tests {
         assert_eq!(n, 3, "{events:?}"); // the gap also doubles that row's counts
         assert_eq!(events[0].kind, "samples-lost");
         assert_eq!(events[0].line, 1001 + 1);
-        assert!(events[0].detail.starts_with("1 sample(s) missing"), "{}", events[0]);
+        assert!(
+            events[0].detail.starts_with("1 sample(s) missing"),
+            "{}",
+            events[0]
+        );
         assert!(events
             .iter()
             .any(|e| e.kind == "angle-count-mismatch" && e.line == 3000 + 1));

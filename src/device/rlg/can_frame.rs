@@ -346,18 +346,19 @@ impl RlgDecoder {
                 // More host time since the previous frame than half the sequence range spans:
                 // whole turns of the sequence number may have been lost with it, and nothing
                 // in the frames can tell. Counted, never guessed at.
-                let half_range_s = (1u128 << self.layout.sequence_bits().saturating_sub(1)) as f64 * self.clock.period_s();
+                let half_range_s = (1u128 << self.layout.sequence_bits().saturating_sub(1)) as f64
+                    * self.clock.period_s();
                 if self.clock.host_gap_s(host_s) > half_range_s {
                     self.tracker.stats.possible_lost_wraps += 1;
                 }
                 Ok(Some(RlgSample {
-                seq,
-                timestamp_s: self.clock.time_of(seq, host_s),
-                counter_raw: raw.counter_raw,
-                counts,
-                latched_angle_deg: raw.latched_angle_deg,
-                status: raw.status,
-            }))
+                    seq,
+                    timestamp_s: self.clock.time_of(seq, host_s),
+                    counter_raw: raw.counter_raw,
+                    counts,
+                    latched_angle_deg: raw.latched_angle_deg,
+                    status: raw.status,
+                }))
             }
             Accept::Duplicate | Accept::OutOfOrder => Ok(None),
         }
@@ -406,7 +407,9 @@ mod tests {
             times.push(push(&mut d, seq, 10.011).unwrap());
         }
         // Jitter of a few ms either way.
-        for (seq, late) in (11..=20).zip([0.004, 0.0, 0.0058, 0.0015, 0.0, 0.003, 0.0, 0.0, 0.005, 0.0]) {
+        for (seq, late) in
+            (11..=20).zip([0.004, 0.0, 0.0058, 0.0015, 0.0, 0.003, 0.0, 0.0, 0.005, 0.0])
+        {
             times.push(push(&mut d, seq, 10.000_417 + seq as f64 * 0.001 + late).unwrap());
         }
         for (k, t) in times.iter().enumerate() {

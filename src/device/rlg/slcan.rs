@@ -6,6 +6,7 @@
 //! `C` close, `S0`…`S8` bit rate, `O` open, `V` version, `N` serial number.
 
 use super::counter::StreamStats;
+use crate::device::awake_timeout::within_awake;
 use crate::device::file::{FrameLayout, RlgConfig, SlcanConfig};
 use crate::device::rlg::can_frame::{CanFrame, RlgDecoder};
 use crate::device::{BoxError, DeviceError, ErrorKind, Identity, RlgSample, RlgSource, SyncMode};
@@ -376,14 +377,20 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SlcanRlg<S> {
         }
     }
 
-    async fn read_token(&mut self, deadline: Instant) -> Result<Option<Token>, SlcanError> {
+    /// The next token; `Ok(None)` after `receive_timeout` of silence counted in awake time
+    /// (see [`within_awake`]: a stall of this process is not the device's silence), or once
+    /// `hard_deadline` (wall time) has passed with bytes but no token wanted by the caller.
+    async fn read_token(&mut self, hard_deadline: Instant) -> Result<Option<Token>, SlcanError> {
         loop {
             if let Some(t) = self.pending.pop_front() {
                 return Ok(Some(t));
             }
+            if Instant::now() >= hard_deadline {
+                return Ok(None);
+            }
             let stream = self.stream.as_mut().ok_or(SlcanError::Closed)?;
             let mut buf = [0u8; 512];
-            let n = match tokio::time::timeout_at(deadline, stream.read(&mut buf)).await {
+            let n = match within_awake(self.receive_timeout, stream.read(&mut buf)).await {
                 Err(_) => return Ok(None),
                 Ok(Ok(0)) => return Err(SlcanError::Closed),
                 Ok(Ok(n)) => n,
@@ -418,7 +425,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SlcanRlg<S> {
         want: fn(&Incoming) -> bool,
     ) -> Result<Incoming, SlcanError> {
         self.send(cmd).await?;
-        let deadline = Instant::now() + self.receive_timeout;
+        let deadline = Instant::now() + self.receive_timeout * 4;
         loop {
             match self.read_token(deadline).await? {
                 None => return Err(SlcanError::Timeout(cmd.into(), self.receive_timeout)),
@@ -487,7 +494,9 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> RlgSource for SlcanRlg<S> {
         if !self.opened {
             self.connect().await?;
         }
-        let deadline = Instant::now() + self.receive_timeout;
+        // Frames of other ids or garbage keep the line busy: give up on them after 4× the
+        // receive timeout of wall time.
+        let deadline = Instant::now() + self.receive_timeout * 4;
         loop {
             let tok = self.read_token(deadline).await?;
             match tok {

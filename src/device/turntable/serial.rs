@@ -338,7 +338,18 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SerialTurntable<S> {
                 .as_mut()
                 .ok_or_else(|| SerialError::Config("no port".into()))?;
             let mut chunk = [0u8; 256];
-            match tokio::time::timeout_at(deadline, s.read(&mut chunk)).await {
+            // Silence is counted in awake time (a stall of this process is not the
+            // controller's); `deadline` caps the wall time spent on unparsable lines.
+            if Instant::now() >= deadline + self.timeout * 3 {
+                self.skipped_lines += skipped;
+                return Err(SerialError::Timeout {
+                    command,
+                    after: self.timeout,
+                    skipped,
+                });
+            }
+            match crate::device::awake_timeout::within_awake(self.timeout, s.read(&mut chunk)).await
+            {
                 Err(_) => {
                     self.skipped_lines += skipped;
                     return Err(SerialError::Timeout {

@@ -151,7 +151,11 @@ impl VirtualHardware {
         let mut held = Vec::new();
         let mut endpoints = Endpoints::default();
 
-        // The clock: one step per sample period, real time.
+        // The clock: one step per sample period, real time. It wakes every millisecond at most
+        // and produces every sample due by the wall clock in one go (at 1 kHz and above, one
+        // wake-up per sample would lose to a loaded host's scheduler and fall ever further
+        // behind); the frames go out as they would from a real RLG, in bursts the adapters
+        // read as one.
         {
             let bench = bench.clone();
             let layout = file
@@ -163,21 +167,26 @@ impl VirtualHardware {
             let mut faults = FrameFaults::new(&file.faults);
             let period = Duration::from_secs_f64(1.0 / file.rlg.sample_rate_hz);
             let mut shut = shut_rx.clone();
+            let wake = period.max(Duration::from_millis(1));
             tasks.push(tokio::spawn(async move {
-                let mut iv = tokio::time::interval(period);
-                iv.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+                let start = tokio::time::Instant::now();
+                let mut produced: u64 = 0;
                 let mut out = Vec::with_capacity(2);
                 loop {
-                    tokio::select! {
-                        _ = iv.tick() => {}
-                        _ = shut.changed() => break,
+                    let due = (start.elapsed().as_secs_f64() / period.as_secs_f64()) as u64 + 1;
+                    for _ in produced..due {
+                        let tick = bench.step();
+                        let at_rate = bench.lock().physics.at_rate(bench.rate_tolerance_dps);
+                        out.clear();
+                        faults.apply(tick_frame(&layout, &tick, at_rate), &mut out);
+                        for f in out.drain(..) {
+                            let _ = tx.send(f);
+                        }
                     }
-                    let tick = bench.step();
-                    let at_rate = bench.lock().physics.at_rate(bench.rate_tolerance_dps);
-                    out.clear();
-                    faults.apply(tick_frame(&layout, &tick, at_rate), &mut out);
-                    for f in out.drain(..) {
-                        let _ = tx.send(f);
+                    produced = produced.max(due);
+                    tokio::select! {
+                        _ = tokio::time::sleep(wake) => {}
+                        _ = shut.changed() => break,
                     }
                 }
             }));

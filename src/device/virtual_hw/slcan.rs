@@ -63,25 +63,38 @@ impl SlcanDongle {
                     }
                 }
                 f = self.frames.recv() => {
-                    match f {
-                        Ok(f) if open => {
-                            let d = if self.jitter_max_s > 0.0 {
-                                Duration::from_secs_f64(rng.random_range(0.0..self.jitter_max_s))
-                            } else { Duration::ZERO };
-                            if !d.is_zero() { tokio::time::sleep(d).await; }
-                            sent += 1;
-                            if self.garbage_every_n > 0 && sent % self.garbage_every_n == 0 {
-                                out.extend_from_slice(&garbage(&mut rng));
-                                out.push(b'\r');
+                    // This frame and every other one already queued, written in one go (a
+                    // USB dongle delivers bursts too; one write per frame would lose to a
+                    // loaded host).
+                    let mut next = Some(f);
+                    while let Some(f) = next.take() {
+                        match f {
+                            Ok(f) if open => {
+                                let d = if self.jitter_max_s > 0.0 {
+                                    Duration::from_secs_f64(rng.random_range(0.0..self.jitter_max_s))
+                                } else { Duration::ZERO };
+                                if !d.is_zero() { tokio::time::sleep(d).await; }
+                                sent += 1;
+                                if self.garbage_every_n > 0 && sent % self.garbage_every_n == 0 {
+                                    out.extend_from_slice(&garbage(&mut rng));
+                                    out.push(b'\r');
+                                }
+                                let ts = timestamps.then(|| (t0.elapsed().as_millis() % 60000) as u16);
+                                out.extend_from_slice(encode_frame(&f, ts).as_bytes());
                             }
-                            let ts = timestamps.then(|| (t0.elapsed().as_millis() % 60000) as u16);
-                            out.extend_from_slice(encode_frame(&f, ts).as_bytes());
+                            Ok(_) => {}
+                            Err(broadcast::error::RecvError::Lagged(n)) => {
+                                tracing::warn!("virtual SLCAN dongle: {n} frames lost (writer too slow)");
+                            }
+                            Err(broadcast::error::RecvError::Closed) => return,
                         }
-                        Ok(_) => {}
-                        Err(broadcast::error::RecvError::Lagged(n)) => {
-                            tracing::warn!("virtual SLCAN dongle: {n} frames lost (writer too slow)");
+                        if out.len() < 4096 {
+                            next = match self.frames.try_recv() {
+                                Ok(f) => Some(Ok(f)),
+                                Err(broadcast::error::TryRecvError::Lagged(n)) => Some(Err(broadcast::error::RecvError::Lagged(n))),
+                                Err(_) => None,
+                            };
                         }
-                        Err(broadcast::error::RecvError::Closed) => return,
                     }
                 }
                 _ = shut.changed() => return,
