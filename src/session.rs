@@ -252,24 +252,84 @@ impl SessionMeta {
         self.run.as_ref().and_then(|r| r.complete).unwrap_or(true)
     }
 
-    /// Write to `path` (TOML) atomically: a temporary file, synced, renamed over the old one,
-    /// so a crash never leaves a truncated session.toml.
+    /// Write to `path` (TOML) atomically ([`write_atomically`]): a crash or a full disk never
+    /// leaves a truncated session.toml; a failed write leaves the old one as it was.
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
         let text = toml::to_string_pretty(self).map_err(std::io::Error::other)?;
-        let tmp = path.with_extension("toml.tmp");
-        {
-            let mut f = File::create(&tmp)?;
-            f.write_all(text.as_bytes())?;
-            f.sync_all()?;
-        }
-        std::fs::rename(&tmp, path)?;
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            if let Ok(d) = File::open(dir) {
-                let _ = d.sync_all();
-            }
-        }
-        Ok(())
+        write_atomically(path, text.as_bytes())
     }
+}
+
+/// A write to a recording failed: the file (or folder) it failed on and the OS error (a full
+/// disk, a file-size limit, a vanished folder). Not bad input: the procedure reports it as a
+/// recording failure (exit 3); converted to an [`InputError`] only where a command has no
+/// other way to say it (`simulate`).
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write {}: {source}", path.display())]
+pub struct WriteError {
+    /// The file or folder the write failed on.
+    pub path: PathBuf,
+    #[source]
+    pub source: std::io::Error,
+}
+
+impl WriteError {
+    pub fn new(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        WriteError {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// True when the write was refused because a recording is already there (never
+    /// overwritten): that one is the user's choice of `--out`, not a disk failure.
+    pub fn is_existing_recording(&self) -> bool {
+        self.source.kind() == std::io::ErrorKind::AlreadyExists
+    }
+}
+
+impl From<WriteError> for InputError {
+    fn from(e: WriteError) -> Self {
+        if e.is_existing_recording() {
+            InputError::file(e.path, e.source.to_string())
+        } else {
+            InputError::file(e.path, format!("cannot write: {}", e.source))
+        }
+    }
+}
+
+/// Write `bytes` to `path` atomically: into `NAME.tmp` in the same directory (a stale one
+/// from a crash is replaced), synced, then renamed over `path`, and the directory synced.
+/// Readers see the old file or the new one, never a truncated mix; on any failure the
+/// temporary file is removed and `path` is left as it was.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let name = path
+        .file_name()
+        .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file path"))?;
+    let mut tmp_name = name.to_os_string();
+    tmp_name.push(".tmp");
+    let tmp = path.with_file_name(tmp_name);
+    let write = || -> std::io::Result<()> {
+        match std::fs::remove_file(&tmp) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
+        }
+        let mut f = File::options().write(true).create_new(true).open(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    };
+    if let Err(e) = write() {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        if let Ok(d) = File::open(dir) {
+            let _ = d.sync_all();
+        }
+    }
+    Ok(())
 }
 
 /// A session on disk: metadata plus a re-readable samples file.
@@ -614,27 +674,30 @@ pub struct SessionWriter {
 
 impl SessionWriter {
     /// Create `dir` (it may exist but must not already hold a session) and write the metadata.
-    pub fn create(dir: &Path, meta: &SessionMeta) -> Result<Self, InputError> {
+    /// A session already there is refused ([`WriteError::is_existing_recording`]); any other
+    /// error names the file the write failed on.
+    pub fn create(dir: &Path, meta: &SessionMeta) -> Result<Self, WriteError> {
         if dir.join(SESSION_FILE).exists() || dir.join(SAMPLES_FILE).exists() {
-            return Err(InputError::file(
+            return Err(WriteError::new(
                 dir,
-                "already holds a session; northbench never overwrites a recording: choose another --out",
+                std::io::Error::new(
+                    std::io::ErrorKind::AlreadyExists,
+                    "already holds a session; northbench never overwrites a recording: choose another --out",
+                ),
             ));
         }
-        std::fs::create_dir_all(dir)
-            .map_err(|e| InputError::file(dir, format!("cannot create directory: {e}")))?;
+        std::fs::create_dir_all(dir).map_err(|e| WriteError::new(dir, e))?;
         let meta_path = dir.join(SESSION_FILE);
         meta.write(&meta_path)
-            .map_err(|e| InputError::file(&meta_path, format!("cannot write: {e}")))?;
+            .map_err(|e| WriteError::new(&meta_path, e))?;
         let samples_path = dir.join(SAMPLES_FILE);
         let file = File::options()
             .write(true)
             .create_new(true)
             .open(&samples_path)
-            .map_err(|e| InputError::file(&samples_path, format!("cannot create: {e}")))?;
+            .map_err(|e| WriteError::new(&samples_path, e))?;
         let mut samples = BufWriter::with_capacity(1 << 16, file);
-        writeln!(samples, "{SAMPLES_HEADER}")
-            .map_err(|e| InputError::file(&samples_path, format!("cannot write: {e}")))?;
+        writeln!(samples, "{SAMPLES_HEADER}").map_err(|e| WriteError::new(&samples_path, e))?;
         Ok(SessionWriter {
             dir: dir.to_owned(),
             samples,
@@ -644,6 +707,12 @@ impl SessionWriter {
 
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// The samples file, which [`push`](Self::push) and [`flush`](Self::flush) write (their
+    /// errors are about this file).
+    pub fn samples_path(&self) -> PathBuf {
+        self.dir.join(SAMPLES_FILE)
     }
 
     /// Append one row. f64 values are written in their shortest exact (round-trip) form.
@@ -668,12 +737,18 @@ impl SessionWriter {
         self.samples.flush()
     }
 
-    /// Flush and close; optionally rewrite the metadata (e.g. to mark it complete).
-    pub fn finish(mut self, final_meta: Option<&SessionMeta>) -> std::io::Result<PathBuf> {
-        self.samples.flush()?;
-        self.samples.get_ref().sync_all()?;
+    /// Flush, sync and close; optionally rewrite the metadata (e.g. to mark it complete). The
+    /// error names the file that failed (`samples.csv` or `session.toml`).
+    pub fn finish(mut self, final_meta: Option<&SessionMeta>) -> Result<PathBuf, WriteError> {
+        let samples_path = self.samples_path();
+        self.samples
+            .flush()
+            .and_then(|()| self.samples.get_ref().sync_all())
+            .map_err(|e| WriteError::new(&samples_path, e))?;
         if let Some(meta) = final_meta {
-            meta.write(&self.dir.join(SESSION_FILE))?;
+            let meta_path = self.dir.join(SESSION_FILE);
+            meta.write(&meta_path)
+                .map_err(|e| WriteError::new(&meta_path, e))?;
         }
         Ok(self.dir)
     }

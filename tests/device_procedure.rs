@@ -32,6 +32,7 @@ fn ci_smoke_procedure_over_the_sim_device_file() {
         station: Some("ci".into()),
         non_interactive: true,
         stop: Default::default(),
+        ..Default::default()
     };
     let mut acq = acquirer_for_device_file(&devices).unwrap();
     assert!(acq

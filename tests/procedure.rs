@@ -32,6 +32,7 @@ fn ctx(profile: &Path) -> RunContext {
         station: Some("ci".into()),
         non_interactive: true,
         stop: Default::default(),
+        ..Default::default()
     }
 }
 

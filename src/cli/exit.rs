@@ -11,7 +11,8 @@ pub enum ExitStatus {
     Fail,
     /// 2: bad input; the message names the file, the line and the key or column.
     BadInput,
-    /// 3: aborted by the operator, a device error, or a check that failed.
+    /// 3: aborted by the operator, a device error, a failed write (a full disk: the message
+    /// names the file), or a check that failed.
     Device,
     /// 130 (128 + SIGINT): the second Ctrl-C, the emergency stop.
     Emergency,
@@ -34,7 +35,8 @@ impl ExitStatus {
         match outcome {
             Outcome::Pass | Outcome::Marginal | Outcome::Info => ExitStatus::Ok,
             Outcome::Fail => ExitStatus::Fail,
-            Outcome::Aborted | Outcome::Error => ExitStatus::Device,
+            // RUNNING is never a final outcome; a record left so did not finish.
+            Outcome::Aborted | Outcome::Error | Outcome::Running => ExitStatus::Device,
         }
     }
 }

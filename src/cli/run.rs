@@ -5,7 +5,7 @@ use super::CliError;
 use crate::procedure::profile::Profile;
 use crate::procedure::record::{Outcome, TestRecord};
 use crate::procedure::{
-    acquirer_for_device_file, run_procedure, Acquirer, RunContext, SimAcquirer,
+    acquirer_for_device_file, run_procedure, Acquirer, RecordJournal, RunContext, SimAcquirer,
 };
 use crate::stop::StopToken;
 use std::path::{Path, PathBuf};
@@ -54,8 +54,10 @@ pub(super) fn run_cmd(a: RunArgs) -> Result<ExitStatus, CliError> {
         station: None,
         non_interactive: a.non_interactive,
         stop: StopToken::new(),
+        journal: RecordJournal::new(),
     };
-    super::stop_handler::install(&ctx.stop);
+    // The handler gets the journal too: the emergency stop writes the record before it exits.
+    super::stop_handler::install(&ctx.stop, &ctx.journal);
     let rec = run_procedure(&profile, acquirer.as_mut(), &ctx, &out)?;
     Ok(finish_procedure(&rec, &out))
 }

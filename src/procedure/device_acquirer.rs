@@ -20,9 +20,11 @@ use crate::device::{
     SyncMode, Turntable,
 };
 use crate::input::InputError;
-use crate::session::{RlgMeta, RunMeta, SamplingMeta, SessionMeta, SessionWriter, SiteMeta};
+use crate::session::{
+    RlgMeta, RunMeta, SamplingMeta, SessionMeta, SessionWriter, SiteMeta, WriteError,
+};
 use crate::stop::{EmergencyStopGuard, StopToken};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Records runs on the devices of a device file.
 pub struct DeviceAcquirer {
@@ -40,10 +42,10 @@ pub type BlockObserver = Box<dyn FnMut(&[PairedSample]) + Send>;
 
 /// A log sink that writes into the current run's file (or nowhere between runs).
 #[derive(Clone, Default)]
-struct SwitchableLog(std::sync::Arc<std::sync::Mutex<Option<std::fs::File>>>);
+struct SwitchableLog(std::sync::Arc<std::sync::Mutex<Option<WatchedFile>>>);
 
 impl SwitchableLog {
-    fn set(&self, file: Option<std::fs::File>) {
+    fn set(&self, file: Option<WatchedFile>) {
         *self.0.lock().unwrap_or_else(|p| p.into_inner()) = file;
     }
 }
@@ -60,6 +62,74 @@ impl std::io::Write for SwitchableLog {
             Some(f) => f.flush(),
             None => Ok(()),
         }
+    }
+}
+
+/// The first write of a run that failed (its samples or one of its logs: a full disk): the
+/// file and the OS error. The run stops on it and reports it.
+#[derive(Clone, Default)]
+struct FirstWriteError(std::sync::Arc<std::sync::Mutex<Option<(PathBuf, std::io::Error)>>>);
+
+impl FirstWriteError {
+    /// Note `e` on `path` (kept if it is the first) and give back an error to pass on.
+    fn note(&self, path: &Path, e: std::io::Error) -> std::io::Error {
+        let copy = std::io::Error::new(e.kind(), e.to_string());
+        self.0
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get_or_insert_with(|| (path.to_owned(), e));
+        copy
+    }
+
+    fn is_set(&self) -> bool {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).is_some()
+    }
+
+    fn take(&self) -> Option<(PathBuf, std::io::Error)> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).take()
+    }
+
+    /// Resolves once a write has failed (looks every 20 ms).
+    async fn failed(&self) {
+        while !self.is_set() {
+            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        }
+    }
+}
+
+/// A run's log file whose failed writes are noted in the run's [`FirstWriteError`].
+struct WatchedFile {
+    file: std::fs::File,
+    path: PathBuf,
+    failures: FirstWriteError,
+}
+
+impl WatchedFile {
+    /// Create `path` (never overwriting).
+    fn create(path: PathBuf, failures: &FirstWriteError) -> Result<Self, WriteError> {
+        let file = std::fs::File::options()
+            .write(true)
+            .create_new(true)
+            .open(&path)
+            .map_err(|e| WriteError::new(&path, e))?;
+        Ok(WatchedFile {
+            file,
+            path,
+            failures: failures.clone(),
+        })
+    }
+}
+
+impl std::io::Write for WatchedFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.file
+            .write(buf)
+            .map_err(|e| self.failures.note(&self.path, e))
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file
+            .flush()
+            .map_err(|e| self.failures.note(&self.path, e))
     }
 }
 
@@ -301,26 +371,24 @@ impl Acquirer for DeviceAcquirer {
         let (meta_recording, meta_done) = (self.run_meta(plan, false), self.run_meta(plan, true));
         let Devices { turntable, rlg, .. } = &mut self.devices;
         let on_block = &mut self.on_block;
+        // The first failed write (samples or logs) ends the run: it is noted here, the
+        // acquisition is aborted (which commands the table to stop) and the file reported.
+        let failures = FirstWriteError::default();
         // The raw RLG frames go into the session directory as a candump -L log, as they arrive.
-        std::fs::create_dir_all(dir)
-            .map_err(|e| InputError::file(dir, format!("cannot create: {e}")))?;
-        let log_path = dir.join(RAW_CAN_LOG);
-        let log = std::fs::File::options()
-            .write(true)
-            .create_new(true)
-            .open(&log_path)
-            .map_err(|e| InputError::file(&log_path, format!("cannot create: {e}")))?;
+        std::fs::create_dir_all(dir).map_err(|e| WriteError::new(dir, e))?;
+        let log = WatchedFile::create(dir.join(RAW_CAN_LOG), &failures)?;
         let (tap, _errors) = crate::device::replay::candump_tap(log, "can0");
         rlg.set_frame_tap(tap);
-        let tt_log_path = dir.join(TURNTABLE_LOG);
-        let tt_log = std::fs::File::options()
-            .write(true)
-            .create_new(true)
-            .open(&tt_log_path)
-            .map_err(|e| InputError::file(&tt_log_path, format!("cannot create: {e}")))?;
+        let tt_log = WatchedFile::create(dir.join(TURNTABLE_LOG), &failures)?;
         self.turntable_log.set(Some(tt_log));
-        // The operator's stop (Ctrl-C / SIGTERM through the token), polled.
-        let abort = stop.requested();
+        // The operator's stop (Ctrl-C / SIGTERM through the token), or a failed write, polled.
+        let watch = failures.clone();
+        let abort = async move {
+            tokio::select! {
+                () = stop.requested() => {}
+                () = watch.failed() => {}
+            }
+        };
         // The session is written while the run goes on, flushed every SINK_BLOCK samples
         // (1 s at 1 kHz): a crash keeps everything up to the last block.
         let mut writer = SessionWriter::create(dir, &meta_recording)?;
@@ -331,8 +399,10 @@ impl Acquirer for DeviceAcquirer {
         let expected =
             (plan.recorded_duration_s() * self.file.rlg.sample_rate_hz).round() as u64 + 1;
         let mut progress = super::RunProgress::new(plan, &meta_recording, expected);
+        let samples_path = writer.samples_path();
         let mut sink = |block: &[PairedSample]| -> Result<(), BoxError> {
             let disk = |e: std::io::Error| -> BoxError {
+                let e = failures.note(&samples_path, e);
                 GenericError::new(ErrorKind::Other, format!("writing the session: {e}")).into()
             };
             let mut write = || -> Result<(), BoxError> {
@@ -388,8 +458,27 @@ impl Acquirer for DeviceAcquirer {
         self.turntable_log.set(None);
         progress.finish();
         let io = |e: std::io::Error| ProcedureError::Recording {
-            path: dir.join(crate::session::SAMPLES_FILE),
+            path: samples_path.clone(),
             source: e,
+        };
+        // The first failed write, if any, is what ended the run (the acquisition was aborted
+        // on it and commanded the table to stop).
+        let write_failed = |failures: &FirstWriteError, kept: u64, stop_error: Option<String>| {
+            let (path, source) = failures.take()?;
+            match stop_error {
+                None => tracing::error!(
+                    "run {}: writing {} failed: {source}; the table was commanded to stop; {kept} samples kept in {} (marked incomplete)",
+                    plan.index + 1,
+                    path.display(),
+                    dir.display()
+                ),
+                Some(s) => tracing::error!(
+                    "run {}: writing {} failed: {source}; the table could NOT be commanded to stop ({s}): check it before leaving the bench",
+                    plan.index + 1,
+                    path.display()
+                ),
+            }
+            Some(ProcedureError::Recording { path, source })
         };
         match res {
             Ok(a) => {
@@ -398,7 +487,10 @@ impl Acquirer for DeviceAcquirer {
                     writer.push(&r).map_err(io)?;
                     written += 1;
                 }
-                writer.finish(Some(&meta_done)).map_err(io)?;
+                writer.finish(Some(&meta_done))?;
+                if let Some(e) = write_failed(&failures, written, None) {
+                    return Err(e);
+                }
                 Ok(RunRecording {
                     samples: written,
                     sync_mode: match a.sync {
@@ -413,7 +505,7 @@ impl Acquirer for DeviceAcquirer {
                 // is what failed: the refused block may be half written).
                 debug_assert_eq!(e.handed, written);
                 let mut kept = written;
-                if !sink_failed {
+                if !sink_failed && !failures.is_set() {
                     for r in rows.convert(&e.partial) {
                         if writer.push(&r).is_err() {
                             break;
@@ -421,7 +513,13 @@ impl Acquirer for DeviceAcquirer {
                         kept += 1;
                     }
                 }
-                let _ = writer.finish(Some(&meta_recording));
+                if let Err(w) = writer.finish(Some(&meta_recording)) {
+                    failures.note(&w.path, w.source);
+                }
+                let stop_error = e.stop_error.as_ref().map(|s| s.to_string());
+                if let Some(w) = write_failed(&failures, kept, stop_error) {
+                    return Err(w);
+                }
                 if stop.is_requested() {
                     return Err(ProcedureError::Aborted(format!(
                         "stopped by the operator during run {}; the table was commanded to stop{}; its {kept} samples are kept in {} (marked incomplete)",

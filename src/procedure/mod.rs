@@ -7,11 +7,14 @@
 //! `sim_acquirer`, `replay_acquirer`, `device_acquirer` its three implementations (the
 //! embedded simulator, a recorded procedure, a device file) · `run` [`run_procedure`] ·
 //! `progress` the progress bar and live estimate · [`integrity`] the session checks ·
-//! [`record`] `record.json` · [`report`] `report.html`.
+//! [`record`] `record.json` (its format, read back for a replay) · [`journal`] the record
+//! while the procedure runs (written at every step, closed by the emergency stop) ·
+//! [`report`] `report.html`.
 
 mod acquirer;
 mod device_acquirer;
 pub mod integrity;
+pub mod journal;
 pub mod profile;
 mod progress;
 pub mod record;
@@ -25,7 +28,8 @@ pub use device_acquirer::{
     acquirer_for_device_file, device_session_meta, BlockObserver, DeviceAcquirer, RAW_CAN_LOG,
     TURNTABLE_LOG,
 };
+pub use journal::RecordJournal;
 pub use progress::{progress_bar, RunProgress};
-pub use replay_acquirer::ReplayAcquirer;
+pub use replay_acquirer::{replay_procedure, ReplayAcquirer};
 pub use run::{judge, run_procedure, RunContext};
 pub use sim_acquirer::SimAcquirer;

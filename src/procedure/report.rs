@@ -19,6 +19,7 @@ fn badge(o: Outcome) -> String {
         Outcome::Aborted => ("ABORTED", "#555"),
         Outcome::Error => ("ERROR", "#555"),
         Outcome::Info => ("INFO", "#336"),
+        Outcome::Running => ("RUNNING", "#336"),
     };
     format!("<span style=\"color:#fff;background:{colour};padding:1px 6px;border-radius:3px\">{txt}</span>")
 }
@@ -48,7 +49,17 @@ pub fn render(rec: &TestRecord) -> String {
         ),
         ("station", rec.station.clone()),
         ("devices", rec.devices.clone()),
-        ("profile", rec.profile.clone()),
+        (
+            "profile",
+            format!("{} (sha256 {})", rec.profile, rec.profile_sha256),
+        ),
+        (
+            "calibration applied",
+            match (&rec.calibration_file, &rec.calibration_sha256) {
+                (Some(f), Some(h)) => format!("{f} (sha256 {h})"),
+                _ => "none".into(),
+            },
+        ),
         ("software", format!("northbench {}", rec.software_version)),
         (
             "start / end (UTC)",
@@ -61,19 +72,34 @@ pub fn render(rec: &TestRecord) -> String {
     ] {
         let _ = write!(h, "<tr><th>{}</th><td>{}</td></tr>", esc(k), esc(&v));
     }
-    let _ = write!(h, "</table><h2>Runs</h2><table><tr><th>session</th><th>direction</th><th>base °</th><th>azimuth °</th><th>σ ″</th><th>error ″</th><th>Earth-rate ratio</th><th>sync</th><th>complete</th></tr>");
+    let _ = write!(h, "</table>");
+    if let Some(e) = &rec.error {
+        let _ = write!(h, "<p><b>{}</b>: {}</p>", rec.outcome, esc(e));
+    }
+    let _ = write!(h, "<h2>Runs</h2><table><tr><th>run</th><th>session</th><th>direction</th><th>rate °/s</th><th>base °</th><th>ended</th><th>samples</th><th>azimuth °</th><th>σ ″</th><th>error ″</th><th>Earth-rate ratio</th><th>sync</th><th>complete</th></tr>");
+    let num = |v: f64, digits: usize| {
+        if v.is_finite() {
+            format!("{v:.digits$}")
+        } else {
+            "—".into()
+        }
+    };
     for r in &rec.runs {
         let _ = write!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{:.4}</td><td>{:.1}</td><td>{}</td><td>{:.4}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            r.run,
             esc(&r.session),
-            r.direction,
+            esc(&r.direction),
+            r.rate_dps,
             r.base_angle_deg,
-            r.azimuth_deg,
-            r.azimuth_sigma_arcsec,
+            r.ended.as_str(),
+            r.samples,
+            num(r.azimuth_deg, 4),
+            num(r.azimuth_sigma_arcsec, 1),
             r.error_arcsec.map_or("—".into(), |e| format!("{e:+.1}")),
-            r.earth_amplitude_ratio,
-            esc(&r.sync_mode),
+            num(r.earth_amplitude_ratio, 4),
+            esc(r.sync_mode.as_deref().unwrap_or("—")),
             if r.complete { "yes" } else { "NO" }
         );
     }
@@ -178,7 +204,12 @@ pub fn render(rec: &TestRecord) -> String {
     let warnings: Vec<&String> = rec
         .runs
         .iter()
-        .flat_map(|r| r.warnings.iter().chain(&r.integrity_notes))
+        .flat_map(|r| {
+            r.end_reason
+                .iter()
+                .chain(&r.warnings)
+                .chain(&r.integrity_notes)
+        })
         .collect();
     if !warnings.is_empty() {
         h.push_str("<h2>Notes</h2><ul>");

@@ -1,14 +1,17 @@
 //! Running a procedure: the runs a profile plans, their solves, the measurements judged
 //! against the limits, the record and the report.
 
+use super::journal::{rows_on_disk, stamp_session, RecordJournal};
 use super::profile::{Limit, ProcedureKind, Profile};
-use super::record::{Measurement, Outcome, Phase, RunSummary, TestRecord};
-use super::report;
-use super::{integrity, Acquirer, ProcedureError, RunPlan, RunRecording};
-use crate::calibration::calibrate;
+use super::record::{
+    run_dir_name, sha256_hex, Measurement, Outcome, Phase, RunSummary, TestRecord,
+    APPLIED_CALIBRATION_COPY, PROFILE_COPY, WRITTEN_CALIBRATION,
+};
+use super::{integrity, Acquirer, ProcedureError, RunPlan};
+use crate::calibration::{calibrate, CalibrationFile};
 use crate::input::InputError;
 use crate::model::wrap_deg_pm180;
-use crate::session::SessionMeta;
+use crate::session::{write_atomically, WriteError};
 use crate::solve::{solve, SessionInput, Solution, SolveOptions};
 use crate::stop::StopToken;
 use std::io::BufRead;
@@ -25,6 +28,9 @@ pub struct RunContext {
     /// The operator's stop (the CLI's Ctrl-C handler owns it), checked between runs and
     /// handed to each [`Acquirer::record_run`].
     pub stop: StopToken,
+    /// The record as it stands, shared with whoever may close it from outside (the CLI's
+    /// emergency stop); a fresh one by default.
+    pub journal: RecordJournal,
 }
 
 /// Judge a value against a limit.
@@ -40,12 +46,32 @@ pub fn judge(value: f64, limit: &Limit) -> Outcome {
 }
 
 /// Run a procedure into `out` (a new directory) and return its record (also written there
-/// as `record.json`, with `report.html`).
+/// as `record.json`, with `report.html`, a copy of the profile and of the calibration it
+/// applies).
+///
+/// Bad input found before anything is recorded (an `--out` that is not empty, a latitude
+/// other than the bench's, an unreadable profile or calibration file) is an error without a
+/// record. Once the record directory exists, whatever ends the procedure is in the record
+/// (ABORTED or ERROR, with every run started); only a record that cannot be written at all is
+/// an error ([`ProcedureError::Recording`] naming `record.json`).
 pub fn run_procedure(
     profile: &Profile,
     acquirer: &mut dyn Acquirer,
     ctx: &RunContext,
     out: &Path,
+) -> Result<TestRecord, ProcedureError> {
+    run_procedure_applying(profile, acquirer, ctx, out, None)
+}
+
+/// [`run_procedure`], applying the calibration file `applied_calibration` (when the profile
+/// applies one) instead of the profile's `calibration_file` resolved against the profile's
+/// directory: a replay applies the copy its record holds.
+pub(crate) fn run_procedure_applying(
+    profile: &Profile,
+    acquirer: &mut dyn Acquirer,
+    ctx: &RunContext,
+    out: &Path,
+    applied_calibration: Option<&Path>,
 ) -> Result<TestRecord, ProcedureError> {
     if out.exists()
         && std::fs::read_dir(out)
@@ -72,22 +98,66 @@ pub fn run_procedure(
             .into());
         }
     }
-    let calibration = match &profile.procedure.calibration_file {
-        Some(f) => {
-            let base = ctx.profile_path.parent().unwrap_or(Path::new("."));
-            Some(crate::calibration::CalibrationFile::read(&base.join(f))?.encoder_error)
+    // What the record keeps a copy of is read before anything is written.
+    let profile_bytes = std::fs::read(&ctx.profile_path)
+        .map_err(|e| InputError::file(&ctx.profile_path, format!("cannot read: {e}")))?;
+    let calibration_source = profile.procedure.calibration_file.as_ref().map(|f| {
+        applied_calibration
+            .map(Path::to_owned)
+            .unwrap_or_else(|| ctx.profile_path.parent().unwrap_or(Path::new(".")).join(f))
+    });
+    let calibration_bytes = match &calibration_source {
+        Some(src) => {
+            CalibrationFile::read(src)?;
+            Some(
+                std::fs::read(src)
+                    .map_err(|e| InputError::file(src, format!("cannot read: {e}")))?,
+            )
         }
         None => None,
     };
-    std::fs::create_dir_all(out)
-        .map_err(|e| InputError::file(out, format!("cannot create: {e}")))?;
-    let mut rec = TestRecord::new(profile, ctx, acquirer.describe());
-    // Keep the profile with the record, so a replay judges by the same limits.
-    let copy = out.join("profile.toml");
-    if std::fs::copy(&ctx.profile_path, &copy).is_ok() {
-        rec.profile = copy.display().to_string();
+    std::fs::create_dir_all(out).map_err(|e| WriteError::new(out, e))?;
+    // The record keeps the profile and the calibration it applies, so that it replays from
+    // itself alone; the procedure runs on the copies.
+    let profile_copy = out.join(PROFILE_COPY);
+    write_atomically(&profile_copy, &profile_bytes)
+        .map_err(|e| WriteError::new(&profile_copy, e))?;
+    if Profile::read(&profile_copy)? != *profile {
+        return Err(InputError::file(
+            &ctx.profile_path,
+            "changed while the procedure started (its copy in the record differs from the profile read): start again",
+        )
+        .into());
     }
-    let result = run_steps(profile, acquirer, ctx, out, calibration.as_ref(), &mut rec);
+    let calibration = match &calibration_bytes {
+        Some(bytes) => {
+            let copy = out.join(APPLIED_CALIBRATION_COPY);
+            write_atomically(&copy, bytes).map_err(|e| WriteError::new(&copy, e))?;
+            Some(CalibrationFile::read(&copy)?.encoder_error)
+        }
+        None => None,
+    };
+    let mut rec = TestRecord::new(profile, ctx, acquirer.describe());
+    rec.profile_sha256 = sha256_hex(&profile_bytes);
+    if let Some(bytes) = &calibration_bytes {
+        rec.calibration_file = Some(APPLIED_CALIBRATION_COPY.into());
+        rec.calibration_sha256 = Some(sha256_hex(bytes));
+    }
+    let profile_label = format!(
+        "{} ({})",
+        profile.procedure.name,
+        ctx.profile_path.display()
+    );
+    // A record that cannot be written stops the procedure before the table moves.
+    ctx.journal.begin(out, &rec, profile_label.clone())?;
+    let steps = Steps {
+        profile,
+        ctx,
+        out,
+        calibration: calibration.as_ref(),
+        profile_label: &profile_label,
+    };
+    let result = steps.run(acquirer, &mut rec);
     if let Err(e) = &result {
         let mut phase = Phase::start("stopped".to_string());
         phase.outcome = if matches!(e, ProcedureError::Aborted(_)) {
@@ -100,292 +170,320 @@ pub fn run_procedure(
         rec.error = Some(e.to_string());
     }
     rec.finish();
-    rec.write(&out.join("record.json"))?;
-    std::fs::write(out.join("report.html"), report::render(&rec))
-        .map_err(|e| InputError::file(out.join("report.html"), format!("cannot write: {e}")))?;
+    if let Err(w) = ctx.journal.finish(&rec) {
+        // The record is lost: say what ended the procedure before the write error.
+        if let Some(e) = &rec.error {
+            tracing::error!("{}: {e}", rec.outcome);
+        }
+        return Err(w);
+    }
     Ok(rec)
 }
 
-/// The runs and the evaluation; phases go into `rec` as they end.
-fn run_steps(
-    profile: &Profile,
-    acquirer: &mut dyn Acquirer,
-    ctx: &RunContext,
-    out: &Path,
-    calibration: Option<&crate::model::EncoderError>,
-    rec: &mut TestRecord,
-) -> Result<(), ProcedureError> {
-    let reference = profile.site.reference_azimuth_deg;
-    let mut runs: Vec<(RunPlan, PathBuf, Solution)> = Vec::new();
-    let mut index = 0;
-    let stdin = std::io::stdin();
-    for (pi, base) in profile.base_angles_deg().iter().enumerate() {
-        if let Some(pos) = &profile.positions {
-            let prompt = pos.prompt.replace("{angle}", &format!("{base}"));
-            if ctx.non_interactive {
-                tracing::info!("{prompt} (answered by the profile: --non-interactive)");
-            } else {
-                eprintln!("{prompt}");
-                let mut line = String::new();
-                if stdin.lock().read_line(&mut line).map_or(true, |n| n == 0) {
-                    return Err(ProcedureError::Aborted(format!(
-                        "no answer to the operator prompt at base angle {base}° (stdin closed); use --non-interactive to take answers from the profile"
-                    )));
-                }
-            }
-        }
-        for ri in 0..profile.runs.count {
-            let plan = RunPlan {
-                index,
-                position_index: pi,
-                base_angle_deg: *base,
-                direction: profile.runs.directions.direction(ri),
-                rate_dps: profile.runs.rate_dps,
-                duration_s: profile.runs.duration_s,
-                settle_tolerance_dps: profile.runs.settle_tolerance_dps,
-                settle_time_s: profile.runs.settle_time_s,
-                calibration: calibration.cloned(),
-            };
-            let dir = out.join(format!("run-{:02}", index + 1));
-            let mut phase = Phase::start(format!(
-                "run {} ({}, base {}°)",
-                index + 1,
-                plan.direction.as_str(),
-                base
-            ));
-            tracing::info!(
-                "{}: recording {} whole revolution(s) from the zero pulse ({:.1} s at {} °/s; {} s asked)",
-                phase.name,
-                plan.revolutions(),
-                plan.recorded_duration_s(),
-                plan.rate_dps,
-                plan.duration_s
-            );
-            if ctx.stop.is_requested() {
-                return Err(ProcedureError::Aborted(format!(
-                    "stopped by the operator before run {}",
-                    index + 1
-                )));
-            }
-            let started = crate::time::utc_now();
-            let recorded = acquirer.record_run(&plan, &dir, &ctx.stop);
-            stamp_session(&dir, profile, ctx, acquirer.describe(), started, &recorded);
-            let mut recording = recorded?;
-            let policy = profile.integrity.clone().unwrap_or_default();
-            let (events, n_events) = integrity::scan(&dir, &policy)?;
-            recording
-                .integrity_notes
-                .extend(events.iter().map(|e| e.to_string()));
-            if n_events > 0 {
-                tracing::warn!(
-                    "{}: {n_events} integrity event(s), first: {}",
-                    phase.name,
-                    events[0]
-                );
-                let over = match policy.on_event {
-                    integrity::IntegrityAction::Abort => true,
-                    integrity::IntegrityAction::Mark => n_events > policy.max_events,
-                };
-                if over {
-                    rec.runs.push(RunSummary::unsolved(&plan, &dir, &recording));
-                    return Err(ProcedureError::Integrity(format!(
-                        "run {}: {n_events} event(s) (policy {:?}, at most {}); first: {}",
-                        index + 1,
-                        policy.on_event,
-                        policy.max_events,
-                        events[0]
-                    )));
-                }
-            }
-            let input = SessionInput::open(&dir)?;
-            let opts = SolveOptions {
-                method: profile.procedure.method,
-                residual_profile: true,
-                calibration: calibration.cloned(),
-                ..SolveOptions::default()
-            };
-            let sol = solve(&[input], &opts)?;
-            let expected = reference.map(|r| r + base);
-            tracing::info!(
-                "{}: azimuth {:.4}° ± {:.1}″{}",
-                phase.name,
-                sol.azimuth_deg,
-                sol.azimuth_sigma_arcsec,
-                expected
-                    .map(|e| format!(" (expected {:.4}°)", crate::model::wrap_deg_0_360(e)))
-                    .unwrap_or_default()
-            );
-            if let Some(lim) = &profile.limits.earth_amplitude_ratio_error {
-                let m = Measurement::judged(
-                    format!("run {} earth amplitude ratio error", index + 1),
-                    sol.earth_amplitude_ratio - 1.0,
-                    "1",
-                    lim,
-                );
-                phase.measurements.push(m);
-            }
-            rec.runs
-                .push(RunSummary::new(&plan, &dir, &sol, expected, &recording));
-            phase.finish();
-            rec.phases.push(phase);
-            runs.push((plan, dir, sol));
-            index += 1;
-        }
-    }
+/// What every step of a procedure needs.
+struct Steps<'a> {
+    profile: &'a Profile,
+    ctx: &'a RunContext,
+    out: &'a Path,
+    calibration: Option<&'a crate::model::EncoderError>,
+    profile_label: &'a str,
+}
 
-    if ctx.stop.is_requested() {
-        return Err(ProcedureError::Aborted(
-            "stopped by the operator before the evaluation; every run is kept".into(),
-        ));
-    }
-    let mut summary = Phase::start("evaluation".to_string());
-    match profile.procedure.kind {
-        ProcedureKind::Acceptance => {
-            let reference = reference.unwrap_or(0.0);
-            let errs: Vec<f64> = runs
-                .iter()
-                .map(|(p, _, s)| {
-                    wrap_deg_pm180(s.azimuth_deg - reference - p.base_angle_deg) * 3600.0
-                })
-                .collect();
-            let n = errs.len() as f64;
-            let mean = errs.iter().sum::<f64>() / n;
-            if let Some(lim) = &profile.limits.azimuth_error_arcsec {
-                summary.measurements.push(Measurement::judged(
-                    "mean azimuth − reference".into(),
-                    mean,
-                    "arcsec",
-                    lim,
-                ));
+impl Steps<'_> {
+    /// The runs and the evaluation; runs and phases go into `rec` as they start and end, and
+    /// the journal writes it out at each step.
+    fn run(&self, acquirer: &mut dyn Acquirer, rec: &mut TestRecord) -> Result<(), ProcedureError> {
+        let (profile, ctx, out, calibration) = (self.profile, self.ctx, self.out, self.calibration);
+        let reference = profile.site.reference_azimuth_deg;
+        let mut runs: Vec<(RunPlan, PathBuf, Solution)> = Vec::new();
+        let mut index = 0;
+        let stdin = std::io::stdin();
+        for (pi, base) in profile.base_angles_deg().iter().enumerate() {
+            if let Some(pos) = &profile.positions {
+                let prompt = pos.prompt.replace("{angle}", &format!("{base}"));
+                if ctx.non_interactive {
+                    tracing::info!("{prompt} (answered by the profile: --non-interactive)");
+                } else {
+                    eprintln!("{prompt}");
+                    let mut line = String::new();
+                    if stdin.lock().read_line(&mut line).map_or(true, |n| n == 0) {
+                        return Err(ProcedureError::Aborted(format!(
+                            "no answer to the operator prompt at base angle {base}° (stdin closed); use --non-interactive to take answers from the profile"
+                        )));
+                    }
+                }
             }
-            if errs.len() > 1 {
-                let sd = (errs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
-                if let Some(lim) = &profile.limits.azimuth_std_arcsec {
+            for ri in 0..profile.runs.count {
+                let plan = RunPlan {
+                    index,
+                    position_index: pi,
+                    base_angle_deg: *base,
+                    direction: profile.runs.directions.direction(ri),
+                    rate_dps: profile.runs.rate_dps,
+                    duration_s: profile.runs.duration_s,
+                    settle_tolerance_dps: profile.runs.settle_tolerance_dps,
+                    settle_time_s: profile.runs.settle_time_s,
+                    calibration: calibration.cloned(),
+                };
+                let mut phase = Phase::start(format!(
+                    "run {} ({}, base {}°)",
+                    index + 1,
+                    plan.direction.as_str(),
+                    base
+                ));
+                tracing::info!(
+                    "{}: recording {} whole revolution(s) from the zero pulse ({:.1} s at {} °/s; {} s asked)",
+                    phase.name,
+                    plan.revolutions(),
+                    plan.recorded_duration_s(),
+                    plan.rate_dps,
+                    plan.duration_s
+                );
+                if ctx.stop.is_requested() {
+                    return Err(ProcedureError::Aborted(format!(
+                        "stopped by the operator before run {}",
+                        index + 1
+                    )));
+                }
+                let (dir, sol) = self.record_and_solve(acquirer, &plan, &mut phase, rec)?;
+                phase.finish();
+                rec.phases.push(phase);
+                ctx.journal.update(rec)?;
+                runs.push((plan, dir, sol));
+                index += 1;
+            }
+        }
+
+        if ctx.stop.is_requested() {
+            return Err(ProcedureError::Aborted(
+                "stopped by the operator before the evaluation; every run is kept".into(),
+            ));
+        }
+        let mut summary = Phase::start("evaluation".to_string());
+        match profile.procedure.kind {
+            ProcedureKind::Acceptance => {
+                let reference = reference.unwrap_or(0.0);
+                let errs: Vec<f64> = runs
+                    .iter()
+                    .map(|(p, _, s)| {
+                        wrap_deg_pm180(s.azimuth_deg - reference - p.base_angle_deg) * 3600.0
+                    })
+                    .collect();
+                let n = errs.len() as f64;
+                let mean = errs.iter().sum::<f64>() / n;
+                if let Some(lim) = &profile.limits.azimuth_error_arcsec {
                     summary.measurements.push(Measurement::judged(
-                        "azimuth standard deviation".into(),
-                        sd,
+                        "mean azimuth − reference".into(),
+                        mean,
                         "arcsec",
                         lim,
                     ));
                 }
-            }
-            if profile.runs.joint_bidirectional {
-                for pair in runs.chunks(2).filter(|c| c.len() == 2) {
-                    if pair[0].0.direction == pair[1].0.direction
-                        || pair[0].0.position_index != pair[1].0.position_index
-                    {
-                        continue;
-                    }
-                    let inputs = [
-                        SessionInput::open(&pair[0].1)?,
-                        SessionInput::open(&pair[1].1)?,
-                    ];
-                    let opts = SolveOptions {
-                        calibration: calibration.cloned(),
-                        ..SolveOptions::default()
-                    };
-                    let sol = solve(&inputs, &opts)?;
-                    let e = wrap_deg_pm180(sol.azimuth_deg - reference - pair[0].0.base_angle_deg)
-                        * 3600.0;
-                    let name = format!(
-                        "runs {}+{} joint CW+CCW azimuth − reference",
-                        pair[0].0.index + 1,
-                        pair[1].0.index + 1
-                    );
-                    summary
-                        .measurements
-                        .push(match &profile.limits.azimuth_error_arcsec {
-                            Some(lim) => Measurement::judged(name, e, "arcsec", lim),
-                            None => Measurement::info(name, e, "arcsec"),
-                        });
-                }
-            }
-        }
-        ProcedureKind::TurntableCalibration => {
-            let cal_cfg = profile.calibration.as_ref().ok_or_else(|| {
-                InputError::key(&ctx.profile_path, "calibration", "missing [calibration]")
-            })?;
-            let inputs = runs
-                .iter()
-                .map(|(_, d, _)| SessionInput::open(d))
-                .collect::<Result<Vec<_>, _>>()?;
-            let cal = calibrate(&inputs, cal_cfg.harmonics, None)?;
-            let names = runs
-                .iter()
-                .map(|(_, d, _)| d.display().to_string())
-                .collect();
-            let path = out.join("calibration.toml");
-            cal.to_file(names, cal_cfg.turntable_id.clone())
-                .write_new(&path)?;
-            rec.calibration_file = Some(path.display().to_string());
-            for (h, s) in cal.encoder_error.harmonics.iter().zip(&cal.sigmas) {
-                summary.measurements.push(Measurement::info(
-                    format!("encoder k={} sin", h.k),
-                    h.sin_arcsec,
-                    "arcsec",
-                ));
-                summary.measurements.push(Measurement::info(
-                    format!("encoder k={} cos", h.k),
-                    h.cos_arcsec,
-                    "arcsec",
-                ));
-                if h.k == 1 {
-                    if let Some(lim) = &profile.limits.first_harmonic_sigma_arcsec {
-                        let worst = s.sin_sigma_arcsec.max(s.cos_sigma_arcsec);
+                if errs.len() > 1 {
+                    let sd =
+                        (errs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+                    if let Some(lim) = &profile.limits.azimuth_std_arcsec {
                         summary.measurements.push(Measurement::judged(
-                            "first-harmonic 1σ".into(),
-                            worst,
+                            "azimuth standard deviation".into(),
+                            sd,
                             "arcsec",
                             lim,
                         ));
                     }
                 }
+                if profile.runs.joint_bidirectional {
+                    for pair in runs.chunks(2).filter(|c| c.len() == 2) {
+                        if pair[0].0.direction == pair[1].0.direction
+                            || pair[0].0.position_index != pair[1].0.position_index
+                        {
+                            continue;
+                        }
+                        let inputs = [
+                            SessionInput::open(&pair[0].1)?,
+                            SessionInput::open(&pair[1].1)?,
+                        ];
+                        let opts = SolveOptions {
+                            calibration: calibration.cloned(),
+                            ..SolveOptions::default()
+                        };
+                        let sol = solve(&inputs, &opts)?;
+                        let e =
+                            wrap_deg_pm180(sol.azimuth_deg - reference - pair[0].0.base_angle_deg)
+                                * 3600.0;
+                        let name = format!(
+                            "runs {}+{} joint CW+CCW azimuth − reference",
+                            pair[0].0.index + 1,
+                            pair[1].0.index + 1
+                        );
+                        summary
+                            .measurements
+                            .push(match &profile.limits.azimuth_error_arcsec {
+                                Some(lim) => Measurement::judged(name, e, "arcsec", lim),
+                                None => Measurement::info(name, e, "arcsec"),
+                            });
+                    }
+                }
             }
-            rec.calibration = Some(cal.encoder_error);
+            ProcedureKind::TurntableCalibration => {
+                let cal_cfg = profile.calibration.as_ref().ok_or_else(|| {
+                    InputError::key(&ctx.profile_path, "calibration", "missing [calibration]")
+                })?;
+                let inputs = runs
+                    .iter()
+                    .map(|(_, d, _)| SessionInput::open(d))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let cal = calibrate(&inputs, cal_cfg.harmonics, None)?;
+                // The sessions it names are relative to the calibration file's directory.
+                let names = (0..runs.len()).map(run_dir_name).collect();
+                let path = out.join(WRITTEN_CALIBRATION);
+                cal.to_file(names, cal_cfg.turntable_id.clone())
+                    .write_new(&path)
+                    .map_err(|e| ProcedureError::Recording {
+                        path: path.clone(),
+                        source: std::io::Error::other(e.message),
+                    })?;
+                let written = std::fs::read(&path).map_err(|e| ProcedureError::Recording {
+                    path: path.clone(),
+                    source: e,
+                })?;
+                rec.written_calibration_file = Some(WRITTEN_CALIBRATION.into());
+                rec.written_calibration_sha256 = Some(sha256_hex(&written));
+                for (h, s) in cal.encoder_error.harmonics.iter().zip(&cal.sigmas) {
+                    summary.measurements.push(Measurement::info(
+                        format!("encoder k={} sin", h.k),
+                        h.sin_arcsec,
+                        "arcsec",
+                    ));
+                    summary.measurements.push(Measurement::info(
+                        format!("encoder k={} cos", h.k),
+                        h.cos_arcsec,
+                        "arcsec",
+                    ));
+                    if h.k == 1 {
+                        if let Some(lim) = &profile.limits.first_harmonic_sigma_arcsec {
+                            let worst = s.sin_sigma_arcsec.max(s.cos_sigma_arcsec);
+                            summary.measurements.push(Measurement::judged(
+                                "first-harmonic 1σ".into(),
+                                worst,
+                                "arcsec",
+                                lim,
+                            ));
+                        }
+                    }
+                }
+                rec.calibration = Some(cal.encoder_error);
+            }
         }
+        summary.finish();
+        rec.phases.push(summary);
+        Ok(())
     }
-    summary.finish();
-    rec.phases.push(summary);
-    Ok(())
 }
 
-/// Add the procedure's provenance (profile, devices, operator, DUT, times, outcome) to a
-/// recorded session's `session.toml`. A session that cannot be re-read is left as it is: the
-/// recording matters more than its label.
-fn stamp_session(
-    dir: &Path,
-    profile: &Profile,
-    ctx: &RunContext,
-    devices: String,
-    started_utc: String,
-    result: &Result<RunRecording, ProcedureError>,
-) {
-    let Ok(mut meta) = SessionMeta::read(dir) else {
-        return;
-    };
-    let run = meta.run.get_or_insert_with(Default::default);
-    run.profile = Some(format!(
-        "{} ({})",
-        profile.procedure.name,
-        ctx.profile_path.display()
-    ));
-    run.devices = Some(devices);
-    run.operator = ctx.operator.clone();
-    run.dut_serial = ctx.dut_serial.clone();
-    run.started_utc = Some(started_utc);
-    run.ended_utc = Some(crate::time::utc_now());
-    run.outcome = Some(
-        match result {
-            Ok(_) => "recorded",
-            Err(ProcedureError::Aborted(_)) => "aborted",
-            Err(_) => "error",
+impl Steps<'_> {
+    /// Record run `plan` into `run-NN/` (listed in `rec` from its start, with how it ended),
+    /// stamp its session, scan it and solve it; the Earth-rate measurement goes into `phase`.
+    fn record_and_solve(
+        &self,
+        acquirer: &mut dyn Acquirer,
+        plan: &RunPlan,
+        phase: &mut Phase,
+        rec: &mut TestRecord,
+    ) -> Result<(PathBuf, Solution), ProcedureError> {
+        let (profile, ctx) = (self.profile, self.ctx);
+        let dir = self.out.join(run_dir_name(plan.index));
+        let i = rec.runs.len();
+        rec.runs
+            .push(RunSummary::running(plan, crate::time::utc_now()));
+        ctx.journal.update(rec)?;
+        let mut recording = match acquirer.record_run(plan, &dir, &ctx.stop) {
+            Ok(r) => r,
+            Err(e) => {
+                // Listed with what it left on disk; the first error is the one reported, a
+                // later failed write only logged.
+                rec.runs[i].interrupted(&e, rows_on_disk(&dir));
+                if let Err(w) = stamp_session(&dir, rec, &rec.runs[i], self.profile_label) {
+                    tracing::warn!("{w}");
+                }
+                if let Err(w) = ctx.journal.update(rec) {
+                    tracing::warn!("{w}");
+                }
+                return Err(e);
+            }
+        };
+        let policy = profile.integrity.clone().unwrap_or_default();
+        let scanned = integrity::scan(&dir, &policy);
+        if let Ok((events, _)) = &scanned {
+            recording
+                .integrity_notes
+                .extend(events.iter().map(|e| e.to_string()));
         }
-        .into(),
-    );
-    if let Err(e) = meta.write(&dir.join(crate::session::SESSION_FILE)) {
-        tracing::warn!(
-            "{}: cannot add the provenance to session.toml: {e}",
-            dir.display()
+        rec.runs[i].recorded(&recording);
+        stamp_session(&dir, rec, &rec.runs[i], self.profile_label)?;
+        let (events, n_events) = scanned?;
+        if n_events > 0 {
+            tracing::warn!(
+                "{}: {n_events} integrity event(s), first: {}",
+                phase.name,
+                events[0]
+            );
+            let over = match policy.on_event {
+                integrity::IntegrityAction::Abort => true,
+                integrity::IntegrityAction::Mark => n_events > policy.max_events,
+            };
+            if over {
+                rec.runs[i]
+                    .warnings
+                    .push("not solved: the run failed the integrity policy".into());
+                rec.runs[i].complete = false;
+                return Err(ProcedureError::Integrity(format!(
+                    "run {}: {n_events} event(s) (policy {:?}, at most {}); first: {}",
+                    plan.index + 1,
+                    policy.on_event,
+                    policy.max_events,
+                    events[0]
+                )));
+            }
+        }
+        let opts = SolveOptions {
+            method: profile.procedure.method,
+            residual_profile: true,
+            calibration: self.calibration.cloned(),
+            ..SolveOptions::default()
+        };
+        let sol = match SessionInput::open(&dir)
+            .map_err(ProcedureError::from)
+            .and_then(|input| solve(&[input], &opts).map_err(ProcedureError::from))
+        {
+            Ok(s) => s,
+            Err(e) => {
+                rec.runs[i].warnings.push(format!("not solved: {e}"));
+                rec.runs[i].complete = false;
+                return Err(e);
+            }
+        };
+        let expected = profile
+            .site
+            .reference_azimuth_deg
+            .map(|r| r + plan.base_angle_deg);
+        tracing::info!(
+            "{}: azimuth {:.4}° ± {:.1}″{}",
+            phase.name,
+            sol.azimuth_deg,
+            sol.azimuth_sigma_arcsec,
+            expected
+                .map(|e| format!(" (expected {:.4}°)", crate::model::wrap_deg_0_360(e)))
+                .unwrap_or_default()
         );
+        if let Some(lim) = &profile.limits.earth_amplitude_ratio_error {
+            phase.measurements.push(Measurement::judged(
+                format!("run {} earth amplitude ratio error", plan.index + 1),
+                sol.earth_amplitude_ratio - 1.0,
+                "1",
+                lim,
+            ));
+        }
+        rec.runs[i].solved(&sol, expected);
+        Ok((dir, sol))
     }
 }

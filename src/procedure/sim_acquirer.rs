@@ -71,9 +71,11 @@ impl Acquirer for SimAcquirer {
                 ),
             )
         })?;
+        // A failed write ends the run at once, naming the file (exit 3, not bad input).
         let mut w = SessionWriter::create(dir, &meta)?;
+        let samples_path = w.samples_path();
         let io = |e: std::io::Error| ProcedureError::Recording {
-            path: dir.join(crate::session::SAMPLES_FILE),
+            path: samples_path.clone(),
             source: e,
         };
         let mut n = 0u64;
@@ -100,7 +102,7 @@ impl Acquirer for SimAcquirer {
         if let Some(run) = meta.run.as_mut() {
             run.complete = Some(!stopped);
         }
-        w.finish(Some(&meta)).map_err(io)?;
+        w.finish(Some(&meta))?;
         if stopped {
             return Err(ProcedureError::Aborted(format!(
                 "stopped by the operator after {:.1} s of run {}; its {n} samples are kept in {} (marked incomplete)",

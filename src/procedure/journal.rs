@@ -1,0 +1,220 @@
+//! The record while the procedure runs: a [`RecordJournal`] holds the latest [`TestRecord`]
+//! and writes it as `record.json` at every step (start, each run's start and end, the end), so
+//! the record on disk always says how far the procedure got. It is shared with whoever may
+//! have to close the record from outside the procedure: the CLI's emergency stop (the second
+//! Ctrl-C), which exits at once while the procedure may be stuck, closes it with
+//! [`RecordJournal::close_from_outside`] after the tables are stopped.
+//!
+//! Also here: the run provenance added to a session's `session.toml` ([`stamp_session`]) and
+//! the rows a session holds on disk ([`rows_on_disk`]).
+
+use super::record::{Outcome, Phase, RunEnd, RunSummary, TestRecord, RECORD_FILE, REPORT_FILE};
+use super::ProcedureError;
+use crate::session::{SessionMeta, WriteError, SAMPLES_FILE, SESSION_FILE};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
+use std::time::{Duration, Instant};
+
+/// The latest record of a running procedure and the directory it goes to; clones share it.
+/// See the [module docs](self).
+#[derive(Clone, Default)]
+pub struct RecordJournal(Arc<Mutex<Option<Journal>>>);
+
+struct Journal {
+    dir: PathBuf,
+    rec: TestRecord,
+    /// `"NAME (PATH)"` of the profile, for the sessions' provenance.
+    profile_label: String,
+    /// Written for the last time (by the procedure or from outside): later updates are
+    /// dropped.
+    closed: bool,
+}
+
+impl std::fmt::Debug for RecordJournal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let g = self.lock();
+        f.debug_struct("RecordJournal")
+            .field("dir", &g.as_ref().map(|j| j.dir.clone()))
+            .field("closed", &g.as_ref().map(|j| j.closed))
+            .finish()
+    }
+}
+
+impl RecordJournal {
+    /// A journal no procedure has started yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Option<Journal>> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Start the journal of a procedure recording into `dir` and write its first record.
+    pub(crate) fn begin(
+        &self,
+        dir: &Path,
+        rec: &TestRecord,
+        profile_label: String,
+    ) -> Result<(), ProcedureError> {
+        let mut g = self.lock();
+        let j = g.insert(Journal {
+            dir: dir.to_owned(),
+            rec: rec.clone(),
+            profile_label,
+            closed: false,
+        });
+        j.rec.write(&dir.join(RECORD_FILE))?;
+        Ok(())
+    }
+
+    /// The record as it stands now: written as `record.json` (unless the record was closed
+    /// from outside meanwhile).
+    pub(crate) fn update(&self, rec: &TestRecord) -> Result<(), ProcedureError> {
+        let mut g = self.lock();
+        let Some(j) = g.as_mut().filter(|j| !j.closed) else {
+            return Ok(());
+        };
+        j.rec = rec.clone();
+        j.rec.write(&j.dir.join(RECORD_FILE))?;
+        Ok(())
+    }
+
+    /// The final record: `record.json` and `report.html`. The first write that fails is
+    /// returned (the other is still tried).
+    pub(crate) fn finish(&self, rec: &TestRecord) -> Result<(), ProcedureError> {
+        let mut g = self.lock();
+        let Some(j) = g.as_mut().filter(|j| !j.closed) else {
+            return Ok(());
+        };
+        j.rec = rec.clone();
+        j.closed = true;
+        write_record_and_report(&j.dir, &j.rec).map_err(ProcedureError::from)
+    }
+
+    /// Close the record from outside the procedure (the emergency stop), waiting at most
+    /// `wait` for the procedure to let go of it: every run still recording is marked
+    /// [`RunEnd::EmergencyStop`] with the rows it has on disk (its session stamped so too), a
+    /// last phase `stopped` is ABORTED, `error` is `reason`; then `record.json` and
+    /// `report.html` are written. Returns the record's path and outcome (also when the
+    /// procedure had already closed it), or why it could not.
+    pub fn close_from_outside(
+        &self,
+        reason: &str,
+        wait: Duration,
+    ) -> Result<(PathBuf, Outcome), String> {
+        let deadline = Instant::now() + wait;
+        let mut g = loop {
+            match self.0.try_lock() {
+                Ok(g) => break g,
+                Err(TryLockError::Poisoned(p)) => break p.into_inner(),
+                Err(TryLockError::WouldBlock) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                Err(TryLockError::WouldBlock) => {
+                    return Err(format!(
+                        "the procedure was writing its record and did not finish within {} ms",
+                        wait.as_millis()
+                    ))
+                }
+            }
+        };
+        let Some(j) = g.as_mut() else {
+            return Err("no procedure had started a record".into());
+        };
+        let path = j.dir.join(RECORD_FILE);
+        if j.closed {
+            return Ok((path, j.rec.outcome));
+        }
+        j.closed = true;
+        let now = crate::time::utc_now();
+        for i in 0..j.rec.runs.len() {
+            if j.rec.runs[i].ended != RunEnd::Running {
+                continue;
+            }
+            let session = j.dir.join(&j.rec.runs[i].session);
+            let r = &mut j.rec.runs[i];
+            r.ended = RunEnd::EmergencyStop;
+            r.ended_utc = Some(now.clone());
+            r.end_reason = Some(reason.to_string());
+            r.samples = rows_on_disk(&session);
+            r.warnings
+                .push("not solved: the recording ended early".into());
+            if let Err(e) = stamp_session(&session, &j.rec, &j.rec.runs[i], &j.profile_label) {
+                tracing::warn!("{e}");
+            }
+        }
+        let mut phase = Phase::start("stopped".into());
+        phase.outcome = Outcome::Aborted;
+        phase.end_utc = Some(now);
+        j.rec.phases.push(phase);
+        j.rec.error = Some(reason.to_string());
+        j.rec.finish();
+        write_record_and_report(&j.dir, &j.rec).map_err(|e| e.to_string())?;
+        Ok((path, j.rec.outcome))
+    }
+}
+
+/// `record.json`, then `report.html`, both atomically; the first error.
+fn write_record_and_report(dir: &Path, rec: &TestRecord) -> Result<(), WriteError> {
+    let record = rec.write(&dir.join(RECORD_FILE));
+    let report_path = dir.join(REPORT_FILE);
+    let report =
+        crate::session::write_atomically(&report_path, super::report::render(rec).as_bytes())
+            .map_err(|e| WriteError::new(&report_path, e));
+    record.and(report)
+}
+
+/// Whole rows (newline-terminated lines after the header) in the session's `samples.csv`: what
+/// a run that ended early left on disk. 0 when there is no such file.
+pub fn rows_on_disk(session_dir: &Path) -> u64 {
+    use std::io::Read as _;
+    let Ok(mut f) = std::fs::File::open(session_dir.join(SAMPLES_FILE)) else {
+        return 0;
+    };
+    let mut buf = vec![0u8; 1 << 16];
+    let mut lines = 0u64;
+    loop {
+        match f.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => lines += buf[..n].iter().filter(|&&b| b == b'\n').count() as u64,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(_) => break,
+        }
+    }
+    lines.saturating_sub(1)
+}
+
+/// Add the procedure's provenance (profile, devices, operator, DUT, times, how the run ended)
+/// to run `run`'s `session.toml` in `dir`, atomically. A session with no `session.toml` (the
+/// run failed before it began one) is left alone, as is one that cannot be re-read (with a
+/// warning: the recording matters more than its label); a failed write is an error naming
+/// the file.
+pub(crate) fn stamp_session(
+    dir: &Path,
+    rec: &TestRecord,
+    run: &RunSummary,
+    profile_label: &str,
+) -> Result<(), ProcedureError> {
+    let path = dir.join(SESSION_FILE);
+    if !path.exists() {
+        return Ok(());
+    }
+    let mut meta = match SessionMeta::read(dir) {
+        Ok(m) => m,
+        Err(e) => {
+            tracing::warn!("cannot add the provenance to {}: {e}", path.display());
+            return Ok(());
+        }
+    };
+    let m = meta.run.get_or_insert_with(Default::default);
+    m.profile = Some(profile_label.to_string());
+    m.devices = Some(rec.devices.clone());
+    m.operator = rec.operator.clone();
+    m.dut_serial = rec.dut_serial.clone();
+    m.started_utc = Some(run.started_utc.clone());
+    m.ended_utc = run.ended_utc.clone();
+    m.outcome = Some(run.ended.as_str().into());
+    meta.write(&path)
+        .map_err(|e| ProcedureError::from(WriteError::new(&path, e)))
+}
