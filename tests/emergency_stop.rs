@@ -171,6 +171,20 @@ fn second_sigint_stops_the_table_on_its_own_connection_and_exits_130() {
         stderr.contains("modbus-tcp") && stderr.contains("commanded to stop"),
         "{stderr}"
     );
+    // The record is written after the table stop and lists the run it interrupted.
+    let stopped_at = stderr.find("commanded to stop").unwrap();
+    let recorded_at = stderr.find("record written").expect(&stderr);
+    assert!(stopped_at < recorded_at, "{stderr}");
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("record.json")).unwrap()).unwrap();
+    assert_eq!(rec["outcome"], "ABORTED");
+    assert!(rec["error"].as_str().unwrap().contains("emergency stop"));
+    assert_eq!(rec["runs"][0]["ended"], "emergency-stop");
+    let csv = std::fs::read(out.join("run-01/samples.csv")).unwrap();
+    let rows = csv.iter().filter(|&&b| b == b'\n').count() as u64 - 1;
+    assert!(rec["runs"][0]["samples"].as_u64().unwrap() <= rows);
+    let meta = northbench::session::SessionMeta::read(&out.join("run-01")).unwrap();
+    assert_eq!(meta.run.unwrap().outcome.as_deref(), Some("emergency-stop"));
     // The controller ramps down at 10 °/s²: at rest within about a second.
     let t0 = Instant::now();
     loop {

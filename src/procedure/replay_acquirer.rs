@@ -49,10 +49,11 @@ impl Acquirer for ReplayAcquirer {
         let record_path = self.source.join(RECORD_FILE);
         let n = plan.index + 1;
         let Some(run) = original.runs.iter().find(|r| r.run == n) else {
+            let error = original.error.as_deref().unwrap_or("no reason given");
             let why = format!(
                 "as recorded, the original procedure ended ({}) before run {n}: {}",
                 original.outcome,
-                original.error.as_deref().unwrap_or("no reason given")
+                error.strip_prefix("aborted: ").unwrap_or(error)
             );
             return Err(match original.outcome {
                 Outcome::Aborted => ProcedureError::Aborted(why),
@@ -68,6 +69,7 @@ impl Acquirer for ReplayAcquirer {
         let src = self.source.join(&run.session);
         copy_session(&src, dir)?;
         let reason = run.end_reason.as_deref().unwrap_or("no reason given");
+        let reason = reason.strip_prefix("aborted: ").unwrap_or(reason);
         match run.ended {
             RunEnd::Recorded => {}
             RunEnd::Aborted => {

@@ -173,7 +173,7 @@ pub(crate) fn run_procedure_applying(
     if let Err(w) = ctx.journal.finish(&rec) {
         // The record is lost: say what ended the procedure before the write error.
         if let Some(e) = &rec.error {
-            tracing::error!("{}: {e}", rec.outcome);
+            tracing::error!("the procedure ended {}: {e}", rec.outcome);
         }
         return Err(w);
     }
