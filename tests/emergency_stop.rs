@@ -181,7 +181,7 @@ fn second_sigint_stops_the_table_on_its_own_connection_and_exits_130() {
     assert!(rec["error"].as_str().unwrap().contains("emergency stop"));
     assert_eq!(rec["runs"][0]["ended"], "emergency-stop");
     let csv = std::fs::read(out.join("run-01/samples.csv")).unwrap();
-    let rows = csv.iter().filter(|&&b| b == b'\n').count() as u64 - 1;
+    let rows = (csv.iter().filter(|&&b| b == b'\n').count() as u64).saturating_sub(1);
     assert!(rec["runs"][0]["samples"].as_u64().unwrap() <= rows);
     let meta = northbench::session::SessionMeta::read(&out.join("run-01")).unwrap();
     assert_eq!(meta.run.unwrap().outcome.as_deref(), Some("emergency-stop"));

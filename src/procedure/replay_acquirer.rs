@@ -14,9 +14,10 @@ use std::path::{Path, PathBuf};
 /// Replays a recorded procedure's sessions (copied into the new record, bit for bit), so
 /// re-processing gives the same numbers as the live run. Each run ends as it did in the
 /// original record: a run that was aborted (or failed) is copied with what it recorded and
-/// ends the replay the same way; a run the original never reached ends it with the original's
-/// outcome and error; an original stopped after its last run (before the evaluation) has the
-/// replay's stop token asked to stop there too. So an ABORTED record replays as ABORTED.
+/// ends the replay the same way; an original stopped after a run (before the next run or the
+/// evaluation) has the replay's stop token asked to stop after that run too; a run the
+/// original never reached (an ERROR record) ends the replay with the original's outcome and
+/// error. So an ABORTED record replays as ABORTED.
 pub struct ReplayAcquirer {
     /// The original record directory (holding `record.json`, `run-01/`, `run-02/`, …).
     pub source: PathBuf,
@@ -95,14 +96,11 @@ impl Acquirer for ReplayAcquirer {
                 ))
             }
         }
-        // The original was stopped after its last run, before the evaluation: so is this.
+        // The original was stopped after this run (before the next run or the evaluation):
+        // so is the replay, at the same point.
         if original.outcome == Outcome::Aborted && original.runs.last().is_some_and(|r| r.run == n)
         {
-            let profile = super::profile::Profile::read(&self.source.join(&original.profile))?;
-            let planned = profile.base_angles_deg().len() * profile.runs.count;
-            if n == planned {
-                stop.request();
-            }
+            stop.request();
         }
         let samples = crate::session::Session::open(dir)?
             .samples()?
