@@ -68,7 +68,11 @@ impl Acquirer for ReplayAcquirer {
             });
         };
         let src = self.source.join(&run.session);
-        copy_session(&src, dir)?;
+        // A run that failed before it began a session has nothing to copy; it still ends as
+        // it did.
+        if run.ended == RunEnd::Recorded || src.is_dir() {
+            copy_session(&src, dir)?;
+        }
         let reason = run.end_reason.as_deref().unwrap_or("no reason given");
         let reason = reason.strip_prefix("aborted: ").unwrap_or(reason);
         match run.ended {
