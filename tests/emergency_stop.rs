@@ -165,6 +165,8 @@ fn second_sigint_stops_the_table_on_its_own_connection_and_exits_130() {
         );
         std::thread::sleep(Duration::from_millis(10));
     };
+    // The reader thread may still be behind the exited process: wait for its last line.
+    wait_for(&run_err, "exiting now", Duration::from_secs(2));
     let stderr = run_err.lock().unwrap().join("\n");
     assert_eq!(status.code(), Some(130), "{stderr}");
     assert!(
