@@ -396,7 +396,7 @@ mod tests {
         let l = FrameLayout::default_virtual(); // 8-bit sequence: 256 × 1 ms range
         let mut d = RlgDecoder::new(l.clone(), 0.001);
         let mut times = Vec::new();
-        let mut push = |d: &mut RlgDecoder, seq: u64, host_s: f64| {
+        let push = |d: &mut RlgDecoder, seq: u64, host_s: f64| {
             let f = l.encode(seq * 39, seq, 0x01, 0.0);
             d.push(&f, host_s).unwrap().map(|s| s.timestamp_s)
         };
