@@ -315,6 +315,7 @@ impl northbench::procedure::Acquirer for TooShort {
         }
         w.finish(None).unwrap();
         Ok(northbench::procedure::RunRecording {
+            stream_events: Vec::new(),
             samples: 2,
             ..Default::default()
         })
@@ -388,6 +389,7 @@ impl northbench::procedure::Acquirer for Glitchy {
         }
         w.finish(None).unwrap();
         Ok(northbench::procedure::RunRecording {
+            stream_events: Vec::new(),
             samples: 0,
             ..Default::default()
         })

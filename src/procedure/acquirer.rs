@@ -45,6 +45,9 @@ pub struct RunRecording {
     pub sync_mode: String,
     /// Integrity events (gaps, duplicates, wraps), each with where it happened.
     pub integrity_notes: Vec<String>,
+    /// Events the adapter saw that the session cannot show (e.g. a gap long enough to hide
+    /// whole turns of the sequence number): each counts as an integrity event of the run.
+    pub stream_events: Vec<String>,
 }
 
 /// Why a procedure could not finish. Device problems map to exit code 3.

@@ -305,6 +305,17 @@ fn register_emergency_stop(tt: &dyn Turntable, token: &StopToken) -> Option<Emer
     }
 }
 
+/// Adapter-level integrity events (see [`RunRecording::stream_events`]).
+fn stream_events(a: &Acquisition) -> Vec<String> {
+    let n = a.stats.possible_lost_wraps;
+    if n == 0 {
+        return Vec::new();
+    }
+    vec![format!(
+        "rlg: {n} gap(s) in the RLG stream longer than half the sequence number's range: whole turns of it may be lost there, so times and counts across them cannot be trusted"
+    )]
+}
+
 fn notes(a: &Acquisition) -> Vec<String> {
     let s = a.stats;
     let mut n = Vec::new();
@@ -500,6 +511,7 @@ impl Acquirer for DeviceAcquirer {
                         SyncMode::Timestamped => "timestamped".into(),
                     },
                     integrity_notes: notes(&a),
+                    stream_events: stream_events(&a),
                 })
             }
             Err(e) => {

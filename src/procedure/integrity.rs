@@ -73,8 +73,23 @@ pub struct IntegrityEvent {
     pub detail: String,
 }
 
+impl IntegrityEvent {
+    /// An event the RLG adapter saw during the run (no line of samples.csv shows it).
+    pub fn stream(detail: &str) -> Self {
+        IntegrityEvent {
+            line: 0,
+            t_s: f64::NAN,
+            kind: "rlg-stream".into(),
+            detail: detail.into(),
+        }
+    }
+}
+
 impl std::fmt::Display for IntegrityEvent {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.line == 0 {
+            return write!(f, "{}: {}", self.kind, self.detail);
+        }
         write!(
             f,
             "samples.csv:{} (t = {} s): {}: {}",

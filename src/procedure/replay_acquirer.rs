@@ -110,6 +110,7 @@ impl Acquirer for ReplayAcquirer {
             .samples()?
             .try_fold(0u64, |k, s| s.map(|_| k + 1))?;
         Ok(RunRecording {
+            stream_events: Vec::new(),
             samples,
             sync_mode: "replayed".into(),
             integrity_notes: Vec::new(),

@@ -413,6 +413,8 @@ impl Steps<'_> {
         };
         let policy = profile.integrity.clone().unwrap_or_default();
         let scanned = integrity::scan(&dir, &policy);
+        let stream_notes = recording.stream_events.clone();
+        recording.integrity_notes.extend(stream_notes);
         if let Ok((events, _)) = &scanned {
             recording
                 .integrity_notes
@@ -420,7 +422,11 @@ impl Steps<'_> {
         }
         rec.runs[i].recorded(&recording);
         stamp_session(&dir, rec, &rec.runs[i], self.profile_label)?;
-        let (events, n_events) = scanned?;
+        let (mut events, mut n_events) = scanned?;
+        for e in &recording.stream_events {
+            n_events += 1;
+            events.insert(0, integrity::IntegrityEvent::stream(e));
+        }
         if n_events > 0 {
             tracing::warn!(
                 "{}: {n_events} integrity event(s), first: {}",

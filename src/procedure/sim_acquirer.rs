@@ -112,6 +112,7 @@ impl Acquirer for SimAcquirer {
             )));
         }
         Ok(RunRecording {
+            stream_events: Vec::new(),
             samples: n,
             sync_mode: "latched".into(),
             integrity_notes: Vec::new(),
