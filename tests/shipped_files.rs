@@ -7,11 +7,10 @@
 //! The table below says which profiles each device file is for; a shipped file missing from it
 //! fails the test, so a new device file or profile cannot ship untried.
 mod common;
+use common::cpu_hog::CpuHog;
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Device file → the shipped profiles it is meant to run here (empty: real hardware only;
@@ -81,42 +80,6 @@ fn every_shipped_file_is_classified_and_loads() {
                 root().join("profiles").join(p).exists(),
                 "profiles/{p} listed but missing"
             );
-        }
-    }
-}
-
-/// One busy-looping thread per core until dropped.
-struct CpuHog {
-    stop: Arc<AtomicBool>,
-    threads: Vec<std::thread::JoinHandle<()>>,
-}
-
-impl CpuHog {
-    fn start() -> Self {
-        let stop = Arc::new(AtomicBool::new(false));
-        let n = std::thread::available_parallelism().map_or(2, |n| n.get());
-        let threads = (0..n)
-            .map(|_| {
-                let stop = stop.clone();
-                std::thread::spawn(move || {
-                    let mut x = 0u64;
-                    while !stop.load(Ordering::Relaxed) {
-                        x = std::hint::black_box(
-                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
-                        );
-                    }
-                })
-            })
-            .collect();
-        CpuHog { stop, threads }
-    }
-}
-
-impl Drop for CpuHog {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads.drain(..) {
-            let _ = t.join();
         }
     }
 }

@@ -1,4 +1,6 @@
 #![allow(dead_code)]
+pub mod cpu_hog;
+
 use northbench::device::file::DeviceFile;
 use std::path::{Path, PathBuf};
 use std::time::Duration;

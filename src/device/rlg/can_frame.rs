@@ -219,12 +219,25 @@ pub struct RlgDecoder {
 /// ever increase (the tracker discards duplicates and late frames), so times strictly increase
 /// by construction, whatever the host does: bursts of frames read at one instant, scheduling
 /// jitter, a stall. A lost frame shows as a step of whole periods.
+///
+/// It also watches the latency floor — the smallest `host − t` over windows of
+/// [`FLOOR_WINDOW_S`] — for a lost turn of the sequence number: losing 2ⁿ frames (n the
+/// sequence width) leaves no trace in the sequence numbers, but puts every later `t` 2ⁿ
+/// periods behind the host for good, so the floor steps up by that much and stays. A stall of
+/// the host only delays frames; they arrive in a burst and the floor comes back.
 #[derive(Debug, Clone, Copy)]
 pub struct SampleClock {
     period_s: f64,
     anchor: Option<(u64, f64)>,
-    last_host_s: f64,
+    /// Smallest host − t in the current window, its start (t), and the previous window's.
+    floor: f64,
+    window_start_s: f64,
+    previous_floor: Option<f64>,
 }
+
+/// Length of a latency-floor window, s of sample time (longer than any stall the receive
+/// timeouts let through).
+pub const FLOOR_WINDOW_S: f64 = 2.0;
 
 impl SampleClock {
     /// A clock of nominal period `period_s` (s, finite and > 0; the device file checks it).
@@ -232,7 +245,9 @@ impl SampleClock {
         Self {
             period_s,
             anchor: None,
-            last_host_s: f64::NAN,
+            floor: f64::INFINITY,
+            window_start_s: f64::NAN,
+            previous_floor: None,
         }
     }
 
@@ -246,14 +261,28 @@ impl SampleClock {
     /// periods are ≥ 1 µs, so rounding never merges two samples).
     pub fn time_of(&mut self, seq: u64, host_s: f64) -> f64 {
         let (seq0, t0) = *self.anchor.get_or_insert((seq, host_s));
-        self.last_host_s = host_s;
         let t = t0 + seq.saturating_sub(seq0) as f64 * self.period_s;
         (t * 1e9).round() / 1e9
     }
 
-    /// Host time since the previous accepted sample, s (NaN before the first).
-    fn host_gap_s(&self, host_s: f64) -> f64 {
-        host_s - self.last_host_s
+    /// Feed the latency floor with a sample at `t` (from [`time_of`](Self::time_of)) received
+    /// at `host_s`; at the end of a window, how far the floor rose since the previous window
+    /// (s; ≤ 0 when it did not).
+    fn floor_rise_s(&mut self, t: f64, host_s: f64) -> Option<f64> {
+        if self.window_start_s.is_nan() {
+            self.window_start_s = t;
+        }
+        let mut rise = None;
+        if t - self.window_start_s >= FLOOR_WINDOW_S {
+            if let Some(p) = self.previous_floor {
+                rise = Some(self.floor - p);
+            }
+            self.previous_floor = Some(self.floor);
+            self.floor = f64::INFINITY;
+            self.window_start_s = t;
+        }
+        self.floor = self.floor.min(host_s - t);
+        rise
     }
 }
 
@@ -343,17 +372,22 @@ impl RlgDecoder {
                 })
             }
             Accept::New { seq, counts, .. } => {
-                // More host time since the previous frame than half the sequence range spans:
-                // whole turns of the sequence number may have been lost with it, and nothing
-                // in the frames can tell. Counted, never guessed at.
+                let t = self.clock.time_of(seq, host_s);
+                // The latency floor stepped up by more than half the sequence range: whole
+                // turns of the sequence number were probably lost (see SampleClock). Counted,
+                // never guessed at.
                 let half_range_s = (1u128 << self.layout.sequence_bits().saturating_sub(1)) as f64
                     * self.clock.period_s();
-                if self.clock.host_gap_s(host_s) > half_range_s {
+                if self
+                    .clock
+                    .floor_rise_s(t, host_s)
+                    .is_some_and(|r| r > half_range_s)
+                {
                     self.tracker.stats.possible_lost_wraps += 1;
                 }
                 Ok(Some(RlgSample {
                     seq,
-                    timestamp_s: self.clock.time_of(seq, host_s),
+                    timestamp_s: t,
                     counter_raw: raw.counter_raw,
                     counts,
                     latched_angle_deg: raw.latched_angle_deg,
@@ -423,9 +457,36 @@ mod tests {
         assert_eq!(d.stats().possible_lost_wraps, 0);
         // A duplicate is discarded, never given the same time.
         assert_eq!(push(&mut d, 22, 10.1), None);
-        // 0.2 s of host silence then frame 23: within half the 0.256 s range? No: 0.2 > 0.128.
-        assert!(push(&mut d, 23, 10.3).is_some());
-        assert_eq!(d.stats().possible_lost_wraps, 1);
+        assert_eq!(d.stats().possible_lost_wraps, 0);
+    }
+
+    /// A host stall of 0.9 s (frames delayed, then read in one burst) is not a lost turn of
+    /// the 8-bit sequence; 256 frames really lost (the sequence looks gapless) are.
+    #[test]
+    fn lost_sequence_turns_are_told_from_host_stalls() {
+        let l = FrameLayout::default_virtual();
+        let run = |lose_a_turn: bool| {
+            let mut d = RlgDecoder::new(l.clone(), 0.001);
+            let mut seq = 0u64; // the true sample number
+            for k in 0..10_000u64 {
+                let t_true = k as f64 * 0.001;
+                // Latency 0.5 ms; a stall from 3.0 s to 3.9 s delivers everything at 3.9 s.
+                let host = if (3.0..3.9).contains(&t_true) {
+                    3.9
+                } else {
+                    t_true + 0.0005
+                };
+                if lose_a_turn && (5000..5256).contains(&k) {
+                    seq += 1;
+                    continue;
+                }
+                d.push(&l.encode(seq * 39, seq, 0x01, 0.0), host).unwrap();
+                seq += 1;
+            }
+            d.stats().possible_lost_wraps
+        };
+        assert_eq!(run(false), 0, "a stall is not data loss");
+        assert_eq!(run(true), 1, "a lost turn is flagged once");
     }
 
     #[test]

@@ -70,10 +70,6 @@ impl SlcanDongle {
                     while let Some(f) = next.take() {
                         match f {
                             Ok(f) if open => {
-                                let d = if self.jitter_max_s > 0.0 {
-                                    Duration::from_secs_f64(rng.random_range(0.0..self.jitter_max_s))
-                                } else { Duration::ZERO };
-                                if !d.is_zero() { tokio::time::sleep(d).await; }
                                 sent += 1;
                                 if self.garbage_every_n > 0 && sent % self.garbage_every_n == 0 {
                                     out.extend_from_slice(&garbage(&mut rng));
@@ -95,6 +91,12 @@ impl SlcanDongle {
                                 Err(_) => None,
                             };
                         }
+                    }
+                    // Jitter: the burst goes out late by U(0, jitter_max_s). Once per burst, not
+                    // per frame: per-frame sleeps add up and a 1 kHz stream falls behind.
+                    if self.jitter_max_s > 0.0 && !out.is_empty() {
+                        let d = Duration::from_secs_f64(rng.random_range(0.0..self.jitter_max_s));
+                        tokio::time::sleep(d).await;
                     }
                 }
                 _ = shut.changed() => return,
