@@ -265,7 +265,12 @@ impl Bench {
             &format!("{:?}", rlg_link.to_str().unwrap()),
             name,
         );
-        text = replace_once(&text, "\n[sim]\n", "\n[sim]\ninitial_angle_deg = 300.0\n", name);
+        text = replace_once(
+            &text,
+            "\n[sim]\n",
+            "\n[sim]\ninitial_angle_deg = 300.0\n",
+            name,
+        );
         text = replace_once(
             &text,
             "\n[turntable]\n",
@@ -351,8 +356,8 @@ impl Bench {
 
     pub fn record(&self) -> serde_json::Value {
         let path = self.out.join("record.json");
-        let text = std::fs::read_to_string(&path)
-            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let text =
+            std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         serde_json::from_str(&text).unwrap()
     }
 
@@ -383,9 +388,42 @@ impl Bench {
         }
     }
 
+    /// From here on `run`'s device file may differ from the one `virtual` serves (a copy).
+    pub fn split_served(&mut self) {
+        if self.served == self.devices {
+            self.served = self.dir.path().join("served.toml");
+            std::fs::copy(&self.devices, &self.served).unwrap();
+        }
+    }
+
+    /// Point `run`'s turntable at a peer of the test's own: the serial link at
+    /// `dir/peer-turntable` (returned), or Modbus TCP at `addr`; `virtual` serves the rest.
+    pub fn turntable_elsewhere_for_run(&mut self, addr: Option<SocketAddr>) -> PathBuf {
+        self.split_served();
+        let text = std::fs::read_to_string(&self.devices).unwrap();
+        let peer = self.dir.path().join("peer-turntable");
+        let text = match addr {
+            Some(a) => replace_once(
+                &text,
+                &self.modbus.unwrap().to_string(),
+                &a.to_string(),
+                "run's copy",
+            ),
+            None => replace_once(
+                &text,
+                self.turntable_link.as_ref().unwrap().to_str().unwrap(),
+                peer.to_str().unwrap(),
+                "run's copy",
+            ),
+        };
+        std::fs::write(&self.devices, text).unwrap();
+        peer
+    }
+
     /// Point `run`'s RLG at `self.rlg_link` (for a peer of the test's own) and have `virtual`
     /// serve its SLCAN dongle elsewhere.
     pub fn rlg_elsewhere_for_virtual(&mut self) {
+        self.split_served();
         let text = std::fs::read_to_string(&self.devices).unwrap();
         let other = self.dir.path().join("virtual-rlg");
         let text = replace_once(
@@ -463,8 +501,14 @@ pub fn last_turntable_log_line(session: &Path) -> String {
 
 /// `northbench solve DIR --json`.
 pub fn solve_json(session: &Path) -> Result<serde_json::Value, String> {
+    solve_json_with(session, &[])
+}
+
+/// `northbench solve DIR --json EXTRA…`.
+pub fn solve_json_with(session: &Path, extra: &[&str]) -> Result<serde_json::Value, String> {
     let o = northbench()
         .args(["solve", session.to_str().unwrap(), "--json"])
+        .args(extra)
         .output()
         .unwrap();
     if o.status.success() {
@@ -547,7 +591,9 @@ pub fn serial_rate_dps(link: &Path) -> Result<f64, String> {
         let text = String::from_utf8_lossy(&got).to_string();
         if let Some(line) = text.split("\r\n").find(|l| l.starts_with("STAT ")) {
             if text.contains(&format!("{line}\r\n")) {
-                let (msg, cs) = line.rsplit_once('*').ok_or(format!("no checksum: {line}"))?;
+                let (msg, cs) = line
+                    .rsplit_once('*')
+                    .ok_or(format!("no checksum: {line}"))?;
                 if xor8(msg) != cs {
                     return Err(format!("bad checksum: {line:?}"));
                 }
@@ -640,7 +686,9 @@ impl Peer {
                         c.set_read_timeout(Some(Duration::from_millis(10))).unwrap();
                         let s2 = s.clone();
                         n += 1;
-                        conns.push(std::thread::spawn(move || serve_bytes(mode, s2, c, n, true)));
+                        conns.push(std::thread::spawn(move || {
+                            serve_bytes(mode, s2, c, n, true)
+                        }));
                     }
                     Err(_) => std::thread::sleep(Duration::from_millis(10)),
                 }
