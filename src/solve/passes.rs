@@ -3,7 +3,7 @@
 //! the row feed the hot loops pull from live here.
 
 use super::noise::ResidualStats;
-use super::preprocess::Setup;
+use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::rows::{Layout, RowBuilder, RowState};
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup};
@@ -238,6 +238,12 @@ pub(super) struct Feed<I> {
     cut: bool,
     /// The samples ran out.
     ended: bool,
+    /// A sample with unknown pulses ended the chain of increments: the block before it is
+    /// handed on, and the accumulator starts a new chain ([`accumulate_rows`]).
+    broke: bool,
+    /// Samples pulled past a break, to be pulled again (last first).
+    held: [Sample; 3],
+    held_len: usize,
     failed: Option<InputError>,
     samples: I,
 }
@@ -251,6 +257,13 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
             limit_deg: pass.limit_deg,
             cut: false,
             ended: false,
+            broke: false,
+            held: [Sample {
+                t_s: 0.0,
+                angle_deg: 0.0,
+                counts: 0,
+            }; 3],
+            held_len: 0,
             failed: None,
             samples,
         }
@@ -274,6 +287,13 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
     /// The pass's next sample; `None` at the end or at a bad sample (kept as the error).
     #[inline(always)]
     fn pull(&mut self) -> Option<Sample> {
+        if self.held_len > 0 {
+            self.held_len -= 1;
+            return Some(self.held[self.held_len]);
+        }
+        if self.ended {
+            return None;
+        }
         match self.samples.next() {
             Some(Ok(s)) => Some(s),
             Some(Err(e)) => {
@@ -295,7 +315,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         rows: &mut [[f64; P]; whitening::ROW_BLOCK],
         dts_s: &mut [f64; whitening::ROW_BLOCK],
     ) -> usize {
-        if self.ended || self.cut || self.failed.is_some() {
+        if self.cut || self.broke || self.failed.is_some() || (self.ended && self.held_len == 0) {
             return 0;
         }
         let mut state = self.rows.state;
@@ -319,6 +339,10 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                     k += 1;
                 }
                 Step::NoRow => {}
+                Step::Break => {
+                    self.broke = true;
+                    break;
+                }
                 Step::Cut => {
                     self.cut = true;
                     break;
@@ -344,7 +368,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         rows: &mut [[f64; P]; whitening::ROW_BLOCK],
         dts_s: &mut [f64; whitening::ROW_BLOCK],
     ) -> usize {
-        if self.ended || self.cut || self.failed.is_some() {
+        if self.cut || self.broke || self.failed.is_some() || (self.ended && self.held_len == 0) {
             return 0;
         }
         let mut state = self.rows.state;
@@ -376,7 +400,9 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
             }
             if got == 4 {
                 if let Some(a0) = first_angle_deg {
-                    let inside = four.iter().all(|s| (s.angle_deg - a0).abs() <= limit_deg);
+                    let inside = four.iter().all(|s| {
+                        (s.angle_deg - a0).abs() <= limit_deg && s.counts != PULSES_UNKNOWN
+                    });
                     if inside
                         && self.rows.push4_avx2::<M, P>(
                             &mut state,
@@ -394,7 +420,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                 }
             }
             // Row by row.
-            for s in &four[..got] {
+            for (j, s) in four[..got].iter().enumerate() {
                 match step::<M, P>(
                     &self.rows,
                     &mut state,
@@ -409,6 +435,15 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                         k += 1;
                     }
                     Step::NoRow => {}
+                    Step::Break => {
+                        // The chain ends here; the samples after it start the next one.
+                        for (h, later) in four[j + 1..got].iter().rev().enumerate() {
+                            self.held[h] = *later;
+                        }
+                        self.held_len = got - j - 1;
+                        self.broke = true;
+                        break 'block;
+                    }
                     Step::Cut => {
                         self.cut = true;
                         break 'block;
@@ -431,7 +466,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         &mut self,
         row: &mut [f64; P],
     ) -> Option<(f64, f64)> {
-        if self.ended || self.cut || self.failed.is_some() {
+        if self.cut || self.failed.is_some() || (self.ended && self.held_len == 0) {
             return None;
         }
         loop {
@@ -450,7 +485,8 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
             self.rows.state = state;
             match r {
                 Step::Row(dt) => return Some((dt, s.angle_deg)),
-                Step::NoRow => {}
+                // Residual passes have no chain to restart.
+                Step::NoRow | Step::Break => {}
                 Step::Cut => {
                     self.cut = true;
                     return None;
@@ -466,12 +502,16 @@ pub(super) enum Step {
     Row(f64),
     /// It was counted but gave no row (the pass's first sample).
     NoRow,
+    /// Its pulses are unknown ([`PULSES_UNKNOWN`]): no row, and the next row starts a new chain
+    /// of increments, sharing no sample with the rows before.
+    Break,
     /// It lies beyond the window: the pass ends before it.
     Cut,
 }
 
 /// One sample through a pass: the window check (angles from the pass's first sample), the span,
-/// the row.
+/// the row. A sample whose pulses are unknown ([`PULSES_UNKNOWN`], a repaired count outlier)
+/// gives no row and starts the next increment, the drift column keeping its time origin.
 #[inline(always)]
 fn step<const M: usize, const P: usize>(
     rows: &RowBuilder,
@@ -487,6 +527,15 @@ fn step<const M: usize, const P: usize>(
         return Step::Cut;
     }
     span.push(s);
+    if s.counts == PULSES_UNKNOWN {
+        let (started, t_ref_s) = (state.started, state.t_ref_s);
+        state.started = false;
+        let _ = rows.push_with::<M, P>(state, s, row);
+        if started {
+            state.t_ref_s = t_ref_s;
+        }
+        return Step::Break;
+    }
     match rows.push_with::<M, P>(state, s, row) {
         Some(dt) => Step::Row(dt),
         None => Step::NoRow,
@@ -546,29 +595,54 @@ impl<const P: usize, F: FnMut(&[f64; P], f64, f64)> RowSink<P> for FnSink<F> {
 }
 
 /// Accumulate the rows of `samples` (the hot loop), with AVX2 vectors when the CPU has them
-/// (and AVX-512's extra registers).
+/// (and AVX-512's extra registers); at each sample with unknown pulses the whitening starts a
+/// new chain ([`restart_chain`]).
 #[inline]
 pub(super) fn accumulate_rows<const M: usize, const P: usize>(
     pass: &mut RowPass<M, P>,
     samples: impl Iterator<Item = Result<Sample, InputError>>,
     acc: &mut GlsAccumulator<M, P>,
 ) -> Result<(), SolveError> {
-    let feed = FeedM::<M, _>(Feed::new(pass, samples));
+    let mut feed = FeedM::<M, _>(Feed::new(pass, samples));
+    loop {
+        feed = push_all(acc, feed);
+        if !std::mem::take(&mut feed.0.broke) {
+            return feed.0.finish(pass);
+        }
+        restart_chain(acc);
+    }
+}
+
+/// [`GlsAccumulator::push_all`] until `feed` ends or breaks, with AVX2 vectors when the CPU
+/// has them (and AVX-512's extra registers).
+#[inline]
+fn push_all<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>>(
+    acc: &mut GlsAccumulator<M, P>,
+    feed: FeedM<M, I>,
+) -> FeedM<M, I> {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::is_x86_feature_detected as has;
         if has!("avx2") && has!("fma") {
-            let feed = if has!("avx512f") && has!("avx512vl") {
+            return if has!("avx512f") && has!("avx512vl") {
                 // SAFETY: the CPU has the features the function is compiled for (checked above).
                 unsafe { acc.push_all_avx512(feed) }
             } else {
                 // SAFETY: as above.
                 unsafe { acc.push_all_avx2(feed) }
             };
-            return feed.0.finish(pass);
         }
     }
-    acc.push_all::<false, _>(feed).0.finish(pass)
+    acc.push_all::<false, _>(feed)
+}
+
+/// Start a new chain of increments in `acc` after a left-out one ([`Step::Break`]): the rows
+/// before and after share no sample, so their covariance is block diagonal and the exact GLS
+/// restarts the factor's recursion (as at a pass's first row) while the sums go on.
+fn restart_chain<const M: usize, const P: usize>(acc: &mut GlsAccumulator<M, P>) {
+    acc.weights.p1 = 1.0;
+    acc.weights.p2 = 0.0;
+    acc.weights.gain = 0.0;
 }
 
 /// An accumulate pass: the equations and the span.

@@ -10,6 +10,11 @@ use crate::model::{
 };
 use crate::session::{Sample, SessionMeta};
 
+/// The `counts` of a sample whose pulses are unknown: a count outlier left out by the outlier
+/// repair ([`super::outliers`]). No increment ends at such a sample; the next one starts from
+/// it (its time and angle are kept). Every pass (rows, span, this preprocessor) honours it.
+pub(crate) const PULSES_UNKNOWN: i64 = i64::MIN;
+
 /// The constants a preprocessor needs, from the session metadata.
 #[derive(Debug, Clone)]
 pub(crate) struct Setup {
@@ -84,11 +89,15 @@ impl Preprocessor {
         }
     }
 
-    /// Feed the next sample; the first gives no increment.
+    /// Feed the next sample; the first gives no increment, nor does one whose pulses are
+    /// unknown ([`PULSES_UNKNOWN`]: the next increment starts from it).
     #[inline]
     pub(crate) fn push(&mut self, s: &Sample) -> Option<Increment> {
         let alpha = self.angle_rad(s);
         let prev = self.prev.replace((s.t_s, alpha));
+        if s.counts == PULSES_UNKNOWN {
+            return None;
+        }
         let (t0, a0) = prev?;
         let dt = s.t_s - t0;
         let st = &self.setup;

@@ -1,6 +1,7 @@
 //! The extent of a pass over a session: sample count, first and last time and angle, total
 //! counts; and the whole-revolution window.
 
+use super::preprocess::PULSES_UNKNOWN;
 use crate::model::Direction;
 use crate::session::Sample;
 
@@ -33,7 +34,9 @@ impl Span {
         }
         self.t_last = s.t_s;
         self.angle_last_deg = s.angle_deg;
-        self.counts = self.counts.saturating_add(s.counts);
+        if s.counts != PULSES_UNKNOWN {
+            self.counts = self.counts.saturating_add(s.counts);
+        }
         self.n += 1;
     }
 
