@@ -35,6 +35,12 @@ pub struct SolveArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Solve a session with gross outliers instead of refusing it (exit 2): a row whose pulses
+    /// are far beyond the noise, or a time step off the sampling period, has its increment
+    /// left out; a sample whose angle or time is off is dropped and its pulses carried into
+    /// the next row. Warns naming every line.
+    #[arg(long)]
+    pub repair_outliers: bool,
 }
 
 pub(super) fn solve_cmd(a: SolveArgs) -> Result<ExitStatus, CliError> {
@@ -74,7 +80,42 @@ pub(super) fn solve_cmd(a: SolveArgs) -> Result<ExitStatus, CliError> {
         .iter()
         .map(|d| SessionInput::open(d))
         .collect::<Result<Vec<_>, _>>()?;
-    let sol = solve::solve(&inputs, &opts)?;
+    // Gross outliers first (one pass over each session): refused, or repaired when asked.
+    let started = std::time::Instant::now();
+    let scans = inputs
+        .iter()
+        .map(solve::scan_outliers)
+        .collect::<Result<Vec<_>, _>>()?;
+    tracing::debug!(
+        "outlier scan: {} rows in {:.1} ms",
+        scans.iter().map(|s| s.rows).sum::<u64>(),
+        started.elapsed().as_secs_f64() * 1e3
+    );
+    let mut notes: Vec<String> = scans.iter().flat_map(|s| s.notes()).collect();
+    let mut sol = match scans.iter().find_map(|s| s.refusal()) {
+        None => solve::solve(&inputs, &opts)?,
+        Some(refusal) if !a.repair_outliers => {
+            for n in &notes {
+                tracing::warn!("{n}");
+            }
+            return Err(refusal.into());
+        }
+        Some(_) => {
+            notes.extend(scans.iter().flat_map(|s| s.repair_notes()));
+            let repaired = inputs
+                .into_iter()
+                .zip(&scans)
+                .map(|(input, scan)| scan.repair(input))
+                .collect::<Result<Vec<_>, _>>()?;
+            solve::solve(&repaired, &opts)?
+        }
+    };
+    tracing::debug!(
+        "scan and solve: {:.1} ms",
+        started.elapsed().as_secs_f64() * 1e3
+    );
+    notes.append(&mut sol.warnings);
+    sol.warnings = notes;
     for w in &sol.warnings {
         tracing::warn!("{w}");
     }
