@@ -9,7 +9,7 @@ use crate::calibration::calibrate;
 use crate::input::InputError;
 use crate::model::wrap_deg_pm180;
 use crate::session::SessionMeta;
-use crate::solve::{solve, SessionInput, Solution, SolveOptions};
+use crate::solve::{open_repaired, solve, Solution, SolveOptions};
 use crate::stop::StopToken;
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -117,6 +117,8 @@ fn run_steps(
 ) -> Result<(), ProcedureError> {
     let reference = profile.site.reference_azimuth_deg;
     let mut runs: Vec<(RunPlan, PathBuf, Solution)> = Vec::new();
+    // Each run's session as solved (gross outliers repaired), for the joint solves.
+    let mut inputs = Vec::new();
     let mut index = 0;
     let stdin = std::io::stdin();
     for (pi, base) in profile.base_angles_deg().iter().enumerate() {
@@ -197,14 +199,26 @@ fn run_steps(
                     )));
                 }
             }
-            let input = SessionInput::open(&dir)?;
+            // Gross outliers (the solve layer's scan; one wrong row moves the azimuth by
+            // hundreds of arcsec): under "abort" the run stops like an integrity event; under
+            // "mark" it is solved with them repaired, and the record names them.
+            let (input, outliers) = open_repaired(&dir)?;
+            if let Some(e) = outliers
+                .refusal()
+                .filter(|_| policy.on_event == integrity::IntegrityAction::Abort)
+            {
+                rec.runs.push(RunSummary::unsolved(&plan, &dir, &recording));
+                return Err(ProcedureError::Integrity(format!("run {}: {e}", index + 1)));
+            }
+            recording.integrity_notes.extend(outliers.repair_notes());
             let opts = SolveOptions {
                 method: profile.procedure.method,
                 residual_profile: true,
                 calibration: calibration.cloned(),
                 ..SolveOptions::default()
             };
-            let sol = solve(&[input], &opts)?;
+            let sol = solve(std::slice::from_ref(&input), &opts)?;
+            inputs.push(input);
             let expected = reference.map(|r| r + base);
             tracing::info!(
                 "{}: azimuth {:.4}° ± {:.1}″{}",
@@ -270,21 +284,18 @@ fn run_steps(
                 }
             }
             if profile.runs.joint_bidirectional {
-                for pair in runs.chunks(2).filter(|c| c.len() == 2) {
-                    if pair[0].0.direction == pair[1].0.direction
+                for (pair, inputs) in runs.chunks(2).zip(inputs.chunks(2)) {
+                    if pair.len() != 2
+                        || pair[0].0.direction == pair[1].0.direction
                         || pair[0].0.position_index != pair[1].0.position_index
                     {
                         continue;
                     }
-                    let inputs = [
-                        SessionInput::open(&pair[0].1)?,
-                        SessionInput::open(&pair[1].1)?,
-                    ];
                     let opts = SolveOptions {
                         calibration: calibration.cloned(),
                         ..SolveOptions::default()
                     };
-                    let sol = solve(&inputs, &opts)?;
+                    let sol = solve(inputs, &opts)?;
                     let e = wrap_deg_pm180(sol.azimuth_deg - reference - pair[0].0.base_angle_deg)
                         * 3600.0;
                     let name = format!(
@@ -305,10 +316,6 @@ fn run_steps(
             let cal_cfg = profile.calibration.as_ref().ok_or_else(|| {
                 InputError::key(&ctx.profile_path, "calibration", "missing [calibration]")
             })?;
-            let inputs = runs
-                .iter()
-                .map(|(_, d, _)| SessionInput::open(d))
-                .collect::<Result<Vec<_>, _>>()?;
             let cal = calibrate(&inputs, cal_cfg.harmonics, None)?;
             let names = runs
                 .iter()
