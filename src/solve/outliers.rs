@@ -589,7 +589,8 @@ impl Scanner {
             let dev = row.r - scale.level * row.dt_s / t;
             let tol = OUTLIER_THRESHOLD_SIGMA * scale.sigma
                 + 2.0 * self.earth_pulses_per_s * (row.dt_s - t).abs();
-            let count_bad = !(dev.abs() <= tol);
+            // A NaN (an absurd count from a non-file source) is beyond too.
+            let count_bad = dev.abs() > tol || dev.is_nan();
             let time_bad = scale.grid && (m < 1.0 || d.abs() > scale.tau);
             if count_bad || time_bad {
                 if self.flags.len() < 2 * MAX_REPAIRS + 2 {
