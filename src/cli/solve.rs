@@ -80,42 +80,33 @@ pub(super) fn solve_cmd(a: SolveArgs) -> Result<ExitStatus, CliError> {
         .iter()
         .map(|d| SessionInput::open(d))
         .collect::<Result<Vec<_>, _>>()?;
-    // Gross outliers first (one pass over each session): refused, or repaired when asked.
+    // Gross outliers, scanned in the solve's first pass: refused, or repaired when asked.
     let started = std::time::Instant::now();
-    let scans = inputs
-        .iter()
-        .map(solve::scan_outliers)
-        .collect::<Result<Vec<_>, _>>()?;
-    tracing::debug!(
-        "outlier scan: {} rows in {:.1} ms",
-        scans.iter().map(|s| s.rows).sum::<u64>(),
-        started.elapsed().as_secs_f64() * 1e3
-    );
-    let mut notes: Vec<String> = scans.iter().flat_map(|s| s.notes()).collect();
-    let mut sol = match scans.iter().find_map(|s| s.refusal()) {
-        None => solve::solve(&inputs, &opts)?,
-        Some(refusal) if !a.repair_outliers => {
-            for n in &notes {
-                tracing::warn!("{n}");
-            }
-            return Err(refusal.into());
-        }
-        Some(_) => {
-            notes.extend(scans.iter().flat_map(|s| s.repair_notes()));
-            let repaired = inputs
-                .into_iter()
-                .zip(&scans)
-                .map(|(input, scan)| scan.repair(input))
-                .collect::<Result<Vec<_>, _>>()?;
-            solve::solve(&repaired, &opts)?
-        }
-    };
+    let checked = solve::solve_checked(inputs, &opts, a.repair_outliers)?;
     tracing::debug!(
         "scan and solve: {:.1} ms",
         started.elapsed().as_secs_f64() * 1e3
     );
-    notes.append(&mut sol.warnings);
-    sol.warnings = notes;
+    let sol = match checked {
+        solve::Checked::Refused { scans, refusal } => {
+            for n in scans.iter().flat_map(|s| s.notes()) {
+                tracing::warn!("{n}");
+            }
+            return Err(refusal.into());
+        }
+        solve::Checked::Solved {
+            mut solution,
+            scans,
+            ..
+        } => {
+            // What the scan found (gaps, repairs) first, then the solver's own warnings.
+            let mut notes: Vec<String> = scans.iter().flat_map(|s| s.notes()).collect();
+            notes.extend(scans.iter().flat_map(|s| s.repair_notes()));
+            notes.append(&mut solution.warnings);
+            solution.warnings = notes;
+            solution
+        }
+    };
     for w in &sol.warnings {
         tracing::warn!("{w}");
     }

@@ -9,7 +9,7 @@ use crate::calibration::calibrate;
 use crate::input::InputError;
 use crate::model::wrap_deg_pm180;
 use crate::session::SessionMeta;
-use crate::solve::{open_repaired, solve, Solution, SolveOptions};
+use crate::solve::{solve, solve_checked, Checked, SessionInput, Solution, SolveOptions};
 use crate::stop::StopToken;
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -199,26 +199,35 @@ fn run_steps(
                     )));
                 }
             }
-            // Gross outliers (the solve layer's scan; one wrong row moves the azimuth by
-            // hundreds of arcsec): under "abort" the run stops like an integrity event; under
-            // "mark" it is solved with them repaired, and the record names them.
-            let (input, outliers) = open_repaired(&dir)?;
-            if let Some(e) = outliers
-                .refusal()
-                .filter(|_| policy.on_event == integrity::IntegrityAction::Abort)
-            {
-                rec.runs.push(RunSummary::unsolved(&plan, &dir, &recording));
-                return Err(ProcedureError::Integrity(format!("run {}: {e}", index + 1)));
-            }
-            recording.integrity_notes.extend(outliers.repair_notes());
             let opts = SolveOptions {
                 method: profile.procedure.method,
                 residual_profile: true,
                 calibration: calibration.cloned(),
                 ..SolveOptions::default()
             };
-            let sol = solve(std::slice::from_ref(&input), &opts)?;
-            inputs.push(input);
+            // Gross outliers (the solve layer's scan, in the solve's first pass; one wrong row
+            // moves the azimuth by hundreds of arcsec): under "abort" the run stops like an
+            // integrity event; under "mark" it is solved repaired, the record naming them.
+            let mark = policy.on_event == integrity::IntegrityAction::Mark;
+            let sol = match solve_checked(vec![SessionInput::open(&dir)?], &opts, mark)? {
+                Checked::Refused { refusal, .. } => {
+                    rec.runs.push(RunSummary::unsolved(&plan, &dir, &recording));
+                    return Err(ProcedureError::Integrity(format!(
+                        "run {}: {refusal}",
+                        index + 1
+                    )));
+                }
+                Checked::Solved {
+                    solution,
+                    scans,
+                    inputs: solved,
+                } => {
+                    let notes = scans.iter().flat_map(|s| s.repair_notes());
+                    recording.integrity_notes.extend(notes);
+                    inputs.extend(solved);
+                    solution
+                }
+            };
             let expected = reference.map(|r| r + base);
             tracing::info!(
                 "{}: azimuth {:.4}° ± {:.1}″{}",

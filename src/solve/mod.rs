@@ -35,7 +35,7 @@
 //! | `passes.rs`, `split.rs`, `lanes.rs` | one pass over a session (window, rows, what consumes them: accumulator, residual statistics, residual profile); the same pass over in-memory samples in chunks on two threads; four chunks side by side in AVX2 lanes |
 //! | `span.rs`, `noise.rs` | a pass's extent and the whole-revolution window; noise levels (the prior white term, the ARW from residual block variances) |
 //! | `rows.rs`, `preprocess.rs` | the GLS regressor rows (which columns, and the row builder); the setup constants and the eq. (5) increments |
-//! | `outliers.rs` | the gross-outlier scan a session gets before it is solved ([`scan_outliers`]: rows far beyond the per-sample noise, time steps off the sampling grid), and its repair ([`Repaired`]) |
+//! | `outliers.rs`, `outliers/checked.rs` | the gross-outlier scan of a session ([`scan_outliers`]: rows far beyond the per-sample noise, time steps off the sampling grid) and its repair ([`Repaired`]); a solve that scans in its own first pass and refuses or repairs ([`solve_checked`]) |
 //! | `whitening.rs` | the `L D Lᵀ` whitening accumulator, its normal equations, the exact merge of chunks, their solve |
 //!
 //! Unit tests are in `tests.rs` (passes, split, live, noise) and in `whitening/`, `rows/` and
@@ -65,7 +65,8 @@ pub use estimator::{add_encoder_errors, solve};
 pub use live::LiveEstimate;
 pub use options::{Method, SessionInput, SolveOptions, MAX_HARMONICS};
 pub use outliers::{
-    open_repaired, scan_outliers, Finding, FindingKind, OutlierScan, Repaired, RepairedIter,
-    BLOCK_ROWS, JITTER_LIMIT_PERIODS, MAX_REPAIRS, OUTLIER_THRESHOLD_SIGMA,
+    scan_outliers, solve_checked, Checked, Finding, FindingKind, OutlierScan, Repaired,
+    RepairedIter, Scanning, ScanningIter, BLOCK_ROWS, JITTER_LIMIT_PERIODS, MAX_REPAIRS,
+    OUTLIER_THRESHOLD_SIGMA,
 };
 pub use solution::{HarmonicEstimate, NoiseLevels, NoiseSource, SessionResult, Solution};

@@ -49,7 +49,7 @@ use super::noise::prior_diff_var;
 use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::{SampleSource, SessionInput, SolveError};
 use crate::input::InputError;
-use crate::session::{Sample, Session, SessionMeta, SAMPLES_FILE};
+use crate::session::{Sample, SessionMeta, SAMPLES_FILE};
 use serde::Serialize;
 use std::fmt;
 use std::path::PathBuf;
@@ -319,19 +319,7 @@ pub fn scan_outliers<S: SampleSource>(input: &SessionInput<S>) -> Result<Outlier
         prev = Some(s);
         n += 1;
     }
-    Ok(scanner.finish(input, n))
-}
-
-/// Open a session directory, scan it and repair what the scan found: the input to solve, and
-/// the scan ([`OutlierScan::refusal`] for a caller that refuses instead,
-/// [`OutlierScan::repair_notes`] for the record). For a procedure, which solves what it
-/// recorded; `northbench solve` refuses unless told to repair.
-pub fn open_repaired(
-    dir: &std::path::Path,
-) -> Result<(SessionInput<Repaired<Session>>, OutlierScan), SolveError> {
-    let input = SessionInput::open(dir)?;
-    let scan = scan_outliers(&input)?;
-    Ok((scan.repair(input)?, scan))
+    Ok(scanner.finish(&input.name, n))
 }
 
 /// A source with a scan's repairs applied on every pass ([`OutlierScan::repair`]).
@@ -634,7 +622,7 @@ impl Scanner {
         self.rows.clear();
     }
 
-    fn finish<S>(mut self, input: &SessionInput<S>, samples: u64) -> OutlierScan {
+    fn finish(mut self, name: &str, samples: u64) -> OutlierScan {
         self.judge_block();
         let t = self.period_s;
         let mut findings = Vec::new();
@@ -664,8 +652,8 @@ impl Scanner {
             Self::median(&mut self.sigmas)
         };
         OutlierScan {
-            session: input.name.clone(),
-            samples_file: PathBuf::from(&input.name).join(SAMPLES_FILE),
+            session: name.to_owned(),
+            samples_file: PathBuf::from(name).join(SAMPLES_FILE),
             rows: samples,
             findings,
             findings_total,
@@ -783,5 +771,8 @@ fn drop_isolated(repairs: Vec<(u64, Repair)>, samples: u64) -> Vec<(u64, Repair)
     out
 }
 
+mod checked;
 #[cfg(test)]
 mod tests;
+
+pub use checked::{solve_checked, Checked, Scanning, ScanningIter};

@@ -13,6 +13,7 @@ use crate::solve::span::Span;
 use crate::solve::whitening::{GlsAccumulator, IncrementNoise, NormalEquations};
 use crate::solve::{solve, Method, NoiseSource, SolveOptions};
 use rand::{Rng, SeedableRng};
+use std::cell::Cell;
 
 /// The paper's ARW (°/√h), the shipped simulated bench's (docs/physics.md, Noise).
 const PAPER_ARW: f64 = 0.0003;
@@ -408,4 +409,96 @@ fn long_gaps_are_gaps_and_the_paper_method_takes_a_repair() {
         fixed.sessions[0].samples_used,
         clean_sol.sessions[0].samples_used
     );
+}
+
+/// A source that counts its passes (and is streamed, as from disk).
+struct Counted {
+    samples: Vec<Sample>,
+    passes: Cell<usize>,
+}
+
+impl SampleSource for Counted {
+    type Iter<'a> = crate::session::SliceIter<'a>;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        self.passes.set(self.passes.get() + 1);
+        self.samples.pass()
+    }
+}
+
+fn counted(sc: &Scenario, samples: Vec<Sample>) -> SessionInput<Counted> {
+    input(
+        sc,
+        Counted {
+            samples,
+            passes: Cell::new(0),
+        },
+    )
+}
+
+/// `solve_checked` scans in the solve's first pass: a clean session is read no more often
+/// than by the plain solve, and gets the scan a pass of its own gives; with an outlier the
+/// first solution is dropped: refused, or solved again repaired.
+#[test]
+fn the_checked_solve_scans_in_its_first_pass() {
+    let sc = bench(9, 30.0);
+    let clean = samples(&sc);
+    let plain = counted(&sc, clean.clone());
+    let want = solve(std::slice::from_ref(&plain), &SolveOptions::default()).unwrap();
+    let passes = plain.source.passes.get();
+    let alone = scan_outliers(&plain).unwrap();
+    let Checked::Solved {
+        solution,
+        scans,
+        inputs,
+    } = solve_checked(
+        vec![counted(&sc, clean.clone())],
+        &SolveOptions::default(),
+        false,
+    )
+    .unwrap()
+    else {
+        panic!("a clean session is solved");
+    };
+    assert_eq!(inputs[0].source.inner.passes.get(), passes);
+    assert_eq!(solution.azimuth_deg, want.azimuth_deg);
+    assert_eq!(scans[0].findings_total, 0);
+    assert_eq!(scans[0].rows, alone.rows);
+    assert_eq!(scans[0].sigma_pulses, alone.sigma_pulses);
+    assert_eq!(
+        scans[0].largest_residual_sigma,
+        alone.largest_residual_sigma
+    );
+
+    let mut bad = clean;
+    bad[12_345].counts = 3;
+    match solve_checked(
+        vec![counted(&sc, bad.clone())],
+        &SolveOptions::default(),
+        false,
+    )
+    .unwrap()
+    {
+        Checked::Refused { scans, refusal } => {
+            assert_eq!(found(&scans[0]), vec![(12_347, FindingKind::CountOutlier)]);
+            assert!(
+                refusal.to_string().contains("samples.csv:12347"),
+                "{refusal}"
+            );
+        }
+        Checked::Solved { .. } => panic!("refused without repair"),
+    }
+    let Checked::Solved {
+        solution, inputs, ..
+    } = solve_checked(
+        vec![counted(&sc, bad.clone())],
+        &SolveOptions::default(),
+        true,
+    )
+    .unwrap()
+    else {
+        panic!("repaired when asked");
+    };
+    assert_eq!(inputs[0].source.inner.passes.get(), 2 * passes);
+    let repaired = scan(&sc, &bad).repair(input(&sc, bad)).unwrap();
+    assert_eq!(solution.azimuth_deg, azimuth(&repaired).0);
 }
