@@ -35,6 +35,12 @@ pub struct SolveArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Solve a session with gross outliers instead of refusing it (exit 2): a row whose pulses
+    /// are far beyond the noise, or a time step off the sampling period, has its increment
+    /// left out; a sample whose angle or time is off is dropped and its pulses carried into
+    /// the next row. Warns naming every line.
+    #[arg(long)]
+    pub repair_outliers: bool,
 }
 
 pub(super) fn solve_cmd(a: SolveArgs) -> Result<ExitStatus, CliError> {
@@ -74,7 +80,33 @@ pub(super) fn solve_cmd(a: SolveArgs) -> Result<ExitStatus, CliError> {
         .iter()
         .map(|d| SessionInput::open(d))
         .collect::<Result<Vec<_>, _>>()?;
-    let sol = solve::solve(&inputs, &opts)?;
+    // Gross outliers, scanned in the solve's first pass: refused, or repaired when asked.
+    let started = std::time::Instant::now();
+    let checked = solve::solve_checked(inputs, &opts, a.repair_outliers)?;
+    tracing::debug!(
+        "scan and solve: {:.1} ms",
+        started.elapsed().as_secs_f64() * 1e3
+    );
+    let sol = match checked {
+        solve::Checked::Refused { scans, refusal } => {
+            for n in scans.iter().flat_map(|s| s.notes()) {
+                tracing::warn!("{n}");
+            }
+            return Err(refusal.into());
+        }
+        solve::Checked::Solved {
+            mut solution,
+            scans,
+            ..
+        } => {
+            // What the scan found (gaps, repairs) first, then the solver's own warnings.
+            let mut notes: Vec<String> = scans.iter().flat_map(|s| s.notes()).collect();
+            notes.extend(scans.iter().flat_map(|s| s.repair_notes()));
+            notes.append(&mut solution.warnings);
+            solution.warnings = notes;
+            solution
+        }
+    };
     for w in &sol.warnings {
         tracing::warn!("{w}");
     }

@@ -12,7 +12,8 @@ use crate::calibration::{calibrate, CalibrationFile};
 use crate::input::InputError;
 use crate::model::wrap_deg_pm180;
 use crate::session::{write_atomically, WriteError};
-use crate::solve::{solve, SessionInput, Solution, SolveOptions};
+use crate::session::Session;
+use crate::solve::{solve, solve_checked, Checked, Repaired, SessionInput, Solution, SolveOptions};
 use crate::stop::StopToken;
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -196,6 +197,8 @@ impl Steps<'_> {
         let (profile, ctx, out, calibration) = (self.profile, self.ctx, self.out, self.calibration);
         let reference = profile.site.reference_azimuth_deg;
         let mut runs: Vec<(RunPlan, PathBuf, Solution)> = Vec::new();
+        // Each run's session as solved (gross outliers repaired), for the joint solves.
+        let mut inputs = Vec::new();
         let mut index = 0;
         let stdin = std::io::stdin();
         for (pi, base) in profile.base_angles_deg().iter().enumerate() {
@@ -245,7 +248,9 @@ impl Steps<'_> {
                         index + 1
                     )));
                 }
-                let (dir, sol) = self.record_and_solve(acquirer, &plan, &mut phase, rec)?;
+                let (dir, sol, solved) =
+                    self.record_and_solve(acquirer, &plan, &mut phase, rec)?;
+                inputs.extend(solved);
                 phase.finish();
                 rec.phases.push(phase);
                 ctx.journal.update(rec)?;
@@ -292,21 +297,18 @@ impl Steps<'_> {
                     }
                 }
                 if profile.runs.joint_bidirectional {
-                    for pair in runs.chunks(2).filter(|c| c.len() == 2) {
-                        if pair[0].0.direction == pair[1].0.direction
+                    for (pair, inputs) in runs.chunks(2).zip(inputs.chunks(2)) {
+                        if pair.len() != 2
+                            || pair[0].0.direction == pair[1].0.direction
                             || pair[0].0.position_index != pair[1].0.position_index
                         {
                             continue;
                         }
-                        let inputs = [
-                            SessionInput::open(&pair[0].1)?,
-                            SessionInput::open(&pair[1].1)?,
-                        ];
                         let opts = SolveOptions {
                             calibration: calibration.cloned(),
                             ..SolveOptions::default()
                         };
-                        let sol = solve(&inputs, &opts)?;
+                        let sol = solve(inputs, &opts)?;
                         let e =
                             wrap_deg_pm180(sol.azimuth_deg - reference - pair[0].0.base_angle_deg)
                                 * 3600.0;
@@ -328,10 +330,6 @@ impl Steps<'_> {
                 let cal_cfg = profile.calibration.as_ref().ok_or_else(|| {
                     InputError::key(&ctx.profile_path, "calibration", "missing [calibration]")
                 })?;
-                let inputs = runs
-                    .iter()
-                    .map(|(_, d, _)| SessionInput::open(d))
-                    .collect::<Result<Vec<_>, _>>()?;
                 let cal = calibrate(&inputs, cal_cfg.harmonics, None)?;
                 // The sessions it names are relative to the calibration file's directory.
                 let names = (0..runs.len()).map(run_dir_name).collect();
@@ -389,7 +387,7 @@ impl Steps<'_> {
         plan: &RunPlan,
         phase: &mut Phase,
         rec: &mut TestRecord,
-    ) -> Result<(PathBuf, Solution), ProcedureError> {
+    ) -> Result<(PathBuf, Solution, Vec<SessionInput<Repaired<Session>>>), ProcedureError> {
         let (profile, ctx) = (self.profile, self.ctx);
         let dir = self.out.join(run_dir_name(plan.index));
         let i = rec.runs.len();
@@ -457,11 +455,33 @@ impl Steps<'_> {
             calibration: self.calibration.cloned(),
             ..SolveOptions::default()
         };
-        let sol = match SessionInput::open(&dir)
+        // Gross outliers (the solve layer's scan, in the solve's first pass; one wrong row
+        // moves the azimuth by hundreds of arcsec): under "abort" the run stops like an
+        // integrity event; under "mark" it is solved repaired, the record naming them.
+        let repair = policy.on_event == integrity::IntegrityAction::Mark;
+        let checked = SessionInput::open(&dir)
             .map_err(ProcedureError::from)
-            .and_then(|input| solve(&[input], &opts).map_err(ProcedureError::from))
-        {
-            Ok(s) => s,
+            .and_then(|input| solve_checked(vec![input], &opts, repair).map_err(ProcedureError::from));
+        let (sol, solved) = match checked {
+            Ok(Checked::Solved {
+                solution,
+                scans,
+                inputs,
+            }) => {
+                let notes = scans.iter().flat_map(|s| s.repair_notes());
+                rec.runs[i].integrity_notes.extend(notes);
+                (solution, inputs)
+            }
+            Ok(Checked::Refused { refusal, .. }) => {
+                rec.runs[i]
+                    .warnings
+                    .push("not solved: gross outliers (integrity policy \"abort\")".into());
+                rec.runs[i].complete = false;
+                return Err(ProcedureError::Integrity(format!(
+                    "run {}: {refusal}",
+                    plan.index + 1
+                )));
+            }
             Err(e) => {
                 rec.runs[i].warnings.push(format!("not solved: {e}"));
                 rec.runs[i].complete = false;
@@ -490,6 +510,6 @@ impl Steps<'_> {
             ));
         }
         rec.runs[i].solved(&sol, expected);
-        Ok((dir, sol))
+        Ok((dir, sol, solved))
     }
 }
