@@ -7,7 +7,8 @@
 //! parser refused the file. Numbers that no physical key can hold (±1e308, ±inf, nan) must be
 //! refused by validation wherever the parser would otherwise accept them.
 //!
-//! Case counts keep the file around a minute in CI; `PROPTEST_CASES=N` raises them.
+//! Case counts keep the file well under a minute in CI (≈ 15 s here); `PROPTEST_CASES=N`
+//! sets them all (400 each: ≈ 40 s).
 
 use northbench::device::file::DeviceFile;
 use northbench::procedure::profile::Profile;
@@ -520,7 +521,7 @@ fn cases(n: u32) -> ProptestConfig {
 }
 
 proptest! {
-    #![proptest_config(cases(48))]
+    #![proptest_config(cases(128))]
 
     #[test]
     fn mutated_profiles_are_refused_or_accepted_never_a_panic(
@@ -540,7 +541,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(cases(32))]
+    #![proptest_config(cases(96))]
 
     #[test]
     fn mutated_sessions_are_refused_or_solved_never_a_panic(
@@ -552,7 +553,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(cases(24))]
+    #![proptest_config(cases(64))]
 
     #[test]
     fn mutated_records_are_refused_or_replayed_never_a_panic(

@@ -1,0 +1,9 @@
+//! `DeviceFile::parse` (TOML, then the semantic checks) on arbitrary text.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    if let Ok(text) = std::str::from_utf8(data) {
+        let _ = northbench::DeviceFile::parse(text, std::path::Path::new("fuzz.toml"));
+    }
+});
