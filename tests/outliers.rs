@@ -259,7 +259,7 @@ fn smoke_profile(dir: &Path, on_event: &str) -> (Profile, RunContext) {
         operator: Some("test".into()),
         station: Some("ci".into()),
         non_interactive: true,
-        stop: Default::default(),
+        ..Default::default()
     };
     (Profile::read(&p).unwrap(), ctx)
 }
