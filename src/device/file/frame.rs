@@ -209,10 +209,14 @@ impl FrameLayout {
             ));
         }
         if let Some(a) = &self.latched_angle {
-            if !(a.scale_deg_per_lsb.is_finite() && a.scale_deg_per_lsb > 0.0) {
+            if !(a.scale_deg_per_lsb.is_finite() && (1e-12..=360.0).contains(&a.scale_deg_per_lsb))
+            {
                 return Err((
                     "rlg.frame.latched_angle.scale_deg_per_lsb".into(),
-                    "must be a positive number".into(),
+                    format!(
+                        "{} deg/LSB is outside the allowed range [1e-12, 360] deg/LSB (360/2^32 = 8.381903171539307e-8 for a full-range u32)",
+                        crate::input::fmt_num(a.scale_deg_per_lsb)
+                    ),
                 ));
             }
         }

@@ -1,5 +1,5 @@
 //! `[rlg]`: which adapter reads the RLG counter, its sync mode and the transport settings
-//! (the frame layout is in [`super::frame`]).
+//! (the frame layout is in [`super::frame`]), or the candump log a `replay` RLG plays back.
 
 use super::frame::FrameLayout;
 use super::turntable::default_baud;
@@ -12,6 +12,8 @@ pub enum RlgKind {
     Sim,
     Socketcan,
     Slcan,
+    /// Plays back a candump `-L` log (`[rlg.replay]`).
+    Replay,
 }
 
 impl RlgKind {
@@ -20,6 +22,7 @@ impl RlgKind {
             RlgKind::Sim => "sim",
             RlgKind::Socketcan => "socketcan",
             RlgKind::Slcan => "slcan",
+            RlgKind::Replay => "replay",
         }
     }
 }
@@ -47,6 +50,22 @@ pub struct RlgConfig {
     pub frame: Option<FrameLayout>,
     pub slcan: Option<SlcanConfig>,
     pub socketcan: Option<SocketcanConfig>,
+    /// `replay` kind: the candump log to play back.
+    pub replay: Option<ReplayRlgConfig>,
+}
+
+/// `[rlg.replay]`: a candump `-L` log (`(1700000000.123456) can0 101#…` lines, as `candump -L`
+/// and a recording's `rlg.candump.log` write them) played back as the RLG. Frames of every
+/// interface in the log are read; `[rlg.frame]` picks the RLG's by `can_id`. Sample times are
+/// seconds since the log's first frame.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayRlgConfig {
+    /// The log; a relative path is relative to the device file's directory.
+    pub path: std::path::PathBuf,
+    /// `"as-fast-as-possible"` (default) or `"recorded"` (frames at their logged spacing).
+    #[serde(default)]
+    pub pace: crate::device::replay::Pace,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]

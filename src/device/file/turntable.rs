@@ -1,5 +1,6 @@
 //! `[turntable]`: which adapter drives the table, its limits and timeouts, and the Modbus
-//! register map or serial command templates.
+//! register map or serial command templates (with the serial line's framing), or the
+//! turntable log a `replay` table answers from.
 
 use crate::device::TurntableLimits;
 use serde::{Deserialize, Serialize};
@@ -12,6 +13,8 @@ pub enum TurntableKind {
     ModbusTcp,
     ModbusRtu,
     Serial,
+    /// Answers from a recorded turntable log (`[turntable.replay]`), nothing moves.
+    Replay,
 }
 
 impl TurntableKind {
@@ -21,6 +24,7 @@ impl TurntableKind {
             TurntableKind::ModbusTcp => "modbus-tcp",
             TurntableKind::ModbusRtu => "modbus-rtu",
             TurntableKind::Serial => "serial",
+            TurntableKind::Replay => "replay",
         }
     }
 }
@@ -66,6 +70,55 @@ pub struct TurntableConfig {
     pub settle_timeout_s: f64,
     pub modbus: Option<ModbusConfig>,
     pub serial: Option<SerialTurntableConfig>,
+    /// `replay` kind: the turntable log to answer from.
+    pub replay: Option<ReplayTurntableConfig>,
+}
+
+/// `[turntable.replay]`: a turntable log (`turntable.log` of a recorded session, one answer a
+/// line) that a `replay` table answers from, in order.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayTurntableConfig {
+    /// The log; a relative path is relative to the device file's directory.
+    pub path: std::path::PathBuf,
+}
+
+/// Parity of a serial line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Parity {
+    None,
+    Even,
+    Odd,
+}
+
+impl Parity {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Parity::None => "none",
+            Parity::Even => "even",
+            Parity::Odd => "odd",
+        }
+    }
+}
+
+/// How a serial line frames a character: data bits, parity, stop bits (`8E1`, `8N1`, `7E1`…).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SerialFraming {
+    pub data_bits: u8,
+    pub parity: Parity,
+    pub stop_bits: u8,
+}
+
+impl std::fmt::Display for SerialFraming {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let p = match self.parity {
+            Parity::None => 'N',
+            Parity::Even => 'E',
+            Parity::Odd => 'O',
+        };
+        write!(f, "{}{p}{}", self.data_bits, self.stop_bits)
+    }
 }
 
 impl TurntableConfig {
@@ -87,6 +140,17 @@ pub struct ModbusConfig {
     pub path: Option<String>,
     #[serde(default = "default_baud")]
     pub baud: u32,
+    /// `modbus-rtu`: parity of the line (default `"even"`: 8E1, the Modbus serial-line
+    /// specification's default, which a controller out of the box is set to).
+    #[serde(default = "default_modbus_parity")]
+    pub parity: Parity,
+    /// `modbus-rtu`: stop bits, 1 or 2 (default 1).
+    #[serde(default = "default_stop_bits")]
+    pub stop_bits: u8,
+    /// `modbus-rtu`: data bits; RTU frames carry 8-bit bytes, so 8 (the default) is the only
+    /// value accepted.
+    #[serde(default = "default_data_bits")]
+    pub data_bits: u8,
     #[serde(default = "default_slave_id")]
     pub slave_id: u8,
     /// Bit of the `status` register that is set once the zero pulse has been seen.
@@ -98,9 +162,32 @@ pub struct ModbusConfig {
     pub registers: BTreeMap<String, RegisterConfig>,
 }
 
+impl ModbusConfig {
+    /// The serial framing of a `modbus-rtu` line.
+    pub fn framing(&self) -> SerialFraming {
+        SerialFraming {
+            data_bits: self.data_bits,
+            parity: self.parity,
+            stop_bits: self.stop_bits,
+        }
+    }
+}
+
 /// Default serial baud rate (Modbus RTU, serial turntable, SLCAN), bit/s.
 pub(super) fn default_baud() -> u32 {
     115_200
+}
+fn default_modbus_parity() -> Parity {
+    Parity::Even
+}
+fn default_serial_parity() -> Parity {
+    Parity::None
+}
+fn default_stop_bits() -> u8 {
+    1
+}
+fn default_data_bits() -> u8 {
+    8
 }
 fn default_slave_id() -> u8 {
     1
@@ -211,6 +298,15 @@ pub struct SerialTurntableConfig {
     pub path: String,
     #[serde(default = "default_baud")]
     pub baud: u32,
+    /// Parity of the line (default `"none"`: 8N1, the usual setting of ASCII controllers).
+    #[serde(default = "default_serial_parity")]
+    pub parity: Parity,
+    /// Stop bits, 1 or 2 (default 1).
+    #[serde(default = "default_stop_bits")]
+    pub stop_bits: u8,
+    /// Data bits, 7 or 8 (default 8).
+    #[serde(default = "default_data_bits")]
+    pub data_bits: u8,
     /// Appended to each command and ends each response.
     #[serde(default = "default_terminator")]
     pub terminator: String,
@@ -222,6 +318,17 @@ pub struct SerialTurntableConfig {
     #[serde(default = "default_error_prefix")]
     pub error_prefix: String,
     pub commands: SerialCommands,
+}
+
+impl SerialTurntableConfig {
+    /// The serial framing of the line.
+    pub fn framing(&self) -> SerialFraming {
+        SerialFraming {
+            data_bits: self.data_bits,
+            parity: self.parity,
+            stop_bits: self.stop_bits,
+        }
+    }
 }
 
 fn default_terminator() -> String {

@@ -238,6 +238,7 @@ mod tests {
             frame: Some(crate::device::file::FrameLayout::default_virtual()),
             slcan: None,
             socketcan: Some(crate::device::file::SocketcanConfig { interface: iface }),
+            replay: None,
         };
         let mut r = SocketcanRlg::from_config(&cfg).unwrap();
         r.connect().await.unwrap();
