@@ -1,10 +1,10 @@
 //! [`open_devices`]: the adapters a device file names, as [`Devices`] (nothing is opened until
-//! `connect`).
+//! `connect`; a `replay` device reads its log here).
 
 use super::file;
 use super::rlg::{slcan, RlgSource};
 use super::turntable::{modbus, serial, Turntable};
-use super::{sim, BoxError, ErrorKind, GenericError};
+use super::{replay, sim, BoxError, ErrorKind, GenericError};
 use std::fmt;
 
 /// The adapters a device file selects, ready to connect.
@@ -35,6 +35,12 @@ pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
             Box::new(modbus::ModbusTurntable::from_config(&file.turntable)?)
         }
         TurntableKind::Serial => Box::new(serial::SerialTurntable::from_config(&file.turntable)?),
+        TurntableKind::Replay => {
+            let r = file.turntable.replay.as_ref().ok_or_else(|| {
+                GenericError::new(ErrorKind::Configuration, "missing [turntable.replay]")
+            })?;
+            Box::new(replay::ReplayTurntable::from_file(&r.path, &file.turntable)?)
+        }
     };
     let rlg: Box<dyn RlgSource> = match file.rlg.kind {
         RlgKind::Sim => match &bench {
@@ -49,6 +55,21 @@ pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
             None => return Err(GenericError::new(ErrorKind::Other, "no sim bench").into()),
         },
         RlgKind::Slcan => Box::new(slcan::SlcanRlg::from_config(&file.rlg)?),
+        RlgKind::Replay => {
+            let (Some(r), Some(layout)) = (&file.rlg.replay, &file.rlg.frame) else {
+                return Err(GenericError::new(
+                    ErrorKind::Configuration,
+                    "rlg.kind = \"replay\" needs [rlg.replay] and [rlg.frame]",
+                )
+                .into());
+            };
+            Box::new(replay::ReplayRlg::from_file(
+                &r.path,
+                layout.clone(),
+                file.rlg.sync,
+                r.pace,
+            )?)
+        }
         #[cfg(target_os = "linux")]
         RlgKind::Socketcan => {
             Box::new(super::rlg::socketcan::SocketcanRlg::from_config(&file.rlg)?)

@@ -1,29 +1,34 @@
 //! Recording and replay of a session's raw streams.
 //!
-//! - The RLG stream is recorded as a candump `-L` log (`(t.tttttt) iface ID#DATA`), one line
-//!   per raw frame, through [`RlgSource::set_frame_tap`](crate::device::RlgSource::set_frame_tap); it is read back with socketcan's
-//!   `dump::Reader`. Timestamps are whole microseconds on both sides, so the replayed samples
-//!   are bit-identical to the live ones.
+//! - The RLG stream is recorded as a candump `-L` log (`(1700000000.123456) can0 ID#DATA`,
+//!   epoch time stamps in whole microseconds, as can-utils write it), one line per raw frame,
+//!   through [`RlgSource::set_frame_tap`](crate::device::RlgSource::set_frame_tap); it is read
+//!   back by a plain-text reader that works on any OS ([`read_candump`]).
 //! - The turntable is recorded as a text log of every answer the acquisition used
 //!   (`status …`, `capture …`, in call order, floats written in shortest round-trip form);
 //!   [`ReplayTurntable`] answers the same calls with the same values in the same order.
 //!
-//! Replay runs as fast as possible or at the recorded timing ([`Pace`]).
+//! A replayed RLG's sample times are seconds since the log's first frame, or since a given
+//! origin ([`ReplayRlg::with_time_origin_us`]: with the [`EpochAnchor`] of the recording, the
+//! replayed samples are bit-identical to the live ones). Replay runs as fast as possible or at
+//! the recorded timing ([`Pace`]). Device files reach both mocks with `kind = "replay"`
+//! (`[rlg.replay]`, `[turntable.replay]`).
 //!
 //! Files: [`candump`] (the RLG log, writer and reader), [`rlg`] ([`ReplayRlg`]), [`turntable`]
-//! ([`RecordingTurntable`], [`ReplayTurntable`], [`TurntableRecord`]). Only the candump
-//! *reader* needs the socketcan crate and so is Linux only; recording works everywhere.
+//! ([`RecordingTurntable`], [`ReplayTurntable`], [`TurntableRecord`]).
 
 pub mod candump;
 pub mod rlg;
 pub mod turntable;
 
-#[cfg(target_os = "linux")]
-pub use candump::read_candump;
-pub use candump::{candump_line, candump_tap};
+pub use candump::{
+    candump_line, candump_tap, candump_tap_anchored, parse_candump_line, read_candump,
+    scan_candump_file, EpochAnchor,
+};
 pub use rlg::ReplayRlg;
 pub use turntable::{RecordingTurntable, ReplayTurntable, TurntableRecord};
 
+use crate::input::InputError;
 use crate::device::{DeviceError, ErrorKind};
 
 #[derive(Debug, thiserror::Error)]
@@ -52,9 +57,30 @@ impl DeviceError for ReplayError {
     }
 }
 
-/// Replay timing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+impl ReplayError {
+    /// As user input: a log that cannot be read is reported at `key` of `device_file` (the
+    /// loader adds the line), a bad line at the log's own line.
+    pub fn into_input_error(self, device_file: &std::path::Path, key: &str) -> InputError {
+        match self {
+            ReplayError::Io { path, message } => {
+                InputError::key(device_file, key, format!("cannot read {path}: {message}"))
+            }
+            ReplayError::Parse {
+                path,
+                line,
+                message,
+            } => InputError::at(path, line, None, message),
+            other => InputError::key(device_file, key, other.to_string()),
+        }
+    }
+}
+
+/// Replay timing (device file `rlg.replay.pace`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Pace {
+    /// Frames as fast as they are read.
+    #[default]
     AsFastAsPossible,
     /// Sleep so that frames come at their recorded spacing.
     Recorded,

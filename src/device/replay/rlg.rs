@@ -1,5 +1,6 @@
 //! [`ReplayRlg`]: a recorded candump log played back as an [`RlgSource`], through the same
-//! [`RlgDecoder`] as the live transports.
+//! [`RlgDecoder`] as the live transports. Sample times are seconds since a time origin: the
+//! log's first frame unless one is given ([`ReplayRlg::with_time_origin_us`]).
 
 use super::{Pace, ReplayError};
 use crate::device::file::FrameLayout;
@@ -18,12 +19,13 @@ pub struct ReplayRlg {
     pace: Pace,
     sync: SyncMode,
     source: String,
+    /// µs since the epoch that is t = 0 of the replayed samples (None: the first frame).
+    origin_us: Option<u64>,
     start: Option<(tokio::time::Instant, u64)>,
 }
 
 impl ReplayRlg {
-    /// Play back the candump log at `path` (Linux only: see [`super::read_candump`]).
-    #[cfg(target_os = "linux")]
+    /// Play back the candump log at `path`.
     pub fn from_file(
         path: &std::path::Path,
         layout: FrameLayout,
@@ -40,7 +42,7 @@ impl ReplayRlg {
     }
 
     /// Play back `(t_us, frame)` pairs, e.g. from [`super::read_candump`]; `source` names them
-    /// in [`Identity`].
+    /// in [`Identity`]. Times are taken from the first frame's.
     pub fn from_frames(
         frames: Vec<(u64, CanFrame)>,
         layout: FrameLayout,
@@ -54,8 +56,18 @@ impl ReplayRlg {
             pace,
             sync,
             source,
+            origin_us: None,
             start: None,
         }
+    }
+
+    /// Count sample times from `origin_us` (µs since the epoch) instead of the first frame:
+    /// with the [`EpochAnchor`](super::EpochAnchor) of the recording, the replayed times are
+    /// the live ones (seconds since connect), bit for bit. Frames logged before the origin get
+    /// t = 0.
+    pub fn with_time_origin_us(mut self, origin_us: u64) -> Self {
+        self.origin_us = Some(origin_us);
+        self
     }
 }
 
@@ -84,7 +96,9 @@ impl RlgSource for ReplayRlg {
             } else if self.frames.len() % 256 == 0 {
                 tokio::task::yield_now().await;
             }
-            if let Some(s) = self.decoder.push(&f, t_us as f64 / 1e6)? {
+            let origin = *self.origin_us.get_or_insert(t_us);
+            let t_s = t_us.saturating_sub(origin) as f64 / 1e6;
+            if let Some(s) = self.decoder.push(&f, t_s)? {
                 return Ok(Some(s));
             }
         }

@@ -185,22 +185,8 @@ pub struct ReplayTurntable {
 
 impl ReplayTurntable {
     pub fn from_text(text: &str, cfg: &TurntableConfig, source: &str) -> Result<Self, ReplayError> {
-        let mut records = VecDeque::new();
-        for (i, l) in text.lines().enumerate() {
-            match TurntableRecord::parse(l) {
-                Ok(Some(r)) => records.push_back(r),
-                Ok(None) => {}
-                Err(message) => {
-                    return Err(ReplayError::Parse {
-                        path: source.into(),
-                        line: i + 1,
-                        message,
-                    })
-                }
-            }
-        }
         Ok(Self {
-            records,
+            records: parse_log(text, source)?,
             limits: cfg.limits(),
             source: source.into(),
         })
@@ -208,12 +194,62 @@ impl ReplayTurntable {
 
     pub fn from_file(path: &std::path::Path, cfg: &TurntableConfig) -> Result<Self, ReplayError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ReplayError::Io {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
-        Self::from_text(&text, cfg, &p)
+        Self::from_text(&read_log(path)?, cfg, &p)
     }
+}
+
+/// The records of a turntable log; a bad line is an error at its line.
+fn parse_log(text: &str, source: &str) -> Result<VecDeque<TurntableRecord>, ReplayError> {
+    let mut records = VecDeque::new();
+    for (i, l) in text.lines().enumerate() {
+        match TurntableRecord::parse(l) {
+            Ok(Some(r)) => records.push_back(r),
+            Ok(None) => {}
+            Err(message) => {
+                return Err(ReplayError::Parse {
+                    path: source.into(),
+                    line: i + 1,
+                    message,
+                })
+            }
+        }
+    }
+    Ok(records)
+}
+
+/// A turntable log's text; bytes that are not UTF-8 are an error at their line.
+fn read_log(path: &std::path::Path) -> Result<String, ReplayError> {
+    let p = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| ReplayError::Io {
+        path: p.clone(),
+        message: e.to_string(),
+    })?;
+    String::from_utf8(bytes).map_err(|e| {
+        let at = e.utf8_error().valid_up_to();
+        ReplayError::Parse {
+            line: e.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count() + 1,
+            path: p,
+            message: format!("not UTF-8 (byte offset {at}); not a turntable log?"),
+        }
+    })
+}
+
+/// Check a turntable log line by line (what a device file's `[turntable.replay]` names):
+/// the number of records, at least one `status`.
+pub fn check_turntable_log(path: &std::path::Path) -> Result<usize, ReplayError> {
+    let p = path.display().to_string();
+    let records = parse_log(&read_log(path)?, &p)?;
+    if !records
+        .iter()
+        .any(|r| matches!(r, TurntableRecord::Status(_)))
+    {
+        return Err(ReplayError::Parse {
+            path: p,
+            line: 1,
+            message: "no `status` record: not a turntable log of a recorded run?".into(),
+        });
+    }
+    Ok(records.len())
 }
 
 #[async_trait]
@@ -263,6 +299,13 @@ impl Turntable for ReplayTurntable {
     }
     fn limits(&self) -> TurntableLimits {
         self.limits
+    }
+    /// Nothing moves: the second Ctrl-C's stop has nothing to do.
+    fn emergency_stop(&self) -> crate::device::EmergencyStopPath {
+        crate::device::EmergencyStopPath::Available {
+            describe: format!("turntable replay of {} (nothing moves)", self.source),
+            stop: std::sync::Arc::new(|_deadline| Ok(())),
+        }
     }
 }
 

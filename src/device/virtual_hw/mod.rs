@@ -175,7 +175,8 @@ impl VirtualHardware {
         }
 
         match file.turntable.kind {
-            TurntableKind::Sim => {}
+            // Played back by the client itself: nothing to serve.
+            TurntableKind::Sim | TurntableKind::Replay => {}
             TurntableKind::ModbusTcp => {
                 let map = modbus_map(file)?;
                 let addr: SocketAddr = match opts.tcp_bind_override {
@@ -254,7 +255,7 @@ impl VirtualHardware {
         }
 
         match file.rlg.kind {
-            RlgKind::Sim => {}
+            RlgKind::Sim | RlgKind::Replay => {}
             RlgKind::Socketcan => {
                 return Err(VirtualError::Config(
                     "rlg.kind = \"socketcan\" cannot be served here (no CAN in this kernel); use \"slcan\"".into(),
