@@ -5,7 +5,13 @@
 //!   none of its own); a timed-out link is dropped so a late answer cannot be taken for the
 //!   next one.
 //! - A lost link is reopened at most `reconnect_attempts` times, waiting
-//!   `reconnect_backoff_s`, 2×, 4×… between attempts; then `Disconnected`.
+//!   `reconnect_backoff_s`, 2×, 4×… between attempts; then `Disconnected` ("lost after …"). A
+//!   link that never opened is reported as such ("cannot connect to …").
+//! - Bytes that arrive but make no Modbus answer (garbage, a wrong protocol, a truncated
+//!   frame) are a `Protocol` error ("garbled answer"), told apart from no answer at all
+//!   (`Timeout`) by counting the bytes received since the request.
+//! - RTU: the line's framing (data bits, parity, stop bits) from the file; default 8E1, the
+//!   Modbus serial-line specification's default.
 //! - Exceptions are reported with the register's name; reads never exceed 125 registers.
 //! - A commanded rate beyond `max_rate_dps` is refused (`LimitExceeded`) before anything is
 //!   sent.
@@ -19,7 +25,7 @@ use super::modbus_map::{self as regs, exception_name, MAX_READ_REGISTERS};
 use super::modbus_stop::{blocking_tcp_write, rtu_write_frame};
 use super::serial::{dup_port, lock_dup, write_by, PortDup};
 use crate::device::file::{
-    ModbusConfig, RegisterConfig, RegisterTable, TurntableConfig, TurntableKind,
+    ModbusConfig, RegisterConfig, RegisterTable, SerialFraming, TurntableConfig, TurntableKind,
 };
 use crate::device::{
     BoxError, DeviceError, Direction, ErrorKind, Identity, Turntable, TurntableLimits,
@@ -52,6 +58,18 @@ pub enum ModbusError {
         attempts: u32,
         last: String,
     },
+    #[error("Modbus: cannot connect to {endpoint} ({attempts} attempt(s)): {last}")]
+    ConnectFailed {
+        endpoint: String,
+        attempts: u32,
+        last: String,
+    },
+    #[error("Modbus: garbled answer {action} register `{register}`: {detail}")]
+    Garbled {
+        register: String,
+        action: &'static str,
+        detail: String,
+    },
     #[error("Modbus: protocol error {action} register `{register}`: {message}")]
     Protocol {
         register: String,
@@ -69,7 +87,10 @@ impl DeviceError for ModbusError {
         match self {
             ModbusError::Timeout { .. } => ErrorKind::Timeout,
             ModbusError::Exception { .. } => ErrorKind::DeviceFault,
-            ModbusError::Disconnected { .. } => ErrorKind::Disconnected,
+            ModbusError::Disconnected { .. } | ModbusError::ConnectFailed { .. } => {
+                ErrorKind::Disconnected
+            }
+            ModbusError::Garbled { .. } => ErrorKind::Protocol,
             ModbusError::Protocol { .. } => ErrorKind::Protocol,
             ModbusError::Limit(_) => ErrorKind::LimitExceeded,
             ModbusError::Config(_) => ErrorKind::Configuration,
@@ -82,6 +103,7 @@ enum Link {
     Rtu {
         path: String,
         baud: u32,
+        framing: SerialFraming,
     },
     /// An already open context (tests); cannot be reopened.
     Attached,
@@ -98,6 +120,91 @@ pub struct ModbusTurntable {
     /// RTU: a duplicate of the open port's descriptor for the emergency stop (None while the
     /// link is down, so it never holds the port's lock across a reopen).
     emergency_port: PortDup,
+    /// Bytes received since the current request was sent (links this adapter opened).
+    rx: RxTally,
+    /// Whether the link was ever open (a failed first connect is not a lost link).
+    connected_once: bool,
+}
+
+/// The bytes a link received since [`reset`](Self::reset): their number and the first few.
+#[derive(Debug, Clone, Default)]
+struct RxTally(std::sync::Arc<std::sync::Mutex<(usize, Vec<u8>)>>);
+
+impl RxTally {
+    const KEEP: usize = 16;
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, (usize, Vec<u8>)> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+    fn reset(&self) {
+        let mut t = self.lock();
+        t.0 = 0;
+        t.1.clear();
+    }
+    fn note(&self, bytes: &[u8]) {
+        let mut t = self.lock();
+        t.0 += bytes.len();
+        let room = Self::KEEP.saturating_sub(t.1.len());
+        t.1.extend_from_slice(&bytes[..bytes.len().min(room)]);
+    }
+    /// `None` if nothing came; else "N byte(s) (first: 68 65 …)".
+    fn describe(&self) -> Option<String> {
+        let t = self.lock();
+        (t.0 > 0).then(|| {
+            let hex: Vec<String> = t.1.iter().map(|b| format!("{b:02X}")).collect();
+            format!(
+                "{} byte(s) that make no Modbus reply (first: {}{})",
+                t.0,
+                hex.join(" "),
+                if t.0 > t.1.len() { " …" } else { "" }
+            )
+        })
+    }
+}
+
+/// A transport that tallies what it receives into an [`RxTally`].
+#[derive(Debug)]
+struct Tallied<S> {
+    inner: S,
+    tally: RxTally,
+}
+
+impl<S: tokio::io::AsyncRead + Unpin> tokio::io::AsyncRead for Tallied<S> {
+    fn poll_read(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        let this = self.get_mut();
+        let before = buf.filled().len();
+        let r = std::pin::Pin::new(&mut this.inner).poll_read(cx, buf);
+        if let std::task::Poll::Ready(Ok(())) = &r {
+            this.tally.note(&buf.filled()[before..]);
+        }
+        r
+    }
+}
+
+impl<S: tokio::io::AsyncWrite + Unpin> tokio::io::AsyncWrite for Tallied<S> {
+    fn poll_write(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.get_mut().inner).poll_write(cx, buf)
+    }
+    fn poll_flush(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.get_mut().inner).poll_flush(cx)
+    }
+    fn poll_shutdown(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.get_mut().inner).poll_shutdown(cx)
+    }
 }
 
 impl Drop for ModbusTurntable {
@@ -133,6 +240,7 @@ impl ModbusTurntable {
                     .clone()
                     .ok_or_else(|| ModbusError::Config("modbus-rtu needs `path`".into()))?,
                 baud: map.baud,
+                framing: map.framing(),
             },
             k => {
                 return Err(ModbusError::Config(format!(
@@ -143,7 +251,7 @@ impl ModbusTurntable {
         };
         let endpoint = match &link {
             Link::Tcp(a) => format!("tcp://{a}"),
-            Link::Rtu { path, .. } => format!("rtu://{path}"),
+            Link::Rtu { path, baud, framing } => format!("rtu://{path} ({baud} {framing})"),
             Link::Attached => "attached".into(),
         };
         Ok(Self {
@@ -154,6 +262,8 @@ impl ModbusTurntable {
             timeout: Duration::from_secs_f64(cfg.request_timeout_s),
             endpoint,
             emergency_port: Default::default(),
+            rx: RxTally::default(),
+            connected_once: false,
         })
     }
 
@@ -168,6 +278,7 @@ impl ModbusTurntable {
         me.link = Link::Attached;
         me.endpoint = "attached".into();
         me.ctx = Some(ctx);
+        me.connected_once = true;
         Ok(me)
     }
 
@@ -183,6 +294,7 @@ impl ModbusTurntable {
         link: &Link,
         slave_id: u8,
         timeout: Duration,
+        rx: &RxTally,
     ) -> Result<(Context, Option<std::fs::File>), String> {
         let slave = Slave(slave_id);
         match link {
@@ -192,24 +304,34 @@ impl ModbusTurntable {
                     .map_err(|e| format!("cannot resolve {addr}: {e}"))?
                     .next()
                     .ok_or_else(|| format!("{addr} resolves to nothing"))?;
-                match tokio::time::timeout(
-                    timeout,
-                    tokio_modbus::client::tcp::connect_slave(sa, slave),
-                )
-                .await
-                {
+                match tokio::time::timeout(timeout, tokio::net::TcpStream::connect(sa)).await {
                     Err(_) => Err(format!("connect to {addr} timed out")),
                     Ok(Err(e)) => Err(format!("connect to {addr}: {e}")),
-                    Ok(Ok(c)) => Ok((c, None)),
+                    Ok(Ok(stream)) => {
+                        let _ = stream.set_nodelay(true);
+                        let t = Tallied {
+                            inner: stream,
+                            tally: rx.clone(),
+                        };
+                        Ok((tokio_modbus::client::tcp::attach_slave(t, slave), None))
+                    }
                 }
             }
-            Link::Rtu { path, baud } => {
+            Link::Rtu {
+                path,
+                baud,
+                framing,
+            } => {
                 use tokio_serial::SerialPortBuilderExt;
-                let port = tokio_serial::new(path, *baud)
+                let port = super::serial::with_framing(tokio_serial::new(path, *baud), *framing)
                     .open_native_async()
                     .map_err(|e| format!("open {path}: {e}"))?;
                 let dup = dup_port(&port);
-                Ok((tokio_modbus::client::rtu::attach_slave(port, slave), dup))
+                let t = Tallied {
+                    inner: port,
+                    tally: rx.clone(),
+                };
+                Ok((tokio_modbus::client::rtu::attach_slave(t, slave), dup))
             }
             Link::Attached => Err("attached context closed".into()),
         }
@@ -228,9 +350,10 @@ impl ModbusTurntable {
                 tokio::time::sleep(backoff).await;
                 backoff = backoff.saturating_mul(2);
             }
-            match Self::open(&self.link, self.map.slave_id, self.timeout).await {
+            match Self::open(&self.link, self.map.slave_id, self.timeout, &self.rx).await {
                 Ok((c, dup)) => {
                     self.ctx = Some(c);
+                    self.connected_once = true;
                     *lock_dup(&self.emergency_port) = dup;
                     return Ok(());
                 }
@@ -240,10 +363,19 @@ impl ModbusTurntable {
                 }
             }
         }
-        Err(ModbusError::Disconnected {
-            endpoint: self.endpoint.clone(),
-            attempts,
-            last,
+        let endpoint = self.endpoint.clone();
+        Err(if self.connected_once {
+            ModbusError::Disconnected {
+                endpoint,
+                attempts,
+                last,
+            }
+        } else {
+            ModbusError::ConnectFailed {
+                endpoint,
+                attempts,
+                last,
+            }
         })
     }
 
@@ -277,9 +409,17 @@ impl ModbusTurntable {
             let Some(ctx) = self.ctx.as_mut() else {
                 return Err(ModbusError::Config("no link".into()));
             };
+            self.rx.reset();
             match tokio::time::timeout(self.timeout, f(ctx)).await {
                 Err(_) => {
                     self.drop_link();
+                    if let Some(got) = self.rx.describe() {
+                        return Err(ModbusError::Garbled {
+                            register: register.into(),
+                            action,
+                            detail: format!("within {:?}, {got}", self.timeout),
+                        });
+                    }
                     return Err(ModbusError::Timeout {
                         register: register.into(),
                         action,
@@ -301,6 +441,18 @@ impl ModbusTurntable {
                         register: register.into(),
                         action,
                         message: p.to_string(),
+                    });
+                }
+                Ok(Err(tokio_modbus::Error::Transport(e)))
+                    if e.kind() == std::io::ErrorKind::InvalidData =>
+                {
+                    // The codec could not make a reply of what came: the link is out of step.
+                    self.drop_link();
+                    let got = self.rx.describe().unwrap_or_default();
+                    return Err(ModbusError::Garbled {
+                        register: register.into(),
+                        action,
+                        detail: format!("{e}; {got}"),
                     });
                 }
                 Ok(Err(tokio_modbus::Error::Transport(e))) => {
@@ -578,7 +730,7 @@ impl Turntable for ModbusTurntable {
                     }),
                 }
             }
-            Link::Rtu { path, baud } => {
+            Link::Rtu { path, baud, .. } => {
                 let mut frames = Vec::new();
                 for name in ["run", "rate_setpoint"] {
                     let words = match self.reg(name) {

@@ -7,7 +7,7 @@
 //! only unparsable lines came).
 
 use super::serial_template::{seal, unseal, Template, Value};
-use crate::device::file::{SerialTurntableConfig, TurntableConfig};
+use crate::device::file::{Parity, SerialFraming, SerialTurntableConfig, TurntableConfig};
 use crate::device::{
     BoxError, DeviceError, Direction, ErrorKind, Identity, Turntable, TurntableLimits,
     TurntableStatus,
@@ -115,6 +115,29 @@ pub struct SerialTurntable<S> {
     emergency_port: Option<PortDup>,
 }
 
+/// A serial port builder with the line's data bits, parity and stop bits (values outside
+/// 7/8 data bits or 1/2 stop bits are refused when the device file is loaded; here they fall
+/// back to 8 and 1).
+pub(crate) fn with_framing(
+    b: tokio_serial::SerialPortBuilder,
+    framing: SerialFraming,
+) -> tokio_serial::SerialPortBuilder {
+    use tokio_serial::{DataBits, Parity as P, StopBits};
+    b.data_bits(match framing.data_bits {
+        7 => DataBits::Seven,
+        _ => DataBits::Eight,
+    })
+    .parity(match framing.parity {
+        Parity::None => P::None,
+        Parity::Even => P::Even,
+        Parity::Odd => P::Odd,
+    })
+    .stop_bits(match framing.stop_bits {
+        2 => StopBits::Two,
+        _ => StopBits::One,
+    })
+}
+
 /// See [`SerialTurntable::emergency_stop`](Turntable::emergency_stop).
 pub(crate) type PortDup = std::sync::Arc<std::sync::Mutex<Option<std::fs::File>>>;
 
@@ -177,13 +200,13 @@ impl SerialTurntable<tokio_serial::SerialStream> {
             .serial
             .clone()
             .ok_or_else(|| SerialError::Config("missing [turntable.serial]".into()))?;
-        let (path, baud) = (scfg.path.clone(), scfg.baud);
+        let (path, baud, framing) = (scfg.path.clone(), scfg.baud, scfg.framing());
         let mut me = Self::build(cfg, None)?;
         let dup: PortDup = Default::default();
         me.emergency_port = Some(dup.clone());
         me.opener = Some(Box::new(move || {
             use tokio_serial::SerialPortBuilderExt;
-            let port = tokio_serial::new(&path, baud)
+            let port = with_framing(tokio_serial::new(&path, baud), framing)
                 .open_native_async()
                 .map_err(|e| SerialError::Io {
                     path: path.clone(),
