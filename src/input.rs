@@ -325,7 +325,8 @@ mod tests {
         assert!(e.message.contains("not UTF-8"), "{e}");
         assert!(e.message.contains("byte 0xFF at byte offset 37"), "{e}");
         assert!(
-            e.to_string().starts_with(&format!("{}:3: not UTF-8", p.display())),
+            e.to_string()
+                .starts_with(&format!("{}:3: not UTF-8", p.display())),
             "{e}"
         );
     }

@@ -13,7 +13,10 @@ fn all_shipped_device_files_parse() {
             n += 1;
         }
     }
-    assert_eq!(n, 6, "expected the six device files of issue 4");
+    assert_eq!(
+        n, 7,
+        "the six device files of issue 4 and the replay example"
+    );
     let f = common::load("virtual-modbus-tcp.toml");
     assert_eq!(f.turntable.kind, TurntableKind::ModbusTcp);
     assert_eq!(f.rlg.kind, RlgKind::Slcan);

@@ -1,12 +1,12 @@
-//! Record a live (sim) acquisition's raw streams — CAN frames as a candump -L log, the
-//! turntable answers as a text log — and replay them: the replayed acquisition is
-//! bit-identical to the live one.
+//! Record a live (sim) acquisition's raw streams — CAN frames as a candump -L log (epoch time
+//! stamps), the turntable answers as a text log — and replay them: on the recording's time
+//! base (its epoch anchor) the replayed acquisition is bit-identical to the live one.
 mod common;
 use common::bounded;
 use northbench::device::acquire::{acquire, AcquireConfig, Acquisition};
 use northbench::device::file::{DeviceFile, FrameLayout};
 use northbench::device::replay::{
-    candump_tap, Pace, RecordingTurntable, ReplayRlg, ReplayTurntable,
+    candump_tap_anchored, EpochAnchor, Pace, RecordingTurntable, ReplayRlg, ReplayTurntable,
 };
 use northbench::device::{open_devices, Direction, RlgSource};
 use std::time::Duration;
@@ -17,7 +17,12 @@ async fn live_and_replay(f: &DeviceFile, cfg: &AcquireConfig) -> (Acquisition, A
     let tt_log = dir.path().join("turntable.log");
     let d = open_devices(f).unwrap();
     let mut rlg = d.rlg;
-    let (tap, _errors) = candump_tap(std::fs::File::create(&can_log).unwrap(), "can0");
+    let anchor = EpochAnchor::new();
+    let (tap, _errors) = candump_tap_anchored(
+        std::fs::File::create(&can_log).unwrap(),
+        "can0",
+        anchor.clone(),
+    );
     rlg.set_frame_tap(tap);
     let mut tt = RecordingTurntable::new(
         d.turntable,
@@ -33,8 +38,10 @@ async fn live_and_replay(f: &DeviceFile, cfg: &AcquireConfig) -> (Acquisition, A
         .frame
         .clone()
         .unwrap_or_else(FrameLayout::default_virtual);
-    let mut rrlg =
-        ReplayRlg::from_file(&can_log, layout, f.rlg.sync, Pace::AsFastAsPossible).unwrap();
+    let connect_us = anchor.epoch_us().expect("frames were logged");
+    let mut rrlg = ReplayRlg::from_file(&can_log, layout, f.rlg.sync, Pace::AsFastAsPossible)
+        .unwrap()
+        .with_time_origin_us(connect_us);
     let mut rtt = ReplayTurntable::from_file(&tt_log, &f.turntable).unwrap();
     let replay = bounded(acquire(&mut rtt, &mut rrlg, cfg, std::future::pending()))
         .await

@@ -39,7 +39,10 @@ pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
             let r = file.turntable.replay.as_ref().ok_or_else(|| {
                 GenericError::new(ErrorKind::Configuration, "missing [turntable.replay]")
             })?;
-            Box::new(replay::ReplayTurntable::from_file(&r.path, &file.turntable)?)
+            Box::new(replay::ReplayTurntable::from_file(
+                &r.path,
+                &file.turntable,
+            )?)
         }
     };
     let rlg: Box<dyn RlgSource> = match file.rlg.kind {

@@ -16,10 +16,10 @@ pub mod frame;
 pub mod instrument;
 pub mod rlg;
 pub mod sim;
-pub mod turntable;
-pub mod validate;
 #[cfg(test)]
 mod tests;
+pub mod turntable;
+pub mod validate;
 
 pub use frame::{AngleField, CounterField, Endian, FrameLayout, SequenceField, StatusField};
 pub use instrument::InstrumentConfig;
@@ -51,7 +51,6 @@ pub struct DeviceFile {
     /// the `sim` table's values are used (simulated benches only).
     pub instrument: Option<InstrumentConfig>,
 }
-
 
 impl DeviceFile {
     /// Read and validate a device file, and check the replay logs it names (readable, every

@@ -233,7 +233,10 @@ fn refused(line_prefix: &str, new_line: &str, key: &str, says: &[&str]) {
         "{shown}"
     );
     for s in says {
-        assert!(shown.contains(s), "`{new_line}`: {shown:?} should say {s:?}");
+        assert!(
+            shown.contains(s),
+            "`{new_line}`: {shown:?} should say {s:?}"
+        );
     }
     assert!(shown.len() < 400, "a short message: {shown}");
 }

@@ -31,7 +31,14 @@ fn err(path: &Path, key: &str, message: impl Into<String>) -> InputError {
 }
 
 fn baud(path: &Path, key: &str, baud: u32) -> Result<(), InputError> {
-    check_range(path, key, f64::from(baud), BAUD_RANGE.0, BAUD_RANGE.1, "bit/s")
+    check_range(
+        path,
+        key,
+        f64::from(baud),
+        BAUD_RANGE.0,
+        BAUD_RANGE.1,
+        "bit/s",
+    )
 }
 
 fn non_empty(path: &Path, key: &str, v: &str) -> Result<(), InputError> {
@@ -51,7 +58,14 @@ fn stop_bits(path: &Path, key: &str, v: u8) -> Result<(), InputError> {
 fn turntable(f: &DeviceFile, path: &Path) -> Result<(), InputError> {
     let t = &f.turntable;
     let p = path;
-    check_range(p, "turntable.max_rate_dps", t.max_rate_dps, 1e-3, 3600.0, "deg/s")?;
+    check_range(
+        p,
+        "turntable.max_rate_dps",
+        t.max_rate_dps,
+        1e-3,
+        3600.0,
+        "deg/s",
+    )?;
     check_range(
         p,
         "turntable.max_accel_dps2",
@@ -234,13 +248,11 @@ fn turntable(f: &DeviceFile, path: &Path) -> Result<(), InputError> {
             }
         }
         TurntableKind::Replay => match &t.replay {
-            None => {
-                return Err(err(
-                    p,
-                    "turntable.replay",
-                    "kind = \"replay\" needs a [turntable.replay] table with `path` (a turntable log)",
-                ))
-            }
+            None => return Err(err(
+                p,
+                "turntable.replay",
+                "kind = \"replay\" needs a [turntable.replay] table with `path` (a turntable log)",
+            )),
             Some(r) => non_empty(p, "turntable.replay.path", &r.path.to_string_lossy())?,
         },
     }
@@ -421,7 +433,11 @@ fn faults(f: &DeviceFile, p: &Path) -> Result<(), InputError> {
         check_range(p, "faults.unresponsive_after_s", d, 0.0, 1e6, "s")?;
     }
     for (key, n, what) in [
-        ("faults.drop_every_n", x.drop_every_n, "every frame would be dropped"),
+        (
+            "faults.drop_every_n",
+            x.drop_every_n,
+            "every frame would be dropped",
+        ),
         (
             "faults.garbage_every_n",
             x.garbage_every_n,
@@ -457,7 +473,14 @@ fn instrument(f: &DeviceFile, p: &Path) -> Result<(), InputError> {
         "deg",
     )?;
     if let Some(az) = i.reference_azimuth_deg {
-        check_range(p, "instrument.reference_azimuth_deg", az, -360.0, 720.0, "deg")?;
+        check_range(
+            p,
+            "instrument.reference_azimuth_deg",
+            az,
+            -360.0,
+            720.0,
+            "deg",
+        )?;
     }
     if let Some(n) = i.angle_random_walk_deg_per_sqrt_h {
         check_range(

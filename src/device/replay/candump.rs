@@ -129,9 +129,9 @@ pub fn parse_candump_line(line: &str) -> Result<Option<(u64, CanFrame)>, String>
     let mut it = line.split_whitespace();
     let stamp = it.next().unwrap_or("");
     let t_us = parse_stamp(stamp)?;
-    let _iface = it
-        .next()
-        .ok_or("no interface after the time stamp (expected `(SECONDS.MICROSECONDS) can0 ID#DATA`)")?;
+    let _iface = it.next().ok_or(
+        "no interface after the time stamp (expected `(SECONDS.MICROSECONDS) can0 ID#DATA`)",
+    )?;
     let frame = it
         .next()
         .ok_or("no frame after the interface (expected `ID#DATA`)")?;
@@ -191,7 +191,8 @@ fn parse_frame(s: &str) -> Result<Option<CanFrame>, String> {
             ))
         }
     };
-    let id = u32::from_str_radix(id_text, 16).map_err(|e| format!("identifier `{id_text}`: {e}"))?;
+    let id =
+        u32::from_str_radix(id_text, 16).map_err(|e| format!("identifier `{id_text}`: {e}"))?;
     if extended && id & CAN_ERR_FLAG != 0 {
         return Ok(None); // error frame
     }
@@ -228,7 +229,9 @@ fn parse_frame(s: &str) -> Result<Option<CanFrame>, String> {
         return Err(format!("data `{data_text}` is not hexadecimal bytes"));
     }
     if compact.len() % 2 != 0 {
-        return Err(format!("data `{data_text}` has an odd number of hex digits"));
+        return Err(format!(
+            "data `{data_text}` has an odd number of hex digits"
+        ));
     }
     if compact.len() > 16 {
         return Err(format!(
@@ -239,9 +242,7 @@ fn parse_frame(s: &str) -> Result<Option<CanFrame>, String> {
     if let Some(d) = dlc {
         let ok = d.len() == 1 && u8::from_str_radix(d, 16).is_ok_and(|v| v > 8);
         if !ok || compact.len() != 16 {
-            return Err(format!(
-                "`_{d}` is not a raw DLC 9..F after 8 data bytes"
-            ));
+            return Err(format!("`_{d}` is not a raw DLC 9..F after 8 data bytes"));
         }
     }
     let data: Vec<u8> = (0..compact.len())
@@ -378,7 +379,7 @@ mod tests {
         );
         let back = read_candump(text.as_bytes(), "mem").unwrap();
         assert_eq!(back.len(), 3);
-        assert_eq!(back[0], (1_700_000_000_000_001, frames[0].clone()));
+        assert_eq!(back[0], (1_700_000_000_000_001, frames[0]));
         assert_eq!(back[1].1, frames[1]);
         assert_eq!(back[2].1, frames[2]);
     }
@@ -394,7 +395,10 @@ mod tests {
         let back = read_candump(text.as_bytes(), "mem").unwrap();
         assert_eq!(back.len(), 3, "{back:?}");
         assert_eq!(back[0].0, 1_700_000_000_100_000);
-        assert_eq!(back[1].1, CanFrame::new(0x18FF5010, true, &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap());
+        assert_eq!(
+            back[1].1,
+            CanFrame::new(0x18FF5010, true, &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap()
+        );
         assert_eq!(back[2].1.payload().len(), 8);
     }
 
@@ -404,16 +408,26 @@ mod tests {
             ("(1.5) can0 101#00", "six decimals"),
             ("1700000000.000000 can0 101#00", "SECONDS.MICROSECONDS"),
             ("(1700000000.000000) can0", "no frame"),
-            ("(1700000000.000000) can0 1011#00", "3 (11-bit) or 8 (29-bit)"),
+            (
+                "(1700000000.000000) can0 1011#00",
+                "3 (11-bit) or 8 (29-bit)",
+            ),
             ("(1700000000.000000) can0 800#00", "11-bit"),
             ("(1700000000.000000) can0 101#0", "odd number"),
-            ("(1700000000.000000) can0 101#001122334455667788", "at most 8"),
+            (
+                "(1700000000.000000) can0 101#001122334455667788",
+                "at most 8",
+            ),
             ("(1700000000.000000) can0 101#zz", "not hexadecimal"),
             ("(1700000000.000000) can0 101#00 X", "direction flag"),
         ] {
             let text = format!("(1700000000.000000) can0 101#00\n{bad}\n");
             match read_candump(text.as_bytes(), "log") {
-                Err(ReplayError::Parse { path, line, message }) => {
+                Err(ReplayError::Parse {
+                    path,
+                    line,
+                    message,
+                }) => {
                     assert_eq!((path.as_str(), line), ("log", 2), "{bad}");
                     assert!(message.contains(what), "{bad}: {message}");
                 }
@@ -450,7 +464,10 @@ mod tests {
         let text = String::from_utf8(buf.0.lock().unwrap().clone()).unwrap();
         let back = read_candump(text.as_bytes(), "mem").unwrap();
         let e = anchor.epoch_us().unwrap();
-        assert!(e + 250_000 >= before && e + 250_000 <= after, "{e} {before} {after}");
+        assert!(
+            e + 250_000 >= before && e + 250_000 <= after,
+            "{e} {before} {after}"
+        );
         let t: Vec<u64> = back.iter().map(|(t, _)| t - e).collect();
         assert_eq!(t, [250_000, 250_001, 1_750_000]);
         assert_eq!(*errors.lock().unwrap(), 0);

@@ -28,8 +28,8 @@ pub use candump::{
 pub use rlg::ReplayRlg;
 pub use turntable::{RecordingTurntable, ReplayTurntable, TurntableRecord};
 
-use crate::input::InputError;
 use crate::device::{DeviceError, ErrorKind};
+use crate::input::InputError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {

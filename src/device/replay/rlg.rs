@@ -112,4 +112,10 @@ impl RlgSource for ReplayRlg {
     fn sync_mode(&self) -> SyncMode {
         self.sync
     }
+
+    /// The replayed frames go to the tap as to a live source's (a run on a replayed RLG keeps
+    /// its raw log too), with their replayed times.
+    fn set_frame_tap(&mut self, tap: crate::device::rlg::can_frame::FrameTap) {
+        self.decoder.set_tap(tap);
+    }
 }

@@ -36,21 +36,27 @@ pub struct TurntableLimits {
     pub max_accel_dps2: f64,
 }
 
+use crate::input::fmt_num;
+
 impl TurntableLimits {
     /// Refuse a commanded rate beyond the limits (before anything is sent to the device).
     pub fn check_rate(&self, rate_dps: f64) -> Result<(), GenericError> {
         if !rate_dps.is_finite() || rate_dps < 0.0 {
             return Err(GenericError::new(
                 ErrorKind::LimitExceeded,
-                format!("commanded rate {rate_dps} deg/s is not a finite non-negative magnitude"),
+                format!(
+                    "commanded rate {} deg/s is not a finite non-negative magnitude",
+                    fmt_num(rate_dps)
+                ),
             ));
         }
         if rate_dps > self.max_rate_dps {
             return Err(GenericError::new(
                 ErrorKind::LimitExceeded,
                 format!(
-                    "commanded rate {rate_dps} deg/s exceeds max_rate_dps = {}",
-                    self.max_rate_dps
+                    "commanded rate {} deg/s exceeds max_rate_dps = {}",
+                    fmt_num(rate_dps),
+                    fmt_num(self.max_rate_dps)
                 ),
             ));
         }
@@ -63,8 +69,9 @@ impl TurntableLimits {
             return Err(GenericError::new(
                 ErrorKind::LimitExceeded,
                 format!(
-                    "acceleration {accel_dps2} deg/s² is not in (0, max_accel_dps2 = {}]",
-                    self.max_accel_dps2
+                    "acceleration {} deg/s² is not in (0, max_accel_dps2 = {}]",
+                    fmt_num(accel_dps2),
+                    fmt_num(self.max_accel_dps2)
                 ),
             ));
         }

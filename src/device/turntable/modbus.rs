@@ -251,7 +251,11 @@ impl ModbusTurntable {
         };
         let endpoint = match &link {
             Link::Tcp(a) => format!("tcp://{a}"),
-            Link::Rtu { path, baud, framing } => format!("rtu://{path} ({baud} {framing})"),
+            Link::Rtu {
+                path,
+                baud,
+                framing,
+            } => format!("rtu://{path} ({baud} {framing})"),
             Link::Attached => "attached".into(),
         };
         Ok(Self {
@@ -566,8 +570,10 @@ impl ModbusTurntable {
         let reg = self.reg(name)?;
         let words = regs::encode(&reg, value).ok_or_else(|| {
             ModbusError::Limit(format!(
-                "value {value} does not fit register `{name}` ({:?}, scale {})",
-                reg.ty, reg.scale
+                "value {} does not fit register `{name}` ({:?}, scale {})",
+                crate::input::fmt_num(value),
+                reg.ty,
+                crate::input::fmt_num(reg.scale)
             ))
         })?;
         let addr = reg.address;

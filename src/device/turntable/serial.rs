@@ -115,27 +115,40 @@ pub struct SerialTurntable<S> {
     emergency_port: Option<PortDup>,
 }
 
-/// A serial port builder with the line's data bits, parity and stop bits (values outside
-/// 7/8 data bits or 1/2 stop bits are refused when the device file is loaded; here they fall
-/// back to 8 and 1).
+/// A serial port builder with the line's data bits, parity and stop bits.
 pub(crate) fn with_framing(
     b: tokio_serial::SerialPortBuilder,
     framing: SerialFraming,
 ) -> tokio_serial::SerialPortBuilder {
+    let (d, p, s) = port_settings(framing);
+    b.data_bits(d).parity(p).stop_bits(s)
+}
+
+/// The serial port settings of a framing (values outside 7/8 data bits or 1/2 stop bits are
+/// refused when the device file is loaded; here they map to 8 and 1).
+fn port_settings(
+    framing: SerialFraming,
+) -> (
+    tokio_serial::DataBits,
+    tokio_serial::Parity,
+    tokio_serial::StopBits,
+) {
     use tokio_serial::{DataBits, Parity as P, StopBits};
-    b.data_bits(match framing.data_bits {
-        7 => DataBits::Seven,
-        _ => DataBits::Eight,
-    })
-    .parity(match framing.parity {
-        Parity::None => P::None,
-        Parity::Even => P::Even,
-        Parity::Odd => P::Odd,
-    })
-    .stop_bits(match framing.stop_bits {
-        2 => StopBits::Two,
-        _ => StopBits::One,
-    })
+    (
+        match framing.data_bits {
+            7 => DataBits::Seven,
+            _ => DataBits::Eight,
+        },
+        match framing.parity {
+            Parity::None => P::None,
+            Parity::Even => P::Even,
+            Parity::Odd => P::Odd,
+        },
+        match framing.stop_bits {
+            2 => StopBits::Two,
+            _ => StopBits::One,
+        },
+    )
 }
 
 /// See [`SerialTurntable::emergency_stop`](Turntable::emergency_stop).
@@ -507,6 +520,30 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn framing_maps_to_the_port_settings() {
+        use tokio_serial::{DataBits, Parity as P, StopBits};
+        let f = |data_bits, parity, stop_bits| {
+            port_settings(SerialFraming {
+                data_bits,
+                parity,
+                stop_bits,
+            })
+        };
+        assert_eq!(
+            f(8, Parity::Even, 1),
+            (DataBits::Eight, P::Even, StopBits::One)
+        );
+        assert_eq!(
+            f(7, Parity::Odd, 2),
+            (DataBits::Seven, P::Odd, StopBits::Two)
+        );
+        assert_eq!(
+            f(8, Parity::None, 2),
+            (DataBits::Eight, P::None, StopBits::Two)
+        );
+    }
 
     proptest! {
         /// Whatever a response line contains, matching + status parsing never panics.
