@@ -7,7 +7,7 @@
 //! only unparsable lines came).
 
 use super::serial_template::{seal, unseal, Template, Value};
-use crate::device::file::{SerialTurntableConfig, TurntableConfig};
+use crate::device::file::{Parity, SerialFraming, SerialTurntableConfig, TurntableConfig};
 use crate::device::{
     BoxError, DeviceError, Direction, ErrorKind, Identity, Turntable, TurntableLimits,
     TurntableStatus,
@@ -115,6 +115,42 @@ pub struct SerialTurntable<S> {
     emergency_port: Option<PortDup>,
 }
 
+/// A serial port builder with the line's data bits, parity and stop bits.
+pub(crate) fn with_framing(
+    b: tokio_serial::SerialPortBuilder,
+    framing: SerialFraming,
+) -> tokio_serial::SerialPortBuilder {
+    let (d, p, s) = port_settings(framing);
+    b.data_bits(d).parity(p).stop_bits(s)
+}
+
+/// The serial port settings of a framing (values outside 7/8 data bits or 1/2 stop bits are
+/// refused when the device file is loaded; here they map to 8 and 1).
+fn port_settings(
+    framing: SerialFraming,
+) -> (
+    tokio_serial::DataBits,
+    tokio_serial::Parity,
+    tokio_serial::StopBits,
+) {
+    use tokio_serial::{DataBits, Parity as P, StopBits};
+    (
+        match framing.data_bits {
+            7 => DataBits::Seven,
+            _ => DataBits::Eight,
+        },
+        match framing.parity {
+            Parity::None => P::None,
+            Parity::Even => P::Even,
+            Parity::Odd => P::Odd,
+        },
+        match framing.stop_bits {
+            2 => StopBits::Two,
+            _ => StopBits::One,
+        },
+    )
+}
+
 /// See [`SerialTurntable::emergency_stop`](Turntable::emergency_stop).
 pub(crate) type PortDup = std::sync::Arc<std::sync::Mutex<Option<std::fs::File>>>;
 
@@ -177,13 +213,13 @@ impl SerialTurntable<tokio_serial::SerialStream> {
             .serial
             .clone()
             .ok_or_else(|| SerialError::Config("missing [turntable.serial]".into()))?;
-        let (path, baud) = (scfg.path.clone(), scfg.baud);
+        let (path, baud, framing) = (scfg.path.clone(), scfg.baud, scfg.framing());
         let mut me = Self::build(cfg, None)?;
         let dup: PortDup = Default::default();
         me.emergency_port = Some(dup.clone());
         me.opener = Some(Box::new(move || {
             use tokio_serial::SerialPortBuilderExt;
-            let port = tokio_serial::new(&path, baud)
+            let port = with_framing(tokio_serial::new(&path, baud), framing)
                 .open_native_async()
                 .map_err(|e| SerialError::Io {
                     path: path.clone(),
@@ -495,6 +531,30 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> Turntable for SerialTurntable<S> 
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn framing_maps_to_the_port_settings() {
+        use tokio_serial::{DataBits, Parity as P, StopBits};
+        let f = |data_bits, parity, stop_bits| {
+            port_settings(SerialFraming {
+                data_bits,
+                parity,
+                stop_bits,
+            })
+        };
+        assert_eq!(
+            f(8, Parity::Even, 1),
+            (DataBits::Eight, P::Even, StopBits::One)
+        );
+        assert_eq!(
+            f(7, Parity::Odd, 2),
+            (DataBits::Seven, P::Odd, StopBits::Two)
+        );
+        assert_eq!(
+            f(8, Parity::None, 2),
+            (DataBits::Eight, P::None, StopBits::Two)
+        );
+    }
 
     proptest! {
         /// Whatever a response line contains, matching + status parsing never panics.
