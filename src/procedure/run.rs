@@ -11,8 +11,8 @@ use super::{integrity, Acquirer, ProcedureError, RunPlan};
 use crate::calibration::{calibrate, CalibrationFile};
 use crate::input::InputError;
 use crate::model::wrap_deg_pm180;
-use crate::session::{write_atomically, WriteError};
 use crate::session::Session;
+use crate::session::{write_atomically, WriteError};
 use crate::solve::{solve, solve_checked, Checked, Repaired, SessionInput, Solution, SolveOptions};
 use crate::stop::StopToken;
 use std::io::BufRead;
@@ -248,8 +248,7 @@ impl Steps<'_> {
                         index + 1
                     )));
                 }
-                let (dir, sol, solved) =
-                    self.record_and_solve(acquirer, &plan, &mut phase, rec)?;
+                let (dir, sol, solved) = self.record_and_solve(acquirer, &plan, &mut phase, rec)?;
                 inputs.extend(solved);
                 phase.finish();
                 rec.phases.push(phase);
@@ -461,7 +460,9 @@ impl Steps<'_> {
         let repair = policy.on_event == integrity::IntegrityAction::Mark;
         let checked = SessionInput::open(&dir)
             .map_err(ProcedureError::from)
-            .and_then(|input| solve_checked(vec![input], &opts, repair).map_err(ProcedureError::from));
+            .and_then(|input| {
+                solve_checked(vec![input], &opts, repair).map_err(ProcedureError::from)
+            });
         let (sol, solved) = match checked {
             Ok(Checked::Solved {
                 solution,

@@ -24,41 +24,10 @@ pub fn northbench() -> Command {
     Command::new(env!("CARGO_BIN_EXE_northbench"))
 }
 
-/// One busy-looping thread per core until dropped (a bench host is busy too).
-pub struct CpuHog {
-    stop: Arc<AtomicBool>,
-    threads: Vec<std::thread::JoinHandle<()>>,
-}
-
-impl CpuHog {
-    pub fn start() -> Self {
-        let stop = Arc::new(AtomicBool::new(false));
-        let n = std::thread::available_parallelism().map_or(2, |n| n.get());
-        let threads = (0..n)
-            .map(|_| {
-                let stop = stop.clone();
-                std::thread::spawn(move || {
-                    let mut x = 0u64;
-                    while !stop.load(Ordering::Relaxed) {
-                        x = std::hint::black_box(
-                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
-                        );
-                    }
-                })
-            })
-            .collect();
-        CpuHog { stop, threads }
-    }
-}
-
-impl Drop for CpuHog {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads.drain(..) {
-            let _ = t.join();
-        }
-    }
-}
+/// One busy-looping thread per core while any hog lives, shared (a bench host is busy too).
+#[path = "cpu_hog.rs"]
+mod cpu_hog;
+pub use cpu_hog::CpuHog;
 
 /// Lines a child wrote, collected by a thread of their own.
 pub type Lines = Arc<Mutex<Vec<String>>>;
