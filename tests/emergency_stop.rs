@@ -82,7 +82,7 @@ fn second_sigint_stops_the_table_on_its_own_connection_and_exits_130() {
             "/tmp/northbench-modbus-tcp-rlg",
             dir.path().join("rlg").to_str().unwrap(),
         )
-        .replace("request_timeout_s = 0.5", "request_timeout_s = 5.0")
+        .replace("request_timeout_s = 2.0", "request_timeout_s = 5.0")
         + &format!("\n[faults]\nunresponsive_after_s = {hang_after_s}\n");
     let devices = dir.path().join("devices.toml");
     std::fs::write(&devices, &text).unwrap();

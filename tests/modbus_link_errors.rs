@@ -15,7 +15,7 @@ use std::time::Duration;
 fn tcp_file(port: u16) -> DeviceFile {
     common::load_edited("virtual-modbus-tcp.toml", |t| {
         t.replace("127.0.0.1:15020", &format!("127.0.0.1:{port}"))
-            .replace("request_timeout_s = 0.5", "request_timeout_s = 1.0")
+            .replace("request_timeout_s = 2.0", "request_timeout_s = 1.0")
             .replace("reconnect_attempts = 3", "reconnect_attempts = 2")
             .replace("reconnect_backoff_s = 0.1", "reconnect_backoff_s = 0.01")
     })

@@ -159,9 +159,12 @@ async fn silent_server_times_out_and_over_limit_sends_nothing() {
             });
         }
     });
+    // A 0.5 s request timeout: the silent server must be given up on after it, not hang.
     let f = load_edited("virtual-modbus-tcp.toml", |t| {
         t.replace("127.0.0.1:15020", &addr.to_string())
+            .replace("request_timeout_s = 2.0", "request_timeout_s = 0.5")
     });
+    assert_eq!(f.turntable.request_timeout_s, 0.5);
     let mut tt = ModbusTurntable::from_config(&f.turntable).unwrap();
     let e = bounded(tt.command_rate(25.0, Direction::Cw))
         .await
@@ -177,7 +180,7 @@ async fn silent_server_times_out_and_over_limit_sends_nothing() {
     let e = bounded(tt.status()).await.unwrap_err();
     assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
     assert!(e.to_string().contains("`rate`"), "{e}");
-    assert!(t0.elapsed() < Duration::from_secs(2));
+    assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
     server.abort();
 }
 

@@ -377,6 +377,9 @@ impl Steps<'_> {
     }
 }
 
+/// A run's session as solved: gross outliers repaired (none for a clean one).
+type SolvedInput = SessionInput<Repaired<Session>>;
+
 impl Steps<'_> {
     /// Record run `plan` into `run-NN/` (listed in `rec` from its start, with how it ended),
     /// stamp its session, scan it and solve it; the Earth-rate measurement goes into `phase`.
@@ -386,7 +389,7 @@ impl Steps<'_> {
         plan: &RunPlan,
         phase: &mut Phase,
         rec: &mut TestRecord,
-    ) -> Result<(PathBuf, Solution, Vec<SessionInput<Repaired<Session>>>), ProcedureError> {
+    ) -> Result<(PathBuf, Solution, Vec<SolvedInput>), ProcedureError> {
         let (profile, ctx) = (self.profile, self.ctx);
         let dir = self.out.join(run_dir_name(plan.index));
         let i = rec.runs.len();
