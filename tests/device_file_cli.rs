@@ -53,15 +53,15 @@ fn check_and_run_refuse_bad_values_before_anything_starts() {
             "1e308 Hz is outside",
         ),
         (
-            "clock",
-            "clock = \"real-time\"\nazimuth_deg = inf",
+            "azimuth_deg",
+            "azimuth_deg = inf",
             "sim.azimuth_deg",
             "inf is not a finite number",
         ),
         (
-            "clock",
-            "clock = \"real-time\"\nlatitude_deg = nan",
-            "sim.latitude_deg",
+            "latitude_deg",
+            "latitude_deg = nan",
+            "instrument.latitude_deg",
             "NaN is not a finite number",
         ),
         (
