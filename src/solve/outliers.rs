@@ -544,7 +544,14 @@ impl Scanner {
                 .iter()
                 .map(|r| (r.dt_s - (r.dt_s / t).round() * t).abs()),
         );
-        let sigma_t = MAD_TO_SIGMA * Self::median(&mut self.scratch);
+        // A sample clock's steps are all within the floor: then σ_t cannot raise τ, and its
+        // median is not needed (a third of the scan's time).
+        let largest = self.scratch.iter().fold(0.0f64, |a, &d| a.max(d));
+        let sigma_t = if MAD_TO_SIGMA * OUTLIER_THRESHOLD_SIGMA * largest <= self.tau_min_s {
+            0.0
+        } else {
+            MAD_TO_SIGMA * Self::median(&mut self.scratch)
+        };
         let tau = (OUTLIER_THRESHOLD_SIGMA * sigma_t).max(self.tau_min_s);
         Scale {
             level,
