@@ -1,8 +1,9 @@
-//! Gross outliers in a session, found before it is solved: a row whose pulses are far beyond
-//! the noise of the per-sample model, and a time step that is not a whole number of sampling
-//! periods. One such row moves the azimuth by hundreds of arcsec: a count error is a step in
-//! the cumulative gyro angle, which the fit takes for Earth rate. [`scan_outliers`] finds them
-//! in one streaming pass; [`OutlierScan::repair`] leaves them out of a solve.
+//! Gross outliers in a session: a row whose pulses are far beyond the noise of the
+//! per-sample model, and a time step that is not a whole number of sampling periods. One such
+//! row moves the azimuth by hundreds of arcsec: a count error is a step in the cumulative gyro
+//! angle, which the fit takes for Earth rate. [`scan_outliers`] finds them in one streaming
+//! pass; [`OutlierScan::repair`] leaves them out of a solve; [`solve_checked`]
+//! (`outliers/checked.rs`) scans in the solve's own first pass and refuses or repairs.
 //!
 //! **The residual.** Per row i (the increment from sample i−1 to i), in pulses:
 //! `r_i = counts_i − [(α_i − α_{i−1}) sinθ + ω_ie sinL sinθ Δt_i] / Q`, what the table motion
