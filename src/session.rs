@@ -384,7 +384,6 @@ pub struct SamplesReader<R> {
     reader: R,
     line_buf: Vec<u8>,
     line_no: usize,
-    rows: usize,
     rules: RowRules,
     failed: bool,
     truncated_tail: bool,
@@ -496,7 +495,6 @@ impl<R: BufRead> SamplesReader<R> {
             reader,
             line_buf: Vec::with_capacity(64),
             line_no: 1,
-            rows: 0,
             rules: RowRules::default(),
             failed: false,
             truncated_tail: false,
@@ -510,7 +508,7 @@ impl<R: BufRead> SamplesReader<R> {
 
     /// Data rows returned so far.
     pub fn rows(&self) -> usize {
-        self.rows
+        self.rules.rows
     }
 
     fn err(&self, column: Option<&str>, message: String) -> InputError {
@@ -590,7 +588,7 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
             }
         };
         if n == 0 {
-            if self.rows == 0 {
+            if self.rules.rows == 0 {
                 self.failed = true;
                 return Some(Err(InputError::file(
                     &self.path,
@@ -607,13 +605,13 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
         }
         let line = match std::str::from_utf8(&self.line_buf[..end]) {
             Ok(l) => l,
-            Err(_) if !complete_line && self.rows > 0 => "",
+            Err(_) if !complete_line && self.rules.rows > 0 => "",
             Err(_) => {
                 self.failed = true;
                 return Some(Err(self.err(None, "the row is not text (UTF-8)".into())));
             }
         };
-        if !complete_line && self.rows > 0 {
+        if !complete_line && self.rules.rows > 0 {
             // The tail of an interrupted write, even if what is left parses (`…,38` cut to
             // `…,3`): keep everything before it, never a half-written row.
             tracing::warn!(
@@ -637,7 +635,6 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
             self.failed = true;
             return Some(Err(self.err(Some(key), message)));
         }
-        self.rows += 1;
         Some(Ok(sample))
     }
 }
@@ -760,7 +757,7 @@ impl SessionWriter {
                 format!(
                     "{}:{}: key {key}: {message} (refused: the reader would reject it)",
                     SAMPLES_FILE,
-                    self.rules.rows + 1 + 1
+                    self.rules.rows + 2 // the header is line 1
                 ),
             ));
         }

@@ -356,8 +356,8 @@ async fn run(
         let s = next(rlg).await?;
         let t0 = *t_start.get_or_insert(s.timestamp_s);
         // Duration: both ends are included (N + 1 samples for N periods, the first one the
-        // reference, as in a session); timestamps are whole µs: allow for rounding in the
-        // difference. Revolutions end on the paired angles below.
+        // reference, as in a session); timestamps are rounded to whole ns: allow for rounding
+        // in the difference. Revolutions end on the paired angles below.
         let done = cfg.revolutions.is_none() && s.timestamp_s - t0 >= cfg.duration_s - 1e-9;
         last_ts = f64::max(last_ts, s.timestamp_s);
         if let Some(n) = cfg.revolutions {

@@ -228,6 +228,9 @@ pub struct RlgDecoder {
 #[derive(Debug, Clone, Copy)]
 pub struct SampleClock {
     period_s: f64,
+    /// Half the time one turn of the sequence number spans, s: a floor rise beyond it is a
+    /// probably lost turn.
+    half_turn_s: f64,
     anchor: Option<(u64, f64)>,
     /// Smallest host − t in the current window, its start (t), and the previous window's.
     floor: f64,
@@ -240,20 +243,17 @@ pub struct SampleClock {
 pub const FLOOR_WINDOW_S: f64 = 2.0;
 
 impl SampleClock {
-    /// A clock of nominal period `period_s` (s, finite and > 0; the device file checks it).
-    pub fn new(period_s: f64) -> Self {
+    /// A clock of nominal period `period_s` (s, finite and > 0; the device file checks it) for
+    /// sequence numbers `sequence_bits` wide.
+    pub fn new(period_s: f64, sequence_bits: u32) -> Self {
         Self {
             period_s,
+            half_turn_s: (1u128 << sequence_bits.saturating_sub(1)) as f64 * period_s,
             anchor: None,
             floor: f64::INFINITY,
             window_start_s: f64::NAN,
             previous_floor: None,
         }
-    }
-
-    /// Nominal period, s.
-    pub fn period_s(&self) -> f64 {
-        self.period_s
     }
 
     /// Time of the accepted sample `seq` received at host time `host_s` (s since connect),
@@ -266,23 +266,23 @@ impl SampleClock {
     }
 
     /// Feed the latency floor with a sample at `t` (from [`time_of`](Self::time_of)) received
-    /// at `host_s`; at the end of a window, how far the floor rose since the previous window
-    /// (s; ≤ 0 when it did not).
-    fn floor_rise_s(&mut self, t: f64, host_s: f64) -> Option<f64> {
+    /// at `host_s`; true at the end of a window whose floor rose above the previous window's by
+    /// more than half a turn of the sequence number: a turn was probably lost.
+    fn lost_a_turn(&mut self, t: f64, host_s: f64) -> bool {
         if self.window_start_s.is_nan() {
             self.window_start_s = t;
         }
-        let mut rise = None;
+        let mut lost = false;
         if t - self.window_start_s >= FLOOR_WINDOW_S {
             if let Some(p) = self.previous_floor {
-                rise = Some(self.floor - p);
+                lost = self.floor - p > self.half_turn_s;
             }
             self.previous_floor = Some(self.floor);
             self.floor = f64::INFINITY;
             self.window_start_s = t;
         }
         self.floor = self.floor.min(host_s - t);
-        rise
+        lost
     }
 }
 
@@ -304,10 +304,11 @@ impl RlgDecoder {
     /// A decoder for frames of `layout` from an RLG sampling every `period_s` seconds.
     pub fn new(layout: FrameLayout, period_s: f64) -> Self {
         let tracker = SampleTracker::new(layout.sequence_bits(), layout.counter_bits());
+        let clock = SampleClock::new(period_s, layout.sequence_bits());
         Self {
             layout,
             tracker,
-            clock: SampleClock::new(period_s),
+            clock,
             tap: None,
         }
     }
@@ -373,16 +374,9 @@ impl RlgDecoder {
             }
             Accept::New { seq, counts, .. } => {
                 let t = self.clock.time_of(seq, host_s);
-                // The latency floor stepped up by more than half the sequence range: whole
-                // turns of the sequence number were probably lost (see SampleClock). Counted,
+                // Whole turns of the sequence number probably lost (see SampleClock): counted,
                 // never guessed at.
-                let half_range_s = (1u128 << self.layout.sequence_bits().saturating_sub(1)) as f64
-                    * self.clock.period_s();
-                if self
-                    .clock
-                    .floor_rise_s(t, host_s)
-                    .is_some_and(|r| r > half_range_s)
-                {
+                if self.clock.lost_a_turn(t, host_s) {
                     self.tracker.stats.possible_lost_wraps += 1;
                 }
                 Ok(Some(RlgSample {

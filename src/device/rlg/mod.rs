@@ -20,8 +20,9 @@ use async_trait::async_trait;
 pub struct RlgSample {
     /// Sequence number, unwrapped (monotonic over the stream; gaps mean dropped frames).
     pub seq: u64,
-    /// Time of the sample in seconds since the source was connected (receive time, or the
-    /// device's own timestamp where the frame carries one).
+    /// Time of the sample on the RLG's clock, s since the source was connected: sequence
+    /// number × period, anchored once to the first frame's receive time (`SampleClock` in
+    /// [`can_frame`]); strictly increasing.
     pub timestamp_s: f64,
     /// The up/down counter as read, masked to its wrap width.
     pub counter_raw: u64,
