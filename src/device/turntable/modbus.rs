@@ -1,9 +1,10 @@
 //! Turntable over Modbus TCP or RTU (tokio-modbus 0.17 client).
 //!
 //! - Register map, scaling, word order and slave id come from the device file.
-//! - Every request runs under `tokio::time::timeout(request_timeout_s)` (tokio-modbus has
-//!   none of its own); a timed-out link is dropped so a late answer cannot be taken for the
-//!   next one.
+//! - Every request runs under a timeout of `request_timeout_s` of awake time
+//!   ([`within_awake`]: tokio-modbus has none of its own, and a loaded host must not turn a
+//!   waiting answer into silence); a timed-out link is dropped so a late answer cannot be
+//!   taken for the next one.
 //! - A lost link is reopened at most `reconnect_attempts` times, waiting
 //!   `reconnect_backoff_s`, 2×, 4×… between attempts; then `Disconnected` ("lost after …"). A
 //!   link that never opened is reported as such ("cannot connect to …").
@@ -24,6 +25,7 @@
 use super::modbus_map::{self as regs, exception_name, MAX_READ_REGISTERS};
 use super::modbus_stop::{blocking_tcp_write, rtu_write_frame};
 use super::serial::{dup_port, lock_dup, write_by, PortDup};
+use crate::device::awake_timeout::within_awake;
 use crate::device::file::{
     ModbusConfig, RegisterConfig, RegisterTable, SerialFraming, TurntableConfig, TurntableKind,
 };
@@ -308,7 +310,7 @@ impl ModbusTurntable {
                     .map_err(|e| format!("cannot resolve {addr}: {e}"))?
                     .next()
                     .ok_or_else(|| format!("{addr} resolves to nothing"))?;
-                match tokio::time::timeout(timeout, tokio::net::TcpStream::connect(sa)).await {
+                match within_awake(timeout, tokio::net::TcpStream::connect(sa)).await {
                     Err(_) => Err(format!("connect to {addr} timed out")),
                     Ok(Err(e)) => Err(format!("connect to {addr}: {e}")),
                     Ok(Ok(stream)) => {
@@ -414,7 +416,7 @@ impl ModbusTurntable {
                 return Err(ModbusError::Config("no link".into()));
             };
             self.rx.reset();
-            match tokio::time::timeout(self.timeout, f(ctx)).await {
+            match within_awake(self.timeout, f(ctx)).await {
                 Err(_) => {
                     self.drop_link();
                     if let Some(got) = self.rx.describe() {
