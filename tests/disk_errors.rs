@@ -7,8 +7,6 @@ mod common;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Limit every file the command writes to `limit` bytes.
@@ -236,35 +234,6 @@ fn a_full_disk_on_a_device_run_names_the_file_and_stops_the_table() {
     assert_no_temporaries(&out);
 }
 
-/// Busy threads, one per core, for as long as the guard lives.
-struct Load(Arc<AtomicBool>, Vec<std::thread::JoinHandle<()>>);
-
-fn load_the_machine() -> Load {
-    let run = Arc::new(AtomicBool::new(true));
-    let n = std::thread::available_parallelism().map_or(2, |n| n.get());
-    let threads = (0..n)
-        .map(|_| {
-            let run = Arc::clone(&run);
-            std::thread::spawn(move || {
-                let mut x = 0u64;
-                while run.load(Ordering::Relaxed) {
-                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
-                }
-            })
-        })
-        .collect();
-    Load(run, threads)
-}
-
-impl Drop for Load {
-    fn drop(&mut self) {
-        self.0.store(false, Ordering::Relaxed);
-        for t in self.1.drain(..) {
-            let _ = t.join();
-        }
-    }
-}
-
 /// Children are killed (by their own pid) whatever happens to the test.
 struct Kill(std::process::Child);
 impl Drop for Kill {
@@ -279,7 +248,7 @@ impl Drop for Kill {
 #[test]
 fn a_full_disk_against_a_virtual_modbus_table_leaves_it_at_rest() {
     use std::io::{BufRead, BufReader};
-    let _load = load_the_machine();
+    let _load = common::cpu_hog::CpuHog::start();
     let dir = tempfile::tempdir().unwrap();
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()

@@ -45,32 +45,6 @@ fn fake_controller(reply: &'static [u8]) -> u16 {
     port
 }
 
-/// One thread per core spinning until dropped: the timing-sensitive tests run loaded.
-struct CpuHogs(std::sync::Arc<std::sync::atomic::AtomicBool>);
-
-impl CpuHogs {
-    fn start() -> Self {
-        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let n = std::thread::available_parallelism().map_or(2, |n| n.get());
-        for _ in 0..n {
-            let stop = stop.clone();
-            std::thread::spawn(move || {
-                let mut x = 0u64;
-                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
-                }
-            });
-        }
-        CpuHogs(stop)
-    }
-}
-
-impl Drop for CpuHogs {
-    fn drop(&mut self) {
-        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
-    }
-}
-
 async fn status_error(port: u16) -> (ErrorKind, String) {
     let f = tcp_file(port);
     let mut t = ModbusTurntable::from_config(&f.turntable).unwrap();
@@ -99,7 +73,7 @@ async fn a_controller_never_reached_is_cannot_connect() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_is_a_garbled_answer_not_no_answer() {
     // Under load: the garbage must still be told from silence within the request timeout.
-    let _hogs = CpuHogs::start();
+    let _hogs = common::cpu_hog::CpuHog::start();
     // Not Modbus at all: read as a header, it promises 12080 bytes more that never come; the
     // request times out, but bytes did come.
     let (kind, msg) = status_error(fake_controller(b"HTTP/1.1 400 Bad Request\r\n\r\n")).await;

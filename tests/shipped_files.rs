@@ -6,12 +6,10 @@
 //!
 //! The table below says which profiles each device file is for; a shipped file missing from it
 //! fails the test, so a new device file or profile cannot ship untried.
-mod common;
-use common::cpu_hog::CpuHog;
-use std::net::TcpListener;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+#[path = "common/fault_bench.rs"]
+mod fault_bench;
+use fault_bench::{northbench, root, CpuHog, Endpoints, Transport};
+use std::path::Path;
 
 /// Device file → the shipped profiles it is meant to run here (empty: real hardware only;
 /// such a file must still load).
@@ -31,6 +29,9 @@ const MEANT_FOR: &[(&str, &[&str])] = &[
     // Virtual hardware runs in real time: the seconds-long profile (the others take an hour).
     ("virtual-modbus-tcp.toml", &["ci-smoke.toml"]),
     ("virtual-serial-slcan.toml", &["ci-smoke.toml"]),
+    // A recording played back: it runs only the profile it was recorded with,
+    // devices/replay/profile.toml (device_file_cli's the_shipped_replay_example_checks_and_runs).
+    ("replay-session.toml", &[]),
     // Real hardware.
     ("modbus-turntable.toml", &[]),
     ("serial-turntable.toml", &[]),
@@ -39,10 +40,6 @@ const MEANT_FOR: &[(&str, &[&str])] = &[
 
 /// The embedded simulator (no `--devices`).
 const EMBEDDED: &str = "(embedded simulator)";
-
-fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
 
 fn shipped(dir: &str) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(root().join(dir))
@@ -82,49 +79,6 @@ fn every_shipped_file_is_classified_and_loads() {
             );
         }
     }
-}
-
-/// A child process killed when dropped (a failing test leaves no server behind).
-struct Killed(Child);
-impl Drop for Killed {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn northbench() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_northbench"))
-}
-
-/// The shipped device file with only its fixed endpoints moved (a free loopback port, serial
-/// links in `dir`), so tests can run side by side; everything else as shipped.
-fn with_private_endpoints(name: &str, dir: &Path) -> (PathBuf, Vec<PathBuf>) {
-    let mut text = std::fs::read_to_string(root().join("devices").join(name)).unwrap();
-    if text.contains("127.0.0.1:15020") {
-        let port = TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        text = text.replace("127.0.0.1:15020", &format!("127.0.0.1:{port}"));
-    }
-    let mut links = Vec::new();
-    for link in [
-        "northbench-modbus-tcp-rlg",
-        "northbench-serial-turntable",
-        "northbench-slcan-rlg",
-    ] {
-        let shipped = format!("/tmp/{link}");
-        if text.contains(&shipped) {
-            let private = dir.join(link);
-            text = text.replace(&shipped, private.to_str().unwrap());
-            links.push(private);
-        }
-    }
-    let path = dir.join(name);
-    std::fs::write(&path, text).unwrap();
-    (path, links)
 }
 
 fn run_profile(devices: Option<&Path>, profile: &str, out: &Path) -> std::process::Output {
@@ -183,44 +137,30 @@ fn assert_passed(what: &str, out: &Path, o: &std::process::Output) {
     }
 }
 
-fn over_virtual_hardware(name: &str) {
+fn over_virtual_hardware(transport: Transport) {
+    let name = transport.file_name();
     let (_, profiles) = MEANT_FOR.iter().find(|(d, _)| *d == name).unwrap();
     let tmp = tempfile::tempdir().unwrap();
-    let (devices, links) = with_private_endpoints(name, tmp.path());
+    let (text, endpoints) = Endpoints::private(transport, tmp.path());
+    let devices = tmp.path().join(name);
+    std::fs::write(&devices, text).unwrap();
     let _hog = CpuHog::start();
-    let server = Killed(
-        northbench()
-            .args(["virtual", "--devices", devices.to_str().unwrap()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let t0 = Instant::now();
-    while !links.iter().all(|l| l.exists()) {
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "virtual never made {links:?}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(300)); // the TCP server binds alongside
+    let _server = endpoints.start_virtual(&devices);
     for profile in *profiles {
         let out = tmp.path().join(format!("rec-{profile}"));
         let o = run_profile(Some(&devices), profile, &out);
         assert_passed(&format!("{name} × {profile} (loaded host)"), &out, &o);
     }
-    drop(server);
 }
 
 #[test]
 fn virtual_modbus_tcp_runs_its_profiles_on_a_loaded_host() {
-    over_virtual_hardware("virtual-modbus-tcp.toml");
+    over_virtual_hardware(Transport::ModbusTcp);
 }
 
 #[test]
 fn virtual_serial_slcan_runs_its_profiles_on_a_loaded_host() {
-    over_virtual_hardware("virtual-serial-slcan.toml");
+    over_virtual_hardware(Transport::Serial);
 }
 
 #[test]

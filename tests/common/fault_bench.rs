@@ -171,6 +171,83 @@ pub fn free_port() -> u16 {
         .port()
 }
 
+/// Where a shipped virtual device file, given private endpoints, serves and is reached.
+#[derive(Debug, Clone)]
+pub struct Endpoints {
+    /// The Modbus TCP address (`ModbusTcp`).
+    pub modbus: Option<SocketAddr>,
+    /// The turntable's serial link (`Serial`).
+    pub turntable_link: Option<PathBuf>,
+    /// The RLG's SLCAN link.
+    pub rlg_link: PathBuf,
+}
+
+impl Endpoints {
+    /// The text of the shipped file of `transport` with its fixed endpoints moved (a free
+    /// loopback port, pty links in `dir`), so tests can run side by side; nothing else changed.
+    pub fn private(transport: Transport, dir: &Path) -> (String, Endpoints) {
+        let name = transport.file_name();
+        let mut text = std::fs::read_to_string(root().join("devices").join(name)).unwrap();
+        let mut modbus = None;
+        let mut turntable_link = None;
+        if transport == Transport::ModbusTcp {
+            let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+            text = replace_once(&text, "127.0.0.1:15020", &addr.to_string(), name);
+            modbus = Some(addr);
+        } else {
+            let l = dir.join("turntable");
+            text = replace_once(
+                &text,
+                "\"/tmp/northbench-serial-turntable\"",
+                &format!("{:?}", l.to_str().unwrap()),
+                name,
+            );
+            turntable_link = Some(l);
+        }
+        let rlg_link = dir.join("rlg");
+        let shipped_rlg = match transport {
+            Transport::ModbusTcp => "\"/tmp/northbench-modbus-tcp-rlg\"",
+            Transport::Serial => "\"/tmp/northbench-slcan-rlg\"",
+        };
+        text = replace_once(
+            &text,
+            shipped_rlg,
+            &format!("{:?}", rlg_link.to_str().unwrap()),
+            name,
+        );
+        let endpoints = Endpoints {
+            modbus,
+            turntable_link,
+            rlg_link,
+        };
+        (text, endpoints)
+    }
+
+    /// Serve the device file `served` with `northbench virtual`; returns once it says it
+    /// serves and the links `served` names exist.
+    pub fn start_virtual(&self, served: &Path) -> Proc {
+        let mut c = northbench();
+        c.args(["virtual", "--devices", served.to_str().unwrap()]);
+        let mut p = Proc::spawn(c);
+        p.wait_line("serving", Duration::from_secs(60));
+        let t0 = Instant::now();
+        let text = std::fs::read_to_string(served).unwrap();
+        let links: Vec<&PathBuf> = [Some(&self.rlg_link), self.turntable_link.as_ref()]
+            .into_iter()
+            .flatten()
+            .filter(|l| text.contains(l.to_str().unwrap()))
+            .collect();
+        while !links.iter().all(|l| l.exists()) {
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "virtual never made {links:?}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        p
+    }
+}
+
 /// A private bench: a temp dir holding the device file(s), the profile and the record.
 pub struct Bench {
     pub dir: tempfile::TempDir,
@@ -182,12 +259,7 @@ pub struct Bench {
     pub profile: PathBuf,
     /// `--out` of the run.
     pub out: PathBuf,
-    /// The Modbus TCP address (`ModbusTcp`).
-    pub modbus: Option<SocketAddr>,
-    /// The turntable's serial link (`Serial`).
-    pub turntable_link: Option<PathBuf>,
-    /// The RLG's SLCAN link.
-    pub rlg_link: PathBuf,
+    pub endpoints: Endpoints,
 }
 
 /// What to change in the shipped device file besides the endpoints.
@@ -206,34 +278,7 @@ impl Bench {
     pub fn new(transport: Transport, edits: &Edits) -> Bench {
         let dir = tempfile::tempdir().unwrap();
         let name = transport.file_name();
-        let mut text = std::fs::read_to_string(root().join("devices").join(name)).unwrap();
-        let mut modbus = None;
-        let mut turntable_link = None;
-        if transport == Transport::ModbusTcp {
-            let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
-            text = replace_once(&text, "127.0.0.1:15020", &addr.to_string(), name);
-            modbus = Some(addr);
-        } else {
-            let l = dir.path().join("turntable");
-            text = replace_once(
-                &text,
-                "\"/tmp/northbench-serial-turntable\"",
-                &format!("{:?}", l.to_str().unwrap()),
-                name,
-            );
-            turntable_link = Some(l);
-        }
-        let rlg_link = dir.path().join("rlg");
-        let shipped_rlg = match transport {
-            Transport::ModbusTcp => "\"/tmp/northbench-modbus-tcp-rlg\"",
-            Transport::Serial => "\"/tmp/northbench-slcan-rlg\"",
-        };
-        text = replace_once(
-            &text,
-            shipped_rlg,
-            &format!("{:?}", rlg_link.to_str().unwrap()),
-            name,
-        );
+        let (mut text, endpoints) = Endpoints::private(transport, dir.path());
         text = replace_once(
             &text,
             "\n[sim]\n",
@@ -273,9 +318,7 @@ impl Bench {
             devices,
             profile,
             out,
-            modbus,
-            turntable_link,
-            rlg_link,
+            endpoints,
             dir,
         }
     }
@@ -283,25 +326,7 @@ impl Bench {
     /// Serve `served` with `northbench virtual`; returns once it says it serves and its links
     /// exist.
     pub fn start_virtual(&self) -> Proc {
-        let mut c = northbench();
-        c.args(["virtual", "--devices", self.served.to_str().unwrap()]);
-        let mut p = Proc::spawn(c);
-        p.wait_line("serving", Duration::from_secs(60));
-        let t0 = Instant::now();
-        let text = std::fs::read_to_string(&self.served).unwrap();
-        let links: Vec<&PathBuf> = [Some(&self.rlg_link), self.turntable_link.as_ref()]
-            .into_iter()
-            .flatten()
-            .filter(|l| text.contains(l.to_str().unwrap()))
-            .collect();
-        while !links.iter().all(|l| l.exists()) {
-            assert!(
-                t0.elapsed() < Duration::from_secs(30),
-                "virtual never made {links:?}"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        p
+        self.endpoints.start_virtual(&self.served)
     }
 
     /// `northbench run PROFILE --devices F --out DIR --non-interactive`, started.
@@ -352,8 +377,8 @@ impl Bench {
     /// The table's measured rate, read back from the virtual server by the test's own client.
     pub fn table_rate_dps(&self) -> Result<f64, String> {
         match self.transport {
-            Transport::ModbusTcp => modbus_rate_dps(self.modbus.unwrap()),
-            Transport::Serial => serial_rate_dps(self.turntable_link.as_ref().unwrap()),
+            Transport::ModbusTcp => modbus_rate_dps(self.endpoints.modbus.unwrap()),
+            Transport::Serial => serial_rate_dps(self.endpoints.turntable_link.as_ref().unwrap()),
         }
     }
 
@@ -374,13 +399,18 @@ impl Bench {
         let text = match addr {
             Some(a) => replace_once(
                 &text,
-                &self.modbus.unwrap().to_string(),
+                &self.endpoints.modbus.unwrap().to_string(),
                 &a.to_string(),
                 "run's copy",
             ),
             None => replace_once(
                 &text,
-                self.turntable_link.as_ref().unwrap().to_str().unwrap(),
+                self.endpoints
+                    .turntable_link
+                    .as_ref()
+                    .unwrap()
+                    .to_str()
+                    .unwrap(),
                 peer.to_str().unwrap(),
                 "run's copy",
             ),
@@ -389,7 +419,7 @@ impl Bench {
         peer
     }
 
-    /// Point `run`'s RLG at `self.rlg_link` (for a peer of the test's own) and have `virtual`
+    /// Point `run`'s RLG at `self.endpoints.rlg_link` (for a peer of the test's own) and have `virtual`
     /// serve its SLCAN dongle elsewhere.
     pub fn rlg_elsewhere_for_virtual(&mut self) {
         self.split_served();
@@ -397,7 +427,7 @@ impl Bench {
         let other = self.dir.path().join("virtual-rlg");
         let text = replace_once(
             &text,
-            self.rlg_link.to_str().unwrap(),
+            self.endpoints.rlg_link.to_str().unwrap(),
             other.to_str().unwrap(),
             "served copy",
         );
@@ -408,7 +438,7 @@ impl Bench {
     /// Modbus only: the holding registers `run` (0) and `rate_setpoint` (i32 at 2, 0.0001 °/s)
     /// as the controller holds them, over a fresh connection of the test's own.
     pub fn modbus_commanded(&self) -> Result<(u16, f64), String> {
-        let addr = self.modbus.unwrap();
+        let addr = self.endpoints.modbus.unwrap();
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
