@@ -225,7 +225,6 @@ fn frames_reordered_pass_with_the_late_frames_counted() {
 /// Every RLG frame and every turntable answer delayed by up to 2 ms: sample times are on the
 /// RLG clock, so jitter is not data loss: PASS with no integrity note at all.
 #[test]
-#[ignore = "bug: the virtual SLCAN dongle sleeps its jitter frame by frame, in series, so it cannot keep 1 kHz and loses frames (exit 3, thousands of samples-lost events)"]
 fn jitter_on_every_frame_passes_clean() {
     frame_case(FrameCase {
         transport: Transport::ModbusTcp,
@@ -505,19 +504,26 @@ fn silent_serial_peer_is_a_timeout() {
 fn silent_slcan_peer_is_a_timeout() {
     let mut b = Bench::new(Transport::ModbusTcp, &Edits::default());
     b.rlg_elsewhere_for_virtual();
-    let _rlg = Peer::pty(PeerMode::Silent, &b.rlg_link);
+    let _rlg = Peer::pty(PeerMode::Silent, &b.endpoints.rlg_link);
     peer_case(&b, &["SLCAN", "[timeout]"]);
 }
 
-/// Modbus TCP to a peer that sends random bytes. The Modbus TCP adapter does not tell garbage
-/// from silence: no response frame ever matches its request, and it reports "no answer"
-/// (Timeout), as for a silent peer (reported as a gap; asserted as it is).
+/// Modbus TCP to a peer that sends random bytes: a protocol error naming the register and
+/// showing the first bytes, not "no answer" (no reply frame ever matches the request).
 #[test]
-fn garbage_tcp_peer_reads_as_no_answer() {
+fn garbage_tcp_peer_is_a_protocol_error() {
     let mut b = Bench::new(Transport::ModbusTcp, &Edits::default());
     let (_peer, addr) = Peer::tcp(PeerMode::Garbage);
     b.turntable_elsewhere_for_run(Some(addr));
-    peer_case(&b, &["Modbus", "no answer", "[timeout]"]);
+    peer_case(
+        &b,
+        &[
+            "Modbus",
+            "garbled answer",
+            "make no Modbus reply",
+            "[protocol error]",
+        ],
+    );
 }
 
 /// The serial turntable on a pty spewing random bytes: a protocol error, not "no answer".
@@ -536,6 +542,6 @@ fn garbage_serial_peer_is_a_protocol_error() {
 fn garbage_slcan_peer_is_refused_not_silent() {
     let mut b = Bench::new(Transport::ModbusTcp, &Edits::default());
     b.rlg_elsewhere_for_virtual();
-    let _rlg = Peer::pty(PeerMode::Garbage, &b.rlg_link);
+    let _rlg = Peer::pty(PeerMode::Garbage, &b.endpoints.rlg_link);
     peer_case(&b, &["SLCAN", "refused", "[device fault]"]);
 }

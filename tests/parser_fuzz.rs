@@ -399,6 +399,14 @@ fn check_device_file(src: &Path, m: &Mutation) -> Result<(), TestCaseError> {
     let tmp = tempfile::tempdir().unwrap();
     let file = tmp.path().join(src.file_name().unwrap());
     std::fs::write(&file, &mutant).unwrap();
+    // What the file names relative to its folder (a replay's logs) is there beside the mutant.
+    for entry in std::fs::read_dir(src.parent().unwrap()).unwrap() {
+        let sibling = entry.unwrap().path();
+        if sibling.is_dir() {
+            std::os::unix::fs::symlink(&sibling, tmp.path().join(sibling.file_name().unwrap()))
+                .unwrap();
+        }
+    }
     let f = file.clone();
     let text = mutant.clone();
     let (loaded, parsed) = bounded(move || {
@@ -410,12 +418,21 @@ fn check_device_file(src: &Path, m: &Mutation) -> Result<(), TestCaseError> {
     })
     .map_err(|e| fail(&what, e))?;
     if let Some(parsed) = &parsed {
-        prop_assert_eq!(
-            loaded.is_ok(),
-            parsed.is_ok(),
-            "{}: load and parse disagree",
-            what
-        );
+        // `load` is `parse` and then a look into the replay logs the file names: it refuses
+        // all `parse` refuses, and more only for those logs.
+        match (&loaded, parsed) {
+            (Ok(_), Err(e)) => prop_assert!(false, "{what}: load took what parse refused: {e}"),
+            (Err(e), Ok(_)) => {
+                let m = e.to_string();
+                prop_assert!(
+                    m.contains("rlg.replay.path")
+                        || m.contains("turntable.replay.path")
+                        || m.contains("rlg.frame.can_id"),
+                    "{what}: load refused what parse took, not for a replay log: {m}"
+                );
+            }
+            _ => {}
+        }
     }
     if let Err(e) = &loaded {
         check_error(e, &file, &mutant, toml_syntax_ok(&mutant), &what);
