@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Default number of harmonics a calibration estimates.
-pub const DEFAULT_HARMONICS: usize = 8;
+pub const DEFAULT_HARMONICS: usize = crate::solve::DEFAULT_HARMONICS;
 
 /// A calibration file: the encoder error model and optional metadata.
 ///

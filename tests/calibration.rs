@@ -3,7 +3,8 @@
 
 use northbench::calibration::{calibrate, CalibrationFile};
 use northbench::model::{
-    arw_rad_per_sqrt_s, wrap_deg_pm180, EncoderError, ARCSEC_PER_RAD, EARTH_RATE_RAD_PER_S,
+    arw_rad_per_sqrt_s, wrap_deg_pm180, EncoderError, Harmonic, ARCSEC_PER_RAD,
+    EARTH_RATE_RAD_PER_S,
 };
 use northbench::simulate::{Direction, Scenario};
 use northbench::solve::{solve, Method, SessionInput, Solution, SolveError, SolveOptions};
@@ -203,4 +204,65 @@ fn bidirectional_sigma_is_at_the_noise_floor_for_the_total_time() {
         (0.9..=1.1).contains(&(formal / sd)),
         "formal {formal:.1}″ / MC {sd:.1}″"
     );
+}
+
+/// A joint CW + CCW solve fits encoder harmonics 1..8 by default (as `calibrate` does): the
+/// higher harmonics no longer pass into the azimuth. Noise-free, 8 revolutions each way,
+/// uncompensated: the paper's eq. 12 turntable and one with harmonics 1, 2 and 4. Both come
+/// out within 3″ of φ − A0 (with the first harmonic alone, eq. 12 was −6.6″ off and the other
+/// −4.95″), and the defaults cost the σ little against the first harmonic alone.
+#[test]
+fn joint_solve_fits_the_higher_harmonics_by_default() {
+    let other = EncoderError {
+        a0_arcsec: -1.2,
+        harmonics: vec![
+            Harmonic {
+                k: 1,
+                sin_arcsec: 1.5,
+                cos_arcsec: -0.7,
+            },
+            Harmonic {
+                k: 2,
+                sin_arcsec: -2.4,
+                cos_arcsec: 1.1,
+            },
+            Harmonic {
+                k: 4,
+                sin_arcsec: 0.9,
+                cos_arcsec: 0.6,
+            },
+        ],
+    };
+    for (name, encoder) in [("eq. 12", EncoderError::paper_eq12()), ("1, 2, 4", other)] {
+        let run = |direction, seed| {
+            let mut s = eq12_run(direction, 8.0 * 36.0, seed);
+            s.encoder.error = encoder.clone();
+            s
+        };
+        let (cw, ccw) = (run(Direction::Cw, 21), run(Direction::Ccw, 22));
+        let inputs = [input(&cw, "cw"), input(&ccw, "ccw")];
+        let sol = solve(&inputs, &SolveOptions::default()).unwrap();
+        assert_eq!(sol.encoder_harmonics.len(), 8, "{name}");
+        let e = err_arcsec(&sol, PAPER_AZ) + encoder.a0_arcsec;
+        assert!(e.abs() <= 3.0, "{name}: {e:.2}″ from φ − A0");
+        let first_only = solve(
+            &inputs,
+            &SolveOptions {
+                harmonics: Some(1),
+                ..SolveOptions::default()
+            },
+        )
+        .unwrap();
+        let e1 = err_arcsec(&first_only, PAPER_AZ) + encoder.a0_arcsec;
+        eprintln!(
+            "{name}: defaults {e:.2}″ (σ {:.2}″), first harmonic only {e1:.2}″ (σ {:.2}″)",
+            sol.azimuth_sigma_arcsec, first_only.azimuth_sigma_arcsec
+        );
+        assert!(
+            sol.azimuth_sigma_arcsec <= 1.5 * first_only.azimuth_sigma_arcsec.max(0.5),
+            "{name}: σ {:.2}″ with the defaults, {:.2}″ with the first harmonic",
+            sol.azimuth_sigma_arcsec,
+            first_only.azimuth_sigma_arcsec
+        );
+    }
 }

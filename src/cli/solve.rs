@@ -29,7 +29,7 @@ pub struct SolveArgs {
     /// Do not fit a gyro drift (bias only).
     #[arg(long)]
     pub no_drift: bool,
-    /// Encoder harmonics 1..=K to estimate jointly (default: 1 with both directions, else 0).
+    /// Encoder harmonics 1..=K to estimate jointly (default: 8 with both directions, else 0).
     #[arg(long)]
     pub harmonics: Option<usize>,
     /// Print one JSON object instead of text.

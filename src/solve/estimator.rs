@@ -10,7 +10,7 @@ use super::span::{whole_revolutions_deg, Span};
 use super::whitening::{solve_normal, IncrementNoise, NormalEquations};
 use super::{
     paper, HarmonicEstimate, Method, NoiseLevels, NoiseSource, SampleSource, SessionInput,
-    SessionResult, Solution, SolveError, SolveOptions, MAX_HARMONICS,
+    SessionResult, Solution, SolveError, SolveOptions, DEFAULT_HARMONICS, MAX_HARMONICS,
 };
 use crate::model::{Direction, EncoderError, Harmonic, ARCSEC_PER_RAD, S_PER_H};
 use nalgebra::{DMatrix, DVector};
@@ -86,7 +86,7 @@ fn prepare<S: SampleSource>(
         setup,
         noise: prior,
         noise_source: if known_arw.is_some() {
-            NoiseSource::Session
+            NoiseSource::Stated
         } else {
             NoiseSource::Estimated
         },
@@ -160,9 +160,12 @@ fn check_span(span: &Span, name: &str, warnings: &mut Vec<String>) -> Result<(),
     Ok(())
 }
 
-/// Harmonics the noise-estimation fit of a bidirectional solve removes from its residuals.
-const NOISE_HARMONICS: usize = 8;
-const _: () = assert!(NOISE_HARMONICS <= MAX_HARMONICS);
+/// Encoder harmonics a bidirectional solve fits unless told otherwise, as `calibrate` does
+/// (and its noise-estimation fit removes from its residuals): left in, the higher harmonics
+/// pass into the azimuth; fitted, they cost little σ (each is modulated at k times the table
+/// rate, far from the Earth term).
+const JOINT_HARMONICS: usize = DEFAULT_HARMONICS;
+const _: () = assert!(JOINT_HARMONICS <= MAX_HARMONICS);
 
 /// How a per-session layout maps into a joint parameter vector: the Earth and harmonic columns
 /// are shared, bias and drift are per session.
@@ -271,9 +274,11 @@ fn solve_gls<S: SampleSource>(
     for (work, input) in works.iter_mut().zip(inputs) {
         apply_window(work, &input.name, trim, &mut warnings)?;
     }
-    let harmonics = opts
-        .harmonics
-        .unwrap_or(if has_cw && has_ccw { 1 } else { 0 });
+    let harmonics = opts.harmonics.unwrap_or(if has_cw && has_ccw {
+        JOINT_HARMONICS
+    } else {
+        0
+    });
     if harmonics > 0 && !(has_cw && has_ccw) {
         return Err(SolveError::NeedsBothDirections { harmonics });
     }
@@ -288,7 +293,7 @@ fn solve_gls<S: SampleSource>(
     let joint = JointLayout::new(layout, works.len());
 
     // With both directions, re-estimate the noise of sessions that do not state it from the
-    // residuals of a joint fit with NOISE_HARMONICS encoder harmonics: a fit without them
+    // residuals of a joint fit with JOINT_HARMONICS encoder harmonics: a fit without them
     // leaves the encoder error in its residuals, where it passes for random walk.
     if has_cw
         && has_ccw
@@ -297,7 +302,7 @@ fn solve_gls<S: SampleSource>(
             .any(|w| w.noise_source == NoiseSource::Estimated)
     {
         let noise_layout = Layout {
-            harmonics: harmonics.max(NOISE_HARMONICS),
+            harmonics: harmonics.max(JOINT_HARMONICS),
             ..layout
         };
         let nj = JointLayout::new(noise_layout, works.len());

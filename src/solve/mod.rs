@@ -7,8 +7,8 @@
 //!   quantization covariance, exact interval averaging (`sinc`), gyro bias and drift
 //!   regressors, noise levels from the session or estimated from the data, optional trimming to
 //!   whole revolutions. Several sessions of one setup are solved jointly; when they include both
-//!   directions, the encoder's first harmonic (or more, up to [`MAX_HARMONICS`]) is estimated
-//!   with the azimuth.
+//!   directions, the encoder's harmonics 1..=[`DEFAULT_HARMONICS`] (or as many as asked, up to
+//!   [`MAX_HARMONICS`]) are estimated with the azimuth.
 //!
 //! Everything streams: memory is O(1) in the number of samples; a session file is read once per
 //! pass: 2 for one session whose ARW is known (span, fit), 3 when it is estimated (fit,
@@ -63,7 +63,7 @@ pub use crate::session::{SampleSource, SliceIter};
 pub use error::SolveError;
 pub use estimator::{add_encoder_errors, solve};
 pub use live::LiveEstimate;
-pub use options::{Method, SessionInput, SolveOptions, MAX_HARMONICS};
+pub use options::{Method, SessionInput, SolveOptions, DEFAULT_HARMONICS, MAX_HARMONICS};
 pub use outliers::{
     scan_outliers, solve_checked, Checked, Finding, FindingKind, OutlierScan, Repaired,
     RepairedIter, Scanning, ScanningIter, BLOCK_ROWS, JITTER_LIMIT_PERIODS, MAX_REPAIRS,

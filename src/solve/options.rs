@@ -28,8 +28,8 @@ pub struct SolveOptions {
     pub drift: bool,
     /// Encoder error to compensate in every reading before solving.
     pub calibration: Option<EncoderError>,
-    /// Encoder harmonics (1..=K) to estimate jointly with the azimuth. `None`: 1 when the
-    /// sessions include both directions, else 0.
+    /// Encoder harmonics (1..=K) to estimate jointly with the azimuth. `None`: 8 (as
+    /// `calibrate`) when the sessions include both directions, else 0.
     pub harmonics: Option<usize>,
     /// Also compute each session's mean residual against table angle (one more pass).
     pub residual_profile: bool,
@@ -52,6 +52,9 @@ impl Default for SolveOptions {
 /// a calibration profile's `harmonics`): 12 sin/cos pairs with Earth, bias and drift are the
 /// longest row the solver compiles (28 columns), and the row builder holds as many.
 pub const MAX_HARMONICS: usize = 12;
+
+/// Encoder harmonics 1..=K a bidirectional solve and `calibrate` fit unless told otherwise.
+pub const DEFAULT_HARMONICS: usize = 8;
 
 /// One session to solve: its metadata, its samples, a name for messages.
 pub struct SessionInput<S> {

@@ -24,7 +24,7 @@ pub struct NoiseLevels {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NoiseSource {
     /// The ARW the session states (the white term always comes from the metadata).
-    Session,
+    Stated,
     /// The ARW estimated from the residuals of a first fit.
     Estimated,
     /// Too few samples to estimate the ARW: none assumed (σ is then optimistic).
@@ -37,7 +37,7 @@ impl NoiseSource {
     /// The spelling in `solve --json` and the text report.
     pub fn as_str(self) -> &'static str {
         match self {
-            NoiseSource::Session => "session",
+            NoiseSource::Stated => "stated",
             NoiseSource::Estimated => "estimated",
             NoiseSource::AssumedNone => "assumed none (too few samples to estimate)",
             NoiseSource::PaperWhite => "paper method: the whole residual taken as white noise",

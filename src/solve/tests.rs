@@ -84,7 +84,7 @@ fn four_lane_rows_match_row_by_row() {
                 arw_var_rad2_per_s: 0.0,
                 diff_var_rad2: 1.0,
             },
-            noise_source: NoiseSource::Session,
+            noise_source: NoiseSource::Stated,
             span: Span::default(),
             angle_limit_deg: limit_deg,
             span_known: true,
@@ -110,7 +110,7 @@ fn test_work(
     Work {
         setup: Setup::from_meta(&sc.session_meta()),
         noise,
-        noise_source: NoiseSource::Session,
+        noise_source: NoiseSource::Stated,
         span: Span::default(),
         angle_limit_deg,
         span_known: true,

@@ -299,7 +299,7 @@ fn equations(sc: &Scenario, s: &[Sample], t_origin: Option<f64>) -> NormalEquati
     let work = Work {
         setup: crate::solve::preprocess::Setup::from_meta(&sc.session_meta()),
         noise: noise_of(sc),
-        noise_source: NoiseSource::Session,
+        noise_source: NoiseSource::Stated,
         span: Span::default(),
         angle_limit_deg: None,
         span_known: true,
