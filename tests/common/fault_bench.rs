@@ -15,6 +15,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use tokio_modbus::client::Reader;
 
 pub fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -438,33 +439,18 @@ impl Bench {
     /// Modbus only: the holding registers `run` (0) and `rate_setpoint` (i32 at 2, 0.0001 °/s)
     /// as the controller holds them, over a fresh connection of the test's own.
     pub fn modbus_commanded(&self) -> Result<(u16, f64), String> {
-        let addr = self.endpoints.modbus.unwrap();
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap();
-        rt.block_on(async {
-            use tokio_modbus::client::Reader;
-            let read = async {
-                let mut ctx = tokio_modbus::client::tcp::connect(addr)
-                    .await
-                    .map_err(|e| format!("connect {addr}: {e}"))?;
-                let run = ctx
-                    .read_holding_registers(0, 1)
-                    .await
-                    .map_err(|e| format!("read run: {e}"))?
-                    .map_err(|e| format!("exception: {e:?}"))?;
-                let w = ctx
-                    .read_holding_registers(2, 2)
-                    .await
-                    .map_err(|e| format!("read rate_setpoint: {e}"))?
-                    .map_err(|e| format!("exception: {e:?}"))?;
-                let raw = ((u32::from(w[0]) << 16) | u32::from(w[1])) as i32;
-                Ok((run[0], f64::from(raw) * 0.0001))
-            };
-            tokio::time::timeout(Duration::from_secs(5), read)
+        modbus_read(self.endpoints.modbus.unwrap(), async |ctx| {
+            let run = ctx
+                .read_holding_registers(0, 1)
                 .await
-                .unwrap_or_else(|_| Err(format!("no answer from {addr} in 5 s")))
+                .map_err(|e| format!("read run: {e}"))?
+                .map_err(|e| format!("exception: {e:?}"))?;
+            let w = ctx
+                .read_holding_registers(2, 2)
+                .await
+                .map_err(|e| format!("read rate_setpoint: {e}"))?
+                .map_err(|e| format!("exception: {e:?}"))?;
+            Ok((run[0], rate_from_words(&w)))
         })
     }
 
@@ -524,25 +510,39 @@ pub fn solve_json_with(session: &Path, extra: &[&str]) -> Result<serde_json::Val
 /// The measured rate (input register `rate`: i32 at 0, big word order, scale 0.0001 °/s, as
 /// the shipped Modbus file maps it), over a fresh connection of tokio-modbus's own client.
 pub fn modbus_rate_dps(addr: SocketAddr) -> Result<f64, String> {
+    modbus_read(addr, async |ctx| {
+        let w = ctx
+            .read_input_registers(0, 2)
+            .await
+            .map_err(|e| format!("read: {e}"))?
+            .map_err(|e| format!("exception: {e:?}"))?;
+        Ok(rate_from_words(&w))
+    })
+}
+
+/// An i32 rate in two registers, big word order, 0.0001 °/s per count (the shipped map).
+fn rate_from_words(w: &[u16]) -> f64 {
+    f64::from(((u32::from(w[0]) << 16) | u32::from(w[1])) as i32) * 0.0001
+}
+
+/// `read` over a fresh tokio-modbus TCP connection to `addr`, on a runtime of its own, given
+/// 5 s in all.
+fn modbus_read<T>(
+    addr: SocketAddr,
+    read: impl AsyncFnOnce(&mut tokio_modbus::client::Context) -> Result<T, String>,
+) -> Result<T, String> {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .unwrap();
     rt.block_on(async {
-        use tokio_modbus::client::Reader;
-        let read = async {
+        let session = async {
             let mut ctx = tokio_modbus::client::tcp::connect(addr)
                 .await
                 .map_err(|e| format!("connect {addr}: {e}"))?;
-            let w = ctx
-                .read_input_registers(0, 2)
-                .await
-                .map_err(|e| format!("read: {e}"))?
-                .map_err(|e| format!("exception: {e:?}"))?;
-            let raw = ((u32::from(w[0]) << 16) | u32::from(w[1])) as i32;
-            Ok(f64::from(raw) * 0.0001)
+            read(&mut ctx).await
         };
-        tokio::time::timeout(Duration::from_secs(5), read)
+        tokio::time::timeout(Duration::from_secs(5), session)
             .await
             .unwrap_or_else(|_| Err(format!("no answer from {addr} in 5 s")))
     })
