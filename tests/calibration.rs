@@ -190,18 +190,21 @@ fn bidirectional_sigma_is_at_the_noise_floor_for_the_total_time() {
     let amp = EARTH_RATE_RAD_PER_S * 28.2f64.to_radians().cos() * 30f64.to_radians().cos();
     let floor =
         2f64.sqrt() * arw_rad_per_sqrt_s(arw) / (amp * (2.0 * t_each).sqrt()) * ARCSEC_PER_RAD;
-    // The extra nuisance parameters (per-session bias and drift, the encoder harmonic) cost a
-    // few percent over two revolutions per direction.
+    // The extra nuisance parameters (per-session bias and drift, the encoder harmonics) cost a
+    // few percent over two revolutions per direction. The formal σ is widened a little more for
+    // the estimated ARW's own scatter (24 periodogram bins a session: ×1.07).
     assert!(
         (sd / floor - 1.0).abs() < 0.10,
         "MC σ {sd:.1}″ vs floor {floor:.1}″"
     );
     assert!(
-        (formal / floor - 1.0).abs() < 0.10,
+        (0.95..1.2).contains(&(formal / floor)),
         "formal σ {formal:.1}″ vs floor {floor:.1}″"
     );
+    // Honest: not below the scatter, and above it by no more than the widening and the
+    // estimate's spread.
     assert!(
-        (0.9..=1.1).contains(&(formal / sd)),
+        (0.95..=1.15).contains(&(formal / sd)),
         "formal {formal:.1}″ / MC {sd:.1}″"
     );
 }

@@ -1,7 +1,8 @@
 //! The GLS estimator: per-session preparation (span, noise, window), the joint fit over
 //! sessions, the η-iteration with estimated harmonics; and [`solve`], which picks the method.
 
-use super::noise::{arw_deg_per_sqrt_h, prior_diff_var};
+use super::noise::{arw_deg_per_sqrt_h, prior_diff_var, prior_white_term};
+use super::noise_spectrum::{self, SpectralNoise};
 use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work};
 use super::preprocess::Setup;
 use super::rows::Layout;
@@ -90,6 +91,8 @@ fn prepare<S: SampleSource>(
         } else {
             NoiseSource::Estimated
         },
+        noise_sigma_factor: 1.0,
+        walk_relative_sigma: None,
         span: Span::default(),
         span_known: true,
         angle_limit_deg: None,
@@ -106,9 +109,13 @@ fn prepare<S: SampleSource>(
             session: input.name.clone(),
             samples: span.n,
         })?;
-        let stats = residuals(input, &work, &layout, cal, &x)?;
-        match stats.estimate(q0) {
-            Some(est) => work.noise = est,
+        let series = residuals(input, &work, &layout, cal, &x)?;
+        match noise_spectrum::estimate(
+            &series,
+            prior_white_term(&input.meta, &work.setup),
+            span.revolutions(),
+        ) {
+            Some(est) => take_estimate(&mut work, &est),
             None => {
                 work.noise_source = NoiseSource::AssumedNone;
                 warnings.push(format!(
@@ -134,6 +141,13 @@ fn prepare<S: SampleSource>(
     }
     work.span = span;
     Ok(work)
+}
+
+/// Use an estimated noise level: the fit's noise, and how it widens the σ.
+fn take_estimate(work: &mut Work, est: &SpectralNoise) {
+    work.noise = est.noise;
+    work.noise_sigma_factor = est.sigma_factor;
+    work.walk_relative_sigma = Some(est.walk_relative_sigma);
 }
 
 /// Checks on a session's samples: enough of them, and no pulse resonance.
@@ -312,9 +326,13 @@ fn solve_gls<S: SampleSource>(
                 continue;
             }
             let xs = nj.local(&x, si);
-            let stats = residuals(input, work, &noise_layout, opts.calibration.as_ref(), &xs)?;
-            if let Some(est) = stats.estimate(work.noise.diff_var_rad2) {
-                work.noise = est;
+            let series = residuals(input, work, &noise_layout, opts.calibration.as_ref(), &xs)?;
+            if let Some(est) = noise_spectrum::estimate(
+                &series,
+                prior_white_term(&input.meta, &work.setup),
+                work.span.revolutions(),
+            ) {
+                take_estimate(work, &est);
             }
         }
     }
@@ -371,6 +389,13 @@ fn solve_gls<S: SampleSource>(
         }
     };
 
+    // An estimated noise level's own scatter widens every σ (noise_spectrum.rs): the widest
+    // session's factor.
+    let widen = works
+        .iter()
+        .map(|w| w.noise_sigma_factor)
+        .fold(1.0, f64::max);
+    let cov = cov * (widen * widen);
     let (azimuth_deg, sigma_arcsec, amplitude) = azimuth_from(&x, &cov);
     let mut sessions = Vec::new();
     for (si, ((input, work), (eq, span))) in inputs.iter().zip(&works).zip(&per_session).enumerate()
@@ -410,6 +435,10 @@ fn solve_gls<S: SampleSource>(
             residual_rms_arcsec: (rss / eq.rows.max(1) as f64).sqrt() * ARCSEC_PER_RAD,
             noise: NoiseLevels {
                 arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(work.noise.arw_var_rad2_per_s),
+                arw_sigma_deg_per_sqrt_h: work.walk_relative_sigma.map(|rel| {
+                    // ARW ∝ √w: half the walk variance's relative σ.
+                    0.5 * rel * arw_deg_per_sqrt_h(work.noise.arw_var_rad2_per_s)
+                }),
                 quantization_sigma_arcsec: work.noise.diff_var_rad2.sqrt() * ARCSEC_PER_RAD,
                 source: work.noise_source,
             },

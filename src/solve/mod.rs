@@ -10,7 +10,8 @@
 //!   directions, the encoder's harmonics 1..=[`DEFAULT_HARMONICS`] (or as many as asked, up to
 //!   [`MAX_HARMONICS`]) are estimated with the azimuth.
 //!
-//! Everything streams: memory is O(1) in the number of samples; a session file is read once per
+//! Everything streams: memory is O(1) in the number of samples (an estimated noise holds at
+//! most 2^19 residuals, 4 MB); a session file is read once per
 //! pass: 2 for one session whose ARW is known (span, fit), 3 when it is estimated (fit,
 //! residuals, fit), and for a joint CW+CCW solve with estimated noise 6 per session (those 2,
 //! a joint fit with 8 harmonics and its residuals for the noise, then the fit and its
@@ -32,8 +33,8 @@
 //! |---|---|
 //! | `options.rs`, `solution.rs`, `error.rs` | the public types: what to solve ([`SolveOptions`], [`SessionInput`], [`MAX_HARMONICS`]), what comes back ([`Solution`], and how it is assembled from the fitted parameters), why it fails ([`SolveError`]) |
 //! | `estimator.rs`, `paper.rs`, `live.rs` | [`solve`] and the GLS estimator (per-session span, noise and window; the joint fit; the η-iteration with harmonics); [`Method::Paper`]; [`LiveEstimate`] |
-//! | `passes.rs`, `split.rs`, `lanes.rs` | one pass over a session (window, rows, what consumes them: accumulator, residual statistics, residual profile); the same pass over in-memory samples in chunks on two threads; four chunks side by side in AVX2 lanes |
-//! | `span.rs`, `noise.rs` | a pass's extent and the whole-revolution window; noise levels (the prior white term, the ARW from residual block variances) |
+//! | `passes.rs`, `split.rs`, `lanes.rs` | one pass over a session (window, rows, what consumes them: accumulator, residual series, residual profile); the same pass over in-memory samples in chunks on two threads; four chunks side by side in AVX2 lanes |
+//! | `span.rs`, `noise.rs`, `noise_spectrum.rs` | a pass's extent and the whole-revolution window; noise levels (the prior white term; the ARW estimated from the residual spectrum near the table frequency, robust to the counter's deterministic pattern) |
 //! | `rows.rs`, `preprocess.rs` | the GLS regressor rows (which columns, and the row builder); the setup constants and the eq. (5) increments |
 //! | `outliers.rs`, `outliers/checked.rs` | the gross-outlier scan of a session ([`scan_outliers`]: rows far beyond the per-sample noise, time steps off the sampling grid) and its repair ([`Repaired`]); a solve that scans in its own first pass and refuses or repairs ([`solve_checked`]) |
 //! | `whitening.rs` | the `L D Lᵀ` whitening accumulator, its normal equations, the exact merge of chunks, their solve |
@@ -46,6 +47,7 @@ mod estimator;
 mod lanes;
 mod live;
 mod noise;
+mod noise_spectrum;
 mod options;
 mod outliers;
 mod paper;

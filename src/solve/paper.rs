@@ -106,6 +106,7 @@ pub(super) fn solve_paper<S: SampleSource>(
         residual_rms_arcsec: s2.sqrt() * ARCSEC_PER_RAD,
         noise: NoiseLevels {
             arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(s2 / mean_dt),
+            arw_sigma_deg_per_sqrt_h: None,
             quantization_sigma_arcsec: 0.0,
             source: NoiseSource::PaperWhite,
         },

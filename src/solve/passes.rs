@@ -1,8 +1,8 @@
 //! One pass over a session: samples through the window, into rows, into a consumer (the
-//! whitening accumulator, residual statistics, the residual profile). The per-sample step and
+//! whitening accumulator, the residual series, the residual profile). The per-sample step and
 //! the row feed the hot loops pull from live here.
 
-use super::noise::ResidualStats;
+use super::noise_spectrum::ResidualSeries;
 use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::rows::{Layout, RowBuilder, RowState};
 use super::span::Span;
@@ -19,6 +19,10 @@ pub(super) struct Work {
     pub(super) setup: Setup,
     pub(super) noise: IncrementNoise,
     pub(super) noise_source: NoiseSource,
+    /// How an estimated noise level widens the azimuth σ for its own scatter (1 otherwise).
+    pub(super) noise_sigma_factor: f64,
+    /// Relative 1σ of an estimated walk variance (`None` when not estimated).
+    pub(super) walk_relative_sigma: Option<f64>,
     pub(super) span: Span,
     /// Sample-count limit of the window (whole revolutions), if trimming.
     pub(super) angle_limit_deg: Option<f64>,
@@ -71,7 +75,7 @@ pub(super) enum PassKind<'a> {
 
 pub(super) enum PassOutput {
     Equations(NormalEquations),
-    Residuals(ResidualStats),
+    Residuals(ResidualSeries),
     Profile(Vec<(f64, f64)>),
 }
 
@@ -123,7 +127,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
             PassOutput::Equations(acc.equations())
         }
         PassKind::Residuals { x } => {
-            let mut stats = ResidualStats::new();
+            let mut stats = ResidualSeries::new();
             pass.run(&input.source, |v, dt, _| {
                 let mut r = v[M - 1];
                 for j in 0..M - 1 {
@@ -661,14 +665,14 @@ pub(super) fn accumulate<S: SampleSource>(
     }
 }
 
-/// A residual pass against `x`: the residual statistics.
+/// A residual pass against `x`: the increment residuals, for the noise estimate.
 pub(super) fn residuals<S: SampleSource>(
     input: &SessionInput<S>,
     work: &Work,
     layout: &Layout,
     compensation: Option<&EncoderError>,
     x: &DVector<f64>,
-) -> Result<ResidualStats, SolveError> {
+) -> Result<ResidualSeries, SolveError> {
     match run_pass(input, work, layout, compensation, PassKind::Residuals { x })? {
         (PassOutput::Residuals(r), _) => Ok(r),
         _ => Err(SolveError::Internal("wrong pass")),

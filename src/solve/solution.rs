@@ -12,6 +12,8 @@ use serde::Serialize;
 pub struct NoiseLevels {
     /// Angle random walk, °/√h.
     pub arw_deg_per_sqrt_h: f64,
+    /// 1σ of an estimated ARW, °/√h (`None` when the ARW was not estimated).
+    pub arw_sigma_deg_per_sqrt_h: Option<f64>,
     /// 1σ of the differenced white term (quantization + encoder noise), arcsec. Pure counter
     /// quantization gives Q/√12.
     pub quantization_sigma_arcsec: f64,
@@ -25,7 +27,7 @@ pub struct NoiseLevels {
 pub enum NoiseSource {
     /// The ARW the session states (the white term always comes from the metadata).
     Stated,
-    /// The ARW estimated from the residuals of a first fit.
+    /// The ARW estimated from a first fit's residual spectrum near the table frequency.
     Estimated,
     /// Too few samples to estimate the ARW: none assumed (σ is then optimistic).
     AssumedNone,

@@ -1,7 +1,6 @@
 //! Unit tests of the passes: row feeds, split passes against one pass, residual sums, the
 //! live estimate and the noise estimate. Fixtures come from the simulator.
 
-use super::noise::ResidualStats;
 use super::passes::{accumulate_rows, Feed, RowPass, Work};
 use super::preprocess::Setup;
 use super::rows::Layout;
@@ -10,7 +9,6 @@ use super::split::{accumulate_split, ChunkSetup, Split};
 use super::whitening::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::{solve, LiveEstimate, NoiseSource, SessionInput, SolveOptions};
 use crate::session::Sample;
-use rand::{Rng, SeedableRng};
 
 /// All rows of a pass, through the portable `fill` or the four-lane one.
 fn rows_of<const M: usize, const P: usize>(
@@ -85,6 +83,8 @@ fn four_lane_rows_match_row_by_row() {
                 diff_var_rad2: 1.0,
             },
             noise_source: NoiseSource::Stated,
+            noise_sigma_factor: 1.0,
+            walk_relative_sigma: None,
             span: Span::default(),
             angle_limit_deg: limit_deg,
             span_known: true,
@@ -111,6 +111,8 @@ fn test_work(
         setup: Setup::from_meta(&sc.session_meta()),
         noise,
         noise_source: NoiseSource::Stated,
+        noise_sigma_factor: 1.0,
+        walk_relative_sigma: None,
         span: Span::default(),
         angle_limit_deg,
         span_known: true,
@@ -455,33 +457,4 @@ fn live_estimate_converges_to_the_solve() {
         sol.azimuth_deg
     );
     assert!((sigma / sol.azimuth_sigma_arcsec - 1.0).abs() < 1e-6);
-}
-
-/// Residuals made of white noise (variance s per sample) plus differenced white noise
-/// (variance q): the block-variance estimate recovers s.
-#[test]
-fn noise_estimate_separates_random_walk_from_quantization() {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-    for (s, q) in [
-        (7.6e-16f64, 4.26e-13f64),
-        (1e-14, 4.26e-13),
-        (0.0, 4.26e-13),
-    ] {
-        let mut stats = ResidualStats::new();
-        let mut e_prev: f64 = rng.sample(rand_distr::StandardNormal);
-        for _ in 0..600_000 {
-            let w: f64 = rng.sample(rand_distr::StandardNormal);
-            let e: f64 = rng.sample(rand_distr::StandardNormal);
-            let r = w * f64::sqrt(s) + (e - e_prev) * q.sqrt();
-            e_prev = e;
-            stats.push(r, 0.001);
-        }
-        let est = stats.estimate(q).unwrap();
-        let s_est = est.arw_var_rad2_per_s * 0.001;
-        if s > 0.0 {
-            assert!((s_est / s - 1.0).abs() < 0.3, "s {s_est} vs {s}");
-        } else {
-            assert!(s_est < 2e-17, "s {s_est}");
-        }
-    }
 }

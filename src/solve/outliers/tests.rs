@@ -300,6 +300,8 @@ fn equations(sc: &Scenario, s: &[Sample], t_origin: Option<f64>) -> NormalEquati
         setup: crate::solve::preprocess::Setup::from_meta(&sc.session_meta()),
         noise: noise_of(sc),
         noise_source: NoiseSource::Stated,
+        noise_sigma_factor: 1.0,
+        walk_relative_sigma: None,
         span: Span::default(),
         angle_limit_deg: None,
         span_known: true,

@@ -1,0 +1,424 @@
+//! The angle random walk estimated from the residual spectrum near the table frequency.
+//!
+//! A fit's increment residuals have the spectrum `S(f) = w + q·g(f)`, `g = 2 − 2cos(2πfΔt)`:
+//! `w` (rad²) the walk over one row, white in increments; `q` (rad²) the differenced white term
+//! (quantization, encoder reading). The azimuth comes from the residual near the table
+//! frequency `f_t` (bin `R` of the record's periodogram, `R` the revolutions), so what makes its
+//! σ honest is `S` there. The walk is therefore estimated from the periodogram bins around `R`
+//! (`R/3` to `3R`, at least [`MIN_BINS`] of them), not from the whole record:
+//!
+//! - **Not a Gaussian likelihood over all frequencies.** The counter's quantization error is
+//!   deterministic: a pattern of spectral lines, not `q·g`. An exact likelihood (REML) over the
+//!   whole record took the lines for walk (σ > 1° on a noise-free 72-s run at L = 0) or the
+//!   pattern's shortfall against `q·g` for the walk's absence (ARW 20–25 % low).
+//! - **A median, not a mean.** The bins' `P_j / S_j` are exponential with mean 1 where the
+//!   model holds; `w` solves `median_j P_j/(w + q·g_j) = E[median of M exponentials]`. Lines
+//!   (encoder harmonics, the counter's pattern) fill a few bins and do not move the median;
+//!   the bins at the fitted harmonics `k·R` (`k ≤` [`EXCLUDED_HARMONICS`]) are left out.
+//! - **What it measures is the error power, whatever its source.** A weak walk shuffles the
+//!   counter's pattern into noise near `f_t` (at 0.00003 °/√h the residual there is ~15× the
+//!   walk): that error is real, it is in the azimuth, and the estimate includes it.
+//!
+//! The estimate's own scatter (`var ŵ/ŵ² ≈ 2.08/Σa_j²`, `a_j` the walk's share of bin `j`) is
+//! carried into the azimuth σ as a Student-t widening: `ν = Σa_j²/1.04` degrees of freedom,
+//! the σ times `√(1 + a_R·2/(ν − 2))` ([`SpectralNoise::sigma_factor`]).
+//!
+//! **Long records** are held at most [`MAX_RESIDUALS`] rows: beyond it consecutive residuals
+//! are summed in pairs (the walk over the pair, the quantization errors at its two ends, the
+//! same model), which gives up only frequencies far above `f_t`.
+
+use super::whitening::IncrementNoise;
+use rustfft::num_complex::Complex;
+use rustfft::FftPlanner;
+
+/// Most residuals held (4 MB); a longer record is summed in pairs, then fours… (module doc).
+pub(super) const MAX_RESIDUALS: usize = 1 << 19;
+/// Fewest periodogram bins the walk is estimated from.
+pub(super) const MIN_BINS: usize = 24;
+/// The band around the table frequency's bin `R`: `R/BAND` to `R·BAND`.
+const BAND: f64 = 3.0;
+/// Harmonics `k·R` (`k = 1..=`) whose bins are left out: the fitted Earth term at `k = 1` and
+/// encoder-harmonic lines above it.
+pub(super) const EXCLUDED_HARMONICS: usize = 8;
+/// Fewest residual rows to estimate from.
+const MIN_ROWS: usize = 4 * MIN_BINS;
+
+/// A fit's increment residuals (rad), in order, summed in pairs whenever they pass
+/// [`MAX_RESIDUALS`].
+#[derive(Debug, Default)]
+pub(super) struct ResidualSeries {
+    r: Vec<f64>,
+    /// Rows per held residual.
+    stride: usize,
+    pending: f64,
+    fill: usize,
+    rows: u64,
+    dt_sum_s: f64,
+}
+
+impl ResidualSeries {
+    pub(super) fn new() -> Self {
+        ResidualSeries {
+            stride: 1,
+            ..Default::default()
+        }
+    }
+
+    /// One row's residual `r` (rad) over its interval `dt` (s).
+    #[inline]
+    pub(super) fn push(&mut self, r: f64, dt: f64) {
+        self.rows += 1;
+        self.dt_sum_s += dt;
+        self.pending += r;
+        self.fill += 1;
+        if self.fill == self.stride {
+            self.r.push(self.pending);
+            self.pending = 0.0;
+            self.fill = 0;
+            if self.r.len() >= MAX_RESIDUALS {
+                self.halve();
+            }
+        }
+    }
+
+    fn halve(&mut self) {
+        let pairs = self.r.len() / 2;
+        for i in 0..pairs {
+            self.r[i] = self.r[2 * i] + self.r[2 * i + 1];
+        }
+        // An odd last residual waits for its partner in `pending`.
+        if self.r.len() % 2 == 1 {
+            self.pending += self.r[self.r.len() - 1];
+            self.fill += self.stride;
+        }
+        self.r.truncate(pairs);
+        self.stride *= 2;
+    }
+}
+
+/// The differenced white term a session's metadata implies, rad².
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct WhiteTerm {
+    /// All of it: counter quantization `Q²/12`, encoder resolution and reading noise.
+    pub(super) q_rad2: f64,
+    /// Its random part (the encoder's reading noise); the quantizations are deterministic.
+    pub(super) random_rad2: f64,
+}
+
+/// The estimate and what it rests on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct SpectralNoise {
+    pub(super) noise: IncrementNoise,
+    /// Relative 1σ of the estimated walk variance (0 when none was found).
+    pub(super) walk_relative_sigma: f64,
+    /// Periodogram bins used.
+    pub(super) bins: usize,
+    /// How much wider the azimuth σ is for the estimate's own scatter (≥ 1).
+    pub(super) sigma_factor: f64,
+}
+
+/// Estimate the noise from `series`, given the white term the session's metadata implies
+/// (`prior.q_rad2`, rad²: counter quantization and encoder terms) and the record's
+/// `revolutions`. The white term is raised to the level of the spectrum's upper half when that
+/// is higher (an encoder noise the session does not state). `None` when there are too few rows.
+pub(super) fn estimate(
+    series: &ResidualSeries,
+    prior: WhiteTerm,
+    revolutions: f64,
+) -> Option<SpectralNoise> {
+    let r = &series.r;
+    let n = r.len();
+    if n < MIN_ROWS || series.rows == 0 {
+        return None;
+    }
+    let mean_dt_s = series.dt_sum_s / series.rows as f64;
+    let stride = series.stride as f64;
+    let power = periodogram(r);
+    let half = n / 2;
+    let g = |j: usize| 2.0 - 2.0 * (std::f64::consts::TAU * j as f64 / n as f64).cos();
+
+    // The white term: the metadata's, or the spectrum's upper half where that is higher.
+    let upper: Vec<f64> = (half / 2 + 1..=half).map(|j| power[j] / g(j)).collect();
+    let q_upper = median(&upper) / median_of_exponentials(upper.len());
+    let q = prior.q_rad2.max(q_upper);
+    // Near the table frequency only the random part of it is there: the counter's and the
+    // encoder's quantization are deterministic patterns with ~no power at low frequency (a
+    // noise-free 10-min run: 6 % of q·g there); subtracting all of q·g would take the walk
+    // for less than it is (by half at 0.00003 °/√h, by 5× on a 36-s run).
+    let q_random = prior.random_rad2 + (q_upper - prior.q_rad2).max(0.0);
+
+    // The band, then narrowed to where the quantization's deterministic part stays under a
+    // quarter of the walk (at 10 Hz sampling that part is no longer ~0 at 3R).
+    let q_det = q - q_random;
+    let mut bins = band_bins(half, revolutions.abs(), |_| true);
+    if bins.len() < MIN_BINS {
+        return None;
+    }
+    let mut w = walk_of(&power, &bins, |j| q_random * g(j));
+    for _ in 0..3 {
+        let narrowed = band_bins(half, revolutions.abs(), |j| {
+            q_det * g(j) <= DETERMINISTIC_SHARE * w
+        });
+        if narrowed == bins {
+            break;
+        }
+        bins = narrowed;
+        w = walk_of(&power, &bins, |j| q_random * g(j));
+    }
+    let pj: Vec<f64> = bins.iter().map(|&j| power[j]).collect();
+    let gj: Vec<f64> = bins.iter().map(|&j| q_random * g(j)).collect();
+
+    tracing::debug!(
+        w,
+        q,
+        q_random,
+        bins = bins.len(),
+        first = bins[0],
+        last = bins[bins.len() - 1],
+        median_power = median(&pj),
+        median_qg = median(&gj),
+        n,
+        "walk from the residual spectrum"
+    );
+    // The estimate's scatter and the σ widening it implies (module doc).
+    let share = |qg: f64| if w > 0.0 { w / (w + qg) } else { 0.0 };
+    let info: f64 = gj.iter().map(|&qg| share(qg).powi(2)).sum();
+    let walk_relative_sigma = if w > 0.0 {
+        (2.0 * MEDIAN_VARIANCE / info).sqrt()
+    } else {
+        0.0
+    };
+    let nu = (info / MEDIAN_VARIANCE).max(2.5);
+    let g_table = g(revolutions.abs().round().max(1.0) as usize);
+    let share_at_table = share(q * g_table);
+    let sigma_factor = (1.0 + share_at_table * 2.0 / (nu - 2.0)).sqrt();
+    // The fit's model `w + q·g` holds all of q, also its deterministic part, which is not
+    // there near the table frequency: its walk is what makes the model's spectrum at the table
+    // bin the one measured (the σ follows that spectrum).
+    let w_fit = (w - q_det * g_table).max(0.0);
+
+    Some(SpectralNoise {
+        noise: IncrementNoise {
+            arw_var_rad2_per_s: w_fit / stride / mean_dt_s,
+            diff_var_rad2: q,
+        },
+        walk_relative_sigma,
+        bins: bins.len(),
+        sigma_factor,
+    })
+}
+
+/// Half the relative variance of `ŵ` per unit of `Σa_j²`: `var(ŵ)/ŵ² = 2·MEDIAN_VARIANCE/Σa_j²`.
+/// A median of `M` independent exponentials of mean `S` scatters by `var = S²/M`, so by
+/// `1/(M ln²2)` relative to its value `S ln 2`; the taper's bins are not independent, its
+/// equivalent noise bandwidth [`TAPER_BINS`] counts as one.
+const MEDIAN_VARIANCE: f64 = TAPER_BINS / (2.0 * std::f64::consts::LN_2 * std::f64::consts::LN_2);
+/// Equivalent noise bandwidth of the Hann taper, bins.
+const TAPER_BINS: f64 = 1.5;
+
+/// The walk `w` (rad² per held residual) that solves `median_j P_j/(w + qg(j)) = E[median]`
+/// over `bins` of `power`; 0 when the bins hold no more than `qg`.
+fn walk_of(power: &[f64], bins: &[usize], qg: impl Fn(usize) -> f64) -> f64 {
+    let pj: Vec<f64> = bins.iter().map(|&j| power[j]).collect();
+    let gj: Vec<f64> = bins.iter().map(|&j| qg(j)).collect();
+    let target = median_of_exponentials(bins.len());
+    let ratio_median = |w: f64| -> f64 {
+        let v: Vec<f64> = pj.iter().zip(&gj).map(|(p, qg)| p / (w + qg)).collect();
+        median(&v)
+    };
+    if ratio_median(0.0) <= target {
+        return 0.0;
+    }
+    // The median ratio falls as w grows: bracket, then bisect.
+    let mut hi = median(&pj).max(f64::MIN_POSITIVE);
+    while ratio_median(hi) > target {
+        hi *= 2.0;
+    }
+    let mut lo = 0.0;
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if ratio_median(mid) > target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+        if hi - lo <= 1e-12 * hi {
+            break;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// Most of the walk the quantization's deterministic part `q_det·g` may reach in a bin used.
+const DETERMINISTIC_SHARE: f64 = 0.25;
+
+/// The bins `R/BAND ..= R·BAND` (of `1..=half`) that `keep` accepts, without the fitted
+/// harmonics' bins, widened to the [`MIN_BINS`] nearest `R` (in log frequency) when the band
+/// holds fewer.
+fn band_bins(half: usize, revolutions: f64, keep: impl Fn(usize) -> bool) -> Vec<usize> {
+    let r = revolutions.max(1.0);
+    // A line at k·R (the taper spreads it one bin each side).
+    let excluded =
+        |j: usize| (1..=EXCLUDED_HARMONICS).any(|k| (j as f64 - k as f64 * r).abs() < 1.5);
+    let allowed = (1..=half).filter(|&j| !excluded(j));
+    let band: Vec<usize> = allowed
+        .clone()
+        .filter(|&j| (j as f64) >= r / BAND && (j as f64) <= r * BAND && keep(j))
+        .collect();
+    if band.len() >= MIN_BINS {
+        return band;
+    }
+    let mut all: Vec<usize> = allowed.collect();
+    all.sort_by(|a, b| {
+        let da = (*a as f64 / r).ln().abs();
+        let db = (*b as f64 / r).ln().abs();
+        da.total_cmp(&db)
+    });
+    all.truncate(MIN_BINS);
+    all.sort_unstable();
+    all
+}
+
+/// `|DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h` a Hann taper: white increments of variance `v`
+/// have `E = v` in every bin. The taper takes the record's ends to 0: untapered, the counter's
+/// quantization at the two ends (`e_n − e_0`, up to a pulse) puts a flat floor under every bin
+/// (on a noise-free 10-min run, 12× the spectrum there), and its steep rise to high frequency
+/// leaks down through the rectangular window's sidelobes.
+fn periodogram(r: &[f64]) -> Vec<f64> {
+    let n = r.len();
+    let taper = |i: usize| {
+        let s = (std::f64::consts::PI * (i as f64 + 0.5) / n as f64).sin();
+        s * s
+    };
+    let mut norm = 0.0;
+    let mut buf: Vec<Complex<f64>> = r
+        .iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            let h = taper(i);
+            norm += h * h;
+            Complex::new(x * h, 0.0)
+        })
+        .collect();
+    FftPlanner::new().plan_fft_forward(n).process(&mut buf);
+    buf[..=n / 2].iter().map(|c| c.norm_sqr() / norm).collect()
+}
+
+/// Median of `v` (the mean of the two middle values when `v.len()` is even); 0 when empty.
+fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut s = v.to_vec();
+    let m = s.len() / 2;
+    let (_, hi, _) = s.select_nth_unstable_by(m, f64::total_cmp);
+    let hi = *hi;
+    if v.len() % 2 == 1 {
+        hi
+    } else {
+        let lo = s[..m].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lo + hi)
+    }
+}
+
+/// Expected median of `m` exponential variables of mean 1 (order statistics: the k-th
+/// smallest has mean `Σ_{i<k} 1/(m − i)`); → ln 2 for large `m`.
+fn median_of_exponentials(m: usize) -> f64 {
+    if m == 0 {
+        return std::f64::consts::LN_2;
+    }
+    let order = |k: usize| (0..k).map(|i| 1.0 / (m - i) as f64).sum::<f64>();
+    if m % 2 == 1 {
+        order(m.div_ceil(2))
+    } else {
+        0.5 * (order(m / 2) + order(m / 2 + 1))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// White walk increments (variance `w`) plus differenced white noise (variance `q`): the
+    /// estimate recovers `w` within its stated scatter, and finds none when there is none.
+    #[test]
+    fn recovers_a_white_walk_beside_differenced_noise() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let q: f64 = 4.26e-13;
+        for (w, revolutions) in [
+            (7.6e-16f64, 17.0f64),
+            (1e-14, 17.0),
+            (7.6e-16, 1.0),
+            (0.0, 17.0),
+        ] {
+            let mut errs = Vec::new();
+            for _ in 0..12 {
+                let mut series = ResidualSeries::new();
+                let mut e_prev: f64 = rng.sample(rand_distr::StandardNormal);
+                for _ in 0..612_000 {
+                    let a: f64 = rng.sample(rand_distr::StandardNormal);
+                    let e: f64 = rng.sample(rand_distr::StandardNormal);
+                    series.push(a * w.sqrt() + (e - e_prev) * q.sqrt(), 0.001);
+                    e_prev = e;
+                }
+                let white = WhiteTerm {
+                    q_rad2: q,
+                    random_rad2: q,
+                };
+                let est = estimate(&series, white, revolutions).unwrap();
+                let w_est = est.noise.arw_var_rad2_per_s * 0.001;
+                assert!((est.noise.diff_var_rad2 / q - 1.0).abs() < 0.05);
+                if w > 0.0 {
+                    errs.push((w_est / w - 1.0) / est.walk_relative_sigma);
+                } else {
+                    // Below the differenced noise at the band's top.
+                    let top = 2.0 - 2.0 * (std::f64::consts::TAU * 51.0 / 612_000.0).cos();
+                    assert!(w_est < q * top, "{w_est}");
+                }
+            }
+            if w > 0.0 {
+                let rms = (errs.iter().map(|z| z * z).sum::<f64>() / errs.len() as f64).sqrt();
+                let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+                assert!(
+                    (0.5..1.6).contains(&rms),
+                    "w {w} R {revolutions}: rms z {rms}"
+                );
+                assert!(mean.abs() < 0.8, "w {w} R {revolutions}: mean z {mean}");
+            }
+        }
+    }
+
+    /// Pair-summing keeps every residual's contribution and halves the count.
+    #[test]
+    fn long_series_are_summed_in_pairs() {
+        let mut s = ResidualSeries::new();
+        let n = MAX_RESIDUALS * 3 + 7;
+        for i in 0..n {
+            s.push((i % 5) as f64, 0.001);
+        }
+        let total: f64 = (0..n).map(|i| (i % 5) as f64).sum();
+        assert_eq!(s.stride, 4);
+        assert!(s.r.len() < MAX_RESIDUALS);
+        assert_eq!(s.r.iter().sum::<f64>() + s.pending, total);
+        assert_eq!(s.rows, n as u64);
+    }
+
+    #[test]
+    fn median_of_exponentials_matches_its_limit() {
+        assert!((median_of_exponentials(1) - 1.0).abs() < 1e-12);
+        assert!((median_of_exponentials(2) - 1.0).abs() < 1e-12);
+        assert!((median_of_exponentials(100_001) - std::f64::consts::LN_2).abs() < 1e-4);
+    }
+
+    #[test]
+    fn the_band_leaves_out_the_harmonics() {
+        let b = band_bins(300_000, 17.0, |_| true);
+        assert!(b.len() >= MIN_BINS);
+        assert!(!b.contains(&16) && !b.contains(&18) && !b.contains(&35) && b.contains(&32));
+        assert!(b.iter().all(|&j| (6..=51).contains(&j)));
+        let short = band_bins(18_000, 1.0, |_| true);
+        assert_eq!(short.len(), MIN_BINS);
+        assert!(short.iter().all(|&j| j > 9));
+    }
+}
