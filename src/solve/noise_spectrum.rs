@@ -12,16 +12,20 @@
 //!   whole record took the lines for walk (σ > 1° on a noise-free 72-s run at L = 0) or the
 //!   pattern's shortfall against `q·g` for the walk's absence (ARW 20–25 % low).
 //! - **A median, not a mean.** The bins' `P_j / S_j` are exponential with mean 1 where the
-//!   model holds; `w` solves `median_j P_j/(w + q·g_j) = E[median of M exponentials]`. Lines
+//!   model holds; `w` solves `median_j P_j/(w + q_r·g_j) = E[median of M exponentials]`. Lines
 //!   (encoder harmonics, the counter's pattern) fill a few bins and do not move the median;
-//!   the bins at the fitted harmonics `k·R` (`k ≤` [`EXCLUDED_HARMONICS`]) are left out.
-//! - **What it measures is the error power, whatever its source.** A weak walk shuffles the
-//!   counter's pattern into noise near `f_t` (at 0.00003 °/√h the residual there is ~15× the
-//!   walk): that error is real, it is in the azimuth, and the estimate includes it.
+//!   the bins at the fitted harmonics `k·R ± 1` (`k ≤` [`EXCLUDED_HARMONICS`]) are left out.
+//! - **Only the random part of q (`q_r`) is subtracted** there: the quantization patterns have
+//!   almost no power near `f_t` (6 % of `q·g` on a noise-free 10-min run). Where they do (10 Hz
+//!   sampling), the band stops where their `q·g` passes a quarter of the walk. The fit's walk
+//!   is then `ŵ − q_det·g(R)`, so that the model's spectrum at the table bin is the measured one.
+//! - **A Hann taper**: untapered, the counter's error at the record's two ends lays a flat
+//!   floor under every bin (noise-free 10-min runs came out at 0.00009 °/√h).
 //!
-//! The estimate's own scatter (`var ŵ/ŵ² ≈ 2.08/Σa_j²`, `a_j` the walk's share of bin `j`) is
-//! carried into the azimuth σ as a Student-t widening: `ν = Σa_j²/1.04` degrees of freedom,
-//! the σ times `√(1 + a_R·2/(ν − 2))` ([`SpectralNoise::sigma_factor`]).
+//! The estimate's own scatter (`var ŵ/ŵ² ≈ 3.12/Σa_j²`, `a_j` the walk's share of bin `j`, the
+//! taper's 1.5 bins counted as one) is carried into the azimuth σ as a Student-t widening:
+//! `ν = Σa_j²/1.56` degrees of freedom, the σ times `√(1 + a_R·2/(ν − 2))`
+//! ([`SpectralNoise::sigma_factor`]).
 //!
 //! **Long records** are held at most [`MAX_RESIDUALS`] rows: beyond it consecutive residuals
 //! are summed in pairs (the walk over the pair, the quantization errors at its two ends, the
@@ -282,8 +286,8 @@ fn band_bins(half: usize, revolutions: f64, keep: impl Fn(usize) -> bool) -> Vec
 /// `|DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h` a Hann taper: white increments of variance `v`
 /// have `E = v` in every bin. The taper takes the record's ends to 0: untapered, the counter's
 /// quantization at the two ends (`e_n − e_0`, up to a pulse) puts a flat floor under every bin
-/// (on a noise-free 10-min run, 12× the spectrum there), and its steep rise to high frequency
-/// leaks down through the rectangular window's sidelobes.
+/// (noise-free 10-min runs: an ARW of 0.00009 °/√h, none there), and its steep rise to high
+/// frequency leaks down through the rectangular window's sidelobes.
 fn periodogram(r: &[f64]) -> Vec<f64> {
     let n = r.len();
     let taper = |i: usize| {
