@@ -1,7 +1,7 @@
 //! The GLS estimator: per-session preparation (span, noise, window), the joint fit over
 //! sessions, the η-iteration with estimated harmonics; and [`solve`], which picks the method.
 
-use super::noise::{arw_deg_per_sqrt_h, prior_diff_var, prior_white_term};
+use super::noise::{arw_deg_per_sqrt_h, prior_white_term};
 use super::noise_spectrum::{self, SpectralNoise};
 use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work};
 use super::preprocess::Setup;
@@ -75,7 +75,8 @@ fn prepare<S: SampleSource>(
     warnings: &mut Vec<String>,
 ) -> Result<Work, SolveError> {
     let setup = Setup::from_meta(&input.meta);
-    let q0 = prior_diff_var(&input.meta, &setup);
+    let white = prior_white_term(&input.meta, &setup);
+    let q0 = white.q_rad2;
     let known_arw = input.meta.rlg.angle_random_walk_deg_per_sqrt_h;
     let prior = IncrementNoise {
         arw_var_rad2_per_s: known_arw
@@ -110,11 +111,7 @@ fn prepare<S: SampleSource>(
             samples: span.n,
         })?;
         let series = residuals(input, &work, &layout, cal, &x)?;
-        match noise_spectrum::estimate(
-            &series,
-            prior_white_term(&input.meta, &work.setup),
-            span.revolutions(),
-        ) {
+        match noise_spectrum::estimate(&series, white, span.revolutions()) {
             Some(est) => take_estimate(&mut work, &est),
             None => {
                 work.noise_source = NoiseSource::AssumedNone;
