@@ -17,12 +17,17 @@
 //! decreasing angles) and the RLG pulses counted over (t_{i−1}, t_i] (row 0: 0), the paper's
 //! Gy_i. Optional keys northbench adds are documented on each field below.
 
-use crate::input::{check_latitude, check_range, read_toml, InputError};
-use crate::model::{EncoderError, Mount, Site};
+use crate::input::InputError;
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
+
+mod meta;
+pub use meta::{
+    CharacterizationMeta, EncoderMeta, RlgMeta, RunMeta, SamplingMeta, SessionMeta, SiteMeta,
+    TiltMeta, TiltSource, MAX_TILT_ARCSEC,
+};
 
 /// Name of the metadata file in a session directory.
 pub const SESSION_FILE: &str = "session.toml";
@@ -40,224 +45,6 @@ pub struct Sample {
     pub angle_deg: f64,
     /// RLG pulses counted over (t_{i−1}, t_i]; 0 on the first row.
     pub counts: i64,
-}
-
-/// `session.toml`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SessionMeta {
-    pub site: SiteMeta,
-    pub rlg: RlgMeta,
-    pub sampling: SamplingMeta,
-    /// Optional: what is known about the encoder.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub encoder: Option<EncoderMeta>,
-    /// Optional: how the session came about.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub run: Option<RunMeta>,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SiteMeta {
-    /// Latitude L, degrees, north positive.
-    pub latitude_deg: f64,
-    /// Optional: the known azimuth φ of the turntable zero reference, degrees (the truth for
-    /// simulated sessions; a surveyed value at a bench).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub reference_azimuth_deg: Option<f64>,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RlgMeta {
-    /// Scale factor Q, arcsec per pulse.
-    pub scale_factor_arcsec_per_pulse: f64,
-    /// Sensitive-axis elevation θ above the table plane, degrees.
-    pub sensitive_axis_elevation_deg: f64,
-    /// Optional: encoder angle ψ of the sensitive axis' horizontal projection, degrees (0).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub axis_azimuth_offset_deg: Option<f64>,
-    /// Optional: width of the hardware up/down counter, bits.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub counter_width_bits: Option<u32>,
-    /// Optional: angle random walk N, °/√h. When absent the solver estimates it from the data.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub angle_random_walk_deg_per_sqrt_h: Option<f64>,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SamplingMeta {
-    /// Nominal sample period Δt, s. The solver uses the actual time stamps.
-    pub period_s: f64,
-}
-
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EncoderMeta {
-    /// Optional: encoder resolution (one count), arcsec.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub resolution_arcsec: Option<f64>,
-    /// Optional: white encoder reading noise, 1σ, arcsec.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub noise_arcsec: Option<f64>,
-    /// Optional: the encoder periodic error applied (simulated sessions: the truth).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub simulated_error: Option<EncoderError>,
-}
-
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RunMeta {
-    /// Who wrote the session: `"simulate"`, `"run"`, …
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub source: Option<String>,
-    /// Commanded table rate magnitude, °/s.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rate_dps: Option<f64>,
-    /// `"cw"` (encoder angle increasing) or `"ccw"` (decreasing).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub direction: Option<String>,
-    /// Simulator seed.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub seed: Option<u64>,
-    /// false while recording, or when a recording ended early; absent means complete.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub complete: Option<bool>,
-    /// northbench version that wrote the session.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub software_version: Option<String>,
-    /// The procedure profile the run belongs to.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub profile: Option<String>,
-    /// The devices that recorded it.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub devices: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub operator: Option<String>,
-    /// Serial number of the unit under test.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dut_serial: Option<String>,
-    /// UTC, RFC 3339.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub started_utc: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub ended_utc: Option<String>,
-    /// `"recorded"`, `"aborted"` or `"error"`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub outcome: Option<String>,
-}
-
-impl SessionMeta {
-    /// Read and validate `DIR/session.toml`.
-    pub fn read(dir: &Path) -> Result<Self, InputError> {
-        let path = dir.join(SESSION_FILE);
-        if !path.exists() {
-            return Err(InputError::file(
-                &path,
-                "no session.toml here: is this a session directory?",
-            ));
-        }
-        let meta: SessionMeta = read_toml(&path)?;
-        meta.validate(&path)?;
-        Ok(meta)
-    }
-
-    /// Range checks that serde cannot do.
-    pub fn validate(&self, path: &Path) -> Result<(), InputError> {
-        check_latitude(path, "site.latitude_deg", self.site.latitude_deg)?;
-        check_range(
-            path,
-            "rlg.scale_factor_arcsec_per_pulse",
-            self.rlg.scale_factor_arcsec_per_pulse,
-            1e-6,
-            1e3,
-            "arcsec/pulse",
-        )?;
-        check_range(
-            path,
-            "rlg.sensitive_axis_elevation_deg",
-            self.rlg.sensitive_axis_elevation_deg,
-            1.0,
-            89.0,
-            "deg",
-        )?;
-        check_range(
-            path,
-            "sampling.period_s",
-            self.sampling.period_s,
-            1e-6,
-            10.0,
-            "s",
-        )?;
-        if let Some(az) = self.site.reference_azimuth_deg {
-            check_range(path, "site.reference_azimuth_deg", az, -360.0, 720.0, "deg")?;
-        }
-        if let Some(off) = self.rlg.axis_azimuth_offset_deg {
-            check_range(
-                path,
-                "rlg.axis_azimuth_offset_deg",
-                off,
-                -360.0,
-                360.0,
-                "deg",
-            )?;
-        }
-        if let Some(w) = self.rlg.counter_width_bits {
-            check_range(path, "rlg.counter_width_bits", w as f64, 8.0, 64.0, "bits")?;
-        }
-        if let Some(n) = self.rlg.angle_random_walk_deg_per_sqrt_h {
-            check_range(
-                path,
-                "rlg.angle_random_walk_deg_per_sqrt_h",
-                n,
-                0.0,
-                10.0,
-                "deg/sqrt(h)",
-            )?;
-        }
-        if let Some(enc) = &self.encoder {
-            for (key, v) in [
-                ("encoder.resolution_arcsec", enc.resolution_arcsec),
-                ("encoder.noise_arcsec", enc.noise_arcsec),
-            ] {
-                if let Some(v) = v {
-                    check_range(path, key, v, 0.0, 3600.0, "arcsec")?;
-                }
-            }
-            if let Some(e) = &enc.simulated_error {
-                e.validate()
-                    .map_err(|m| InputError::key(path, "encoder.simulated_error", m))?;
-            }
-        }
-        Ok(())
-    }
-
-    pub fn site(&self) -> Site {
-        Site {
-            latitude_deg: self.site.latitude_deg,
-        }
-    }
-
-    pub fn mount(&self) -> Mount {
-        Mount {
-            sensitive_axis_elevation_deg: self.rlg.sensitive_axis_elevation_deg,
-            axis_azimuth_offset_deg: self.rlg.axis_azimuth_offset_deg.unwrap_or(0.0),
-        }
-    }
-
-    /// False when the session says it did not finish recording.
-    pub fn is_complete(&self) -> bool {
-        self.run.as_ref().and_then(|r| r.complete).unwrap_or(true)
-    }
-
-    /// Write to `path` (TOML) atomically ([`write_atomically`]): a crash or a full disk never
-    /// leaves a truncated session.toml; a failed write leaves the old one as it was.
-    pub fn write(&self, path: &Path) -> std::io::Result<()> {
-        let text = toml::to_string_pretty(self).map_err(std::io::Error::other)?;
-        write_atomically(path, text.as_bytes())
-    }
 }
 
 /// A write to a recording failed: the file (or folder) it failed on and the OS error (a full

@@ -18,6 +18,7 @@ use crate::model::{
 };
 use crate::session::{
     EncoderMeta, RlgMeta, RunMeta, Sample, SamplingMeta, SessionMeta, SessionWriter, SiteMeta,
+    TiltMeta, TiltSource,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -93,6 +94,9 @@ pub struct ScenarioTurntable {
     pub tilt_arcsec: f64,
     /// Direction the axis tilts towards, degrees from north in the α sense (0).
     pub tilt_azimuth_deg: f64,
+    /// Write the tilt into session.toml as `[tilt]` (in the encoder frame, source
+    /// "simulator") so the solver compensates it (true); false leaves it unmeasured.
+    pub declare_tilt_in_session: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -159,6 +163,7 @@ impl Default for ScenarioTurntable {
             rate_ripple_hz: 1.0,
             tilt_arcsec: BenchParams::default().level_tilt_arcsec,
             tilt_azimuth_deg: BenchParams::default().level_tilt_azimuth_deg,
+            declare_tilt_in_session: true,
         }
     }
 }
@@ -309,7 +314,7 @@ impl Scenario {
             "turntable.tilt_arcsec",
             t.tilt_arcsec,
             0.0,
-            36000.0,
+            crate::session::MAX_TILT_ARCSEC,
             "arcsec",
         )?;
         check_range(
@@ -421,7 +426,25 @@ impl Scenario {
                 software_version: Some(env!("CARGO_PKG_VERSION").into()),
                 ..RunMeta::default()
             }),
+            tilt: self.declared_tilt(),
+            characterization: None,
         }
+    }
+
+    /// The `[tilt]` of the session: the lean towards `tilt_azimuth_deg` (from north) is
+    /// towards encoder angle `tilt_azimuth_deg − φ`.
+    fn declared_tilt(&self) -> Option<TiltMeta> {
+        let t = &self.turntable;
+        if !t.declare_tilt_in_session || t.tilt_arcsec == 0.0 {
+            return None;
+        }
+        let beta = (t.tilt_azimuth_deg - self.site.azimuth_deg).to_radians();
+        Some(TiltMeta {
+            x_arcsec: t.tilt_arcsec * beta.cos(),
+            y_arcsec: t.tilt_arcsec * beta.sin(),
+            source: TiltSource::Simulator,
+            measured_utc: None,
+        })
     }
 }
 

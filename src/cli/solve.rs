@@ -138,6 +138,7 @@ pub fn format_solution(sol: &solve::Solution) -> String {
         sol.expected_earth_amplitude_rad_per_s,
         sol.earth_amplitude_ratio
     );
+    let _ = writeln!(s, "tilt         {}", sol.tilt.summary());
     for h in &sol.encoder_harmonics {
         let _ = writeln!(
             s,

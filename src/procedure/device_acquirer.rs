@@ -213,6 +213,8 @@ pub fn device_session_meta(file: &DeviceFile) -> Result<SessionMeta, String> {
         },
         encoder: None,
         run: None,
+        tilt: None,
+        characterization: None,
     })
 }
 

@@ -15,6 +15,9 @@ pub enum SolveError {
     /// Sessions of a joint solve that do not share one setup.
     #[error("{session}: its latitude, sensitive-axis elevation, axis offset or reference azimuth differs from {first}: a joint solve needs one setup (the base must not have been turned)")]
     MismatchedSetup { session: String, first: String },
+    /// Sessions of a joint solve of which some state a tilt and this one does not.
+    #[error("{session}: no [tilt] in its session.toml while other sessions of the joint solve state one: measure it for every run, or remove it from all")]
+    MixedTilt { session: String },
     /// The paper method given several sessions.
     #[error("the paper method solves one session at a time; use --method gls for a joint solve")]
     PaperNeedsOneSession,

@@ -8,10 +8,12 @@ use super::preprocess::Setup;
 use super::rows::Layout;
 use super::solution::{azimuth_from, finish};
 use super::span::{whole_revolutions_deg, Span};
+use super::tilt::{combined_tilt, Untilt};
 use super::whitening::{solve_normal, IncrementNoise, NormalEquations};
 use super::{
     paper, HarmonicEstimate, Method, NoiseLevels, NoiseSource, SampleSource, SessionInput,
-    SessionResult, Solution, SolveError, SolveOptions, DEFAULT_HARMONICS, MAX_HARMONICS,
+    SessionResult, Solution, SolveError, SolveOptions, TiltCompensation, DEFAULT_HARMONICS,
+    MAX_HARMONICS,
 };
 use crate::model::{Direction, EncoderError, Harmonic, ARCSEC_PER_RAD, S_PER_H};
 use nalgebra::{DMatrix, DVector};
@@ -393,7 +395,37 @@ fn solve_gls<S: SampleSource>(
         .map(|w| w.noise_sigma_factor)
         .fold(1.0, f64::max);
     let cov = cov * (widen * widen);
-    let (azimuth_deg, sigma_arcsec, amplitude) = azimuth_from(&x, &cov);
+    // The lean of the table axis, when the sessions state it (tilt.rs): the Earth columns are
+    // taken back to a level table before the azimuth is read from them.
+    let tilt = combined_tilt(inputs.iter().zip(&per_session).map(|(input, (eq, _))| {
+        (
+            input.name.as_str(),
+            &input.meta,
+            eq.n[(0, 0)] + eq.n[(1, 1)],
+        )
+    }))
+    .map_err(|session| SolveError::MixedTilt { session })?;
+    let (azimuth_deg, sigma_arcsec, amplitude, tilt) = match tilt {
+        None => {
+            let (az, sigma, amp) = azimuth_from(&x, &cov);
+            (az, sigma, amp, TiltCompensation::none())
+        }
+        Some(t) => {
+            let untilt = Untilt::new(&t, &inputs[0].meta)
+                .ok_or(SolveError::Internal("the tilt map is singular"))?;
+            let (x_level, cov_level) = untilt.apply(&x, &cov);
+            let (az, sigma, amp) = azimuth_from(&x_level, &cov_level);
+            let (az_tilted, _, _) = azimuth_from(&x, &cov);
+            let report = TiltCompensation {
+                compensated: true,
+                x_arcsec: Some(t.x_arcsec),
+                y_arcsec: Some(t.y_arcsec),
+                source: Some(t.source),
+                azimuth_shift_arcsec: Some(crate::model::wrap_deg_pm180(az - az_tilted) * 3600.0),
+            };
+            (az, sigma, amp, report)
+        }
+    };
     let mut sessions = Vec::new();
     for (si, ((input, work), (eq, span))) in inputs.iter().zip(&works).zip(&per_session).enumerate()
     {
@@ -455,7 +487,7 @@ fn solve_gls<S: SampleSource>(
             }
         })
         .collect();
-    Ok(finish(
+    let mut solution = finish(
         Method::Gls,
         inputs,
         &works[0].setup,
@@ -466,5 +498,7 @@ fn solve_gls<S: SampleSource>(
         opts.calibration.is_some(),
         sessions,
         warnings,
-    ))
+    );
+    solution.tilt = tilt;
+    Ok(solution)
 }

@@ -4,6 +4,7 @@ use super::noise::prior_diff_var;
 use super::preprocess::Setup;
 use super::rows::{Layout, RowBuilder};
 use super::solution::azimuth_from;
+use super::tilt::Untilt;
 use super::whitening::{solve_normal, GlsAccumulator, IncrementNoise};
 use crate::model::EncoderError;
 use crate::session::{Sample, SessionMeta};
@@ -13,6 +14,7 @@ use crate::session::{Sample, SessionMeta};
 /// displays; the final result comes from [`solve`](super::solve).
 pub struct LiveEstimate {
     rows: RowBuilder,
+    untilt: Option<Untilt>,
     acc: GlsAccumulator<5, 8>,
     row: [f64; 8],
 }
@@ -34,6 +36,7 @@ impl LiveEstimate {
             drift: true,
         };
         LiveEstimate {
+            untilt: meta.tilt.as_ref().and_then(|t| Untilt::new(t, meta)),
             rows: RowBuilder::new(setup, layout, compensation),
             acc: GlsAccumulator::new(noise, false),
             row: [0.0; 8],
@@ -53,7 +56,10 @@ impl LiveEstimate {
             return None;
         }
         let eq = self.acc.equations();
-        let (x, cov) = solve_normal(&eq.n, &eq.b)?;
+        let (mut x, mut cov) = solve_normal(&eq.n, &eq.b)?;
+        if let Some(u) = &self.untilt {
+            (x, cov) = u.apply(&x, &cov);
+        }
         let (az, sigma, _) = azimuth_from(&x, &cov);
         Some((az, sigma))
     }

@@ -34,6 +34,7 @@
 //! | `options.rs`, `solution.rs`, `error.rs` | the public types: what to solve ([`SolveOptions`], [`SessionInput`], [`MAX_HARMONICS`]), what comes back ([`Solution`], and how it is assembled from the fitted parameters), why it fails ([`SolveError`]) |
 //! | `estimator.rs`, `paper.rs`, `live.rs` | [`solve`] and the GLS estimator (per-session span, noise and window; the joint fit; the η-iteration with harmonics); [`Method::Paper`]; [`LiveEstimate`] |
 //! | `passes.rs`, `split.rs`, `lanes.rs` | one pass over a session (window, rows, what consumes them: accumulator, residual series, residual profile); the same pass over in-memory samples in chunks on two threads; four chunks side by side in AVX2 lanes |
+//! | `tilt.rs` | the table axis' lean: the fitted Earth columns taken back to a level table |
 //! | `span.rs`, `noise.rs`, `noise_spectrum.rs` | a pass's extent and the whole-revolution window; noise levels (the prior white term; the ARW estimated from the residual spectrum near the table frequency, robust to the counter's deterministic pattern) |
 //! | `rows.rs`, `preprocess.rs` | the GLS regressor rows (which columns, and the row builder); the setup constants and the eq. (5) increments |
 //! | `outliers.rs`, `outliers/checked.rs` | the gross-outlier scan of a session ([`scan_outliers`]: rows far beyond the per-sample noise, time steps off the sampling grid) and its repair ([`Repaired`]); a solve that scans in its own first pass and refuses or repairs ([`solve_checked`]) |
@@ -59,6 +60,7 @@ mod span;
 mod split;
 #[cfg(test)]
 mod tests;
+mod tilt;
 mod whitening;
 
 pub use crate::session::{SampleSource, SliceIter};
@@ -71,4 +73,6 @@ pub use outliers::{
     RepairedIter, Scanning, ScanningIter, BLOCK_ROWS, JITTER_LIMIT_PERIODS, MAX_REPAIRS,
     OUTLIER_THRESHOLD_SIGMA,
 };
-pub use solution::{HarmonicEstimate, NoiseLevels, NoiseSource, SessionResult, Solution};
+pub use solution::{
+    HarmonicEstimate, NoiseLevels, NoiseSource, SessionResult, Solution, TiltCompensation,
+};

@@ -86,6 +86,12 @@ pub(super) fn solve_paper<S: SampleSource>(
     let (az, sigma, amp_per_sample) = azimuth_from(&x, &cov);
     let mean_dt = dt_sum / n_inc as f64;
     let mut warnings = Vec::new();
+    if input.meta.tilt.is_some() {
+        warnings.push(format!(
+            "{}: the paper method does not model tilt: the session's [tilt] is not compensated (the gls method compensates it)",
+            input.name
+        ));
+    }
     let complete = input.meta.is_complete();
     if !complete {
         warnings.push(format!(

@@ -4,6 +4,7 @@
 use super::preprocess::Setup;
 use super::{Method, SessionInput};
 use crate::model::{wrap_deg_0_360, ARCSEC_PER_RAD};
+use crate::session::TiltSource;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
@@ -97,6 +98,45 @@ pub struct HarmonicEstimate {
     pub cos_sigma_arcsec: f64,
 }
 
+/// How a solve treated the lean of the table axis (`[tilt]` in session.toml).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct TiltCompensation {
+    /// False when no session states a tilt ("tilt not compensated"), or the method ignores it.
+    pub compensated: bool,
+    /// The lean compensated, towards the encoder zero and towards encoder 90°, arcsec.
+    pub x_arcsec: Option<f64>,
+    pub y_arcsec: Option<f64>,
+    /// Who measured it.
+    pub source: Option<TiltSource>,
+    /// The azimuth compensated minus the azimuth without compensation, arcsec.
+    pub azimuth_shift_arcsec: Option<f64>,
+}
+
+impl TiltCompensation {
+    /// No tilt compensated.
+    pub fn none() -> Self {
+        TiltCompensation {
+            compensated: false,
+            x_arcsec: None,
+            y_arcsec: None,
+            source: None,
+            azimuth_shift_arcsec: None,
+        }
+    }
+
+    /// One line for the text report and the record.
+    pub fn summary(&self) -> String {
+        match (self.compensated, self.x_arcsec, self.y_arcsec, self.source) {
+            (true, Some(x), Some(y), Some(src)) => format!(
+                "compensated: x {x:.1}″, y {y:.1}″ ({}), azimuth moved {:+.2}″",
+                src.as_str(),
+                self.azimuth_shift_arcsec.unwrap_or(0.0)
+            ),
+            _ => "not compensated".into(),
+        }
+    }
+}
+
 /// What a solve reports.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Solution {
@@ -121,6 +161,8 @@ pub struct Solution {
     pub encoder_harmonics: Vec<HarmonicEstimate>,
     /// Calibration applied before solving, when one was.
     pub calibration_applied: bool,
+    /// Whether the table axis' lean was compensated, and by how much.
+    pub tilt: TiltCompensation,
     pub sessions: Vec<SessionResult>,
     /// Things the technician should know (incomplete data, partial revolutions, …).
     pub warnings: Vec<String>,
@@ -184,6 +226,7 @@ pub(super) fn finish<S>(
             .map(|r| crate::model::wrap_deg_pm180(azimuth_deg - r) * 3600.0),
         encoder_harmonics,
         calibration_applied,
+        tilt: TiltCompensation::none(),
         sessions,
         warnings,
     }
