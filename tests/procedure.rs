@@ -483,3 +483,105 @@ fn sessions_carry_provenance_and_device_runs_keep_raw_frames() {
         rec.runs[0].samples
     );
 }
+
+/// A profile naming a DUT file and a level reading: every run's session carries them, each
+/// solve uses the DUT's ARW (noise source "characterized") and compensates the tilt, the
+/// record keeps the DUT file's copy with its hash and says so per run, and the replay (from
+/// the record alone) gives the same azimuths. A DUT file of another unit is refused before
+/// anything is recorded.
+#[test]
+fn a_dut_file_and_a_level_reading_reach_every_solve_and_the_record() {
+    let dir = tempfile::tempdir().unwrap();
+    // The bench leans 60″ towards 90° from north; it has no inclinometer, the technician
+    // read it with a level: towards encoder angle 90° − φ.
+    let mut world = SimAcquirer::default_world();
+    world.rlg.declare_arw_in_session = false;
+    world.turntable.tilt_arcsec = 60.0;
+    world.turntable.tilt_azimuth_deg = 90.0;
+    world.turntable.declare_tilt_in_session = false;
+    let beta = (90.0 - world.site.azimuth_deg).to_radians();
+    let (x, y) = (60.0 * beta.cos(), 60.0 * beta.sin());
+    let dut = |serial: &str| {
+        format!(
+            "[dut]\nserial = \"{serial}\"\ncharacterized_utc = \"2026-12-01\"\n[noise]\narw_deg_per_sqrt_h = 0.00031\narw_sigma_deg_per_sqrt_h = 0.00001\n"
+        )
+    };
+    std::fs::write(dir.path().join("dut.toml"), dut("NF-0001")).unwrap();
+    std::fs::write(dir.path().join("other.toml"), dut("NF-0002")).unwrap();
+    let text = shipped_text("ci-smoke.toml")
+        .replace("[procedure]\n", "[procedure]\ndut_file = \"dut.toml\"\n")
+        + &format!("\n[tilt]\nx_arcsec = {x}\ny_arcsec = {y}\nmeasured_utc = \"2026-12-15\"\n");
+    let p = dir.path().join("p.toml");
+    std::fs::write(&p, &text).unwrap();
+    let profile = Profile::read(&p).unwrap();
+    let out = dir.path().join("rec");
+    let mut acq = SimAcquirer {
+        world: world.clone(),
+    };
+    let rec = run_procedure(&profile, &mut acq, &ctx(&p), &out).unwrap();
+    assert_eq!(rec.dut_file.as_deref(), Some("applied-dut.toml"));
+    assert_eq!(rec.dut_sha256.as_ref().map(String::len), Some(64));
+    for r in &rec.runs {
+        assert_eq!(
+            r.noise_source.as_deref(),
+            Some("characterized"),
+            "run {}",
+            r.run
+        );
+        assert!((r.arw_deg_per_sqrt_h.unwrap() / 0.00031 - 1.0).abs() < 1e-12);
+        let tilt = r.tilt.as_deref().unwrap();
+        assert!(
+            tilt.starts_with("compensated") && tilt.contains("(level)"),
+            "{tilt}"
+        );
+        // The compensation moved the azimuth by −τ·tanL·sin 90° = −32.2″ (the map's shift
+        // on the fit, whatever the noise did to it).
+        let moved: f64 = tilt
+            .split("moved ")
+            .nth(1)
+            .unwrap()
+            .trim_end_matches('″')
+            .parse()
+            .unwrap();
+        let expected = -60.0 * 28.2f64.to_radians().tan();
+        assert!(
+            (moved - expected).abs() < 1.0,
+            "{tilt}: expected {expected:.2}″"
+        );
+        let s = northbench::session::SessionMeta::read(&out.join(&r.session)).unwrap();
+        let c = s
+            .characterization
+            .expect("[characterization] in the session");
+        assert_eq!(
+            (c.dut_serial.as_str(), c.arw_deg_per_sqrt_h),
+            ("NF-0001", 0.00031)
+        );
+        let t = s.tilt.expect("[tilt] in the session");
+        assert!((t.x_arcsec - x).abs() < 1e-9 && (t.y_arcsec - y).abs() < 1e-9);
+        assert_eq!(t.measured_utc.as_deref(), Some("2026-12-15"));
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("record.json")).unwrap()).unwrap();
+    assert_eq!(json["dut_file"], "applied-dut.toml");
+
+    let replay_out = dir.path().join("replay");
+    let again =
+        northbench::procedure::replay_procedure(&out, &replay_out, &Default::default()).unwrap();
+    for (a, b) in rec.runs.iter().zip(&again.runs) {
+        assert_eq!(a.azimuth_deg.to_bits(), b.azimuth_deg.to_bits());
+        assert_eq!(b.noise_source.as_deref(), Some("characterized"));
+    }
+
+    // Another unit's characterization: refused, nothing recorded.
+    let wrong = dir.path().join("wrong.toml");
+    std::fs::write(&wrong, text.replace("\"dut.toml\"", "\"other.toml\"")).unwrap();
+    let wrong_profile = Profile::read(&wrong).unwrap();
+    let out2 = dir.path().join("rec2");
+    let e = run_procedure(&wrong_profile, &mut acq, &ctx(&wrong), &out2).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("other.toml") && msg.contains("dut.serial") && msg.contains("NF-0002"),
+        "{msg}"
+    );
+    assert!(!out2.exists());
+}

@@ -10,7 +10,9 @@
 
 use super::record::{Outcome, Phase, RunEnd, RunSummary, TestRecord, RECORD_FILE, REPORT_FILE};
 use super::ProcedureError;
-use crate::session::{SessionMeta, WriteError, SAMPLES_FILE, SESSION_FILE};
+use crate::session::{
+    CharacterizationMeta, SessionMeta, TiltMeta, WriteError, SAMPLES_FILE, SESSION_FILE,
+};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
 use std::time::{Duration, Instant};
@@ -24,7 +26,7 @@ struct Journal {
     dir: PathBuf,
     rec: TestRecord,
     /// `"NAME (PATH)"` of the profile, for the sessions' provenance.
-    profile_label: String,
+    stamp: SessionStamp,
     /// Written for the last time (by the procedure or from outside): later updates are
     /// dropped.
     closed: bool,
@@ -55,13 +57,13 @@ impl RecordJournal {
         &self,
         dir: &Path,
         rec: &TestRecord,
-        profile_label: String,
+        stamp: SessionStamp,
     ) -> Result<(), ProcedureError> {
         let mut g = self.lock();
         let j = g.insert(Journal {
             dir: dir.to_owned(),
             rec: rec.clone(),
-            profile_label,
+            stamp,
             closed: false,
         });
         j.rec.write(&dir.join(RECORD_FILE))?;
@@ -140,7 +142,7 @@ impl RecordJournal {
             r.samples = rows_on_disk(&session);
             r.warnings
                 .push("not solved: the recording ended early".into());
-            if let Err(e) = stamp_session(&session, &j.rec, &j.rec.runs[i], &j.profile_label) {
+            if let Err(e) = stamp_session(&session, &j.rec, &j.rec.runs[i], &j.stamp) {
                 tracing::warn!("{e}");
             }
         }
@@ -185,7 +187,20 @@ pub fn rows_on_disk(session_dir: &Path) -> u64 {
     lines.saturating_sub(1)
 }
 
+/// What every session of a procedure gets in its `session.toml` beside the run provenance.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct SessionStamp {
+    /// The profile, as the session's `run.profile` names it.
+    pub(crate) profile_label: String,
+    /// The noise of the DUT file the profile names (`[characterization]`): it replaces any
+    /// the session holds.
+    pub(crate) characterization: Option<CharacterizationMeta>,
+    /// The profile's level reading (`[tilt]`): used when the run measured no tilt itself.
+    pub(crate) tilt: Option<TiltMeta>,
+}
+
 /// Add the procedure's provenance (profile, devices, operator, DUT, times, how the run ended)
+/// and what it knows of the bench (`stamp`: the DUT's characterization, the profile's tilt)
 /// to run `run`'s `session.toml` in `dir`, atomically. A session with no `session.toml` (the
 /// run failed before it began one) is left alone, as is one that cannot be re-read (with a
 /// warning: the recording matters more than its label); a failed write is an error naming
@@ -194,7 +209,7 @@ pub(crate) fn stamp_session(
     dir: &Path,
     rec: &TestRecord,
     run: &RunSummary,
-    profile_label: &str,
+    stamp: &SessionStamp,
 ) -> Result<(), ProcedureError> {
     let path = dir.join(SESSION_FILE);
     if !path.exists() {
@@ -208,13 +223,19 @@ pub(crate) fn stamp_session(
         }
     };
     let m = meta.run.get_or_insert_with(Default::default);
-    m.profile = Some(profile_label.to_string());
+    m.profile = Some(stamp.profile_label.clone());
     m.devices = Some(rec.devices.clone());
     m.operator = rec.operator.clone();
     m.dut_serial = rec.dut_serial.clone();
     m.started_utc = Some(run.started_utc.clone());
     m.ended_utc = run.ended_utc.clone();
     m.outcome = Some(run.ended.as_str().into());
+    if stamp.characterization.is_some() {
+        meta.characterization = stamp.characterization.clone();
+    }
+    if meta.tilt.is_none() {
+        meta.tilt = stamp.tilt.clone();
+    }
     meta.write(&path)
         .map_err(|e| ProcedureError::from(WriteError::new(&path, e)))
 }

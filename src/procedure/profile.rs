@@ -2,6 +2,7 @@
 //! errors, units are in the key names, and impossible limits are refused with file and key.
 
 use crate::input::{check_latitude, check_range, read_toml, InputError};
+use crate::session::{TiltMeta, TiltSource, MAX_TILT_ARCSEC};
 use crate::simulate::Direction;
 use crate::solve::Method;
 use serde::{Deserialize, Serialize};
@@ -23,6 +24,33 @@ pub struct Profile {
     /// What to do about timestamp jumps and angle/count mismatches (default: mark, ≤ 10).
     #[serde(default)]
     pub integrity: Option<super::integrity::IntegrityPolicy>,
+    /// The table axis' lean measured with a level: written into every run's session (source
+    /// "level") unless the run measured its own (an inclinometer, the simulator's truth).
+    #[serde(default)]
+    pub tilt: Option<TiltSection>,
+}
+
+/// `[tilt]`: the lean of the table axis as a level measured it, in the session's convention
+/// (towards the encoder zero, towards encoder 90° in the α sense).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TiltSection {
+    pub x_arcsec: f64,
+    pub y_arcsec: f64,
+    /// When it was measured (a date, or UTC RFC 3339): a level reading goes stale.
+    pub measured_utc: String,
+}
+
+impl TiltSection {
+    /// The session's `[tilt]`.
+    pub fn session_meta(&self) -> TiltMeta {
+        TiltMeta {
+            x_arcsec: self.x_arcsec,
+            y_arcsec: self.y_arcsec,
+            source: TiltSource::Level,
+            measured_utc: Some(self.measured_utc.clone()),
+        }
+    }
 }
 
 /// What kind of procedure.
@@ -46,6 +74,10 @@ pub struct ProcedureSection {
     /// Encoder calibration to compensate in every solve, relative to the profile's directory.
     #[serde(default)]
     pub calibration_file: Option<PathBuf>,
+    /// DUT characterization file (`dut.toml`), relative to the profile's directory: its ARW
+    /// replaces the estimate in every solve (noise source "characterized").
+    #[serde(default)]
+    pub dut_file: Option<PathBuf>,
 }
 
 fn default_method() -> Method {
@@ -195,6 +227,18 @@ impl Profile {
             "deg/s",
         )?;
         check_range(path, "runs.settle_time_s", r.settle_time_s, 0.0, 600.0, "s")?;
+        if let Some(t) = &self.tilt {
+            for (key, v) in [("tilt.x_arcsec", t.x_arcsec), ("tilt.y_arcsec", t.y_arcsec)] {
+                check_range(path, key, v, -MAX_TILT_ARCSEC, MAX_TILT_ARCSEC, "arcsec")?;
+            }
+            if t.measured_utc.trim().is_empty() {
+                return Err(InputError::key(
+                    path,
+                    "tilt.measured_utc",
+                    "is empty: say when the level was read",
+                ));
+            }
+        }
         if let Some(p) = &self.positions {
             if p.base_angles_deg.is_empty() {
                 return Err(InputError::key(

@@ -28,6 +28,8 @@ pub const REPORT_FILE: &str = "report.html";
 pub const PROFILE_COPY: &str = "profile.toml";
 /// The copy of the calibration the profile applied (`procedure.calibration_file`).
 pub const APPLIED_CALIBRATION_COPY: &str = "applied-calibration.toml";
+/// The copy of the DUT characterization file the profile names (`procedure.dut_file`).
+pub const APPLIED_DUT_COPY: &str = "applied-dut.toml";
 /// The calibration a turntable-calibration procedure writes.
 pub const WRITTEN_CALIBRATION: &str = "calibration.toml";
 /// The `record_format` this version writes and reads. 2: self-contained records (copies with
@@ -234,6 +236,15 @@ pub struct RunSummary {
     #[serde(deserialize_with = "nan_if_null")]
     pub earth_amplitude_ratio: f64,
     pub gyro_bias_deg_per_h: Option<f64>,
+    /// The ARW the solve used, °/√h, and where it came from (`"stated"`, `"estimated"`,
+    /// `"characterized"`, …); null when not solved.
+    #[serde(default)]
+    pub arw_deg_per_sqrt_h: Option<f64>,
+    #[serde(default)]
+    pub noise_source: Option<String>,
+    /// The table axis' lean: `"compensated: …"` or `"not compensated"`; null when not solved.
+    #[serde(default)]
+    pub tilt: Option<String>,
     /// True when the run was recorded to the end and solved from complete data.
     pub complete: bool,
     pub integrity_notes: Vec<String>,
@@ -267,6 +278,9 @@ impl RunSummary {
             error_arcsec: None,
             earth_amplitude_ratio: f64::NAN,
             gyro_bias_deg_per_h: None,
+            arw_deg_per_sqrt_h: None,
+            noise_source: None,
+            tilt: None,
             complete: false,
             integrity_notes: Vec::new(),
             warnings: Vec::new(),
@@ -307,6 +321,9 @@ impl RunSummary {
             expected.map(|e| crate::model::wrap_deg_pm180(sol.azimuth_deg - e) * 3600.0);
         self.earth_amplitude_ratio = sol.earth_amplitude_ratio;
         self.gyro_bias_deg_per_h = sol.sessions.first().and_then(|s| s.gyro_bias_deg_per_h);
+        self.arw_deg_per_sqrt_h = sol.sessions.first().map(|s| s.noise.arw_deg_per_sqrt_h);
+        self.noise_source = sol.sessions.first().map(|s| s.noise.source.to_string());
+        self.tilt = Some(sol.tilt.summary());
         self.complete = sol.complete();
         self.warnings.extend(sol.warnings.iter().cloned());
         self.residual_profile = sol
@@ -348,6 +365,13 @@ pub struct TestRecord {
     pub calibration_file: Option<String>,
     /// SHA-256 of that copy, lowercase hex.
     pub calibration_sha256: Option<String>,
+    /// The copy of the DUT characterization file the profile names (`procedure.dut_file`),
+    /// relative ([`APPLIED_DUT_COPY`]); null when none.
+    #[serde(default)]
+    pub dut_file: Option<String>,
+    /// SHA-256 of that copy, lowercase hex.
+    #[serde(default)]
+    pub dut_sha256: Option<String>,
     /// Calibration procedures: the calibration written ([`WRITTEN_CALIBRATION`]), relative.
     pub written_calibration_file: Option<String>,
     pub written_calibration_sha256: Option<String>,
@@ -381,6 +405,8 @@ impl TestRecord {
             reference_azimuth_deg: profile.site.reference_azimuth_deg,
             calibration_file: None,
             calibration_sha256: None,
+            dut_file: None,
+            dut_sha256: None,
             written_calibration_file: None,
             written_calibration_sha256: None,
             calibration: None,

@@ -171,37 +171,20 @@ pub fn replay_procedure(
         &original.profile_sha256,
     )?;
     let profile = super::profile::Profile::read(&profile_path)?;
-    let calibration = match (
-        &profile.procedure.calibration_file,
-        &original.calibration_file,
-        &original.calibration_sha256,
-    ) {
-        (Some(_), Some(copy), Some(sha)) => {
-            let p = record_dir.join(copy);
-            check_copy(&record_path, "calibration_sha256", &p, sha)?;
-            Some(p)
-        }
-        (None, None, _) => None,
-        (Some(f), _, _) => {
-            return Err(InputError::key(
-                &record_path,
-                "calibration_file",
-                format!(
-                    "null, but the profile applies `{}`: the record holds no copy of it, and a replay reads nothing outside the record",
-                    f.display()
-                ),
-            )
-            .into())
-        }
-        (None, Some(_), _) => {
-            return Err(InputError::key(
-                &record_path,
-                "calibration_file",
-                "names a calibration, but the record's profile applies none",
-            )
-            .into())
-        }
-    };
+    let calibration = applied_copy(
+        record_dir,
+        &record_path,
+        AppliedKind::Calibration,
+        profile.procedure.calibration_file.as_deref(),
+        (&original.calibration_file, &original.calibration_sha256),
+    )?;
+    let dut = applied_copy(
+        record_dir,
+        &record_path,
+        AppliedKind::Dut,
+        profile.procedure.dut_file.as_deref(),
+        (&original.dut_file, &original.dut_sha256),
+    )?;
     let ctx = RunContext {
         profile_path,
         dut_serial: original.dut_serial.clone(),
@@ -214,5 +197,62 @@ pub fn replay_procedure(
     let mut acq = ReplayAcquirer {
         source: record_dir.to_owned(),
     };
-    super::run::run_procedure_applying(&profile, &mut acq, &ctx, out, calibration.as_deref())
+    let applied = super::run::AppliedFiles {
+        calibration: calibration.as_deref(),
+        dut: dut.as_deref(),
+    };
+    super::run::run_procedure_applying(&profile, &mut acq, &ctx, out, applied)
+}
+
+/// A file a profile applies, of which a record holds a copy.
+#[derive(Debug, Clone, Copy)]
+enum AppliedKind {
+    Calibration,
+    Dut,
+}
+
+impl AppliedKind {
+    /// The record's key naming the copy, the one holding its hash, and what it is.
+    fn keys(self) -> (&'static str, &'static str, &'static str) {
+        match self {
+            AppliedKind::Calibration => ("calibration_file", "calibration_sha256", "a calibration"),
+            AppliedKind::Dut => ("dut_file", "dut_sha256", "a DUT file"),
+        }
+    }
+}
+
+/// The record's copy of a file the profile applies (`named`), checked against its hash;
+/// `None` when the profile applies none. A profile that applies one the record holds no copy
+/// of, or the reverse, is an error naming the record's key.
+fn applied_copy(
+    record_dir: &Path,
+    record_path: &Path,
+    kind: AppliedKind,
+    named: Option<&Path>,
+    (copy, sha): (&Option<String>, &Option<String>),
+) -> Result<Option<PathBuf>, ProcedureError> {
+    let (file_key, sha_key, what) = kind.keys();
+    match (named, copy, sha) {
+        (Some(_), Some(copy), Some(sha)) => {
+            let p = record_dir.join(copy);
+            check_copy(record_path, sha_key, &p, sha)?;
+            Ok(Some(p))
+        }
+        (None, None, _) => Ok(None),
+        (Some(f), _, _) => Err(InputError::key(
+            record_path,
+            file_key,
+            format!(
+                "null, but the profile applies `{}`: the record holds no copy of it, and a replay reads nothing outside the record",
+                f.display()
+            ),
+        )
+        .into()),
+        (None, Some(_), _) => Err(InputError::key(
+            record_path,
+            file_key,
+            format!("names {what}, but the record's profile applies none"),
+        )
+        .into()),
+    }
 }

@@ -1,14 +1,15 @@
 //! Running a procedure: the runs a profile plans, their solves, the measurements judged
 //! against the limits, the record and the report.
 
-use super::journal::{rows_on_disk, stamp_session, RecordJournal};
+use super::journal::{rows_on_disk, stamp_session, RecordJournal, SessionStamp};
 use super::profile::{Limit, ProcedureKind, Profile};
 use super::record::{
     run_dir_name, sha256_hex, Measurement, Outcome, Phase, RunSummary, TestRecord,
-    APPLIED_CALIBRATION_COPY, PROFILE_COPY, WRITTEN_CALIBRATION,
+    APPLIED_CALIBRATION_COPY, APPLIED_DUT_COPY, PROFILE_COPY, WRITTEN_CALIBRATION,
 };
 use super::{integrity, Acquirer, ProcedureError, RunPlan};
 use crate::calibration::{calibrate, CalibrationFile};
+use crate::characterization::DutFile;
 use crate::input::InputError;
 use crate::model::wrap_deg_pm180;
 use crate::session::Session;
@@ -61,18 +62,27 @@ pub fn run_procedure(
     ctx: &RunContext,
     out: &Path,
 ) -> Result<TestRecord, ProcedureError> {
-    run_procedure_applying(profile, acquirer, ctx, out, None)
+    run_procedure_applying(profile, acquirer, ctx, out, AppliedFiles::default())
 }
 
-/// [`run_procedure`], applying the calibration file `applied_calibration` (when the profile
-/// applies one) instead of the profile's `calibration_file` resolved against the profile's
-/// directory: a replay applies the copy its record holds.
+/// The files a procedure applies read from elsewhere than the profile's directory: a replay
+/// applies the copies its record holds.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct AppliedFiles<'a> {
+    /// In place of `procedure.calibration_file`.
+    pub(crate) calibration: Option<&'a Path>,
+    /// In place of `procedure.dut_file`.
+    pub(crate) dut: Option<&'a Path>,
+}
+
+/// [`run_procedure`], applying the calibration and DUT files `applied` names (when the
+/// profile applies them) instead of the profile's, resolved against the profile's directory.
 pub(crate) fn run_procedure_applying(
     profile: &Profile,
     acquirer: &mut dyn Acquirer,
     ctx: &RunContext,
     out: &Path,
-    applied_calibration: Option<&Path>,
+    applied: AppliedFiles<'_>,
 ) -> Result<TestRecord, ProcedureError> {
     if out.exists()
         && std::fs::read_dir(out)
@@ -102,14 +112,45 @@ pub(crate) fn run_procedure_applying(
     // What the record keeps a copy of is read before anything is written.
     let profile_bytes = std::fs::read(&ctx.profile_path)
         .map_err(|e| InputError::file(&ctx.profile_path, format!("cannot read: {e}")))?;
+    let profile_dir = ctx.profile_path.parent().unwrap_or(Path::new("."));
     let calibration_source = profile.procedure.calibration_file.as_ref().map(|f| {
-        applied_calibration
+        applied
+            .calibration
             .map(Path::to_owned)
-            .unwrap_or_else(|| ctx.profile_path.parent().unwrap_or(Path::new(".")).join(f))
+            .unwrap_or_else(|| profile_dir.join(f))
     });
     let calibration_bytes = match &calibration_source {
         Some(src) => {
             CalibrationFile::read(src)?;
+            Some(
+                std::fs::read(src)
+                    .map_err(|e| InputError::file(src, format!("cannot read: {e}")))?,
+            )
+        }
+        None => None,
+    };
+    let dut_source = profile.procedure.dut_file.as_ref().map(|f| {
+        applied
+            .dut
+            .map(Path::to_owned)
+            .unwrap_or_else(|| profile_dir.join(f))
+    });
+    let dut_bytes = match &dut_source {
+        Some(src) => {
+            let dut = DutFile::read(src)?;
+            if let Some(serial) = &ctx.dut_serial {
+                if *serial != dut.dut.serial {
+                    return Err(InputError::key(
+                        src,
+                        "dut.serial",
+                        format!(
+                            "\"{}\", but the DUT under test is \"{serial}\" (--dut): the profile names another unit's characterization",
+                            dut.dut.serial
+                        ),
+                    )
+                    .into());
+                }
+            }
             Some(
                 std::fs::read(src)
                     .map_err(|e| InputError::file(src, format!("cannot read: {e}")))?,
@@ -138,25 +179,47 @@ pub(crate) fn run_procedure_applying(
         }
         None => None,
     };
+    let dut = match &dut_bytes {
+        Some(bytes) => {
+            let copy = out.join(APPLIED_DUT_COPY);
+            write_atomically(&copy, bytes).map_err(|e| WriteError::new(&copy, e))?;
+            Some(DutFile::read(&copy)?)
+        }
+        None => None,
+    };
     let mut rec = TestRecord::new(profile, ctx, acquirer.describe());
     rec.profile_sha256 = sha256_hex(&profile_bytes);
     if let Some(bytes) = &calibration_bytes {
         rec.calibration_file = Some(APPLIED_CALIBRATION_COPY.into());
         rec.calibration_sha256 = Some(sha256_hex(bytes));
     }
+    if let (Some(bytes), Some(dut)) = (&dut_bytes, &dut) {
+        rec.dut_file = Some(APPLIED_DUT_COPY.into());
+        rec.dut_sha256 = Some(sha256_hex(bytes));
+        // The unit the characterization names, when the operator did not say.
+        rec.dut_serial.get_or_insert_with(|| dut.dut.serial.clone());
+    }
     let profile_label = format!(
         "{} ({})",
         profile.procedure.name,
         ctx.profile_path.display()
     );
+    let stamp = SessionStamp {
+        profile_label,
+        // Named by the copy in the record: `../applied-dut.toml` from a run's session.
+        characterization: dut
+            .as_ref()
+            .map(|d| d.session_meta(&format!("../{APPLIED_DUT_COPY}"))),
+        tilt: profile.tilt.as_ref().map(|t| t.session_meta()),
+    };
     // A record that cannot be written stops the procedure before the table moves.
-    ctx.journal.begin(out, &rec, profile_label.clone())?;
+    ctx.journal.begin(out, &rec, stamp.clone())?;
     let steps = Steps {
         profile,
         ctx,
         out,
         calibration: calibration.as_ref(),
-        profile_label: &profile_label,
+        stamp: &stamp,
     };
     let result = steps.run(acquirer, &mut rec);
     if let Err(e) = &result {
@@ -187,7 +250,7 @@ struct Steps<'a> {
     ctx: &'a RunContext,
     out: &'a Path,
     calibration: Option<&'a crate::model::EncoderError>,
-    profile_label: &'a str,
+    stamp: &'a SessionStamp,
 }
 
 impl Steps<'_> {
@@ -402,7 +465,7 @@ impl Steps<'_> {
                 // Listed with what it left on disk; the first error is the one reported, a
                 // later failed write only logged.
                 rec.runs[i].interrupted(&e, rows_on_disk(&dir));
-                if let Err(w) = stamp_session(&dir, rec, &rec.runs[i], self.profile_label) {
+                if let Err(w) = stamp_session(&dir, rec, &rec.runs[i], self.stamp) {
                     tracing::warn!("{w}");
                 }
                 if let Err(w) = ctx.journal.update(rec) {
@@ -421,7 +484,7 @@ impl Steps<'_> {
                 .extend(events.iter().map(|e| e.to_string()));
         }
         rec.runs[i].recorded(&recording);
-        stamp_session(&dir, rec, &rec.runs[i], self.profile_label)?;
+        stamp_session(&dir, rec, &rec.runs[i], self.stamp)?;
         let (mut events, mut n_events) = scanned?;
         for e in &recording.stream_events {
             n_events += 1;

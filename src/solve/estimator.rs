@@ -1,7 +1,7 @@
 //! The GLS estimator: per-session preparation (span, noise, window), the joint fit over
 //! sessions, the η-iteration with estimated harmonics; and [`solve`], which picks the method.
 
-use super::noise::{arw_deg_per_sqrt_h, prior_white_term};
+use super::noise::{arw_deg_per_sqrt_h, prior_white_term, GivenArw};
 use super::noise_spectrum::{self, SpectralNoise};
 use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work};
 use super::preprocess::Setup;
@@ -79,23 +79,17 @@ fn prepare<S: SampleSource>(
     let setup = Setup::from_meta(&input.meta);
     let white = prior_white_term(&input.meta, &setup);
     let q0 = white.q_rad2;
-    let known_arw = input.meta.rlg.angle_random_walk_deg_per_sqrt_h;
+    let given = GivenArw::of(&input.meta);
     let prior = IncrementNoise {
-        arw_var_rad2_per_s: known_arw
-            .map(|n| crate::model::arw_rad_per_sqrt_s(n).powi(2))
-            .unwrap_or(0.0),
+        arw_var_rad2_per_s: given.map_or(0.0, |g| g.var_rad2_per_s()),
         diff_var_rad2: q0,
     };
     let mut work = Work {
         setup,
         noise: prior,
-        noise_source: if known_arw.is_some() {
-            NoiseSource::Stated
-        } else {
-            NoiseSource::Estimated
-        },
-        noise_sigma_factor: 1.0,
-        walk_relative_sigma: None,
+        noise_source: given.map_or(NoiseSource::Estimated, |g| g.source),
+        noise_sigma_factor: given.map_or(1.0, |g| g.sigma_factor()),
+        walk_relative_sigma: given.and_then(|g| g.walk_relative_sigma),
         span: Span::default(),
         span_known: true,
         angle_limit_deg: None,
@@ -106,7 +100,7 @@ fn prepare<S: SampleSource>(
         drift: opts.drift,
     };
     let cal = opts.calibration.as_ref();
-    let span = if known_arw.is_none() {
+    let span = if given.is_none() {
         let (eq, span) = accumulate(input, &work, &layout, cal, prior, false)?;
         let (x, _) = solve_normal(&eq.n, &eq.b).ok_or_else(|| SolveError::SingularSession {
             session: input.name.clone(),

@@ -1,6 +1,6 @@
 //! The running estimate shown while a run records.
 
-use super::noise::prior_diff_var;
+use super::noise::{prior_diff_var, GivenArw};
 use super::preprocess::Setup;
 use super::rows::{Layout, RowBuilder};
 use super::solution::azimuth_from;
@@ -24,10 +24,7 @@ impl LiveEstimate {
     pub fn new(meta: &SessionMeta, compensation: Option<EncoderError>) -> Self {
         let setup = Setup::from_meta(meta);
         let noise = IncrementNoise {
-            arw_var_rad2_per_s: meta
-                .rlg
-                .angle_random_walk_deg_per_sqrt_h
-                .map_or(0.0, |n| crate::model::arw_rad_per_sqrt_s(n).powi(2)),
+            arw_var_rad2_per_s: GivenArw::of(meta).map_or(0.0, |g| g.var_rad2_per_s()),
             diff_var_rad2: prior_diff_var(meta, &setup),
         };
         let layout = Layout {

@@ -3,6 +3,7 @@
 
 use super::noise_spectrum::WhiteTerm;
 use super::preprocess::Setup;
+use super::NoiseSource;
 use crate::model::{RAD_PER_ARCSEC, S_PER_H};
 use crate::session::SessionMeta;
 
@@ -37,4 +38,55 @@ pub(super) fn prior_white_term(meta: &SessionMeta, setup: &Setup) -> WhiteTerm {
 
 pub(super) fn arw_deg_per_sqrt_h(var_rad2_per_s: f64) -> f64 {
     var_rad2_per_s.max(0.0).sqrt().to_degrees() * S_PER_H.sqrt()
+}
+
+/// An ARW the session gives the solver, so that it need not estimate one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct GivenArw {
+    /// N, °/√h.
+    pub(super) arw_deg_per_sqrt_h: f64,
+    /// [`NoiseSource::Characterized`] (its `[characterization]`, which wins) or
+    /// [`NoiseSource::Stated`] (`rlg.angle_random_walk_deg_per_sqrt_h`).
+    pub(super) source: NoiseSource,
+    /// Relative 1σ of the walk variance N², when the characterization states σ_N: 2σ_N/N.
+    pub(super) walk_relative_sigma: Option<f64>,
+}
+
+impl GivenArw {
+    /// The session's ARW: from its DUT characterization, else its own statement; `None` when
+    /// it gives none (the solver estimates it).
+    pub(super) fn of(meta: &SessionMeta) -> Option<Self> {
+        if let Some(c) = &meta.characterization {
+            return Some(GivenArw {
+                arw_deg_per_sqrt_h: c.arw_deg_per_sqrt_h,
+                source: NoiseSource::Characterized,
+                walk_relative_sigma: c
+                    .arw_sigma_deg_per_sqrt_h
+                    .map(|s| 2.0 * s / c.arw_deg_per_sqrt_h),
+            });
+        }
+        meta.rlg.angle_random_walk_deg_per_sqrt_h.map(|n| GivenArw {
+            arw_deg_per_sqrt_h: n,
+            source: NoiseSource::Stated,
+            walk_relative_sigma: None,
+        })
+    }
+
+    /// Walk variance, rad²/s.
+    pub(super) fn var_rad2_per_s(&self) -> f64 {
+        crate::model::arw_rad_per_sqrt_s(self.arw_deg_per_sqrt_h).powi(2)
+    }
+
+    /// How much the ARW's own uncertainty widens the azimuth σ: `√(1 + 2/(ν − 2))` with
+    /// `ν = 2/rel²` the degrees of freedom of a variance known to `rel`, the walk's share of
+    /// the table bin taken as 1 (an upper bound). 1 when no σ is given.
+    pub(super) fn sigma_factor(&self) -> f64 {
+        match self.walk_relative_sigma {
+            Some(rel) if rel > 0.0 => {
+                let nu = (2.0 / (rel * rel)).max(2.5);
+                (1.0 + 2.0 / (nu - 2.0)).sqrt()
+            }
+            _ => 1.0,
+        }
+    }
 }

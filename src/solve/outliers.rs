@@ -46,7 +46,7 @@
 //! A sample left with no increment on either side (the first or last one next to a left-out
 //! increment, or one between two) is dropped. Memory: one block and the outliers.
 
-use super::noise::prior_diff_var;
+use super::noise::{prior_diff_var, GivenArw};
 use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::{SampleSource, SessionInput, SolveError};
 use crate::input::InputError;
@@ -467,11 +467,8 @@ impl Scanner {
     fn new(meta: &SessionMeta) -> Self {
         let setup = Setup::from_meta(meta);
         let period_s = meta.sampling.period_s;
-        let arw = meta
-            .rlg
-            .angle_random_walk_deg_per_sqrt_h
-            .map_or(0.0, crate::model::arw_rad_per_sqrt_s);
-        let var = 2.0 * prior_diff_var(meta, &setup) + arw * arw * period_s;
+        let arw_var = GivenArw::of(meta).map_or(0.0, |g| g.var_rad2_per_s());
+        let var = 2.0 * prior_diff_var(meta, &setup) + arw_var * period_s;
         Scanner {
             q_rad: setup.q_rad,
             sin_theta: setup.sin_theta,

@@ -28,6 +28,8 @@ pub struct NoiseLevels {
 pub enum NoiseSource {
     /// The ARW the session states (the white term always comes from the metadata).
     Stated,
+    /// The ARW of the DUT's characterization file (`[characterization]` in session.toml).
+    Characterized,
     /// The ARW estimated from a first fit's residual spectrum near the table frequency.
     Estimated,
     /// Too few samples to estimate the ARW: none assumed (σ is then optimistic).
@@ -41,6 +43,7 @@ impl NoiseSource {
     pub fn as_str(self) -> &'static str {
         match self {
             NoiseSource::Stated => "stated",
+            NoiseSource::Characterized => "characterized",
             NoiseSource::Estimated => "estimated",
             NoiseSource::AssumedNone => "assumed none (too few samples to estimate)",
             NoiseSource::PaperWhite => "paper method: the whole residual taken as white noise",

@@ -458,3 +458,47 @@ fn live_estimate_converges_to_the_solve() {
     );
     assert!((sigma / sol.azimuth_sigma_arcsec - 1.0).abs() < 1e-6);
 }
+
+/// A session's `[characterization]` wins over its own ARW statement: the same fit as stated,
+/// the source "characterized", and the σ widened by the characterization's own uncertainty
+/// (σ_N/N = 0.1: ν = 50, ×√(1 + 2/48)).
+#[test]
+fn a_characterized_arw_is_used_and_its_uncertainty_widens_the_sigma() {
+    let mut sc = crate::simulate::Scenario::default();
+    sc.sampling.duration_s = 72.0;
+    sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.0003;
+    sc.rlg.declare_arw_in_session = true;
+    let samples = simulated(&sc);
+    let stated = SessionInput {
+        name: "stated".into(),
+        meta: sc.session_meta(),
+        source: samples.clone(),
+    };
+    let mut meta = sc.session_meta();
+    meta.rlg.angle_random_walk_deg_per_sqrt_h = Some(0.1); // a datasheet's, overruled
+    meta.characterization = Some(crate::session::CharacterizationMeta {
+        arw_deg_per_sqrt_h: 0.0003,
+        arw_sigma_deg_per_sqrt_h: Some(0.00003),
+        dut_serial: "SN-1".into(),
+        characterized_utc: None,
+        file: "dut.toml".into(),
+    });
+    let characterized = SessionInput {
+        name: "characterized".into(),
+        meta,
+        source: samples,
+    };
+    let a = solve(&[stated], &SolveOptions::default()).unwrap();
+    let b = solve(&[characterized], &SolveOptions::default()).unwrap();
+    assert_eq!(a.sessions[0].noise.source, NoiseSource::Stated);
+    assert_eq!(b.sessions[0].noise.source, NoiseSource::Characterized);
+    assert_eq!(a.azimuth_deg.to_bits(), b.azimuth_deg.to_bits());
+    let factor = (1.0f64 + 2.0 / 48.0).sqrt();
+    let ratio = b.azimuth_sigma_arcsec / a.azimuth_sigma_arcsec;
+    assert!(
+        (ratio - factor).abs() < 1e-9,
+        "σ ratio {ratio}, expected {factor}"
+    );
+    let s = b.sessions[0].noise.arw_sigma_deg_per_sqrt_h.unwrap();
+    assert!((s - 0.00003).abs() < 1e-12, "{s}");
+}
