@@ -182,6 +182,14 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_example_reads() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("calibrations/dut-example.toml");
+        let f = DutFile::read(&p).unwrap();
+        assert_eq!(f.dut.serial, "SN-EXAMPLE");
+        assert_eq!(f.noise.arw_deg_per_sqrt_h, 0.0003);
+    }
+
+    #[test]
     fn bad_dut_files_name_the_line_and_key() {
         for (text, line, key) in [
             (
