@@ -563,6 +563,8 @@ fn a_dut_file_and_a_level_reading_reach_every_solve_and_the_record() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("record.json")).unwrap()).unwrap();
     assert_eq!(json["dut_file"], "applied-dut.toml");
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("0.00031 (characterized)") && html.contains("(level)"));
 
     let replay_out = dir.path().join("replay");
     let again =

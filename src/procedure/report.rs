@@ -60,6 +60,13 @@ pub fn render(rec: &TestRecord) -> String {
                 _ => "none".into(),
             },
         ),
+        (
+            "DUT characterization",
+            match (&rec.dut_file, &rec.dut_sha256) {
+                (Some(f), Some(h)) => format!("{f} (sha256 {h}): its ARW in every solve"),
+                _ => "none".into(),
+            },
+        ),
         ("software", format!("northbench {}", rec.software_version)),
         (
             "start / end (UTC)",
@@ -76,7 +83,7 @@ pub fn render(rec: &TestRecord) -> String {
     if let Some(e) = &rec.error {
         let _ = write!(h, "<p><b>{}</b>: {}</p>", rec.outcome, esc(e));
     }
-    let _ = write!(h, "<h2>Runs</h2><table><tr><th>run</th><th>session</th><th>direction</th><th>rate °/s</th><th>base °</th><th>ended</th><th>samples</th><th>azimuth °</th><th>σ ″</th><th>error ″</th><th>Earth-rate ratio</th><th>sync</th><th>complete</th></tr>");
+    let _ = write!(h, "<h2>Runs</h2><table><tr><th>run</th><th>session</th><th>direction</th><th>rate °/s</th><th>base °</th><th>ended</th><th>samples</th><th>azimuth °</th><th>σ ″</th><th>error ″</th><th>Earth-rate ratio</th><th>ARW °/√h (source)</th><th>tilt</th><th>sync</th><th>complete</th></tr>");
     let num = |v: f64, digits: usize| {
         if v.is_finite() {
             format!("{v:.digits$}")
@@ -87,7 +94,7 @@ pub fn render(rec: &TestRecord) -> String {
     for r in &rec.runs {
         let _ = write!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             r.run,
             esc(&r.session),
             esc(&r.direction),
@@ -99,6 +106,11 @@ pub fn render(rec: &TestRecord) -> String {
             num(r.azimuth_sigma_arcsec, 1),
             r.error_arcsec.map_or("—".into(), |e| format!("{e:+.1}")),
             num(r.earth_amplitude_ratio, 4),
+            match (r.arw_deg_per_sqrt_h, &r.noise_source) {
+                (Some(n), Some(src)) => format!("{n:.5} ({})", esc(src)),
+                _ => "—".into(),
+            },
+            esc(r.tilt.as_deref().unwrap_or("—")),
             esc(r.sync_mode.as_deref().unwrap_or("—")),
             if r.complete { "yes" } else { "NO" }
         );
