@@ -10,7 +10,7 @@
 //! quantization + ARW noise model as the north-finding solver. A0 is not observable from
 //! increments: it is written as 0 and the file says so.
 
-use crate::input::{read_toml, InputError};
+use crate::input::{read_toml_checked, InputError};
 use crate::model::{EncoderError, Harmonic};
 use crate::solve::{self, SampleSource, SessionInput, Solution, SolveError, SolveOptions};
 use serde::{Deserialize, Serialize};
@@ -88,11 +88,11 @@ pub fn read_encoder_error(path: &Path) -> Result<EncoderError, InputError> {
 impl CalibrationFile {
     /// Read and validate a calibration file; errors name the file, line and key.
     pub fn read(path: &Path) -> Result<Self, InputError> {
-        let f: CalibrationFile = read_toml(path)?;
-        f.encoder_error
-            .validate()
-            .map_err(|m| InputError::key(path, "encoder_error", m))?;
-        Ok(f)
+        read_toml_checked(path, |f: &CalibrationFile| {
+            f.encoder_error
+                .validate()
+                .map_err(|m| InputError::key(path, "encoder_error", m))
+        })
     }
 
     /// Write as TOML with a comment header (refuses to overwrite an existing file).

@@ -12,7 +12,7 @@
 //!
 //! Only the part after acceleration and settling is recorded; its first sample is `t = 0`.
 
-use crate::input::{check_latitude, check_range, read_toml, InputError};
+use crate::input::{check_latitude, check_range, read_toml_checked, InputError};
 use crate::model::{
     gaussian, BenchParams, EncoderError, EncoderModel, GyroModel, RlgCounter, DEFAULT_SEED, S_PER_H,
 };
@@ -192,9 +192,7 @@ impl Default for ScenarioSampling {
 impl Scenario {
     /// Read a scenario file; errors name the file, line and key.
     pub fn read(path: &Path) -> Result<Self, InputError> {
-        let s: Scenario = read_toml(path)?;
-        s.validate(path)?;
-        Ok(s)
+        read_toml_checked(path, |s: &Scenario| s.validate(path))
     }
 
     /// Range checks (`origin` names the file or flag the values came from).

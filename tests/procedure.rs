@@ -233,9 +233,19 @@ fn profile_errors_name_file_line_and_key() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("bad.toml");
     let base = shipped_text("ci-smoke.toml");
+    let line_of = |text: &str, needle: &str| {
+        text.lines()
+            .position(|l| l.contains(needle))
+            .map(|i| i + 1)
+            .unwrap_or_else(|| panic!("{needle} not in the profile"))
+    };
+    let tilted = format!(
+        "{base}\n[tilt]\nx_arcsec = 4000.0\ny_arcsec = 1.0\nmeasured_utc = \"2026-12-01\"\n"
+    );
     let cases = [
         (
             base.replace("rate_dps = 10.0", "rate_dps = 10.0\nspeed_rpm = 2"),
+            "speed_rpm",
             "speed_rpm",
         ),
         (
@@ -244,24 +254,35 @@ fn profile_errors_name_file_line_and_key() {
                 "{ max = 600.0, marginal = 900.0 }",
             ),
             "limits.azimuth_error_arcsec",
+            "marginal = 900.0",
         ),
         (
             base.replace("reference_azimuth_deg = 226.540\n", ""),
             "site.reference_azimuth_deg",
+            "[site]",
         ),
         (
             base.replace("duration_s = 36.0", "duration_s = \"36 s\""),
+            "duration_s",
             "duration_s",
         ),
         (
             base.replace("directions = \"alternate\"", "directions = \"both\""),
             "directions",
+            "directions",
         ),
+        (
+            base.replace("rate_dps = 10.0", "rate_dps = 1000.0"),
+            "runs.rate_dps",
+            "rate_dps = 1000.0",
+        ),
+        (tilted, "tilt.x_arcsec", "x_arcsec = 4000.0"),
     ];
-    for (text, key) in cases {
-        std::fs::write(&p, text).unwrap();
+    for (text, key, on_line) in cases {
+        std::fs::write(&p, &text).unwrap();
         let e = Profile::read(&p).unwrap_err();
         assert_eq!(e.key.as_deref(), Some(key), "{e}");
+        assert_eq!(e.line, Some(line_of(&text, on_line)), "{e}");
         assert!(e.to_string().starts_with(p.to_str().unwrap()), "{e}");
     }
 }

@@ -1,7 +1,7 @@
 //! Procedure profiles (`profiles/*.toml`): what a technician runs. User input: unknown keys are
 //! errors, units are in the key names, and impossible limits are refused with file and key.
 
-use crate::input::{check_latitude, check_range, read_toml, InputError};
+use crate::input::{check_latitude, check_range, read_toml_checked, InputError};
 use crate::session::{TiltMeta, TiltSource, MAX_TILT_ARCSEC};
 use crate::simulate::Direction;
 use crate::solve::Method;
@@ -200,9 +200,7 @@ pub struct CalibrationSection {
 impl Profile {
     /// Read and validate a profile.
     pub fn read(path: &Path) -> Result<Self, InputError> {
-        let p: Profile = read_toml(path)?;
-        p.validate(path)?;
-        Ok(p)
+        read_toml_checked(path, |p: &Profile| p.validate(path))
     }
 
     fn validate(&self, path: &Path) -> Result<(), InputError> {
