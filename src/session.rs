@@ -25,8 +25,8 @@ use std::path::{Path, PathBuf};
 
 mod meta;
 pub use meta::{
-    CharacterizationMeta, EncoderMeta, RlgMeta, RunMeta, SamplingMeta, SessionMeta, SiteMeta,
-    TiltMeta, TiltSource, MAX_TILT_ARCSEC,
+    check_tilt, CharacterizationMeta, EncoderMeta, RlgMeta, RunMeta, SamplingMeta, SessionMeta,
+    SiteMeta, TiltMeta, TiltSource, MAX_TILT_ARCSEC,
 };
 
 /// Name of the metadata file in a session directory.

@@ -312,7 +312,12 @@ impl Scenario {
             "turntable.tilt_arcsec",
             t.tilt_arcsec,
             0.0,
-            crate::session::MAX_TILT_ARCSEC,
+            // A lean the session is told of is held to the session's limit.
+            if t.declare_tilt_in_session {
+                crate::session::MAX_TILT_ARCSEC
+            } else {
+                36000.0
+            },
             "arcsec",
         )?;
         check_range(

@@ -276,7 +276,15 @@ fn profile_errors_name_file_line_and_key() {
             "runs.rate_dps",
             "rate_dps = 1000.0",
         ),
-        (tilted, "tilt.x_arcsec", "x_arcsec = 4000.0"),
+        (tilted.clone(), "tilt.x_arcsec", "x_arcsec = 4000.0"),
+        (
+            tilted.replace(
+                "x_arcsec = 4000.0\ny_arcsec = 1.0",
+                "x_arcsec = 3000.0\ny_arcsec = 3000.0",
+            ),
+            "tilt",
+            "[tilt]",
+        ),
     ];
     for (text, key, on_line) in cases {
         std::fs::write(&p, &text).unwrap();
@@ -531,7 +539,9 @@ fn a_dut_file_and_a_level_reading_reach_every_solve_and_the_record() {
     std::fs::write(dir.path().join("other.toml"), dut("NF-0002")).unwrap();
     let text = shipped_text("ci-smoke.toml")
         .replace("[procedure]\n", "[procedure]\ndut_file = \"dut.toml\"\n")
-        + &format!("\n[tilt]\nx_arcsec = {x}\ny_arcsec = {y}\nmeasured_utc = \"2026-12-15\"\n");
+        + &format!(
+            "\n[positions]\nbase_angles_deg = [0.0, 180.0]\n\n[tilt]\nx_arcsec = {x}\ny_arcsec = {y}\nmeasured_utc = \"2026-12-15\"\n"
+        );
     let p = dir.path().join("p.toml");
     std::fs::write(&p, &text).unwrap();
     let profile = Profile::read(&p).unwrap();
@@ -542,6 +552,8 @@ fn a_dut_file_and_a_level_reading_reach_every_solve_and_the_record() {
     let rec = run_procedure(&profile, &mut acq, &ctx(&p), &out).unwrap();
     assert_eq!(rec.dut_file.as_deref(), Some("applied-dut.toml"));
     assert_eq!(rec.dut_sha256.as_ref().map(String::len), Some(64));
+    assert_eq!(rec.runs.len(), 4);
+    assert_eq!(rec.runs[3].base_angle_deg, 180.0);
     for r in &rec.runs {
         assert_eq!(
             r.noise_source.as_deref(),
@@ -555,7 +567,8 @@ fn a_dut_file_and_a_level_reading_reach_every_solve_and_the_record() {
             tilt.starts_with("compensated") && tilt.contains("(level)"),
             "{tilt}"
         );
-        // The compensation moved the azimuth by −τ·tanL·sin 90° = −32.2″ (the map's shift
+        // The compensation moved the azimuth by −τ·tanL·sin 90° = −32.2″ at every base angle
+        // (the lean is the floor's, towards 90° from north whatever the base; the map's shift
         // on the fit, whatever the noise did to it).
         let moved: f64 = tilt
             .split("moved ")
@@ -577,8 +590,15 @@ fn a_dut_file_and_a_level_reading_reach_every_solve_and_the_record() {
             (c.dut_serial.as_str(), c.arw_deg_per_sqrt_h),
             ("NF-0001", 0.00031)
         );
+        // The floor's lean, read at base 0, seen from the base turned by b: towards β − b.
         let t = s.tilt.expect("[tilt] in the session");
-        assert!((t.x_arcsec - x).abs() < 1e-9 && (t.y_arcsec - y).abs() < 1e-9);
+        let (sb, cb) = r.base_angle_deg.to_radians().sin_cos();
+        let (xb, yb) = (x * cb + y * sb, -x * sb + y * cb);
+        assert!(
+            (t.x_arcsec - xb).abs() < 1e-9 && (t.y_arcsec - yb).abs() < 1e-9,
+            "base {}°: {t:?}",
+            r.base_angle_deg
+        );
         assert_eq!(t.measured_utc.as_deref(), Some("2026-12-15"));
     }
     let json: serde_json::Value =

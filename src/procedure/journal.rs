@@ -195,7 +195,8 @@ pub(crate) struct SessionStamp {
     /// The noise of the DUT file the profile names (`[characterization]`): it replaces any
     /// the session holds.
     pub(crate) characterization: Option<CharacterizationMeta>,
-    /// The profile's level reading (`[tilt]`): used when the run measured no tilt itself.
+    /// The profile's level reading (`[tilt]`, at base angle 0): used, turned with the run's
+    /// base angle, when the run measured no tilt itself.
     pub(crate) tilt: Option<TiltMeta>,
 }
 
@@ -234,7 +235,10 @@ pub(crate) fn stamp_session(
         meta.characterization = stamp.characterization.clone();
     }
     if meta.tilt.is_none() {
-        meta.tilt = stamp.tilt.clone();
+        meta.tilt = stamp
+            .tilt
+            .as_ref()
+            .map(|t| t.turned_with_base(run.base_angle_deg));
     }
     meta.write(&path)
         .map_err(|e| ProcedureError::from(WriteError::new(&path, e)))

@@ -2,7 +2,7 @@
 //! errors, units are in the key names, and impossible limits are refused with file and key.
 
 use crate::input::{check_latitude, check_range, read_toml_checked, InputError};
-use crate::session::{TiltMeta, TiltSource, MAX_TILT_ARCSEC};
+use crate::session::{check_tilt, TiltMeta, TiltSource};
 use crate::simulate::Direction;
 use crate::solve::Method;
 use serde::{Deserialize, Serialize};
@@ -30,8 +30,10 @@ pub struct Profile {
     pub tilt: Option<TiltSection>,
 }
 
-/// `[tilt]`: the lean of the table axis as a level measured it, in the session's convention
-/// (towards the encoder zero, towards encoder 90° in the α sense).
+/// `[tilt]`: the lean of the table axis as a level measured it at base angle 0, in the
+/// session's convention (towards the encoder zero, towards encoder 90° in the α sense). The
+/// lean is the floor's: a run at another base angle gets it turned with the base
+/// ([`TiltMeta::turned_with_base`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TiltSection {
@@ -226,9 +228,7 @@ impl Profile {
         )?;
         check_range(path, "runs.settle_time_s", r.settle_time_s, 0.0, 600.0, "s")?;
         if let Some(t) = &self.tilt {
-            for (key, v) in [("tilt.x_arcsec", t.x_arcsec), ("tilt.y_arcsec", t.y_arcsec)] {
-                check_range(path, key, v, -MAX_TILT_ARCSEC, MAX_TILT_ARCSEC, "arcsec")?;
-            }
+            check_tilt(path, "tilt", t.x_arcsec, t.y_arcsec)?;
             if t.measured_utc.trim().is_empty() {
                 return Err(InputError::key(
                     path,

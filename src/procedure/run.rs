@@ -138,6 +138,8 @@ pub(crate) fn run_procedure_applying(
     let dut_bytes = match &dut_source {
         Some(src) => {
             let dut = DutFile::read(src)?;
+            let bytes = std::fs::read(src)
+                .map_err(|e| InputError::file(src, format!("cannot read: {e}")))?;
             if let Some(serial) = &ctx.dut_serial {
                 if *serial != dut.dut.serial {
                     return Err(InputError::key(
@@ -148,13 +150,11 @@ pub(crate) fn run_procedure_applying(
                             dut.dut.serial
                         ),
                     )
+                    .located_in(&String::from_utf8_lossy(&bytes))
                     .into());
                 }
             }
-            Some(
-                std::fs::read(src)
-                    .map_err(|e| InputError::file(src, format!("cannot read: {e}")))?,
-            )
+            Some(bytes)
         }
         None => None,
     };

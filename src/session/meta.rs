@@ -53,6 +53,46 @@ impl TiltMeta {
     pub fn magnitude_arcsec(&self) -> f64 {
         self.x_arcsec.hypot(self.y_arcsec)
     }
+
+    /// The same lean of the floor seen after the base (and with it the encoder zero) is turned
+    /// by `base_deg` in the α sense: towards encoder angle β − base.
+    pub fn turned_with_base(&self, base_deg: f64) -> TiltMeta {
+        let (s, c) = base_deg.to_radians().sin_cos();
+        TiltMeta {
+            x_arcsec: self.x_arcsec * c + self.y_arcsec * s,
+            y_arcsec: -self.x_arcsec * s + self.y_arcsec * c,
+            ..self.clone()
+        }
+    }
+}
+
+/// Range checks of a lean `(x, y)` stated under `table` (`"tilt"`) of `path`: each component
+/// and the whole lean within [`MAX_TILT_ARCSEC`].
+pub fn check_tilt(
+    path: &Path,
+    table: &str,
+    x_arcsec: f64,
+    y_arcsec: f64,
+) -> Result<(), InputError> {
+    for (key, v) in [("x_arcsec", x_arcsec), ("y_arcsec", y_arcsec)] {
+        check_range(
+            path,
+            &format!("{table}.{key}"),
+            v,
+            -MAX_TILT_ARCSEC,
+            MAX_TILT_ARCSEC,
+            "arcsec",
+        )?;
+    }
+    let lean = x_arcsec.hypot(y_arcsec);
+    if lean > MAX_TILT_ARCSEC {
+        return Err(InputError::key(
+            path,
+            table,
+            format!("a lean of {lean:.1}″ is more than {MAX_TILT_ARCSEC}″: level the bench first"),
+        ));
+    }
+    Ok(())
 }
 
 /// Where a `[tilt]` came from.
@@ -254,19 +294,7 @@ impl SessionMeta {
             )?;
         }
         if let Some(t) = &self.tilt {
-            for (key, v) in [("tilt.x_arcsec", t.x_arcsec), ("tilt.y_arcsec", t.y_arcsec)] {
-                check_range(path, key, v, -MAX_TILT_ARCSEC, MAX_TILT_ARCSEC, "arcsec")?;
-            }
-            if t.magnitude_arcsec() > MAX_TILT_ARCSEC {
-                return Err(InputError::key(
-                    path,
-                    "tilt",
-                    format!(
-                        "a lean of {:.1}″ is more than {MAX_TILT_ARCSEC}″: level the bench first",
-                        t.magnitude_arcsec()
-                    ),
-                ));
-            }
+            check_tilt(path, "tilt", t.x_arcsec, t.y_arcsec)?;
         }
         if let Some(c) = &self.characterization {
             check_range(
