@@ -1,7 +1,7 @@
 //! Noise levels the metadata implies: the white (quantization + encoder) variance, and the
 //! ARW in the units a solution reports. An estimated walk comes from `noise_spectrum.rs`.
 
-use super::noise_spectrum::WhiteTerm;
+use super::noise_spectrum::{student_widening, WhiteTerm};
 use super::preprocess::Setup;
 use super::NoiseSource;
 use crate::model::{RAD_PER_ARCSEC, S_PER_H};
@@ -82,10 +82,7 @@ impl GivenArw {
     /// the table bin taken as 1 (an upper bound). 1 when no σ is given.
     pub(super) fn sigma_factor(&self) -> f64 {
         match self.walk_relative_sigma {
-            Some(rel) if rel > 0.0 => {
-                let nu = (2.0 / (rel * rel)).max(2.5);
-                (1.0 + 2.0 / (nu - 2.0)).sqrt()
-            }
+            Some(rel) if rel > 0.0 => student_widening(2.0 / (rel * rel), 1.0),
             _ => 1.0,
         }
     }

@@ -192,10 +192,9 @@ pub(super) fn estimate(
     } else {
         0.0
     };
-    let nu = (info / MEDIAN_VARIANCE).max(2.5);
+    let nu = info / MEDIAN_VARIANCE;
     let g_table = g(revolutions.abs().round().max(1.0) as usize);
-    let share_at_table = share(q * g_table);
-    let sigma_factor = (1.0 + share_at_table * 2.0 / (nu - 2.0)).sqrt();
+    let sigma_factor = student_widening(nu, share(q * g_table));
     // The fit's model `w + q·g` holds all of q, also its deterministic part, which is not
     // there near the table frequency: its walk is what makes the model's spectrum at the table
     // bin the one measured (the σ follows that spectrum).
@@ -337,6 +336,14 @@ fn median_of_exponentials(m: usize) -> f64 {
     } else {
         0.5 * (order(m / 2) + order(m / 2 + 1))
     }
+}
+
+/// How much a walk variance known with `nu` degrees of freedom widens the azimuth σ, `share`
+/// being the walk's share of the variance at the table bin: `√(1 + share·2/(ν − 2))`, the
+/// Student t's variance ratio (ν held at ≥ 2.5, where that ratio is finite).
+pub(super) fn student_widening(nu: f64, share: f64) -> f64 {
+    let nu = nu.max(2.5);
+    (1.0 + share * 2.0 / (nu - 2.0)).sqrt()
 }
 
 #[cfg(test)]
