@@ -14,8 +14,8 @@ fn all_shipped_device_files_parse() {
         }
     }
     assert_eq!(
-        n, 7,
-        "the six device files of issue 4 and the replay example"
+        n, 8,
+        "the six device files of issue 4, the replay example and the tilted bench"
     );
     let f = common::load("virtual-modbus-tcp.toml");
     assert_eq!(f.turntable.kind, TurntableKind::ModbusTcp);

@@ -26,6 +26,8 @@ const MEANT_FOR: &[(&str, &[&str])] = &[
             "turntable-calibration.toml",
         ],
     ),
+    // The sim devices on a bench that is not level, with the base's inclinometer.
+    ("tilted-sim.toml", &["ci-smoke.toml"]),
     // Virtual hardware runs in real time: the seconds-long profile (the others take an hour).
     ("virtual-modbus-tcp.toml", &["ci-smoke.toml"]),
     ("virtual-serial-slcan.toml", &["ci-smoke.toml"]),
@@ -174,11 +176,15 @@ fn sim_devices_and_embedded_simulator_run_their_profiles() {
     let tmp = tempfile::tempdir().unwrap();
     for (devices, path) in [
         ("sim.toml", Some(root().join("devices/sim.toml"))),
+        (
+            "tilted-sim.toml",
+            Some(root().join("devices/tilted-sim.toml")),
+        ),
         (EMBEDDED, None),
     ] {
         let (_, profiles) = MEANT_FOR.iter().find(|(d, _)| *d == devices).unwrap();
         for profile in *profiles {
-            let out = tmp.path().join(format!("rec-{profile}"));
+            let out = tmp.path().join(format!("rec-{devices}-{profile}"));
             let o = run_profile(path.as_deref(), profile, &out);
             assert_passed(&format!("{devices} × {profile}"), &out, &o);
         }

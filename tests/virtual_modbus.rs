@@ -258,7 +258,7 @@ async fn reconnects_when_the_server_comes_back() {
     // The controller restarts on the same port while the link is down.
     let opts = VirtualOptions {
         tcp_bind_override: Some(addr),
-        link_paths: false,
+        ..VirtualOptions::default()
     };
     let hw2 = VirtualHardware::start(&f, &opts).await.unwrap();
     let st = bounded(tt.status()).await.unwrap();

@@ -93,8 +93,8 @@ pub async fn virtual_main(
         Err(status) => return status,
     };
     let opts = VirtualOptions {
-        tcp_bind_override: None,
         link_paths: !args.no_links,
+        ..VirtualOptions::default()
     };
     let hw = match VirtualHardware::start(&file, &opts).await {
         Ok(h) => h,

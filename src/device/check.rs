@@ -1,6 +1,6 @@
 //! `northbench check --devices FILE`: what a technician runs first at the bench. Connect,
-//! identify, read the turntable status and one second of RLG samples; one PASS/FAIL line per
-//! device with the reason.
+//! identify, read the turntable status, one second of RLG samples and (when the bench has one)
+//! the inclinometer's lean; one PASS/FAIL line per device with the reason.
 
 use super::file::DeviceFile;
 use super::{open_devices, SyncMode};
@@ -9,7 +9,7 @@ use std::time::Duration;
 /// Result for one device.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CheckLine {
-    /// `turntable` or `rlg`.
+    /// `turntable`, `rlg` or `inclinometer`.
     pub device: &'static str,
     pub pass: bool,
     pub detail: String,
@@ -159,5 +159,32 @@ pub async fn check_devices(file: &DeviceFile, window_s: f64) -> Vec<CheckLine> {
             }
         }
     });
+    if let (Some(dev), Some(cfg)) = (devices.inclinometer.as_mut(), &file.inclinometer) {
+        let kind = cfg.kind.as_str();
+        let lean = super::inclinometer::measure(&mut **dev, cfg).await;
+        let id = dev.identity();
+        lines.push(match lean {
+            Err(e) => CheckLine {
+                device: "inclinometer",
+                pass: false,
+                detail: format!("{kind} {}: {e} [{}]", id.endpoint, e.kind()),
+            },
+            Ok(m) => CheckLine {
+                device: "inclinometer",
+                pass: true,
+                detail: format!(
+                    "{kind} {}: \"{}\"; lean {:.2}″ towards encoder {:.1}° (x {:.2}″, y {:.2}″ in the encoder frame; {} readings within {:.2}″)",
+                    id.endpoint,
+                    id.description,
+                    m.x_arcsec.hypot(m.y_arcsec),
+                    crate::model::wrap_deg_0_360(m.y_arcsec.atan2(m.x_arcsec).to_degrees()),
+                    m.x_arcsec,
+                    m.y_arcsec,
+                    m.readings,
+                    m.spread_arcsec
+                ),
+            },
+        });
+    }
     lines
 }

@@ -1,4 +1,4 @@
-//! Device layer: the turntable and the RLG behind object-safe async traits, their adapters
+//! Device layer: the turntable, the RLG and the base's inclinometer behind object-safe async traits, their adapters
 //! (Modbus TCP/RTU, serial ASCII, SocketCAN, SLCAN), the `sim` and `replay` mocks, and the
 //! virtual hardware that serves simulated devices over real protocols.
 //!
@@ -19,6 +19,7 @@
 //! | [`error`] | [`ErrorKind`], [`DeviceError`], [`BoxError`], [`GenericError`] |
 //! | [`identity`] | [`Identity`] |
 //! | [`turntable`]`/` | the [`Turntable`] trait; `modbus.rs` (+ `modbus_map.rs` register codec, `modbus_stop.rs` emergency stop), `serial.rs` (+ `serial_template.rs`) |
+//! | [`inclinometer`]`/` | the [`Inclinometer`] trait (the base's two-axis lean, read before and after each run); `modbus.rs`, `serial.rs`, `sim.rs` |
 //! | [`rlg`]`/` | the [`RlgSource`] trait; `can_frame.rs` + `counter.rs` decode frames for every transport; `slcan.rs`; `socketcan.rs` (Linux) |
 //! | [`sim`] | the `sim` mock: a simulated bench behind both traits, with fault injection |
 //! | [`expect`] | the expectation mock of a turntable: scripted calls, `done()` |
@@ -37,6 +38,7 @@ pub mod error;
 pub mod expect;
 pub mod file;
 pub mod identity;
+pub mod inclinometer;
 pub mod open;
 pub mod pairing;
 pub mod replay;
@@ -47,6 +49,7 @@ pub mod virtual_hw;
 
 pub use error::{BoxError, DeviceError, ErrorKind, GenericError};
 pub use identity::Identity;
+pub use inclinometer::{Inclinometer, LeanReading, TiltMeasurement};
 pub use open::{open_devices, Devices};
 pub use rlg::{RlgSample, RlgSource, SyncMode};
 pub use turntable::{EmergencyStopPath, Turntable, TurntableLimits, TurntableStatus};

@@ -2,6 +2,7 @@
 //! `connect`; a `replay` device reads its log here).
 
 use super::file;
+use super::inclinometer::{self, Inclinometer};
 use super::rlg::{slcan, RlgSource};
 use super::turntable::{modbus, serial, Turntable};
 use super::{replay, sim, BoxError, ErrorKind, GenericError};
@@ -11,7 +12,9 @@ use std::fmt;
 pub struct Devices {
     pub turntable: Box<dyn Turntable>,
     pub rlg: Box<dyn RlgSource>,
-    /// The simulated bench, when either device is `sim`.
+    /// The inclinometer on the base, when the device file has one.
+    pub inclinometer: Option<Box<dyn Inclinometer>>,
+    /// The simulated bench, when any device is `sim`.
     pub bench: Option<sim::SimBench>,
 }
 
@@ -23,8 +26,13 @@ impl std::fmt::Debug for Devices {
 
 /// Create the adapters named in a device file (nothing is opened until `connect`).
 pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
-    use file::{RlgKind, TurntableKind};
-    let needs_bench = file.turntable.kind == TurntableKind::Sim || file.rlg.kind == RlgKind::Sim;
+    use file::{InclinometerKind, RlgKind, TurntableKind};
+    let needs_bench = file.turntable.kind == TurntableKind::Sim
+        || file.rlg.kind == RlgKind::Sim
+        || file
+            .inclinometer
+            .as_ref()
+            .is_some_and(|i| i.kind == InclinometerKind::Sim);
     let bench = needs_bench.then(|| sim::SimBench::new(file));
     let turntable: Box<dyn Turntable> = match file.turntable.kind {
         TurntableKind::Sim => match &bench {
@@ -85,9 +93,28 @@ pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
             )
         }
     };
+    let inclinometer: Option<Box<dyn Inclinometer>> = match &file.inclinometer {
+        None => None,
+        Some(i) => Some(match i.kind {
+            InclinometerKind::Sim => match &bench {
+                Some(b) => Box::new(inclinometer::sim::SimInclinometer::new(
+                    b.clone(),
+                    i.x_axis_toward_encoder_deg,
+                )),
+                None => return Err(GenericError::new(ErrorKind::Other, "no sim bench").into()),
+            },
+            InclinometerKind::ModbusTcp | InclinometerKind::ModbusRtu => {
+                Box::new(inclinometer::modbus::ModbusInclinometer::from_config(i)?)
+            }
+            InclinometerKind::Serial => {
+                Box::new(inclinometer::serial::SerialInclinometer::from_config(i)?)
+            }
+        }),
+    };
     Ok(Devices {
         turntable,
         rlg,
+        inclinometer,
         bench,
     })
 }

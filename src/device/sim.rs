@@ -61,7 +61,7 @@ pub struct SimTick {
 }
 
 /// The bench physics a `[sim]` table describes. Its defaults are [`BenchParams::default`];
-/// `tilt_deg` is the sensitive-axis elevation θ (not a level error: the device bench is level).
+/// `tilt_deg` is the sensitive-axis elevation θ; the level error is `axis_lean_*`.
 pub fn bench_params(cfg: &SimConfig) -> BenchParams {
     BenchParams {
         latitude_deg: cfg.latitude_deg,
@@ -70,6 +70,8 @@ pub fn bench_params(cfg: &SimConfig) -> BenchParams {
         scale_factor_arcsec_per_pulse: cfg.scale_arcsec_per_count,
         angle_random_walk_deg_per_sqrt_h: cfg.arw_deg_per_sqrt_h,
         encoder_error: cfg.encoder.clone(),
+        level_tilt_arcsec: cfg.axis_lean_arcsec,
+        level_tilt_azimuth_deg: cfg.axis_lean_azimuth_deg,
         ..BenchParams::default()
     }
 }
@@ -292,6 +294,9 @@ pub struct SimBench {
     pub clock: SimClock,
     pub identity: String,
     pub rate_tolerance_dps: f64,
+    /// The lean of the table axis in the encoder frame, arcsec: `(τ cos β, τ sin β)`,
+    /// β = lean azimuth − φ (what an inclinometer on the base sees, before any drift).
+    pub lean_encoder_arcsec: (f64, f64),
 }
 
 impl SimBench {
@@ -316,7 +321,20 @@ impl SimBench {
             clock: file.sim.clock,
             identity: file.sim.identity.clone(),
             rate_tolerance_dps: file.turntable.rate_tolerance_dps,
+            lean_encoder_arcsec: {
+                let beta = (file.sim.axis_lean_azimuth_deg - file.sim.azimuth_deg).to_radians();
+                let tau = file.sim.axis_lean_arcsec;
+                (tau * beta.cos(), tau * beta.sin())
+            },
         }
+    }
+
+    /// What an inclinometer on the base reads now (encoder frame, arcsec): the lean plus the
+    /// injected drift (`faults.inclinometer_drift_arcsec_per_s` × bench time, along x).
+    pub fn inclinometer_lean_arcsec(&self) -> (f64, f64) {
+        let t = self.lock().physics.t_s();
+        let (x, y) = self.lean_encoder_arcsec;
+        (x + self.faults.inclinometer_drift_arcsec_per_s * t, y)
     }
 
     /// Lock the state (a poisoned lock is recovered: the state is plain data).

@@ -48,6 +48,85 @@ pub struct RunRecording {
     /// Events the adapter saw that the session cannot show (e.g. a gap long enough to hide
     /// whole turns of the sequence number): each counts as an integrity event of the run.
     pub stream_events: Vec<String>,
+    /// The inclinometer's readings before and after the run, when the bench has one.
+    pub inclinometer: Option<InclinometerReadings>,
+}
+
+/// The lean read by the base's inclinometer around one run (encoder frame, arcsec).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InclinometerReadings {
+    pub before: LeanSample,
+    /// Null when the reading after the run failed (then `after_error` says why).
+    pub after: Option<LeanSample>,
+    #[serde(default)]
+    pub after_error: Option<String>,
+    /// |after − before|, arcsec; null without an after reading.
+    pub change_arcsec: Option<f64>,
+    /// The device file's `inclinometer.max_change_arcsec`.
+    pub max_change_arcsec: f64,
+}
+
+/// One averaged reading of the lean, encoder frame.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeanSample {
+    /// `τ cos β`, arcsec.
+    pub x_arcsec: f64,
+    /// `τ sin β`, arcsec.
+    pub y_arcsec: f64,
+    /// Reads averaged, and the largest distance of one from their mean, arcsec.
+    pub readings: u32,
+    pub spread_arcsec: f64,
+    pub utc: String,
+}
+
+impl From<&crate::device::TiltMeasurement> for LeanSample {
+    fn from(m: &crate::device::TiltMeasurement) -> Self {
+        LeanSample {
+            x_arcsec: m.x_arcsec,
+            y_arcsec: m.y_arcsec,
+            readings: m.readings,
+            spread_arcsec: m.spread_arcsec,
+            utc: m.utc.clone(),
+        }
+    }
+}
+
+impl InclinometerReadings {
+    /// The session's `[tilt]`: the mean of the readings before and after (the one before
+    /// alone when there is no after), source `"inclinometer"`, dated by the one before.
+    pub fn session_tilt(&self) -> crate::session::TiltMeta {
+        let (x, y) = match &self.after {
+            Some(a) => (
+                (self.before.x_arcsec + a.x_arcsec) / 2.0,
+                (self.before.y_arcsec + a.y_arcsec) / 2.0,
+            ),
+            None => (self.before.x_arcsec, self.before.y_arcsec),
+        };
+        crate::session::TiltMeta {
+            x_arcsec: x,
+            y_arcsec: y,
+            source: crate::session::TiltSource::Inclinometer,
+            measured_utc: Some(self.before.utc.clone()),
+        }
+    }
+
+    /// The integrity event these readings make, if any: a change beyond the limit, or no
+    /// reading after the run (the lean's stability unverified).
+    pub fn event(&self) -> Option<String> {
+        match (&self.after, self.change_arcsec) {
+            (Some(a), Some(c)) if c > self.max_change_arcsec => Some(format!(
+                "inclinometer: the lean changed by {c:.2}″ during the run ({:.2}″, {:.2}″ before; {:.2}″, {:.2}″ after), more than max_change_arcsec = {}″: the bench moved, so its tilt compensation cannot be trusted",
+                self.before.x_arcsec, self.before.y_arcsec, a.x_arcsec, a.y_arcsec, self.max_change_arcsec
+            )),
+            (None, _) => Some(format!(
+                "inclinometer: no reading after the run ({}): whether the lean held during the run is unverified",
+                self.after_error.as_deref().unwrap_or("not taken")
+            )),
+            _ => None,
+        }
+    }
 }
 
 /// Why a procedure could not finish. Device problems map to exit code 3.

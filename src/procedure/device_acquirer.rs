@@ -11,10 +11,12 @@
 //! incomplete with what was recorded and returns `ProcedureError::Device` (with the error
 //! kind) or `ProcedureError::Aborted`.
 
-use super::{Acquirer, ProcedureError, RunPlan, RunRecording};
+use super::{Acquirer, InclinometerReadings, ProcedureError, RunPlan, RunRecording};
 use crate::device::acquire::{acquire_streaming, AcquireConfig, AcquireError, Acquisition};
 use crate::device::file::DeviceFile;
+use crate::device::inclinometer::measure;
 use crate::device::pairing::{PairedSample, SessionRows};
+use crate::device::TiltMeasurement;
 use crate::device::{
     open_devices, BoxError, DeviceError, Devices, EmergencyStopPath, ErrorKind, GenericError,
     SyncMode, Turntable,
@@ -274,6 +276,57 @@ impl DeviceAcquirer {
         self.devices.bench.as_ref()
     }
 
+    /// One measurement of the lean by the inclinometer (None on a bench without one), `when`
+    /// (`"before"`/`"after"`) the run; a failed one is a device error naming the run.
+    fn read_lean(
+        &mut self,
+        plan: &RunPlan,
+        when: &str,
+    ) -> Result<Option<TiltMeasurement>, ProcedureError> {
+        let (Some(dev), Some(cfg)) = (self.devices.inclinometer.as_mut(), &self.file.inclinometer)
+        else {
+            return Ok(None);
+        };
+        self.rt
+            .block_on(measure(&mut **dev, cfg))
+            .map(Some)
+            .map_err(|e| {
+                ProcedureError::device(
+                    e.kind(),
+                    format!(
+                        "reading the inclinometer {when} run {}: {e} [{}]",
+                        plan.index + 1,
+                        e.kind()
+                    ),
+                )
+            })
+    }
+
+    /// The record of the readings around a run: `after` is None while the run goes on.
+    fn readings(
+        &self,
+        before: &TiltMeasurement,
+        after: Option<Result<Option<TiltMeasurement>, ProcedureError>>,
+    ) -> InclinometerReadings {
+        let (after, after_error) = match after {
+            Some(Ok(Some(a))) => (Some(a), None),
+            Some(Ok(None)) => (None, Some("no inclinometer".to_string())),
+            Some(Err(e)) => (None, Some(e.to_string())),
+            None => (None, None),
+        };
+        InclinometerReadings {
+            before: before.into(),
+            change_arcsec: after.as_ref().map(|a| a.change_from(before)),
+            after: after.as_ref().map(Into::into),
+            after_error,
+            max_change_arcsec: self
+                .file
+                .inclinometer
+                .as_ref()
+                .map_or(f64::INFINITY, |i| i.max_change_arcsec),
+        }
+    }
+
     /// The session metadata of a run (`complete` as given).
     fn run_meta(&self, plan: &RunPlan, complete: bool) -> SessionMeta {
         let mut meta = self.meta.clone();
@@ -383,7 +436,16 @@ impl Acquirer for DeviceAcquirer {
         cfg.rate_tolerance_dps = plan.settle_tolerance_dps;
         cfg.settle_timeout_s = self.file.turntable.settle_timeout_s;
         cfg.dwell_s = plan.settle_time_s;
-        let (meta_recording, meta_done) = (self.run_meta(plan, false), self.run_meta(plan, true));
+        let (mut meta_recording, mut meta_done) =
+            (self.run_meta(plan, false), self.run_meta(plan, true));
+        // The lean before the table moves; a bench whose inclinometer cannot be read does not
+        // run (its tilt compensation would be a guess).
+        let lean_before = self.read_lean(plan, "before")?;
+        if let Some(b) = &lean_before {
+            let t = self.readings(b, None).session_tilt();
+            meta_recording.tilt = Some(t.clone());
+            meta_done.tilt = Some(t);
+        }
         let Devices { turntable, rlg, .. } = &mut self.devices;
         let on_block = &mut self.on_block;
         // The first failed write (samples or logs) ends the run: it is noted here, the
@@ -502,6 +564,17 @@ impl Acquirer for DeviceAcquirer {
                     writer.push(&r).map_err(io)?;
                     written += 1;
                 }
+                // The lean after the table stopped: the session gets the mean of the two, and
+                // a change beyond the limit (or no reading) is an integrity event of the run.
+                let inclinometer = match &lean_before {
+                    None => None,
+                    Some(b) => {
+                        let after = self.read_lean(plan, "after");
+                        let r = self.readings(b, Some(after));
+                        meta_done.tilt = Some(r.session_tilt());
+                        Some(r)
+                    }
+                };
                 writer.finish(Some(&meta_done))?;
                 if let Some(e) = write_failed(&failures, written, None) {
                     return Err(e);
@@ -513,7 +586,11 @@ impl Acquirer for DeviceAcquirer {
                         SyncMode::Timestamped => "timestamped".into(),
                     },
                     integrity_notes: notes(&a),
-                    stream_events: stream_events(&a),
+                    stream_events: stream_events(&a)
+                        .into_iter()
+                        .chain(inclinometer.as_ref().and_then(|r| r.event()))
+                        .collect(),
+                    inclinometer,
                 })
             }
             Err(e) => {

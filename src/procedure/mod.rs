@@ -23,7 +23,9 @@ pub mod report;
 mod run;
 mod sim_acquirer;
 
-pub use acquirer::{Acquirer, ProcedureError, RunPlan, RunRecording};
+pub use acquirer::{
+    Acquirer, InclinometerReadings, LeanSample, ProcedureError, RunPlan, RunRecording,
+};
 pub use device_acquirer::{
     acquirer_for_device_file, device_session_meta, BlockObserver, DeviceAcquirer, RAW_CAN_LOG,
     TURNTABLE_LOG,

@@ -245,6 +245,9 @@ pub struct RunSummary {
     /// The table axis' lean: `"compensated: …"` or `"not compensated"`; null when not solved.
     #[serde(default)]
     pub tilt: Option<String>,
+    /// The base inclinometer's readings before and after the run (benches with one).
+    #[serde(default)]
+    pub inclinometer: Option<super::InclinometerReadings>,
     /// True when the run was recorded to the end and solved from complete data.
     pub complete: bool,
     pub integrity_notes: Vec<String>,
@@ -281,6 +284,7 @@ impl RunSummary {
             arw_deg_per_sqrt_h: None,
             noise_source: None,
             tilt: None,
+            inclinometer: None,
             complete: false,
             integrity_notes: Vec::new(),
             warnings: Vec::new(),
@@ -295,6 +299,7 @@ impl RunSummary {
         self.samples = rec.samples;
         self.sync_mode = Some(rec.sync_mode.clone());
         self.integrity_notes = rec.integrity_notes.clone();
+        self.inclinometer = rec.inclinometer.clone();
         self.complete = true;
     }
 

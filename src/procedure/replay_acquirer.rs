@@ -111,6 +111,7 @@ impl Acquirer for ReplayAcquirer {
             .try_fold(0u64, |k, s| s.map(|_| k + 1))?;
         Ok(RunRecording {
             stream_events: Vec::new(),
+            inclinometer: None,
             samples,
             sync_mode: "replayed".into(),
             integrity_notes: Vec::new(),

@@ -110,7 +110,7 @@ pub fn render(rec: &TestRecord) -> String {
                 (Some(n), Some(src)) => format!("{n:.5} ({})", esc(src)),
                 _ => "—".into(),
             },
-            esc(r.tilt.as_deref().unwrap_or("—")),
+            esc(&tilt_cell(r)),
             esc(r.sync_mode.as_deref().unwrap_or("—")),
             if r.complete { "yes" } else { "NO" }
         );
@@ -232,4 +232,19 @@ pub fn render(rec: &TestRecord) -> String {
     }
     h.push_str("</body></html>\n");
     h
+}
+
+/// The run's tilt, and how far the inclinometer's lean moved during the run (when it has one).
+fn tilt_cell(r: &super::record::RunSummary) -> String {
+    let tilt = r.tilt.as_deref().unwrap_or("—");
+    match &r.inclinometer {
+        None => tilt.to_string(),
+        Some(i) => match i.change_arcsec {
+            Some(c) => format!(
+                "{tilt}; inclinometer moved {c:.2}″ during the run (limit {}″)",
+                i.max_change_arcsec
+            ),
+            None => format!("{tilt}; no inclinometer reading after the run"),
+        },
+    }
 }

@@ -113,6 +113,7 @@ impl Acquirer for SimAcquirer {
         }
         Ok(RunRecording {
             stream_events: Vec::new(),
+            inclinometer: None,
             samples: n,
             sync_mode: "latched".into(),
             integrity_notes: Vec::new(),

@@ -83,6 +83,7 @@ pub async fn start_virtual(
     use northbench::device::virtual_hw::{VirtualHardware, VirtualOptions};
     let opts = VirtualOptions {
         tcp_bind_override: Some("127.0.0.1:0".parse().unwrap()),
+        inclinometer_tcp_bind_override: Some("127.0.0.1:0".parse().unwrap()),
         link_paths: false,
     };
     let hw = VirtualHardware::start(file, &opts)

@@ -8,11 +8,13 @@
 //!
 //! One file per section: [`turntable`] (`[turntable]`, its Modbus map, serial templates and
 //! line framing, `[turntable.replay]`), [`rlg`] (`[rlg]`, `[rlg.replay]`), [`frame`]
-//! (`[rlg.frame]`), [`sim`] (`[sim]`, `[faults]`), [`instrument`] (`[instrument]`);
+//! (`[rlg.frame]`), [`sim`] (`[sim]`, `[faults]`), [`instrument`] (`[instrument]`),
+//! [`inclinometer`] (`[inclinometer]`);
 //! [`validate`] has the ranges and cross-checks; this file loads and parses the whole and
 //! checks the replay logs it names.
 
 pub mod frame;
+pub mod inclinometer;
 pub mod instrument;
 pub mod rlg;
 pub mod sim;
@@ -22,6 +24,10 @@ pub mod turntable;
 pub mod validate;
 
 pub use frame::{AngleField, CounterField, Endian, FrameLayout, SequenceField, StatusField};
+pub use inclinometer::{
+    InclinometerConfig, InclinometerKind, InclinometerModbusConfig, InclinometerRegisters,
+    InclinometerSerialConfig,
+};
 pub use instrument::InstrumentConfig;
 pub use rlg::{ReplayRlgConfig, RlgConfig, RlgKind, SlcanConfig, SocketcanConfig};
 pub use sim::{FaultConfig, SimClock, SimConfig};
@@ -50,6 +56,8 @@ pub struct DeviceFile {
     /// The instrument and site, for the sessions a recording writes. Optional: when absent,
     /// the `sim` table's values are used (simulated benches only).
     pub instrument: Option<InstrumentConfig>,
+    /// A two-axis inclinometer on the base, read before and after each run (optional).
+    pub inclinometer: Option<InclinometerConfig>,
 }
 
 impl DeviceFile {

@@ -24,6 +24,10 @@ pub struct SimConfig {
     pub tilt_deg: f64,
     /// Azimuth φ of the turntable zero reference from true north, degrees.
     pub azimuth_deg: f64,
+    /// Lean of the table axis from the vertical (a level error), arcsec (0: level).
+    pub axis_lean_arcsec: f64,
+    /// Direction the axis leans towards, degrees from true north in the α sense.
+    pub axis_lean_azimuth_deg: f64,
     /// RLG pulse weight Q, arcsec per count.
     pub scale_arcsec_per_count: f64,
     /// Angle random walk, deg/√h (0 = noise-free).
@@ -49,6 +53,8 @@ impl Default for SimConfig {
             latitude_deg: b.latitude_deg,
             tilt_deg: b.sensitive_axis_elevation_deg,
             azimuth_deg: b.azimuth_deg,
+            axis_lean_arcsec: b.level_tilt_arcsec,
+            axis_lean_azimuth_deg: b.level_tilt_azimuth_deg,
             scale_arcsec_per_count: b.scale_factor_arcsec_per_pulse,
             arw_deg_per_sqrt_h: b.angle_random_walk_deg_per_sqrt_h,
             seed: crate::model::DEFAULT_SEED,
@@ -83,4 +89,7 @@ pub struct FaultConfig {
     pub garbage_every_n: u64,
     /// Each response/frame is delayed by a uniform random 0..jitter_max_s, s.
     pub jitter_max_s: f64,
+    /// The inclinometer's reading drifts by this much per second of bench time, arcsec/s
+    /// (along the encoder's x: a bench settling during the run).
+    pub inclinometer_drift_arcsec_per_s: f64,
 }

@@ -183,7 +183,7 @@ fn default_modbus_parity() -> Parity {
 fn default_serial_parity() -> Parity {
     Parity::None
 }
-fn default_stop_bits() -> u8 {
+pub(super) fn default_stop_bits() -> u8 {
     1
 }
 fn default_data_bits() -> u8 {

@@ -23,7 +23,8 @@ pub(super) fn validate(f: &DeviceFile, path: &Path) -> Result<(), InputError> {
     rlg(f, path)?;
     sim(f, path)?;
     faults(f, path)?;
-    instrument(f, path)
+    instrument(f, path)?;
+    inclinometer(f, path)
 }
 
 fn err(path: &Path, key: &str, message: impl Into<String>) -> InputError {
@@ -51,6 +52,201 @@ fn non_empty(path: &Path, key: &str, v: &str) -> Result<(), InputError> {
 fn stop_bits(path: &Path, key: &str, v: u8) -> Result<(), InputError> {
     if !(1..=2).contains(&v) {
         return Err(err(path, key, format!("stop_bits = {v}: must be 1 or 2")));
+    }
+    Ok(())
+}
+
+/// What a Modbus link (turntable or inclinometer) is reached by.
+struct ModbusLink<'a> {
+    address: Option<&'a str>,
+    path: Option<&'a str>,
+    slave_id: u8,
+    baud: u32,
+    stop_bits: u8,
+    data_bits: u8,
+}
+
+/// The checks of a Modbus link under `section` (`turntable.modbus`, `inclinometer.modbus`):
+/// `host:port` for TCP; a path and a slave address 1..=247 for RTU; the line framing.
+fn modbus_link(p: &Path, section: &str, tcp: bool, m: ModbusLink<'_>) -> Result<(), InputError> {
+    let key = |k: &str| format!("{section}.{k}");
+    if tcp {
+        let Some(a) = m.address else {
+            return Err(err(
+                p,
+                &key("address"),
+                "modbus-tcp needs `address = \"host:port\"`",
+            ));
+        };
+        let port = a.rsplit_once(':').map(|(h, port)| (h, port.parse::<u16>()));
+        if !matches!(port, Some((h, Ok(1..))) if !h.is_empty()) {
+            return Err(err(
+                p,
+                &key("address"),
+                format!("`{a}` is not `host:port` (e.g. \"192.168.0.10:502\")"),
+            ));
+        }
+    } else {
+        match m.path {
+            None => {
+                return Err(err(
+                    p,
+                    &key("path"),
+                    "modbus-rtu needs `path` (the serial device)",
+                ))
+            }
+            Some(s) => non_empty(p, &key("path"), s)?,
+        }
+        if !(1..=247).contains(&m.slave_id) {
+            return Err(err(
+                p,
+                &key("slave_id"),
+                format!(
+                    "slave_id = {}: a Modbus RTU slave address is 1..=247 (0 is broadcast, which no slave answers)",
+                    m.slave_id
+                ),
+            ));
+        }
+    }
+    baud(p, &key("baud"), m.baud)?;
+    stop_bits(p, &key("stop_bits"), m.stop_bits)?;
+    if m.data_bits != 8 {
+        return Err(err(
+            p,
+            &key("data_bits"),
+            format!(
+                "data_bits = {}: Modbus RTU frames are 8-bit bytes, so 8 is the only value (7 data bits is Modbus ASCII, which this adapter does not speak)",
+                m.data_bits
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn serial_template(p: &Path, key: &str, tpl: &str) -> Result<(), InputError> {
+    crate::device::turntable::serial_template::Template::parse(tpl).map_err(|m| err(p, key, m))?;
+    Ok(())
+}
+
+fn inclinometer(f: &DeviceFile, p: &Path) -> Result<(), InputError> {
+    use super::InclinometerKind as K;
+    let Some(i) = &f.inclinometer else {
+        return Ok(());
+    };
+    check_range(
+        p,
+        "inclinometer.x_axis_toward_encoder_deg",
+        i.x_axis_toward_encoder_deg,
+        -360.0,
+        360.0,
+        "deg",
+    )?;
+    check_range(
+        p,
+        "inclinometer.max_change_arcsec",
+        i.max_change_arcsec,
+        0.01,
+        3600.0,
+        "arcsec",
+    )?;
+    check_range(
+        p,
+        "inclinometer.readings",
+        f64::from(i.readings),
+        1.0,
+        1000.0,
+        "readings",
+    )?;
+    check_range(
+        p,
+        "inclinometer.request_timeout_s",
+        i.request_timeout_s,
+        0.01,
+        60.0,
+        "s",
+    )?;
+    match i.kind {
+        K::Sim => {
+            if f.turntable.kind != TurntableKind::Sim && f.rlg.kind != RlgKind::Sim {
+                return Err(err(
+                    p,
+                    "inclinometer.kind",
+                    "kind = \"sim\" reads the simulated bench, and neither the turntable nor the RLG is `sim`: name the inclinometer's real link (modbus-tcp, modbus-rtu or serial)",
+                ));
+            }
+        }
+        K::ModbusTcp | K::ModbusRtu => {
+            let Some(m) = &i.modbus else {
+                return Err(err(
+                    p,
+                    "inclinometer.modbus",
+                    format!(
+                        "kind = \"{}\" needs an [inclinometer.modbus] table",
+                        i.kind.as_str()
+                    ),
+                ));
+            };
+            modbus_link(
+                p,
+                "inclinometer.modbus",
+                i.kind == K::ModbusTcp,
+                ModbusLink {
+                    address: m.address.as_deref(),
+                    path: m.path.as_deref(),
+                    slave_id: m.slave_id,
+                    baud: m.baud,
+                    stop_bits: m.stop_bits,
+                    data_bits: m.data_bits,
+                },
+            )?;
+            super::inclinometer::validate_registers(&m.registers)
+                .map_err(|(k, m)| err(p, &k, m))?;
+        }
+        K::Serial => {
+            let Some(s) = &i.serial else {
+                return Err(err(
+                    p,
+                    "inclinometer.serial",
+                    "kind = \"serial\" needs an [inclinometer.serial] table",
+                ));
+            };
+            non_empty(p, "inclinometer.serial.path", &s.path)?;
+            baud(p, "inclinometer.serial.baud", s.baud)?;
+            stop_bits(p, "inclinometer.serial.stop_bits", s.stop_bits)?;
+            if !(7..=8).contains(&s.data_bits) {
+                return Err(err(
+                    p,
+                    "inclinometer.serial.data_bits",
+                    format!("data_bits = {}: must be 7 or 8", s.data_bits),
+                ));
+            }
+            if s.terminator.is_empty() {
+                return Err(err(
+                    p,
+                    "inclinometer.serial.terminator",
+                    "must not be empty",
+                ));
+            }
+            serial_template(p, "inclinometer.serial.read.send", &s.read.send)?;
+            serial_template(p, "inclinometer.serial.read.expect", &s.read.expect)?;
+            let fields = crate::device::turntable::serial_template::Template::parse(&s.read.expect)
+                .map(|t| t.field_names())
+                .unwrap_or_default();
+            let has = |n: &str| fields.iter().any(|f| f == n);
+            let arcsec = has("x_arcsec") && has("y_arcsec");
+            let deg = has("x_deg") && has("y_deg");
+            if arcsec == deg {
+                return Err(err(
+                    p,
+                    "inclinometer.serial.read.expect",
+                    "must capture either {x_arcsec} and {y_arcsec}, or {x_deg} and {y_deg}",
+                ));
+            }
+            if let Some(id) = &s.identify {
+                serial_template(p, "inclinometer.serial.identify.send", &id.send)?;
+                serial_template(p, "inclinometer.serial.identify.expect", &id.expect)?;
+            }
+        }
     }
     Ok(())
 }
@@ -127,57 +323,19 @@ fn turntable(f: &DeviceFile, path: &Path) -> Result<(), InputError> {
                     ),
                 ));
             };
-            if t.kind == TurntableKind::ModbusTcp {
-                let Some(a) = &m.address else {
-                    return Err(err(
-                        p,
-                        "turntable.modbus.address",
-                        "modbus-tcp needs `address = \"host:port\"`",
-                    ));
-                };
-                let port = a.rsplit_once(':').map(|(h, port)| (h, port.parse::<u16>()));
-                if !matches!(port, Some((h, Ok(1..))) if !h.is_empty()) {
-                    return Err(err(
-                        p,
-                        "turntable.modbus.address",
-                        format!("`{a}` is not `host:port` (e.g. \"192.168.0.10:502\")"),
-                    ));
-                }
-            }
-            if t.kind == TurntableKind::ModbusRtu {
-                match &m.path {
-                    None => {
-                        return Err(err(
-                            p,
-                            "turntable.modbus.path",
-                            "modbus-rtu needs `path` (the serial device)",
-                        ))
-                    }
-                    Some(s) => non_empty(p, "turntable.modbus.path", s)?,
-                }
-                if !(1..=247).contains(&m.slave_id) {
-                    return Err(err(
-                        p,
-                        "turntable.modbus.slave_id",
-                        format!(
-                            "slave_id = {}: a Modbus RTU slave address is 1..=247 (0 is broadcast, which no slave answers)",
-                            m.slave_id
-                        ),
-                    ));
-                }
-            }
-            baud(p, "turntable.modbus.baud", m.baud)?;
-            stop_bits(p, "turntable.modbus.stop_bits", m.stop_bits)?;
-            if m.data_bits != 8 {
-                return Err(err(
-                    p,
-                    "turntable.modbus.data_bits",
-                    format!(
-                        "data_bits = {}: Modbus RTU frames are 8-bit bytes, so 8 is the only value (7 data bits is Modbus ASCII, which this adapter does not speak)",
-                        m.data_bits
-                    ),
-                ));
-            }
+            modbus_link(
+                p,
+                "turntable.modbus",
+                t.kind == TurntableKind::ModbusTcp,
+                ModbusLink {
+                    address: m.address.as_deref(),
+                    path: m.path.as_deref(),
+                    slave_id: m.slave_id,
+                    baud: m.baud,
+                    stop_bits: m.stop_bits,
+                    data_bits: m.data_bits,
+                },
+            )?;
             if m.zero_pulse_bit > 15 {
                 return Err(err(
                     p,
@@ -241,10 +399,16 @@ fn turntable(f: &DeviceFile, path: &Path) -> Result<(), InputError> {
                 templates.push(("set_accel", a));
             }
             for (name, tpl) in templates {
-                crate::device::turntable::serial_template::Template::parse(&tpl.send)
-                    .map_err(|m| err(p, &format!("turntable.serial.commands.{name}.send"), m))?;
-                crate::device::turntable::serial_template::Template::parse(&tpl.expect)
-                    .map_err(|m| err(p, &format!("turntable.serial.commands.{name}.expect"), m))?;
+                serial_template(
+                    p,
+                    &format!("turntable.serial.commands.{name}.send"),
+                    &tpl.send,
+                )?;
+                serial_template(
+                    p,
+                    &format!("turntable.serial.commands.{name}.expect"),
+                    &tpl.expect,
+                )?;
             }
         }
         TurntableKind::Replay => match &t.replay {
@@ -398,6 +562,22 @@ fn sim(f: &DeviceFile, p: &Path) -> Result<(), InputError> {
     check_range(p, "sim.azimuth_deg", s.azimuth_deg, -360.0, 720.0, "deg")?;
     check_range(
         p,
+        "sim.axis_lean_arcsec",
+        s.axis_lean_arcsec,
+        0.0,
+        crate::session::MAX_TILT_ARCSEC,
+        "arcsec",
+    )?;
+    check_range(
+        p,
+        "sim.axis_lean_azimuth_deg",
+        s.axis_lean_azimuth_deg,
+        -360.0,
+        720.0,
+        "deg",
+    )?;
+    check_range(
+        p,
         "sim.scale_arcsec_per_count",
         s.scale_arcsec_per_count,
         1e-6,
@@ -426,6 +606,14 @@ fn sim(f: &DeviceFile, p: &Path) -> Result<(), InputError> {
 fn faults(f: &DeviceFile, p: &Path) -> Result<(), InputError> {
     let x = &f.faults;
     check_range(p, "faults.jitter_max_s", x.jitter_max_s, 0.0, 10.0, "s")?;
+    check_range(
+        p,
+        "faults.inclinometer_drift_arcsec_per_s",
+        x.inclinometer_drift_arcsec_per_s,
+        -100.0,
+        100.0,
+        "arcsec/s",
+    )?;
     if let Some(d) = x.disconnect_after_s {
         check_range(p, "faults.disconnect_after_s", d, 0.0, 1e6, "s")?;
     }

@@ -88,6 +88,17 @@ impl Template {
         Ok(Template { segments })
     }
 
+    /// The names of its fields, in order.
+    pub(crate) fn field_names(&self) -> Vec<String> {
+        self.segments
+            .iter()
+            .filter_map(|s| match s {
+                Segment::Field { name, .. } => Some(name.clone()),
+                Segment::Literal(_) => None,
+            })
+            .collect()
+    }
+
     /// Substitute values. Numeric values are given as f64 and honour `:.N`; a missing value is
     /// an error naming the field.
     pub(crate) fn format(&self, values: &BTreeMap<&str, Value>) -> Result<String, String> {

@@ -5,7 +5,9 @@
 //! - `turntable.kind = "modbus-tcp"`: a Modbus TCP server on `modbus.address` (loopback only);
 //! - `"modbus-rtu"` / `"serial"`: Modbus RTU / the ASCII protocol on a pty; `path` becomes a
 //!   symlink to the pty's slave side (when links are enabled, as in `northbench virtual`);
-//! - `rlg.kind = "slcan"`: an SLCAN dongle on a pty (symlink at `slcan.path`).
+//! - `rlg.kind = "slcan"`: an SLCAN dongle on a pty (symlink at `slcan.path`);
+//! - `[inclinometer]` `modbus-tcp` / `modbus-rtu` / `serial`: the bench's lean on its own
+//!   Modbus TCP server (`inclinometer.modbus.address`) or pty (`path`).
 //!
 //! The bench runs in real time (one RLG frame per sample period). Faults from `[faults]` apply:
 //! frame drop/duplicate/reorder, stall, a Modbus exception on a named register, disconnect
@@ -13,15 +15,16 @@
 //! serial links, latency jitter on responses.
 //!
 //! One file per served protocol, mirroring the adapters: `modbus.rs` (Modbus TCP/RTU slave),
-//! `serial.rs` (serial ASCII controller), `slcan.rs` (SLCAN dongle); `pty.rs` makes the ptys and
+//! `serial.rs` (serial ASCII controller), `slcan.rs` (SLCAN dongle), `inclinometer.rs`; `pty.rs` makes the ptys and
 //! their links. This file starts them on one shared simulated bench and clock.
 
+mod inclinometer;
 mod modbus;
 mod pty;
 mod serial;
 mod slcan;
 
-use crate::device::file::{DeviceFile, RlgKind, TurntableKind};
+use crate::device::file::{DeviceFile, InclinometerKind, RlgKind, TurntableKind};
 use crate::device::rlg::can_frame::CanFrame;
 use crate::device::sim::{tick_frame, FrameFaults, SimBench};
 use crate::device::{DeviceError, ErrorKind};
@@ -66,6 +69,8 @@ fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> VirtualErro
 pub struct VirtualOptions {
     /// Listen here instead of `modbus.address` (tests use `127.0.0.1:0`).
     pub tcp_bind_override: Option<SocketAddr>,
+    /// Listen here instead of `inclinometer.modbus.address`.
+    pub inclinometer_tcp_bind_override: Option<SocketAddr>,
     /// Create symlinks at the device file's serial paths pointing to the ptys.
     pub link_paths: bool,
 }
@@ -78,6 +83,10 @@ pub struct Endpoints {
     pub turntable_pty: Option<String>,
     /// Pty (slave side) of the SLCAN dongle.
     pub rlg_pty: Option<String>,
+    /// The inclinometer's Modbus TCP server.
+    pub inclinometer_modbus_tcp: Option<SocketAddr>,
+    /// Pty (slave side) of the inclinometer (Modbus RTU or ASCII).
+    pub inclinometer_pty: Option<String>,
     /// Symlinks created (device-file paths → ptys).
     pub links: Vec<(PathBuf, String)>,
 }
@@ -92,6 +101,12 @@ impl std::fmt::Display for Endpoints {
         }
         if let Some(p) = &self.rlg_pty {
             writeln!(f, "rlg: SLCAN on pty {p}")?;
+        }
+        if let Some(a) = self.inclinometer_modbus_tcp {
+            writeln!(f, "inclinometer: Modbus TCP on {a}")?;
+        }
+        if let Some(p) = &self.inclinometer_pty {
+            writeln!(f, "inclinometer: pty {p}")?;
         }
         for (l, p) in &self.links {
             writeln!(f, "link: {} -> {p}", l.display())?;
@@ -197,22 +212,12 @@ impl VirtualHardware {
             TurntableKind::Sim | TurntableKind::Replay => {}
             TurntableKind::ModbusTcp => {
                 let map = modbus_map(file)?;
-                let addr: SocketAddr = match opts.tcp_bind_override {
-                    Some(a) => a,
-                    None => map.address.as_deref().unwrap_or("").parse().map_err(|e| {
-                        VirtualError::Config(format!(
-                            "modbus.address must be ip:port to serve: {e}"
-                        ))
-                    })?,
-                };
-                if !addr.ip().is_loopback() {
-                    return Err(VirtualError::Config(format!(
-                        "refusing to serve on {addr}: the virtual hardware listens on loopback only"
-                    )));
-                }
-                let listener = tokio::net::TcpListener::bind(addr)
-                    .await
-                    .map_err(io_err(format!("bind {addr}")))?;
+                let listener = bind_loopback(
+                    opts.tcp_bind_override,
+                    map.address.as_deref(),
+                    "modbus.address",
+                )
+                .await?;
                 endpoints.modbus_tcp = Some(listener.local_addr().map_err(io_err("local_addr"))?);
                 let svc = TurntableService::new(bench.clone(), map, true);
                 let bench2 = bench.clone();
@@ -299,6 +304,65 @@ impl VirtualHardware {
             }
         }
 
+        if let Some(i) = &file.inclinometer {
+            match i.kind {
+                InclinometerKind::Sim => {}
+                InclinometerKind::ModbusTcp => {
+                    let address = i.modbus.as_ref().and_then(|m| m.address.as_deref());
+                    let listener = bind_loopback(
+                        opts.inclinometer_tcp_bind_override,
+                        address,
+                        "inclinometer.modbus.address",
+                    )
+                    .await?;
+                    endpoints.inclinometer_modbus_tcp =
+                        Some(listener.local_addr().map_err(io_err("local_addr"))?);
+                    let svc = inclinometer::InclinometerService::new(bench.clone(), i, true)?;
+                    let on_connected = move |stream: tokio::net::TcpStream, _a: SocketAddr| {
+                        let svc = svc.clone();
+                        async move { Ok(Some((svc, stream))) }
+                    };
+                    let server = tokio_modbus::server::tcp::Server::new(listener);
+                    tasks.push(tokio::spawn(async move {
+                        let _ = server
+                            .serve(&on_connected, |e| {
+                                tracing::debug!("virtual inclinometer Modbus TCP: {e}")
+                            })
+                            .await;
+                    }));
+                }
+                InclinometerKind::ModbusRtu => {
+                    let link_to = i
+                        .modbus
+                        .as_ref()
+                        .and_then(|m| m.path.as_deref())
+                        .filter(|_| opts.link_paths);
+                    let (master, name) = open_pty(&mut held, link_to, &mut endpoints.links)?;
+                    endpoints.inclinometer_pty = Some(name);
+                    let svc = inclinometer::InclinometerService::new(bench.clone(), i, false)?;
+                    let abort = until_down(bench.clone(), shut_rx.clone());
+                    tasks.push(tokio::spawn(async move {
+                        let server = tokio_modbus::server::rtu::Server::new(master);
+                        let _ = server.serve_until(svc, abort).await;
+                    }));
+                }
+                InclinometerKind::Serial => {
+                    let link_to = i
+                        .serial
+                        .as_ref()
+                        .map(|s| s.path.as_str())
+                        .filter(|_| opts.link_paths);
+                    let (master, name) = open_pty(&mut held, link_to, &mut endpoints.links)?;
+                    endpoints.inclinometer_pty = Some(name);
+                    let server = inclinometer::SerialInclinometerServer::new(bench.clone(), i)?;
+                    let shut = shut_rx.clone();
+                    tasks.push(tokio::spawn(
+                        async move { server.serve(master, shut).await },
+                    ));
+                }
+            }
+        }
+
         Ok(VirtualHardware {
             endpoints,
             bench,
@@ -326,6 +390,20 @@ impl VirtualHardware {
         if let (Some(p), Some(s)) = (&self.endpoints.rlg_pty, f.rlg.slcan.as_mut()) {
             s.path = p.clone();
         }
+        if let Some(i) = f.inclinometer.as_mut() {
+            if let (Some(a), Some(m)) = (self.endpoints.inclinometer_modbus_tcp, i.modbus.as_mut())
+            {
+                m.address = Some(a.to_string());
+            }
+            if let Some(p) = &self.endpoints.inclinometer_pty {
+                if let Some(m) = i.modbus.as_mut() {
+                    m.path = Some(p.clone());
+                }
+                if let Some(s) = i.serial.as_mut() {
+                    s.path = p.clone();
+                }
+            }
+        }
         f
     }
 
@@ -337,6 +415,30 @@ impl VirtualHardware {
             let _ = t.await;
         }
     }
+}
+
+/// A TCP listener on `over` or else on the device file's `address` (key `key`), refused
+/// unless it is on loopback.
+async fn bind_loopback(
+    over: Option<SocketAddr>,
+    address: Option<&str>,
+    key: &str,
+) -> Result<tokio::net::TcpListener, VirtualError> {
+    let addr: SocketAddr = match over {
+        Some(a) => a,
+        None => address
+            .unwrap_or("")
+            .parse()
+            .map_err(|e| VirtualError::Config(format!("{key} must be ip:port to serve: {e}")))?,
+    };
+    if !addr.ip().is_loopback() {
+        return Err(VirtualError::Config(format!(
+            "refusing to serve on {addr}: the virtual hardware listens on loopback only"
+        )));
+    }
+    tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(io_err(format!("bind {addr}")))
 }
 
 /// Resolves when shutdown is requested or the injected disconnect has happened.
