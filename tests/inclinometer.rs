@@ -64,8 +64,8 @@ fn tilted(edit: impl FnOnce(String) -> String) -> String {
 }
 
 /// Noise-free, level encoder (no harmonics), the lean towards `lean_az` from north and the
-/// inclinometer's +x towards encoder angle `mount`.
-fn noise_free(lean_az: f64, mount: f64) -> String {
+/// inclinometer's +x towards encoder angle `mount`, its +y as `y_axis` says.
+fn noise_free(lean_az: f64, mount: f64, y_axis: &str) -> String {
     tilted(|t| {
         let start = t.find("[sim.encoder]").unwrap();
         let end = t.find("# The inclinometer on the base.").unwrap();
@@ -83,6 +83,7 @@ fn noise_free(lean_az: f64, mount: f64) -> String {
                 "x_axis_toward_encoder_deg = 30.0",
                 &format!("x_axis_toward_encoder_deg = {mount}"),
             )
+            .replace("y_axis = \"alpha\"", &format!("y_axis = \"{y_axis}\""))
     })
 }
 
@@ -144,6 +145,19 @@ fn run(
     (o, rec, out)
 }
 
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
+
 fn without_inclinometer(text: &str) -> String {
     let at = text.find("[inclinometer]").unwrap();
     let end = text.find("[faults]").unwrap();
@@ -156,8 +170,8 @@ fn the_lean_the_inclinometer_reads_is_compensated_in_both_directions() {
     let p = profile(dir.path(), "abort");
     // Two lean directions, two mountings of the inclinometer (the reading is turned into the
     // encoder frame: a wrong turn would compensate the wrong lean).
-    for (lean_az, mount) in [(300.0, 30.0), (140.0, -200.0)] {
-        let text = noise_free(lean_az, mount);
+    for (lean_az, mount, y_axis) in [(300.0, 30.0, "alpha"), (140.0, -200.0, "against-alpha")] {
+        let text = noise_free(lean_az, mount, y_axis);
         let (o, rec, out) = run(dir.path(), &text, &p);
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert!(o.status.success(), "{lean_az}/{mount}: {stderr}");
@@ -212,11 +226,11 @@ fn a_lean_that_changes_during_a_run_is_an_integrity_event() {
     let dir = tempfile::tempdir().unwrap();
     let p = profile(dir.path(), "mark");
     // 0.2″ a second of bench time: a run of ~190 s drifts ~38″, beyond max_change_arcsec = 5.
-    let text = noise_free(300.0, 30.0).replace(
+    let text = noise_free(300.0, 30.0, "alpha").replace(
         "[faults]\n",
         "[faults]\ninclinometer_drift_arcsec_per_s = 0.2\n",
     );
-    let (o, rec, _) = run(dir.path(), &text, &p);
+    let (o, rec, out) = run(dir.path(), &text, &p);
     let stderr = String::from_utf8_lossy(&o.stderr);
     for i in 0..2 {
         let r = &rec["runs"][i];
@@ -226,6 +240,23 @@ fn a_lean_that_changes_during_a_run_is_an_integrity_event() {
         assert!(
             notes.contains("the lean changed by") && notes.contains("max_change_arcsec = 5"),
             "{notes}"
+        );
+        // The session's [tilt] is the mean of the readings before and after.
+        let incl = &r["inclinometer"];
+        let mean = |k: &str| {
+            (incl["before"][k].as_f64().unwrap() + incl["after"][k].as_f64().unwrap()) / 2.0
+        };
+        let s = northbench::session::SessionMeta::read(&out.join(r["session"].as_str().unwrap()))
+            .unwrap();
+        let t = s.tilt.unwrap();
+        assert!(
+            (t.x_arcsec - mean("x_arcsec")).abs() < 1e-9
+                && (t.y_arcsec - mean("y_arcsec")).abs() < 1e-9
+                && (incl["after"]["x_arcsec"].as_f64().unwrap()
+                    - incl["before"]["x_arcsec"].as_f64().unwrap())
+                .abs()
+                    > 5.0,
+            "{t:?} vs {incl:#}"
         );
     }
 }
@@ -247,7 +278,7 @@ fn an_inclinometer_that_cannot_be_read_stops_the_procedure_before_the_table_move
             ),
         )
     });
-    let (o, rec, _) = run(dir.path(), &text, &p);
+    let (o, rec, out) = run(dir.path(), &text, &p);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(
         o.status.code(),
@@ -260,16 +291,22 @@ fn an_inclinometer_that_cannot_be_read_stops_the_procedure_before_the_table_move
             && error.contains(&port.to_string()),
         "{error}\n{stderr}"
     );
-    assert_eq!(
-        rec["runs"][0]["samples"].as_u64().unwrap_or(0),
-        0,
+    // Nothing was recorded: the table was never commanded to move.
+    let runs = rec["runs"].as_array().unwrap();
+    assert!(
+        runs.iter().all(|r| r["samples"].as_u64() == Some(0)),
         "{rec:#}"
     );
+    let recorded = walk(&out)
+        .into_iter()
+        .filter(|p| p.ends_with("samples.csv"))
+        .count();
+    assert_eq!(recorded, 0, "no session was begun");
 }
 
 /// The `[inclinometer]` of each transport, reached at `endpoint` (a TCP address or a path).
 fn transport_section(kind: &str, endpoint: &str) -> String {
-    let head = format!("[inclinometer]\nkind = \"{kind}\"\nx_axis_toward_encoder_deg = 30.0\nmax_change_arcsec = 5.0\nreadings = 3\nrequest_timeout_s = 2.0\n");
+    let head = format!("[inclinometer]\nkind = \"{kind}\"\nx_axis_toward_encoder_deg = 30.0\ny_axis = \"alpha\"\nmax_change_arcsec = 5.0\nreadings = 3\nrequest_timeout_s = 2.0\n");
     let regs = "[inclinometer.modbus.registers]\nx_arcsec = { address = 0, type = \"i32\", scale = 0.001, table = \"input\" }\ny_arcsec = { address = 2, type = \"f32\", word_order = \"little\", scale = 1.0 }\nidentity = { address = 10, type = \"string\", count = 16, table = \"input\" }\n";
     match kind {
         "modbus-tcp" => format!("{head}[inclinometer.modbus]\naddress = \"{endpoint}\"\n{regs}"),
@@ -400,7 +437,7 @@ fn bad_inclinometer_tables_are_refused_with_file_line_and_key() {
     );
     // A `sim` inclinometer on real devices would read a bench that is not there.
     let text = std::fs::read_to_string(root().join("devices/virtual-modbus-tcp.toml")).unwrap()
-        + "\n[inclinometer]\nkind = \"sim\"\nx_axis_toward_encoder_deg = 0.0\nmax_change_arcsec = 5.0\n";
+        + "\n[inclinometer]\nkind = \"sim\"\nx_axis_toward_encoder_deg = 0.0\ny_axis = \"alpha\"\nmax_change_arcsec = 5.0\n";
     let e = DeviceFile::parse(&text, Path::new("bench.toml")).unwrap_err();
     assert_eq!(e.key.as_deref(), Some("inclinometer.kind"), "{e}");
     // Overlapping registers.

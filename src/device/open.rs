@@ -99,7 +99,7 @@ pub fn open_devices(file: &file::DeviceFile) -> Result<Devices, BoxError> {
             InclinometerKind::Sim => match &bench {
                 Some(b) => Box::new(inclinometer::sim::SimInclinometer::new(
                     b.clone(),
-                    i.x_axis_toward_encoder_deg,
+                    inclinometer::Mounting::of(i),
                 )),
                 None => return Err(GenericError::new(ErrorKind::Other, "no sim bench").into()),
             },

@@ -185,3 +185,59 @@ pub trait Acquirer {
         None
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x_arcsec: f64, y_arcsec: f64) -> LeanSample {
+        LeanSample {
+            x_arcsec,
+            y_arcsec,
+            readings: 5,
+            spread_arcsec: 0.0,
+            utc: "2026-12-17T00:00:00Z".into(),
+        }
+    }
+
+    fn readings(after: Option<LeanSample>) -> InclinometerReadings {
+        let before = at(10.0, -4.0);
+        InclinometerReadings {
+            change_arcsec: after
+                .as_ref()
+                .map(|a| (a.x_arcsec - before.x_arcsec).hypot(a.y_arcsec - before.y_arcsec)),
+            before,
+            after,
+            after_error: None,
+            max_change_arcsec: 5.0,
+        }
+    }
+
+    #[test]
+    fn the_session_gets_the_mean_and_a_moved_or_unread_lean_is_an_event() {
+        let held = readings(Some(at(13.0, 0.0)));
+        assert_eq!(held.event(), None, "a 5″ change is within the limit");
+        let t = held.session_tilt();
+        assert_eq!((t.x_arcsec, t.y_arcsec), (11.5, -2.0));
+        assert_eq!(t.source, crate::session::TiltSource::Inclinometer);
+        let moved = readings(Some(at(13.0, 0.1)));
+        let e = moved.event().unwrap();
+        assert!(
+            e.contains("changed by 5.08″") && e.contains("max_change_arcsec = 5"),
+            "{e}"
+        );
+        let mut unread = readings(None);
+        unread.after_error = Some("inclinometer: no answer within 1 s".into());
+        let e = unread.event().unwrap();
+        assert!(
+            e.contains("no reading after the run") && e.contains("no answer"),
+            "{e}"
+        );
+        let t = unread.session_tilt();
+        assert_eq!(
+            (t.x_arcsec, t.y_arcsec),
+            (10.0, -4.0),
+            "the reading before alone"
+        );
+    }
+}

@@ -302,6 +302,45 @@ impl DeviceAcquirer {
             })
     }
 
+    /// Before the reading after a run: wait (polling the status every 100 ms) until the table
+    /// has come to rest, so its braking is not read as a change of the lean; at most the
+    /// ramp-down time at `max_accel_dps2` plus 2 s, then the reading is taken anyway (with a
+    /// warning). A simulated bench running as fast as possible has no wall time to wait.
+    fn wait_at_rest(&mut self, plan: &RunPlan) {
+        use crate::device::file::SimClock;
+        if self
+            .devices
+            .bench
+            .as_ref()
+            .is_some_and(|b| b.clock == SimClock::AsFastAsPossible)
+        {
+            return;
+        }
+        let tol = self.file.turntable.rate_tolerance_dps;
+        let limit = std::time::Duration::from_secs_f64(
+            plan.rate_dps / self.file.turntable.max_accel_dps2 + 2.0,
+        );
+        let turntable = &mut self.devices.turntable;
+        let at_rest = self.rt.block_on(async {
+            let t0 = tokio::time::Instant::now();
+            while t0.elapsed() < limit {
+                if let Ok(st) = turntable.status().await {
+                    if st.rate_dps.abs() <= tol {
+                        return true;
+                    }
+                }
+                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+            }
+            false
+        });
+        if !at_rest {
+            tracing::warn!(
+                "run {}: the table did not report rest within {limit:?} of the stop; the inclinometer is read anyway",
+                plan.index + 1
+            );
+        }
+    }
+
     /// The record of the readings around a run: `after` is None while the run goes on.
     fn readings(
         &self,
@@ -569,6 +608,7 @@ impl Acquirer for DeviceAcquirer {
                 let inclinometer = match &lean_before {
                     None => None,
                     Some(b) => {
+                        self.wait_at_rest(plan);
                         let after = self.read_lean(plan, "after");
                         let r = self.readings(b, Some(after));
                         meta_done.tilt = Some(r.session_tilt());

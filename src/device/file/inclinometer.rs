@@ -3,10 +3,10 @@
 //!
 //! Convention: the inclinometer sits on the base (the part that carries the encoder's read
 //! head), not on the turning platter. A reading `(x, y)` in arcsec means the axis leans by
-//! `√(x² + y²)` towards the inclinometer's `+x` axis rotated by `atan2(y, x)`; its `+x` axis
-//! points towards encoder angle `x_axis_toward_encoder_deg` and `+y` 90° further in the α
-//! (CW, encoder-increasing) sense. A device whose axes are the other way round gets a
-//! negative `scale` (Modbus) or a mounting angle 180° off.
+//! `√(x² + y²)` towards the inclinometer's `+x` axis rotated by `atan2(y, x)` towards `+y`;
+//! its `+x` axis points towards encoder angle `x_axis_toward_encoder_deg` and `+y` 90° from it,
+//! in the α (CW seen from above, encoder-increasing) sense or against it as `y_axis` says (a
+//! sensor's axes seen from above are often the mirror of the α sense).
 
 use super::turntable::{default_baud, default_stop_bits, CommandTemplate, Parity, RegisterConfig};
 use super::turntable::{RegisterType, SerialFraming};
@@ -35,6 +35,16 @@ impl InclinometerKind {
     }
 }
 
+/// Which way the inclinometer's `+y` axis lies from its `+x` axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum YAxis {
+    /// 90° from `+x` in the α sense (CW seen from above).
+    Alpha,
+    /// 90° from `+x` against the α sense (CCW seen from above).
+    AgainstAlpha,
+}
+
 /// The `[inclinometer]` table.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -42,6 +52,9 @@ pub struct InclinometerConfig {
     pub kind: InclinometerKind,
     /// Encoder angle (deg, α sense from the encoder zero) its `+x` axis points towards.
     pub x_axis_toward_encoder_deg: f64,
+    /// Where its `+y` axis lies: `"alpha"` or `"against-alpha"` (no default: a mirror-image
+    /// mounting would compensate the y part of the lean with the wrong sign).
+    pub y_axis: YAxis,
     /// Most the lean may change between the readings before and after a run, arcsec; a
     /// larger change (the bench settled or was knocked during the run) is an integrity event.
     pub max_change_arcsec: f64,

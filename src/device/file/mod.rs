@@ -26,7 +26,7 @@ pub mod validate;
 pub use frame::{AngleField, CounterField, Endian, FrameLayout, SequenceField, StatusField};
 pub use inclinometer::{
     InclinometerConfig, InclinometerKind, InclinometerModbusConfig, InclinometerRegisters,
-    InclinometerSerialConfig,
+    InclinometerSerialConfig, YAxis,
 };
 pub use instrument::InstrumentConfig;
 pub use rlg::{ReplayRlgConfig, RlgConfig, RlgKind, SlcanConfig, SocketcanConfig};

@@ -24,6 +24,8 @@ pub struct ModbusInclinometer {
     timeout: Duration,
     ctx: Option<Context>,
     description: String,
+    /// The identity was asked for (once: a device that cannot say costs one request).
+    identified: bool,
 }
 
 impl ModbusInclinometer {
@@ -38,6 +40,7 @@ impl ModbusInclinometer {
             timeout: Duration::from_secs_f64(cfg.request_timeout_s),
             ctx: None,
             description: String::new(),
+            identified: false,
         })
     }
 
@@ -83,6 +86,12 @@ impl ModbusInclinometer {
             )
             .open_native_async()
             .map_err(|e| unreachable(e.to_string()))?;
+            // A late answer to a request that timed out on the previous link is not the
+            // answer to the next one.
+            {
+                use tokio_serial::SerialPort;
+                let _ = port.clear(tokio_serial::ClearBuffer::Input);
+            }
             Ok(tokio_modbus::client::rtu::attach_slave(port, slave))
         }
     }
@@ -115,6 +124,10 @@ impl ModbusInclinometer {
             Err(_) => Err(InclinometerError::Timeout {
                 what,
                 after_s: timeout.as_secs_f64(),
+            }),
+            Ok(Err(tokio_modbus::Error::Transport(e))) => Err(InclinometerError::Unreachable {
+                endpoint: self.endpoint(),
+                message: format!("{what}: {e}"),
             }),
             Ok(Err(e)) => Err(InclinometerError::Garbled {
                 what,
@@ -149,12 +162,13 @@ impl ModbusInclinometer {
 impl Inclinometer for ModbusInclinometer {
     async fn read(&mut self) -> Result<LeanReading, BoxError> {
         let regs = self.map.registers.clone();
-        let fresh = self.ctx.is_none();
         let x_arcsec = self.value("x_arcsec", &regs.x_arcsec).await?;
         let y_arcsec = self.value("y_arcsec", &regs.y_arcsec).await?;
-        if let (true, Some(id)) = (fresh, &regs.identity) {
-            if let Ok(w) = self.words("identity", id).await {
-                self.description = decode_string(&w);
+        if let (false, Some(id)) = (self.identified, &regs.identity) {
+            self.identified = true;
+            match self.words("identity", id).await {
+                Ok(w) => self.description = decode_string(&w),
+                Err(e) => tracing::warn!("inclinometer {}: {e}", self.endpoint()),
             }
         }
         Ok(LeanReading { x_arcsec, y_arcsec })

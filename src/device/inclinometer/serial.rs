@@ -24,6 +24,8 @@ pub struct SerialInclinometer {
     port: Option<SerialStream>,
     buf: Vec<u8>,
     description: String,
+    /// The identity was asked for (once: a device that cannot say costs one request).
+    identified: bool,
     /// Lines skipped because they did not match the expected answer.
     pub skipped_lines: u64,
 }
@@ -48,6 +50,7 @@ impl SerialInclinometer {
             port: None,
             buf: Vec::new(),
             description: String::new(),
+            identified: false,
             skipped_lines: 0,
         })
     }
@@ -101,6 +104,12 @@ impl SerialInclinometer {
         let Some(port) = self.port.as_mut() else {
             return Err(InclinometerError::Config("no port".into()));
         };
+        // Nothing that arrived before this query is its answer.
+        self.buf.clear();
+        {
+            use tokio_serial::SerialPort;
+            let _ = port.clear(tokio_serial::ClearBuffer::Input);
+        }
         let mut out = line.into_bytes();
         out.extend_from_slice(&term);
         port.write_all(&out).await.map_err(lost)?;
@@ -175,9 +184,11 @@ fn number(fields: &BTreeMap<String, String>, name: &str) -> Option<Result<f64, I
 #[async_trait]
 impl Inclinometer for SerialInclinometer {
     async fn read(&mut self) -> Result<LeanReading, BoxError> {
-        if let (true, Some((send, expect))) = (self.port.is_none(), self.identify.clone()) {
-            if let Ok(f) = self.query("identifying", &send, &expect).await {
-                self.description = f.get("id").cloned().unwrap_or_default();
+        if let (false, Some((send, expect))) = (self.identified, self.identify.clone()) {
+            self.identified = true;
+            match self.query("identifying", &send, &expect).await {
+                Ok(f) => self.description = f.get("id").cloned().unwrap_or_default(),
+                Err(e) => tracing::warn!("inclinometer {}: {e}", self.cfg.path),
             }
         }
         let (send, expect) = self.read.clone();

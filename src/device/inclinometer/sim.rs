@@ -1,7 +1,7 @@
 //! The `sim` inclinometer: the simulated bench's lean ([`SimBench::inclinometer_lean_arcsec`],
 //! with its injected drift) as an inclinometer mounted as the device file says reads it.
 
-use super::{from_encoder_frame, Inclinometer, LeanReading};
+use super::{Inclinometer, LeanReading, Mounting};
 use crate::device::sim::SimBench;
 use crate::device::{BoxError, Identity};
 use async_trait::async_trait;
@@ -9,15 +9,12 @@ use async_trait::async_trait;
 /// An inclinometer on the simulated bench.
 pub struct SimInclinometer {
     bench: SimBench,
-    x_axis_toward_encoder_deg: f64,
+    mounting: Mounting,
 }
 
 impl SimInclinometer {
-    pub fn new(bench: SimBench, x_axis_toward_encoder_deg: f64) -> Self {
-        Self {
-            bench,
-            x_axis_toward_encoder_deg,
-        }
+    pub fn new(bench: SimBench, mounting: Mounting) -> Self {
+        Self { bench, mounting }
     }
 }
 
@@ -25,7 +22,7 @@ impl SimInclinometer {
 impl Inclinometer for SimInclinometer {
     async fn read(&mut self) -> Result<LeanReading, BoxError> {
         let (x, y) = self.bench.inclinometer_lean_arcsec();
-        Ok(from_encoder_frame(x, y, self.x_axis_toward_encoder_deg))
+        Ok(self.mounting.reading_of(x, y))
     }
 
     fn identity(&self) -> Identity {

@@ -6,7 +6,7 @@
 
 use super::VirtualError;
 use crate::device::file::{InclinometerConfig, InclinometerModbusConfig, InclinometerSerialConfig};
-use crate::device::inclinometer::{from_encoder_frame, LeanReading};
+use crate::device::inclinometer::{LeanReading, Mounting};
 use crate::device::sim::SimBench;
 use crate::device::turntable::modbus_map::{encode, encode_string};
 use crate::device::turntable::serial_template::{Template, Value};
@@ -26,7 +26,7 @@ const IDENTITY: &str = "northbench virtual inclinometer";
 /// What the inclinometer mounted as `cfg` says reads now.
 fn reading(bench: &SimBench, cfg: &InclinometerConfig) -> LeanReading {
     let (x, y) = bench.inclinometer_lean_arcsec();
-    from_encoder_frame(x, y, cfg.x_axis_toward_encoder_deg)
+    Mounting::of(cfg).reading_of(x, y)
 }
 
 /// The simulated inclinometer as a Modbus slave.
