@@ -482,6 +482,72 @@ impl SampleSource for Session {
     }
 }
 
+/// Largest `samples.csv` a solve reads into memory, bytes: 128 MiB, about an hour at 1 kHz
+/// (~100 MB of samples). Longer sessions stream from disk, one read per pass, in O(1) memory.
+pub const IN_MEMORY_MAX_FILE_BYTES: u64 = 128 << 20;
+
+/// A session's samples for the solvers: read once into memory when `samples.csv` is at most
+/// [`IN_MEMORY_MAX_FILE_BYTES`] (each pass is then a walk over memory, split between threads),
+/// else streamed from disk afresh on each pass. Both give the same samples and the same errors
+/// (file, line, column), and both drop a row cut at the end.
+#[derive(Debug, Clone)]
+pub enum SessionSamples {
+    InMemory(Vec<Sample>),
+    /// The path of `samples.csv`.
+    OnDisk(PathBuf),
+}
+
+impl SessionSamples {
+    /// Read `session`'s samples into memory, or keep it on disk when it is beyond the bound.
+    pub fn load(session: Session) -> Result<Self, InputError> {
+        let size = std::fs::metadata(session.samples_path())
+            .map(|m| m.len())
+            .unwrap_or(u64::MAX);
+        if size > IN_MEMORY_MAX_FILE_BYTES {
+            return Ok(SessionSamples::OnDisk(session.samples_path()));
+        }
+        // A row is ~30 bytes of text: reserve about what the file holds.
+        let mut samples = Vec::with_capacity((size / 28) as usize);
+        for s in session.samples()? {
+            samples.push(s?);
+        }
+        Ok(SessionSamples::InMemory(samples))
+    }
+}
+
+/// One pass of a [`SessionSamples`].
+pub enum SessionSamplesIter<'a> {
+    Memory(SliceIter<'a>),
+    Disk(SamplesReader<BufReader<File>>),
+}
+
+impl Iterator for SessionSamplesIter<'_> {
+    type Item = Result<Sample, InputError>;
+    #[inline(always)]
+    fn next(&mut self) -> Option<Self::Item> {
+        match self {
+            SessionSamplesIter::Memory(m) => m.next(),
+            SessionSamplesIter::Disk(d) => d.next(),
+        }
+    }
+}
+
+impl SampleSource for SessionSamples {
+    type Iter<'a> = SessionSamplesIter<'a>;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        Ok(match self {
+            SessionSamples::InMemory(v) => SessionSamplesIter::Memory(SliceIter(v.iter())),
+            SessionSamples::OnDisk(p) => SessionSamplesIter::Disk(SamplesReader::open(p)?),
+        })
+    }
+    fn as_slice(&self) -> Option<&[Sample]> {
+        match self {
+            SessionSamples::InMemory(v) => Some(v),
+            SessionSamples::OnDisk(_) => None,
+        }
+    }
+}
+
 /// Writes a session directory incrementally. Refuses to overwrite an existing session.
 pub struct SessionWriter {
     dir: PathBuf,

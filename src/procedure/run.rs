@@ -12,7 +12,7 @@ use crate::calibration::{calibrate, CalibrationFile};
 use crate::characterization::DutFile;
 use crate::input::InputError;
 use crate::model::wrap_deg_pm180;
-use crate::session::Session;
+use crate::session::SessionSamples;
 use crate::session::{write_atomically, WriteError};
 use crate::solve::{solve, solve_checked, Checked, Repaired, SessionInput, Solution, SolveOptions};
 use crate::stop::StopToken;
@@ -441,7 +441,7 @@ impl Steps<'_> {
 }
 
 /// A run's session as solved: gross outliers repaired (none for a clean one).
-type SolvedInput = SessionInput<Repaired<Session>>;
+type SolvedInput = SessionInput<Repaired<SessionSamples>>;
 
 impl Steps<'_> {
     /// Record run `plan` into `run-NN/` (listed in `rec` from its start, with how it ended),

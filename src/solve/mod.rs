@@ -10,9 +10,11 @@
 //!   directions, the encoder's harmonics 1..=[`DEFAULT_HARMONICS`] (or as many as asked, up to
 //!   [`MAX_HARMONICS`]) are estimated with the azimuth.
 //!
-//! Everything streams: memory is O(1) in the number of samples (an estimated noise holds at
-//! most 2^19 residuals, 4 MB); a session file is read once per
-//! pass: 2 for one session whose ARW is known (span, fit), 3 when it is estimated (fit,
+//! A session opened by [`SessionInput::open`] is read once into memory when its samples file
+//! is at most [`crate::session::IN_MEMORY_MAX_FILE_BYTES`]; beyond, and for any source that
+//! is not held in memory, everything streams: memory is O(1) in the number of samples (an
+//! estimated noise holds at most 2^19 residuals, 4 MB); a streamed session file is read once
+//! per pass: 2 for one session whose ARW is known (span, fit), 3 when it is estimated (fit,
 //! residuals, fit), and for a joint CW+CCW solve with estimated noise 6 per session (those 2,
 //! a joint fit with 8 harmonics and its residuals for the noise, then the fit and its
 //! η-iteration). Samples held in memory ([`SampleSource::as_slice`]) are accumulated in

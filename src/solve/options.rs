@@ -3,7 +3,7 @@
 
 use crate::input::InputError;
 use crate::model::EncoderError;
-use crate::session::{Session, SessionMeta};
+use crate::session::{Session, SessionMeta, SessionSamples};
 use serde::Serialize;
 
 /// Which estimator.
@@ -63,8 +63,22 @@ pub struct SessionInput<S> {
     pub source: S,
 }
 
-impl SessionInput<Session> {
+impl SessionInput<SessionSamples> {
+    /// Open a session for solving: its samples read once into memory (up to
+    /// [`crate::session::IN_MEMORY_MAX_FILE_BYTES`]; beyond, streamed on each pass).
     pub fn open(dir: &std::path::Path) -> Result<Self, InputError> {
+        let s = SessionInput::open_streaming(dir)?;
+        Ok(SessionInput {
+            name: s.name,
+            meta: s.meta,
+            source: SessionSamples::load(s.source)?,
+        })
+    }
+}
+
+impl SessionInput<Session> {
+    /// Open a session whose samples stream from disk afresh on every pass (O(1) memory).
+    pub fn open_streaming(dir: &std::path::Path) -> Result<Self, InputError> {
         let s = Session::open(dir)?;
         let mut meta = s.meta.clone();
         // A last line cut short (a recording killed mid-write) makes the session incomplete.

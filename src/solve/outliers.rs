@@ -344,6 +344,15 @@ impl<S: SampleSource> SampleSource for Repaired<S> {
             carry: 0,
         })
     }
+
+    /// The inner slice when nothing is repaired (a clean session); repairs apply per pass.
+    fn as_slice(&self) -> Option<&[Sample]> {
+        if self.repairs.is_empty() {
+            self.inner.as_slice()
+        } else {
+            None
+        }
+    }
 }
 
 /// One pass of a [`Repaired`] source.

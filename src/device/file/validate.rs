@@ -123,6 +123,35 @@ fn modbus_link(p: &Path, section: &str, tcp: bool, m: ModbusLink<'_>) -> Result<
     Ok(())
 }
 
+/// An ASCII serial line (turntable or inclinometer).
+struct SerialLine<'a> {
+    path: &'a str,
+    baud: u32,
+    stop_bits: u8,
+    data_bits: u8,
+    terminator: &'a str,
+}
+
+/// The checks of an ASCII serial line under `section`: a path, the framing (7 or 8 data bits)
+/// and a terminator.
+fn serial_line(p: &Path, section: &str, l: SerialLine<'_>) -> Result<(), InputError> {
+    let key = |k: &str| format!("{section}.{k}");
+    non_empty(p, &key("path"), l.path)?;
+    baud(p, &key("baud"), l.baud)?;
+    stop_bits(p, &key("stop_bits"), l.stop_bits)?;
+    if !(7..=8).contains(&l.data_bits) {
+        return Err(err(
+            p,
+            &key("data_bits"),
+            format!("data_bits = {}: must be 7 or 8", l.data_bits),
+        ));
+    }
+    if l.terminator.is_empty() {
+        return Err(err(p, &key("terminator"), "must not be empty"));
+    }
+    Ok(())
+}
+
 fn serial_template(p: &Path, key: &str, tpl: &str) -> Result<(), InputError> {
     crate::device::turntable::serial_template::Template::parse(tpl).map_err(|m| err(p, key, m))?;
     Ok(())
@@ -210,23 +239,17 @@ fn inclinometer(f: &DeviceFile, p: &Path) -> Result<(), InputError> {
                     "kind = \"serial\" needs an [inclinometer.serial] table",
                 ));
             };
-            non_empty(p, "inclinometer.serial.path", &s.path)?;
-            baud(p, "inclinometer.serial.baud", s.baud)?;
-            stop_bits(p, "inclinometer.serial.stop_bits", s.stop_bits)?;
-            if !(7..=8).contains(&s.data_bits) {
-                return Err(err(
-                    p,
-                    "inclinometer.serial.data_bits",
-                    format!("data_bits = {}: must be 7 or 8", s.data_bits),
-                ));
-            }
-            if s.terminator.is_empty() {
-                return Err(err(
-                    p,
-                    "inclinometer.serial.terminator",
-                    "must not be empty",
-                ));
-            }
+            serial_line(
+                p,
+                "inclinometer.serial",
+                SerialLine {
+                    path: &s.path,
+                    baud: s.baud,
+                    stop_bits: s.stop_bits,
+                    data_bits: s.data_bits,
+                    terminator: &s.terminator,
+                },
+            )?;
             serial_template(p, "inclinometer.serial.read.send", &s.read.send)?;
             serial_template(p, "inclinometer.serial.read.expect", &s.read.expect)?;
             let fields = crate::device::turntable::serial_template::Template::parse(&s.read.expect)
@@ -369,19 +392,17 @@ fn turntable(f: &DeviceFile, path: &Path) -> Result<(), InputError> {
                     "kind = \"serial\" needs a [turntable.serial] table",
                 ));
             };
-            non_empty(p, "turntable.serial.path", &s.path)?;
-            baud(p, "turntable.serial.baud", s.baud)?;
-            stop_bits(p, "turntable.serial.stop_bits", s.stop_bits)?;
-            if !(7..=8).contains(&s.data_bits) {
-                return Err(err(
-                    p,
-                    "turntable.serial.data_bits",
-                    format!("data_bits = {}: must be 7 or 8", s.data_bits),
-                ));
-            }
-            if s.terminator.is_empty() {
-                return Err(err(p, "turntable.serial.terminator", "must not be empty"));
-            }
+            serial_line(
+                p,
+                "turntable.serial",
+                SerialLine {
+                    path: &s.path,
+                    baud: s.baud,
+                    stop_bits: s.stop_bits,
+                    data_bits: s.data_bits,
+                    terminator: &s.terminator,
+                },
+            )?;
             if s.error_prefix.is_empty() {
                 return Err(err(
                     p,

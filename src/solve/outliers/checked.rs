@@ -131,6 +131,19 @@ impl<S: SampleSource> SampleSource for Scanning<S> {
             out: &self.scan,
         })
     }
+
+    /// Samples in memory: scanned here, at once, by the first call (the scan of a slice takes
+    /// milliseconds), so the solve's passes can split the slice between threads.
+    fn as_slice(&self) -> Option<&[Sample]> {
+        let slice = self.inner.as_slice()?;
+        if let Some(mut scanner) = self.scanner.borrow_mut().take() {
+            for (n, pair) in slice.windows(2).enumerate() {
+                scanner.push(n as u64 + 1, &pair[0], &pair[1]);
+            }
+            *self.scan.borrow_mut() = Some(scanner.finish(&self.name, slice.len() as u64));
+        }
+        Some(slice)
+    }
 }
 
 /// The scanner's state along the first pass.

@@ -1,0 +1,74 @@
+#!/usr/bin/env python3
+"""Whole-process timing of `northbench solve` against a numpy script of the paper's method
+(benches/paper_method.py) on the same recorded 10-min session, alternated, medians and their
+ratio measured in one run (issue: "as fast from disk as in memory").
+
+    cargo build --release
+    python3 benches/solve_vs_numpy.py [--rounds 9] [--keep DIR]
+
+The sessions are written by `northbench simulate` (600 000 rows, 1 kHz, 10 degrees/s, the
+paper's eq. 12 turntable, ARW 0.0003 deg/sqrt(h) not stated in the session, so the noise is
+estimated as a device's session needs). Cases: plain, with `--calibration`, and a joint
+CW + CCW solve against the script run on both sessions.
+"""
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+NB = os.path.join(ROOT, "target", "release", "northbench")
+PEER = [sys.executable, os.path.join(ROOT, "benches", "paper_method.py")]
+CAL = os.path.join(ROOT, "calibrations", "paper-eq12.toml")
+
+
+def wall(cmd):
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def simulate(out, direction, seed):
+    subprocess.run(
+        [NB, "simulate", "--out", out, "--duration-s", "600", "--direction", direction,
+         "--seed", str(seed), "--encoder-error", CAL],
+        check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rounds", type=int, default=9)
+    ap.add_argument("--keep", help="write the sessions here (kept)")
+    a = ap.parse_args()
+    if not os.path.exists(NB):
+        sys.exit(f"{NB} is missing: cargo build --release first")
+    base = a.keep or tempfile.mkdtemp(prefix="nb-bench-")
+    cw, ccw = os.path.join(base, "cw"), os.path.join(base, "ccw")
+    for d, direction, seed in [(cw, "cw", 1), (ccw, "ccw", 2)]:
+        if not os.path.exists(d):
+            simulate(d, direction, seed)
+    cases = [
+        ("solve DIR --json", [NB, "solve", cw, "--json"], PEER + [cw]),
+        ("solve DIR --calibration paper-eq12.toml --json",
+         [NB, "solve", cw, "--calibration", CAL, "--json"], PEER + [cw]),
+        ("solve CW CCW --json (joint) vs script on both",
+         [NB, "solve", cw, ccw, "--json"], PEER + [cw, ccw]),
+    ]
+    print(f"sessions in {base}; {a.rounds} rounds, alternated; medians")
+    print("| case | northbench | numpy script | ratio |")
+    print("|---|---|---|---|")
+    for name, ours, peer in cases:
+        wall(ours), wall(peer)  # warm the page cache and the interpreters
+        t_ours, t_peer = [], []
+        for _ in range(a.rounds):
+            t_ours.append(wall(ours))
+            t_peer.append(wall(peer))
+        mo, mp = statistics.median(t_ours), statistics.median(t_peer)
+        print(f"| `{name}` | {mo*1e3:.0f} ms | {mp*1e3:.0f} ms | {mp/mo:.1f}x |")
+
+
+if __name__ == "__main__":
+    main()
