@@ -152,9 +152,13 @@ fn serial_line(p: &Path, section: &str, l: SerialLine<'_>) -> Result<(), InputEr
     Ok(())
 }
 
-fn serial_template(p: &Path, key: &str, tpl: &str) -> Result<(), InputError> {
-    crate::device::turntable::serial_template::Template::parse(tpl).map_err(|m| err(p, key, m))?;
-    Ok(())
+/// A command/response template, parsed (its error at `key`).
+fn serial_template(
+    p: &Path,
+    key: &str,
+    tpl: &str,
+) -> Result<crate::device::turntable::serial_template::Template, InputError> {
+    crate::device::turntable::serial_template::Template::parse(tpl).map_err(|m| err(p, key, m))
 }
 
 fn inclinometer(f: &DeviceFile, p: &Path) -> Result<(), InputError> {
@@ -251,10 +255,8 @@ fn inclinometer(f: &DeviceFile, p: &Path) -> Result<(), InputError> {
                 },
             )?;
             serial_template(p, "inclinometer.serial.read.send", &s.read.send)?;
-            serial_template(p, "inclinometer.serial.read.expect", &s.read.expect)?;
-            let fields = crate::device::turntable::serial_template::Template::parse(&s.read.expect)
-                .map(|t| t.field_names())
-                .unwrap_or_default();
+            let fields = serial_template(p, "inclinometer.serial.read.expect", &s.read.expect)?
+                .field_names();
             let has = |n: &str| fields.iter().any(|f| f == n);
             let arcsec = has("x_arcsec") && has("y_arcsec");
             let deg = has("x_deg") && has("y_deg");

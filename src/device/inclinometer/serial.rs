@@ -78,7 +78,6 @@ impl SerialInclinometer {
         let r = self.query_once(what, send, expect).await;
         if r.is_err() {
             self.port = None;
-            self.buf.clear();
         }
         r
     }
@@ -91,7 +90,6 @@ impl SerialInclinometer {
     ) -> Result<BTreeMap<String, String>, InclinometerError> {
         if self.port.is_none() {
             self.port = Some(self.open()?);
-            self.buf.clear();
         }
         let term = self.cfg.terminator.clone().into_bytes();
         let line = send
