@@ -4,7 +4,7 @@
 ratio measured in one run (issue: "as fast from disk as in memory").
 
     cargo build --release
-    python3 benches/solve_vs_numpy.py [--rounds 9] [--keep DIR]
+    python3 benches/solve_vs_numpy.py [--rounds 9] [--keep DIR] [--northbench PATH]
 
 The sessions are written by `northbench simulate` (600 000 rows, 1 kHz, 10 degrees/s, the
 paper's eq. 12 turntable, ARW 0.0003 deg/sqrt(h) not stated in the session, so the noise is
@@ -42,7 +42,10 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=9)
     ap.add_argument("--keep", help="write the sessions here (kept)")
+    ap.add_argument("--northbench", default=NB, help=f"the binary to time (default {NB})")
     a = ap.parse_args()
+    global NB
+    NB = a.northbench
     if not os.path.exists(NB):
         sys.exit(f"{NB} is missing: cargo build --release first")
     base = a.keep or tempfile.mkdtemp(prefix="nb-bench-")

@@ -12,7 +12,7 @@
 //!
 //! | layer | modules |
 //! |---|---|
-//! | plumbing | [`input`] (user-input errors with file, line, key), [`stop`] (the operator's stop token), `time`, `plot` |
+//! | plumbing | [`input`] (user-input errors with file, line, key), [`stop`] (the operator's stop token), `time`, `plot`, `cores` (threads for in-memory work) |
 //! | physics | [`model`]: constants, conventions, [`Direction`], the encoder error, the bench physics |
 //! | interchange | [`session`]: the session directory format, [`SampleSource`] |
 //! | producers and solvers | [`simulate`] · [`solve`](mod@solve) (neither uses the other) |
@@ -26,6 +26,7 @@
 pub mod calibration;
 pub mod characterization;
 pub mod cli;
+mod cores;
 pub mod device;
 pub mod input;
 pub mod model;

@@ -24,6 +24,8 @@ use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 mod meta;
+mod read_parallel;
+mod row_text;
 pub use meta::{
     check_tilt, CharacterizationMeta, EncoderMeta, RlgMeta, RunMeta, SamplingMeta, SessionMeta,
     SiteMeta, TiltMeta, TiltSource, MAX_TILT_ARCSEC,
@@ -197,6 +199,16 @@ impl Default for RowRules {
 }
 
 impl RowRules {
+    /// The rules for the rows after `previous` (a row that passed them), somewhere past the
+    /// first row: where a reader starts part-way through a file.
+    pub(crate) fn after(previous: &Sample) -> Self {
+        RowRules {
+            rows: 1,
+            prev_t_s: previous.t_s,
+            prev_angle_deg: previous.angle_deg,
+        }
+    }
+
     /// Check the next row; `Err((column, message))` says which rule it breaks (the state does
     /// not advance then).
     pub fn check(&mut self, sample: &Sample) -> Result<(), (&'static str, String)> {
@@ -301,62 +313,79 @@ impl<R: BufRead> SamplesReader<R> {
     fn err(&self, column: Option<&str>, message: String) -> InputError {
         InputError::at(&self.path, self.line_no, column, message)
     }
+}
 
-    fn parse_line(&self, line: &str) -> Result<Sample, InputError> {
-        // Byte-wise split and trim: this runs once per sample on every pass of a solve.
-        let mut rest = line;
-        let mut exhausted = false;
-        let mut next = |name: &str| {
-            if exhausted {
-                return Err(self.err(Some(name), format!("missing field `{name}`")));
-            }
-            let field = match rest.as_bytes().iter().position(|&b| b == b',') {
-                Some(i) => {
-                    let f = &rest[..i];
-                    rest = &rest[i + 1..];
-                    f
-                }
-                None => {
-                    exhausted = true;
-                    rest
-                }
-            };
-            let field = field.trim_ascii();
-            if field.is_empty() {
-                return Err(self.err(Some(name), format!("missing field `{name}`")));
-            }
-            Ok(field)
-        };
-        let t_txt = next("t_s")?;
-        let a_txt = next("angle_deg")?;
-        let c_txt = next("counts")?;
-        if !exhausted {
-            return Err(self.err(None, "more than 3 fields on this row".into()));
-        }
-        let t_s: f64 = t_txt
-            .parse()
-            .map_err(|_| self.err(Some("t_s"), format!("`{t_txt}` is not a number")))?;
-        let angle_deg: f64 = a_txt
-            .parse()
-            .map_err(|_| self.err(Some("angle_deg"), format!("`{a_txt}` is not a number")))?;
-        let counts: i64 = c_txt.parse().map_err(|_| {
-            self.err(
-                Some("counts"),
-                format!("`{c_txt}` is not a whole number of pulses"),
-            )
-        })?;
-        if !t_s.is_finite() {
-            return Err(self.err(Some("t_s"), format!("`{t_txt}` is not finite")));
-        }
-        if !angle_deg.is_finite() {
-            return Err(self.err(Some("angle_deg"), format!("`{a_txt}` is not finite")));
-        }
-        Ok(Sample {
-            t_s,
-            angle_deg,
-            counts,
-        })
+/// One data row of `samples.csv` (its line ending removed), line `line_no` of `path`: the
+/// plain form by [`row_text::fast_row`], anything else by the general parser, which words the
+/// error (file, line, column). Not the row rules ([`RowRules`]): those need the rows before.
+pub(crate) fn parse_row(path: &Path, line_no: usize, bytes: &[u8]) -> Result<Sample, InputError> {
+    if let Some(s) = row_text::fast_row(bytes) {
+        return Ok(s);
     }
+    let err =
+        |column: Option<&str>, message: String| InputError::at(path, line_no, column, message);
+    let line =
+        std::str::from_utf8(bytes).map_err(|_| err(None, "the row is not text (UTF-8)".into()))?;
+    parse_general(line, err)
+}
+
+/// A row in any form `str::parse` takes; `err` words an error at the row's line.
+fn parse_general(
+    line: &str,
+    err: impl Fn(Option<&str>, String) -> InputError,
+) -> Result<Sample, InputError> {
+    let mut rest = line;
+    let mut exhausted = false;
+    let mut next = |name: &str| {
+        if exhausted {
+            return Err(err(Some(name), format!("missing field `{name}`")));
+        }
+        let field = match rest.as_bytes().iter().position(|&b| b == b',') {
+            Some(i) => {
+                let f = &rest[..i];
+                rest = &rest[i + 1..];
+                f
+            }
+            None => {
+                exhausted = true;
+                rest
+            }
+        };
+        let field = field.trim_ascii();
+        if field.is_empty() {
+            return Err(err(Some(name), format!("missing field `{name}`")));
+        }
+        Ok(field)
+    };
+    let t_txt = next("t_s")?;
+    let a_txt = next("angle_deg")?;
+    let c_txt = next("counts")?;
+    if !exhausted {
+        return Err(err(None, "more than 3 fields on this row".into()));
+    }
+    let t_s: f64 = t_txt
+        .parse()
+        .map_err(|_| err(Some("t_s"), format!("`{t_txt}` is not a number")))?;
+    let angle_deg: f64 = a_txt
+        .parse()
+        .map_err(|_| err(Some("angle_deg"), format!("`{a_txt}` is not a number")))?;
+    let counts: i64 = c_txt.parse().map_err(|_| {
+        err(
+            Some("counts"),
+            format!("`{c_txt}` is not a whole number of pulses"),
+        )
+    })?;
+    if !t_s.is_finite() {
+        return Err(err(Some("t_s"), format!("`{t_txt}` is not finite")));
+    }
+    if !angle_deg.is_finite() {
+        return Err(err(Some("angle_deg"), format!("`{a_txt}` is not finite")));
+    }
+    Ok(Sample {
+        t_s,
+        angle_deg,
+        counts,
+    })
 }
 
 impl<R: BufRead> Iterator for SamplesReader<R> {
@@ -390,14 +419,6 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
         while end > 0 && matches!(self.line_buf[end - 1], b'\n' | b'\r') {
             end -= 1;
         }
-        let line = match std::str::from_utf8(&self.line_buf[..end]) {
-            Ok(l) => l,
-            Err(_) if !complete_line && self.rules.rows > 0 => "",
-            Err(_) => {
-                self.failed = true;
-                return Some(Err(self.err(None, "the row is not text (UTF-8)".into())));
-            }
-        };
         if !complete_line && self.rules.rows > 0 {
             // The tail of an interrupted write, even if what is left parses (`…,38` cut to
             // `…,3`): keep everything before it, never a half-written row.
@@ -410,8 +431,7 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
             self.failed = true;
             return None;
         }
-        let parsed = self.parse_line(line);
-        let sample = match parsed {
+        let sample = match parse_row(&self.path, self.line_no, &self.line_buf[..end]) {
             Ok(s) => s,
             Err(e) => {
                 self.failed = true;
@@ -506,11 +526,14 @@ impl SessionSamples {
         if size > IN_MEMORY_MAX_FILE_BYTES {
             return Ok(SessionSamples::OnDisk(session.samples_path()));
         }
-        // A row is ~30 bytes of text: reserve about what the file holds.
-        let mut samples = Vec::with_capacity((size / 28) as usize);
-        for s in session.samples()? {
-            samples.push(s?);
-        }
+        let started = std::time::Instant::now();
+        let samples = read_parallel::read_samples(&session.samples_path(), size)?;
+        tracing::debug!(
+            samples = samples.len(),
+            bytes = size,
+            "read into memory in {:.1} ms",
+            started.elapsed().as_secs_f64() * 1e3
+        );
         Ok(SessionSamples::InMemory(samples))
     }
 }

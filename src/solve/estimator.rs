@@ -107,7 +107,14 @@ fn prepare<S: SampleSource>(
             samples: span.n,
         })?;
         let series = residuals(input, &work, &layout, cal, &x)?;
-        match noise_spectrum::estimate(&series, white, span.revolutions()) {
+        let started = std::time::Instant::now();
+        let estimate = noise_spectrum::estimate(&series, white, span.revolutions());
+        tracing::debug!(
+            session = input.name,
+            "noise from the residual spectrum: {:.1} ms",
+            started.elapsed().as_secs_f64() * 1e3
+        );
+        match estimate {
             Some(est) => take_estimate(&mut work, &est),
             None => {
                 work.noise_source = NoiseSource::AssumedNone;

@@ -32,8 +32,7 @@
 //! same model), which gives up only frequencies far above `f_t`.
 
 use super::whitening::IncrementNoise;
-use rustfft::num_complex::Complex;
-use rustfft::FftPlanner;
+use realfft::RealFftPlanner;
 
 /// Most residuals held (4 MB); a longer record is summed in pairs, then fours… (module doc).
 pub(super) const MAX_RESIDUALS: usize = 1 << 19;
@@ -137,7 +136,7 @@ pub(super) fn estimate(
     }
     let mean_dt_s = series.dt_sum_s / series.rows as f64;
     let stride = series.stride as f64;
-    let power = periodogram(r);
+    let power = periodogram(r)?;
     let half = n / 2;
     let g = |j: usize| 2.0 - 2.0 * (std::f64::consts::TAU * j as f64 / n as f64).cos();
 
@@ -260,26 +259,43 @@ const DETERMINISTIC_SHARE: f64 = 0.25;
 /// holds fewer.
 fn band_bins(half: usize, revolutions: f64, keep: impl Fn(usize) -> bool) -> Vec<usize> {
     let r = revolutions.max(1.0);
-    // A line at k·R (the taper spreads it one bin each side).
     let excluded =
         |j: usize| (1..=EXCLUDED_HARMONICS).any(|k| (j as f64 - k as f64 * r).abs() < 1.5);
-    let allowed = (1..=half).filter(|&j| !excluded(j));
-    let band: Vec<usize> = allowed
-        .clone()
-        .filter(|&j| (j as f64) >= r / BAND && (j as f64) <= r * BAND && keep(j))
+    // Whole bins j with R/BAND ≤ j ≤ R·BAND.
+    let lowest = ((r / BAND).ceil() as usize).max(1);
+    let highest = ((r * BAND).floor() as usize).min(half);
+    let band: Vec<usize> = (lowest..=highest)
+        .filter(|&j| !excluded(j) && keep(j))
         .collect();
     if band.len() >= MIN_BINS {
         return band;
     }
-    let mut all: Vec<usize> = allowed.collect();
-    all.sort_by(|a, b| {
-        let da = (*a as f64 / r).ln().abs();
-        let db = (*b as f64 / r).ln().abs();
-        da.total_cmp(&db)
-    });
-    all.truncate(MIN_BINS);
-    all.sort_unstable();
-    all
+    // The MIN_BINS allowed bins nearest R in log frequency, outward from R (a tie to the
+    // lower bin), then in order.
+    let distance = |j: usize| (j as f64 / r).ln().abs();
+    let mut below = (1..=(r.floor() as usize).min(half))
+        .rev()
+        .filter(|&j| !excluded(j))
+        .peekable();
+    let mut above = ((r.floor() as usize).min(half) + 1..=half)
+        .filter(|&j| !excluded(j))
+        .peekable();
+    let mut nearest = Vec::with_capacity(MIN_BINS);
+    while nearest.len() < MIN_BINS {
+        let next = match (below.peek(), above.peek()) {
+            (Some(&b), Some(&a)) if distance(b) <= distance(a) => below.next(),
+            (Some(_), Some(_)) => above.next(),
+            (Some(_), None) => below.next(),
+            (None, Some(_)) => above.next(),
+            (None, None) => None,
+        };
+        match next {
+            Some(j) => nearest.push(j),
+            None => break,
+        }
+    }
+    nearest.sort_unstable();
+    nearest
 }
 
 /// `|DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h` a Hann taper: white increments of variance `v`
@@ -287,25 +303,36 @@ fn band_bins(half: usize, revolutions: f64, keep: impl Fn(usize) -> bool) -> Vec
 /// quantization at the two ends (`e_n − e_0`, up to a pulse) puts a flat floor under every bin
 /// (noise-free 10-min runs: an ARW of 0.00009 °/√h, none there), and its steep rise to high
 /// frequency leaks down through the rectangular window's sidelobes.
-fn periodogram(r: &[f64]) -> Vec<f64> {
+fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
     let n = r.len();
-    let taper = |i: usize| {
-        let s = (std::f64::consts::PI * (i as f64 + 0.5) / n as f64).sin();
-        s * s
-    };
+    let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
+    let mut tapered = fft.make_input_vec();
     let mut norm = 0.0;
-    let mut buf: Vec<Complex<f64>> = r
-        .iter()
+    // h_i = sin²(π(i + ½)/n): the angle's phasor turned by π/n a sample, set exactly every
+    // TAPER_ANCHOR samples (the turned one drifts by rounding only in between).
+    let step = std::f64::consts::PI / n as f64;
+    let (sin_step, cos_step) = step.sin_cos();
+    for (k, (out, block)) in tapered
+        .chunks_mut(TAPER_ANCHOR)
+        .zip(r.chunks(TAPER_ANCHOR))
         .enumerate()
-        .map(|(i, &x)| {
-            let h = taper(i);
+    {
+        let (mut s, mut c) = (step * ((k * TAPER_ANCHOR) as f64 + 0.5)).sin_cos();
+        for (o, &x) in out.iter_mut().zip(block) {
+            let h = s * s;
             norm += h * h;
-            Complex::new(x * h, 0.0)
-        })
-        .collect();
-    FftPlanner::new().plan_fft_forward(n).process(&mut buf);
-    buf[..=n / 2].iter().map(|c| c.norm_sqr() / norm).collect()
+            *o = x * h;
+            (s, c) = (s * cos_step + c * sin_step, c * cos_step - s * sin_step);
+        }
+    }
+    let mut spectrum = fft.make_output_vec();
+    // (The buffers are the plan's own: their lengths always fit.)
+    fft.process(&mut tapered, &mut spectrum).ok()?;
+    Some(spectrum.iter().map(|c| c.norm_sqr() / norm).collect())
 }
+
+/// The taper's phasor is set exactly every this many samples.
+const TAPER_ANCHOR: usize = 1024;
 
 /// Median of `v` (the mean of the two middle values when `v.len()` is even); 0 when empty.
 fn median(v: &[f64]) -> f64 {
@@ -401,6 +428,83 @@ mod tests {
     }
 
     /// Pair-summing keeps every residual's contribution and halves the count.
+    /// The band as first written: every allowed bin filtered, and the fallback by sorting all
+    /// of them by distance (stable: a tie to the lower bin).
+    fn band_bins_by_sorting(
+        half: usize,
+        revolutions: f64,
+        keep: impl Fn(usize) -> bool,
+    ) -> Vec<usize> {
+        let r = revolutions.max(1.0);
+        let excluded =
+            |j: usize| (1..=EXCLUDED_HARMONICS).any(|k| (j as f64 - k as f64 * r).abs() < 1.5);
+        let allowed = (1..=half).filter(|&j| !excluded(j));
+        let band: Vec<usize> = allowed
+            .clone()
+            .filter(|&j| (j as f64) >= r / BAND && (j as f64) <= r * BAND && keep(j))
+            .collect();
+        if band.len() >= MIN_BINS {
+            return band;
+        }
+        let mut all: Vec<usize> = allowed.collect();
+        all.sort_by(|a, b| {
+            let da = (*a as f64 / r).ln().abs();
+            let db = (*b as f64 / r).ln().abs();
+            da.total_cmp(&db)
+        });
+        all.truncate(MIN_BINS);
+        all.sort_unstable();
+        all
+    }
+
+    #[test]
+    fn band_bins_are_those_of_the_sorting_definition() {
+        for half in [10, 30, 100, 5_000, 150_000] {
+            for revolutions in [
+                0.3, 1.0, 2.5, 5.0, 16.67, 17.0, 40.0, 333.3, 4_000.0, 200_000.0,
+            ] {
+                for cut in [usize::MAX, 40, 20, 8, 0] {
+                    let keep = |j: usize| j <= cut;
+                    assert_eq!(
+                        band_bins(half, revolutions, keep),
+                        band_bins_by_sorting(half, revolutions, keep),
+                        "half {half} R {revolutions} cut {cut}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_periodogram_is_the_tapered_dft() {
+        for n in [37usize, 64, 1500, 2049] {
+            let r: Vec<f64> = (0..n).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect();
+            let h: Vec<f64> = (0..n)
+                .map(|i| {
+                    (std::f64::consts::PI * (i as f64 + 0.5) / n as f64)
+                        .sin()
+                        .powi(2)
+                })
+                .collect();
+            let norm: f64 = h.iter().map(|h| h * h).sum();
+            let p = periodogram(&r).unwrap();
+            assert_eq!(p.len(), n / 2 + 1);
+            for (j, pj) in p.iter().enumerate() {
+                let (mut re, mut im) = (0.0, 0.0);
+                for i in 0..n {
+                    let a = -std::f64::consts::TAU * (i * j % n) as f64 / n as f64;
+                    re += r[i] * h[i] * a.cos();
+                    im += r[i] * h[i] * a.sin();
+                }
+                let want = (re * re + im * im) / norm;
+                assert!(
+                    (pj - want).abs() <= 1e-9 * (1.0 + want),
+                    "n {n} j {j}: {pj} vs {want}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn long_series_are_summed_in_pairs() {
         let mut s = ResidualSeries::new();

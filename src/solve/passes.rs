@@ -6,7 +6,7 @@ use super::noise_spectrum::ResidualSeries;
 use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::rows::{Layout, RowBuilder, RowState};
 use super::span::Span;
-use super::split::{accumulate_split, ChunkSetup};
+use super::split::{accumulate_split, residuals_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::{NoiseSource, SampleSource, SessionInput, SolveError, MAX_HARMONICS};
 use crate::input::InputError;
@@ -87,10 +87,23 @@ pub(super) fn run_pass<S: SampleSource>(
     compensation: Option<&EncoderError>,
     kind: PassKind<'_>,
 ) -> Result<(PassOutput, Span), SolveError> {
-    with_row_len!(
+    let started = std::time::Instant::now();
+    let name = match kind {
+        PassKind::Accumulate { .. } => "accumulate",
+        PassKind::Residuals { .. } => "residuals",
+        PassKind::Profile { .. } => "profile",
+    };
+    let out = with_row_len!(
         layout.columns() + 1,
         run_pass_m(input, work, layout, compensation, kind)
-    )
+    );
+    tracing::debug!(
+        session = input.name,
+        columns = layout.columns(),
+        "{name} pass: {:.1} ms",
+        started.elapsed().as_secs_f64() * 1e3
+    );
+    out
 }
 
 fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
@@ -127,6 +140,12 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
             PassOutput::Equations(acc.equations())
         }
         PassKind::Residuals { x } => {
+            if let Some(samples) = input.source.as_slice() {
+                if let Some(r) = residuals_split::<M, P>(samples, work, layout, compensation, x) {
+                    let (series, span) = r?;
+                    return Ok((PassOutput::Residuals(series), span));
+                }
+            }
             let mut stats = ResidualSeries::new();
             pass.run(&input.source, |v, dt, _| {
                 let mut r = v[M - 1];

@@ -3,22 +3,19 @@
 //! ([`merge_chain`]).
 
 use super::lanes;
+use super::noise_spectrum::ResidualSeries;
 use super::passes::{accumulate_rows, RowPass, Step, Work};
 use super::rows::{Layout, RowBuilder};
 use super::span::Span;
 use super::whitening::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::SolveError;
+use crate::cores::two_threads;
 use crate::model::EncoderError;
 use crate::session::Sample;
+use nalgebra::DVector;
 
 /// In-memory passes at least this long are split into chunks (threads, vector lanes).
 const SPLIT_MIN_SAMPLES: usize = 50_000;
-
-/// True when a second thread can run beside this one.
-fn two_threads() -> bool {
-    static N: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *N.get_or_init(|| std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2))
-}
 
 /// Consecutive steps the lanes may fail to take (each then goes row by row) before a thread
 /// leaves the rest of its chunks to the block loops.
@@ -183,17 +180,10 @@ pub(super) fn accumulate_split<const M: usize, const P: usize>(
 ) -> Option<Result<Split, SolveError>> {
     let (work, noise) = (setup.work, setup.noise);
     // The window first, so the chunks need no check of their own.
-    let cut = match (work.angle_limit_deg, samples.first()) {
-        (Some(limit_deg), Some(first)) => samples
-            .iter()
-            .position(|s| (s.angle_deg - first.angle_deg).abs() > limit_deg)
-            .unwrap_or(samples.len()),
-        _ => samples.len(),
-    };
-    if cut < SPLIT_MIN_SAMPLES {
+    let samples = windowed(samples, work);
+    if samples.len() < SPLIT_MIN_SAMPLES {
         return None;
     }
-    let samples = &samples[..cut];
     let threads = if two_threads() { 2 } else { 1 };
     let probe = RowBuilder::new(
         work.setup.clone(),
@@ -256,4 +246,84 @@ pub(super) fn accumulate_split<const M: usize, const P: usize>(
         chunks: k,
         lane_steps,
     }))
+}
+
+/// The samples of the pass's window: up to the first beyond the whole-revolution limit.
+fn windowed<'a>(samples: &'a [Sample], work: &Work) -> &'a [Sample] {
+    let cut = match (work.angle_limit_deg, samples.first()) {
+        (Some(limit_deg), Some(first)) => samples
+            .iter()
+            .position(|s| (s.angle_deg - first.angle_deg).abs() > limit_deg)
+            .unwrap_or(samples.len()),
+        _ => samples.len(),
+    };
+    &samples[..cut]
+}
+
+/// A pass's row builder for the chunk of `samples` (the window, applied already) that starts
+/// at one of them: the pass's angle and time origins, no limit of its own.
+fn chunk_pass<const M: usize, const P: usize>(
+    samples: &[Sample],
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+) -> RowPass<M, P> {
+    let mut pass = RowPass::<M, P>::new(work, layout, compensation);
+    pass.first_angle_deg = Some(samples[0].angle_deg);
+    pass.rows.set_time_origin(samples[0].t_s);
+    pass.limit_deg = f64::INFINITY;
+    pass
+}
+
+/// The residual series against `x` of in-memory samples, in two halves on two threads: the
+/// second half's residuals are kept and appended to the first's in order, so the series is
+/// the one pass's, to the rounding of the second half's first phasor. `None` where the pass
+/// is not worth splitting.
+pub(super) fn residuals_split<const M: usize, const P: usize>(
+    samples: &[Sample],
+    work: &Work,
+    layout: &Layout,
+    compensation: Option<&EncoderError>,
+    x: &DVector<f64>,
+) -> Option<Result<(ResidualSeries, Span), SolveError>> {
+    let samples = windowed(samples, work);
+    if samples.len() < SPLIT_MIN_SAMPLES || !two_threads() {
+        return None;
+    }
+    let residual = |v: &[f64; P]| {
+        let mut r = v[M - 1];
+        for j in 0..M - 1 {
+            r -= v[j] * x[j];
+        }
+        r
+    };
+    // Halves sharing their middle sample (the second's first, to start its builder).
+    let middle = samples.len() / 2;
+    let result = std::thread::scope(|scope| {
+        let second = scope.spawn(|| {
+            let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
+            let part = &samples[middle..];
+            let mut rows = Vec::with_capacity(part.len());
+            pass.run(&part, |v, dt, _| rows.push((residual(v), dt)))?;
+            Ok::<_, SolveError>((rows, pass.span))
+        });
+        let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
+        let mut series = ResidualSeries::new();
+        let first = pass.run(&&samples[..=middle], |v, dt, _| {
+            series.push(residual(v), dt)
+        });
+        let second = second
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        first?;
+        let (rows, second_span) = second?;
+        for (r, dt) in rows {
+            series.push(r, dt);
+        }
+        Ok((
+            series,
+            Span::joined(&pass.span, &second_span, &samples[middle]),
+        ))
+    });
+    Some(result)
 }

@@ -137,10 +137,16 @@ impl<S: SampleSource> SampleSource for Scanning<S> {
     fn as_slice(&self) -> Option<&[Sample]> {
         let slice = self.inner.as_slice()?;
         if let Some(mut scanner) = self.scanner.borrow_mut().take() {
+            let started = std::time::Instant::now();
             for (n, pair) in slice.windows(2).enumerate() {
                 scanner.push(n as u64 + 1, &pair[0], &pair[1]);
             }
             *self.scan.borrow_mut() = Some(scanner.finish(&self.name, slice.len() as u64));
+            tracing::debug!(
+                session = self.name,
+                "outlier scan: {:.1} ms",
+                started.elapsed().as_secs_f64() * 1e3
+            );
         }
         Some(slice)
     }
