@@ -31,9 +31,9 @@ def wall(cmd):
     return time.perf_counter() - t0
 
 
-def simulate(out, direction, seed):
+def simulate(nb, out, direction, seed):
     subprocess.run(
-        [NB, "simulate", "--out", out, "--duration-s", "600", "--direction", direction,
+        [nb, "simulate", "--out", out, "--duration-s", "600", "--direction", direction,
          "--seed", str(seed), "--encoder-error", CAL],
         check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
@@ -42,23 +42,22 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=9)
     ap.add_argument("--keep", help="write the sessions here (kept)")
-    ap.add_argument("--northbench", default=NB, help=f"the binary to time (default {NB})")
+    ap.add_argument("--northbench", help=f"the binary to time (default {NB})")
     a = ap.parse_args()
-    global NB
-    NB = a.northbench
-    if not os.path.exists(NB):
-        sys.exit(f"{NB} is missing: cargo build --release first")
+    nb = a.northbench or NB
+    if not os.path.exists(nb):
+        sys.exit(f"{nb} is missing: cargo build --release first")
     base = a.keep or tempfile.mkdtemp(prefix="nb-bench-")
     cw, ccw = os.path.join(base, "cw"), os.path.join(base, "ccw")
     for d, direction, seed in [(cw, "cw", 1), (ccw, "ccw", 2)]:
         if not os.path.exists(d):
-            simulate(d, direction, seed)
+            simulate(nb, d, direction, seed)
     cases = [
-        ("solve DIR --json", [NB, "solve", cw, "--json"], PEER + [cw]),
+        ("solve DIR --json", [nb, "solve", cw, "--json"], PEER + [cw]),
         ("solve DIR --calibration paper-eq12.toml --json",
-         [NB, "solve", cw, "--calibration", CAL, "--json"], PEER + [cw]),
+         [nb, "solve", cw, "--calibration", CAL, "--json"], PEER + [cw]),
         ("solve CW CCW --json (joint) vs script on both",
-         [NB, "solve", cw, ccw, "--json"], PEER + [cw, ccw]),
+         [nb, "solve", cw, ccw, "--json"], PEER + [cw, ccw]),
     ]
     print(f"sessions in {base}; {a.rounds} rounds, alternated; medians")
     print("| case | northbench | numpy script | ratio |")
