@@ -42,8 +42,16 @@ pub(super) fn read_samples(path: &Path, size: u64) -> Result<Vec<Sample>, InputE
         return reader.collect();
     }
     let (head, tail) = std::thread::scope(|scope| {
-        let tail = scope.spawn(|| read_part(path, cut, size, PartStart::AfterRows));
-        let head = read_part(path, data_start, cut, PartStart::FirstRow);
+        // The tail reads on to the end of the file as it is then (a recording may have grown
+        // since `size` was taken), as the streaming reader would.
+        let tail = scope.spawn(|| read_part(path, cut, None, size - cut, PartStart::AfterRows));
+        let head = read_part(
+            path,
+            data_start,
+            Some(cut),
+            cut - data_start,
+            PartStart::FirstRow,
+        );
         let tail = tail
             .join()
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
@@ -53,6 +61,11 @@ pub(super) fn read_samples(path: &Path, size: u64) -> Result<Vec<Sample>, InputE
     let tail = tail?;
     if let Some(e) = head.error {
         return Err(e);
+    }
+    if let Some(line) = head.dropped_partial_line {
+        // The file was cut short below the cut while it was read: it ends here.
+        warn_dropped(path, line);
+        return Ok(head.samples);
     }
     let Some(last_of_head) = head.samples.last() else {
         // A head of no rows (one enormous line?): nothing to gain, read it plainly.
@@ -70,14 +83,19 @@ pub(super) fn read_samples(path: &Path, size: u64) -> Result<Vec<Sample>, InputE
         return Err(e);
     }
     if let Some(line) = tail.dropped_partial_line {
-        tracing::warn!(
-            "{}:{}: dropping a partial last line (interrupted recording?)",
-            path.display(),
-            line + offset
-        );
+        warn_dropped(path, line + offset);
     }
     head.samples.extend_from_slice(&tail.samples);
     Ok(head.samples)
+}
+
+/// The streaming reader's warning for a partial last line at `line`.
+fn warn_dropped(path: &Path, line: usize) {
+    tracing::warn!(
+        "{}:{}: dropping a partial last line (interrupted recording?)",
+        path.display(),
+        line
+    );
 }
 
 /// The offset of the first line that starts after byte `from` (past the next newline at or
@@ -118,16 +136,23 @@ struct Part {
     dropped_partial_line: Option<usize>,
 }
 
-/// Read and check the rows of bytes `from..to` (whole lines; the last one may lack its
-/// newline only at the end of the file). `Err` only when the file cannot be opened.
-fn read_part(path: &Path, from: u64, to: u64, start: PartStart) -> Result<Part, InputError> {
+/// Read and check the rows of bytes `from..to` (to the end of the file when `to` is `None`;
+/// whole lines, the last one may lack its newline only at the end of the file), with room
+/// reserved for about `expected_bytes` of rows. `Err` only when the file cannot be opened.
+fn read_part(
+    path: &Path,
+    from: u64,
+    to: Option<u64>,
+    expected_bytes: u64,
+    start: PartStart,
+) -> Result<Part, InputError> {
     let cannot_read = |e: std::io::Error| InputError::file(path, format!("cannot read: {e}"));
     let mut file = File::open(path).map_err(cannot_read)?;
     file.seek(SeekFrom::Start(from)).map_err(cannot_read)?;
     let mut rows = PartRows {
         path,
         part: Part {
-            samples: Vec::with_capacity(((to - from) / BYTES_PER_ROW_RESERVED) as usize + 1),
+            samples: Vec::with_capacity((expected_bytes / BYTES_PER_ROW_RESERVED) as usize + 1),
             error: None,
             dropped_partial_line: None,
         },
@@ -136,7 +161,7 @@ fn read_part(path: &Path, from: u64, to: u64, start: PartStart) -> Result<Part, 
         rows_before: start == PartStart::AfterRows,
     };
     let mut buf = vec![0u8; BLOCK_BYTES];
-    let (mut filled, mut remaining) = (0usize, to - from);
+    let (mut filled, mut remaining) = (0usize, to.map_or(u64::MAX, |to| to - from));
     loop {
         if filled == buf.len() {
             buf.resize(2 * buf.len(), 0);
@@ -146,7 +171,8 @@ fn read_part(path: &Path, from: u64, to: u64, start: PartStart) -> Result<Part, 
             Ok(n) => n,
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
             Err(e) => {
-                let line = rows.line_no + 1;
+                // At the line last taken, as the streaming reader words it.
+                let line = rows.line_no;
                 rows.part.error = Some(InputError::at(
                     path,
                     line,
@@ -286,6 +312,17 @@ mod tests {
         let last = lines.pop().unwrap();
         lines.push(last[..last.len() - 3].to_string());
         assert_eq!(both_ways(&lines).unwrap().len(), 79_999);
+    }
+
+    #[test]
+    fn a_file_grown_since_its_size_was_taken_is_read_to_its_end() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("samples.csv");
+        std::fs::write(&path, rows_text(80_000, "\n").concat()).unwrap();
+        let size = std::fs::metadata(&path).unwrap().len();
+        // As if the recorder had flushed 10 more bytes (mid-row) after the size was taken.
+        let v = read_samples(&path, size - 10).unwrap();
+        assert_eq!(v.len(), 80_000);
     }
 
     #[test]

@@ -75,8 +75,12 @@ fn decimal(b: &[u8]) -> Option<f64> {
     }
     let v = match exact.then(|| nearest_double(mantissa, places)).flatten() {
         Some(v) => v,
-        // Too many digits, or out of the checked range: the standard converter.
-        None => return std::str::from_utf8(b).ok()?.parse().ok(),
+        // Too many digits, or out of the checked range: the standard converter. (A value
+        // beyond the doubles is the general parser's, which words it from the text.)
+        None => {
+            let v: f64 = std::str::from_utf8(b).ok()?.parse().ok()?;
+            return v.is_finite().then_some(v);
+        }
     };
     Some(if negative { -v } else { v })
 }
@@ -221,6 +225,8 @@ mod tests {
             "1,2,",
             "1,2,9999999999999999999",
             "1,2,３",
+            &format!("1{},0,0", "0".repeat(309)),
+            &format!("0,-1{},0", "0".repeat(309)),
         ] {
             assert_eq!(fast_row(other.as_bytes()), None, "{other}");
         }
