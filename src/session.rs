@@ -315,6 +315,15 @@ impl<R: BufRead> SamplesReader<R> {
     }
 }
 
+/// The warning for a partial last line (at `line` of `path`), dropped by every reader.
+fn warn_dropped(path: &Path, line: usize) {
+    tracing::warn!(
+        "{}:{}: dropping a partial last line (interrupted recording?)",
+        path.display(),
+        line
+    );
+}
+
 /// One data row of `samples.csv` (its line ending removed), line `line_no` of `path`: the
 /// plain form by [`row_text::fast_row`], anything else by the general parser, which words the
 /// error (file, line, column). Not the row rules ([`RowRules`]): those need the rows before.
@@ -422,11 +431,7 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
         if !complete_line && self.rules.rows > 0 {
             // The tail of an interrupted write, even if what is left parses (`…,38` cut to
             // `…,3`): keep everything before it, never a half-written row.
-            tracing::warn!(
-                "{}:{}: dropping a partial last line (interrupted recording?)",
-                self.path.display(),
-                self.line_no
-            );
+            warn_dropped(&self.path, self.line_no);
             self.truncated_tail = true;
             self.failed = true;
             return None;

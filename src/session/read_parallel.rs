@@ -6,7 +6,7 @@
 //! row parser ([`parse_row`]), the same rules ([`RowRules`]), the same line numbers, the
 //! first error in the file's order, and a partial last line dropped with the same warning.
 
-use super::{parse_row, RowRules, Sample, SamplesReader};
+use super::{parse_row, warn_dropped, RowRules, Sample, SamplesReader};
 use crate::cores::two_threads;
 use crate::input::InputError;
 use std::fs::File;
@@ -69,7 +69,7 @@ pub(super) fn read_samples(path: &Path, size: u64) -> Result<Vec<Sample>, InputE
     }
     let Some(last_of_head) = head.samples.last() else {
         // A head of no rows (one enormous line?): nothing to gain, read it plainly.
-        return SamplesReader::open(path)?.collect();
+        return reader.collect();
     };
     // Tail lines are numbered from 1; the header and the head's rows come before them.
     let offset = 1 + head.samples.len();
@@ -87,15 +87,6 @@ pub(super) fn read_samples(path: &Path, size: u64) -> Result<Vec<Sample>, InputE
     }
     head.samples.extend_from_slice(&tail.samples);
     Ok(head.samples)
-}
-
-/// The streaming reader's warning for a partial last line at `line`.
-fn warn_dropped(path: &Path, line: usize) {
-    tracing::warn!(
-        "{}:{}: dropping a partial last line (interrupted recording?)",
-        path.display(),
-        line
-    );
 }
 
 /// The offset of the first line that starts after byte `from` (past the next newline at or

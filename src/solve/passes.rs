@@ -148,11 +148,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
             }
             let mut stats = ResidualSeries::new();
             pass.run(&input.source, |v, dt, _| {
-                let mut r = v[M - 1];
-                for j in 0..M - 1 {
-                    r -= v[j] * x[j];
-                }
-                stats.push(r, dt);
+                stats.push(residual::<M, P>(v, x), dt)
             })?;
             PassOutput::Residuals(stats)
         }
@@ -163,11 +159,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
             let mut n = vec![0u64; bins];
             let mut cumulative = 0.0;
             pass.run(&input.source, |v, _, angle_deg| {
-                let mut r = v[M - 1];
-                for j in 0..M - 1 {
-                    r -= v[j] * x[j];
-                }
-                cumulative += r;
+                cumulative += residual::<M, P>(v, x);
                 let b = ((crate::model::wrap_deg_0_360(angle_deg) / 360.0 * bins as f64) as usize)
                     .min(bins - 1);
                 sum[b] += cumulative;
@@ -184,6 +176,16 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
         }
     };
     Ok((out, pass.span))
+}
+
+/// A row's residual against parameters `x`: its Y less the columns times `x`.
+#[inline(always)]
+pub(super) fn residual<const M: usize, const P: usize>(v: &[f64; P], x: &DVector<f64>) -> f64 {
+    let mut r = v[M - 1];
+    for j in 0..M - 1 {
+        r -= v[j] * x[j];
+    }
+    r
 }
 
 /// The per-pass state of row building, with the loop generic over what consumes the rows.

@@ -4,7 +4,7 @@
 
 use super::lanes;
 use super::noise_spectrum::ResidualSeries;
-use super::passes::{accumulate_rows, RowPass, Step, Work};
+use super::passes::{accumulate_rows, residual, RowPass, Step, Work};
 use super::rows::{Layout, RowBuilder};
 use super::span::Span;
 use super::whitening::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
@@ -47,11 +47,7 @@ impl<const M: usize, const P: usize> Chunk<M, P> {
     /// A chunk of `samples`, already cut to the pass's window.
     fn new(samples: &[Sample], setup: &ChunkSetup<'_>, start: usize, end: usize) -> Self {
         let (noise, unweighted) = (setup.noise, setup.unweighted);
-        let mut pass = RowPass::<M, P>::new(setup.work, setup.layout, setup.compensation);
-        // The whole pass's window origin and time origin; the window is applied already.
-        pass.first_angle_deg = Some(samples[0].angle_deg);
-        pass.rows.set_time_origin(samples[0].t_s);
-        pass.limit_deg = f64::INFINITY;
+        let pass = chunk_pass::<M, P>(samples, setup.work, setup.layout, setup.compensation);
         let acc = if start == 0 {
             GlsAccumulator::new(noise, unweighted)
         } else {
@@ -290,13 +286,7 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
     if samples.len() < SPLIT_MIN_SAMPLES || !two_threads() {
         return None;
     }
-    let residual = |v: &[f64; P]| {
-        let mut r = v[M - 1];
-        for j in 0..M - 1 {
-            r -= v[j] * x[j];
-        }
-        r
-    };
+    let residual = |v: &[f64; P]| residual::<M, P>(v, x);
     // Halves sharing their middle sample (the second's first, to start its builder).
     let middle = samples.len() / 2;
     let result = std::thread::scope(|scope| {
