@@ -8,11 +8,14 @@ ratio measured in one run (issue: "as fast from disk as in memory").
 
 The sessions are written by `northbench simulate` (600 000 rows, 1 kHz, 10 degrees/s, the
 paper's eq. 12 turntable, ARW 0.0003 deg/sqrt(h) not stated in the session, so the noise is
-estimated as a device's session needs). Cases: plain, with `--calibration`, and a joint
-CW + CCW solve against the script run on both sessions.
+estimated as a device's session needs). `simulate` writes the binary twin `samples.bin` beside
+`samples.csv`, as `run` does, and the solves read it; the script reads the CSV. Cases: plain,
+with `--calibration`, and a joint CW + CCW solve against the script run on both sessions, then
+the plain solve once more on a copy of the CW session without its twin (the CSV parsed).
 """
 import argparse
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -52,12 +55,22 @@ def main():
     for d, direction, seed in [(cw, "cw", 1), (ccw, "ccw", 2)]:
         if not os.path.exists(d):
             simulate(nb, d, direction, seed)
+    for d in (cw, ccw):
+        if not os.path.exists(os.path.join(d, "samples.bin")):
+            print(f"note: {d} has no samples.bin (written by an older build?): the CSV is parsed")
+    csv_only = os.path.join(base, "cw-csv-only")
+    if not os.path.exists(csv_only):
+        os.makedirs(csv_only)
+        for f in ("session.toml", "samples.csv"):
+            shutil.copy(os.path.join(cw, f), csv_only)
     cases = [
         ("solve DIR --json", [nb, "solve", cw, "--json"], PEER + [cw]),
         ("solve DIR --calibration paper-eq12.toml --json",
          [nb, "solve", cw, "--calibration", CAL, "--json"], PEER + [cw]),
         ("solve CW CCW --json (joint) vs script on both",
          [nb, "solve", cw, ccw, "--json"], PEER + [cw, ccw]),
+        ("solve DIR --json, samples.csv only (no twin)",
+         [nb, "solve", csv_only, "--json"], PEER + [csv_only]),
     ]
     print(f"sessions in {base}; {a.rounds} rounds, alternated; medians")
     print("| case | northbench | numpy script | ratio |")

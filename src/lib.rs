@@ -12,7 +12,7 @@
 //!
 //! | layer | modules |
 //! |---|---|
-//! | plumbing | [`input`] (user-input errors with file, line, key), [`stop`] (the operator's stop token), `time`, `plot`, `cores` (threads for in-memory work) |
+//! | plumbing | [`input`] (user-input errors with file, line, key), [`stop`] (the operator's stop token), `time`, `plot`, `cores` (threads for in-memory work), `memory` (large buffers on huge pages) |
 //! | physics | [`model`]: constants, conventions, [`Direction`], the encoder error, the bench physics |
 //! | interchange | [`session`]: the session directory format, [`SampleSource`] |
 //! | producers and solvers | [`simulate`] · [`solve`](mod@solve) (neither uses the other) |
@@ -29,6 +29,7 @@ pub mod cli;
 mod cores;
 pub mod device;
 pub mod input;
+mod memory;
 pub mod model;
 mod plot;
 pub mod procedure;

@@ -1,4 +1,5 @@
-//! The session interchange format: a directory with `session.toml` and `samples.csv`.
+//! The session interchange format: a directory with `session.toml` and `samples.csv` (and,
+//! from northbench's writer, the binary twin `samples.bin` of the CSV, see [`TWIN_FILE`]).
 //!
 //! This is a contract other tools rely on. The minimal form every reader must accept:
 //!
@@ -26,10 +27,12 @@ use std::path::{Path, PathBuf};
 mod meta;
 mod read_parallel;
 mod row_text;
+mod twin;
 pub use meta::{
     check_tilt, CharacterizationMeta, EncoderMeta, RlgMeta, RunMeta, SamplingMeta, SessionMeta,
     SiteMeta, TiltMeta, TiltSource, MAX_TILT_ARCSEC,
 };
+pub use twin::{TWIN_FILE, TWIN_VERSION};
 
 /// Name of the metadata file in a session directory.
 pub const SESSION_FILE: &str = "session.toml";
@@ -207,6 +210,23 @@ impl RowRules {
             prev_t_s: previous.t_s,
             prev_angle_deg: previous.angle_deg,
         }
+    }
+
+    /// Whether every row of `rows`, a whole file's from its first row, passes
+    /// [`check`](Self::check): the same rules as one test over the slice, for a reader that
+    /// holds the rows already and needs only yes or no (the binary twin).
+    pub(crate) fn all_pass(rows: &[Sample]) -> bool {
+        let Some(first) = rows.first() else {
+            return true;
+        };
+        // `&` rather than `&&`: no branch per row, so the loops vectorize.
+        let finite = rows.iter().fold(true, |ok, s| {
+            ok & s.t_s.is_finite() & s.angle_deg.is_finite()
+        });
+        let ordered = rows.windows(2).fold(true, |ok, w| {
+            ok & (w[1].t_s > w[0].t_s) & ((w[1].angle_deg - w[0].angle_deg).abs() <= 90.0)
+        });
+        first.counts == 0 && finite && ordered
     }
 
     /// Check the next row; `Err((column, message))` says which rule it breaks (the state does
@@ -532,6 +552,24 @@ impl SessionSamples {
             return Ok(SessionSamples::OnDisk(session.samples_path()));
         }
         let started = std::time::Instant::now();
+        match twin::read_current(&session.samples_path(), size) {
+            Ok(samples) => {
+                tracing::debug!(
+                    samples = samples.len(),
+                    "read the binary twin in {:.1} ms",
+                    started.elapsed().as_secs_f64() * 1e3
+                );
+                return Ok(SessionSamples::InMemory(samples));
+            }
+            Err(twin::NotUsed::Absent) => {}
+            Err(twin::NotUsed::RuleBroken) => {
+                tracing::debug!("a row of {TWIN_FILE} breaks the row rules: reading the CSV");
+            }
+            Err(twin::NotUsed::Stale(why) | twin::NotUsed::Unreadable(why)) => tracing::warn!(
+                "{}: not used: {why}; reading {SAMPLES_FILE}",
+                session.dir.join(TWIN_FILE).display()
+            ),
+        }
         let samples = read_parallel::read_samples(&session.samples_path(), size)?;
         tracing::debug!(
             samples = samples.len(),
@@ -582,6 +620,9 @@ pub struct SessionWriter {
     samples: BufWriter<File>,
     line: String,
     rules: RowRules,
+    /// The binary twin being written beside the CSV, until a write of it fails or the CSV
+    /// outgrows the in-memory bound ([`twin`]).
+    twin: Option<twin::TwinWriter>,
 }
 
 impl SessionWriter {
@@ -609,12 +650,26 @@ impl SessionWriter {
             .open(&samples_path)
             .map_err(|e| WriteError::new(&samples_path, e))?;
         let mut samples = BufWriter::with_capacity(1 << 16, file);
-        writeln!(samples, "{SAMPLES_HEADER}").map_err(|e| WriteError::new(&samples_path, e))?;
+        let header = format!("{SAMPLES_HEADER}\n");
+        samples
+            .write_all(header.as_bytes())
+            .map_err(|e| WriteError::new(&samples_path, e))?;
+        let twin = match twin::TwinWriter::create(dir) {
+            Ok(mut t) => {
+                t.csv_written(header.as_bytes());
+                Some(t)
+            }
+            Err(e) => {
+                warn_no_twin(dir, &e);
+                None
+            }
+        };
         Ok(SessionWriter {
             dir: dir.to_owned(),
             samples,
             line: String::with_capacity(64),
             rules: RowRules::default(),
+            twin,
         })
     }
 
@@ -654,7 +709,27 @@ impl SessionWriter {
         self.line.push(',');
         self.line.push_str(c.format(s.counts));
         self.line.push('\n');
-        self.samples.write_all(self.line.as_bytes())
+        let written = self.samples.write_all(self.line.as_bytes());
+        if written.is_err() {
+            // The CSV may now hold part of the row: no twin can name it.
+            self.abandon_twin();
+        } else if let Some(twin) = &mut self.twin {
+            twin.csv_written(self.line.as_bytes());
+            if twin.beyond_bound() {
+                tracing::debug!("samples.csv is past the in-memory bound: no binary twin");
+                self.abandon_twin();
+            } else if let Err(e) = twin.push(s) {
+                warn_no_twin(&self.dir, &e);
+                self.abandon_twin();
+            }
+        }
+        written
+    }
+
+    fn abandon_twin(&mut self) {
+        if self.twin.take().is_some() {
+            twin::TwinWriter::abandon(&self.dir);
+        }
     }
 
     /// Push buffered rows to the OS (a crash after this keeps them).
@@ -664,19 +739,43 @@ impl SessionWriter {
 
     /// Flush, sync and close; optionally rewrite the metadata (e.g. to mark it complete). The
     /// error names the file that failed (`samples.csv` or `session.toml`).
+    /// The binary twin (`samples.bin`) is put in place after the CSV is synced; a failure to
+    /// write it is a warning, never an error: the CSV is the recording.
     pub fn finish(mut self, final_meta: Option<&SessionMeta>) -> Result<PathBuf, WriteError> {
         let samples_path = self.samples_path();
         self.samples
             .flush()
             .and_then(|()| self.samples.get_ref().sync_all())
             .map_err(|e| WriteError::new(&samples_path, e))?;
+        if let Some(twin) = self.twin.take() {
+            if let Err(e) = twin.finish() {
+                warn_no_twin(&self.dir, &e);
+                twin::TwinWriter::abandon(&self.dir);
+            }
+        }
         if let Some(meta) = final_meta {
             let meta_path = self.dir.join(SESSION_FILE);
             meta.write(&meta_path)
                 .map_err(|e| WriteError::new(&meta_path, e))?;
         }
-        Ok(self.dir)
+        Ok(self.dir.clone())
     }
+}
+
+/// A writer dropped unfinished (a run that ended in an error) leaves its CSV as written and
+/// no twin.
+impl Drop for SessionWriter {
+    fn drop(&mut self) {
+        self.abandon_twin();
+    }
+}
+
+fn warn_no_twin(dir: &Path, e: &std::io::Error) {
+    tracing::warn!(
+        "{}: cannot write {}: {e}; the recording is whole in {SAMPLES_FILE}, which solves then parse",
+        dir.join(TWIN_FILE).display(),
+        TWIN_FILE
+    );
 }
 
 #[cfg(test)]
@@ -762,6 +861,38 @@ mod tests {
             assert_eq!(e.key.as_deref(), key, "{text:?}: {e}");
             assert!(e.to_string().contains(words), "{text:?}: {e}");
             assert!(e.to_string().starts_with("samples.csv"), "{e}");
+        }
+    }
+
+    proptest! {
+        /// `all_pass` is `check` over every row: rows near each rule's edge (a time that
+        /// repeats, a 90° step, a non-finite value, a first row's count).
+        #[test]
+        fn all_pass_is_check_over_every_row(
+            steps in proptest::collection::vec((0u8..12, -3i64..3), 1..40),
+        ) {
+            let mut rows = Vec::new();
+            let (mut t, mut a) = (0.0f64, 10.0f64);
+            for (i, (kind, c)) in steps.into_iter().enumerate() {
+                match kind {
+                    0 => {}                      // t repeats
+                    1 => t -= 0.001,             // t goes back
+                    2 => a += 90.0,              // the largest step allowed
+                    3 => a -= 90.000_000_1,      // just beyond
+                    4 => a = f64::NAN,
+                    5 => t = f64::INFINITY,
+                    _ => {
+                        t += 0.001;
+                        a += 0.01;
+                    }
+                }
+                rows.push(Sample { t_s: t, angle_deg: a, counts: if i == 0 { c.signum() * (c % 2) } else { c } });
+                if !a.is_finite() { a = 10.0; }
+                if !t.is_finite() { t = 0.0; }
+            }
+            let mut rules = RowRules::default();
+            let each = rows.iter().all(|s| rules.check(s).is_ok());
+            prop_assert_eq!(RowRules::all_pass(&rows), each);
         }
     }
 

@@ -3,7 +3,9 @@
 //! threads) or streamed from the file on every pass (`open_streaming`): the azimuth to 1e-9°
 //! and σ to 1e-6 relative, for every solver path — one session with the noise estimated, with
 //! the ARW stated, with a calibration, with a tilt; a joint CW + CCW solve with its harmonics;
-//! the paper method; and the outlier-checked solve the CLI runs, clean and repaired.
+//! the paper method; and the outlier-checked solve the CLI runs, clean and repaired. In memory
+//! means both ways: from the binary twin `samples.bin` the writer leaves, and from the CSV
+//! parsed on two threads (a copy of the session without its twin).
 use northbench::model::EncoderError;
 use northbench::session::SessionSamples;
 use northbench::simulate::{Direction, Scenario, Simulator};
@@ -53,26 +55,48 @@ fn assert_same(what: &str, a: &Solution, b: &Solution) {
     }
 }
 
-/// Both ways of opening `dirs`, solved with `opts`.
-fn both(dirs: &[&Path], opts: &SolveOptions) -> (Solution, Solution) {
-    let memory: Vec<_> = dirs
-        .iter()
-        .map(|d| SessionInput::open(d).unwrap())
-        .collect();
-    for m in &memory {
-        assert!(
-            matches!(m.source, SessionSamples::InMemory(_)) && m.source.as_slice().is_some(),
-            "a small session is read into memory"
-        );
+/// A copy of session `dir` without its binary twin, beside it.
+fn without_twin(dir: &Path) -> PathBuf {
+    let copy = dir.with_extension("csv-only");
+    if !copy.exists() {
+        std::fs::create_dir(&copy).unwrap();
+        for f in ["session.toml", "samples.csv"] {
+            std::fs::copy(dir.join(f), copy.join(f)).unwrap();
+        }
     }
+    copy
+}
+
+/// `dirs` solved with `opts` read into memory from their twins, read into memory from their
+/// CSVs, and streamed.
+fn all_ways(dirs: &[&Path], opts: &SolveOptions) -> [Solution; 3] {
+    let open_memory = |dirs: &[PathBuf]| -> Vec<_> {
+        dirs.iter()
+            .map(|d| {
+                let m = SessionInput::open(d).unwrap();
+                assert!(
+                    matches!(m.source, SessionSamples::InMemory(_))
+                        && m.source.as_slice().is_some(),
+                    "a small session is read into memory"
+                );
+                m
+            })
+            .collect()
+    };
+    let with_twins: Vec<PathBuf> = dirs.iter().map(|d| d.to_path_buf()).collect();
+    for d in &with_twins {
+        assert!(d.join("samples.bin").exists(), "{}: no twin", d.display());
+    }
+    let csv_only: Vec<PathBuf> = dirs.iter().map(|d| without_twin(d)).collect();
     let streamed: Vec<_> = dirs
         .iter()
         .map(|d| SessionInput::open_streaming(d).unwrap())
         .collect();
-    (
-        solve(&memory, opts).unwrap(),
+    [
+        solve(&open_memory(&with_twins), opts).unwrap(),
+        solve(&open_memory(&csv_only), opts).unwrap(),
         solve(&streamed, opts).unwrap(),
-    )
+    ]
 }
 
 #[test]
@@ -119,8 +143,9 @@ fn in_memory_and_streamed_sessions_solve_alike_on_every_path() {
         ),
         ("paper method", vec![cw.as_path()], paper),
     ] {
-        let (m, s) = both(&dirs, &opts);
-        assert_same(what, &m, &s);
+        let [twin, csv, streamed] = all_ways(&dirs, &opts);
+        assert_same(&format!("{what} (twin)"), &twin, &streamed);
+        assert_same(&format!("{what} (CSV)"), &csv, &streamed);
     }
 }
 

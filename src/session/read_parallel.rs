@@ -9,6 +9,7 @@
 use super::{parse_row, warn_dropped, RowRules, Sample, SamplesReader};
 use crate::cores::two_threads;
 use crate::input::InputError;
+use crate::memory::vec_on_huge_pages;
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
@@ -143,7 +144,7 @@ fn read_part(
     let mut rows = PartRows {
         path,
         part: Part {
-            samples: Vec::with_capacity((expected_bytes / BYTES_PER_ROW_RESERVED) as usize + 1),
+            samples: vec_on_huge_pages((expected_bytes / BYTES_PER_ROW_RESERVED) as usize + 1),
             error: None,
             dropped_partial_line: None,
         },
