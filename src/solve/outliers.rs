@@ -49,6 +49,7 @@
 use super::noise::{prior_diff_var, GivenArw};
 use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::{SampleSource, SessionInput, SolveError};
+use crate::cores::two_threads;
 use crate::input::InputError;
 use crate::session::{Sample, SessionMeta, SAMPLES_FILE};
 use serde::Serialize;
@@ -80,6 +81,9 @@ const MAX_LISTED: usize = 1000;
 
 /// Most outliers a session may have and still be repaired.
 pub const MAX_REPAIRS: usize = 10_000;
+
+/// Flagged rows kept for classification (two a glitch); beyond them only counted.
+const FLAGS_KEPT: usize = 2 * MAX_REPAIRS + 2;
 
 /// What kind of finding.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -307,8 +311,13 @@ impl OutlierScan {
     }
 }
 
-/// Scan a session for gross outliers (see the module doc): one pass over its samples.
+/// Scan a session for gross outliers (see the module doc): one pass over its samples (in
+/// memory, two halves on two threads, which give the same scan).
 pub fn scan_outliers<S: SampleSource>(input: &SessionInput<S>) -> Result<OutlierScan, SolveError> {
+    if let Some(samples) = input.source.as_slice() {
+        let scanner = scan_slice(Scanner::new(&input.meta), samples);
+        return Ok(scanner.finish(&input.name, samples.len() as u64));
+    }
     let mut scanner = Scanner::new(&input.meta);
     let mut prev: Option<Sample> = None;
     let mut n = 0u64;
@@ -321,6 +330,40 @@ pub fn scan_outliers<S: SampleSource>(input: &SessionInput<S>) -> Result<Outlier
         n += 1;
     }
     Ok(scanner.finish(&input.name, n))
+}
+
+/// In-memory scans at least this long are split between two threads.
+const SPLIT_MIN_SAMPLES: usize = 50_000;
+
+/// The scanner `fresh` (no row pushed yet) after every row of `samples`. Long slices are
+/// scanned in two halves on two threads, cut at a block boundary with at least one whole
+/// block in the later half (so its last, short block has a scale of its own half before it,
+/// as in one pass), and merged ([`Scanner::after`]): the same scan.
+fn scan_slice(fresh: Scanner, samples: &[Sample]) -> Scanner {
+    let scan = |mut scanner: Scanner, from: usize, to: usize| {
+        for (i, w) in samples[from..=to].windows(2).enumerate() {
+            scanner.push((from + i + 1) as u64, &w[0], &w[1]);
+        }
+        scanner
+    };
+    if samples.len() < 2 {
+        return fresh;
+    }
+    if samples.len() < SPLIT_MIN_SAMPLES || !two_threads() {
+        return scan(fresh, 0, samples.len() - 1);
+    }
+    let rows = samples.len() - 1;
+    // Rows 1..=cut (those ending at samples 1..=cut) are the earlier half's.
+    let cut = (rows / BLOCK_ROWS / 2) * BLOCK_ROWS;
+    let other = fresh.clone();
+    std::thread::scope(|scope| {
+        let earlier = scope.spawn(|| scan(other, 0, cut));
+        let later = scan(fresh, cut, rows);
+        match earlier.join() {
+            Ok(earlier) => later.after(earlier),
+            Err(panic) => std::panic::resume_unwind(panic),
+        }
+    })
 }
 
 /// A source with a scan's repairs applied on every pass ([`OutlierScan::repair`]).
@@ -449,6 +492,7 @@ struct Flag {
 }
 
 /// The scan's state over one pass.
+#[derive(Clone)]
 struct Scanner {
     q_rad: f64,
     sin_theta: f64,
@@ -500,6 +544,37 @@ impl Scanner {
         }
     }
 
+    /// This scan of the rows after `earlier`'s, which ended at a block boundary: the state one
+    /// scanner over all the rows would have (the same lists, caps and counts).
+    fn after(mut self, earlier: Scanner) -> Scanner {
+        debug_assert!(earlier.rows.is_empty());
+        let mut flags = earlier.flags;
+        let mut flags_dropped = earlier.flags_dropped + self.flags_dropped;
+        for f in self.flags {
+            if flags.len() < FLAGS_KEPT {
+                flags.push(f);
+            } else {
+                flags_dropped += 1;
+            }
+        }
+        self.flags = flags;
+        self.flags_dropped = flags_dropped;
+        let mut gaps = earlier.gaps;
+        gaps.extend(self.gaps);
+        gaps.truncate(MAX_LISTED);
+        self.gaps = gaps;
+        self.gaps_total += earlier.gaps_total;
+        let mut sigmas = earlier.sigmas;
+        sigmas.append(&mut self.sigmas);
+        self.sigmas = sigmas;
+        self.largest_residual_sigma = self
+            .largest_residual_sigma
+            .max(earlier.largest_residual_sigma);
+        self.jittery_blocks += earlier.jittery_blocks;
+        self.max_jitter_s = self.max_jitter_s.max(earlier.max_jitter_s);
+        self
+    }
+
     /// The row that sample `index` (`s`, after `p`) ends.
     #[inline]
     fn push(&mut self, index: u64, p: &Sample, s: &Sample) {
@@ -549,7 +624,7 @@ impl Scanner {
         self.scratch.extend(
             self.rows
                 .iter()
-                .map(|r| (r.dt_s - (r.dt_s / t).round() * t).abs()),
+                .map(|r| (r.dt_s - round_half_away(r.dt_s / t) * t).abs()),
         );
         // A sample clock's steps are all within the floor: then σ_t cannot raise τ, and its
         // median is not needed (a third of the scan's time).
@@ -586,7 +661,7 @@ impl Scanner {
         }
         let t = self.period_s;
         for row in &self.rows {
-            let m = (row.dt_s / t).round();
+            let m = round_half_away(row.dt_s / t);
             let d = row.dt_s - m * t;
             let dev = row.r - scale.level * row.dt_s / t;
             let tol = OUTLIER_THRESHOLD_SIGMA * scale.sigma
@@ -595,7 +670,7 @@ impl Scanner {
             let count_bad = dev.abs() > tol || dev.is_nan();
             let time_bad = scale.grid && (m < 1.0 || d.abs() > scale.tau);
             if count_bad || time_bad {
-                if self.flags.len() < 2 * MAX_REPAIRS + 2 {
+                if self.flags.len() < FLAGS_KEPT {
                     self.flags.push(Flag {
                         index: row.index,
                         t_s: row.t_s,
@@ -680,6 +755,21 @@ impl Scanner {
             max_jitter_s: self.max_jitter_s,
             repairs,
         }
+    }
+}
+
+/// `x.round()` (halves away from zero), without the library call `round` is on a baseline
+/// x86-64 (no SSE4.1): the scan rounds every time step twice. Exact: below 2⁵² the fraction
+/// `x − trunc(x)` is exact; beyond, every double is whole.
+#[inline(always)]
+fn round_half_away(x: f64) -> f64 {
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let whole = x as i64;
+        let frac = x - whole as f64;
+        // `copysign`: a result of zero keeps the sign of `x`, as `round` gives it.
+        ((whole + (frac >= 0.5) as i64 - (frac <= -0.5) as i64) as f64).copysign(x)
+    } else {
+        x.round()
     }
 }
 

@@ -3,7 +3,7 @@
 //! finds outliers, the solution of that pass is thrown away and the session is refused, or
 //! solved again repaired.
 
-use super::{scan_outliers, OutlierScan, Repaired, Scanner};
+use super::{scan_outliers, scan_slice, OutlierScan, Repaired, Scanner};
 use crate::input::InputError;
 use crate::session::{Sample, SessionMeta};
 use crate::solve::{solve, SampleSource, SessionInput, Solution, SolveError, SolveOptions};
@@ -136,11 +136,9 @@ impl<S: SampleSource> SampleSource for Scanning<S> {
     /// milliseconds), so the solve's passes can split the slice between threads.
     fn as_slice(&self) -> Option<&[Sample]> {
         let slice = self.inner.as_slice()?;
-        if let Some(mut scanner) = self.scanner.borrow_mut().take() {
+        if let Some(scanner) = self.scanner.borrow_mut().take() {
             let started = std::time::Instant::now();
-            for (n, pair) in slice.windows(2).enumerate() {
-                scanner.push(n as u64 + 1, &pair[0], &pair[1]);
-            }
+            let scanner = scan_slice(scanner, slice);
             *self.scan.borrow_mut() = Some(scanner.finish(&self.name, slice.len() as u64));
             tracing::debug!(
                 session = self.name,

@@ -504,3 +504,77 @@ fn the_checked_solve_scans_in_its_first_pass() {
     let repaired = scan(&sc, &bad).repair(input(&sc, bad)).unwrap();
     assert_eq!(solution.azimuth_deg, azimuth(&repaired).0);
 }
+
+/// A source streamed as from disk: no slice, so the scan takes one pass.
+struct Streamed(Vec<Sample>);
+
+impl SampleSource for Streamed {
+    type Iter<'a> = crate::session::SliceIter<'a>;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        self.0.pass()
+    }
+}
+
+/// The scan of samples in memory (two halves on two threads) is the one-pass scan, field for
+/// field: findings, gaps and flags near the cut, past the caps (more flags than are kept, more
+/// gaps than are listed), and a last block too short for a scale of its own.
+#[test]
+fn a_split_scan_is_the_one_pass_scan() {
+    let sc = bench(21, 90.0);
+    let clean = samples(&sc);
+    let rows = clean.len() - 1;
+    let cut = (rows / BLOCK_ROWS / 2) * BLOCK_ROWS;
+    let mut few = clean.clone();
+    for at in [cut - 1, cut, cut + 1, cut + 2, 500, rows - 3] {
+        few[at].counts = 3;
+    }
+    few[cut + 700].angle_deg += 0.01;
+    // Many faults: count outliers on both sides of the cut beyond the flags kept, and gaps
+    // beyond those listed.
+    let mut many = clean.clone();
+    for i in (100..rows - 100).step_by(3) {
+        many[i].counts *= 2;
+    }
+    let mut gapped: Vec<Sample> = clean.clone();
+    let mut i = 10;
+    while i + 2 < gapped.len() {
+        let lost = gapped.remove(i);
+        gapped[i].counts += lost.counts;
+        i += 40;
+    }
+    // Rows in the last block: 30 (< MIN_BLOCK_ROWS).
+    let short_tail = clean[..(rows / BLOCK_ROWS) * BLOCK_ROWS + 31].to_vec();
+    for (what, s) in [
+        ("clean", clean),
+        ("few", few),
+        ("many", many),
+        ("gapped", gapped),
+        ("short tail", short_tail),
+    ] {
+        assert!(s.len() >= SPLIT_MIN_SAMPLES, "{what}: too short to split");
+        let split = scan_outliers(&input(&sc, s.clone())).unwrap();
+        let one = scan_outliers(&input(&sc, Streamed(s))).unwrap();
+        assert_eq!(format!("{split:?}"), format!("{one:?}"), "{what}");
+        match what {
+            "few" => assert_eq!(one.findings_total, 7, "{what}"),
+            "many" => assert!(one.findings_total > FLAGS_KEPT, "{what}"),
+            "gapped" => assert!(one.gaps_total > MAX_LISTED, "{what}"),
+            _ => {}
+        }
+    }
+}
+
+proptest::proptest! {
+    /// The scan's rounding is `f64::round`, bit for bit: halves, near-halves, negatives,
+    /// large and non-finite values.
+    #[test]
+    fn round_half_away_is_round(
+        whole in -1e6f64..1e6,
+        frac in proptest::sample::select(vec![0.0, 0.5, -0.5, 0.499_999_999_999_999_9, 0.500_000_000_000_000_1, 0.25, 0.75]),
+        any in proptest::num::f64::ANY,
+    ) {
+        for x in [whole.trunc() + frac, whole, any, -0.0, 4.5e15, -4.5e15 - 0.5, 1e300] {
+            proptest::prop_assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{}", x);
+        }
+    }
+}
