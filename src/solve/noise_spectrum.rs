@@ -32,6 +32,7 @@
 //! same model), which gives up only frequencies far above `f_t`.
 
 use super::whitening::IncrementNoise;
+use crate::memory::vec_on_huge_pages;
 use realfft::RealFftPlanner;
 
 /// Most residuals held (4 MB); a longer record is summed in pairs, then fours… (module doc).
@@ -65,6 +66,24 @@ impl ResidualSeries {
             stride: 1,
             ..Default::default()
         }
+    }
+
+    /// A series for about `rows` rows, its memory taken at once (it holds at most
+    /// [`MAX_RESIDUALS`]).
+    pub(super) fn with_capacity(rows: usize) -> Self {
+        ResidualSeries {
+            r: vec_on_huge_pages(rows.min(MAX_RESIDUALS)),
+            ..Self::new()
+        }
+    }
+
+    /// Rows whose residuals are `r` (rad), in order, over `dt_sum_s` (s) in all: a later part
+    /// of the pass, computed apart.
+    pub(super) fn extend(&mut self, r: &[f64], dt_sum_s: f64) {
+        for &x in r {
+            self.push(x, 0.0);
+        }
+        self.dt_sum_s += dt_sum_s;
     }
 
     /// One row's residual `r` (rad) over its interval `dt` (s).

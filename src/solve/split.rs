@@ -294,11 +294,15 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
             let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
             let part = &samples[middle..];
             let mut rows = Vec::with_capacity(part.len());
-            pass.run(&part, |v, dt, _| rows.push((residual(v), dt)))?;
-            Ok::<_, SolveError>((rows, pass.span))
+            let mut dt_sum_s = 0.0;
+            pass.run(&part, |v, dt, _| {
+                rows.push(residual(v));
+                dt_sum_s += dt;
+            })?;
+            Ok::<_, SolveError>((rows, dt_sum_s, pass.span))
         });
         let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
-        let mut series = ResidualSeries::new();
+        let mut series = ResidualSeries::with_capacity(samples.len());
         let first = pass.run(&&samples[..=middle], |v, dt, _| {
             series.push(residual(v), dt)
         });
@@ -306,10 +310,8 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
             .join()
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
         first?;
-        let (rows, second_span) = second?;
-        for (r, dt) in rows {
-            series.push(r, dt);
-        }
+        let (rows, dt_sum_s, second_span) = second?;
+        series.extend(&rows, dt_sum_s);
         Ok((
             series,
             Span::joined(&pass.span, &second_span, &samples[middle]),
