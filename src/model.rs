@@ -22,9 +22,11 @@ use serde::{Deserialize, Serialize};
 mod bench;
 pub mod counter;
 mod direction;
+mod encoder_eval;
 pub use bench::{gaussian, integral_cos_sin, BenchParams, EncoderModel, GyroModel, DEFAULT_SEED};
 pub use counter::RlgCounter;
 pub use direction::Direction;
+pub use encoder_eval::EncoderEval;
 
 /// Earth rotation rate, WGS-84, rad/s.
 pub const EARTH_RATE_RAD_PER_S: f64 = 7.292_115_146_7e-5;
@@ -212,48 +214,21 @@ impl EncoderError {
         self.error_arcsec(angle_rad) * RAD_PER_ARCSEC
     }
 
-    /// f(α) (rad) and its slope f′(α) (rad/rad), from one sine and cosine: the harmonics'
-    /// `e^{ikα}` are powers of `e^{iα}`.
-    pub fn error_and_slope_rad(&self, angle_rad: f64) -> (f64, f64) {
-        if self.harmonics.is_empty() {
-            return (self.a0_arcsec * RAD_PER_ARCSEC, 0.0);
-        }
-        let k_max = self.harmonics.iter().map(|h| h.k).max().unwrap_or(0) as usize;
-        if k_max > 16 {
-            // Unusual orders: evaluate directly.
-            let mut f = self.a0_arcsec;
-            let mut d = 0.0;
-            for h in &self.harmonics {
-                let k = h.k as f64;
-                let (sn, cs) = (k * angle_rad).sin_cos();
-                f += h.sin_arcsec * sn + h.cos_arcsec * cs;
-                d += k * (h.sin_arcsec * cs - h.cos_arcsec * sn);
-            }
-            return (f * RAD_PER_ARCSEC, d * RAD_PER_ARCSEC);
-        }
-        let (s1, c1) = angle_rad.sin_cos();
-        let mut powers = [(1.0f64, 0.0f64); 17];
-        for j in 1..=k_max {
-            let (c, s) = powers[j - 1];
-            powers[j] = (c * c1 - s * s1, c * s1 + s * c1);
-        }
-        let mut f = self.a0_arcsec;
-        let mut d = 0.0;
-        for h in &self.harmonics {
-            let (cs, sn) = powers[h.k as usize];
-            let k = h.k as f64;
-            f += h.sin_arcsec * sn + h.cos_arcsec * cs;
-            d += k * (h.sin_arcsec * cs - h.cos_arcsec * sn);
-        }
-        (f * RAD_PER_ARCSEC, d * RAD_PER_ARCSEC)
+    /// The error prepared for evaluation at many angles ([`EncoderEval`]): what a loop over
+    /// samples should hold.
+    pub fn eval(&self) -> EncoderEval {
+        EncoderEval::new(self)
     }
 
-    /// Invert `α′ = α + f(α)`: the true angle (rad) from an encoder reading (rad). With
-    /// `δ = α′ − α = f(α′ − δ) ≈ f(α′) − f′(α′)·δ`, `α = α′ − f(α′)/(1 + f′(α′))`; what is left
-    /// is of order f″·f², under 1e-12 rad (2e-7″) for arcsecond-sized errors.
+    /// f(α) (rad) and its slope f′(α) (rad/rad), from one sine and cosine
+    /// ([`EncoderEval::error_and_slope_rad`]).
+    pub fn error_and_slope_rad(&self, angle_rad: f64) -> (f64, f64) {
+        self.eval().error_and_slope_rad(angle_rad)
+    }
+
+    /// The true angle (rad) from an encoder reading (rad) ([`EncoderEval::compensate_rad`]).
     pub fn compensate_rad(&self, measured_rad: f64) -> f64 {
-        let (f, d) = self.error_and_slope_rad(measured_rad);
-        measured_rad - f / (1.0 + d)
+        self.eval().compensate_rad(measured_rad)
     }
 }
 

@@ -12,7 +12,9 @@
 //!
 //! Angles inside are radians, times seconds; parameter names carry their units.
 
-use super::{arw_rad_per_sqrt_s, EncoderError, EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC, S_PER_H};
+use super::{
+    arw_rad_per_sqrt_s, EncoderError, EncoderEval, EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC, S_PER_H,
+};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
@@ -166,6 +168,8 @@ impl GyroModel {
 #[derive(Debug, Clone, PartialEq)]
 pub struct EncoderModel {
     error: EncoderError,
+    /// `error`, ready for evaluation at every sample.
+    eval: EncoderEval,
     resolution_rad: f64,
     noise_rad: f64,
 }
@@ -174,6 +178,7 @@ impl EncoderModel {
     pub fn new(p: &BenchParams) -> Self {
         EncoderModel {
             error: p.encoder_error.clone(),
+            eval: p.encoder_error.eval(),
             resolution_rad: p.encoder_resolution_arcsec * RAD_PER_ARCSEC,
             noise_rad: p.encoder_noise_arcsec * RAD_PER_ARCSEC,
         }
@@ -187,14 +192,14 @@ impl EncoderModel {
     /// The reading (rad) for a true angle (rad), with noise drawn from `rng` if it has any.
     #[inline]
     pub fn read_rad<R: Rng + ?Sized>(&self, true_rad: f64, rng: &mut R) -> f64 {
-        let reading = true_rad + self.error.error_and_slope_rad(true_rad).0;
+        let reading = true_rad + self.eval.error_and_slope_rad(true_rad).0;
         self.quantize(reading + gaussian(self.noise_rad, rng))
     }
 
     /// The reading (rad) for a true angle (rad) without the reading noise.
     #[inline]
     pub fn read_noise_free_rad(&self, true_rad: f64) -> f64 {
-        self.quantize(true_rad + self.error.error_and_slope_rad(true_rad).0)
+        self.quantize(true_rad + self.eval.error_and_slope_rad(true_rad).0)
     }
 
     #[inline]

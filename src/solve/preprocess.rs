@@ -6,7 +6,8 @@
 //! `A cos(η_i + ψ + φ)·Δt·sinc(Δα/2)` with `η_i = (α_i + α_{i−1})/2` remaining.
 
 use crate::model::{
-    expected_earth_amplitude_rad_per_s, vertical_earth_rate_rad_per_s, EncoderError, RAD_PER_ARCSEC,
+    expected_earth_amplitude_rad_per_s, vertical_earth_rate_rad_per_s, EncoderError, EncoderEval,
+    RAD_PER_ARCSEC,
 };
 use crate::session::{Sample, SessionMeta};
 
@@ -64,7 +65,7 @@ pub(crate) struct Increment {
 #[derive(Debug, Clone)]
 pub(crate) struct Preprocessor {
     setup: Setup,
-    compensation: Option<EncoderError>,
+    compensation: Option<EncoderEval>,
     prev: Option<(f64, f64)>,
 }
 
@@ -74,7 +75,7 @@ impl Preprocessor {
         let compensation = compensation.filter(|c| !c.is_zero());
         Preprocessor {
             setup,
-            compensation,
+            compensation: compensation.as_ref().map(EncoderError::eval),
             prev: None,
         }
     }

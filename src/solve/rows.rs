@@ -4,7 +4,7 @@
 
 use super::preprocess::Setup;
 use super::MAX_HARMONICS;
-use crate::model::EncoderError;
+use crate::model::{EncoderError, EncoderEval};
 use crate::session::Sample;
 
 /// Which columns a regressor row has, in order: Earth cos, Earth sin, encoder harmonics
@@ -58,9 +58,9 @@ fn sin_cos_out_of_line(x: f64) -> (f64, f64) {
     x.sin_cos()
 }
 
-/// [`EncoderError::compensate_rad`], never inlined (see [`RowBuilder::push`]).
+/// [`EncoderEval::compensate_rad`], never inlined (see [`RowBuilder::push`]).
 #[inline(never)]
-fn compensate_out_of_line(c: &EncoderError, alpha_rad: f64) -> f64 {
+fn compensate_out_of_line(c: &EncoderEval, alpha_rad: f64) -> f64 {
     c.compensate_rad(alpha_rad)
 }
 
@@ -80,6 +80,8 @@ pub(crate) struct RowBuilder {
     pub(super) setup: Setup,
     pub(super) layout: Layout,
     pub(super) compensation: Option<EncoderError>,
+    /// The compensation ready for evaluation, sample after sample.
+    compensator: Option<EncoderEval>,
     pub(super) psi: Phasor,
     pub(super) psi_is_zero: bool,
     pub(super) fixed_t_ref: bool,
@@ -108,10 +110,12 @@ impl RowBuilder {
         assert!(layout.harmonics <= MAX_HARMONICS && layout.bias);
         let psi = (setup.psi_rad.cos(), setup.psi_rad.sin());
         let psi_is_zero = setup.psi_rad == 0.0;
+        let compensation = compensation.filter(|c| !c.is_zero());
         RowBuilder {
             setup,
             layout,
-            compensation: compensation.filter(|c| !c.is_zero()),
+            compensator: compensation.as_ref().map(EncoderError::eval),
+            compensation,
             psi,
             psi_is_zero,
             fixed_t_ref: false,
@@ -164,7 +168,7 @@ impl RowBuilder {
         // The rare paths (first sample, re-anchoring, large steps, compensation) are calls
         // kept out of line, so the hot loop around this keeps its sums in registers.
         let mut alpha = s.angle_deg.to_radians();
-        if let Some(c) = &self.compensation {
+        if let Some(c) = &self.compensator {
             alpha = compensate_out_of_line(c, alpha);
         }
         if !st.started {
@@ -241,7 +245,8 @@ impl RowBuilder {
     }
 
     /// Four rows at once, in 4-lane vectors, for the plain case: no encoder harmonics in the
-    /// model, no compensation, small steps, the builder started and not due to re-anchor.
+    /// model (a compensation is applied sample by sample first), small steps, the builder
+    /// started and not due to re-anchor.
     /// Fills `rows[..4]` (first `M` values) and `dts_s[..4]` and returns true; returns false
     /// (and changes nothing) where the case is not plain, for the caller to go row by row.
     ///
@@ -264,7 +269,6 @@ impl RowBuilder {
         use std::arch::x86_64::*;
         let layout = const { Layout::with_bias_for_row_len(M) };
         if layout.harmonics > 0
-            || self.compensation.is_some()
             || !st.started
             || st.since_anchor + 4 >= 4096
             || rows.len() < 4
@@ -275,15 +279,13 @@ impl RowBuilder {
         let set = |a: [f64; 4]| _mm256_set_pd(a[3], a[2], a[1], a[0]);
         let one = _mm256_set1_pd;
         let t = set([s[0].t_s, s[1].t_s, s[2].t_s, s[3].t_s]);
-        let alpha = _mm256_mul_pd(
-            set([
-                s[0].angle_deg,
-                s[1].angle_deg,
-                s[2].angle_deg,
-                s[3].angle_deg,
-            ]),
-            one(std::f64::consts::PI / 180.0),
-        );
+        // α as `push` takes it: the reading in radians, compensated when a calibration is
+        // applied (one call a sample, as there; the rows need only the compensated angle).
+        let mut a = s.map(|s| s.angle_deg.to_radians());
+        if let Some(c) = &self.compensator {
+            a = a.map(|x| compensate_out_of_line(c, x));
+        }
+        let alpha = set(a);
         // The previous sample of each lane: [prev, s0, s1, s2].
         let shift_in = |v: __m256d, first: f64| {
             _mm256_blend_pd::<0b0001>(_mm256_permute4x64_pd::<0b10_01_00_00>(v), one(first))
@@ -375,7 +377,7 @@ impl RowBuilder {
             dts_s[i] = cols[2][i];
         }
         st.prev_t_s = s[3].t_s;
-        st.prev_alpha_rad = s[3].angle_deg.to_radians();
+        st.prev_alpha_rad = a[3];
         st.prev_half = (h[3], hsn[3]);
         st.since_anchor += 4;
         true

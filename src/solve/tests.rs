@@ -8,16 +8,18 @@ use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup, Split};
 use super::whitening::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::{solve, LiveEstimate, NoiseSource, SessionInput, SolveOptions};
+use crate::model::EncoderError;
 use crate::session::Sample;
 
 /// All rows of a pass, through the portable `fill` or the four-lane one.
 fn rows_of<const M: usize, const P: usize>(
     work: &Work,
     samples: &[Sample],
+    compensation: Option<&EncoderError>,
     vector: bool,
 ) -> (Vec<[f64; P]>, Vec<f64>, Span) {
     let layout = Layout::with_bias_for_row_len(M);
-    let pass = RowPass::<M, P>::new(work, &layout, None);
+    let pass = RowPass::<M, P>::new(work, &layout, compensation);
     let mut feed = Feed::new(&pass, samples.iter().map(|s| Ok(*s)));
     let (mut rows, mut dts) = (vec![], vec![]);
     let mut block = [[0.0; P]; whitening::ROW_BLOCK];
@@ -44,7 +46,8 @@ fn rows_of<const M: usize, const P: usize>(
 }
 
 /// The four-lane row builder gives the row-by-row builder's rows to rounding, with and
-/// without drift and mount offset, over re-anchoring points and a trimmed window.
+/// without drift, mount offset and a calibration's compensation, over re-anchoring points and
+/// a trimmed window.
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn four_lane_rows_match_row_by_row() {
@@ -53,9 +56,13 @@ fn four_lane_rows_match_row_by_row() {
         eprintln!("no AVX2 + FMA here: nothing to compare");
         return;
     }
-    fn compare<const M: usize, const P: usize>(work: &Work, samples: &[Sample]) {
-        let (ra, da, sa) = rows_of::<M, P>(work, samples, false);
-        let (rb, db, sb) = rows_of::<M, P>(work, samples, true);
+    fn compare<const M: usize, const P: usize>(
+        work: &Work,
+        samples: &[Sample],
+        compensation: Option<&EncoderError>,
+    ) {
+        let (ra, da, sa) = rows_of::<M, P>(work, samples, compensation, false);
+        let (rb, db, sb) = rows_of::<M, P>(work, samples, compensation, true);
         assert_eq!(ra.len(), rb.len(), "M = {M}");
         assert_eq!((sa.n, sa.counts, sa.t_last), (sb.n, sb.counts, sb.t_last));
         for j in 0..M {
@@ -89,8 +96,11 @@ fn four_lane_rows_match_row_by_row() {
             angle_limit_deg: limit_deg,
             span_known: true,
         };
-        compare::<5, 8>(&work, &samples);
-        compare::<4, 4>(&work, &samples);
+        let eq12 = EncoderError::paper_eq12();
+        for compensation in [None, Some(&eq12)] {
+            compare::<5, 8>(&work, &samples, compensation);
+            compare::<4, 4>(&work, &samples, compensation);
+        }
     }
 }
 
