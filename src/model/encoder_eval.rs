@@ -72,8 +72,36 @@ impl EncoderEval {
             return (f * RAD_PER_ARCSEC, d * RAD_PER_ARCSEC);
         }
         let (s1, c1) = angle_rad.sin_cos();
+        self.error_and_slope_from_unit((c1, s1))
+    }
+
+    /// True when the error is evaluated by powers of `e^{iα}` (every order ≤ 16), so that
+    /// [`error_and_slope_from_unit`](Self::error_and_slope_from_unit) applies.
+    pub fn by_powers(&self) -> bool {
+        self.direct.is_none()
+    }
+
+    /// The constant term, arcsec.
+    pub fn a0_arcsec(&self) -> f64 {
+        self.a0_arcsec
+    }
+
+    /// The (sin, cos) coefficients of orders 1..=k_max, arcsec (zero for orders not given).
+    pub fn coefficients_arcsec(&self) -> &[(f64, f64)] {
+        &self.coef_arcsec[..self.k_max]
+    }
+
+    /// f(α) (rad) and f′(α) (rad/rad) from `e1 = (cos α, sin α)`, for an error evaluated
+    /// [`by_powers`](Self::by_powers). The arithmetic, operation by operation, that a vector
+    /// version must repeat to give the same angles.
+    #[inline]
+    pub fn error_and_slope_from_unit(&self, e1: (f64, f64)) -> (f64, f64) {
+        debug_assert!(self.by_powers());
+        let (c1, s1) = e1;
+        let mut f = self.a0_arcsec;
+        let mut d = 0.0;
         let (mut cs, mut sn) = (c1, s1);
-        for (k, &(a, b)) in self.coef_arcsec[..self.k_max].iter().enumerate() {
+        for (k, &(a, b)) in self.coefficients_arcsec().iter().enumerate() {
             if k > 0 {
                 (cs, sn) = (cs * c1 - sn * s1, cs * s1 + sn * c1);
             }
@@ -81,6 +109,13 @@ impl EncoderEval {
             d += (k + 1) as f64 * (a * cs - b * sn);
         }
         (f * RAD_PER_ARCSEC, d * RAD_PER_ARCSEC)
+    }
+
+    /// [`compensate_rad`](Self::compensate_rad) given `e1 = (cos α′, sin α′)` too.
+    #[inline]
+    pub fn compensate_from_unit(&self, measured_rad: f64, e1: (f64, f64)) -> f64 {
+        let (f, d) = self.error_and_slope_from_unit(e1);
+        measured_rad - f / (1.0 + d)
     }
 
     /// Invert `α′ = α + f(α)`: the true angle (rad) from an encoder reading (rad). With

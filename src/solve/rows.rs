@@ -58,10 +58,16 @@ fn sin_cos_out_of_line(x: f64) -> (f64, f64) {
     x.sin_cos()
 }
 
-/// [`EncoderEval::compensate_rad`], never inlined (see [`RowBuilder::push`]).
+/// The compensated angle (rad) of the reading `raw_rad`, and `e^{iα′}` of the reading when
+/// the error is evaluated by powers (the four-lane builder carries it on), never inlined (see
+/// [`RowBuilder::push`]).
 #[inline(never)]
-fn compensate_out_of_line(c: &EncoderEval, alpha_rad: f64) -> f64 {
-    c.compensate_rad(alpha_rad)
+fn compensate_out_of_line(c: &EncoderEval, raw_rad: f64) -> (f64, Phasor) {
+    if !c.by_powers() {
+        return (c.compensate_rad(raw_rad), (1.0, 0.0));
+    }
+    let (sn, cs) = raw_rad.sin_cos();
+    (c.compensate_from_unit(raw_rad, (cs, sn)), (cs, sn))
 }
 
 /// A unit phasor `(cos x, sin x)`.
@@ -102,6 +108,11 @@ pub(crate) struct RowState {
     pub(super) prev_harm: [(f64, f64); MAX_HARMONICS],
     pub(super) t_ref_s: f64,
     pub(super) since_anchor: u32,
+    /// With a compensation: the previous reading α′ (rad) and e^{iα′}, exact from a row built
+    /// alone, carried by a Taylor step through four-lane rows (re-anchored with the half-angle
+    /// phasor, every 4096 samples at most).
+    pub(super) prev_raw_rad: f64,
+    pub(super) prev_raw: Phasor,
 }
 
 impl RowBuilder {
@@ -127,6 +138,8 @@ impl RowBuilder {
                 prev_harm: [(0.0, 0.0); MAX_HARMONICS],
                 t_ref_s: 0.0,
                 since_anchor: 0,
+                prev_raw_rad: 0.0,
+                prev_raw: (1.0, 0.0),
             },
         }
     }
@@ -169,7 +182,8 @@ impl RowBuilder {
         // kept out of line, so the hot loop around this keeps its sums in registers.
         let mut alpha = s.angle_deg.to_radians();
         if let Some(c) = &self.compensator {
-            alpha = compensate_out_of_line(c, alpha);
+            st.prev_raw_rad = alpha;
+            (alpha, st.prev_raw) = compensate_out_of_line(c, alpha);
         }
         if !st.started {
             let (sh, ch) = sin_cos_out_of_line(0.5 * alpha);
@@ -279,13 +293,71 @@ impl RowBuilder {
         let set = |a: [f64; 4]| _mm256_set_pd(a[3], a[2], a[1], a[0]);
         let one = _mm256_set1_pd;
         let t = set([s[0].t_s, s[1].t_s, s[2].t_s, s[3].t_s]);
-        // α as `push` takes it: the reading in radians, compensated when a calibration is
-        // applied (one call a sample, as there; the rows need only the compensated angle).
-        let mut a = s.map(|s| s.angle_deg.to_radians());
-        if let Some(c) = &self.compensator {
-            a = a.map(|x| compensate_out_of_line(c, x));
-        }
-        let alpha = set(a);
+        let raw = _mm256_mul_pd(
+            set([
+                s[0].angle_deg,
+                s[1].angle_deg,
+                s[2].angle_deg,
+                s[3].angle_deg,
+            ]),
+            one(std::f64::consts::PI / 180.0),
+        );
+        // e^{iδ} for |δ| < 8·10⁻³ (rad): Taylor to x⁶ and x⁷ (error < 10⁻²¹).
+        let taylor = |delta: __m256d| {
+            let x2 = _mm256_mul_pd(delta, delta);
+            let poly = |c: [f64; 4]| {
+                let mut r = one(c[3]);
+                for &k in c[..3].iter().rev() {
+                    r = _mm256_fmadd_pd(r, x2, one(k));
+                }
+                r
+            };
+            (
+                poly([1.0, -0.5, 1.0 / 24.0, -1.0 / 720.0]),
+                _mm256_mul_pd(delta, poly([1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0])),
+            )
+        };
+        // α as `push` takes it: the reading, compensated when a calibration is applied, by
+        // `EncoderEval::compensate_from_unit`'s arithmetic, operation by operation (no fused
+        // products), from e^{iα′} carried on from the previous reading's.
+        let (alpha, raw_phasor) = match &self.compensator {
+            None => (raw, None),
+            Some(c) if !c.by_powers() => return false,
+            Some(c) => {
+                let delta = _mm256_sub_pd(raw, one(st.prev_raw_rad));
+                let abs = _mm256_andnot_pd(one(-0.0), delta);
+                if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, one(8e-3))) != 0b1111 {
+                    return false;
+                }
+                let (cd, sd) = taylor(delta);
+                let (pc, ps) = (one(st.prev_raw.0), one(st.prev_raw.1));
+                let c1 = _mm256_fmsub_pd(pc, cd, _mm256_mul_pd(ps, sd));
+                let s1 = _mm256_fmadd_pd(pc, sd, _mm256_mul_pd(ps, cd));
+                let (mut cs, mut sn) = (c1, s1);
+                let mut f = one(c.a0_arcsec());
+                let mut d = _mm256_setzero_pd();
+                for (k, &(a, b)) in c.coefficients_arcsec().iter().enumerate() {
+                    if k > 0 {
+                        let next_cs = _mm256_sub_pd(_mm256_mul_pd(cs, c1), _mm256_mul_pd(sn, s1));
+                        sn = _mm256_add_pd(_mm256_mul_pd(cs, s1), _mm256_mul_pd(sn, c1));
+                        cs = next_cs;
+                    }
+                    let (a, b) = (one(a), one(b));
+                    f = _mm256_add_pd(f, _mm256_add_pd(_mm256_mul_pd(a, sn), _mm256_mul_pd(b, cs)));
+                    d = _mm256_add_pd(
+                        d,
+                        _mm256_mul_pd(
+                            one((k + 1) as f64),
+                            _mm256_sub_pd(_mm256_mul_pd(a, cs), _mm256_mul_pd(b, sn)),
+                        ),
+                    );
+                }
+                let rad = one(crate::model::RAD_PER_ARCSEC);
+                let (f, d) = (_mm256_mul_pd(f, rad), _mm256_mul_pd(d, rad));
+                let alpha = _mm256_sub_pd(raw, _mm256_div_pd(f, _mm256_add_pd(one(1.0), d)));
+                (alpha, Some((c1, s1)))
+            }
+        };
         // The previous sample of each lane: [prev, s0, s1, s2].
         let shift_in = |v: __m256d, first: f64| {
             _mm256_blend_pd::<0b0001>(_mm256_permute4x64_pd::<0b10_01_00_00>(v), one(first))
@@ -377,7 +449,16 @@ impl RowBuilder {
             dts_s[i] = cols[2][i];
         }
         st.prev_t_s = s[3].t_s;
+        let mut a = [0.0; 4];
+        _mm256_storeu_pd(a.as_mut_ptr(), alpha);
         st.prev_alpha_rad = a[3];
+        if let Some((c1, s1)) = raw_phasor {
+            let (mut rc, mut rs) = ([0.0; 4], [0.0; 4]);
+            _mm256_storeu_pd(rc.as_mut_ptr(), c1);
+            _mm256_storeu_pd(rs.as_mut_ptr(), s1);
+            st.prev_raw = (rc[3], rs[3]);
+            st.prev_raw_rad = s[3].angle_deg.to_radians();
+        }
         st.prev_half = (h[3], hsn[3]);
         st.since_anchor += 4;
         true

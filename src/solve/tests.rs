@@ -65,11 +65,21 @@ fn four_lane_rows_match_row_by_row() {
         let (rb, db, sb) = rows_of::<M, P>(work, samples, compensation, true);
         assert_eq!(ra.len(), rb.len(), "M = {M}");
         assert_eq!((sa.n, sa.counts, sa.t_last), (sb.n, sb.counts, sb.t_last));
+        // A compensated angle is α′ − f/(1 + f′) rounded: the two builders' f differ in the
+        // last bits (one takes e^{iα′} from sin_cos, the other carries it on), which may move
+        // α by an ulp; a row's columns move by at most that (their slopes in α are ≤ 1).
+        let alpha_ulps = match compensation {
+            Some(_) => {
+                let most = samples.iter().map(|s| s.angle_deg.to_radians().abs());
+                4.0 * f64::EPSILON * most.fold(0.0, f64::max)
+            }
+            None => 0.0,
+        };
         for j in 0..M {
             let scale = ra.iter().map(|r| r[j].abs()).fold(0.0, f64::max);
             for (i, (a, b)) in ra.iter().zip(&rb).enumerate() {
                 assert!(
-                    (a[j] - b[j]).abs() <= 1e-12 * scale,
+                    (a[j] - b[j]).abs() <= 1e-12 * scale + alpha_ulps,
                     "M = {M}, row {i}, column {j}: {} vs {}",
                     a[j],
                     b[j]
@@ -102,6 +112,34 @@ fn four_lane_rows_match_row_by_row() {
             compare::<4, 4>(&work, &samples, compensation);
         }
     }
+}
+
+/// A calibrated pass takes the four-lane step (the comparison above is not of the row-by-row
+/// builder with itself): four compensated samples after a first one are taken at once.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn four_lane_step_takes_compensated_samples() {
+    use std::arch::is_x86_feature_detected as has;
+    if !(has!("avx2") && has!("fma")) {
+        eprintln!("no AVX2 + FMA here: nothing to check");
+        return;
+    }
+    let sc = crate::simulate::Scenario::default();
+    let samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
+        .take(5)
+        .map(|s| s.sample())
+        .collect();
+    let layout = Layout::with_bias_for_row_len(5);
+    let setup = Setup::from_meta(&sc.session_meta());
+    let eq12 = EncoderError::paper_eq12();
+    let mut b = super::rows::RowBuilder::new(setup, layout, Some(eq12));
+    assert!(b.push::<5, 8>(&samples[0], &mut [0.0; 8]).is_none());
+    let mut st = b.state;
+    let (mut rows, mut dts) = ([[0.0; 8]; 4], [0.0; 4]);
+    let four: [Sample; 4] = samples[1..5].try_into().unwrap();
+    // SAFETY: the CPU was checked above.
+    let taken = unsafe { b.push4_avx2::<5, 8>(&mut st, &four, &mut rows, &mut dts) };
+    assert!(taken, "the four-lane step refused a compensated pass");
 }
 
 /// The samples of a simulated run.
