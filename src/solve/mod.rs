@@ -40,13 +40,14 @@
 //! | `span.rs`, `noise.rs`, `noise_spectrum.rs` | a pass's extent and the whole-revolution window; noise levels (the prior white term; the ARW estimated from the residual spectrum near the table frequency, robust to the counter's deterministic pattern) |
 //! | `rows.rs`, `preprocess.rs` | the GLS regressor rows (which columns, and the row builder); the setup constants and the eq. (5) increments |
 //! | `outliers.rs`, `outliers/checked.rs` | the gross-outlier scan of a session ([`scan_outliers`]: rows far beyond the per-sample noise, time steps off the sampling grid) and its repair ([`Repaired`]); a solve that scans in its own first pass and refuses or repairs ([`solve_checked`]) |
-//! | `whitening.rs` | the `L D Lᵀ` whitening accumulator, its normal equations, the exact merge of chunks, their solve |
+//! | `whitening.rs`, `gram.rs` | the `L D Lᵀ` whitening accumulator, its normal equations, the exact merge of chunks, their solve; a block's Gram matrix in AVX2 tiles (the accumulator's kernel for wide rows) |
 //!
 //! Unit tests are in `tests.rs` (passes, split, live, noise) and in `whitening/`, `rows/` and
 //! `lanes/` `tests.rs`; their fixtures come from the simulator.
 
 mod error;
 mod estimator;
+mod gram;
 mod lanes;
 mod live;
 mod noise;

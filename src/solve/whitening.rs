@@ -35,6 +35,9 @@
 
 use nalgebra::{DMatrix, DVector};
 
+#[cfg(target_arch = "x86_64")]
+use super::gram;
+
 /// Noise model of the increments (all in rad², rad²/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct IncrementNoise {
@@ -499,6 +502,10 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     pub(crate) unsafe fn push_all_avx2<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+        if M * (P / 4) > 12 {
+            // SAFETY: the caller vouches for the CPU.
+            return unsafe { self.push_all_wide(feed) };
+        }
         for_each_block(
             // SAFETY: the caller vouches for the CPU.
             |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
@@ -515,12 +522,102 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
     pub(crate) unsafe fn push_all_avx512<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+        if M * (P / 4) > 24 {
+            // SAFETY: the caller vouches for the CPU.
+            return unsafe { self.push_all_wide(feed) };
+        }
         for_each_block(
             // SAFETY: the caller vouches for the CPU.
             |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
             |rows, dts, k| unsafe { self.push_block_avx512(rows, dts, k) },
         );
         feed
+    }
+
+    /// [`push_all_avx2`](Self::push_all_avx2) for rows too wide for the register kernel
+    /// (`M` sums of `P/4` vectors each beyond the registers): each block is whitened row by
+    /// row into `z_r = u_r/√d_i`, then its Gram matrix `Σ z_r z_rᵀ` added in register tiles
+    /// ([`gram::add_upper`]), and the unweighted rows' likewise.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn push_all_wide<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+        let mut z = [[0.0; P]; ROW_BLOCK];
+        for_each_block(
+            // SAFETY: the caller vouches for the CPU.
+            |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
+            |rows, dts, k| unsafe { self.push_block_wide(rows, dts, k, &mut z) },
+        );
+        feed
+    }
+
+    /// The first `k` rows of a block, through `z` ([`push_all_wide`](Self::push_all_wide)).
+    ///
+    /// # Safety
+    /// As [`push_all_avx2`](Self::push_all_avx2).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline(never)]
+    unsafe fn push_block_wide(
+        &mut self,
+        rows: &[[f64; P]; ROW_BLOCK],
+        dts: &[f64; ROW_BLOCK],
+        k: usize,
+        z: &mut [[f64; P]; ROW_BLOCK],
+    ) {
+        let mut weights = self.weights;
+        let mut u_prev = self.u_prev;
+        let mut cross = self.cross_front;
+        let (mut ug_prev, mut gg) = (self.ug_prev, self.gg_front);
+        let mut n = self.n;
+        let coupled = self.front;
+        let c = weights.c;
+        let mut roots_usable = true;
+        for r in 0..k {
+            let adjust = if coupled && n == 0 { c } else { 0.0 };
+            let (gain, inv_d) = weights.next::<true>(dts[r], adjust);
+            let root = inv_d.sqrt();
+            roots_usable &= root.is_finite() && root > 0.0;
+            let mut u = [0.0; P];
+            for i in 0..P {
+                u[i] = gain.mul_add(u_prev[i], rows[r][i]);
+                z[r][i] = root * u[i];
+            }
+            if coupled {
+                let ug = if n == 0 { -1.0 } else { gain * ug_prev };
+                let wg = inv_d * ug;
+                gg += wg * ug;
+                ug_prev = if ug.abs() < 1e-150 { 0.0 } else { ug };
+                for i in 0..P {
+                    cross[i] = wg.mul_add(u[i], cross[i]);
+                }
+            }
+            u_prev = u;
+            n += 1;
+        }
+        if !(weights.in_range() && roots_usable) {
+            // The minors left their range within the block (see push_block_simd): again,
+            // with a check on every row. Nothing of the block was kept.
+            for r in 0..k {
+                self.push_row::<true>(&rows[r], dts[r], false);
+            }
+            return;
+        }
+        self.weights = weights;
+        self.weights.keep_in_range(1e-100);
+        self.u_prev = u_prev;
+        self.cross_front = cross;
+        (self.ug_prev, self.gg_front) = (ug_prev, gg);
+        self.n = n;
+        // SAFETY: the caller vouches for the CPU.
+        unsafe {
+            gram::add_upper::<M, P>(&mut self.wtw, &z[..k]);
+            if self.unweighted {
+                gram::add_upper::<M, P>(&mut self.utu, &rows[..k]);
+            }
+        }
     }
 
     /// The first `k` rows of a block (AVX2 + FMA).

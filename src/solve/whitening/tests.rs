@@ -283,3 +283,93 @@ fn collinear_regressors_are_reported_singular() {
     let eq = acc.equations();
     assert!(solve_normal(&eq.n, &eq.b).is_none());
 }
+
+/// Rows of any padded length, from a vector.
+struct RowsFeed<const P: usize>(std::vec::IntoIter<([f64; P], f64)>);
+
+impl<const P: usize> RowFeed<P> for RowsFeed<P> {
+    fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)> {
+        let (r, dt) = self.0.next()?;
+        *row = r;
+        Some((dt, 0.0))
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl<const P: usize> RowFeedAvx2<P> for RowsFeed<P> {
+    unsafe fn fill_avx2(
+        &mut self,
+        rows: &mut [[f64; P]; ROW_BLOCK],
+        dts_s: &mut [f64; ROW_BLOCK],
+    ) -> usize {
+        self.fill(rows, dts_s)
+    }
+}
+
+/// Rows too wide for the register kernel (a joint fit's harmonics) go through the tiled Gram
+/// kernel and sum what the row-by-row accumulator sums: the weighted and unweighted equations
+/// and a split chunk's coupling terms, over many blocks with uneven intervals.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn wide_rows_sum_as_row_by_row() {
+    use std::arch::is_x86_feature_detected as has;
+    if !(has!("avx2") && has!("fma")) {
+        eprintln!("no AVX2 + FMA here: nothing to compare");
+        return;
+    }
+    fn check<const M: usize, const P: usize>() {
+        assert!(
+            M * (P / 4) > 12,
+            "this shape would take the register kernel"
+        );
+        let rows: Vec<([f64; P], f64)> = (0..1000)
+            .map(|i| {
+                let t = i as f64 * 0.01;
+                let mut r = [0.0; P];
+                for j in 0..M - 1 {
+                    r[j] = ((j + 1) as f64 * t + j as f64).sin();
+                }
+                r[M - 1] = 0.3 * r[0] - 0.1 + ((i * 7919) % 23) as f64 * 1e-3;
+                (r, 0.01 * (1.0 + 0.1 * (i % 3) as f64))
+            })
+            .collect();
+        let noise = IncrementNoise {
+            arw_var_rad2_per_s: 1e-3,
+            diff_var_rad2: 1e-4,
+        };
+        for front in [false, true] {
+            let make = || match front {
+                true => GlsAccumulator::<M, P>::new_chunk_after(noise, true),
+                false => GlsAccumulator::<M, P>::new(noise, true),
+            };
+            let mut a = make();
+            a.push_all::<false, _>(RowsFeed(rows.clone().into_iter()));
+            let mut b = make();
+            // SAFETY: checked above.
+            unsafe { b.push_all_avx2(RowsFeed(rows.clone().into_iter())) };
+            assert_eq!(a.n, b.n);
+            for (name, x, y) in [("wtw", &a.wtw, &b.wtw), ("utu", &a.utu, &b.utu)] {
+                for j in 0..M {
+                    for i in j..M {
+                        let scale = (x[j][j] * x[i][i]).sqrt();
+                        assert!(
+                            (x[j][i] - y[j][i]).abs() <= 1e-12 * scale,
+                            "M = {M}, front {front}, {name}[{j}][{i}]: {} vs {}",
+                            x[j][i],
+                            y[j][i]
+                        );
+                    }
+                }
+            }
+            let most = a.cross_front.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+            assert!(!front || most > 0.0, "a front chunk has coupling terms");
+            for i in 0..M {
+                assert!((a.cross_front[i] - b.cross_front[i]).abs() <= 1e-12 * most);
+            }
+            assert!((a.gg_front - b.gg_front).abs() <= 1e-12 * a.gg_front.abs());
+        }
+    }
+    check::<20, 20>();
+    check::<13, 16>();
+    check::<9, 12>();
+}
