@@ -2,7 +2,7 @@
 //! a pymodbus server, our virtual turntable server against a pymodbus client and against
 //! tokio-modbus's own client.
 mod common;
-use common::{bounded, load_edited, peer, pymodbus_available, start_virtual};
+use common::{bounded, load_edited, peer, require_pymodbus, start_virtual};
 use northbench::device::turntable::modbus::{ModbusError, ModbusTurntable};
 use northbench::device::{Direction, ErrorKind, Turntable};
 use std::io::{BufRead, BufReader};
@@ -45,9 +45,7 @@ fn spawn_peer(script: &str, args: &[&str]) -> Peer {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn our_modbus_client_against_a_pymodbus_server() {
-    if !pymodbus_available() {
-        return;
-    }
+    require_pymodbus();
     let mut p = spawn_peer("modbus_server.py", &["--seconds", "30"]);
     let port_line = p
         .lines
@@ -130,9 +128,7 @@ async fn our_modbus_client_against_a_pymodbus_server() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_pymodbus_client_against_our_virtual_turntable() {
-    if !pymodbus_available() {
-        return;
-    }
+    require_pymodbus();
     let f = load_edited("virtual-modbus-tcp.toml", |t| {
         t.replace("max_accel_dps2 = 10.0", "max_accel_dps2 = 100.0")
     });

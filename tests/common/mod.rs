@@ -50,23 +50,18 @@ pub async fn wait_stopped(bench: &northbench::device::sim::SimBench) {
     }
 }
 
-/// Whether python3 can import pymodbus. With `CI` set, a missing pymodbus is a failure
-/// (CI installs it from tests/peers/requirements.txt); otherwise the caller skips.
-pub fn pymodbus_available() -> bool {
+/// Checks that the pymodbus peer can be imported; a test that needs it fails (not skips)
+/// without it, as one whose server could not start. `.ci/run` installs it.
+pub fn require_pymodbus() {
     let ok = std::process::Command::new("python3")
         .args(["-c", "import pymodbus"])
         .status()
         .map(|s| s.success())
         .unwrap_or(false);
-    if !ok {
-        if std::env::var_os("CI").is_some() {
-            panic!("pymodbus is not importable but CI is set: python3 -m pip install -r tests/peers/requirements.txt");
-        }
-        eprintln!(
-            "SKIP: pymodbus not installed (python3 -m pip install -r tests/peers/requirements.txt)"
-        );
-    }
-    ok
+    assert!(
+        ok,
+        "pymodbus is not importable: python3 -m pip install -r tests/peers/requirements.txt (.ci/run does)"
+    );
 }
 
 pub fn peer(name: &str) -> PathBuf {
