@@ -256,7 +256,11 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
 /// works on copies of the pass's builder and span (put back by [`Feed::finish`]) so that,
 /// owned by the loop's function, they can live in registers.
 pub(super) struct Feed<I> {
+    /// The builder's configuration; its own `state` is stale while the feed runs.
     rows: RowBuilder,
+    /// The builder's state, apart from it so a row by row pull borrows it without a copy
+    /// (a few hundred bytes: a copy in and out per row was 8 % of a residual pass).
+    state: RowState,
     pub(super) span: Span,
     first_angle_deg: Option<f64>,
     limit_deg: f64,
@@ -277,6 +281,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
     pub(super) fn new<const M: usize, const P: usize>(pass: &RowPass<M, P>, samples: I) -> Self {
         Feed {
             rows: pass.rows.clone(),
+            state: pass.rows.state,
             span: pass.span,
             first_angle_deg: pass.first_angle_deg,
             limit_deg: pass.limit_deg,
@@ -300,6 +305,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         pass: &mut RowPass<M, P>,
     ) -> Result<(), SolveError> {
         pass.rows = self.rows;
+        pass.rows.state = self.state;
         pass.span = self.span;
         pass.first_angle_deg = self.first_angle_deg;
         pass.cut |= self.cut;
@@ -343,7 +349,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         if self.cut || self.broke || self.failed.is_some() || (self.ended && self.held_len == 0) {
             return 0;
         }
-        let mut state = self.rows.state;
+        let mut state = self.state;
         let mut span = self.span;
         let mut first_angle_deg = self.first_angle_deg;
         let limit_deg = self.limit_deg;
@@ -374,7 +380,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                 }
             }
         }
-        self.rows.state = state;
+        self.state = state;
         self.span = span;
         self.first_angle_deg = first_angle_deg;
         k
@@ -396,7 +402,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         if self.cut || self.broke || self.failed.is_some() || (self.ended && self.held_len == 0) {
             return 0;
         }
-        let mut state = self.rows.state;
+        let mut state = self.state;
         let mut span = self.span;
         let mut first_angle_deg = self.first_angle_deg;
         let limit_deg = self.limit_deg;
@@ -479,7 +485,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                 break;
             }
         }
-        self.rows.state = state;
+        self.state = state;
         self.span = span;
         self.first_angle_deg = first_angle_deg;
         k
@@ -496,18 +502,15 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         }
         loop {
             let s = self.pull()?;
-            let mut state = self.rows.state;
-            let limit_deg = self.limit_deg;
             let r = step::<M, P>(
                 &self.rows,
-                &mut state,
+                &mut self.state,
                 &mut self.span,
                 &mut self.first_angle_deg,
-                limit_deg,
+                self.limit_deg,
                 &s,
                 row,
             );
-            self.rows.state = state;
             match r {
                 Step::Row(dt) => return Some((dt, s.angle_deg)),
                 // Residual passes have no chain to restart.
