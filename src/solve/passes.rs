@@ -147,7 +147,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                 }
             }
             let mut stats = ResidualSeries::new();
-            pass.run(&input.source, |v, dt, _| {
+            pass.run_rows(&input.source, |v, dt| {
                 stats.push(residual::<M, P>(v, x), dt)
             })?;
             PassOutput::Residuals(stats)
@@ -234,6 +234,47 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
         );
         self.rows.state = state;
         r
+    }
+
+    /// Feed samples until the window ends, a block of rows at a time (four at a time in vector
+    /// lanes where the case allows, [`Feed::fill_m_avx2`]); `f(row, dt)` for every row. For
+    /// the passes that need no table angle (the residual passes): the same rows as
+    /// [`run`](Self::run) gives, built as the accumulate passes build theirs.
+    #[inline(always)]
+    pub(super) fn run_rows<S: SampleSource>(
+        &mut self,
+        source: &S,
+        mut f: impl FnMut(&[f64; P], f64),
+    ) -> Result<(), SolveError> {
+        let mut feed = Feed::new(self, source.pass()?);
+        // The padding after M stays zero: rows only ever write their first M values.
+        let mut block = [[0.0; P]; whitening::ROW_BLOCK];
+        let mut dts_s = [0.0; whitening::ROW_BLOCK];
+        #[cfg(target_arch = "x86_64")]
+        let vector = {
+            use std::arch::is_x86_feature_detected as has;
+            has!("avx2") && has!("fma")
+        };
+        loop {
+            #[cfg(target_arch = "x86_64")]
+            let k = if vector {
+                // SAFETY: the CPU has AVX2 and FMA (checked above).
+                unsafe { feed.fill_m_avx2::<M, P>(&mut block, &mut dts_s) }
+            } else {
+                feed.fill_m::<M, P>(&mut block, &mut dts_s)
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let k = feed.fill_m::<M, P>(&mut block, &mut dts_s);
+            for (row, &dt) in block[..k].iter().zip(&dts_s[..k]) {
+                f(row, dt);
+            }
+            // A sample with unknown pulses ends a block; a residual pass has no chain to
+            // restart and goes on after it.
+            if k == 0 && !std::mem::take(&mut feed.broke) {
+                break;
+            }
+        }
+        feed.finish(self)
     }
 
     /// Feed samples until the window ends; `sink.row(row, dt, angle)` for every row.

@@ -295,7 +295,7 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
             let part = &samples[middle..];
             let mut rows = Vec::with_capacity(part.len());
             let mut dt_sum_s = 0.0;
-            pass.run(&part, |v, dt, _| {
+            pass.run_rows(&part, |v, dt| {
                 rows.push(residual(v));
                 dt_sum_s += dt;
             })?;
@@ -303,9 +303,7 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
         });
         let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
         let mut series = ResidualSeries::with_capacity(samples.len());
-        let first = pass.run(&&samples[..=middle], |v, dt, _| {
-            series.push(residual(v), dt)
-        });
+        let first = pass.run_rows(&&samples[..=middle], |v, dt| series.push(residual(v), dt));
         let second = second
             .join()
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
