@@ -72,7 +72,13 @@ def main():
         ("solve DIR --json, samples.csv only (no twin)",
          [nb, "solve", csv_only, "--json"], PEER + [csv_only]),
     ]
-    print(f"sessions in {base}; {a.rounds} rounds, alternated; medians")
+    versions = subprocess.run(
+        PEER[:1] + ["-c", "import numpy, sys; print(numpy.__version__, sys.version.split()[0])"],
+        check=True, capture_output=True, text=True).stdout.split()
+    # The script's time depends on the numpy build (on one machine: 1.1-1.5 s with the one
+    # installed before 2026-12-17, 0.74-0.86 s with 2.4.6): state it with the figures.
+    print(f"sessions in {base}; {a.rounds} rounds, alternated; medians; "
+          f"numpy {versions[0]}, Python {versions[1]}")
     print("| case | northbench | numpy script | ratio |")
     print("|---|---|---|---|")
     for name, ours, peer in cases:
