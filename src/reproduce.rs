@@ -5,11 +5,13 @@
 use crate::calibration::calibrate;
 use crate::model::{wrap_deg_pm180, EncoderError, EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC};
 use crate::plot::{line_chart_svg, Series};
-use crate::simulate::{Direction, Scenario};
+use crate::session::Sample;
+use crate::simulate::{Direction, Scenario, Simulator};
 use crate::solve::{solve, Method, SessionInput, SolveError, SolveOptions};
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// How much to compute: the paper's full conditions, or a quick pass for tests.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -20,13 +22,51 @@ pub enum Fidelity {
     Quick,
 }
 
-fn run_single(sc: &Scenario, opts: &SolveOptions) -> Result<f64, SolveError> {
-    let input = SessionInput {
-        name: "sim".into(),
-        meta: sc.session_meta(),
-        source: sc.clone(),
+/// `f` of every item, in order, on as many threads as the machine has: every run here is
+/// independent and single-threaded (a simulated session is regenerated on each pass, not held),
+/// so the sweeps take the cores one run each. The first error in item order is returned.
+fn map_parallel<T: Sync, R: Send>(
+    items: &[T],
+    f: impl Fn(&T) -> Result<R, SolveError> + Sync,
+) -> Result<Vec<R>, SolveError> {
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, items.len().max(1));
+    let next = AtomicUsize::new(0);
+    let worker = || {
+        let mut done = Vec::new();
+        loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            let Some(item) = items.get(i) else {
+                return done;
+            };
+            done.push((i, f(item)));
+        }
     };
-    Ok(solve(&[input], opts)?.azimuth_deg)
+    let mut all: Vec<(usize, Result<R, SolveError>)> = std::thread::scope(|scope| {
+        let others: Vec<_> = (1..threads).map(|_| scope.spawn(worker)).collect();
+        let mut all = worker();
+        for h in others {
+            all.extend(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+        }
+        all
+    });
+    all.sort_unstable_by_key(|(i, _)| *i);
+    all.into_iter().map(|(_, r)| r).collect()
+}
+
+/// The scenario's session, simulated once and held (a solve makes 2 to 6 passes; a
+/// `Scenario` source would simulate it again for each, and is solved on one thread).
+fn held(name: &str, sc: &Scenario) -> SessionInput<Vec<Sample>> {
+    SessionInput {
+        name: name.into(),
+        meta: sc.session_meta(),
+        source: Simulator::new(sc).map(|s| s.sample()).collect(),
+    }
+}
+
+fn run_single(sc: &Scenario, opts: &SolveOptions) -> Result<f64, SolveError> {
+    Ok(solve(&[held("sim", sc)], opts)?.azimuth_deg)
 }
 
 fn paper_method() -> SolveOptions {
@@ -72,24 +112,30 @@ pub fn fig2(fidelity: Fidelity) -> Result<Fig2, SolveError> {
             cb.asin().to_degrees()
         })
         .collect();
-    let mut rows = Vec::new();
-    let mut az = 0.0;
-    while az < 360.0 - 1e-9 {
-        let mut errs = Vec::new();
-        for &a in &amplitudes {
-            let mut sc = Scenario::default();
-            sc.site.latitude_deg = lat;
-            sc.site.azimuth_deg = az;
-            sc.rlg.sensitive_axis_elevation_deg = theta;
-            sc.turntable.rate_dps = rate;
-            sc.sampling.duration_s = duration;
-            sc.encoder.error = EncoderError::first_harmonic(a, 0.0);
-            let got = run_single(&sc, &paper_method())?;
-            errs.push(wrap_deg_pm180(got - az));
-        }
-        rows.push((az, errs));
-        az += step;
-    }
+    let azimuths: Vec<f64> = (0..)
+        .map(|i| i as f64 * step)
+        .take_while(|az| *az < 360.0 - 1e-9)
+        .collect();
+    let runs: Vec<(f64, f64)> = azimuths
+        .iter()
+        .flat_map(|&az| amplitudes.iter().map(move |&a| (az, a)))
+        .collect();
+    let errors = map_parallel(&runs, |&(az, a)| {
+        let mut sc = Scenario::default();
+        sc.site.latitude_deg = lat;
+        sc.site.azimuth_deg = az;
+        sc.rlg.sensitive_axis_elevation_deg = theta;
+        sc.turntable.rate_dps = rate;
+        sc.sampling.duration_s = duration;
+        sc.encoder.error = EncoderError::first_harmonic(a, 0.0);
+        let got = run_single(&sc, &paper_method())?;
+        Ok(wrap_deg_pm180(got - az))
+    })?;
+    let rows = azimuths
+        .iter()
+        .zip(errors.chunks(amplitudes.len()))
+        .map(|(&az, e)| (az, e.to_vec()))
+        .collect();
     Ok(Fig2 {
         amplitudes_arcsec: amplitudes,
         rows,
@@ -137,41 +183,32 @@ pub fn table1(fidelity: Fidelity) -> Result<Vec<Table1Row>, SolveError> {
         ("compensated (eq. 12)", "gls"),
         ("bidirectional CW+CCW, uncompensated", "gls"),
     ];
+    let all: Vec<(usize, u64)> = (0..cases.len())
+        .flat_map(|ci| (0..runs as u64).map(move |r| (ci, r)))
+        .collect();
+    let azimuths = map_parallel(&all, |&(ci, r)| {
+        let seed = 1000 * ci as u64 + r;
+        let a = match ci {
+            0 => run_single(&base(seed, Direction::Cw, duration), &paper_method())?,
+            1 => run_single(
+                &base(seed, Direction::Cw, duration),
+                &compensated(Method::Paper),
+            )?,
+            2 => run_single(
+                &base(seed, Direction::Cw, duration),
+                &compensated(Method::Gls),
+            )?,
+            _ => {
+                let cw = base(seed, Direction::Cw, duration / 2.0);
+                let ccw = base(seed + 500, Direction::Ccw, duration / 2.0);
+                let inputs = [held("cw", &cw), held("ccw", &ccw)];
+                solve(&inputs, &SolveOptions::default())?.azimuth_deg
+            }
+        };
+        Ok(truth + wrap_deg_pm180(a - truth))
+    })?;
     let mut out = Vec::new();
-    for (ci, (case, method)) in cases.iter().enumerate() {
-        let mut az = Vec::new();
-        for r in 0..runs as u64 {
-            let seed = 1000 * ci as u64 + r;
-            let a = match ci {
-                0 => run_single(&base(seed, Direction::Cw, duration), &paper_method())?,
-                1 => run_single(
-                    &base(seed, Direction::Cw, duration),
-                    &compensated(Method::Paper),
-                )?,
-                2 => run_single(
-                    &base(seed, Direction::Cw, duration),
-                    &compensated(Method::Gls),
-                )?,
-                _ => {
-                    let cw = base(seed, Direction::Cw, duration / 2.0);
-                    let ccw = base(seed + 500, Direction::Ccw, duration / 2.0);
-                    let inputs = [
-                        SessionInput {
-                            name: "cw".into(),
-                            meta: cw.session_meta(),
-                            source: cw,
-                        },
-                        SessionInput {
-                            name: "ccw".into(),
-                            meta: ccw.session_meta(),
-                            source: ccw,
-                        },
-                    ];
-                    solve(&inputs, &SolveOptions::default())?.azimuth_deg
-                }
-            };
-            az.push(truth + wrap_deg_pm180(a - truth));
-        }
+    for ((case, method), az) in cases.iter().zip(azimuths.chunks(runs)) {
         let n = az.len() as f64;
         let mean = az.iter().sum::<f64>() / n;
         let sd = if az.len() > 1 {
@@ -213,11 +250,7 @@ pub fn fig3(fidelity: Fidelity) -> Result<Fig3, SolveError> {
         sc.turntable.direction = dir;
         sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.0003;
         sc.encoder.error = truth.clone();
-        SessionInput {
-            name: format!("{dir:?}"),
-            meta: sc.session_meta(),
-            source: sc,
-        }
+        held(&format!("{dir:?}"), &sc)
     };
     let cal = calibrate(&[mk(Direction::Cw, 1), mk(Direction::Ccw, 2)], 8, None)?;
     let mut rows = Vec::new();
@@ -264,9 +297,18 @@ pub fn reproduce(out: &Path, fidelity: Fidelity) -> Result<Reproduction, String>
             ));
         }
     }
+    let timed = |what: &str, started: std::time::Instant| {
+        tracing::debug!("{what}: {:.2} s", started.elapsed().as_secs_f64());
+    };
+    let started = std::time::Instant::now();
     let fig2 = fig2(fidelity).map_err(|e| e.to_string())?;
+    timed("Fig. 2", started);
+    let started = std::time::Instant::now();
     let table1 = table1(fidelity).map_err(|e| e.to_string())?;
+    timed("Table 1", started);
+    let started = std::time::Instant::now();
     let fig3 = fig3(fidelity).map_err(|e| e.to_string())?;
+    timed("Fig. 3", started);
     let write = |name: &str, text: &str| -> Result<(), String> {
         let p = out.join(name);
         if p.exists() {
@@ -342,4 +384,29 @@ pub fn reproduce(out: &Path, fidelity: Fidelity) -> Result<Reproduction, String>
     let json = serde_json::to_string_pretty(&rep).map_err(|e| e.to_string())?;
     write("reproduction.json", &json)?;
     Ok(rep)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The parallel map keeps the items' order (the figures' rows depend on it) and returns
+    /// the first failing item's error, whichever thread met it first.
+    #[test]
+    fn map_parallel_keeps_order_and_the_first_error() {
+        let items: Vec<u64> = (0..101).collect();
+        let got = map_parallel(&items, |&i| {
+            // Uneven work, so the threads finish out of order.
+            let spin: u64 = (0..(i % 7) * 10_000).fold(0, |a, x| a ^ x.wrapping_mul(i));
+            Ok((i, spin))
+        })
+        .unwrap();
+        assert_eq!(got.iter().map(|(i, _)| *i).collect::<Vec<_>>(), items);
+        let err = map_parallel(&items, |&i| match i {
+            17 | 60 => Err(SolveError::Internal(if i == 17 { "17" } else { "60" })),
+            _ => Ok(i),
+        })
+        .unwrap_err();
+        assert!(matches!(err, SolveError::Internal("17")), "{err}");
+    }
 }
