@@ -302,7 +302,8 @@ impl RowBuilder {
             ]),
             one(std::f64::consts::PI / 180.0),
         );
-        // e^{iδ} for |δ| < 8·10⁻³ (rad): Taylor to x⁶ and x⁷ (error < 10⁻²¹).
+        // e^{iδ} for |δ| < 8·10⁻³ (rad): Taylor to x⁶ and x⁷ (error < 10⁻²¹). Both phasors
+        // carried from sample to sample (the reading's and the half angle's) step by it.
         let taylor = |delta: __m256d| {
             let x2 = _mm256_mul_pd(delta, delta);
             let poly = |c: [f64; 4]| {
@@ -317,9 +318,17 @@ impl RowBuilder {
                 _mm256_mul_pd(delta, poly([1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0])),
             )
         };
+        // The phasor p turned by e^{iδ} = (cd, sd).
+        let turn = |p: Phasor, (cd, sd): (__m256d, __m256d)| {
+            let (pc, ps) = (one(p.0), one(p.1));
+            (
+                _mm256_fmsub_pd(pc, cd, _mm256_mul_pd(ps, sd)),
+                _mm256_fmadd_pd(pc, sd, _mm256_mul_pd(ps, cd)),
+            )
+        };
         // α as `push` takes it: the reading, compensated when a calibration is applied, by
         // `EncoderEval::compensate_from_unit`'s arithmetic, operation by operation (no fused
-        // products), from e^{iα′} carried on from the previous reading's.
+        // products in the sum), from e^{iα′} turned on from the previous reading's.
         let (alpha, raw_phasor) = match &self.compensator {
             None => (raw, None),
             Some(c) if !c.by_powers() => return false,
@@ -329,10 +338,7 @@ impl RowBuilder {
                 if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, one(8e-3))) != 0b1111 {
                     return false;
                 }
-                let (cd, sd) = taylor(delta);
-                let (pc, ps) = (one(st.prev_raw.0), one(st.prev_raw.1));
-                let c1 = _mm256_fmsub_pd(pc, cd, _mm256_mul_pd(ps, sd));
-                let s1 = _mm256_fmadd_pd(pc, sd, _mm256_mul_pd(ps, cd));
+                let (c1, s1) = turn(st.prev_raw, taylor(delta));
                 let (mut cs, mut sn) = (c1, s1);
                 let mut f = one(c.a0_arcsec());
                 let mut d = _mm256_setzero_pd();
@@ -370,21 +376,9 @@ impl RowBuilder {
         if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, one(1e-3))) != 0b1111 {
             return false;
         }
-        // e^{iδ}, δ = (α_i − α_prev)/2 ≤ 4·10⁻³: Taylor to x⁶ and x⁷ (error < 10⁻²³).
+        // e^{iα_i/2}: the previous half angle's turned by δ = (α_i − α_prev)/2 ≤ 4·10⁻³.
         let delta = _mm256_mul_pd(one(0.5), _mm256_sub_pd(alpha, one(st.prev_alpha_rad)));
-        let x2 = _mm256_mul_pd(delta, delta);
-        let poly = |c: [f64; 4]| {
-            let mut r = one(c[3]);
-            for &k in c[..3].iter().rev() {
-                r = _mm256_fmadd_pd(r, x2, one(k));
-            }
-            r
-        };
-        let cd = poly([1.0, -0.5, 1.0 / 24.0, -1.0 / 720.0]);
-        let sd = _mm256_mul_pd(delta, poly([1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0]));
-        let (pc, ps) = (one(st.prev_half.0), one(st.prev_half.1));
-        let hc = _mm256_fmsub_pd(pc, cd, _mm256_mul_pd(ps, sd));
-        let hs = _mm256_fmadd_pd(pc, sd, _mm256_mul_pd(ps, cd));
+        let (hc, hs) = turn(st.prev_half, taylor(delta));
         let hpc = shift_in(hc, st.prev_half.0);
         let hps = shift_in(hs, st.prev_half.1);
         // e^{iη} = e^{iα_i/2} e^{iα_{i−1}/2} (then e^{iψ}).
