@@ -60,6 +60,16 @@ pub enum SlcanError {
     Timeout(String, Duration),
     #[error("SLCAN: no frame within {0:?}")]
     NoFrame(Duration),
+    /// The line was busy but carried nothing the RLG decoder could use (frames of other ids,
+    /// repeated or late frames, undecodable lines), for longer than 4× the receive timeout.
+    #[error("SLCAN: {lines} lines in {wall:?} but no new sample of the RLG ({ignored} of other ids, {repeated} repeated or late, {undecodable} undecodable)")]
+    NoUsableFrame {
+        wall: Duration,
+        lines: u64,
+        ignored: u64,
+        repeated: u64,
+        undecodable: u64,
+    },
     #[error("SLCAN: port closed")]
     Closed,
     #[error("SLCAN: I/O error on {path}: {message}")]
@@ -76,7 +86,9 @@ impl DeviceError for SlcanError {
             SlcanError::Frame(e) => e.kind(),
             SlcanError::Malformed(_) | SlcanError::TooLong => ErrorKind::Protocol,
             SlcanError::Refused(_) => ErrorKind::DeviceFault,
-            SlcanError::Timeout(..) | SlcanError::NoFrame(_) => ErrorKind::Timeout,
+            SlcanError::Timeout(..) | SlcanError::NoFrame(_) | SlcanError::NoUsableFrame { .. } => {
+                ErrorKind::Timeout
+            }
             SlcanError::Closed | SlcanError::Io { .. } => ErrorKind::Disconnected,
             SlcanError::Config(_) => ErrorKind::Configuration,
         }
@@ -495,26 +507,48 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> RlgSource for SlcanRlg<S> {
             self.connect().await?;
         }
         // Frames of other ids or garbage keep the line busy: give up on them after 4× the
-        // receive timeout of wall time.
-        let deadline = Instant::now() + self.receive_timeout * 4;
+        // receive timeout of wall time, saying what the line carried instead.
+        let start = Instant::now();
+        let deadline = start + self.receive_timeout * 4;
+        let before = self.decoder.stats();
+        let mut lines = 0u64;
         loop {
             let tok = self.read_token(deadline).await?;
             match tok {
-                None => return Err(SlcanError::NoFrame(self.receive_timeout).into()),
-                Some(Token::Bel) | Some(Token::TooLong) => self.decoder.note_decode_error(),
-                Some(Token::Line(l)) => match parse_incoming(&l) {
-                    // The dongle's own `Z1` timestamp has 1 ms resolution and wraps each
-                    // minute: no use at 1 kHz. The sample time comes from the RLG's sequence
-                    // number (the decoder's clock); the receive time goes to the raw log.
-                    Ok(Incoming::Frame(f, _ts)) => {
-                        let t = self.t0.elapsed().as_secs_f64();
-                        if let Some(s) = self.decoder.push(&f, t)? {
-                            return Ok(Some(s));
-                        }
+                None if lines == 0 => return Err(SlcanError::NoFrame(self.receive_timeout).into()),
+                None => {
+                    let now = self.decoder.stats();
+                    return Err(SlcanError::NoUsableFrame {
+                        wall: start.elapsed(),
+                        lines,
+                        ignored: now.ignored - before.ignored,
+                        repeated: (now.duplicates + now.out_of_order)
+                            - (before.duplicates + before.out_of_order),
+                        undecodable: now.decode_errors - before.decode_errors,
                     }
-                    Ok(_) => {}
-                    Err(_) => self.decoder.note_decode_error(),
-                },
+                    .into());
+                }
+                Some(Token::Bel) | Some(Token::TooLong) => {
+                    lines += 1;
+                    self.decoder.note_decode_error();
+                }
+                Some(Token::Line(l)) => {
+                    lines += 1;
+                    match parse_incoming(&l) {
+                        // The dongle's own `Z1` timestamp has 1 ms resolution and wraps each
+                        // minute: no use at 1 kHz. The sample time comes from the RLG's
+                        // sequence number (the decoder's clock); the receive time goes to the
+                        // raw log.
+                        Ok(Incoming::Frame(f, _ts)) => {
+                            let t = self.t0.elapsed().as_secs_f64();
+                            if let Some(s) = self.decoder.push(&f, t)? {
+                                return Ok(Some(s));
+                            }
+                        }
+                        Ok(_) => {}
+                        Err(_) => self.decoder.note_decode_error(),
+                    }
+                }
             }
         }
     }
@@ -576,6 +610,83 @@ mod tests {
         );
         assert_eq!(parse_command(b"S6"), Ok(Command::Bitrate(6)));
         assert!(parse_command(b"S9").is_err());
+    }
+
+    /// A dongle that answers the opening commands and then streams only frames of another
+    /// id: the adapter gives up after 4× the receive timeout with an error that says the line
+    /// was busy and with what, not that it was silent (and a silent one says so).
+    #[tokio::test]
+    async fn a_busy_line_without_our_frames_is_not_called_silence() {
+        async fn dongle(mut end: tokio::io::DuplexStream, other_ids: bool) {
+            let mut buf = [0u8; 256];
+            let mut splitter = LineSplitter::default();
+            let mut open = false;
+            let mut seq = 0u64;
+            let other = FrameLayout {
+                can_id: 0x102,
+                ..FrameLayout::default_virtual()
+            };
+            loop {
+                let ready = tokio::time::timeout(Duration::from_millis(2), end.read(&mut buf));
+                if let Ok(r) = ready.await {
+                    let Ok(n @ 1..) = r else { return };
+                    let mut toks = Vec::new();
+                    splitter.push(&buf[..n], &mut toks);
+                    for t in toks {
+                        let reply: &[u8] = match t {
+                            Token::Line(l) => match parse_command(&l) {
+                                Ok(Command::Version) => b"V1013\r",
+                                Ok(Command::Serial) => b"NT001\r",
+                                Ok(Command::Open) => {
+                                    open = true;
+                                    b"\r"
+                                }
+                                _ => b"\r",
+                            },
+                            _ => b"\x07",
+                        };
+                        if end.write_all(reply).await.is_err() {
+                            return;
+                        }
+                    }
+                } else if open && other_ids {
+                    seq += 1;
+                    let f = other.encode(seq, seq, 0, 0.0);
+                    if end
+                        .write_all(encode_frame(&f, None).as_bytes())
+                        .await
+                        .is_err()
+                    {
+                        return;
+                    }
+                }
+            }
+        }
+        for other_ids in [true, false] {
+            let (ours, theirs) = tokio::io::duplex(4096);
+            let peer = tokio::spawn(dongle(theirs, other_ids));
+            let mut rlg = SlcanRlg::from_stream(
+                ours,
+                "duplex",
+                FrameLayout::default_virtual(),
+                1e-3,
+                6,
+                Duration::from_millis(50),
+                SyncMode::Latched,
+            );
+            let err = rlg.next_sample().await.expect_err("no frame of ours");
+            assert_eq!(err.kind(), ErrorKind::Timeout);
+            let err = err.downcast_ref::<SlcanError>().expect("an SlcanError");
+            match (other_ids, err) {
+                (true, SlcanError::NoUsableFrame { lines, ignored, .. }) => {
+                    assert!(*lines > 10 && ignored == lines, "{err}");
+                    assert!(err.to_string().contains("of other ids"), "{err}");
+                }
+                (false, SlcanError::NoFrame(d)) => assert_eq!(*d, Duration::from_millis(50)),
+                _ => panic!("other ids {other_ids}: {err}"),
+            }
+            peer.abort();
+        }
     }
 
     #[test]
