@@ -118,5 +118,36 @@ fn bench_procedure(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench, bench_procedure);
+/// The whole Allan curve (57 τ, 10 to the decade, to T/3) and its fit of a 1-h, 1 kHz
+/// residual (3.6 M samples): issue 14's "well under 1 s".
+fn bench_allan(c: &mut Criterion) {
+    use northbench::allan::{allan_curve, fit_terms, tau_grid, AngleSeries, NoiseType};
+    let n = 3_600_000;
+    let mut x = Vec::with_capacity(n + 1);
+    let (mut a, mut state) = (0.0f64, 1u64);
+    x.push(a);
+    for _ in 0..n {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        a += ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 1e-8;
+        x.push(a);
+    }
+    let series = [AngleSeries {
+        tau0_s: 1e-3,
+        angle_rad: x,
+    }];
+    let grid = tau_grid(n, 10);
+    let mut g = c.benchmark_group("allan");
+    g.sample_size(10);
+    g.bench_function("curve_and_fit_1h_1khz", |b| {
+        b.iter(|| {
+            let pts = allan_curve(black_box(&series), &grid, |_| NoiseType::WhiteRate);
+            black_box(fit_terms(&pts))
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench, bench_procedure, bench_allan);
 criterion_main!(benches);

@@ -16,13 +16,14 @@
 //! | physics | [`model`]: constants, conventions, [`Direction`], the encoder error, the bench physics |
 //! | interchange | [`session`]: the session directory format, [`SampleSource`] |
 //! | producers and solvers | [`simulate`] · [`solve`](mod@solve) (neither uses the other) |
-//! | calibration | [`calibration`]: encoder periodic error from CW + CCW runs · [`characterization`]: DUT files (an RLG's noise terms) |
+//! | calibration | [`calibration`]: encoder periodic error from CW + CCW runs · [`allan`]: the Allan deviation and noise terms of an RLG · [`characterization`]: DUT files (an RLG's noise terms) |
 //! | hardware and figures | [`device`]: adapters, mocks, virtual servers · [`reproduce`]: the paper's figures |
 //! | procedures | [`procedure`]: profiles, runs, records, reports |
 //! | command line | [`cli`]: one file per subcommand, the exit codes |
 
 #![warn(unreachable_pub)]
 
+pub mod allan;
 pub mod calibration;
 pub mod characterization;
 pub mod cli;

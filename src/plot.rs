@@ -112,6 +112,116 @@ pub(crate) fn line_chart_svg(
     Ok(out)
 }
 
+/// A shaded band between two curves: `(x, low, high)` points.
+pub(crate) struct Band {
+    pub(crate) name: String,
+    pub(crate) points: Vec<(f64, f64, f64)>,
+}
+
+/// Render a chart with logarithmic axes (both), with shaded bands under the series, to an
+/// SVG string. Non-positive values are left out.
+pub(crate) fn log_log_chart_svg(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    bands: &[Band],
+    series: &[Series],
+) -> Result<String, String> {
+    let ok = |v: f64| v.is_finite() && v > 0.0;
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    let mut take = |x: f64, y: f64| {
+        if ok(x) && ok(y) {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+    };
+    for b in bands {
+        for &(x, lo, hi) in &b.points {
+            take(x, lo);
+            take(x, hi);
+        }
+    }
+    for s in series {
+        for &(x, y) in &s.points {
+            take(x, y);
+        }
+    }
+    if x0 > x1 {
+        return Err(format!("{title}: nothing to plot"));
+    }
+    let (x0, x1) = (x0 / 1.3, x1 * 1.3);
+    let (y0, y1) = (y0 / 1.5, y1 * 1.5);
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (760, 520)).into_drawing_area();
+        let e = |e: DrawingAreaErrorKind<_>| format!("{title}: {e}");
+        root.fill(&WHITE).map_err(e)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(72)
+            .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .x_label_formatter(&|v| format!("{v:.0e}"))
+            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .draw()
+            .map_err(e)?;
+        for (i, b) in bands.iter().enumerate() {
+            let colour = COLOURS[i % COLOURS.len()];
+            let pts: Vec<_> = b
+                .points
+                .iter()
+                .copied()
+                .filter(|&(x, lo, hi)| ok(x) && ok(lo) && ok(hi))
+                .collect();
+            let outline: Vec<(f64, f64)> = pts
+                .iter()
+                .map(|&(x, lo, _)| (x, lo))
+                .chain(pts.iter().rev().map(|&(x, _, hi)| (x, hi)))
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(outline, colour.mix(0.18))))
+                .map_err(e)?
+                .label(b.name.clone())
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 18, y + 5)], colour.mix(0.3).filled())
+                });
+        }
+        for (i, s) in series.iter().enumerate() {
+            let colour = COLOURS[i % COLOURS.len()];
+            let pts = s.points.iter().copied().filter(|&(x, y)| ok(x) && ok(y));
+            let anno = if s.markers {
+                chart
+                    .draw_series(pts.map(|p| Circle::new(p, 3, colour.filled())))
+                    .map_err(e)?
+            } else {
+                chart
+                    .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
+                    .map_err(e)?
+            };
+            anno.label(s.name.clone()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+            });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+        root.present().map_err(e)?;
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -134,5 +244,35 @@ mod tests {
             "{s}"
         );
         assert!(line_chart_svg("empty", "x", "y", &[]).is_err());
+    }
+
+    #[test]
+    fn log_log_charts_draw_bands_and_leave_out_non_positive_values() {
+        let s = log_log_chart_svg(
+            "allan",
+            "tau (s)",
+            "sigma (deg/h)",
+            &[Band {
+                name: "band".into(),
+                points: vec![(0.01, 1.0, 2.0), (1.0, 0.1, 0.2), (10.0, -1.0, 0.1)],
+            }],
+            &[Series::line(
+                "curve",
+                vec![(0.01, 1.4), (1.0, 0.14), (0.0, 5.0)],
+            )],
+        )
+        .unwrap();
+        assert!(
+            s.contains("<polygon") && s.contains("\ncurve\n") && s.contains("tau (s)"),
+            "{s}"
+        );
+        assert!(log_log_chart_svg(
+            "none",
+            "x",
+            "y",
+            &[],
+            &[Series::line("z", vec![(0.0, 1.0)])]
+        )
+        .is_err());
     }
 }

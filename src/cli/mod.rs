@@ -1,6 +1,7 @@
 //! The `northbench` command line: one file per subcommand, the exit codes in `exit`
 //! ([`ExitStatus`]), the Ctrl-C handler (which owns the stop token) in `stop_handler`.
 
+mod allan;
 mod calibrate;
 mod check;
 mod device_command;
@@ -56,6 +57,9 @@ pub enum Command {
     Check(CheckArgs),
     /// Re-process a recorded procedure (its sessions and profile) into a new record.
     Replay(replay::ReplayArgs),
+    /// The Allan deviation of the RLG's residual rate and its noise terms (Q, N, B, K, R),
+    /// from static or rotating sessions of one gyro.
+    Allan(allan::AllanArgs),
     /// Regenerate the paper's Fig. 2, a Table 1 analogue and a Fig. 3 calibration curve from
     /// the simulator (CSV + SVG).
     Reproduce(reproduce::ReproduceArgs),
@@ -72,12 +76,14 @@ pub enum CliError {
     Io(String),
     #[error("{0}")]
     Procedure(#[from] ProcedureError),
+    #[error("{0}")]
+    Allan(#[from] crate::allan::AllanError),
 }
 
 impl CliError {
     pub fn exit_status(&self) -> ExitStatus {
         match self {
-            CliError::Input(_) | CliError::Solve(_) => ExitStatus::BadInput,
+            CliError::Input(_) | CliError::Solve(_) | CliError::Allan(_) => ExitStatus::BadInput,
             CliError::Io(_) => ExitStatus::Device,
             CliError::Procedure(p) => match p {
                 ProcedureError::Input(_) | ProcedureError::Solve(_) => ExitStatus::BadInput,
@@ -126,5 +132,6 @@ pub fn run(cli: Cli) -> Result<ExitStatus, CliError> {
         Command::Virtual(a) => Ok(virtual_cmd::run_virtual(&a)),
         Command::Check(a) => Ok(check::run_check(&a)),
         Command::Replay(a) => replay::replay_cmd(a),
+        Command::Allan(a) => allan::allan_cmd(a),
     }
 }

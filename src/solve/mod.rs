@@ -76,6 +76,7 @@ pub use outliers::{
     RepairedIter, Scanning, ScanningIter, BLOCK_ROWS, JITTER_LIMIT_PERIODS, MAX_REPAIRS,
     OUTLIER_THRESHOLD_SIGMA,
 };
+pub(crate) use preprocess::{Preprocessor, Setup, PULSES_UNKNOWN};
 pub use solution::{
     HarmonicEstimate, NoiseLevels, NoiseSource, SessionResult, Solution, TiltCompensation,
 };
