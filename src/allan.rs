@@ -24,7 +24,7 @@ pub use fit::{fit_terms, Coefficients, NoiseTerms};
 pub use residual::{session_residual, ResidualError, SessionResidual, MAX_POINTS};
 
 use crate::model::S_PER_H;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// τ points per decade of the curve.
 pub const POINTS_PER_DECADE: usize = 10;
@@ -35,7 +35,7 @@ fn deg_per_h(rad_per_s: f64) -> f64 {
 }
 
 /// What one session contributed.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SessionSummary {
     pub name: String,
     pub increments: u64,
@@ -51,7 +51,7 @@ pub struct SessionSummary {
 }
 
 /// The curve and the fit, as `allan --json` prints them.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AllanReport {
     pub sessions: Vec<SessionSummary>,
     /// τ, s.
@@ -73,7 +73,7 @@ pub struct AllanReport {
 }
 
 /// The fitted terms with the fit's quality.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FitReport {
     #[serde(flatten)]
     pub terms: NoiseTerms,

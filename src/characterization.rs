@@ -62,7 +62,8 @@ pub struct DutNoise {
     pub rate_random_walk_deg_per_h_per_sqrt_h: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rate_random_walk_sigma_deg_per_h_per_sqrt_h: Option<f64>,
-    /// Angle quantization Q, arcsec.
+    /// Angle quantization Q (the IEEE 952 coefficient: σ(τ) = √3·Q/τ; a counter of pulse
+    /// weight q alone gives q/√12), arcsec.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quantization_arcsec: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -144,6 +145,56 @@ impl DutFile {
         Ok(())
     }
 
+    /// The DUT file of a characterization: `serial`, when, the record it came from, and the
+    /// fitted terms (`None` when the fit did not resolve N, which a DUT file must carry).
+    pub fn from_terms(
+        serial: &str,
+        characterized_utc: &str,
+        session: &str,
+        t: &crate::allan::NoiseTerms,
+    ) -> Option<Self> {
+        Some(DutFile {
+            dut: DutIdentity {
+                serial: serial.to_owned(),
+                characterized_utc: Some(characterized_utc.to_owned()),
+                session: Some(session.to_owned()),
+                note: Some("written by northbench (gyro characterization)".into()),
+            },
+            noise: DutNoise {
+                arw_deg_per_sqrt_h: t.arw_deg_per_sqrt_h?,
+                arw_sigma_deg_per_sqrt_h: t.arw_sigma_deg_per_sqrt_h,
+                bias_instability_deg_per_h: t.bias_instability_deg_per_h,
+                bias_instability_sigma_deg_per_h: t.bias_instability_sigma_deg_per_h,
+                rate_random_walk_deg_per_h_per_sqrt_h: t.rate_random_walk_deg_per_h_per_sqrt_h,
+                rate_random_walk_sigma_deg_per_h_per_sqrt_h: t
+                    .rate_random_walk_sigma_deg_per_h_per_sqrt_h,
+                quantization_arcsec: t.quantization_arcsec,
+                quantization_sigma_arcsec: t.quantization_sigma_arcsec,
+            },
+        })
+    }
+
+    /// Write as TOML with a comment header (refuses to overwrite an existing file); the
+    /// file reads back with [`DutFile::read`].
+    pub fn write_new(&self, path: &Path) -> Result<(), InputError> {
+        let body = toml::to_string_pretty(self)
+            .map_err(|e| InputError::file(path, format!("cannot encode: {e}")))?;
+        let text = format!(
+            "# DUT characterization: the noise terms of one RLG from the Allan deviation of its\n\
+             # residual rate (IEEE 952). Units in the key names; each _sigma is a 1σ. A term the\n\
+             # data did not resolve is left out. An acceptance profile names this file as\n\
+             # procedure.dut_file; its solves then use this ARW. Written by northbench.\n\n{body}"
+        );
+        use std::io::Write as _;
+        let mut file = std::fs::File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|e| InputError::file(path, format!("cannot create (exists already?): {e}")))?;
+        file.write_all(text.as_bytes())
+            .map_err(|e| InputError::file(path, format!("cannot write: {e}")))
+    }
+
     /// What a session recorded with this DUT carries (`[characterization]`); `file` names the
     /// copy the record holds.
     pub fn session_meta(&self, file: &str) -> CharacterizationMeta {
@@ -179,6 +230,28 @@ mod tests {
         assert_eq!(m.arw_sigma_deg_per_sqrt_h, Some(0.00001));
         assert_eq!(m.dut_serial, "SN-1042");
         assert_eq!(m.file, "applied-dut.toml");
+    }
+
+    /// A characterization's terms make a file that reads back the same; an unresolved N
+    /// makes none.
+    #[test]
+    fn a_written_dut_file_reads_back() {
+        let terms = crate::allan::NoiseTerms {
+            arw_deg_per_sqrt_h: Some(0.0031),
+            arw_sigma_deg_per_sqrt_h: Some(0.0002),
+            quantization_arcsec: Some(0.1345),
+            quantization_sigma_arcsec: Some(0.004),
+            ..Default::default()
+        };
+        let f = DutFile::from_terms("SN-7", "2026-12-17T10:00:00Z", "records/char-7", &terms)
+            .expect("N resolved");
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("dut.toml");
+        f.write_new(&p).unwrap();
+        assert_eq!(DutFile::read(&p).unwrap(), f);
+        assert!(f.write_new(&p).is_err(), "never overwrites");
+        let none = crate::allan::NoiseTerms::default();
+        assert!(DutFile::from_terms("SN-7", "t", "s", &none).is_none());
     }
 
     #[test]

@@ -24,6 +24,7 @@ const MEANT_FOR: &[(&str, &[&str])] = &[
             "ci-smoke.toml",
             "acceptance.toml",
             "turntable-calibration.toml",
+            "gyro-characterization.toml",
         ],
     ),
     // The sim devices on a bench that is not level, with the base's inclinometer.
@@ -92,6 +93,8 @@ fn run_profile(devices: Option<&Path>, profile: &str, out: &Path) -> std::proces
     if let Some(d) = devices {
         c.args(["--devices", d.to_str().unwrap()]);
     }
+    // Every run names its DUT, as a technician does (a characterization needs it).
+    c.args(["--dut", "SN-SHIPPED-FILES"]);
     c.args(["--out", out.to_str().unwrap(), "--non-interactive"])
         .output()
         .unwrap()

@@ -27,7 +27,7 @@ impl AngleSeries {
 
 /// The noise type a point's degrees of freedom are computed for (the power-law types of
 /// the rate: the IEEE 952 terms they come from in brackets).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum NoiseType {
     /// White angle noise (quantization).

@@ -15,7 +15,7 @@ use nalgebra::{DMatrix, DVector};
 
 /// The fitted terms, in the units of their names; `None` when the data does not resolve
 /// the term (fitted to zero). Each value has its 1σ.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NoiseTerms {
     /// Angle quantization coefficient Q (white angle noise: 3Q²/τ²), arcsec. A counter of
     /// pulse weight q alone gives q/√12.

@@ -86,7 +86,9 @@ impl CliError {
             CliError::Input(_) | CliError::Solve(_) | CliError::Allan(_) => ExitStatus::BadInput,
             CliError::Io(_) => ExitStatus::Device,
             CliError::Procedure(p) => match p {
-                ProcedureError::Input(_) | ProcedureError::Solve(_) => ExitStatus::BadInput,
+                ProcedureError::Input(_) | ProcedureError::Solve(_) | ProcedureError::Allan(_) => {
+                    ExitStatus::BadInput
+                }
                 _ => ExitStatus::Device,
             },
         }

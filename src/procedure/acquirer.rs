@@ -154,6 +154,9 @@ pub enum ProcedureError {
     /// A session could not be solved.
     #[error("{0}")]
     Solve(#[from] crate::solve::SolveError),
+    /// The runs' Allan curve could not be formed (a gyro characterization).
+    #[error("{0}")]
+    Allan(#[from] crate::allan::AllanError),
 }
 
 impl ProcedureError {

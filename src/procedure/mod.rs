@@ -5,13 +5,14 @@
 //!
 //! Map: [`profile`] the profile schema · `acquirer` the [`Acquirer`] trait and the run plan ·
 //! `sim_acquirer`, `replay_acquirer`, `device_acquirer` its three implementations (the
-//! embedded simulator, a recorded procedure, a device file) · `run` [`run_procedure`] ·
+//! embedded simulator, a recorded procedure, a device file) · `run` [`run_procedure`] · `characterize` a gyro characterization's evaluation ·
 //! `progress` the progress bar and live estimate · [`integrity`] the session checks ·
 //! [`record`] `record.json` (its format, read back for a replay) · [`journal`] the record
 //! while the procedure runs (written at every step, closed by the emergency stop) ·
 //! [`report`] `report.html`.
 
 mod acquirer;
+mod characterize;
 mod device_acquirer;
 pub mod integrity;
 pub mod journal;

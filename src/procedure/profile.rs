@@ -63,6 +63,9 @@ pub enum ProcedureKind {
     Acceptance,
     /// Turntable encoder calibration: writes a calibration file.
     TurntableCalibration,
+    /// RLG characterization: the Allan deviation of its runs pooled, the noise terms fitted,
+    /// a DUT characterization file (`dut.toml`) written.
+    GyroCharacterization,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -187,6 +190,12 @@ pub struct LimitsSection {
     /// Calibration: 1σ of the first-harmonic coefficients, arcsec.
     #[serde(default)]
     pub first_harmonic_sigma_arcsec: Option<Limit>,
+    /// Gyro characterization: the fitted angle random walk N, °/√h.
+    #[serde(default)]
+    pub arw_deg_per_sqrt_h: Option<Limit>,
+    /// Gyro characterization: the fitted bias instability B, °/h.
+    #[serde(default)]
+    pub bias_instability_deg_per_h: Option<Limit>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -263,6 +272,11 @@ impl Profile {
                 "limits.first_harmonic_sigma_arcsec",
                 self.limits.first_harmonic_sigma_arcsec,
             ),
+            ("limits.arw_deg_per_sqrt_h", self.limits.arw_deg_per_sqrt_h),
+            (
+                "limits.bias_instability_deg_per_h",
+                self.limits.bias_instability_deg_per_h,
+            ),
         ];
         for (key, lim) in limits {
             if let Some(l) = lim {
@@ -323,6 +337,24 @@ impl Profile {
                 )?;
                 if r.directions != DirectionScheme::Alternate || r.count < 2 {
                     return Err(InputError::key(path, "runs.directions", "calibration needs runs in both directions: directions = \"alternate\" and count ≥ 2"));
+                }
+            }
+            ProcedureKind::GyroCharacterization => {
+                // τ reaches T/3: shorter runs leave the walk under the quantization.
+                check_range(
+                    path,
+                    "runs.duration_s",
+                    r.duration_s,
+                    60.0,
+                    7.0 * 86400.0,
+                    "s",
+                )?;
+                if self.procedure.dut_file.is_some() {
+                    return Err(InputError::key(
+                        path,
+                        "procedure.dut_file",
+                        "a gyro characterization writes the DUT file; it cannot use one",
+                    ));
                 }
             }
         }

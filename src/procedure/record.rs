@@ -32,6 +32,8 @@ pub const APPLIED_CALIBRATION_COPY: &str = "applied-calibration.toml";
 pub const APPLIED_DUT_COPY: &str = "applied-dut.toml";
 /// The calibration a turntable-calibration procedure writes.
 pub const WRITTEN_CALIBRATION: &str = "calibration.toml";
+/// The DUT characterization file a gyro characterization writes into its record folder.
+pub const WRITTEN_DUT: &str = "dut.toml";
 /// The `record_format` this version writes and reads. 2: self-contained records (copies with
 /// hashes, relative paths, interrupted runs listed).
 pub const RECORD_FORMAT: u32 = 2;
@@ -382,6 +384,15 @@ pub struct TestRecord {
     pub written_calibration_sha256: Option<String>,
     /// Calibration procedures: the encoder error estimated (what that file holds).
     pub calibration: Option<EncoderError>,
+    /// Gyro characterizations: the DUT file written ([`WRITTEN_DUT`]), relative, and its hash.
+    #[serde(default)]
+    pub written_dut_file: Option<String>,
+    #[serde(default)]
+    pub written_dut_sha256: Option<String>,
+    /// Gyro characterizations: the Allan deviation of the runs pooled and its fitted terms
+    /// (also `allan.csv`, `allan.svg` in the record folder).
+    #[serde(default)]
+    pub allan: Option<crate::allan::AllanReport>,
     /// Why the procedure ended early (ABORTED or ERROR).
     pub error: Option<String>,
 }
@@ -415,6 +426,9 @@ impl TestRecord {
             written_calibration_file: None,
             written_calibration_sha256: None,
             calibration: None,
+            written_dut_file: None,
+            written_dut_sha256: None,
+            allan: None,
             error: None,
         }
     }

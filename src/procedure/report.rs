@@ -196,6 +196,66 @@ pub fn render(rec: &TestRecord) -> String {
             h.push_str(&svg);
         }
     }
+    if let Some(allan) = &rec.allan {
+        if let Ok(svg) = allan.to_svg("Allan deviation of the residual rate") {
+            h.push_str("<h2>Allan deviation</h2><p>How the gyro's residual rate averages down with the averaging time τ: slope −1 is the counter's quantization Q, −½ the angle random walk N (read N as σ at τ = 1 h, in °/h), a flat floor the bias instability B (at 0.664·B), +½ rate random walk K. The band is each point's 68 % interval; the straight lines are the fitted terms.</p>");
+            h.push_str(&svg);
+        }
+        if let Some(f) = &allan.fit {
+            let t = &f.terms;
+            let row = |name: &str, v: Option<f64>, s: Option<f64>, unit: &str| match (v, s) {
+                (Some(v), Some(s)) => format!(
+                    "<tr><td>{}</td><td>{v:.6} ± {s:.6}</td><td>{}</td></tr>",
+                    esc(name),
+                    esc(unit)
+                ),
+                _ => format!(
+                    "<tr><td>{}</td><td>not resolved by the data</td><td>{}</td></tr>",
+                    esc(name),
+                    esc(unit)
+                ),
+            };
+            h.push_str("<table><tr><th>term</th><th>value ± 1σ</th><th>unit</th></tr>");
+            h.push_str(&row(
+                "quantization Q",
+                t.quantization_arcsec,
+                t.quantization_sigma_arcsec,
+                "″",
+            ));
+            h.push_str(&row(
+                "angle random walk N",
+                t.arw_deg_per_sqrt_h,
+                t.arw_sigma_deg_per_sqrt_h,
+                "°/√h",
+            ));
+            h.push_str(&row(
+                "bias instability B",
+                t.bias_instability_deg_per_h,
+                t.bias_instability_sigma_deg_per_h,
+                "°/h",
+            ));
+            h.push_str(&row(
+                "rate random walk K",
+                t.rate_random_walk_deg_per_h_per_sqrt_h,
+                t.rate_random_walk_sigma_deg_per_h_per_sqrt_h,
+                "°/h/√h",
+            ));
+            h.push_str(&row(
+                "rate ramp R",
+                t.rate_ramp_deg_per_h2,
+                t.rate_ramp_sigma_deg_per_h2,
+                "°/h²",
+            ));
+            h.push_str("</table>");
+        }
+        if let Some(f) = &rec.written_dut_file {
+            h.push_str(&format!(
+                "<p>DUT characterization file written: <code>{}</code> (SHA-256 {}).</p>",
+                esc(f),
+                esc(rec.written_dut_sha256.as_deref().unwrap_or(""))
+            ));
+        }
+    }
     h.push_str("<h2>Measurements</h2><table><tr><th>phase</th><th>measurement</th><th>value</th><th>unit</th><th>limit |x| ≤</th><th>marginal</th><th>outcome</th></tr>");
     for p in &rec.phases {
         for m in &p.measurements {

@@ -95,6 +95,19 @@ pub(crate) fn run_procedure_applying(
         )
         .into());
     }
+    if profile.procedure.kind == ProcedureKind::GyroCharacterization
+        && ctx
+            .dut_serial
+            .as_deref()
+            .is_none_or(|s| s.trim().is_empty())
+    {
+        return Err(InputError::key(
+            &ctx.profile_path,
+            "procedure.kind",
+            "a gyro characterization writes the DUT file of one RLG: give its serial with --dut",
+        )
+        .into());
+    }
     if let Some(lat) = acquirer.latitude_deg() {
         if (lat - profile.site.latitude_deg).abs() > 1e-6 {
             return Err(InputError::key(
@@ -432,6 +445,10 @@ impl Steps<'_> {
                     }
                 }
                 rec.calibration = Some(cal.encoder_error);
+            }
+            ProcedureKind::GyroCharacterization => {
+                let dirs: Vec<PathBuf> = runs.iter().map(|(_, d, _)| d.clone()).collect();
+                super::characterize::evaluate(profile, &dirs, calibration, out, rec, &mut summary)?;
             }
         }
         summary.finish();
