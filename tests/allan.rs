@@ -215,6 +215,7 @@ fn a_gauss_markov_bias_gives_its_exact_allan_variance() {
         })
         .collect();
     let r = report_of(&sessions);
+    eprintln!("Gauss–Markov fit: {:?}", r.fit);
     let dt: f64 = 1e-3;
     let sigma = sigma_dph.to_radians() / 3600.0;
     let n = northbench::model::arw_rad_per_sqrt_s(n_arw);

@@ -76,7 +76,11 @@ fn a_characterization_writes_a_dut_file_that_an_acceptance_uses() {
         )
         .replace("count = 2", "count = 8")
         .replace("directions = \"alternate\"", "directions = \"cw\"")
-        .replace("joint_bidirectional = true", "");
+        .replace("joint_bidirectional = true", "")
+        .replace(
+            "[limits]",
+            "[limits]\narw_vs_dut_ratio_error = { max = 1.0 }",
+        );
     let acc_path = tmp.path().join("acceptance-with-dut.toml");
     std::fs::write(&acc_path, acc).unwrap();
     let acc_dir = tmp.path().join("acc");
@@ -98,6 +102,24 @@ fn a_characterization_writes_a_dut_file_that_an_acceptance_uses() {
         assert!((r["arw_deg_per_sqrt_h"].as_f64().unwrap() / n - 1.0).abs() < 1e-12);
         sq += r["error_arcsec"].as_f64().unwrap().powi(2);
         sig += r["azimuth_sigma_arcsec"].as_f64().unwrap();
+    }
+    // Each run's own ARW estimate against the DUT file's, judged.
+    let checks: Vec<&serde_json::Value> = rec["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|p| p["measurements"].as_array().unwrap())
+        .filter(|m| {
+            m["name"]
+                .as_str()
+                .unwrap()
+                .contains("estimated ARW / DUT file's")
+        })
+        .collect();
+    assert_eq!(checks.len(), 8, "{rec:#}");
+    for m in &checks {
+        eprintln!("{}: {} {}", m["name"], m["value"], m["outcome"]);
+        assert!(m["value"].as_f64().is_some_and(f64::is_finite), "{m}");
     }
     let ratio = (sq / 8.0).sqrt() / (sig / 8.0);
     eprintln!("acceptance with the DUT's N: RMS error / mean σ = {ratio:.2}");

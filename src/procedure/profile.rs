@@ -196,6 +196,10 @@ pub struct LimitsSection {
     /// Gyro characterization: the fitted bias instability B, °/h.
     #[serde(default)]
     pub bias_instability_deg_per_h: Option<Limit>,
+    /// With a `dut_file`: |ARW estimated from the run alone / the DUT file's N − 1|, per run
+    /// (the gyro still the one characterized).
+    #[serde(default)]
+    pub arw_vs_dut_ratio_error: Option<Limit>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -277,6 +281,10 @@ impl Profile {
                 "limits.bias_instability_deg_per_h",
                 self.limits.bias_instability_deg_per_h,
             ),
+            (
+                "limits.arw_vs_dut_ratio_error",
+                self.limits.arw_vs_dut_ratio_error,
+            ),
         ];
         for (key, lim) in limits {
             if let Some(l) = lim {
@@ -300,6 +308,13 @@ impl Profile {
                     }
                 }
             }
+        }
+        if self.limits.arw_vs_dut_ratio_error.is_some() && self.procedure.dut_file.is_none() {
+            return Err(InputError::key(
+                path,
+                "limits.arw_vs_dut_ratio_error",
+                "compares each run's ARW with the DUT file's: name one as procedure.dut_file",
+            ));
         }
         match self.procedure.kind {
             ProcedureKind::Acceptance => {

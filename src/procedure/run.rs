@@ -457,6 +457,20 @@ impl Steps<'_> {
     }
 }
 
+/// The ARW a run's session gives on its own (°/√h): solved as if neither a DUT file nor the
+/// session stated one; NaN when the solve falls back to none (too few samples).
+fn estimated_arw(dir: &Path, opts: &SolveOptions) -> Result<f64, ProcedureError> {
+    let mut input = SessionInput::open(dir)?;
+    input.meta.characterization = None;
+    input.meta.rlg.angle_random_walk_deg_per_sqrt_h = None;
+    let sol = solve(&[input], opts)?;
+    Ok(sol
+        .sessions
+        .first()
+        .filter(|s| s.noise.source == crate::solve::NoiseSource::Estimated)
+        .map_or(f64::NAN, |s| s.noise.arw_deg_per_sqrt_h))
+}
+
 /// A run's session as solved: gross outliers repaired (none for a clean one).
 type SolvedInput = SessionInput<Repaired<SessionSamples>>;
 
@@ -589,6 +603,28 @@ impl Steps<'_> {
             phase.measurements.push(Measurement::judged(
                 format!("run {} earth amplitude ratio error", plan.index + 1),
                 sol.earth_amplitude_ratio - 1.0,
+                "1",
+                lim,
+            ));
+        }
+        if let (Some(lim), Some(dut)) = (
+            &profile.limits.arw_vs_dut_ratio_error,
+            &self.stamp.characterization,
+        ) {
+            let estimated = estimated_arw(&dir, &opts).unwrap_or_else(|e| {
+                rec.runs[i]
+                    .warnings
+                    .push(format!("the ARW could not be estimated from the run: {e}"));
+                f64::NAN
+            });
+            tracing::info!(
+                "{}: ARW estimated from the run {estimated:.6} °/√h, the DUT file's {:.6}",
+                phase.name,
+                dut.arw_deg_per_sqrt_h
+            );
+            phase.measurements.push(Measurement::judged(
+                format!("run {} estimated ARW / DUT file's − 1", plan.index + 1),
+                estimated / dut.arw_deg_per_sqrt_h - 1.0,
                 "1",
                 lim,
             ));
