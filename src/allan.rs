@@ -21,7 +21,7 @@ mod residual;
 
 pub use deviation::{allan_curve, tau_grid, AllanPoint, AngleSeries, NoiseType};
 pub use fit::{fit_terms, Coefficients, NoiseTerms};
-pub use residual::{session_residual, ResidualError, SessionResidual, MAX_POINTS};
+pub use residual::{session_residual, ResidualError, SessionResidual, MAX_GAP_PERIODS, MAX_POINTS};
 
 use crate::model::S_PER_H;
 use serde::{Deserialize, Serialize};
@@ -45,7 +45,8 @@ pub struct SessionSummary {
     pub revolutions: f64,
     /// Earth term and bias taken out as one constant (the table turned < 1 revolution).
     pub static_table: bool,
-    /// Grid points without a sample of their own, interpolated.
+    /// Grid points bridged: skipped by a step (dropped frames: the step's pulses spread
+    /// evenly) or ending an interval with unknown pulses (a repaired row: the model's rate).
     pub gap_points: u64,
     pub decimation: usize,
 }
@@ -91,7 +92,7 @@ pub enum AllanError {
     #[error(transparent)]
     Residual(#[from] ResidualError),
     /// Sessions on different grids cannot be pooled.
-    #[error("{a} is sampled every {a_s} s and {b} every {b_s} s: sessions pooled into one curve need one sample period")]
+    #[error("{a}'s grid is {a_s} s and {b}'s {b_s} s (the sample period, times the decimation of a session longer than 2^25 samples): sessions pooled into one curve need one")]
     PeriodsDiffer {
         a: String,
         a_s: f64,

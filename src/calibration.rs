@@ -97,20 +97,14 @@ impl CalibrationFile {
 
     /// Write as TOML with a comment header (refuses to overwrite an existing file).
     pub fn write_new(&self, path: &Path) -> Result<(), InputError> {
-        let body = toml::to_string_pretty(self)
-            .map_err(|e| InputError::file(path, format!("cannot encode: {e}")))?;
-        let text = format!(
-            "# Encoder periodic error f(α), arcsec, measured minus true: α′ = α + f(α).\n\
-             # f(α) = a0 + Σ_k (sin_arcsec·sin kα + cos_arcsec·cos kα). Written by northbench.\n\n{body}"
-        );
-        use std::io::Write as _;
-        let mut file = std::fs::File::options()
-            .write(true)
-            .create_new(true)
-            .open(path)
-            .map_err(|e| InputError::file(path, format!("cannot create (exists already?): {e}")))?;
-        file.write_all(text.as_bytes())
-            .map_err(|e| InputError::file(path, format!("cannot write: {e}")))
+        crate::input::write_new_toml(
+            path,
+            &[
+                "Encoder periodic error f(α), arcsec, measured minus true: α′ = α + f(α).",
+                "f(α) = a0 + Σ_k (sin_arcsec·sin kα + cos_arcsec·cos kα). Written by northbench.",
+            ],
+            self,
+        )
     }
 }
 

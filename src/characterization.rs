@@ -177,22 +177,16 @@ impl DutFile {
     /// Write as TOML with a comment header (refuses to overwrite an existing file); the
     /// file reads back with [`DutFile::read`].
     pub fn write_new(&self, path: &Path) -> Result<(), InputError> {
-        let body = toml::to_string_pretty(self)
-            .map_err(|e| InputError::file(path, format!("cannot encode: {e}")))?;
-        let text = format!(
-            "# DUT characterization: the noise terms of one RLG from the Allan deviation of its\n\
-             # residual rate (IEEE 952). Units in the key names; each _sigma is a 1σ. A term the\n\
-             # data did not resolve is left out. An acceptance profile names this file as\n\
-             # procedure.dut_file; its solves then use this ARW. Written by northbench.\n\n{body}"
-        );
-        use std::io::Write as _;
-        let mut file = std::fs::File::options()
-            .write(true)
-            .create_new(true)
-            .open(path)
-            .map_err(|e| InputError::file(path, format!("cannot create (exists already?): {e}")))?;
-        file.write_all(text.as_bytes())
-            .map_err(|e| InputError::file(path, format!("cannot write: {e}")))
+        crate::input::write_new_toml(
+            path,
+            &[
+                "DUT characterization: the noise terms of one RLG from the Allan deviation of its",
+                "residual rate (IEEE 952). Units in the key names; each _sigma is a 1σ. A term the",
+                "data did not resolve is left out. An acceptance profile names this file as",
+                "procedure.dut_file; its solves then use this ARW. Written by northbench.",
+            ],
+            self,
+        )
     }
 
     /// What a session recorded with this DUT carries (`[characterization]`); `file` names the

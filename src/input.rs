@@ -169,6 +169,28 @@ pub fn read_toml_checked<T: serde::de::DeserializeOwned>(
     Ok(value)
 }
 
+/// Write `value` as TOML under a comment `header` (its lines without the `# `) into a new
+/// file at `path`: an existing file is never overwritten. The inverse of [`read_toml`].
+pub fn write_new_toml<T: serde::Serialize>(
+    path: &Path,
+    header: &[&str],
+    value: &T,
+) -> Result<(), InputError> {
+    let body = toml::to_string_pretty(value)
+        .map_err(|e| InputError::file(path, format!("cannot encode: {e}")))?;
+    let mut text: String = header.iter().map(|l| format!("# {l}\n")).collect();
+    text.push('\n');
+    text.push_str(&body);
+    use std::io::Write as _;
+    let mut file = std::fs::File::options()
+        .write(true)
+        .create_new(true)
+        .open(path)
+        .map_err(|e| InputError::file(path, format!("cannot create (exists already?): {e}")))?;
+    file.write_all(text.as_bytes())
+        .map_err(|e| InputError::file(path, format!("cannot write: {e}")))
+}
+
 /// 1-based line where the TOML document `text` defines the dotted key `a.b.c` (its table
 /// header or its `key = …`), from the parser's spans. When the key itself is absent (a
 /// defaulted field), the line of its deepest ancestor that is there; `None` if not even the

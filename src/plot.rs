@@ -37,6 +37,34 @@ const COLOURS: [RGBColor; 6] = [
     RGBColor(0x8c, 0x56, 0x4b),
 ];
 
+/// Draw each series (markers or a line, the points `keep` accepts) with its legend entry, in
+/// the palette's colours from `first_colour` on.
+fn draw_series<'a, DB, X, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
+    series: &[Series],
+    first_colour: usize,
+    keep: impl Fn(f64, f64) -> bool,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>>
+where
+    DB: DrawingBackend + 'a,
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    for (i, s) in series.iter().enumerate() {
+        let colour = COLOURS[(first_colour + i) % COLOURS.len()];
+        let pts = s.points.iter().copied().filter(|&(x, y)| keep(x, y));
+        let anno = if s.markers {
+            chart.draw_series(pts.map(|p| Circle::new(p, 3, colour.filled())))?
+        } else {
+            chart.draw_series(LineSeries::new(pts, colour.stroke_width(2)))?
+        };
+        anno.label(s.name.clone()).legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+        });
+    }
+    Ok(())
+}
+
 /// Render a chart to an SVG string.
 pub(crate) fn line_chart_svg(
     title: &str,
@@ -81,26 +109,7 @@ pub(crate) fn line_chart_svg(
             .y_desc(y_label)
             .draw()
             .map_err(e)?;
-        for (i, s) in series.iter().enumerate() {
-            let colour = COLOURS[i % COLOURS.len()];
-            let pts = s
-                .points
-                .iter()
-                .copied()
-                .filter(|(x, y)| x.is_finite() && y.is_finite());
-            let anno = if s.markers {
-                chart
-                    .draw_series(pts.map(|p| Circle::new(p, 3, colour.filled())))
-                    .map_err(e)?
-            } else {
-                chart
-                    .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
-                    .map_err(e)?
-            };
-            anno.label(s.name.clone()).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
-            });
-        }
+        draw_series(&mut chart, series, 0, |x, y| x.is_finite() && y.is_finite()).map_err(e)?;
         chart
             .configure_series_labels()
             .background_style(WHITE.mix(0.8))
@@ -194,22 +203,7 @@ pub(crate) fn log_log_chart_svg(
                     Rectangle::new([(x, y - 5), (x + 18, y + 5)], colour.mix(0.3).filled())
                 });
         }
-        for (i, s) in series.iter().enumerate() {
-            let colour = COLOURS[i % COLOURS.len()];
-            let pts = s.points.iter().copied().filter(|&(x, y)| ok(x) && ok(y));
-            let anno = if s.markers {
-                chart
-                    .draw_series(pts.map(|p| Circle::new(p, 3, colour.filled())))
-                    .map_err(e)?
-            } else {
-                chart
-                    .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
-                    .map_err(e)?
-            };
-            anno.label(s.name.clone()).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
-            });
-        }
+        draw_series(&mut chart, series, bands.len(), |x, y| ok(x) && ok(y)).map_err(e)?;
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperRight)

@@ -244,6 +244,28 @@ fn a_gauss_markov_bias_gives_its_exact_allan_variance() {
     assert!(checked >= 25, "{checked}");
 }
 
+/// A static table (no rotation: the Earth term and the bias one constant): the residual is
+/// formed as static, and the fitted N is within 2σ of the truth.
+#[test]
+fn a_static_session_gives_its_arw() {
+    let mut sc = Scenario::default();
+    sc.turntable.rate_dps = 0.0;
+    sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.003;
+    sc.sampling.duration_s = 1800.0;
+    sc.sampling.seed = 300;
+    let samples = simulated(&sc);
+    let r = session_residual("static", &sc.session_meta(), &samples, None).unwrap();
+    assert!(r.static_table, "{} rev", r.revolutions);
+    let report = analyze(&[("static".into(), r)]).unwrap();
+    let f = report.fit.expect("a fit").terms;
+    let (n, ns) = (
+        f.arw_deg_per_sqrt_h.unwrap(),
+        f.arw_sigma_deg_per_sqrt_h.unwrap(),
+    );
+    eprintln!("static: N {n:.6} ± {ns:.6}");
+    assert!((n - 0.003).abs() <= 2.0 * ns, "N {n} ± {ns}");
+}
+
 /// A session folder that is not one is refused with its path, exit 2.
 #[test]
 fn a_missing_session_is_refused_with_its_path() {

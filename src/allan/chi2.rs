@@ -79,11 +79,66 @@ pub(crate) fn chi2_cdf(x: f64, nu: f64) -> f64 {
     gamma_p(0.5 * nu, 0.5 * x)
 }
 
+/// The standard normal's `p` quantile (Acklam's rational approximation, ~1e-9 relative).
+fn normal_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < 0.02425 {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - 0.02425 {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    }
+}
+
+/// Above this many degrees of freedom the quantile is the Wilson–Hilferty approximation
+/// (relative error below 1e-5 there), where the series would need ~8√(ν/2) terms.
+const WILSON_HILFERTY_ABOVE: f64 = 2000.0;
+
 /// The `p` quantile (0 < p < 1) of the χ² distribution with `nu` > 0 degrees of freedom:
-/// bisection on the CDF in log x (60 halvings of a bracket found by doubling), ~1e-12
-/// relative.
+/// bisection on the CDF in log x up to [`WILSON_HILFERTY_ABOVE`] (~1e-12 relative), the
+/// Wilson–Hilferty cube above it.
 pub(crate) fn chi2_quantile(p: f64, nu: f64) -> f64 {
     debug_assert!(p > 0.0 && p < 1.0 && nu > 0.0);
+    if nu > WILSON_HILFERTY_ABOVE {
+        let k = 2.0 / (9.0 * nu);
+        return nu * (1.0 - k + normal_quantile(p) * k.sqrt()).powi(3);
+    }
     let (mut lo, mut hi) = (nu.max(1e-3), nu.max(1e-3));
     while chi2_cdf(lo, nu) > p && lo > 1e-300 {
         lo *= 0.5;
@@ -136,6 +191,15 @@ mod tests {
         }
         // P(Z² ≤ 1) = 0.682689…: the 1σ band.
         assert!((chi2_cdf(1.0, 1.0) - 0.682_689_492_137_086).abs() < 1e-12);
+        // The two regimes meet: the exact quantile just below the switch, Wilson–Hilferty
+        // just above, within 1e-5; and the normal quantile at its table values.
+        for p in [0.1587, 0.8413] {
+            let a = chi2_quantile(p, WILSON_HILFERTY_ABOVE);
+            let b = chi2_quantile(p, WILSON_HILFERTY_ABOVE * (1.0 + 1e-9));
+            assert!((a / b - 1.0).abs() < 1e-5, "{a} {b}");
+        }
+        assert!((normal_quantile(0.975) - 1.959_963_985).abs() < 1e-8);
+        assert!((normal_quantile(0.001) + 3.090_232_306).abs() < 1e-8);
         // Fractional ν lies between its neighbours.
         let (a, b, c) = (
             chi2_quantile(0.8, 3.0),

@@ -42,8 +42,9 @@ pub enum NoiseType {
 
 impl NoiseType {
     /// Equivalent degrees of freedom of the overlapping Allan variance at `m` from `n_phase`
-    /// angle points (the simple approximations of Howe, Allan and Barnes (1981) as tabled in
-    /// NIST SP 1065, Table 5).
+    /// angle points (the simple approximations of Howe, Allan and Barnes (1981), NIST SP 1065
+    /// Table 5; flicker rate at m = 1 as 2(n−2)²/(2.3n−4.9), the form that grows with n as
+    /// the others do).
     pub fn edf(self, n_phase: usize, m: usize) -> f64 {
         let n = n_phase as f64;
         let m = m as f64;
@@ -53,7 +54,7 @@ impl NoiseType {
                 (3.0 * (n - 1.0) / (2.0 * m) - 2.0 * (n - 2.0) / n) * 4.0 * m * m
                     / (4.0 * m * m + 5.0)
             }
-            NoiseType::FlickerRate if m == 1.0 => 2.0 * (n - 2.0) / (2.3 * n - 4.9),
+            NoiseType::FlickerRate if m == 1.0 => 2.0 * (n - 2.0).powi(2) / (2.3 * n - 4.9),
             NoiseType::FlickerRate => 5.0 * n * n / (4.0 * m * (n + 3.0 * m)),
             NoiseType::RandomWalkRate => {
                 (n - 2.0) / m * ((n - 1.0).powi(2) - 3.0 * m * (n - 1.0) + 4.0 * m * m)
@@ -185,7 +186,9 @@ pub fn allan_curve(
         for (i, slot) in even {
             *slot = one(grid[i]);
         }
-        let _ = h.join();
+        if let Err(panic) = h.join() {
+            std::panic::resume_unwind(panic);
+        }
     });
     out.into_iter().flatten().collect()
 }

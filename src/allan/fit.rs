@@ -1,8 +1,8 @@
 //! The noise-term fit: the IEEE 952 model of the Allan variance,
 //! `σ²(τ) = 3Q²/τ² + N²/τ + (2 ln2/π)B² + K²τ/3 + R²τ²/2`,
 //! fitted by weighted least squares to the curve with every coefficient ≥ 0 (each subset of
-//! the five terms is fitted and the best feasible one kept: a term the data does not reach
-//! is left out and reported as not resolved, never as a guess).
+//! the five terms is fitted and the best feasible one kept). A term the data does not reach
+//! (left out, or fitted within 2σ of zero) is reported as not resolved, never as a guess.
 //!
 //! Weights: a point's variance is `(2/ν)·σ²_model(τ)²` (ν its degrees of freedom), refitted
 //! twice from the model so low points are not weighted up. Points 10 to the decade overlap
@@ -14,7 +14,7 @@ use crate::model::{ARCSEC_PER_RAD, S_PER_H};
 use nalgebra::{DMatrix, DVector};
 
 /// The fitted terms, in the units of their names; `None` when the data does not resolve
-/// the term (fitted to zero). Each value has its 1σ.
+/// the term (fitted to zero, or within 2σ of it). Each value has its 1σ.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NoiseTerms {
     /// Angle quantization coefficient Q (white angle noise: 3Q²/τ²), arcsec. A counter of
@@ -89,6 +89,10 @@ impl Coefficients {
             }
             let v = scale * (c / div).sqrt();
             let s = scale * self.cov[k][k].max(0.0).sqrt() / (2.0 * (c * div).sqrt());
+            // A value within twice its σ of zero is not a measurement of the term.
+            if v <= 2.0 * s {
+                return (None, None);
+            }
             (Some(v), Some(s))
         };
         let deg = 1f64.to_degrees();

@@ -5,7 +5,7 @@ use super::exit::ExitStatus;
 use super::CliError;
 use crate::allan::{analyze, session_residual, AllanReport};
 use crate::calibration::read_encoder_error;
-use crate::solve::SessionInput;
+use crate::solve::{scan_outliers, SessionInput};
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
@@ -24,6 +24,10 @@ pub struct AllanArgs {
     /// Also write `allan.csv`, `allan.svg` and `allan.json` into this folder (created).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Use a session with gross outliers instead of refusing it (exit 2), as `solve` does: a
+    /// bad row's interval is bridged at the model's rate, each line warned about.
+    #[arg(long)]
+    pub repair_outliers: bool,
 }
 
 pub(super) fn allan_cmd(a: AllanArgs) -> Result<ExitStatus, CliError> {
@@ -36,6 +40,20 @@ pub(super) fn allan_cmd(a: AllanArgs) -> Result<ExitStatus, CliError> {
     let mut residuals = Vec::with_capacity(a.sessions.len());
     for dir in &a.sessions {
         let input = SessionInput::open(dir)?;
+        // Gross outliers, as `solve` scans them: one wrong row is a spike in the curve.
+        let scan = scan_outliers(&input)?;
+        for n in scan.notes() {
+            tracing::warn!("{n}");
+        }
+        if scan.refuses() && !a.repair_outliers {
+            if let Some(refusal) = scan.refusal() {
+                return Err(refusal.into());
+            }
+        }
+        for n in scan.repair_notes() {
+            tracing::warn!("{n}");
+        }
+        let input = scan.repair(input)?;
         let r = session_residual(&input.name, &input.meta, &input.source, calibration.clone())
             .map_err(crate::allan::AllanError::from)?;
         if r.static_table {
@@ -47,7 +65,7 @@ pub(super) fn allan_cmd(a: AllanArgs) -> Result<ExitStatus, CliError> {
         }
         if r.gap_points > 0 {
             tracing::warn!(
-                "{}: {} sampling points without a sample (dropped or repaired) bridged at the model's rate",
+                "{}: {} sampling points without a sample or with unknown pulses (dropped frames, repaired rows) bridged: a gap's pulses spread evenly over it",
                 input.name,
                 r.gap_points
             );

@@ -3,13 +3,14 @@
 //! (`allan.csv`, `allan.svg`) and the DUT characterization file (`dut.toml`) written into the
 //! record folder.
 
+use super::journal::write_new_hashed;
 use super::profile::Profile;
-use super::record::{sha256_hex, Measurement, Phase, TestRecord, WRITTEN_DUT};
+use super::record::{Measurement, Phase, TestRecord, WRITTEN_DUT};
 use super::ProcedureError;
 use crate::allan::{analyze, session_residual, AllanReport};
 use crate::characterization::DutFile;
 use crate::model::EncoderError;
-use crate::solve::SessionInput;
+use crate::solve::{SampleSource, SessionInput};
 use std::path::{Path, PathBuf};
 
 /// The curve as CSV and the chart, beside the record.
@@ -20,23 +21,20 @@ fn write(path: PathBuf, bytes: &[u8]) -> Result<(), ProcedureError> {
     std::fs::write(&path, bytes).map_err(|e| ProcedureError::Recording { path, source: e })
 }
 
-/// Evaluate the runs recorded in `run_dirs` (in order), compensating `calibration`; the
-/// measurements go into `summary`, the curve and the DUT file into `out` and `rec`.
-pub(super) fn evaluate(
+/// Evaluate the runs as their solves read them (`inputs`: gross outliers repaired, in
+/// order), compensating `calibration`; the measurements go into `summary`, the curve and the
+/// DUT file into `out` and `rec`.
+pub(super) fn evaluate<S: SampleSource>(
     profile: &Profile,
-    run_dirs: &[PathBuf],
+    inputs: &[SessionInput<S>],
     calibration: Option<&EncoderError>,
     out: &Path,
     rec: &mut TestRecord,
     summary: &mut Phase,
 ) -> Result<(), ProcedureError> {
-    let mut residuals = Vec::with_capacity(run_dirs.len());
-    for dir in run_dirs {
-        let input = SessionInput::open(dir)?;
-        let name = dir.file_name().map_or_else(
-            || dir.display().to_string(),
-            |n| n.to_string_lossy().into_owned(),
-        );
+    let mut residuals = Vec::with_capacity(inputs.len());
+    for (i, input) in inputs.iter().enumerate() {
+        let name = super::record::run_dir_name(i);
         let r = session_residual(&name, &input.meta, &input.source, calibration.cloned())
             .map_err(crate::allan::AllanError::from)?;
         residuals.push((name, r));
@@ -60,18 +58,9 @@ pub(super) fn evaluate(
     let folder = out.display().to_string();
     match DutFile::from_terms(&serial, &rec.start_utc, &folder, &terms) {
         Some(dut) => {
-            let path = out.join(WRITTEN_DUT);
-            dut.write_new(&path)
-                .map_err(|e| ProcedureError::Recording {
-                    path: path.clone(),
-                    source: std::io::Error::other(e.message),
-                })?;
-            let written = std::fs::read(&path).map_err(|e| ProcedureError::Recording {
-                path: path.clone(),
-                source: e,
-            })?;
+            let hash = write_new_hashed(&out.join(WRITTEN_DUT), |p| dut.write_new(p))?;
             rec.written_dut_file = Some(WRITTEN_DUT.into());
-            rec.written_dut_sha256 = Some(sha256_hex(&written));
+            rec.written_dut_sha256 = Some(hash);
         }
         None => tracing::warn!(
             "the Allan curve does not resolve the angle random walk: no {WRITTEN_DUT} written"

@@ -243,3 +243,21 @@ pub(crate) fn stamp_session(
     meta.write(&path)
         .map_err(|e| ProcedureError::from(WriteError::new(&path, e)))
 }
+
+/// Write a new file of the record folder with `write` (a calibration, a DUT file) and return
+/// the SHA-256 of what is on disk, for the record. A failed write is a recording failure
+/// naming the file.
+pub(super) fn write_new_hashed(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), crate::input::InputError>,
+) -> Result<String, ProcedureError> {
+    write(path).map_err(|e| ProcedureError::Recording {
+        path: path.to_owned(),
+        source: std::io::Error::other(e.message),
+    })?;
+    let written = std::fs::read(path).map_err(|e| ProcedureError::Recording {
+        path: path.to_owned(),
+        source: e,
+    })?;
+    Ok(super::record::sha256_hex(&written))
+}

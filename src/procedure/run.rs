@@ -1,7 +1,7 @@
 //! Running a procedure: the runs a profile plans, their solves, the measurements judged
 //! against the limits, the record and the report.
 
-use super::journal::{rows_on_disk, stamp_session, RecordJournal, SessionStamp};
+use super::journal::{rows_on_disk, stamp_session, write_new_hashed, RecordJournal, SessionStamp};
 use super::profile::{Limit, ProcedureKind, Profile};
 use super::record::{
     run_dir_name, sha256_hex, Measurement, Outcome, Phase, RunSummary, TestRecord,
@@ -408,19 +408,10 @@ impl Steps<'_> {
                 let cal = calibrate(&inputs, cal_cfg.harmonics, None)?;
                 // The sessions it names are relative to the calibration file's directory.
                 let names = (0..runs.len()).map(run_dir_name).collect();
-                let path = out.join(WRITTEN_CALIBRATION);
-                cal.to_file(names, cal_cfg.turntable_id.clone())
-                    .write_new(&path)
-                    .map_err(|e| ProcedureError::Recording {
-                        path: path.clone(),
-                        source: std::io::Error::other(e.message),
-                    })?;
-                let written = std::fs::read(&path).map_err(|e| ProcedureError::Recording {
-                    path: path.clone(),
-                    source: e,
-                })?;
+                let file = cal.to_file(names, cal_cfg.turntable_id.clone());
+                let hash = write_new_hashed(&out.join(WRITTEN_CALIBRATION), |p| file.write_new(p))?;
                 rec.written_calibration_file = Some(WRITTEN_CALIBRATION.into());
-                rec.written_calibration_sha256 = Some(sha256_hex(&written));
+                rec.written_calibration_sha256 = Some(hash);
                 for (h, s) in cal.encoder_error.harmonics.iter().zip(&cal.sigmas) {
                     summary.measurements.push(Measurement::info(
                         format!("encoder k={} sin", h.k),
@@ -447,8 +438,14 @@ impl Steps<'_> {
                 rec.calibration = Some(cal.encoder_error);
             }
             ProcedureKind::GyroCharacterization => {
-                let dirs: Vec<PathBuf> = runs.iter().map(|(_, d, _)| d.clone()).collect();
-                super::characterize::evaluate(profile, &dirs, calibration, out, rec, &mut summary)?;
+                super::characterize::evaluate(
+                    profile,
+                    &inputs,
+                    calibration,
+                    out,
+                    rec,
+                    &mut summary,
+                )?;
             }
         }
         summary.finish();
