@@ -616,11 +616,6 @@ const KNOWN_GAPS: &[&str] = &[
     "device:sim.scale_arcsec_per_count",
     "device:sim.arw_deg_per_sqrt_h",
     "device:sim.encoder.a0_arcsec",
-    // Profiles: a limit of 1e308 is finite and positive, hence accepted, but can never fail.
-    "profile:limits.azimuth_error_arcsec.max",
-    "profile:limits.azimuth_std_arcsec.max",
-    "profile:limits.earth_amplitude_ratio_error.max",
-    "profile:limits.first_harmonic_sigma_arcsec.max",
     // Sessions: the `[run]` provenance rate is not checked (nan, inf, -1e308 pass).
     "session:run.rate_dps",
 ];

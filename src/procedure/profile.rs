@@ -262,37 +262,61 @@ impl Profile {
                 check_range(path, "positions.base_angles_deg", *a, -360.0, 360.0, "deg")?;
             }
         }
+        // Each with the widest max that can still fail (beyond it a limit judges nothing).
         let limits = [
             (
                 "limits.azimuth_error_arcsec",
                 self.limits.azimuth_error_arcsec,
+                648_000.0,
+                "arcsec",
             ),
-            ("limits.azimuth_std_arcsec", self.limits.azimuth_std_arcsec),
+            (
+                "limits.azimuth_std_arcsec",
+                self.limits.azimuth_std_arcsec,
+                648_000.0,
+                "arcsec",
+            ),
             (
                 "limits.earth_amplitude_ratio_error",
                 self.limits.earth_amplitude_ratio_error,
+                10.0,
+                "",
             ),
             (
                 "limits.first_harmonic_sigma_arcsec",
                 self.limits.first_harmonic_sigma_arcsec,
+                3600.0,
+                "arcsec",
             ),
-            ("limits.arw_deg_per_sqrt_h", self.limits.arw_deg_per_sqrt_h),
+            (
+                "limits.arw_deg_per_sqrt_h",
+                self.limits.arw_deg_per_sqrt_h,
+                10.0,
+                "deg/sqrt(h)",
+            ),
             (
                 "limits.bias_instability_deg_per_h",
                 self.limits.bias_instability_deg_per_h,
+                100.0,
+                "deg/h",
             ),
             (
                 "limits.arw_vs_dut_ratio_error",
                 self.limits.arw_vs_dut_ratio_error,
+                100.0,
+                "",
             ),
         ];
-        for (key, lim) in limits {
+        for (key, lim, widest, unit) in limits {
             if let Some(l) = lim {
-                if !(l.max.is_finite() && l.max > 0.0) {
+                if !(l.max.is_finite() && l.max > 0.0 && l.max <= widest) {
                     return Err(InputError::key(
                         path,
                         key,
-                        format!("max = {} must be a positive number", l.max),
+                        format!(
+                            "max = {} must be a positive number, at most {widest} {unit} (a wider limit can never fail)",
+                            l.max
+                        ),
                     ));
                 }
                 if let Some(m) = l.marginal {
@@ -364,6 +388,17 @@ impl Profile {
                     7.0 * 86400.0,
                     "s",
                 )?;
+                // Whole revolutions separate the Earth term from the bias in the residual.
+                if r.duration_s * r.rate_dps < 360.0 {
+                    return Err(InputError::key(
+                        path,
+                        "runs.duration_s",
+                        format!(
+                            "{} s at {} °/s is less than one revolution: the residual needs the Earth term separated from the bias",
+                            r.duration_s, r.rate_dps
+                        ),
+                    ));
+                }
                 if self.procedure.dut_file.is_some() {
                     return Err(InputError::key(
                         path,
