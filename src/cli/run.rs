@@ -67,14 +67,27 @@ pub(super) fn stamp() -> String {
     crate::time::utc_now().replace([':', '-'], "")
 }
 
+/// A measured value in 5 significant digits: fixed point from 0.01 up (arcsec, ratios),
+/// scientific below (an ARW of 0.000337°/√h is not "0.0003").
+fn measured_value(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() || v.abs() >= 0.01 {
+        format!("{v:.4}")
+    } else {
+        format!("{v:.4e}")
+    }
+}
+
 /// Print the measurements and the outcome; the exit status of the outcome.
 pub(super) fn finish_procedure(rec: &TestRecord, out: &Path) -> ExitStatus {
     for p in &rec.phases {
         for m in &p.measurements {
             if m.outcome != Outcome::Info {
                 println!(
-                    "  {:<48} {:>12.4} {:<7} {}",
-                    m.name, m.value, m.unit, m.outcome
+                    "  {:<48} {:>12} {:<7} {}",
+                    m.name,
+                    measured_value(m.value),
+                    m.unit,
+                    m.outcome
                 );
             }
         }
