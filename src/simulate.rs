@@ -69,6 +69,9 @@ pub struct ScenarioRlg {
     pub bias_instability_deg_per_h: f64,
     /// Correlation time of the bias instability, s (100).
     pub bias_instability_correlation_s: f64,
+    /// Rate random walk K, °/h/√h (0): the bias wanders as a random walk, its Allan
+    /// deviation K·√(τ/3).
+    pub rate_random_walk_deg_per_h_per_sqrt_h: f64,
     /// Scale-factor error, ppm (0): the true Q differs from the nominal one.
     pub scale_factor_error_ppm: f64,
     /// Write the ARW into session.toml so the solver uses it rather than estimating (false).
@@ -146,6 +149,7 @@ impl Default for ScenarioRlg {
             angle_random_walk_deg_per_sqrt_h: b.angle_random_walk_deg_per_sqrt_h,
             bias_instability_deg_per_h: 0.0,
             bias_instability_correlation_s: 100.0,
+            rate_random_walk_deg_per_h_per_sqrt_h: 0.0,
             scale_factor_error_ppm: b.scale_factor_error_ppm,
             declare_arw_in_session: false,
         }
@@ -271,6 +275,14 @@ impl Scenario {
             1e-3,
             1e7,
             "s",
+        )?;
+        check_range(
+            p,
+            "rlg.rate_random_walk_deg_per_h_per_sqrt_h",
+            r.rate_random_walk_deg_per_h_per_sqrt_h,
+            0.0,
+            100.0,
+            "deg/h/sqrt(h)",
         )?;
         check_range(
             p,
@@ -548,6 +560,9 @@ pub struct Simulator {
     gm_state_rad_s: f64,
     gm_decay: f64,
     gm_drive: f64,
+    // Rate random walk: the wandering bias (rad/s) and its step per sample (rad/s).
+    rrw_state_rad_s: f64,
+    rrw_step_rad_s: f64,
     // State at the previous sample.
     prev_abs_t: f64,
     prev_alpha: f64,
@@ -585,6 +600,10 @@ impl Simulator {
             gm_state_rad_s: gm_state,
             gm_decay,
             gm_drive: gm_sigma * (1.0 - gm_decay * gm_decay).sqrt(),
+            rrw_state_rad_s: 0.0,
+            rrw_step_rad_s: sc.rlg.rate_random_walk_deg_per_h_per_sqrt_h.to_radians()
+                / S_PER_H.powf(1.5)
+                * dt.sqrt(),
             prev_abs_t: 0.0,
             prev_alpha: 0.0,
             scenario: sc,
@@ -644,6 +663,10 @@ impl Simulator {
             dg += self.gm_state_rad_s * dt;
             self.gm_state_rad_s = self.gm_decay * self.gm_state_rad_s
                 + self.gm_drive * self.rng.sample::<f64, _>(StandardNormal);
+        }
+        if self.rrw_step_rad_s > 0.0 {
+            dg += self.rrw_state_rad_s * dt;
+            self.rrw_state_rad_s += gaussian(self.rrw_step_rad_s, &mut self.rng);
         }
         dg += gaussian(self.arw_step_rad, &mut self.rng);
         let counts = self.counter.advance(dg);

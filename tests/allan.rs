@@ -244,6 +244,37 @@ fn a_gauss_markov_bias_gives_its_exact_allan_variance() {
     assert!(checked >= 25, "{checked}");
 }
 
+/// A rate random walk (K = 0.05°/h/√h, with N = 0.0005°/√h on a fine counter): on 8 seeds of
+/// 1 h each, the fitted K is within 2σ of the truth on at least 6 (printed), and N on as many.
+#[test]
+fn a_rate_random_walk_is_fitted_as_k() {
+    let (k_true, n_true) = (0.05, 0.0005);
+    let (mut k_in, mut n_in) = (0, 0);
+    for seed in 0..8 {
+        let mut sc = Scenario::default();
+        sc.rlg.scale_factor_arcsec_per_pulse = 0.01;
+        sc.rlg.angle_random_walk_deg_per_sqrt_h = n_true;
+        sc.rlg.rate_random_walk_deg_per_h_per_sqrt_h = k_true;
+        sc.sampling.duration_s = 3600.0;
+        sc.sampling.seed = 400 + seed;
+        let samples = simulated(&sc);
+        let f = report_of(&[(sc, samples)]).fit.expect("a fit").terms;
+        let k = f.rate_random_walk_deg_per_h_per_sqrt_h;
+        let ks = f.rate_random_walk_sigma_deg_per_h_per_sqrt_h;
+        let (n, ns) = (
+            f.arw_deg_per_sqrt_h.unwrap(),
+            f.arw_sigma_deg_per_sqrt_h.unwrap(),
+        );
+        eprintln!("seed {seed}: K {k:?} ± {ks:?}, N {n:.6} ± {ns:.6}");
+        if let (Some(k), Some(ks)) = (k, ks) {
+            k_in += ((k - k_true).abs() <= 2.0 * ks) as u32;
+        }
+        n_in += ((n - n_true).abs() <= 2.0 * ns) as u32;
+    }
+    eprintln!("within 2σ: K {k_in}/8, N {n_in}/8");
+    assert!(k_in >= 6 && n_in >= 6, "K {k_in}/8, N {n_in}/8");
+}
+
 /// A static table (no rotation: the Earth term and the bias one constant): the residual is
 /// formed as static, and the fitted N is within 2σ of the truth.
 #[test]
