@@ -19,7 +19,7 @@ mod deviation;
 mod fit;
 mod residual;
 
-pub use deviation::{allan_curve, tau_grid, AllanPoint, AngleSeries, NoiseType};
+pub use deviation::{allan_curve, pooled_edf, tau_grid, AllanPoint, AngleSeries, NoiseType};
 pub use fit::{fit_terms, Coefficients, NoiseTerms};
 pub use residual::{session_residual, ResidualError, SessionResidual, MAX_GAP_PERIODS, MAX_POINTS};
 
@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 pub const POINTS_PER_DECADE: usize = 10;
 
 /// rad/s → °/h.
-fn deg_per_h(rad_per_s: f64) -> f64 {
+pub(crate) fn deg_per_h(rad_per_s: f64) -> f64 {
     rad_per_s.to_degrees() * S_PER_H
 }
 
@@ -128,15 +128,9 @@ pub fn analyze(residuals: &[(String, SessionResidual)]) -> Result<AllanReport, A
     let mut fit = fit_terms(&points);
     // Degrees of freedom for the noise that dominates each τ, then the fit again with them.
     if let Some(f) = &fit {
-        let lens: Vec<usize> = series.iter().map(|s| s.angle_rad.len()).collect();
         for p in &mut points {
-            let kind = f.dominant(p.tau_s);
-            p.noise_type = kind;
-            p.edf = lens
-                .iter()
-                .filter(|&&n| n > 2 * p.m)
-                .map(|&n| kind.edf(n, p.m))
-                .sum();
+            p.noise_type = f.dominant(p.tau_s);
+            p.edf = pooled_edf(&series, p.m, p.noise_type);
         }
         fit = fit_terms(&points);
     }

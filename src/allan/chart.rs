@@ -2,7 +2,7 @@
 //! fitted term as the straight line of its slope (−1 Q, −½ N, 0 B, +½ K, +1 R), its value in
 //! the legend.
 
-use super::AllanReport;
+use super::{deg_per_h, AllanReport};
 use crate::model::RAD_PER_ARCSEC;
 use crate::plot::{log_log_chart_svg, Band, Series};
 
@@ -33,7 +33,6 @@ impl AllanReport {
             let line = |f: &dyn Fn(f64) -> f64| -> Vec<(f64, f64)> {
                 self.tau_s.iter().map(|&tau| (tau, f(tau))).collect()
             };
-            let deg_per_h = |rad_s: f64| rad_s.to_degrees() * 3600.0;
             let pm = |v: f64, s: Option<f64>, digits: usize| match s {
                 Some(s) => format!("{v:.digits$} ± {s:.digits$}"),
                 None => format!("{v:.digits$}"),

@@ -143,6 +143,17 @@ fn second_difference_sum(x: &[f64], m: usize) -> (f64, u64) {
     (s, terms as u64)
 }
 
+/// Degrees of freedom of the pooled variance at `m` for `kind`: the sum over the series long
+/// enough to give one term there (more than 2m angle points).
+pub fn pooled_edf(series: &[AngleSeries], m: usize, kind: NoiseType) -> f64 {
+    series
+        .iter()
+        .map(|s| s.angle_rad.len())
+        .filter(|&n| n > 2 * m)
+        .map(|n| kind.edf(n, m))
+        .sum()
+}
+
 /// The overlapping Allan variance at each `m` of `grid`, pooled over `series` (which must
 /// share one τ0), with degrees of freedom for `noise_type(m)`.
 pub fn allan_curve(
@@ -152,16 +163,14 @@ pub fn allan_curve(
 ) -> Vec<AllanPoint> {
     let tau0 = series.first().map_or(1.0, |s| s.tau0_s);
     let one = |m: usize| -> Option<AllanPoint> {
-        let (mut sum, mut terms, mut edf) = (0.0, 0u64, 0.0);
+        let (mut sum, mut terms) = (0.0, 0u64);
         let kind = noise_type(m);
         for s in series {
             let (ss, t) = second_difference_sum(&s.angle_rad, m);
-            if t >= 1 {
-                sum += ss;
-                terms += t;
-                edf += kind.edf(s.angle_rad.len(), m);
-            }
+            sum += ss;
+            terms += t;
         }
+        let edf = pooled_edf(series, m, kind);
         // m·τ0 to the nanosecond (13 × 0.001 is 0.013000000000000001 in binary).
         let tau = (m as f64 * tau0 * 1e9).round() / 1e9;
         (terms > 0).then(|| AllanPoint {

@@ -29,7 +29,8 @@ pub struct SessionResidual {
     pub increments: u64,
     /// Revolutions the table turned.
     pub revolutions: f64,
-    /// True when the Earth term and the bias were taken out as one constant (< 1 revolution).
+    /// True when the Earth term and the bias were taken out as one constant (the table
+    /// turned less than 1° in all).
     pub static_table: bool,
     /// Grid points bridged: skipped by a step (dropped samples: the step's pulses spread
     /// evenly over it) or ending an interval whose pulses are unknown (a repaired outlier:
@@ -97,7 +98,15 @@ struct GridStepper<'a> {
     last_t: Option<f64>,
 }
 
-impl GridStepper<'_> {
+impl<'a> GridStepper<'a> {
+    fn new(session: &'a str, period_s: f64) -> Self {
+        GridStepper {
+            session,
+            period_s,
+            last_t: None,
+        }
+    }
+
     /// Grid periods from the previous sample to one at `t_s` (0 for the first).
     fn step(&mut self, t_s: f64) -> Result<u64, ResidualError> {
         let Some(last) = self.last_t.replace(t_s) else {
@@ -142,11 +151,7 @@ pub fn session_residual<S: SampleSource>(
     let period = meta.sampling.period_s;
     // Pass 1: the normal equations, the extent of the grid, the table's travel.
     let mut pre = Preprocessor::new(setup.clone(), compensation.clone());
-    let mut grid = GridStepper {
-        session: name,
-        period_s: period,
-        last_t: None,
-    };
+    let mut grid = GridStepper::new(name, period);
     let mut ata = Matrix3::<f64>::zeros();
     let mut aty = Vector3::<f64>::zeros();
     let (mut n, mut travel_rad, mut grid_len) = (0u64, 0.0f64, 1u64);
@@ -188,11 +193,7 @@ pub fn session_residual<S: SampleSource>(
     // Pass 2: residuals into the cumulative angle on the grid (every `decimation`-th point).
     let mut out: Vec<f64> = Vec::with_capacity(grid_len as usize / decimation + 1);
     let mut pre = Preprocessor::new(setup.clone(), compensation);
-    let mut grid = GridStepper {
-        session: name,
-        period_s: period,
-        last_t: None,
-    };
+    let mut grid = GridStepper::new(name, period);
     let (mut cum, mut k, mut gaps) = (0.0f64, 0u64, 0u64);
     out.push(0.0);
     for s in source.pass()? {
