@@ -7,7 +7,7 @@ use super::journal::write_new_hashed;
 use super::profile::Profile;
 use super::record::{Measurement, Phase, TestRecord, WRITTEN_DUT};
 use super::ProcedureError;
-use crate::allan::{analyze, session_residual, AllanReport};
+use crate::allan::{analyze, session_residual, NoiseTerms};
 use crate::characterization::DutFile;
 use crate::model::EncoderError;
 use crate::solve::{SampleSource, SessionInput};
@@ -17,8 +17,10 @@ use std::path::{Path, PathBuf};
 pub(super) const ALLAN_CSV: &str = "allan.csv";
 pub(super) const ALLAN_SVG: &str = "allan.svg";
 
+/// A file of the record folder, written as the record's own files are (atomically).
 fn write(path: PathBuf, bytes: &[u8]) -> Result<(), ProcedureError> {
-    std::fs::write(&path, bytes).map_err(|e| ProcedureError::Recording { path, source: e })
+    crate::session::write_atomically(&path, bytes)
+        .map_err(|e| ProcedureError::Recording { path, source: e })
 }
 
 /// Evaluate the runs as their solves read them (`inputs`: gross outliers repaired, in
@@ -48,12 +50,12 @@ pub(super) fn evaluate<S: SampleSource>(
             source: std::io::Error::other(e),
         })?;
     write(out.join(ALLAN_SVG), svg.as_bytes())?;
-    judge_terms(profile, &report, summary);
     let terms = report
         .fit
         .as_ref()
         .map(|f| f.terms.clone())
         .unwrap_or_default();
+    judge_terms(profile, &terms, summary);
     let serial = rec.dut_serial.clone().unwrap_or_default();
     let folder = out.display().to_string();
     match DutFile::from_terms(&serial, &rec.start_utc, &folder, &terms) {
@@ -72,12 +74,7 @@ pub(super) fn evaluate<S: SampleSource>(
 
 /// The fitted terms as measurements: N and B judged when the profile limits them (a term the
 /// data does not resolve fails its limit), Q, N, B, K listed otherwise.
-fn judge_terms(profile: &Profile, report: &AllanReport, summary: &mut Phase) {
-    let t = report
-        .fit
-        .as_ref()
-        .map(|f| f.terms.clone())
-        .unwrap_or_default();
+fn judge_terms(profile: &Profile, t: &NoiseTerms, summary: &mut Phase) {
     let limits = &profile.limits;
     let rows = [
         ("quantization Q", t.quantization_arcsec, "arcsec", None),
