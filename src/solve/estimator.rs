@@ -69,11 +69,15 @@ fn check_same_setup<S>(inputs: &[SessionInput<S>]) -> Result<(), SolveError> {
 }
 
 /// Per-session preparation: the span, the noise levels (from the session, or estimated from a
-/// first fit's residuals) and the whole-revolution window.
+/// first fit's residuals) and the whole-revolution window. `known_span` is the span when a pass
+/// already took it; `estimate_jointly` leaves an unstated noise level at its prior for the
+/// joint fit with harmonics to estimate (`solve_gls`), instead of fitting the session alone.
 fn prepare<S: SampleSource>(
     input: &SessionInput<S>,
     opts: &SolveOptions,
     need_span: bool,
+    known_span: Option<Span>,
+    estimate_jointly: bool,
     warnings: &mut Vec<String>,
 ) -> Result<Work, SolveError> {
     let setup = Setup::from_meta(&input.meta);
@@ -100,7 +104,7 @@ fn prepare<S: SampleSource>(
         drift: opts.drift,
     };
     let cal = opts.calibration.as_ref();
-    let span = if given.is_none() {
+    let span = if given.is_none() && !estimate_jointly {
         let (eq, span) = accumulate(input, &work, &layout, cal, prior, false)?;
         let (x, _) = solve_normal(&eq.n, &eq.b).ok_or_else(|| SolveError::SingularSession {
             session: input.name.clone(),
@@ -116,21 +120,13 @@ fn prepare<S: SampleSource>(
         );
         match estimate {
             Some(est) => take_estimate(&mut work, &est),
-            None => {
-                work.noise_source = NoiseSource::AssumedNone;
-                warnings.push(format!(
-                    "{}: too few samples ({}) to estimate the random walk; assuming none (σ is then optimistic)",
-                    input.name, span.n
-                ))
-            }
+            None => no_estimate(&mut work, &input.name, span.n, warnings),
         }
+        span
+    } else if let Some(span) = known_span {
         span
     } else if need_span {
-        let mut span = Span::default();
-        for s in input.source.pass()? {
-            span.push(&s?);
-        }
-        span
+        session_span(input)?
     } else {
         // Nothing before the final pass needs the span: it is taken from that pass.
         work.span_known = false;
@@ -141,6 +137,29 @@ fn prepare<S: SampleSource>(
     }
     work.span = span;
     Ok(work)
+}
+
+/// The span of a session, by a pass over its samples (over the slice when they are in
+/// memory: a source that scans for outliers on its first pass scans a slice at once, on both
+/// cores, and a pass sample by sample on one).
+fn session_span<S: SampleSource>(input: &SessionInput<S>) -> Result<Span, SolveError> {
+    let mut span = Span::default();
+    if let Some(samples) = input.source.as_slice() {
+        samples.iter().for_each(|s| span.push(s));
+        return Ok(span);
+    }
+    for s in input.source.pass()? {
+        span.push(&s?);
+    }
+    Ok(span)
+}
+
+/// The warning and source when a session is too short for its noise to be estimated.
+fn no_estimate(work: &mut Work, name: &str, samples: u64, warnings: &mut Vec<String>) {
+    work.noise_source = NoiseSource::AssumedNone;
+    warnings.push(format!(
+        "{name}: too few samples ({samples}) to estimate the random walk; assuming none (σ is then optimistic)"
+    ))
 }
 
 /// Use an estimated noise level: the fit's noise, and how it widens the σ.
@@ -220,13 +239,16 @@ impl JointLayout {
     }
 }
 
-/// Accumulate every session with its own noise and solve jointly.
+/// Accumulate every session with its own noise and solve jointly; `unweighted` also sums the
+/// unweighted equations (for each session's residual RMS), a second Gram matrix as costly as
+/// the first.
 #[allow(clippy::type_complexity)]
 fn joint_fit<S: SampleSource>(
     inputs: &[SessionInput<S>],
     works: &[Work],
     joint: &JointLayout,
     compensation: Option<&EncoderError>,
+    unweighted: bool,
 ) -> Result<(DVector<f64>, DMatrix<f64>, Vec<(NormalEquations, Span)>), SolveError> {
     let p = joint.params();
     let cols = joint.layout.columns();
@@ -234,7 +256,14 @@ fn joint_fit<S: SampleSource>(
     let mut big_b = DVector::zeros(p);
     let mut per_session = Vec::with_capacity(works.len());
     for (si, (input, work)) in inputs.iter().zip(works).enumerate() {
-        let (eq, span) = accumulate(input, work, &joint.layout, compensation, work.noise, true)?;
+        let (eq, span) = accumulate(
+            input,
+            work,
+            &joint.layout,
+            compensation,
+            work.noise,
+            unweighted,
+        )?;
         for i in 0..cols {
             big_b[joint.global(si, i)] += eq.b[i];
             for j in 0..cols {
@@ -245,6 +274,21 @@ fn joint_fit<S: SampleSource>(
     }
     let (x, cov) = solve_normal(&big_n, &big_b).ok_or(SolveError::Singular)?;
     Ok((x, cov, per_session))
+}
+
+/// The first `harmonics` encoder harmonics of a fit, as an encoder error (arcsec). `layout`
+/// places them; a joint vector has them at the same columns (they are shared).
+fn harmonic_step(x: &DVector<f64>, layout: &Layout, harmonics: usize) -> EncoderError {
+    EncoderError {
+        a0_arcsec: 0.0,
+        harmonics: (1..=harmonics)
+            .map(|k| Harmonic {
+                k: k as u32,
+                sin_arcsec: x[layout.harmonic_col(k)],
+                cos_arcsec: x[layout.harmonic_col(k) + 1],
+            })
+            .collect(),
+    }
 }
 
 /// Restrict a session to whole revolutions, or warn that it is not made of them.
@@ -277,9 +321,37 @@ fn solve_gls<S: SampleSource>(
 ) -> Result<Solution, SolveError> {
     let mut warnings = Vec::new();
     let need_span = inputs.len() > 1 || opts.whole_revolutions == Some(true);
+    // Sessions of both directions that do not state their noise have it estimated from the
+    // residuals of the joint fit with harmonics (below), so a fit of each alone is not needed
+    // first: their spans tell whether both directions are there.
+    let spans = if inputs.len() > 1 && inputs.iter().any(|i| GivenArw::of(&i.meta).is_none()) {
+        Some(
+            inputs
+                .iter()
+                .map(session_span)
+                .collect::<Result<Vec<_>, _>>()?,
+        )
+    } else {
+        None
+    };
+    let estimate_jointly = spans.as_ref().is_some_and(|spans| {
+        spans.iter().any(|s| s.direction() == Direction::Cw)
+            && spans.iter().any(|s| s.direction() == Direction::Ccw)
+    });
     let mut works = inputs
         .iter()
-        .map(|input| prepare(input, opts, need_span, &mut warnings))
+        .enumerate()
+        .map(|(i, input)| {
+            let known_span = spans.as_ref().map(|s| s[i]);
+            prepare(
+                input,
+                opts,
+                need_span,
+                known_span,
+                estimate_jointly,
+                &mut warnings,
+            )
+        })
         .collect::<Result<Vec<_>, _>>()?;
 
     let has_cw = works.iter().any(|w| w.span.direction() == Direction::Cw);
@@ -306,60 +378,52 @@ fn solve_gls<S: SampleSource>(
     };
     let joint = JointLayout::new(layout, works.len());
 
-    // With both directions, re-estimate the noise of sessions that do not state it from the
+    // With both directions, estimate the noise of sessions that do not state it from the
     // residuals of a joint fit with JOINT_HARMONICS encoder harmonics: a fit without them
-    // leaves the encoder error in its residuals, where it passes for random walk.
-    if has_cw
-        && has_ccw
-        && works
-            .iter()
-            .any(|w| w.noise_source == NoiseSource::Estimated)
-    {
+    // leaves the encoder error in its residuals, where it passes for random walk. That fit is
+    // weighted by the prior (quantization only), as a session's own first fit is.
+    let mut extra = EncoderError::default();
+    let mut seeded = false;
+    if estimate_jointly {
         let noise_layout = Layout {
             harmonics: harmonics.max(JOINT_HARMONICS),
             ..layout
         };
         let nj = JointLayout::new(noise_layout, works.len());
-        let (x, _, _) = joint_fit(inputs, &works, &nj, opts.calibration.as_ref())?;
+        let (x, _, _) = joint_fit(inputs, &works, &nj, opts.calibration.as_ref(), false)?;
         for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
             if work.noise_source != NoiseSource::Estimated {
                 continue;
             }
             let xs = nj.local(&x, si);
             let series = residuals(input, work, &noise_layout, opts.calibration.as_ref(), &xs)?;
-            if let Some(est) = noise_spectrum::estimate(
+            match noise_spectrum::estimate(
                 &series,
                 prior_white_term(&input.meta, &work.setup),
                 work.span.revolutions(),
             ) {
-                take_estimate(work, &est);
+                Some(est) => take_estimate(work, &est),
+                None => no_estimate(work, &input.name, work.span.n, &mut warnings),
             }
         }
+        // Its harmonics start the η-iteration below, in place of a first final fit
+        // uncompensated (the same rows, weighted by the estimated noise instead).
+        extra = harmonic_step(&x, &layout, harmonics);
+        seeded = true;
     }
 
     // Final pass(es). With harmonics, iterate once more with the estimate compensated, so the
     // encoder error also leaves the regressor angle η.
-    let iterations = if harmonics > 0 { 2 } else { 1 };
-    let mut extra = EncoderError::default();
+    let iterations = if harmonics > 0 && !seeded { 2 } else { 1 };
     let mut last = None;
     for _ in 0..iterations {
         let compensation = match &opts.calibration {
             Some(c) => add_encoder_errors(c, &extra),
             None => extra.clone(),
         };
-        let (x, cov, per_session) = joint_fit(inputs, &works, &joint, Some(&compensation))?;
+        let (x, cov, per_session) = joint_fit(inputs, &works, &joint, Some(&compensation), true)?;
         // Fold the harmonic estimate into the compensation for the next iteration.
-        let step = EncoderError {
-            a0_arcsec: 0.0,
-            harmonics: (1..=harmonics)
-                .map(|k| Harmonic {
-                    k: k as u32,
-                    sin_arcsec: x[layout.harmonic_col(k)],
-                    cos_arcsec: x[layout.harmonic_col(k) + 1],
-                })
-                .collect(),
-        };
-        extra = add_encoder_errors(&extra, &step);
+        extra = add_encoder_errors(&extra, &harmonic_step(&x, &layout, harmonics));
         last = Some((x, cov, per_session));
     }
     let (x, cov, per_session) = last.ok_or(SolveError::Internal("no pass ran"))?;
@@ -372,16 +436,7 @@ fn solve_gls<S: SampleSource>(
     }
     // The compensation the final fit's rows were built with (before its own step was folded in).
     let extra_compensation = {
-        let last_step = EncoderError {
-            a0_arcsec: 0.0,
-            harmonics: (1..=harmonics)
-                .map(|k| Harmonic {
-                    k: k as u32,
-                    sin_arcsec: -x[layout.harmonic_col(k)],
-                    cos_arcsec: -x[layout.harmonic_col(k) + 1],
-                })
-                .collect(),
-        };
+        let last_step = harmonic_step(&(-&x), &layout, harmonics);
         let e = add_encoder_errors(&extra, &last_step);
         match &opts.calibration {
             Some(c) => add_encoder_errors(c, &e),

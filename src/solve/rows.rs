@@ -258,9 +258,10 @@ impl RowBuilder {
         Some(dt)
     }
 
-    /// Four rows at once, in 4-lane vectors, for the plain case: no encoder harmonics in the
-    /// model (a compensation is applied sample by sample first), small steps, the builder
-    /// started and not due to re-anchor.
+    /// Four rows at once, in 4-lane vectors: small steps, the builder started and not due to
+    /// re-anchor, a compensation (if any) evaluated by powers. The encoder harmonic columns
+    /// come from powers of e^{iα} = (e^{iα/2})², as [`harmonics_of`](Self::harmonics_of)
+    /// takes them.
     /// Fills `rows[..4]` (first `M` values) and `dts_s[..4]` and returns true; returns false
     /// (and changes nothing) where the case is not plain, for the caller to go row by row.
     ///
@@ -282,12 +283,7 @@ impl RowBuilder {
     ) -> bool {
         use std::arch::x86_64::*;
         let layout = const { Layout::with_bias_for_row_len(M) };
-        if layout.harmonics > 0
-            || !st.started
-            || st.since_anchor + 4 >= 4096
-            || rows.len() < 4
-            || dts_s.len() < 4
-        {
+        if !st.started || st.since_anchor + 4 >= 4096 || rows.len() < 4 || dts_s.len() < 4 {
             return false;
         }
         let set = |a: [f64; 4]| _mm256_set_pd(a[3], a[2], a[1], a[0]);
@@ -418,6 +414,29 @@ impl RowBuilder {
             dt,
             _mm256_fmsub_pd(one(0.5), _mm256_add_pd(t, t_prev), one(st.t_ref_s)),
         );
+        // The harmonic columns: −sinθ·(sin kα_i − sin kα_{i−1}, cos kα_i − cos kα_{i−1}) per
+        // arcsec, with e^{ikα} by the products `mul` takes (unfused).
+        let mut harm = [[0.0; 4]; 2 * MAX_HARMONICS];
+        if layout.harmonics > 0 {
+            let fc = _mm256_sub_pd(_mm256_mul_pd(hc, hc), _mm256_mul_pd(hs, hs));
+            let fs = _mm256_add_pd(_mm256_mul_pd(hc, hs), _mm256_mul_pd(hs, hc));
+            let (mut zc, mut zs) = (fc, fs);
+            let scale = one(-setup.sin_theta * crate::model::RAD_PER_ARCSEC);
+            for k in 0..layout.harmonics {
+                let (prev_sin, prev_cos) = st.prev_harm[k];
+                let ds = _mm256_sub_pd(zs, shift_in(zs, prev_sin));
+                let dc = _mm256_sub_pd(zc, shift_in(zc, prev_cos));
+                _mm256_storeu_pd(harm[2 * k].as_mut_ptr(), _mm256_mul_pd(scale, ds));
+                _mm256_storeu_pd(harm[2 * k + 1].as_mut_ptr(), _mm256_mul_pd(scale, dc));
+                let (mut last_c, mut last_s) = ([0.0; 4], [0.0; 4]);
+                _mm256_storeu_pd(last_c.as_mut_ptr(), zc);
+                _mm256_storeu_pd(last_s.as_mut_ptr(), zs);
+                st.prev_harm[k] = (last_s[3], last_c[3]);
+                let next_c = _mm256_sub_pd(_mm256_mul_pd(zc, fc), _mm256_mul_pd(zs, fs));
+                zs = _mm256_add_pd(_mm256_mul_pd(zc, fs), _mm256_mul_pd(zs, fc));
+                zc = next_c;
+            }
+        }
         let mut cols = [[0.0; 4]; 5];
         _mm256_storeu_pd(cols[0].as_mut_ptr(), _mm256_mul_pd(w, ec));
         _mm256_storeu_pd(
@@ -435,9 +454,13 @@ impl RowBuilder {
             let row = &mut rows[i];
             row[0] = cols[0][i];
             row[1] = cols[1][i];
-            row[2] = cols[2][i];
+            for j in 0..2 * layout.harmonics {
+                row[2 + j] = harm[j][i];
+            }
+            let bias = 2 + 2 * layout.harmonics;
+            row[bias] = cols[2][i];
             if layout.drift {
-                row[3] = cols[3][i];
+                row[bias + 1] = cols[3][i];
             }
             row[M - 1] = cols[4][i];
             dts_s[i] = cols[2][i];

@@ -75,11 +75,27 @@ fn four_lane_rows_match_row_by_row() {
             }
             None => 0.0,
         };
+        // A harmonic column is a difference of two e^{ikα} of magnitude 1, times sinθ/″: its
+        // rounding is that of the phasors, not of the (small) difference. The two builders
+        // carry e^{iα/2} by different Taylor steps for up to 4096 samples before it is taken
+        // exactly again (≤ 2 ulps a step, k-fold in e^{ikα}).
+        let layout = Layout::with_bias_for_row_len(M);
+        let harmonic_ulps = work.setup.sin_theta.abs()
+            * crate::model::RAD_PER_ARCSEC
+            * 4096.0
+            * 2.0
+            * layout.harmonics as f64
+            * f64::EPSILON;
         for j in 0..M {
             let scale = ra.iter().map(|r| r[j].abs()).fold(0.0, f64::max);
+            let ulps = if (2..2 + 2 * layout.harmonics).contains(&j) {
+                harmonic_ulps
+            } else {
+                0.0
+            };
             for (i, (a, b)) in ra.iter().zip(&rb).enumerate() {
                 assert!(
-                    (a[j] - b[j]).abs() <= 1e-12 * scale + alpha_ulps,
+                    (a[j] - b[j]).abs() <= 1e-12 * scale + alpha_ulps + ulps,
                     "M = {M}, row {i}, column {j}: {} vs {}",
                     a[j],
                     b[j]
@@ -110,12 +126,16 @@ fn four_lane_rows_match_row_by_row() {
         for compensation in [None, Some(&eq12)] {
             compare::<5, 8>(&work, &samples, compensation);
             compare::<4, 4>(&work, &samples, compensation);
+            // Eight harmonics (a joint fit's rows), with and without drift.
+            compare::<20, 20>(&work, &samples, compensation);
+            compare::<21, 24>(&work, &samples, compensation);
         }
     }
 }
 
 /// A calibrated pass takes the four-lane step (the comparison above is not of the row-by-row
-/// builder with itself): four compensated samples after a first one are taken at once.
+/// builder with itself): four compensated samples after a first one are taken at once, with
+/// and without harmonic columns.
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn four_lane_step_takes_compensated_samples() {
@@ -140,6 +160,16 @@ fn four_lane_step_takes_compensated_samples() {
     // SAFETY: the CPU was checked above.
     let taken = unsafe { b.push4_avx2::<5, 8>(&mut st, &four, &mut rows, &mut dts) };
     assert!(taken, "the four-lane step refused a compensated pass");
+    // And a joint fit's rows: eight harmonics, compensated.
+    let layout = Layout::with_bias_for_row_len(20);
+    let setup = Setup::from_meta(&sc.session_meta());
+    let mut b = super::rows::RowBuilder::new(setup, layout, Some(EncoderError::paper_eq12()));
+    assert!(b.push::<20, 20>(&samples[0], &mut [0.0; 20]).is_none());
+    let mut st = b.state;
+    let (mut rows, mut dts) = ([[0.0; 20]; 4], [0.0; 4]);
+    // SAFETY: the CPU was checked above.
+    let taken = unsafe { b.push4_avx2::<20, 20>(&mut st, &four, &mut rows, &mut dts) };
+    assert!(taken, "the four-lane step refused rows with harmonics");
 }
 
 /// The samples of a simulated run.
