@@ -35,6 +35,7 @@ pub mod model;
 mod plot;
 pub mod procedure;
 pub mod reproduce;
+pub mod results;
 pub mod session;
 pub mod simulate;
 pub mod solve;

@@ -27,6 +27,10 @@ pub struct CalibrateArgs {
     /// Print the harmonics and their uncertainties as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Results database the calibration is indexed into (its turntable's drift over time);
+    /// default $NORTHBENCH_DB, else records/northbench.sqlite.
+    #[arg(long)]
+    pub db: Option<String>,
 }
 
 pub(super) fn calibrate_cmd(a: CalibrateArgs) -> Result<ExitStatus, CliError> {
@@ -53,6 +57,7 @@ pub(super) fn calibrate_cmd(a: CalibrateArgs) -> Result<ExitStatus, CliError> {
     let names = a.sessions.iter().map(|p| p.display().to_string()).collect();
     cal.to_file(names, a.turntable_id.clone())
         .write_new(&a.out)?;
+    super::history::index_calibration_file(a.db.as_deref(), &a.out);
     if a.json {
         let v = serde_json::json!({
             "out": a.out.display().to_string(),

@@ -6,6 +6,7 @@ mod calibrate;
 mod check;
 mod device_command;
 mod exit;
+mod history;
 mod replay;
 mod reproduce;
 mod run;
@@ -57,6 +58,9 @@ pub enum Command {
     Check(CheckArgs),
     /// Re-process a recorded procedure (its sessions and profile) into a new record.
     Replay(replay::ReplayArgs),
+    /// The records in the results database (by DUT, turntable, profile, outcome, date), and
+    /// `history import` to index record folders.
+    History(history::HistoryArgs),
     /// The Allan deviation of the RLG's residual rate and its noise terms (Q, N, B, K, R),
     /// from static or rotating sessions of one gyro.
     Allan(allan::AllanArgs),
@@ -134,6 +138,7 @@ pub fn run(cli: Cli) -> Result<ExitStatus, CliError> {
         Command::Virtual(a) => Ok(virtual_cmd::run_virtual(&a)),
         Command::Check(a) => Ok(check::run_check(&a)),
         Command::Replay(a) => replay::replay_cmd(a),
+        Command::History(a) => history::history_cmd(a),
         Command::Allan(a) => allan::allan_cmd(a),
     }
 }

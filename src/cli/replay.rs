@@ -15,6 +15,12 @@ pub struct ReplayArgs {
     /// Output directory; default `RECORD/replay-<UTC time>`.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Results database the new record is indexed into (as for `run`).
+    #[arg(long)]
+    pub db: Option<String>,
+    /// Also write the new record as JUnit XML.
+    #[arg(long)]
+    pub junit: Option<PathBuf>,
 }
 
 pub(super) fn replay_cmd(a: ReplayArgs) -> Result<ExitStatus, CliError> {
@@ -23,5 +29,10 @@ pub(super) fn replay_cmd(a: ReplayArgs) -> Result<ExitStatus, CliError> {
         .clone()
         .unwrap_or_else(|| a.record.join(format!("replay-{}", super::run::stamp())));
     let rec = replay_procedure(&a.record, &out, &StopToken::new())?;
-    Ok(super::run::finish_procedure(&rec, &out))
+    Ok(super::run::after_procedure(
+        &rec,
+        &out,
+        a.db.as_deref(),
+        a.junit.as_deref(),
+    ))
 }

@@ -29,6 +29,13 @@ pub struct RunArgs {
     /// Answer operator prompts from the profile.
     #[arg(long)]
     pub non_interactive: bool,
+    /// Results database the record is indexed into: a SQLite file or a postgres:// URL;
+    /// default $NORTHBENCH_DB, else records/northbench.sqlite.
+    #[arg(long)]
+    pub db: Option<String>,
+    /// Also write the record as JUnit XML (one test case per measurement).
+    #[arg(long)]
+    pub junit: Option<PathBuf>,
 }
 
 pub(super) fn run_cmd(a: RunArgs) -> Result<ExitStatus, CliError> {
@@ -59,7 +66,28 @@ pub(super) fn run_cmd(a: RunArgs) -> Result<ExitStatus, CliError> {
     // The handler gets the journal too: the emergency stop writes the record before it exits.
     super::stop_handler::install(&ctx.stop, &ctx.journal);
     let rec = run_procedure(&profile, acquirer.as_mut(), &ctx, &out)?;
-    Ok(finish_procedure(&rec, &out))
+    Ok(after_procedure(
+        &rec,
+        &out,
+        a.db.as_deref(),
+        a.junit.as_deref(),
+    ))
+}
+
+/// What every procedure does once its record folder is complete: print the measurements,
+/// index the record, write the JUnit XML when asked; the exit status of the outcome.
+pub(super) fn after_procedure(
+    rec: &TestRecord,
+    out: &Path,
+    db: Option<&str>,
+    junit: Option<&Path>,
+) -> ExitStatus {
+    let status = finish_procedure(rec, out);
+    super::history::index_after_procedure(db, out);
+    match junit {
+        Some(path) => super::history::junit_after_procedure(path, out, status),
+        None => status,
+    }
 }
 
 /// The UTC time for a directory name: `YYYYMMDDTHHMMSSZ`.
@@ -78,7 +106,7 @@ fn measured_value(v: f64) -> String {
 }
 
 /// Print the measurements and the outcome; the exit status of the outcome.
-pub(super) fn finish_procedure(rec: &TestRecord, out: &Path) -> ExitStatus {
+fn finish_procedure(rec: &TestRecord, out: &Path) -> ExitStatus {
     for p in &rec.phases {
         for m in &p.measurements {
             if m.outcome != Outcome::Info {

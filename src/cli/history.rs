@@ -1,0 +1,369 @@
+//! `northbench history`: the records in the results database, filtered, as a table, JSON,
+//! CSV or JUnit XML; `history import DIR…` indexes record folders (rebuilding the index from
+//! the folders, which stay the source of truth). Also the indexing every procedure does when
+//! it ends ([`index_after_procedure`]).
+
+use super::exit::ExitStatus;
+use super::CliError;
+use crate::input::InputError;
+use crate::results::{
+    import_records, write_junit, DbTarget, HistoryFilter, HistoryRecord, RecordRows, ResultsDb,
+    ResultsError,
+};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct HistoryArgs {
+    #[command(subcommand)]
+    pub action: Option<HistoryAction>,
+    /// Results database: a SQLite file, or a postgres:// URL; default $NORTHBENCH_DB, else
+    /// records/northbench.sqlite.
+    #[arg(long)]
+    pub db: Option<String>,
+    /// Only this DUT serial.
+    #[arg(long)]
+    pub dut: Option<String>,
+    /// Only records with this turntable (the calibration applied or written).
+    #[arg(long)]
+    pub turntable: Option<String>,
+    /// Only this profile name (`[procedure] name`).
+    #[arg(long)]
+    pub profile: Option<String>,
+    /// Only this outcome: PASS, FAIL, ABORTED, ERROR or RUNNING.
+    #[arg(long)]
+    pub outcome: Option<String>,
+    /// Only records started on or after this UTC date (YYYY-MM-DD) or time (RFC 3339).
+    #[arg(long)]
+    pub since: Option<String>,
+    /// Print `{"records": [...]}`.
+    #[arg(long, conflicts_with = "csv")]
+    pub json: bool,
+    /// Print CSV.
+    #[arg(long)]
+    pub csv: bool,
+    /// Also write the selected records as JUnit XML.
+    #[arg(long)]
+    pub junit: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum HistoryAction {
+    /// Index record folders (each folder holding record.json, searched recursively), and the
+    /// folders listed as not indexed beside the database.
+    Import(ImportArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ImportArgs {
+    /// Record folders, or folders of them.
+    pub dirs: Vec<PathBuf>,
+    /// Results database (as for `history`).
+    #[arg(long)]
+    pub db: Option<String>,
+}
+
+pub(super) fn history_cmd(a: HistoryArgs) -> Result<ExitStatus, CliError> {
+    if let Some(HistoryAction::Import(i)) = a.action {
+        return import_cmd(i);
+    }
+    let target = DbTarget::resolve(a.db.as_deref()).map_err(db_error)?;
+    let filter = HistoryFilter {
+        dut_serial: a.dut,
+        turntable_id: a.turntable,
+        profile_name: a.profile,
+        outcome: a.outcome.as_deref().map(parse_outcome).transpose()?,
+        since_utc: a.since.as_deref().map(parse_since).transpose()?,
+    };
+    let db = ResultsDb::open(&target).map_err(db_error)?;
+    let records = db.history(&filter).map_err(db_error)?;
+    if let Some(path) = &a.junit {
+        let mut rows = Vec::with_capacity(records.len());
+        for r in &records {
+            if let Some(row) = db.record_rows(r.id).map_err(db_error)? {
+                rows.push(row);
+            }
+        }
+        write_junit(path, &rows)
+            .map_err(|e| CliError::Io(format!("{}: cannot write: {e}", path.display())))?;
+    }
+    let mut out = std::io::stdout().lock();
+    let written = if a.json {
+        serde_json::to_string_pretty(&serde_json::json!({ "records": records }))
+            .map_err(std::io::Error::other)
+            .and_then(|s| writeln!(out, "{s}"))
+    } else if a.csv {
+        write_csv(&mut out, &records)
+    } else {
+        write_table(&mut out, &records)
+    };
+    written.map_err(|e| CliError::Io(format!("stdout: {e}")))?;
+    Ok(ExitStatus::Ok)
+}
+
+fn import_cmd(a: ImportArgs) -> Result<ExitStatus, CliError> {
+    let target = DbTarget::resolve(a.db.as_deref()).map_err(db_error)?;
+    let listed = read_not_indexed(&target);
+    if a.dirs.is_empty() && listed.is_empty() {
+        return Err(InputError::file(
+            "history import",
+            "give the record folders (or folders of them) to index",
+        )
+        .into());
+    }
+    for d in &a.dirs {
+        if !d.is_dir() {
+            return Err(InputError::file(d, "not a folder").into());
+        }
+    }
+    let mut db = ResultsDb::open(&target).map_err(db_error)?;
+    let existing: Vec<PathBuf> = listed.iter().filter(|p| p.is_dir()).cloned().collect();
+    let roots: Vec<PathBuf> = a.dirs.iter().chain(&existing).cloned().collect();
+    let report = import_records(&mut db, &roots).map_err(db_error)?;
+    clear_not_indexed(&target);
+    for (dir, why) in &report.failed {
+        eprintln!("not indexed: {}: {why}", dir.display());
+    }
+    println!(
+        "indexed {} record(s) into {}{}",
+        report.indexed.len(),
+        target.display(),
+        if report.failed.is_empty() {
+            String::new()
+        } else {
+            format!("; {} could not be read (above)", report.failed.len())
+        }
+    );
+    Ok(if report.failed.is_empty() {
+        ExitStatus::Ok
+    } else {
+        ExitStatus::BadInput
+    })
+}
+
+/// Index the record folder a procedure just completed. A database that cannot be written is
+/// reported with what to run later, and the folder is listed as not indexed (beside the
+/// database file); the record folder is never changed and the exit status stays the
+/// procedure's.
+pub(super) fn index_after_procedure(db_flag: Option<&str>, record_dir: &Path) {
+    let target = match DbTarget::resolve(db_flag) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("record not indexed: {e}");
+            return;
+        }
+    };
+    let result = RecordRows::from_folder(record_dir)
+        .map_err(ResultsError::from)
+        .and_then(|rows| ResultsDb::open(&target)?.index(&rows));
+    match result {
+        Ok(id) => tracing::info!("indexed as record {id} in {}", target.display()),
+        Err(e) => {
+            let listed = list_not_indexed(&target, record_dir);
+            eprintln!(
+                "record not indexed (the record folder is complete): {e}\n  {}; `northbench history import {} --db {}` indexes it",
+                listed,
+                record_dir.display(),
+                target.display()
+            );
+        }
+    }
+}
+
+/// Index a calibration file `calibrate` wrote. A database that cannot be written is
+/// reported; the file stays and the exit status is unchanged.
+pub(super) fn index_calibration_file(db_flag: Option<&str>, file: &Path) {
+    let result = DbTarget::resolve(db_flag).and_then(|target| {
+        let row = crate::results::CalibrationRow::from_file(file)?;
+        ResultsDb::open(&target)?.index_calibration(&row)?;
+        Ok(target)
+    });
+    match result {
+        Ok(target) => tracing::info!("calibration indexed in {}", target.display()),
+        Err(e) => eprintln!("calibration not indexed (the file is written): {e}"),
+    }
+}
+
+/// Write the JUnit XML of the record folder a procedure completed; a failure is an error
+/// (exit 3) unless the procedure's own outcome already failed the command.
+pub(super) fn junit_after_procedure(
+    path: &Path,
+    record_dir: &Path,
+    status: ExitStatus,
+) -> ExitStatus {
+    let result = RecordRows::from_folder(record_dir)
+        .map_err(|e| e.to_string())
+        .and_then(|rows| write_junit(path, &[rows]).map_err(|e| e.to_string()));
+    match result {
+        Ok(()) => status,
+        Err(e) => {
+            eprintln!("error: {}: JUnit XML not written: {e}", path.display());
+            if status == ExitStatus::Ok {
+                ExitStatus::Device
+            } else {
+                status
+            }
+        }
+    }
+}
+
+/// The list of record folders not indexed into a SQLite database: `DB.not-indexed`.
+fn not_indexed_list(target: &DbTarget) -> Option<PathBuf> {
+    match target {
+        DbTarget::Sqlite(p) => {
+            let mut name = p.file_name()?.to_os_string();
+            name.push(".not-indexed");
+            Some(p.with_file_name(name))
+        }
+        DbTarget::Postgres(_) => None,
+    }
+}
+
+/// Add `dir` to the list; says where (or why not).
+fn list_not_indexed(target: &DbTarget, dir: &Path) -> String {
+    let Some(list) = not_indexed_list(target) else {
+        return "not listed (no list beside a server database)".into();
+    };
+    let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
+    let appended = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&list)
+        .and_then(|mut f| writeln!(f, "{}", dir.display()));
+    match appended {
+        Ok(()) => format!("listed in {}", list.display()),
+        Err(e) => format!("could not be listed in {} either ({e})", list.display()),
+    }
+}
+
+fn read_not_indexed(target: &DbTarget) -> Vec<PathBuf> {
+    not_indexed_list(target)
+        .and_then(|l| std::fs::read_to_string(l).ok())
+        .map(|t| {
+            t.lines()
+                .filter(|l| !l.trim().is_empty())
+                .map(PathBuf::from)
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn clear_not_indexed(target: &DbTarget) {
+    if let Some(l) = not_indexed_list(target) {
+        let _ = std::fs::remove_file(l);
+    }
+}
+
+fn db_error(e: ResultsError) -> CliError {
+    match e {
+        ResultsError::Record(i) => CliError::Input(i),
+        ResultsError::Unsupported { .. } => {
+            CliError::Input(InputError::file("--db", e.to_string()))
+        }
+        other => CliError::Io(other.to_string()),
+    }
+}
+
+fn parse_outcome(s: &str) -> Result<String, CliError> {
+    let up = s.to_ascii_uppercase();
+    match up.as_str() {
+        "PASS" | "FAIL" | "ABORTED" | "ERROR" | "RUNNING" => Ok(up),
+        _ => Err(InputError::file(
+            "--outcome",
+            format!("`{s}`: one of PASS, FAIL, ABORTED, ERROR, RUNNING"),
+        )
+        .into()),
+    }
+}
+
+/// `YYYY-MM-DD` or `YYYY-MM-DDTHH:MM:SSZ`, compared with the records' RFC 3339 start times.
+fn parse_since(s: &str) -> Result<String, CliError> {
+    let b = s.as_bytes();
+    let digits = |r: std::ops::Range<usize>| b[r].iter().all(u8::is_ascii_digit);
+    let date = b.len() >= 10
+        && digits(0..4)
+        && b[4] == b'-'
+        && digits(5..7)
+        && b[7] == b'-'
+        && digits(8..10);
+    let time = b.len() == 20
+        && b[10] == b'T'
+        && digits(11..13)
+        && b[13] == b':'
+        && digits(14..16)
+        && b[16] == b':'
+        && digits(17..19)
+        && b[19] == b'Z';
+    if date && (b.len() == 10 || time) {
+        Ok(s.to_owned())
+    } else {
+        Err(InputError::file(
+            "--since",
+            format!("`{s}`: a UTC date YYYY-MM-DD or time YYYY-MM-DDTHH:MM:SSZ"),
+        )
+        .into())
+    }
+}
+
+fn opt(v: &Option<String>) -> &str {
+    v.as_deref().unwrap_or("-")
+}
+
+fn write_table(out: &mut impl Write, records: &[HistoryRecord]) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "{:>5}  {:<20}  {:<12}  {:<24}  {:<8}  {:>14}  path",
+        "id", "start (UTC)", "DUT", "profile", "outcome", "mean error ″"
+    )?;
+    for r in records {
+        let err = r
+            .mean_azimuth_error_arcsec
+            .map_or("-".to_owned(), |e| format!("{e:+.2}"));
+        writeln!(
+            out,
+            "{:>5}  {:<20}  {:<12}  {:<24}  {:<8}  {:>14}  {}",
+            r.id,
+            r.start_utc,
+            opt(&r.dut_serial),
+            r.profile,
+            r.outcome,
+            err,
+            r.path
+        )?;
+    }
+    writeln!(out, "{} record(s)", records.len())
+}
+
+fn write_csv(out: &mut impl Write, records: &[HistoryRecord]) -> std::io::Result<()> {
+    let q = |s: &str| {
+        if s.contains([',', '"', '\n']) {
+            format!("\"{}\"", s.replace('"', "\"\""))
+        } else {
+            s.to_owned()
+        }
+    };
+    let num = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    writeln!(out, "id,start_utc,end_utc,dut_serial,profile,outcome,mean_azimuth_error_arcsec,reference_azimuth_deg,runs,turntable_id,station,operator,software_version,path")?;
+    for r in records {
+        writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.id,
+            r.start_utc,
+            r.end_utc.as_deref().unwrap_or(""),
+            q(r.dut_serial.as_deref().unwrap_or("")),
+            q(&r.profile),
+            r.outcome,
+            num(r.mean_azimuth_error_arcsec),
+            num(r.reference_azimuth_deg),
+            r.runs,
+            q(r.turntable_id.as_deref().unwrap_or("")),
+            q(&r.station),
+            q(r.operator.as_deref().unwrap_or("")),
+            q(&r.software_version),
+            q(&r.path)
+        )?;
+    }
+    Ok(())
+}
