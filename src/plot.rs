@@ -8,6 +8,8 @@ pub(crate) struct Series {
     pub(crate) points: Vec<(f64, f64)>,
     /// Draw markers instead of a line.
     pub(crate) markers: bool,
+    /// 1σ of each point's y (markers only; empty: no error bars), drawn as ±σ bars.
+    pub(crate) sigma: Vec<f64>,
 }
 
 impl Series {
@@ -16,6 +18,7 @@ impl Series {
             name: name.into(),
             points,
             markers: false,
+            sigma: Vec::new(),
         }
     }
 
@@ -24,6 +27,28 @@ impl Series {
             name: name.into(),
             points,
             markers: true,
+            sigma: Vec::new(),
+        }
+    }
+
+    /// Markers with ±1σ error bars (`sigma[i]` for `points[i]`; a non-finite σ draws none).
+    pub(crate) fn markers_with_sigma(
+        name: impl Into<String>,
+        points: Vec<(f64, f64)>,
+        sigma: Vec<f64>,
+    ) -> Self {
+        Series {
+            sigma,
+            ..Series::markers(name, points)
+        }
+    }
+
+    /// The y extent of a point with its bar.
+    fn y_extent(&self, i: usize) -> (f64, f64) {
+        let y = self.points[i].1;
+        match self.sigma.get(i) {
+            Some(s) if s.is_finite() => (y - s.abs(), y + s.abs()),
+            _ => (y, y),
         }
     }
 }
@@ -54,6 +79,15 @@ where
         let colour = COLOURS[(first_colour + i) % COLOURS.len()];
         let pts = s.points.iter().copied().filter(|&(x, y)| keep(x, y));
         let anno = if s.markers {
+            let bars = s
+                .points
+                .iter()
+                .zip(&s.sigma)
+                .filter(|&(&(x, y), &sd)| keep(x, y) && sd.is_finite())
+                .map(|(&(x, y), &sd)| {
+                    PathElement::new(vec![(x, y - sd.abs()), (x, y + sd.abs())], colour)
+                });
+            chart.draw_series(bars)?;
             chart.draw_series(pts.map(|p| Circle::new(p, 3, colour.filled())))?
         } else {
             chart.draw_series(LineSeries::new(pts, colour.stroke_width(2)))?
@@ -74,12 +108,13 @@ pub(crate) fn line_chart_svg(
 ) -> Result<String, String> {
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for s in series {
-        for &(x, y) in &s.points {
+        for (i, &(x, y)) in s.points.iter().enumerate() {
             if x.is_finite() && y.is_finite() {
+                let (lo, hi) = s.y_extent(i);
                 x0 = x0.min(x);
                 x1 = x1.max(x);
-                y0 = y0.min(y);
-                y1 = y1.max(y);
+                y0 = y0.min(lo);
+                y1 = y1.max(hi);
             }
         }
     }

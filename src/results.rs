@@ -10,22 +10,27 @@
 //! | `target.rs` | where the database is ([`DbTarget`]: `--db`, `NORTHBENCH_DB`, the default file) |
 //! | `schema.rs` | the tables, versioned, and the migrations that build them |
 //! | `rows.rs` | a record folder as rows ([`RecordRows`]): the record, its runs, measurements and calibration |
-//! | `store.rs` | the SQLite store ([`ResultsDb`]): open (WAL, busy timeout), index, query |
+//! | `sql.rs` | SQLite and PostgreSQL behind one statement-and-rows interface |
+//! | `store.rs` | the store ([`ResultsDb`]): open (SQLite: WAL, busy timeout), migrate, index, query |
 //! | `import.rs` | record folders found under a directory, indexed one by one |
 //! | `junit.rs` | a record as JUnit XML, one test case per measurement |
+//! | `trends.rs` | the `history --html` page: the records and their trend plots (SVG) |
 
 mod error;
 mod import;
 mod junit;
 mod rows;
 mod schema;
+mod sql;
 mod store;
 mod target;
+mod trends;
 
 pub use error::ResultsError;
 pub use import::{find_record_dirs, import_records, ImportReport};
 pub use junit::{junit_xml, write_junit};
 pub use rows::{CalibrationRow, HarmonicRow, MeasurementRow, RecordRows, RunRow};
 pub use schema::SCHEMA_VERSION;
-pub use store::{HistoryFilter, HistoryRecord, ResultsDb};
+pub use store::{CalibrationPoint, HistoryFilter, HistoryRecord, ResultsDb};
 pub use target::{DbTarget, DB_ENV, DEFAULT_DB};
+pub use trends::{history_html, AzimuthLimit};

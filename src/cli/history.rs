@@ -46,6 +46,10 @@ pub struct HistoryArgs {
     /// Also write the selected records as JUnit XML.
     #[arg(long)]
     pub junit: Option<PathBuf>,
+    /// Also write a self-contained HTML page: the records, the azimuth error per DUT over
+    /// time with its limit, the turntables' first harmonic over time with 1σ bars.
+    #[arg(long)]
+    pub html: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Subcommand)]
@@ -76,7 +80,7 @@ pub(super) fn history_cmd(a: HistoryArgs) -> Result<ExitStatus, CliError> {
         outcome: a.outcome.as_deref().map(parse_outcome).transpose()?,
         since_utc: a.since.as_deref().map(parse_since).transpose()?,
     };
-    let db = ResultsDb::open(&target).map_err(db_error)?;
+    let mut db = ResultsDb::open(&target).map_err(db_error)?;
     let records = db.history(&filter).map_err(db_error)?;
     if let Some(path) = &a.junit {
         let mut rows = Vec::with_capacity(records.len());
@@ -86,6 +90,11 @@ pub(super) fn history_cmd(a: HistoryArgs) -> Result<ExitStatus, CliError> {
             }
         }
         write_junit(path, &rows)
+            .map_err(|e| CliError::Io(format!("{}: cannot write: {e}", path.display())))?;
+    }
+    if let Some(path) = &a.html {
+        let page = history_page(&mut db, &filter, &records)?;
+        crate::session::write_atomically(path, page.as_bytes())
             .map_err(|e| CliError::Io(format!("{}: cannot write: {e}", path.display())))?;
     }
     let mut out = std::io::stdout().lock();
@@ -100,6 +109,59 @@ pub(super) fn history_cmd(a: HistoryArgs) -> Result<ExitStatus, CliError> {
     };
     written.map_err(|e| CliError::Io(format!("stdout: {e}")))?;
     Ok(ExitStatus::Ok)
+}
+
+/// The `--html` page of the selected records: the limit of the newest record's mean-azimuth
+/// measurement, the calibrations of the turntable asked for (or all).
+fn history_page(
+    db: &mut ResultsDb,
+    filter: &HistoryFilter,
+    records: &[HistoryRecord],
+) -> Result<String, CliError> {
+    let mut limit = None;
+    for r in records.iter().rev() {
+        let rows = db.record_rows(r.id).map_err(db_error)?;
+        let found = rows.and_then(|rows| {
+            rows.measurements
+                .iter()
+                .find(|m| m.name.starts_with("mean azimuth"))
+                .and_then(|m| {
+                    Some(crate::results::AzimuthLimit {
+                        max_arcsec: m.limit_max?,
+                        marginal_arcsec: m.limit_marginal,
+                        profile: rows.profile_name.clone(),
+                    })
+                })
+        });
+        if found.is_some() {
+            limit = found;
+            break;
+        }
+    }
+    let calibrations = db
+        .calibration_history(filter.turntable_id.as_deref())
+        .map_err(db_error)?;
+    let words: Vec<String> = [
+        ("DUT", &filter.dut_serial),
+        ("turntable", &filter.turntable_id),
+        ("profile", &filter.profile_name),
+        ("outcome", &filter.outcome),
+        ("since", &filter.since_utc),
+    ]
+    .iter()
+    .filter_map(|(k, v)| v.as_ref().map(|v| format!("{k} {v}")))
+    .collect();
+    let selection = if words.is_empty() {
+        "all records".to_owned()
+    } else {
+        words.join(", ")
+    };
+    Ok(crate::results::history_html(
+        &selection,
+        records,
+        limit.as_ref(),
+        &calibrations,
+    ))
 }
 
 fn import_cmd(a: ImportArgs) -> Result<ExitStatus, CliError> {
@@ -279,30 +341,13 @@ fn parse_outcome(s: &str) -> Result<String, CliError> {
 
 /// `YYYY-MM-DD` or `YYYY-MM-DDTHH:MM:SSZ`, compared with the records' RFC 3339 start times.
 fn parse_since(s: &str) -> Result<String, CliError> {
-    let b = s.as_bytes();
-    let digits = |r: std::ops::Range<usize>| b[r].iter().all(u8::is_ascii_digit);
-    let date = b.len() >= 10
-        && digits(0..4)
-        && b[4] == b'-'
-        && digits(5..7)
-        && b[7] == b'-'
-        && digits(8..10);
-    let time = b.len() == 20
-        && b[10] == b'T'
-        && digits(11..13)
-        && b[13] == b':'
-        && digits(14..16)
-        && b[16] == b':'
-        && digits(17..19)
-        && b[19] == b'Z';
-    if date && (b.len() == 10 || time) {
-        Ok(s.to_owned())
-    } else {
-        Err(InputError::file(
+    match crate::time::parse_utc(s) {
+        Some(_) => Ok(s.to_owned()),
+        None => Err(InputError::file(
             "--since",
             format!("`{s}`: a UTC date YYYY-MM-DD or time YYYY-MM-DDTHH:MM:SSZ"),
         )
-        .into())
+        .into()),
     }
 }
 

@@ -170,29 +170,13 @@ impl Suite {
 /// Seconds from `start` to `end` (RFC 3339 UTC, to the second); 0 when either is missing or
 /// not in that form.
 fn duration_s(start: &str, end: Option<&str>) -> f64 {
-    match (seconds_of(start), end.and_then(seconds_of)) {
+    match (
+        crate::time::parse_utc(start),
+        end.and_then(crate::time::parse_utc),
+    ) {
         (Some(a), Some(b)) if b >= a => (b - a) as f64,
         _ => 0.0,
     }
-}
-
-/// `YYYY-MM-DDTHH:MM:SSZ` as seconds since the epoch.
-fn seconds_of(t: &str) -> Option<i64> {
-    let b = t.as_bytes();
-    if b.len() != 20 || b[4] != b'-' || b[7] != b'-' || b[10] != b'T' || b[19] != b'Z' {
-        return None;
-    }
-    let n = |r: std::ops::Range<usize>| t.get(r)?.parse::<i64>().ok();
-    let (y, m, d) = (n(0..4)?, n(5..7)?, n(8..10)?);
-    let (hh, mm, ss) = (n(11..13)?, n(14..16)?, n(17..19)?);
-    // Days from civil (proleptic Gregorian).
-    let y = if m <= 2 { y - 1 } else { y };
-    let era = y.div_euclid(400);
-    let yoe = y - era * 400;
-    let doy = (153 * (m + if m > 2 { -3 } else { 9 }) + 2) / 5 + d - 1;
-    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
-    let days = era * 146_097 + doe - 719_468;
-    Some(days * 86400 + hh * 3600 + mm * 60 + ss)
 }
 
 /// Text escaped for an XML attribute or element.
@@ -218,16 +202,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn epoch_seconds_round_trip_the_record_time_format() {
-        for secs in [0u64, 951_782_400, 1_797_000_000, 4_102_444_799] {
-            let t = crate::time::format_utc(secs);
-            assert_eq!(seconds_of(&t), Some(secs as i64), "{t}");
-        }
-        assert_eq!(seconds_of("2026-12-17"), None);
+    fn durations_from_record_times() {
         assert_eq!(
             duration_s("2026-12-17T10:00:00Z", Some("2026-12-17T10:01:30Z")),
             90.0
         );
+        assert_eq!(duration_s("2026-12-17T10:00:00Z", None), 0.0);
     }
 
     #[test]

@@ -4,17 +4,19 @@
 //! file at once build it once). The tables are documented in `docs/results-database.md`.
 //!
 //! Units are in the column names, as in the record; a value that is not a number in the
-//! record (a run not solved) is NULL, never a made-up number.
+//! record (a run not solved) is NULL, never a made-up number. One text serves both databases:
+//! `{id}` is the id column's type (SQLite's rowid alias, PostgreSQL's identity column); the
+//! other types (`BIGINT`, `DOUBLE PRECISION`, `BOOLEAN`, `TEXT`) mean the same in both.
 
 /// The schema version this northbench writes.
 pub const SCHEMA_VERSION: i64 = 1;
 
 /// Migration `i` builds version `i + 1` from version `i` (0: an empty file).
-pub(super) const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [r#"
+const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [r#"
 CREATE TABLE records (
-    id INTEGER PRIMARY KEY,
+    id {id},
     path TEXT NOT NULL UNIQUE,          -- the record folder, absolute
-    record_format INTEGER NOT NULL,
+    record_format BIGINT NOT NULL,
     station TEXT NOT NULL,
     dut_serial TEXT,
     operator TEXT,
@@ -27,59 +29,74 @@ CREATE TABLE records (
     outcome TEXT NOT NULL,              -- PASS, FAIL, ABORTED, ERROR, RUNNING
     error TEXT,
     turntable_id TEXT,                  -- from the calibration applied or written
-    reference_azimuth_deg REAL,
-    mean_azimuth_error_arcsec REAL,     -- mean over the solved runs of (azimuth - reference)
+    reference_azimuth_deg DOUBLE PRECISION,
+    mean_azimuth_error_arcsec DOUBLE PRECISION,     -- mean over the solved runs of (azimuth - reference)
     indexed_utc TEXT NOT NULL
 );
 CREATE INDEX records_by_dut ON records (dut_serial, start_utc);
 CREATE INDEX records_by_profile ON records (profile_name, start_utc);
 CREATE TABLE runs (
-    record_id INTEGER NOT NULL REFERENCES records (id) ON DELETE CASCADE,
-    run INTEGER NOT NULL,
+    record_id BIGINT NOT NULL REFERENCES records (id) ON DELETE CASCADE,
+    run BIGINT NOT NULL,
     session TEXT NOT NULL,              -- relative to the record folder
     direction TEXT NOT NULL,            -- cw, ccw
     ended TEXT NOT NULL,                -- recorded, aborted, error, emergency-stop, running
-    samples INTEGER NOT NULL,
-    revolutions INTEGER NOT NULL,
-    azimuth_deg REAL,
-    azimuth_sigma_arcsec REAL,
-    error_arcsec REAL,                  -- azimuth - reference
-    earth_amplitude_ratio REAL,
-    arw_deg_per_sqrt_h REAL,
+    samples BIGINT NOT NULL,
+    revolutions BIGINT NOT NULL,
+    azimuth_deg DOUBLE PRECISION,
+    azimuth_sigma_arcsec DOUBLE PRECISION,
+    error_arcsec DOUBLE PRECISION,                  -- azimuth - reference
+    earth_amplitude_ratio DOUBLE PRECISION,
+    arw_deg_per_sqrt_h DOUBLE PRECISION,
     noise_source TEXT,                  -- stated, estimated, characterized, ...
-    complete INTEGER NOT NULL,          -- 1: recorded to the end
+    complete BOOLEAN NOT NULL,          -- true: recorded to the end
     PRIMARY KEY (record_id, run)
 );
 CREATE TABLE measurements (
-    record_id INTEGER NOT NULL REFERENCES records (id) ON DELETE CASCADE,
-    seq INTEGER NOT NULL,               -- order in the record
+    record_id BIGINT NOT NULL REFERENCES records (id) ON DELETE CASCADE,
+    seq BIGINT NOT NULL,               -- order in the record
     phase TEXT NOT NULL,
     name TEXT NOT NULL,
-    value REAL,
+    value DOUBLE PRECISION,
     unit TEXT NOT NULL,
-    limit_max REAL,                     -- applies to |value|
-    limit_marginal REAL,
+    limit_max DOUBLE PRECISION,                     -- applies to |value|
+    limit_marginal DOUBLE PRECISION,
     outcome TEXT NOT NULL,              -- PASS, MARGINAL, FAIL, INFO, ...
     PRIMARY KEY (record_id, seq)
 );
 CREATE TABLE calibrations (
-    id INTEGER PRIMARY KEY,
-    record_id INTEGER REFERENCES records (id) ON DELETE CASCADE,
+    id {id},
+    record_id BIGINT REFERENCES records (id) ON DELETE CASCADE,
     file TEXT NOT NULL UNIQUE,          -- the calibration file, absolute
     turntable_id TEXT,
     date_utc TEXT,
     method TEXT,
-    residual_rms_arcsec REAL,
+    residual_rms_arcsec DOUBLE PRECISION,
     indexed_utc TEXT NOT NULL
 );
 CREATE INDEX calibrations_by_turntable ON calibrations (turntable_id, date_utc);
 CREATE TABLE calibration_harmonics (
-    calibration_id INTEGER NOT NULL REFERENCES calibrations (id) ON DELETE CASCADE,
-    k INTEGER NOT NULL,
-    sin_arcsec REAL NOT NULL,
-    cos_arcsec REAL NOT NULL,
-    sin_sigma_arcsec REAL,
-    cos_sigma_arcsec REAL,
+    calibration_id BIGINT NOT NULL REFERENCES calibrations (id) ON DELETE CASCADE,
+    k BIGINT NOT NULL,
+    sin_arcsec DOUBLE PRECISION NOT NULL,
+    cos_arcsec DOUBLE PRECISION NOT NULL,
+    sin_sigma_arcsec DOUBLE PRECISION,
+    cos_sigma_arcsec DOUBLE PRECISION,
     PRIMARY KEY (calibration_id, k)
 );
 "#];
+
+/// The statements that take a database from version `from` to `from + 1`.
+pub(super) fn migration(from: usize, postgres: bool) -> String {
+    let id = if postgres {
+        "BIGINT GENERATED BY DEFAULT AS IDENTITY PRIMARY KEY"
+    } else {
+        // SQLite: exactly this makes the column the rowid.
+        "INTEGER PRIMARY KEY"
+    };
+    MIGRATIONS[from].replace("{id}", id)
+}
+
+/// The table of applied versions (both databases).
+pub(super) const VERSION_TABLE: &str =
+    "CREATE TABLE IF NOT EXISTS schema_version (version BIGINT NOT NULL)";

@@ -1,5 +1,6 @@
 #![allow(dead_code)]
 pub mod cpu_hog;
+pub mod postgres;
 
 use northbench::device::file::DeviceFile;
 use std::path::{Path, PathBuf};
