@@ -4,7 +4,8 @@ use super::record::{Outcome, TestRecord};
 use crate::plot::{line_chart_svg, Series};
 use std::fmt::Write as _;
 
-fn esc(s: &str) -> String {
+/// Text escaped for HTML (element text and double-quoted attributes).
+pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")

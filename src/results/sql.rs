@@ -255,7 +255,7 @@ fn from_pg(row: &postgres::Row) -> Result<Vec<Value>, SqlError> {
     Ok(out)
 }
 
-fn sqlite_error(e: rusqlite::Error) -> SqlError {
+pub(super) fn sqlite_error(e: rusqlite::Error) -> SqlError {
     use rusqlite::ErrorCode;
     let busy = matches!(
         e.sqlite_error_code(),

@@ -5,7 +5,7 @@
 
 use super::rows::{CalibrationRow, HarmonicRow, MeasurementRow, RecordRows, RunRow};
 use super::schema::{migration, SCHEMA_VERSION, VERSION_TABLE};
-use super::sql::{Conn, SqlError, Value};
+use super::sql::{sqlite_error, Conn, SqlError, Value};
 use super::{DbTarget, ResultsError};
 use serde::Serialize;
 use std::path::Path;
@@ -457,20 +457,15 @@ fn open_sqlite(path: &Path) -> Result<Conn, String> {
     // Switching to WAL takes a lock too: again while another process holds it.
     let started = Instant::now();
     loop {
-        match conn.query_row("PRAGMA journal_mode = WAL", [], |r| r.get::<_, String>(0)) {
+        match conn
+            .query_row("PRAGMA journal_mode = WAL", [], |r| r.get::<_, String>(0))
+            .map_err(sqlite_error)
+        {
             Ok(_) => break,
-            Err(e)
-                if started.elapsed() < BUSY_TIMEOUT
-                    && matches!(
-                        e.sqlite_error_code(),
-                        Some(
-                            rusqlite::ErrorCode::DatabaseBusy | rusqlite::ErrorCode::DatabaseLocked
-                        )
-                    ) =>
-            {
+            Err(e) if e.busy && started.elapsed() < BUSY_TIMEOUT => {
                 std::thread::sleep(Duration::from_millis(20))
             }
-            Err(e) => return Err(format!("switching to WAL: {e}")),
+            Err(e) => return Err(format!("switching to WAL: {}", e.message)),
         }
     }
     conn.execute_batch("PRAGMA foreign_keys = ON")

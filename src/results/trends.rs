@@ -5,6 +5,7 @@
 
 use super::store::{CalibrationPoint, HistoryRecord};
 use crate::plot::{line_chart_svg, Series};
+use crate::procedure::report::esc;
 use crate::time::parse_utc;
 use std::collections::BTreeMap;
 
@@ -208,11 +209,4 @@ fn file_url(path: &str) -> String {
         }
     }
     out
-}
-
-fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
 }
