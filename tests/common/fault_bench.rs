@@ -226,9 +226,23 @@ impl Endpoints {
 
     /// Serve the device file `served` with `northbench virtual`; returns once it says it
     /// serves and the links `served` names exist.
+    ///
+    /// The virtual devices stand in for hardware, which streams whatever the host's load: they
+    /// run at a higher priority than the loaded host's other processes (nice -10, when the
+    /// tests may raise it; as root in CI), so the CPU hogs load `run`, the program under test,
+    /// and do not make the simulated RLG fall silent for seconds, which no real one does.
     pub fn start_virtual(&self, served: &Path) -> Proc {
+        use std::os::unix::process::CommandExt;
         let mut c = northbench();
         c.args(["virtual", "--devices", served.to_str().unwrap()]);
+        // SAFETY: setpriority(2) on the child itself between fork and exec (async-signal-safe);
+        // its threads inherit the value. Refused without the privilege: then it stays at 0.
+        unsafe {
+            c.pre_exec(|| {
+                libc::setpriority(libc::PRIO_PROCESS, 0, -10);
+                Ok(())
+            });
+        }
         let mut p = Proc::spawn(c);
         p.wait_line("serving", Duration::from_secs(60));
         let t0 = Instant::now();
