@@ -19,6 +19,7 @@
 //! | calibration | [`calibration`]: encoder periodic error from CW + CCW runs · [`allan`]: the Allan deviation and noise terms of an RLG · [`characterization`]: DUT files (an RLG's noise terms) |
 //! | hardware and figures | [`device`]: adapters, mocks, virtual servers · [`reproduce`]: the paper's figures |
 //! | procedures | [`procedure`]: profiles, runs, records, reports |
+//! | results and panel | [`results`]: the results database · [`serve`]: the operator panel (a web server on the procedures) |
 //! | command line | [`cli`]: one file per subcommand, the exit codes |
 
 #![warn(unreachable_pub)]
@@ -36,6 +37,7 @@ mod plot;
 pub mod procedure;
 pub mod reproduce;
 pub mod results;
+pub mod serve;
 pub mod session;
 pub mod simulate;
 pub mod solve;

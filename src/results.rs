@@ -13,12 +13,14 @@
 //! | `sql.rs` | SQLite and PostgreSQL behind one statement-and-rows interface |
 //! | `store.rs` | the store ([`ResultsDb`]): open (SQLite: WAL, busy timeout), migrate, index, query |
 //! | `import.rs` | record folders found under a directory, indexed one by one |
+//! | `pending.rs` | a finished procedure's record indexed, or listed as not indexed for `history import` |
 //! | `junit.rs` | a record as JUnit XML, one test case per measurement |
 //! | `trends.rs` | the `history --html` page: the records and their trend plots (SVG) |
 
 mod error;
 mod import;
 mod junit;
+mod pending;
 mod rows;
 mod schema;
 mod sql;
@@ -29,6 +31,7 @@ mod trends;
 pub use error::ResultsError;
 pub use import::{find_record_dirs, import_records, ImportReport};
 pub use junit::{junit_xml, write_junit};
+pub use pending::{clear_not_indexed, index_finished_record, not_indexed_list, read_not_indexed};
 pub use rows::{CalibrationRow, HarmonicRow, MeasurementRow, RecordRows, RunRow};
 pub use schema::SCHEMA_VERSION;
 pub use store::{CalibrationPoint, HistoryFilter, HistoryRecord, ResultsDb};

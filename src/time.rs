@@ -8,6 +8,11 @@ pub(crate) fn utc_now() -> String {
     format_utc(secs)
 }
 
+/// The UTC time for a file or folder name: `YYYYMMDDTHHMMSSZ`.
+pub(crate) fn utc_stamp() -> String {
+    utc_now().replace([':', '-'], "")
+}
+
 /// Seconds since the Unix epoch as `YYYY-MM-DDTHH:MM:SSZ` (civil-from-days, proleptic
 /// Gregorian).
 pub(crate) fn format_utc(secs: u64) -> String {

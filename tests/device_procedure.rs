@@ -85,6 +85,7 @@ fn a_device_fault_keeps_the_partial_session_and_names_the_kind() {
         settle_tolerance_dps: 0.01,
         settle_time_s: 1.0,
         calibration: None,
+        console: Default::default(),
     };
     let out = dir.path().join("run-01");
     let e = acq

@@ -26,6 +26,7 @@ fn operator_stop_aborts_the_run_and_keeps_the_samples() {
         settle_tolerance_dps: 0.01,
         settle_time_s: 0.0,
         calibration: None,
+        console: Default::default(),
     };
     let stop = northbench::stop::StopToken::new();
     let operator = stop.clone();

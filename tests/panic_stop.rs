@@ -19,6 +19,7 @@ fn plan() -> RunPlan {
         settle_tolerance_dps: 0.01,
         settle_time_s: 1.0,
         calibration: None,
+        console: Default::default(),
     }
 }
 

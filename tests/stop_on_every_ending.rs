@@ -22,6 +22,7 @@ fn plan() -> RunPlan {
         settle_tolerance_dps: 0.01,
         settle_time_s: 0.0,
         calibration: None,
+        console: Default::default(),
     }
 }
 

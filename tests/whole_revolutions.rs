@@ -117,6 +117,7 @@ fn plan(direction: Direction, duration_s: f64) -> RunPlan {
         settle_tolerance_dps: 0.01,
         settle_time_s: 1.0,
         calibration: None,
+        console: Default::default(),
     }
 }
 

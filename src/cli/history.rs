@@ -1,14 +1,14 @@
 //! `northbench history`: the records in the results database, filtered, as a table, JSON,
 //! CSV or JUnit XML; `history import DIR…` indexes record folders (rebuilding the index from
 //! the folders, which stay the source of truth). Also the indexing every procedure does when
-//! it ends ([`index_after_procedure`]).
+//! it ends (`results::index_finished_record`).
 
 use super::exit::ExitStatus;
 use super::CliError;
 use crate::input::InputError;
 use crate::results::{
-    import_records, write_junit, DbTarget, HistoryFilter, HistoryRecord, RecordRows, ResultsDb,
-    ResultsError,
+    clear_not_indexed, import_records, read_not_indexed, write_junit, DbTarget, HistoryFilter,
+    HistoryRecord, RecordRows, ResultsDb, ResultsError,
 };
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -204,35 +204,6 @@ fn import_cmd(a: ImportArgs) -> Result<ExitStatus, CliError> {
     })
 }
 
-/// Index the record folder a procedure just completed. A database that cannot be written is
-/// reported with what to run later, and the folder is listed as not indexed (beside the
-/// database file); the record folder is never changed and the exit status stays the
-/// procedure's.
-pub(super) fn index_after_procedure(db_flag: Option<&str>, record_dir: &Path) {
-    let target = match DbTarget::resolve(db_flag) {
-        Ok(t) => t,
-        Err(e) => {
-            eprintln!("record not indexed: {e}");
-            return;
-        }
-    };
-    let result = RecordRows::from_folder(record_dir)
-        .map_err(ResultsError::from)
-        .and_then(|rows| ResultsDb::open(&target)?.index(&rows));
-    match result {
-        Ok(id) => tracing::info!("indexed as record {id} in {}", target.display()),
-        Err(e) => {
-            let listed = list_not_indexed(&target, record_dir);
-            eprintln!(
-                "record not indexed (the record folder is complete): {e}\n  {}; `northbench history import {} --db {}` indexes it",
-                listed,
-                record_dir.display(),
-                target.display()
-            );
-        }
-    }
-}
-
 /// Index a calibration file `calibrate` wrote. A database that cannot be written is
 /// reported; the file stays and the exit status is unchanged.
 pub(super) fn index_calibration_file(db_flag: Option<&str>, file: &Path) {
@@ -267,53 +238,6 @@ pub(super) fn junit_after_procedure(
                 status
             }
         }
-    }
-}
-
-/// The list of record folders not indexed into a SQLite database: `DB.not-indexed`.
-fn not_indexed_list(target: &DbTarget) -> Option<PathBuf> {
-    match target {
-        DbTarget::Sqlite(p) => {
-            let mut name = p.file_name()?.to_os_string();
-            name.push(".not-indexed");
-            Some(p.with_file_name(name))
-        }
-        DbTarget::Postgres(_) => None,
-    }
-}
-
-/// Add `dir` to the list; says where (or why not).
-fn list_not_indexed(target: &DbTarget, dir: &Path) -> String {
-    let Some(list) = not_indexed_list(target) else {
-        return "not listed (no list beside a server database)".into();
-    };
-    let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
-    let appended = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&list)
-        .and_then(|mut f| writeln!(f, "{}", dir.display()));
-    match appended {
-        Ok(()) => format!("listed in {}", list.display()),
-        Err(e) => format!("could not be listed in {} either ({e})", list.display()),
-    }
-}
-
-fn read_not_indexed(target: &DbTarget) -> Vec<PathBuf> {
-    not_indexed_list(target)
-        .and_then(|l| std::fs::read_to_string(l).ok())
-        .map(|t| {
-            t.lines()
-                .filter(|l| !l.trim().is_empty())
-                .map(PathBuf::from)
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-fn clear_not_indexed(target: &DbTarget) {
-    if let Some(l) = not_indexed_list(target) {
-        let _ = std::fs::remove_file(l);
     }
 }
 

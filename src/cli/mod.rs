@@ -10,6 +10,7 @@ mod history;
 mod replay;
 mod reproduce;
 mod run;
+mod serve;
 mod simulate;
 mod solve;
 mod stop_handler;
@@ -64,6 +65,9 @@ pub enum Command {
     /// The Allan deviation of the RLG's residual rate and its noise terms (Q, N, B, K, R),
     /// from static or rotating sessions of one gyro.
     Allan(allan::AllanArgs),
+    /// The operator panel: run procedures from a browser at the bench (profiles, live view,
+    /// prompts, abort and emergency stop, history), and its JSON API.
+    Serve(serve::ServeArgs),
     /// Regenerate the paper's Fig. 2, a Table 1 analogue and a Fig. 3 calibration curve from
     /// the simulator (CSV + SVG).
     Reproduce(reproduce::ReproduceArgs),
@@ -140,5 +144,6 @@ pub fn run(cli: Cli) -> Result<ExitStatus, CliError> {
         Command::Replay(a) => replay::replay_cmd(a),
         Command::History(a) => history::history_cmd(a),
         Command::Allan(a) => allan::allan_cmd(a),
+        Command::Serve(a) => serve::serve_cmd(a),
     }
 }

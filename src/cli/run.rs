@@ -62,6 +62,7 @@ pub(super) fn run_cmd(a: RunArgs) -> Result<ExitStatus, CliError> {
         non_interactive: a.non_interactive,
         stop: StopToken::new(),
         journal: RecordJournal::new(),
+        console: Default::default(),
     };
     // The handler gets the journal too: the emergency stop writes the record before it exits.
     super::stop_handler::install(&ctx.stop, &ctx.journal);
@@ -83,7 +84,8 @@ pub(super) fn after_procedure(
     junit: Option<&Path>,
 ) -> ExitStatus {
     let status = finish_procedure(rec, out);
-    super::history::index_after_procedure(db, out);
+    // A failure is reported (and listed) there; the exit status stays the outcome's.
+    let _ = crate::results::index_finished_record(db, out);
     match junit {
         Some(path) => super::history::junit_after_procedure(path, out, status),
         None => status,
@@ -92,7 +94,7 @@ pub(super) fn after_procedure(
 
 /// The UTC time for a directory name: `YYYYMMDDTHHMMSSZ`.
 pub(super) fn stamp() -> String {
-    crate::time::utc_now().replace([':', '-'], "")
+    crate::time::utc_stamp()
 }
 
 /// A measured value in 5 significant digits: fixed point from 0.01 up (arcsec, ratios),

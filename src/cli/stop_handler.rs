@@ -7,13 +7,9 @@
 //! exits at once with [`ExitStatus::Emergency`] (130).
 
 use super::exit::ExitStatus;
+use crate::procedure::journal::RECORD_WAIT;
 use crate::procedure::RecordJournal;
 use crate::stop::{StopToken, EMERGENCY_STOP_BUDGET};
-use std::time::Duration;
-
-/// How long the emergency exit waits for the procedure to finish a write of the record it
-/// may be in the middle of, before closing the record itself.
-pub(super) const RECORD_WAIT: Duration = Duration::from_millis(1000);
 
 /// Install the handler for `token`, closing the record in `journal` on an emergency stop (once
 /// per process: a later call is refused by `ctrlc` and logged).

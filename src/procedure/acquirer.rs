@@ -22,6 +22,8 @@ pub struct RunPlan {
     pub settle_time_s: f64,
     /// The encoder calibration the solves will apply (for live estimates).
     pub calibration: Option<crate::model::EncoderError>,
+    /// The operator panel the run's progress is also reported to (none from the CLI).
+    pub console: super::ConsoleLink,
 }
 
 impl RunPlan {

@@ -17,6 +17,10 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
 use std::time::{Duration, Instant};
 
+/// How long an emergency stop waits for the procedure to finish a write of the record it may
+/// be in the middle of, before closing the record itself ([`RecordJournal::close_from_outside`]).
+pub const RECORD_WAIT: Duration = Duration::from_millis(1000);
+
 /// The latest record of a running procedure and the directory it goes to; clones share it.
 /// See the [module docs](self).
 #[derive(Clone, Default)]
@@ -50,6 +54,12 @@ impl RecordJournal {
 
     fn lock(&self) -> MutexGuard<'_, Option<Journal>> {
         self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The record as it stands and the directory it is written to (none before the procedure
+    /// started one): what the operator panel shows between the runs' progress reports.
+    pub fn snapshot(&self) -> Option<(PathBuf, TestRecord)> {
+        self.lock().as_ref().map(|j| (j.dir.clone(), j.rec.clone()))
     }
 
     /// Start the journal of a procedure recording into `dir` and write its first record.

@@ -6,13 +6,14 @@
 //! Map: [`profile`] the profile schema · `acquirer` the [`Acquirer`] trait and the run plan ·
 //! `sim_acquirer`, `replay_acquirer`, `device_acquirer` its three implementations (the
 //! embedded simulator, a recorded procedure, a device file) · `run` [`run_procedure`] · `characterize` a gyro characterization's evaluation ·
-//! `progress` the progress bar and live estimate · [`integrity`] the session checks ·
+//! `progress` the progress bar and live estimate · [`console`] the operator panel's link (progress out, prompts in) · [`integrity`] the session checks ·
 //! [`record`] `record.json` (its format, read back for a replay) · [`journal`] the record
 //! while the procedure runs (written at every step, closed by the emergency stop) ·
 //! [`report`] `report.html`.
 
 mod acquirer;
 mod characterize;
+pub mod console;
 mod device_acquirer;
 pub mod integrity;
 pub mod journal;
@@ -27,6 +28,7 @@ mod sim_acquirer;
 pub use acquirer::{
     Acquirer, InclinometerReadings, LeanSample, ProcedureError, RunPlan, RunRecording,
 };
+pub use console::{Console, ConsoleLink, RunLive};
 pub use device_acquirer::{
     acquirer_for_device_file, device_session_meta, BlockObserver, DeviceAcquirer, RAW_CAN_LOG,
     TURNTABLE_LOG,

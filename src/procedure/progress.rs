@@ -7,10 +7,14 @@ use crate::session::SessionMeta;
 /// How a run's recording is reported, the same on every acquirer: on a terminal a progress
 /// bar with the phase, the ETA and the live azimuth estimate ± σ (formal, arcsec) converging
 /// as data arrives; otherwise a plain log line at every tenth of the run, with the estimate.
+/// The run's [console](super::ConsoleLink), if any, is told the same at every update.
 pub struct RunProgress {
     bar: indicatif::ProgressBar,
     live: crate::solve::LiveEstimate,
     run: usize,
+    /// The run as the console is told it.
+    console: super::ConsoleLink,
+    live_report: super::RunLive,
     total: u64,
     n: u64,
     next_log: u64,
@@ -28,6 +32,15 @@ impl RunProgress {
             ),
             live: crate::solve::LiveEstimate::new(meta, plan.calibration.clone()),
             run: plan.index + 1,
+            console: plan.console.clone(),
+            live_report: super::RunLive {
+                run_index: plan.index,
+                direction: plan.direction,
+                base_angle_deg: plan.base_angle_deg,
+                samples: 0,
+                expected_samples: total,
+                estimate: None,
+            },
             total,
             n: 0,
             next_log: (total / 10).max(1),
@@ -53,6 +66,9 @@ impl RunProgress {
             self.bar
                 .set_message(format!("run {} azimuth {az:.4}° ± {sigma:.0}″", self.run));
         }
+        self.live_report.samples = self.n;
+        self.live_report.estimate = estimate;
+        self.console.progress(&self.live_report);
         if self.bar.is_hidden() && self.n >= self.next_log {
             while self.next_log <= self.n {
                 self.next_log += (self.total / 10).max(1);

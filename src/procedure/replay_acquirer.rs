@@ -194,6 +194,7 @@ pub fn replay_procedure(
         non_interactive: true,
         stop: stop.clone(),
         journal: Default::default(),
+        console: Default::default(),
     };
     let mut acq = ReplayAcquirer {
         source: record_dir.to_owned(),

@@ -33,6 +33,9 @@ pub struct RunContext {
     /// The record as it stands, shared with whoever may close it from outside (the CLI's
     /// emergency stop); a fresh one by default.
     pub journal: RecordJournal,
+    /// The operator panel that watches the runs and answers the prompts; none from the CLI
+    /// (the terminal and stdin).
+    pub console: super::ConsoleLink,
 }
 
 /// Judge a value against a limit.
@@ -282,6 +285,9 @@ impl Steps<'_> {
                 let prompt = pos.prompt.replace("{angle}", &format!("{base}"));
                 if ctx.non_interactive {
                     tracing::info!("{prompt} (answered by the profile: --non-interactive)");
+                } else if let Some(answer) = ctx.console.ask(&prompt, &ctx.stop) {
+                    answer.map_err(ProcedureError::Aborted)?;
+                    tracing::info!("{prompt} (answered on the operator panel)");
                 } else {
                     eprintln!("{prompt}");
                     let mut line = String::new();
@@ -303,6 +309,7 @@ impl Steps<'_> {
                     settle_tolerance_dps: profile.runs.settle_tolerance_dps,
                     settle_time_s: profile.runs.settle_time_s,
                     calibration: calibration.cloned(),
+                    console: ctx.console.clone(),
                 };
                 let mut phase = Phase::start(format!(
                     "run {} ({}, base {}°)",

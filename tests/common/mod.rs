@@ -1,5 +1,6 @@
 #![allow(dead_code)]
 pub mod cpu_hog;
+pub mod panel;
 pub mod postgres;
 
 use northbench::device::file::DeviceFile;
