@@ -23,8 +23,9 @@ mod events;
 mod files;
 mod status;
 
+pub use crate::procedure::emergency::TableStop;
 pub use auth::{Access, TOKEN_COOKIE};
-pub use bench::{Bench, BenchConfig, PanelRun, StartRequest, TableStop};
+pub use bench::{Bench, BenchConfig, PanelRun, StartRequest};
 pub use files::{is_plain_toml_name, list_profiles, ProfileEntry, Refusal};
 pub use status::{Live, MeasurementResult, Progress, Prompt, RunResult, RunStatus};
 

@@ -112,6 +112,7 @@ fn second_sigint_stops_the_table_on_its_own_connection_and_exits_130() {
     )
     .unwrap();
     let out = dir.path().join("rec");
+    let db = dir.path().join("results.sqlite");
     let mut run = Kill(
         Command::new(bin)
             .args([
@@ -121,6 +122,8 @@ fn second_sigint_stops_the_table_on_its_own_connection_and_exits_130() {
                 devices.to_str().unwrap(),
                 "--out",
                 out.to_str().unwrap(),
+                "--db",
+                db.to_str().unwrap(),
                 "--non-interactive",
             ])
             .stdout(Stdio::null())
@@ -187,6 +190,16 @@ fn second_sigint_stops_the_table_on_its_own_connection_and_exits_130() {
     assert!(rec["runs"][0]["samples"].as_u64().unwrap() <= rows);
     let meta = northbench::session::SessionMeta::read(&out.join("run-01")).unwrap();
     assert_eq!(meta.run.unwrap().outcome.as_deref(), Some("emergency-stop"));
+    // Indexed before the exit, as every finished record is.
+    let history = Command::new(bin)
+        .args(["history", "--json", "--db", db.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(history.status.success(), "{history:?}");
+    let listed: serde_json::Value = serde_json::from_slice(&history.stdout).unwrap();
+    let records = listed["records"].as_array().unwrap();
+    assert_eq!(records.len(), 1, "{listed:#}");
+    assert_eq!(records[0]["outcome"], "ABORTED", "{listed:#}");
     // The controller ramps down at 10 °/s²: at rest within about a second.
     let t0 = Instant::now();
     loop {

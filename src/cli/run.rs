@@ -64,8 +64,9 @@ pub(super) fn run_cmd(a: RunArgs) -> Result<ExitStatus, CliError> {
         journal: RecordJournal::new(),
         console: Default::default(),
     };
-    // The handler gets the journal too: the emergency stop writes the record before it exits.
-    super::stop_handler::install(&ctx.stop, &ctx.journal);
+    // The handler gets the journal too: the emergency stop writes the record, and indexes it,
+    // before it exits.
+    super::stop_handler::install(&ctx.stop, &ctx.journal, a.db.clone());
     let rec = run_procedure(&profile, acquirer.as_mut(), &ctx, &out)?;
     Ok(after_procedure(
         &rec,

@@ -126,16 +126,8 @@ fn install_stop_handler(bench: &Arc<Bench>, shutdown: &Arc<tokio::sync::Notify>)
             });
         } else {
             if let Some(run) = bench.active() {
-                let stops = run.emergency_stop();
-                if stops.is_empty() {
-                    eprintln!("second stop request: no table had an emergency stop registered (the acquisition had already let go of it); the record says how its stop went");
-                }
-                for s in stops {
-                    match s.error {
-                        None => eprintln!("second stop request: {}: commanded to stop", s.table),
-                        Some(e) => eprintln!("second stop request: {}: STOP FAILED ({e}); check the table before leaving the bench", s.table),
-                    }
-                }
+                // What it did to each table is logged by the run (stderr).
+                run.emergency_stop("a second Ctrl-C on the server");
                 if let Some(e) = crate::serve::RunStatus::of(&run).error {
                     eprintln!("second stop request: the record says: {e}");
                 }

@@ -1,26 +1,26 @@
 //! The CLI's Ctrl-C / SIGTERM handler: it owns the process's [`StopToken`]. The first press
 //! asks the procedure to stop gracefully (keep what was recorded, stop the table, write the
-//! record as ABORTED); the second is the emergency stop: every emergency-stop hook registered
-//! with the token runs (bounded by [`EMERGENCY_STOP_BUDGET`]), *then* the record is closed
-//! from here (the run in progress marked `emergency-stop` with the rows it has on disk,
-//! ABORTED; bounded by [`RECORD_WAIT`] for the procedure to let go of it), and the process
-//! exits at once with [`ExitStatus::Emergency`] (130).
+//! record as ABORTED); the second is the emergency stop ([`emergency_stop`]: every table's own
+//! stop path, then the record closed from outside, the run in progress marked
+//! `emergency-stop`, ABORTED), and the process exits at once with [`ExitStatus::Emergency`]
+//! (130).
 
 use super::exit::ExitStatus;
-use crate::procedure::journal::RECORD_WAIT;
+use crate::procedure::emergency::emergency_stop;
 use crate::procedure::RecordJournal;
-use crate::stop::{StopToken, EMERGENCY_STOP_BUDGET};
+use crate::stop::StopToken;
 
-/// Install the handler for `token`, closing the record in `journal` on an emergency stop (once
-/// per process: a later call is refused by `ctrlc` and logged).
-pub(super) fn install(token: &StopToken, journal: &RecordJournal) {
+/// Install the handler for `token`, closing the record in `journal` on an emergency stop and
+/// indexing it into the results database `db` (as `--db` gives it) (once per process: a later
+/// call is refused by `ctrlc` and logged).
+pub(super) fn install(token: &StopToken, journal: &RecordJournal, db: Option<String>) {
     let token = token.clone();
     let journal = journal.clone();
     let r = ctrlc::set_handler(move || {
         if token.request() == 1 {
             eprintln!("stop requested: keeping the data recorded so far and stopping the table (press Ctrl-C again for an immediate stop and exit)");
         } else {
-            emergency_exit(&token, &journal);
+            emergency_exit(&token, &journal, db.as_deref());
         }
     });
     if let Err(e) = r {
@@ -28,38 +28,33 @@ pub(super) fn install(token: &StopToken, journal: &RecordJournal) {
     }
 }
 
-/// The second stop request: stop every registered table directly, then write the record,
-/// then exit 130.
-fn emergency_exit(token: &StopToken, journal: &RecordJournal) -> ! {
-    let results = token.run_emergency_stops(EMERGENCY_STOP_BUDGET);
-    if results.is_empty() {
+/// The second stop request: stop every registered table directly, then write the record and
+/// index it, then exit 130.
+fn emergency_exit(token: &StopToken, journal: &RecordJournal, db: Option<&str>) -> ! {
+    let report = emergency_stop(token, journal, "a second Ctrl-C");
+    if report.tables.is_empty() {
         eprintln!("second stop request: no turntable has an emergency stop registered");
     }
-    let mut failed = Vec::new();
-    for (name, r) in &results {
-        match r {
-            Ok(()) => eprintln!("second stop request: {name}: commanded to stop"),
-            Err(e) => {
-                eprintln!(
-                    "second stop request: {name}: STOP FAILED ({e}); check the table before leaving the bench"
-                );
-                failed.push(name.as_str());
-            }
+    for s in &report.tables {
+        match &s.error {
+            None => eprintln!("second stop request: {}: commanded to stop", s.table),
+            Some(e) => eprintln!(
+                "second stop request: {}: STOP FAILED ({e}); check the table before leaving the bench",
+                s.table
+            ),
         }
     }
-    let reason = if failed.is_empty() {
-        "emergency stop (a second Ctrl-C): the tables were commanded to stop through their own paths and the program exited (130)".to_string()
-    } else {
-        format!(
-            "emergency stop (a second Ctrl-C): the stop FAILED for {}; the program exited (130)",
-            failed.join(", ")
-        )
-    };
-    match journal.close_from_outside(&reason, RECORD_WAIT) {
-        Ok((path, outcome)) => eprintln!(
-            "second stop request: record written: {} ({outcome})",
-            path.display()
-        ),
+    match &report.record {
+        Ok((path, outcome)) => {
+            eprintln!(
+                "second stop request: record written: {} ({outcome})",
+                path.display()
+            );
+            // Indexed (or listed for `history import`) before the process ends.
+            if let Some(dir) = path.parent() {
+                let _ = crate::results::index_finished_record(db, dir);
+            }
+        }
         Err(e) => eprintln!("second stop request: NO RECORD WRITTEN: {e}"),
     }
     eprintln!("second stop request: exiting now");

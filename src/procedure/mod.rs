@@ -9,12 +9,14 @@
 //! `progress` the progress bar and live estimate · [`console`] the operator panel's link (progress out, prompts in) · [`integrity`] the session checks ·
 //! [`record`] `record.json` (its format, read back for a replay) · [`journal`] the record
 //! while the procedure runs (written at every step, closed by the emergency stop) ·
+//! [`emergency`] the emergency stop (every table's own stop path, then the record) ·
 //! [`report`] `report.html`.
 
 mod acquirer;
 mod characterize;
 pub mod console;
 mod device_acquirer;
+pub mod emergency;
 pub mod integrity;
 pub mod journal;
 pub mod profile;

@@ -174,7 +174,7 @@ pub(super) async fn emergency_stop(State(bench): State<Arc<Bench>>, Id(id): Id<u
         return Err(Refusal::Conflict(format!("run {id} has already finished")));
     }
     let r = run.clone();
-    let stops = blocking(move || Ok(r.emergency_stop())).await?;
+    let stops = blocking(move || Ok(r.emergency_stop("the operator panel"))).await?;
     Ok(Json(serde_json::json!({ "tables": stops, "status": RunStatus::of(&run) })).into_response())
 }
 

@@ -8,6 +8,7 @@
 //! outcome) from the record journal the procedure writes at every step.
 
 use super::files::{resolve_in, Refusal};
+use crate::procedure::emergency::{emergency_stop, TableStop};
 use crate::procedure::journal::RECORD_WAIT;
 use crate::procedure::profile::Profile;
 use crate::procedure::record::{Outcome, TestRecord};
@@ -15,7 +16,7 @@ use crate::procedure::{
     acquirer_for_device_file, run_procedure, Acquirer, Console, ConsoleLink, RecordJournal,
     RunContext, RunLive, SimAcquirer,
 };
-use crate::stop::{StopToken, EMERGENCY_STOP_BUDGET};
+use crate::stop::StopToken;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -237,16 +238,6 @@ fn unused_folder(root: &std::path::Path, name: &str) -> PathBuf {
     out
 }
 
-/// What an emergency stop did to one table.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct TableStop {
-    pub table: String,
-    /// Commanded to stop through its own path.
-    pub stopped: bool,
-    /// Why not, when it failed.
-    pub error: Option<String>,
-}
-
 /// How a run ended, as the panel shows it.
 #[derive(Debug, Clone)]
 pub(super) struct RunEnded {
@@ -438,23 +429,15 @@ impl PanelRun {
     /// its own path within [`EMERGENCY_STOP_BUDGET`], then the record closed from here
     /// (ABORTED, the run in progress marked so). Blocks up to ~2.5 s. The procedure's thread
     /// ends when it notices; until then the bench refuses a new run.
-    pub fn emergency_stop(&self) -> Vec<TableStop> {
-        tracing::warn!("run {}: EMERGENCY STOP from the operator panel", self.id);
+    pub fn emergency_stop(&self, by: &str) -> Vec<TableStop> {
+        tracing::warn!("run {}: EMERGENCY STOP ({by})", self.id);
+        // A procedure waiting at a prompt wakes to the stop at once, not after the tables.
         while self.stop.requests() < 2 {
             self.stop.request();
         }
         self.answered.notify_all();
-        let stops: Vec<TableStop> = self
-            .stop
-            .run_emergency_stops(EMERGENCY_STOP_BUDGET)
-            .into_iter()
-            .map(|(table, r)| TableStop {
-                table,
-                stopped: r.is_ok(),
-                error: r.err(),
-            })
-            .collect();
-        for s in &stops {
+        let report = emergency_stop(&self.stop, &self.journal, by);
+        for s in &report.tables {
             match &s.error {
                 None => tracing::warn!("run {}: emergency stop: {}: commanded to stop", self.id, s.table),
                 Some(e) => tracing::error!(
@@ -464,37 +447,23 @@ impl PanelRun {
                 ),
             }
         }
-        if stops.is_empty() {
+        if report.tables.is_empty() {
             tracing::warn!(
                 "run {}: emergency stop: no table had an emergency stop registered (none moving, or the acquisition had already let go of it: see the record)",
                 self.id
             );
         }
-        let failed: Vec<&str> = stops
-            .iter()
-            .filter(|s| !s.stopped)
-            .map(|s| s.table.as_str())
-            .collect();
-        let reason = if failed.is_empty() {
-            "emergency stop (the operator panel): the tables were commanded to stop through their own paths".to_string()
-        } else {
-            format!(
-                "emergency stop (the operator panel): the stop FAILED for {}; check the table before leaving the bench",
-                failed.join(", ")
-            )
-        };
-        let closed = self.journal.close_from_outside(&reason, RECORD_WAIT);
         {
             let mut g = self.state();
-            g.emergency = Some(stops.clone());
+            g.emergency = Some(report.tables.clone());
         }
-        match closed {
-            Ok((_, outcome)) => self.end(outcome, Some(reason), None),
+        match report.record {
+            Ok((_, outcome)) => self.end(outcome, Some(report.reason), None),
             // No record yet (the devices were still opening): the thread ends the run.
             Err(e) => tracing::warn!("run {}: emergency stop: record not closed: {e}", self.id),
         }
         self.changed();
-        stops
+        report.tables
     }
 
     /// Answer the prompt waiting (`prompt_id`, when given, must be the one shown).

@@ -41,7 +41,7 @@ pub struct RunStatus {
     /// listed for `history import`).
     pub not_indexed: Option<String>,
     /// What an emergency stop did, table by table.
-    pub emergency_stop: Option<Vec<super::bench::TableStop>>,
+    pub emergency_stop: Option<Vec<crate::procedure::emergency::TableStop>>,
     /// The procedure's thread still holds the devices (a new run is refused until not).
     pub devices_busy: bool,
 }
