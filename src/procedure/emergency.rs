@@ -39,6 +39,10 @@ pub struct EmergencyStopReport {
 /// operator panel". The token is raised to its second request first, so the procedure, if it
 /// still runs, takes the emergency path too.
 pub fn emergency_stop(token: &StopToken, journal: &RecordJournal, by: &str) -> EmergencyStopReport {
+    // Held first: the procedure, stopping on the raised token, must not write its graceful
+    // abort over the runs the emergency stop is about to mark (it did, from the panel, while
+    // the tables' stops ran).
+    journal.hold();
     while token.requests() < 2 {
         token.request();
     }
@@ -65,6 +69,10 @@ pub fn emergency_stop(token: &StopToken, journal: &RecordJournal, by: &str) -> E
         )
     };
     let record = journal.close_from_outside(&reason, RECORD_WAIT);
+    if record.is_err() {
+        // No record to close (the devices were still opening): the procedure writes its own.
+        journal.release();
+    }
     EmergencyStopReport {
         tables,
         reason,

@@ -14,6 +14,7 @@ use crate::session::{
     CharacterizationMeta, SessionMeta, TiltMeta, WriteError, SAMPLES_FILE, SESSION_FILE,
 };
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
 use std::time::{Duration, Instant};
 
@@ -24,7 +25,16 @@ pub const RECORD_WAIT: Duration = Duration::from_millis(1000);
 /// The latest record of a running procedure and the directory it goes to; clones share it.
 /// See the [module docs](self).
 #[derive(Clone, Default)]
-pub struct RecordJournal(Arc<Mutex<Option<Journal>>>);
+pub struct RecordJournal(Arc<Shared>);
+
+#[derive(Default)]
+struct Shared {
+    journal: Mutex<Option<Journal>>,
+    /// An emergency stop holds the record ([`RecordJournal::hold`]): the procedure's own
+    /// writes are dropped from then on, so the stop it set off cannot be written as a graceful
+    /// abort while the tables are being stopped, before the record is closed from outside.
+    held: AtomicBool,
+}
 
 struct Journal {
     dir: PathBuf,
@@ -53,7 +63,7 @@ impl RecordJournal {
     }
 
     fn lock(&self) -> MutexGuard<'_, Option<Journal>> {
-        self.0.lock().unwrap_or_else(|p| p.into_inner())
+        self.0.journal.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     /// The record as it stands and the directory it is written to (none before the procedure
@@ -80,11 +90,55 @@ impl RecordJournal {
         Ok(())
     }
 
+    /// Hold the record for an emergency stop, at once (no lock is taken): the procedure's
+    /// writes from now on are dropped, until [`close_from_outside`](Self::close_from_outside)
+    /// closes it or [`release`](Self::release) gives it back.
+    pub fn hold(&self) {
+        self.0.held.store(true, Ordering::SeqCst);
+    }
+
+    /// Give a held record back to the procedure (an emergency stop found no record to close:
+    /// the procedure then writes how it ended itself).
+    pub fn release(&self) {
+        self.0.held.store(false, Ordering::SeqCst);
+    }
+
+    /// When an emergency stop holds the record: wait at most `wait` for it to close it, and
+    /// give the record it closed (`None` when none holds it, or it gave it back). After the
+    /// wait the record as it stands is given (the procedure's writes stay dropped).
+    pub(crate) fn settled(&self, wait: Duration) -> Option<TestRecord> {
+        let deadline = Instant::now() + wait;
+        loop {
+            if !self.0.held.load(Ordering::SeqCst) {
+                return None;
+            }
+            {
+                let g = self.lock();
+                let j = g.as_ref()?;
+                if j.closed || Instant::now() >= deadline {
+                    if !j.closed {
+                        tracing::error!(
+                            "the emergency stop did not close the record within {wait:?}; it stands as last written"
+                        );
+                    }
+                    return Some(j.rec.clone());
+                }
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// The procedure's journal, while it may still write it (not closed, not held).
+    fn writable<'a>(&self, g: &'a mut Option<Journal>) -> Option<&'a mut Journal> {
+        let held = self.0.held.load(Ordering::SeqCst);
+        g.as_mut().filter(|j| !j.closed && !held)
+    }
+
     /// The record as it stands now: written as `record.json` (unless the record was closed
-    /// from outside meanwhile).
+    /// or held from outside meanwhile).
     pub(crate) fn update(&self, rec: &TestRecord) -> Result<(), ProcedureError> {
         let mut g = self.lock();
-        let Some(j) = g.as_mut().filter(|j| !j.closed) else {
+        let Some(j) = self.writable(&mut g) else {
             return Ok(());
         };
         j.rec = rec.clone();
@@ -96,12 +150,28 @@ impl RecordJournal {
     /// returned (the other is still tried).
     pub(crate) fn finish(&self, rec: &TestRecord) -> Result<(), ProcedureError> {
         let mut g = self.lock();
-        let Some(j) = g.as_mut().filter(|j| !j.closed) else {
+        let Some(j) = self.writable(&mut g) else {
             return Ok(());
         };
         j.rec = rec.clone();
         j.closed = true;
         write_record_and_report(&j.dir, &j.rec).map_err(ProcedureError::from)
+    }
+
+    /// Stamp run `run`'s session in `dir` ([`stamp_session`]) unless the record was closed or
+    /// held from outside meanwhile (which stamps it itself): under the journal's lock, so the
+    /// two never interleave.
+    pub(crate) fn stamp(
+        &self,
+        dir: &Path,
+        rec: &TestRecord,
+        run: &RunSummary,
+    ) -> Result<(), ProcedureError> {
+        let mut g = self.lock();
+        let Some(j) = self.writable(&mut g) else {
+            return Ok(());
+        };
+        stamp_session(dir, rec, run, &j.stamp)
     }
 
     /// Close the record from outside the procedure (the emergency stop), waiting at most
@@ -117,7 +187,7 @@ impl RecordJournal {
     ) -> Result<(PathBuf, Outcome), String> {
         let deadline = Instant::now() + wait;
         let mut g = loop {
-            match self.0.try_lock() {
+            match self.0.journal.try_lock() {
                 Ok(g) => break g,
                 Err(TryLockError::Poisoned(p)) => break p.into_inner(),
                 Err(TryLockError::WouldBlock) if Instant::now() < deadline => {

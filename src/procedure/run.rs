@@ -1,7 +1,7 @@
 //! Running a procedure: the runs a profile plans, their solves, the measurements judged
 //! against the limits, the record and the report.
 
-use super::journal::{rows_on_disk, stamp_session, write_new_hashed, RecordJournal, SessionStamp};
+use super::journal::{rows_on_disk, write_new_hashed, RecordJournal, SessionStamp};
 use super::profile::{Limit, ProcedureKind, Profile};
 use super::record::{
     run_dir_name, sha256_hex, Measurement, Outcome, Phase, RunSummary, TestRecord,
@@ -257,8 +257,19 @@ pub(crate) fn run_procedure_applying(
         }
         return Err(w);
     }
+    // An emergency stop held the record (its stop is what ended the procedure): the record is
+    // the one it closes, which the procedure's own view does not know.
+    if let Some(closed) = ctx.journal.settled(EMERGENCY_SETTLE) {
+        return Ok(closed);
+    }
     Ok(rec)
 }
+
+/// Longest a procedure that ends under an emergency stop waits for it to close the record:
+/// the tables' stops, then the record's wait, and a margin.
+const EMERGENCY_SETTLE: std::time::Duration = crate::stop::EMERGENCY_STOP_BUDGET
+    .saturating_add(super::journal::RECORD_WAIT)
+    .saturating_add(std::time::Duration::from_secs(2));
 
 /// What every step of a procedure needs.
 struct Steps<'a> {
@@ -500,7 +511,7 @@ impl Steps<'_> {
                 // Listed with what it left on disk; the first error is the one reported, a
                 // later failed write only logged.
                 rec.runs[i].interrupted(&e, rows_on_disk(&dir));
-                if let Err(w) = stamp_session(&dir, rec, &rec.runs[i], self.stamp) {
+                if let Err(w) = ctx.journal.stamp(&dir, rec, &rec.runs[i]) {
                     tracing::warn!("{w}");
                 }
                 if let Err(w) = ctx.journal.update(rec) {
@@ -519,7 +530,7 @@ impl Steps<'_> {
                 .extend(events.iter().map(|e| e.to_string()));
         }
         rec.runs[i].recorded(&recording);
-        stamp_session(&dir, rec, &rec.runs[i], self.stamp)?;
+        ctx.journal.stamp(&dir, rec, &rec.runs[i])?;
         let (mut events, mut n_events) = scanned?;
         for e in &recording.stream_events {
             n_events += 1;
