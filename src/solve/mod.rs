@@ -56,6 +56,7 @@ mod options;
 mod outliers;
 mod paper;
 mod passes;
+mod periodogram;
 mod preprocess;
 mod rows;
 mod solution;

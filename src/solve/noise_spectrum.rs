@@ -31,9 +31,9 @@
 //! are summed in pairs (the walk over the pair, the quantization errors at its two ends, the
 //! same model), which gives up only frequencies far above `f_t`.
 
+use super::periodogram::periodogram;
 use super::whitening::IncrementNoise;
 use crate::memory::vec_on_huge_pages;
-use realfft::RealFftPlanner;
 
 /// Most residuals held (4 MB); a longer record is summed in pairs, then fours… (module doc).
 pub(super) const MAX_RESIDUALS: usize = 1 << 19;
@@ -317,42 +317,6 @@ fn band_bins(half: usize, revolutions: f64, keep: impl Fn(usize) -> bool) -> Vec
     nearest
 }
 
-/// `|DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h` a Hann taper: white increments of variance `v`
-/// have `E = v` in every bin. The taper takes the record's ends to 0: untapered, the counter's
-/// quantization at the two ends (`e_n − e_0`, up to a pulse) puts a flat floor under every bin
-/// (noise-free 10-min runs: an ARW of 0.00009 °/√h, none there), and its steep rise to high
-/// frequency leaks down through the rectangular window's sidelobes.
-fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
-    let n = r.len();
-    let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
-    let mut tapered = fft.make_input_vec();
-    let mut norm = 0.0;
-    // h_i = sin²(π(i + ½)/n): the angle's phasor turned by π/n a sample, set exactly every
-    // TAPER_ANCHOR samples (the turned one drifts by rounding only in between).
-    let step = std::f64::consts::PI / n as f64;
-    let (sin_step, cos_step) = step.sin_cos();
-    for (k, (out, block)) in tapered
-        .chunks_mut(TAPER_ANCHOR)
-        .zip(r.chunks(TAPER_ANCHOR))
-        .enumerate()
-    {
-        let (mut s, mut c) = (step * ((k * TAPER_ANCHOR) as f64 + 0.5)).sin_cos();
-        for (o, &x) in out.iter_mut().zip(block) {
-            let h = s * s;
-            norm += h * h;
-            *o = x * h;
-            (s, c) = (s * cos_step + c * sin_step, c * cos_step - s * sin_step);
-        }
-    }
-    let mut spectrum = fft.make_output_vec();
-    // (The buffers are the plan's own: their lengths always fit.)
-    fft.process(&mut tapered, &mut spectrum).ok()?;
-    Some(spectrum.iter().map(|c| c.norm_sqr() / norm).collect())
-}
-
-/// The taper's phasor is set exactly every this many samples.
-const TAPER_ANCHOR: usize = 1024;
-
 /// Median of `v` (the mean of the two middle values when `v.len()` is even); 0 when empty.
 fn median(v: &[f64]) -> f64 {
     if v.is_empty() {
@@ -490,36 +454,6 @@ mod tests {
                         "half {half} R {revolutions} cut {cut}"
                     );
                 }
-            }
-        }
-    }
-
-    #[test]
-    fn the_periodogram_is_the_tapered_dft() {
-        for n in [37usize, 64, 1500, 2049] {
-            let r: Vec<f64> = (0..n).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect();
-            let h: Vec<f64> = (0..n)
-                .map(|i| {
-                    (std::f64::consts::PI * (i as f64 + 0.5) / n as f64)
-                        .sin()
-                        .powi(2)
-                })
-                .collect();
-            let norm: f64 = h.iter().map(|h| h * h).sum();
-            let p = periodogram(&r).unwrap();
-            assert_eq!(p.len(), n / 2 + 1);
-            for (j, pj) in p.iter().enumerate() {
-                let (mut re, mut im) = (0.0, 0.0);
-                for i in 0..n {
-                    let a = -std::f64::consts::TAU * (i * j % n) as f64 / n as f64;
-                    re += r[i] * h[i] * a.cos();
-                    im += r[i] * h[i] * a.sin();
-                }
-                let want = (re * re + im * im) / norm;
-                assert!(
-                    (pj - want).abs() <= 1e-9 * (1.0 + want),
-                    "n {n} j {j}: {pj} vs {want}"
-                );
             }
         }
     }

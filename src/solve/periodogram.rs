@@ -1,0 +1,183 @@
+//! The Hann-tapered periodogram of a residual series, on both cores for a long one.
+//!
+//! `P_j = |DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h_i = sin²(π(i + ½)/n)`. An even-length
+//! series is split into its even and odd samples, each half's real FFT (length `n/2`) planned
+//! and taken on its own thread, and the two joined by the radix-2 step
+//! `X_j = E_j + e^{−2πij/n}·O_j`. Planning a length's FFT takes its twiddle factors, a `sin_cos`
+//! each: for the 300 000 residuals of a 10-min session it took as long as the transform, on
+//! one core while the other waited.
+
+use crate::cores::two_threads;
+use realfft::num_complex::Complex;
+use realfft::RealFftPlanner;
+use std::f64::consts::{PI, TAU};
+
+/// Series shorter than this are transformed whole on one thread.
+const SPLIT_MIN: usize = 1 << 14;
+
+/// A phasor turned step by step is set exactly every this many steps (it drifts by rounding
+/// only in between).
+const ANCHOR: usize = 1024;
+
+/// `|DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h` a Hann taper: white increments of variance `v`
+/// have `E = v` in every bin. The taper takes the record's ends to 0: untapered, the counter's
+/// quantization at the two ends (`e_n − e_0`, up to a pulse) puts a flat floor under every bin
+/// (noise-free 10-min runs: an ARW of 0.00009 °/√h, none there), and its steep rise to high
+/// frequency leaks down through the rectangular window's sidelobes. `None` for an empty
+/// series.
+pub(super) fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
+    let n = r.len();
+    if n == 0 {
+        return None;
+    }
+    if n % 2 == 1 || n < SPLIT_MIN || !two_threads() {
+        let (mut tapered, norm) = tapered(r, 0, 1);
+        let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
+        let mut spectrum = fft.make_output_vec();
+        fft.process(&mut tapered, &mut spectrum).ok()?;
+        return Some(spectrum.iter().map(|c| c.norm_sqr() / norm).collect());
+    }
+    let half_spectrum = |parity: usize| -> Option<(Vec<Complex<f64>>, f64)> {
+        let (mut x, norm) = tapered(r, parity, 2);
+        let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n / 2);
+        let mut spectrum = fft.make_output_vec();
+        fft.process(&mut x, &mut spectrum).ok()?;
+        Some((spectrum, norm))
+    };
+    let (even, odd) = std::thread::scope(|scope| {
+        let odd = scope.spawn(|| half_spectrum(1));
+        let even = half_spectrum(0);
+        let odd = odd
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        (even, odd)
+    });
+    let ((e, norm_even), (o, norm_odd)) = (even?, odd?);
+    Some(join_halves(&e, &o, n, norm_even + norm_odd))
+}
+
+/// The samples `parity, parity + stride, …` of `r`, tapered by `h_i` (`i` the index in `r`),
+/// and their `Σh²`.
+fn tapered(r: &[f64], parity: usize, stride: usize) -> (Vec<f64>, f64) {
+    let n = r.len();
+    let step = PI / n as f64;
+    let (sin_turn, cos_turn) = (step * stride as f64).sin_cos();
+    let mut out = Vec::with_capacity(n / stride + 1);
+    let mut norm = 0.0;
+    for (k, block) in r[parity.min(n)..].chunks(ANCHOR * stride).enumerate() {
+        let first = parity + k * ANCHOR * stride;
+        let (mut s, mut c) = (step * (first as f64 + 0.5)).sin_cos();
+        for &x in block.iter().step_by(stride) {
+            let h = s * s;
+            norm += h * h;
+            out.push(x * h);
+            (s, c) = (s * cos_turn + c * sin_turn, c * cos_turn - s * sin_turn);
+        }
+    }
+    (out, norm)
+}
+
+/// The spectrum of a length-`n` series (`n` even) from those of its even samples `e` and odd
+/// samples `o` (each real, length `m = n/2`, bins `0..=m/2`), as power over `norm`.
+fn join_halves(e: &[Complex<f64>], o: &[Complex<f64>], n: usize, norm: f64) -> Vec<f64> {
+    let m = n / 2;
+    // A real series' bin m − k is the conjugate of bin k; bin m is bin 0.
+    let bin = |s: &[Complex<f64>], k: usize| -> Complex<f64> {
+        if k < s.len() {
+            s[k]
+        } else {
+            s[m - k].conj()
+        }
+    };
+    let step = -TAU / n as f64;
+    let (sin_turn, cos_turn) = step.sin_cos();
+    let mut power = Vec::with_capacity(m + 1);
+    let mut w = Complex::new(1.0, 0.0);
+    for k in 0..=m {
+        if k % ANCHOR == 0 {
+            let (s, c) = (step * k as f64).sin_cos();
+            w = Complex::new(c, s);
+        }
+        let x = bin(e, k % m) + w * bin(o, k % m);
+        power.push(x.norm_sqr() / norm);
+        w = Complex::new(
+            w.re * cos_turn - w.im * sin_turn,
+            w.re * sin_turn + w.im * cos_turn,
+        );
+    }
+    power
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The direct sum the periodogram stands for.
+    fn direct(r: &[f64], j: usize) -> f64 {
+        let n = r.len();
+        let h = |i: usize| (PI * (i as f64 + 0.5) / n as f64).sin().powi(2);
+        let norm: f64 = (0..n).map(|i| h(i).powi(2)).sum();
+        let (mut re, mut im) = (0.0, 0.0);
+        for (i, &x) in r.iter().enumerate() {
+            let a = -TAU * ((i * j) % n) as f64 / n as f64;
+            re += x * h(i) * a.cos();
+            im += x * h(i) * a.sin();
+        }
+        (re * re + im * im) / norm
+    }
+
+    fn series(n: usize) -> Vec<f64> {
+        (0..n).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect()
+    }
+
+    #[test]
+    fn the_periodogram_is_the_tapered_dft() {
+        for n in [37usize, 64, 1500, 2049] {
+            let r = series(n);
+            let p = periodogram(&r).unwrap();
+            assert_eq!(p.len(), n / 2 + 1);
+            for (j, pj) in p.iter().enumerate() {
+                let want = direct(&r, j);
+                assert!(
+                    (pj - want).abs() <= 1e-9 * (1.0 + want),
+                    "n {n} j {j}: {pj} vs {want}"
+                );
+            }
+        }
+    }
+
+    /// A long series, split on two threads: every bin is the whole transform's (to rounding),
+    /// at both ends, the middle, across the anchors and at the halves' own Nyquist bin.
+    #[test]
+    fn a_split_series_gives_the_whole_transforms_bins() {
+        if !two_threads() {
+            eprintln!("one core: the split is not taken");
+            return;
+        }
+        for n in [SPLIT_MIN, 300_000, 2 * 3 * 5 * 7 * 11 * 13 * 17] {
+            let r = series(n);
+            let p = periodogram(&r).unwrap();
+            assert_eq!(p.len(), n / 2 + 1);
+            let (mut whole, norm) = tapered(&r, 0, 1);
+            let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
+            let mut spectrum = fft.make_output_vec();
+            fft.process(&mut whole, &mut spectrum).unwrap();
+            let scale = spectrum
+                .iter()
+                .map(|c| c.norm_sqr() / norm)
+                .fold(0.0, f64::max);
+            for (j, c) in spectrum.iter().enumerate() {
+                let want = c.norm_sqr() / norm;
+                assert!(
+                    (p[j] - want).abs() <= 1e-11 * scale,
+                    "n {n} j {j}: {} vs {want}",
+                    p[j]
+                );
+            }
+            for j in [0, 1, 7, n / 4, n / 4 + 1, n / 2 - 1, n / 2] {
+                let want = direct(&r, j);
+                assert!((p[j] - want).abs() <= 1e-9 * scale, "n {n} j {j}");
+            }
+        }
+    }
+}
