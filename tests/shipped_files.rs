@@ -153,6 +153,11 @@ fn over_virtual_hardware(transport: Transport) {
     let (_, profiles) = MEANT_FOR.iter().find(|(d, _)| *d == name).unwrap();
     let tmp = tempfile::tempdir().unwrap();
     let (text, endpoints) = Endpoints::private(transport, tmp.path());
+    // Where the virtual table rests before the first run is the simulator's, not the device
+    // file's: at 300° its zero pulse comes right after the settle, not up to a revolution
+    // (36 s of real time) later.
+    assert!(text.contains("\n[sim]\n"), "{name} has no [sim] table");
+    let text = text.replacen("\n[sim]\n", "\n[sim]\ninitial_angle_deg = 300.0\n", 1);
     let devices = tmp.path().join(name);
     std::fs::write(&devices, text).unwrap();
     let _hog = CpuHog::start();

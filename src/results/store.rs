@@ -313,6 +313,15 @@ impl ResultsDb {
             .collect())
     }
 
+    /// The folder of record `id`, as indexed (None when there is no such record).
+    pub fn record_path(&mut self, id: i64) -> Result<Option<String>, ResultsError> {
+        let rows = self
+            .conn
+            .query("SELECT path FROM records WHERE id = $1", &[id.into()])
+            .map_err(|e| self.error("reading a record", e))?;
+        Ok(rows.first().and_then(|r| r[0].text()))
+    }
+
     /// Everything indexed for record `id`, as [`RecordRows`] (None when there is no such
     /// record).
     pub fn record_rows(&mut self, id: i64) -> Result<Option<RecordRows>, ResultsError> {

@@ -244,14 +244,11 @@ pub(super) async fn records(
 pub(super) async fn record_report(State(bench): State<Arc<Bench>>, Id(id): Id<i64>) -> Answer {
     let b = bench.clone();
     let path = blocking(move || {
-        let list = open_db(&b)?
-            .history(&HistoryFilter::default())
-            .map_err(|e| Refusal::Internal(e.to_string()))?;
-        let rec = list
-            .into_iter()
-            .find(|r| r.id == id)
+        let path = open_db(&b)?
+            .record_path(id)
+            .map_err(|e| Refusal::Internal(e.to_string()))?
             .ok_or_else(|| Refusal::NotFound(format!("no record {id} in the results database")))?;
-        report_inside(&b.config().records_dir, std::path::Path::new(&rec.path))
+        report_inside(&b.config().records_dir, std::path::Path::new(&path))
     })
     .await?;
     html_file(&path)

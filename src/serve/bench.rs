@@ -111,7 +111,7 @@ impl Bench {
 
     /// The run whose procedure still holds the devices, if any.
     pub fn active(&self) -> Option<Arc<PanelRun>> {
-        self.runs().values().find(|r| !r.procedure_ended()).cloned()
+        active_in(&self.runs()).cloned()
     }
 
     /// Start a procedure: the profile (and device file) by name, read before anything moves.
@@ -145,7 +145,7 @@ impl Bench {
         let dut_serial = text(&req.dut_serial, "dut_serial")?;
         let operator = text(&req.operator, "operator")?;
         let mut runs = self.runs();
-        if let Some(active) = runs.values().find(|r| !r.procedure_ended()) {
+        if let Some(active) = active_in(&runs) {
             return Err(Refusal::Conflict(format!(
                 "run {} ({}) is {}: one bench, one run",
                 active.id,
@@ -201,7 +201,8 @@ impl Bench {
 
     /// Ask every run still going to stop gracefully (the server is going down, or panicked).
     pub fn stop_all(&self, why: &str) {
-        for r in self.all_runs().iter().filter(|r| !r.procedure_ended()) {
+        // One bench, one run: `start` refuses another while one is active.
+        if let Some(r) = self.active() {
             tracing::warn!("run {}: stopping: {why}", r.id);
             r.abort();
         }
@@ -236,6 +237,11 @@ fn unused_folder(root: &std::path::Path, name: &str) -> PathBuf {
         n += 1;
     }
     out
+}
+
+/// The run among `runs` whose procedure still holds the devices (one at most).
+fn active_in(runs: &BTreeMap<u64, Arc<PanelRun>>) -> Option<&Arc<PanelRun>> {
+    runs.values().find(|r| !r.procedure_ended())
 }
 
 /// How a run ended, as the panel shows it.
