@@ -227,7 +227,9 @@ pub(super) fn read_current(csv: &Path, csv_size: u64) -> Result<Vec<Sample>, Not
             total += n as u64;
         }
     };
-    let mut decode = move || -> std::io::Result<Vec<Sample>> {
+    // Decoded and checked against the row rules on this thread while the CSV is hashed on
+    // the other (the check after the join had been serial).
+    let mut decode = move || -> std::io::Result<(Vec<Sample>, bool)> {
         let rows = header.rows as usize;
         let mut samples = vec_on_huge_pages(rows);
         let mut buf = vec![0u8; BLOCK_ROWS * ROW_BYTES];
@@ -236,7 +238,8 @@ pub(super) fn read_current(csv: &Path, csv_size: u64) -> Result<Vec<Sample>, Not
             twin.read_exact(&mut buf[..take])?;
             samples.extend(buf[..take].chunks_exact(ROW_BYTES).map(decode_row));
         }
-        Ok(samples)
+        let rules_hold = RowRules::all_pass(&samples);
+        Ok((samples, rules_hold))
     };
     let (hashed, samples) = if two_threads() {
         std::thread::scope(|scope| {
@@ -259,8 +262,8 @@ pub(super) fn read_current(csv: &Path, csv_size: u64) -> Result<Vec<Sample>, Not
                 .into(),
         ));
     }
-    let samples = samples.map_err(unreadable)?;
-    if !RowRules::all_pass(&samples) {
+    let (samples, rules_hold) = samples.map_err(unreadable)?;
+    if !rules_hold {
         return Err(NotUsed::RuleBroken);
     }
     Ok(samples)

@@ -33,7 +33,6 @@
 
 use super::periodogram::periodogram;
 use super::whitening::IncrementNoise;
-use crate::memory::vec_on_huge_pages;
 
 /// Most residuals held (4 MB); a longer record is summed in pairs, then fours… (module doc).
 pub(super) const MAX_RESIDUALS: usize = 1 << 19;
@@ -68,22 +67,24 @@ impl ResidualSeries {
         }
     }
 
-    /// A series for about `rows` rows, its memory taken at once (it holds at most
-    /// [`MAX_RESIDUALS`]).
-    pub(super) fn with_capacity(rows: usize) -> Self {
-        ResidualSeries {
-            r: vec_on_huge_pages(rows.min(MAX_RESIDUALS)),
-            ..Self::new()
+    /// The series of a pass computed in parts (each part's residuals, rad, in order) over
+    /// `dt_sum_s` (s) in all: the one a pass pushing every row gives (to the rounding of
+    /// sums of four and more), built without a row-by-row push.
+    pub(super) fn from_parts(parts: [Vec<f64>; 2], dt_sum_s: f64) -> Self {
+        let [mut r, second] = parts;
+        let rows = (r.len() + second.len()) as u64;
+        r.extend_from_slice(&second);
+        let mut series = ResidualSeries {
+            r,
+            stride: 1,
+            rows,
+            dt_sum_s,
+            ..Default::default()
+        };
+        while series.r.len() >= MAX_RESIDUALS {
+            series.halve();
         }
-    }
-
-    /// Rows whose residuals are `r` (rad), in order, over `dt_sum_s` (s) in all: a later part
-    /// of the pass, computed apart.
-    pub(super) fn extend(&mut self, r: &[f64], dt_sum_s: f64) {
-        for &x in r {
-            self.push(x, 0.0);
-        }
-        self.dt_sum_s += dt_sum_s;
+        series
     }
 
     /// One row's residual `r` (rad) over its interval `dt` (s).
@@ -470,6 +471,34 @@ mod tests {
         assert!(s.r.len() < MAX_RESIDUALS);
         assert_eq!(s.r.iter().sum::<f64>() + s.pending, total);
         assert_eq!(s.rows, n as u64);
+    }
+
+    /// A series built from two parts is the one pushed row by row: the same sums (exactly,
+    /// the values being small whole numbers), stride, trailing rows and totals, for lengths
+    /// under the limit, just over it, and four times over it with an odd split.
+    #[test]
+    fn a_series_from_parts_is_the_one_pushed_row_by_row() {
+        for (n, split) in [
+            (1000, 333),
+            (MAX_RESIDUALS + 1, MAX_RESIDUALS / 2),
+            (MAX_RESIDUALS * 4 + 3, 2 * MAX_RESIDUALS + 1),
+        ] {
+            let value = |i: usize| ((i * 7) % 5) as f64 - 2.0;
+            let mut pushed = ResidualSeries::new();
+            for i in 0..n {
+                pushed.push(value(i), 0.5);
+            }
+            let first: Vec<f64> = (0..split).map(value).collect();
+            let second: Vec<f64> = (split..n).map(value).collect();
+            let built = ResidualSeries::from_parts([first, second], 0.5 * n as f64);
+            assert_eq!(built.r, pushed.r, "n {n}");
+            assert_eq!(
+                (built.stride, built.fill, built.pending, built.rows),
+                (pushed.stride, pushed.fill, pushed.pending, pushed.rows),
+                "n {n}"
+            );
+            assert_eq!(built.dt_sum_s, pushed.dt_sum_s, "n {n}");
+        }
     }
 
     #[test]

@@ -10,6 +10,7 @@ use super::span::Span;
 use super::whitening::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::SolveError;
 use crate::cores::two_threads;
+use crate::memory::vec_on_huge_pages;
 use crate::model::EncoderError;
 use crate::session::Sample;
 use nalgebra::DVector;
@@ -287,32 +288,36 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
         return None;
     }
     let residual = |v: &[f64; P]| residual::<M, P>(v, x);
-    // Halves sharing their middle sample (the second's first, to start its builder).
+    // Halves sharing their middle sample (the second's first, to start its builder); each
+    // keeps its residuals, joined in order after.
     let middle = samples.len() / 2;
+    // The pass's origins are the window's first sample's, in both halves.
+    let half = |part: &[Sample], mut rows: Vec<f64>| {
+        let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
+        let mut dt_sum_s = 0.0;
+        pass.run_rows(&part, |v, dt| {
+            rows.push(residual(v));
+            dt_sum_s += dt;
+        })?;
+        Ok::<_, SolveError>((rows, dt_sum_s, pass.span))
+    };
     let result = std::thread::scope(|scope| {
         let second = scope.spawn(|| {
-            let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
-            let part = &samples[middle..];
-            let mut rows = Vec::with_capacity(part.len());
-            let mut dt_sum_s = 0.0;
-            pass.run_rows(&part, |v, dt| {
-                rows.push(residual(v));
-                dt_sum_s += dt;
-            })?;
-            Ok::<_, SolveError>((rows, dt_sum_s, pass.span))
+            half(
+                &samples[middle..],
+                Vec::with_capacity(samples.len() - middle),
+            )
         });
-        let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
-        let mut series = ResidualSeries::with_capacity(samples.len());
-        let first = pass.run_rows(&&samples[..=middle], |v, dt| series.push(residual(v), dt));
+        // The first half's rows take the second's after it: room for all of them.
+        let first = half(&samples[..=middle], vec_on_huge_pages(samples.len()));
         let second = second
             .join()
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-        first?;
-        let (rows, dt_sum_s, second_span) = second?;
-        series.extend(&rows, dt_sum_s);
+        let (first_rows, first_dt_s, first_span) = first?;
+        let (second_rows, second_dt_s, second_span) = second?;
         Ok((
-            series,
-            Span::joined(&pass.span, &second_span, &samples[middle]),
+            ResidualSeries::from_parts([first_rows, second_rows], first_dt_s + second_dt_s),
+            Span::joined(&first_span, &second_span, &samples[middle]),
         ))
     });
     Some(result)
