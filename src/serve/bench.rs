@@ -437,7 +437,10 @@ impl PanelRun {
     /// ends when it notices; until then the bench refuses a new run.
     pub fn emergency_stop(&self, by: &str) -> Vec<TableStop> {
         tracing::warn!("run {}: EMERGENCY STOP ({by})", self.id);
-        // A procedure waiting at a prompt wakes to the stop at once, not after the tables.
+        // A procedure waiting at a prompt wakes to the stop at once, not after the tables; the
+        // record is held first, as `emergency_stop` holds it (the procedure must not write its
+        // graceful abort over the run).
+        self.journal.hold();
         while self.stop.requests() < 2 {
             self.stop.request();
         }
