@@ -315,7 +315,7 @@ fn server_killed_mid_run_lists_what_was_recorded() {
     assert_eq!(v["samples"].as_u64(), Some(rows), "{v:#}");
 }
 
-/// `virtual` SIGSTOPped for 1 s (under the 2 s timeouts) mid-recording, then SIGCONT: the
+/// `virtual` SIGSTOPped for 1 s (under the timeouts: 2 s requests, RLG_SILENCE_LIMIT_S) mid-recording, then SIGCONT: the
 /// bench catches up with every due frame, nothing is lost, and the run PASSes.
 #[test]
 fn server_stalled_shorter_than_the_timeout_survives() {
@@ -338,7 +338,7 @@ fn server_stalled_shorter_than_the_timeout_survives() {
     assert_pass(&b, &mut run);
 }
 
-/// `virtual` SIGSTOPped for 6 s (over the 2 s timeouts) mid-recording: exit 3, Timeout, the
+/// `virtual` SIGSTOPped for 6 s (over the timeouts: 2 s requests, RLG_SILENCE_LIMIT_S) mid-recording: exit 3, Timeout, the
 /// rows kept. Once it resumes, the stop the run sent is served: the table comes to rest.
 #[test]
 fn server_stalled_longer_than_the_timeout_is_a_timeout() {

@@ -286,6 +286,10 @@ pub struct Edits<'a> {
     pub turntable: &'a str,
 }
 
+/// The RLG stream's silence limit in the fault matrix's device files, s (the shipped files
+/// say 2.0).
+pub const RLG_SILENCE_LIMIT_S: f64 = 3.5;
+
 impl Bench {
     /// The shipped file of `transport` with private endpoints, the table starting at 300° (the
     /// zero pulse comes 1 s after the settle, not a revolution later) and `edits`; the
@@ -304,6 +308,16 @@ impl Bench {
             &text,
             "\n[turntable]\n",
             &format!("\n[turntable]\n{}\n", edits.turntable),
+            name,
+        );
+        // The RLG's silence limit with a margin for this host: under a hog per core the VM has
+        // starved the virtual SLCAN dongle past the shipped 2 s mid-run (CI, 2026-12-18, with
+        // the server already at nice -10), a silence no real RLG has. The stall cases keep
+        // their sides of it: 1 s survives, 6 s is a timeout.
+        text = replace_once(
+            &text,
+            "receive_timeout_s = 2.0",
+            &format!("receive_timeout_s = {RLG_SILENCE_LIMIT_S:.1}"),
             name,
         );
         if !edits.faults.is_empty() {
