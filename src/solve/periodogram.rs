@@ -32,17 +32,12 @@ pub(super) fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
     }
     if n % 2 == 1 || n < SPLIT_MIN || !two_threads() {
         let (mut tapered, norm) = tapered(r, 0, 1);
-        let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
-        let mut spectrum = fft.make_output_vec();
-        fft.process(&mut tapered, &mut spectrum).ok()?;
+        let spectrum = real_dft(&mut tapered)?;
         return Some(spectrum.iter().map(|c| c.norm_sqr() / norm).collect());
     }
     let half_spectrum = |parity: usize| -> Option<(Vec<Complex<f64>>, f64)> {
         let (mut x, norm) = tapered(r, parity, 2);
-        let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n / 2);
-        let mut spectrum = fft.make_output_vec();
-        fft.process(&mut x, &mut spectrum).ok()?;
-        Some((spectrum, norm))
+        Some((real_dft(&mut x)?, norm))
     };
     let (even, odd) = std::thread::scope(|scope| {
         let odd = scope.spawn(|| half_spectrum(1));
@@ -54,6 +49,15 @@ pub(super) fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
     });
     let ((e, norm_even), (o, norm_odd)) = (even?, odd?);
     Some(join_halves(&e, &o, n, norm_even + norm_odd))
+}
+
+/// The DFT of the real series `x` (bins `0..=len/2`), planned for its length; `x` is used as
+/// scratch. `None` for an empty series.
+fn real_dft(x: &mut [f64]) -> Option<Vec<Complex<f64>>> {
+    let fft = RealFftPlanner::<f64>::new().plan_fft_forward(x.len());
+    let mut spectrum = fft.make_output_vec();
+    fft.process(x, &mut spectrum).ok()?;
+    Some(spectrum)
 }
 
 /// The samples `parity, parity + stride, …` of `r`, tapered by `h_i` (`i` the index in `r`),
@@ -159,9 +163,7 @@ mod tests {
             let p = periodogram(&r).unwrap();
             assert_eq!(p.len(), n / 2 + 1);
             let (mut whole, norm) = tapered(&r, 0, 1);
-            let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
-            let mut spectrum = fft.make_output_vec();
-            fft.process(&mut whole, &mut spectrum).unwrap();
+            let spectrum = real_dft(&mut whole).unwrap();
             let scale = spectrum
                 .iter()
                 .map(|c| c.norm_sqr() / norm)
