@@ -29,9 +29,12 @@
 //!
 //! **Long records** are held at most [`MAX_RESIDUALS`] rows: beyond it consecutive residuals
 //! are summed in pairs (the walk over the pair, the quantization errors at its two ends, the
-//! same model), which gives up only frequencies far above `f_t`.
+//! same model), which gives up only frequencies far above `f_t`. The periodogram is taken over
+//! the longest prefix the FFT takes fast (all but at most 2 % of the residuals,
+//! [`fast_length`]), with `R` scaled to it: a length with a large prime factor made the
+//! transform five times slower.
 
-use super::periodogram::periodogram;
+use super::periodogram::{fast_length, periodogram};
 use super::whitening::IncrementNoise;
 
 /// Most residuals held (4 MB); a longer record is summed in pairs, then fours… (module doc).
@@ -149,11 +152,14 @@ pub(super) fn estimate(
     prior: WhiteTerm,
     revolutions: f64,
 ) -> Option<SpectralNoise> {
-    let r = &series.r;
-    let n = r.len();
-    if n < MIN_ROWS || series.rows == 0 {
+    if series.r.len() < MIN_ROWS || series.rows == 0 {
         return None;
     }
+    // The spectrum is taken over the first `fast_length` residuals (all but at most 2 %), whose
+    // record holds proportionally fewer revolutions.
+    let n = fast_length(series.r.len());
+    let r = &series.r[..n];
+    let revolutions = revolutions * n as f64 / series.r.len() as f64;
     let mean_dt_s = series.dt_sum_s / series.rows as f64;
     let stride = series.stride as f64;
     let power = periodogram(r)?;

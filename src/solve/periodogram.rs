@@ -1,16 +1,17 @@
 //! The Hann-tapered periodogram of a residual series, on both cores for a long one.
 //!
 //! `P_j = |DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h_i = sin²(π(i + ½)/n)`. An even-length
-//! series is split into its even and odd samples, each half's real FFT (length `n/2`) planned
-//! and taken on its own thread, and the two joined by the radix-2 step
+//! series is split into its even and odd samples, each half's real FFT (length `n/2`, planned
+//! once) taken on its own thread, and the two joined by the radix-2 step
 //! `X_j = E_j + e^{−2πij/n}·O_j`. Planning a length's FFT takes its twiddle factors, a `sin_cos`
 //! each: for the 300 000 residuals of a 10-min session it took as long as the transform, on
 //! one core while the other waited.
 
 use crate::cores::two_threads;
 use realfft::num_complex::Complex;
-use realfft::RealFftPlanner;
+use realfft::{RealFftPlanner, RealToComplex};
 use std::f64::consts::{PI, TAU};
+use std::sync::{Arc, Mutex};
 
 /// Series shorter than this are transformed whole on one thread.
 const SPLIT_MIN: usize = 1 << 14;
@@ -54,10 +55,53 @@ pub(super) fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
 /// The DFT of the real series `x` (bins `0..=len/2`), planned for its length; `x` is used as
 /// scratch. `None` for an empty series.
 fn real_dft(x: &mut [f64]) -> Option<Vec<Complex<f64>>> {
-    let fft = RealFftPlanner::<f64>::new().plan_fft_forward(x.len());
+    let fft = plan(x.len());
     let mut spectrum = fft.make_output_vec();
     fft.process(x, &mut spectrum).ok()?;
     Some(spectrum)
+}
+
+/// A planned forward real FFT.
+type Plan = Arc<dyn RealToComplex<f64>>;
+
+/// The forward real FFT of length `n`: the last length planned is kept, so the two halves of a
+/// split series (the same length) and the next session of a joint solve (the same window)
+/// plan it once. One plan only: a long-lived process (the panel) does not collect them.
+fn plan(n: usize) -> Plan {
+    static LAST: Mutex<Option<(usize, Plan)>> = Mutex::new(None);
+    let mut last = LAST.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    match &*last {
+        Some((len, fft)) if *len == n => fft.clone(),
+        _ => {
+            let fft = RealFftPlanner::<f64>::new().plan_fft_forward(n);
+            *last = Some((n, fft.clone()));
+            fft
+        }
+    }
+}
+
+/// The longest length `≤ n` the FFT takes fast, for a series of `n` values to be transformed:
+/// `n` itself below [`SPLIT_MIN`]; above, the largest even `2^a·3^b·5^c·7^d`. A length with a
+/// large prime factor goes through Rader's or Bluestein's algorithm: the 288 018 residuals of
+/// a 10-min session (2·3²·16 001) took 10 ms a half against 2 ms for 288 000. The even
+/// 7-smooth numbers lie within 2 % of each other above `SPLIT_MIN`, so at most 2 % of a series
+/// is left out (18 values of those 288 018).
+pub(super) fn fast_length(n: usize) -> usize {
+    if n < SPLIT_MIN {
+        return n;
+    }
+    let smooth = |mut m: usize| {
+        for p in [2, 3, 5, 7] {
+            while m % p == 0 {
+                m /= p;
+            }
+        }
+        m == 1
+    };
+    (SPLIT_MIN..=n)
+        .rev()
+        .find(|&m| m % 2 == 0 && smooth(m))
+        .unwrap_or(SPLIT_MIN)
 }
 
 /// The samples `parity, parity + stride, …` of `r`, tapered by `h_i` (`i` the index in `r`),
@@ -132,6 +176,37 @@ mod tests {
 
     fn series(n: usize) -> Vec<f64> {
         (0..n).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect()
+    }
+
+    /// The fast length is the largest even 7-smooth length up to `n` (checked against a
+    /// search by factoring), never more than 2 % short; short series are taken whole.
+    #[test]
+    fn the_fast_length_is_the_longest_smooth_prefix() {
+        assert_eq!(fast_length(288_018), 288_000);
+        for n in [37, 1500, SPLIT_MIN - 1] {
+            assert_eq!(fast_length(n), n);
+        }
+        let smooth = |m: usize| {
+            let mut r = m;
+            for p in [2, 3, 5, 7] {
+                while r % p == 0 {
+                    r /= p;
+                }
+            }
+            r == 1 && m % 2 == 0
+        };
+        for n in (SPLIT_MIN..1_100_000).step_by(997) {
+            let m = fast_length(n);
+            assert!(smooth(m) && m <= n, "n {n}: {m}");
+            assert!(
+                !(m + 1..=n).any(smooth),
+                "n {n}: a longer smooth length than {m}"
+            );
+            assert!(
+                m as f64 >= 0.98 * n as f64,
+                "n {n}: {m} is more than 2 % short"
+            );
+        }
     }
 
     #[test]
