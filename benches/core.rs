@@ -149,5 +149,26 @@ fn bench_allan(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench, bench_procedure, bench_allan);
+/// Issue 13's Fig. 2 sweep: 360 true azimuths (every 1°), a 10-min noise-free session each at
+/// 1 kHz with a 1″ first harmonic, simulated and solved by the paper method on every core
+/// (goal ≤ 10 s on two cores). A sample is one whole sweep.
+fn bench_fig2_sweep(c: &mut Criterion) {
+    use northbench::reproduce::fig2_errors;
+    let runs: Vec<(f64, f64)> = (0..360).map(|az| (f64::from(az), 1.0)).collect();
+    let mut g = c.benchmark_group("fig2");
+    g.sample_size(10);
+    g.measurement_time(std::time::Duration::from_secs(60));
+    g.bench_function("sweep_360_azimuths_10_min", |b| {
+        b.iter(|| black_box(fig2_errors(black_box(&runs), 600.0).expect("the sweep solves")))
+    });
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    bench,
+    bench_procedure,
+    bench_allan,
+    bench_fig2_sweep
+);
 criterion_main!(benches);

@@ -23,6 +23,7 @@ mod bench;
 pub mod counter;
 mod direction;
 mod encoder_eval;
+pub(crate) mod phasor;
 pub use bench::{gaussian, integral_cos_sin, BenchParams, EncoderModel, GyroModel, DEFAULT_SEED};
 pub use counter::RlgCounter;
 pub use direction::Direction;

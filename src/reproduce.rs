@@ -65,8 +65,22 @@ fn held(name: &str, sc: &Scenario) -> SessionInput<Vec<Sample>> {
     }
 }
 
+/// The azimuth (deg) of one simulated session. The paper method makes one pass (no trimming
+/// is asked here), so its session streams from the simulator instead of being held: 14 MB
+/// less written and read per 10-min run.
 fn run_single(sc: &Scenario, opts: &SolveOptions) -> Result<f64, SolveError> {
-    Ok(solve(&[held("sim", sc)], opts)?.azimuth_deg)
+    let one_pass = opts.method == Method::Paper && opts.whole_revolutions != Some(true);
+    let azimuth_deg = if one_pass {
+        let streamed = SessionInput {
+            name: "sim".into(),
+            meta: sc.session_meta(),
+            source: sc.clone(),
+        };
+        solve(&[streamed], opts)?.azimuth_deg
+    } else {
+        solve(&[held("sim", sc)], opts)?.azimuth_deg
+    };
+    Ok(azimuth_deg)
 }
 
 fn paper_method() -> SolveOptions {
@@ -97,13 +111,35 @@ impl Fig2 {
     }
 }
 
+/// Fig. 2's conditions: L = 30°, θ = 30°, Ω = 10°/s.
+const FIG2_LATITUDE_DEG: f64 = 30.0;
+const FIG2_ELEVATION_DEG: f64 = 30.0;
+const FIG2_RATE_DPS: f64 = 10.0;
+
+/// The paper method's azimuth error (deg, wrapped to ±180°) for every `(true azimuth deg,
+/// first-harmonic amplitude arcsec)` of `runs`, each a noise-free session of `duration_s` in
+/// Fig. 2's conditions, on every core. The Fig. 2 sweep (and its benchmark).
+pub fn fig2_errors(runs: &[(f64, f64)], duration_s: f64) -> Result<Vec<f64>, SolveError> {
+    map_parallel(runs, |&(az, a)| {
+        let mut sc = Scenario::default();
+        sc.site.latitude_deg = FIG2_LATITUDE_DEG;
+        sc.site.azimuth_deg = az;
+        sc.rlg.sensitive_axis_elevation_deg = FIG2_ELEVATION_DEG;
+        sc.turntable.rate_dps = FIG2_RATE_DPS;
+        sc.sampling.duration_s = duration_s;
+        sc.encoder.error = EncoderError::first_harmonic(a, 0.0);
+        let got = run_single(&sc, &paper_method())?;
+        Ok(wrap_deg_pm180(got - az))
+    })
+}
+
 pub fn fig2(fidelity: Fidelity) -> Result<Fig2, SolveError> {
     let (step, duration) = match fidelity {
         Fidelity::Paper => (10.0, 600.0),
         Fidelity::Quick => (30.0, 360.0),
     };
     let amplitudes = vec![0.5, 1.0, 2.0];
-    let (lat, theta, rate) = (30f64, 30f64, 10f64);
+    let (lat, theta, rate) = (FIG2_LATITUDE_DEG, FIG2_ELEVATION_DEG, FIG2_RATE_DPS);
     let analytic = amplitudes
         .iter()
         .map(|a| {
@@ -120,17 +156,7 @@ pub fn fig2(fidelity: Fidelity) -> Result<Fig2, SolveError> {
         .iter()
         .flat_map(|&az| amplitudes.iter().map(move |&a| (az, a)))
         .collect();
-    let errors = map_parallel(&runs, |&(az, a)| {
-        let mut sc = Scenario::default();
-        sc.site.latitude_deg = lat;
-        sc.site.azimuth_deg = az;
-        sc.rlg.sensitive_axis_elevation_deg = theta;
-        sc.turntable.rate_dps = rate;
-        sc.sampling.duration_s = duration;
-        sc.encoder.error = EncoderError::first_harmonic(a, 0.0);
-        let got = run_single(&sc, &paper_method())?;
-        Ok(wrap_deg_pm180(got - az))
-    })?;
+    let errors = fig2_errors(&runs, duration)?;
     let rows = azimuths
         .iter()
         .zip(errors.chunks(amplitudes.len()))

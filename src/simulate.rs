@@ -13,6 +13,7 @@
 //! Only the part after acceleration and settling is recorded; its first sample is `t = 0`.
 
 use crate::input::{check_latitude, check_range, read_toml_checked, InputError};
+use crate::model::phasor::HalfAngle;
 use crate::model::{
     gaussian, BenchParams, EncoderError, EncoderModel, GyroModel, RlgCounter, DEFAULT_SEED, S_PER_H,
 };
@@ -566,6 +567,11 @@ pub struct Simulator {
     // State at the previous sample.
     prev_abs_t: f64,
     prev_alpha: f64,
+    /// Whole turns in `prev_alpha`, `⌊α/2π⌋`: the zero pulse is its change.
+    prev_turn: f64,
+    /// `e^{iα/2}` of the true angle, carried from sample to sample: the Earth term's mid
+    /// angle and the encoder error's `e^{iα}` without a sine and cosine each per sample.
+    half: HalfAngle,
 }
 
 impl Simulator {
@@ -606,6 +612,8 @@ impl Simulator {
                 * dt.sqrt(),
             prev_abs_t: 0.0,
             prev_alpha: 0.0,
+            prev_turn: 0.0,
+            half: HalfAngle::new(),
             scenario: sc,
         };
         sim.spin_up();
@@ -647,6 +655,7 @@ impl Simulator {
         // Begin slightly before rest so the recorded samples fall on t = k·Δt exactly.
         self.prev_abs_t = first_step.min(0.0);
         self.prev_alpha = self.traj.at(self.prev_abs_t.max(0.0)).0;
+        self.prev_turn = (self.prev_alpha / TAU).floor();
         for k in 1..=steps {
             let t = first_step + k as f64 * self.dt;
             self.step_to(t);
@@ -658,7 +667,10 @@ impl Simulator {
     fn step_to(&mut self, t: f64) -> (f64, f64, i64, bool) {
         let (alpha, rate) = self.traj.at(t.max(0.0));
         let dt = t - self.prev_abs_t;
-        let mut dg = self.gyro.increment_rad(self.prev_alpha, alpha, dt);
+        let mid = self.half.mid(self.prev_alpha, alpha);
+        let mut dg = self
+            .gyro
+            .increment_from_mid_rad(self.prev_alpha, alpha, dt, mid);
         if self.gm_drive > 0.0 {
             dg += self.gm_state_rad_s * dt;
             self.gm_state_rad_s = self.gm_decay * self.gm_state_rad_s
@@ -670,7 +682,9 @@ impl Simulator {
         }
         dg += gaussian(self.arw_step_rad, &mut self.rng);
         let counts = self.counter.advance(dg);
-        let zero_pulse = (alpha / TAU).floor() != (self.prev_alpha / TAU).floor();
+        let turn = (alpha / TAU).floor();
+        let zero_pulse = turn != self.prev_turn;
+        self.prev_turn = turn;
         self.prev_abs_t = t;
         self.prev_alpha = alpha;
         (alpha, rate, counts, zero_pulse)
@@ -714,7 +728,11 @@ impl Iterator for Simulator {
             self.step_to(self.traj.record_start_s + t_rec)
         };
         self.i += 1;
-        let enc = self.encoder.read_rad(alpha, &mut self.rng);
+        // After a step, the carried phasor is at α; the first sample's is taken exactly.
+        let enc = match self.half.end() {
+            Some(e1) if self.i > 1 => self.encoder.read_with_unit_rad(alpha, e1, &mut self.rng),
+            _ => self.encoder.read_rad(alpha, &mut self.rng),
+        };
         Some(SimSample {
             t_s: t_rec,
             true_angle_deg: alpha.to_degrees(),

@@ -12,6 +12,7 @@
 //!
 //! Angles inside are radians, times seconds; parameter names carry their units.
 
+use super::phasor::{mul, Phasor};
 use super::{
     arw_rad_per_sqrt_s, EncoderError, EncoderEval, EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC, S_PER_H,
 };
@@ -77,13 +78,19 @@ impl Default for BenchParams {
 /// `dt` (s); result in s.
 #[inline]
 pub fn integral_cos_sin(a0: f64, a1: f64, beta: f64, dt: f64) -> (f64, f64) {
+    let (s, c) = (0.5 * (a0 + a1) + beta).sin_cos();
+    integral_cos_sin_turned(a0, a1, dt, (c, s))
+}
+
+/// [`integral_cos_sin`] given `e^{i((a0 + a1)/2 + β)}`, the mid angle's phasor turned by β.
+#[inline]
+fn integral_cos_sin_turned(a0: f64, a1: f64, dt: f64, (c, s): Phasor) -> (f64, f64) {
     let half = 0.5 * (a1 - a0);
     let sinc = if half.abs() < 1e-4 {
         1.0 - half * half / 6.0
     } else {
         half.sin() / half
     };
-    let (s, c) = (0.5 * (a0 + a1) + beta).sin_cos();
     (dt * sinc * c, dt * sinc * s)
 }
 
@@ -105,8 +112,9 @@ pub struct GyroModel {
     cos_theta: f64,
     /// Earth rate in the table frame (x: zero reference, y: 90° in the α sense, z: axis), rad/s.
     earth_table_rad_s: [f64; 3],
-    /// β = φ + ψ, rad.
+    /// β = φ + ψ, rad, and `e^{iβ}`.
     beta_rad: f64,
+    beta: Phasor,
     /// 1 + k_sf.
     sf: f64,
     bias_rad_s: f64,
@@ -135,11 +143,13 @@ impl GyroModel {
         } else {
             w_level
         };
+        let beta_rad = (p.azimuth_deg + p.axis_azimuth_offset_deg).to_radians();
         GyroModel {
             sin_theta: theta.sin(),
             cos_theta: theta.cos(),
             earth_table_rad_s: [w_table.x, w_table.y, w_table.z],
-            beta_rad: (p.azimuth_deg + p.axis_azimuth_offset_deg).to_radians(),
+            beta_rad,
+            beta: (beta_rad.cos(), beta_rad.sin()),
             sf: 1.0 + p.scale_factor_error_ppm * 1e-6,
             bias_rad_s: p.bias_deg_per_h.to_radians() / S_PER_H,
             arw_rad_per_sqrt_s: arw_rad_per_sqrt_s(p.angle_random_walk_deg_per_sqrt_h),
@@ -150,7 +160,21 @@ impl GyroModel {
     /// to `a1` (rad) in `dt` (s).
     #[inline]
     pub fn increment_rad(&self, a0: f64, a1: f64, dt: f64) -> f64 {
-        let (ic, is) = integral_cos_sin(a0, a1, self.beta_rad, dt);
+        let (s, c) = (0.5 * (a0 + a1) + self.beta_rad).sin_cos();
+        self.increment_turned(a0, a1, dt, (c, s))
+    }
+
+    /// [`increment_rad`](Self::increment_rad) given `mid = e^{i(a0 + a1)/2}` (carried by the
+    /// caller from sample to sample, [`super::phasor::HalfAngle::mid`]): no sine or cosine.
+    #[inline]
+    pub(crate) fn increment_from_mid_rad(&self, a0: f64, a1: f64, dt: f64, mid: Phasor) -> f64 {
+        self.increment_turned(a0, a1, dt, mul(mid, self.beta))
+    }
+
+    /// The increment given the mid angle's phasor turned by β.
+    #[inline]
+    fn increment_turned(&self, a0: f64, a1: f64, dt: f64, turned: Phasor) -> f64 {
+        let (ic, is) = integral_cos_sin_turned(a0, a1, dt, turned);
         let [wx, wy, wz] = self.earth_table_rad_s;
         let rate_term = (a1 - a0) * self.sin_theta
             + self.sin_theta * wz * dt
@@ -193,6 +217,19 @@ impl EncoderModel {
     #[inline]
     pub fn read_rad<R: Rng + ?Sized>(&self, true_rad: f64, rng: &mut R) -> f64 {
         let reading = true_rad + self.eval.error_and_slope_rad(true_rad).0;
+        self.quantize(reading + gaussian(self.noise_rad, rng))
+    }
+
+    /// [`read_rad`](Self::read_rad) given `e1 = e^{iα}` of the true angle too (carried by the
+    /// caller, [`super::phasor::HalfAngle::end`]).
+    #[inline]
+    pub(crate) fn read_with_unit_rad<R: Rng + ?Sized>(
+        &self,
+        true_rad: f64,
+        e1: Phasor,
+        rng: &mut R,
+    ) -> f64 {
+        let reading = true_rad + self.eval.error_rad_with_unit(true_rad, e1);
         self.quantize(reading + gaussian(self.noise_rad, rng))
     }
 

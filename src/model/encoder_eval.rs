@@ -75,6 +75,17 @@ impl EncoderEval {
         self.error_and_slope_from_unit((c1, s1))
     }
 
+    /// f(α) (rad) at `angle_rad`, given `e1 = (cos α, sin α)` as well (carried by the caller):
+    /// no sine or cosine here when the error is evaluated by powers.
+    #[inline]
+    pub fn error_rad_with_unit(&self, angle_rad: f64, e1: (f64, f64)) -> f64 {
+        if self.k_max > 0 && self.by_powers() {
+            self.error_and_slope_from_unit(e1).0
+        } else {
+            self.error_and_slope_rad(angle_rad).0
+        }
+    }
+
     /// True when the error is evaluated by powers of `e^{iα}` (every order ≤ 16), so that
     /// [`error_and_slope_from_unit`](Self::error_and_slope_from_unit) applies.
     pub fn by_powers(&self) -> bool {

@@ -9,6 +9,7 @@ use super::{
     Method, NoiseLevels, NoiseSource, SampleSource, SessionInput, SessionResult, Solution,
     SolveError, SolveOptions,
 };
+use crate::model::phasor::{mul, HalfAngle};
 use crate::model::ARCSEC_PER_RAD;
 use nalgebra::{DMatrix, DVector};
 
@@ -46,6 +47,10 @@ pub(super) fn solve_paper<S: SampleSource>(
     let mut span = Span::default();
     let mut dt_sum = 0.0;
     let mut first = None;
+    // e^{i(η+ψ)} by phasors carried from sample to sample, not a sin_cos each.
+    let mut half = HalfAngle::new();
+    let psi = (setup.psi_rad.cos(), setup.psi_rad.sin());
+    let psi_is_zero = setup.psi_rad == 0.0;
     for s in input.source.pass()? {
         let s = s?;
         let a0 = *first.get_or_insert(s.angle_deg);
@@ -54,7 +59,8 @@ pub(super) fn solve_paper<S: SampleSource>(
         }
         span.push(&s);
         if let Some(inc) = pre.push(&s) {
-            let (sn, cs) = (inc.eta_rad + setup.psi_rad).sin_cos();
+            let eta = half.mid(inc.alpha_prev_rad, inc.alpha_rad);
+            let (cs, sn) = if psi_is_zero { eta } else { mul(eta, psi) };
             let h = [cs, -sn];
             for i in 0..2 {
                 hy[i] += h[i] * inc.y_rad;

@@ -4,6 +4,7 @@
 
 use super::preprocess::Setup;
 use super::MAX_HARMONICS;
+use crate::model::phasor::{mul, small_turn, Phasor, ANCHOR_STEPS, SMALL_HALF_STEP_RAD};
 use crate::model::{EncoderError, EncoderEval};
 use crate::session::Sample;
 
@@ -68,14 +69,6 @@ fn compensate_out_of_line(c: &EncoderEval, raw_rad: f64) -> (f64, Phasor) {
     }
     let (sn, cs) = raw_rad.sin_cos();
     (c.compensate_from_unit(raw_rad, (cs, sn)), (cs, sn))
-}
-
-/// A unit phasor `(cos x, sin x)`.
-type Phasor = (f64, f64);
-
-#[inline(always)]
-fn mul(a: Phasor, b: Phasor) -> Phasor {
-    (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0)
 }
 
 /// Builds regressor rows `[h…, Y]` from samples, one per increment, without a sine or cosine
@@ -203,13 +196,9 @@ impl RowBuilder {
         }
         let half_step = 0.5 * (alpha - st.prev_alpha_rad);
         st.since_anchor += 1;
-        let small = half_step.abs() < 1e-3;
-        let half = if small && st.since_anchor < 4096 {
-            let x2 = half_step * half_step;
-            // Multiplications by the reciprocals (a division by a constant stays a division).
-            let c = 1.0 - x2 * (0.5 - x2 * (1.0 / 24.0));
-            let sn = half_step * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0)));
-            mul(st.prev_half, (c, sn))
+        let small = half_step.abs() < SMALL_HALF_STEP_RAD;
+        let half = if small && st.since_anchor < ANCHOR_STEPS {
+            mul(st.prev_half, small_turn(half_step))
         } else {
             st.since_anchor = 0;
             let (sh, ch) = sin_cos_out_of_line(0.5 * alpha);
@@ -283,7 +272,7 @@ impl RowBuilder {
     ) -> bool {
         use std::arch::x86_64::*;
         let layout = const { Layout::with_bias_for_row_len(M) };
-        if !st.started || st.since_anchor + 4 >= 4096 || rows.len() < 4 || dts_s.len() < 4 {
+        if !st.started || st.since_anchor + 4 >= ANCHOR_STEPS || rows.len() < 4 || dts_s.len() < 4 {
             return false;
         }
         let set = |a: [f64; 4]| _mm256_set_pd(a[3], a[2], a[1], a[0]);
