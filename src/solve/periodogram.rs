@@ -1,16 +1,18 @@
 //! The Hann-tapered periodogram of a residual series, on both cores for a long one.
 //!
-//! `P_j = |DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h_i = sin²(π(i + ½)/n)`. An even-length
-//! series is split into its even and odd samples, each half's real FFT (length `n/2`, planned
-//! once) taken on its own thread, and the two joined by the radix-2 step
-//! `X_j = E_j + e^{−2πij/n}·O_j`. Planning a length's FFT takes its twiddle factors, a `sin_cos`
-//! each: for the 300 000 residuals of a 10-min session it took as long as the transform, on
-//! one core while the other waited.
+//! `P_j = |DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h_i = sin²(π(i + ½)/n)`. A long even-length
+//! series is split into its even and odd samples, each half's real FFT (length `n/2`) taken
+//! on its own thread, and the two joined by the radix-2 step `X_j = E_j + e^{−2πij/n}·O_j`, half
+//! the bins on each thread. Planning the halves' FFT takes its twiddle factors, a `sin_cos`
+//! each: for the 300 000 residuals of a 10-min session, 4 ms cold, more than the transform;
+//! it is planned once, on one thread while the other tapers.
 
 use crate::cores::two_threads;
 use realfft::num_complex::Complex;
 use realfft::{RealFftPlanner, RealToComplex};
 use std::f64::consts::{PI, TAU};
+use std::ops::RangeInclusive;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// Series shorter than this are transformed whole on one thread.
@@ -36,29 +38,52 @@ pub(super) fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
         let spectrum = real_dft(&mut tapered)?;
         return Some(spectrum.iter().map(|c| c.norm_sqr() / norm).collect());
     }
-    let half_spectrum = |parity: usize| -> Option<(Vec<Complex<f64>>, f64)> {
-        let (mut x, norm) = tapered(r, parity, 2);
-        Some((real_dft(&mut x)?, norm))
-    };
-    let (even, odd) = std::thread::scope(|scope| {
-        let odd = scope.spawn(|| half_spectrum(1));
-        let even = half_spectrum(0);
-        let odd = odd
-            .join()
-            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-        (even, odd)
+    // One thread plans the halves' FFT (a few ms cold: a sin_cos per twiddle) while the other
+    // tapers; whichever is free first tapers the odd half. Then a half's transform each.
+    let m = n / 2;
+    let claimed = AtomicBool::new(false);
+    let claim_odd = || (!claimed.swap(true, Ordering::Relaxed)).then(|| tapered(r, 1, 2));
+    let (e, o, norm) = std::thread::scope(|scope| {
+        let planning = scope.spawn(|| (plan(m), claim_odd()));
+        let (mut even, norm_even) = tapered(r, 0, 2);
+        let odd_here = claim_odd();
+        let (fft, odd_there) = joined(planning);
+        let (mut odd, norm_odd) = odd_here.or(odd_there)?;
+        let fft_odd = fft.clone();
+        let odd_spectrum = scope.spawn(move || transform(&*fft_odd, &mut odd));
+        let e = transform(&*fft, &mut even);
+        let o = joined(odd_spectrum);
+        Some((e?, o?, norm_even + norm_odd))
+    })?;
+    // The radix-2 join, its lower and upper bins on a thread each.
+    let split = m / 2;
+    let power = std::thread::scope(|scope| {
+        let upper = scope.spawn(|| join_halves(&e, &o, n, norm, split + 1..=m));
+        let mut power = join_halves(&e, &o, n, norm, 0..=split);
+        power.extend(joined(upper));
+        power
     });
-    let ((e, norm_even), (o, norm_odd)) = (even?, odd?);
-    Some(join_halves(&e, &o, n, norm_even + norm_odd))
+    Some(power)
+}
+
+/// A scoped thread's result, its panic passed on.
+fn joined<T>(handle: std::thread::ScopedJoinHandle<'_, T>) -> T {
+    handle
+        .join()
+        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+}
+
+/// The real series `x` through the planned `fft` (bins `0..=len/2`); `x` is used as scratch.
+fn transform(fft: &dyn RealToComplex<f64>, x: &mut [f64]) -> Option<Vec<Complex<f64>>> {
+    let mut spectrum = fft.make_output_vec();
+    fft.process(x, &mut spectrum).ok()?;
+    Some(spectrum)
 }
 
 /// The DFT of the real series `x` (bins `0..=len/2`), planned for its length; `x` is used as
 /// scratch. `None` for an empty series.
 fn real_dft(x: &mut [f64]) -> Option<Vec<Complex<f64>>> {
-    let fft = plan(x.len());
-    let mut spectrum = fft.make_output_vec();
-    fft.process(x, &mut spectrum).ok()?;
-    Some(spectrum)
+    transform(&*plan(x.len()), x)
 }
 
 /// A planned forward real FFT.
@@ -126,8 +151,15 @@ fn tapered(r: &[f64], parity: usize, stride: usize) -> (Vec<f64>, f64) {
 }
 
 /// The spectrum of a length-`n` series (`n` even) from those of its even samples `e` and odd
-/// samples `o` (each real, length `m = n/2`, bins `0..=m/2`), as power over `norm`.
-fn join_halves(e: &[Complex<f64>], o: &[Complex<f64>], n: usize, norm: f64) -> Vec<f64> {
+/// samples `o` (each real, length `m = n/2`, bins `0..=m/2`), as power over `norm`, for the
+/// bins `bins` (of `0..=m`).
+fn join_halves(
+    e: &[Complex<f64>],
+    o: &[Complex<f64>],
+    n: usize,
+    norm: f64,
+    bins: RangeInclusive<usize>,
+) -> Vec<f64> {
     let m = n / 2;
     // A real series' bin m − k is the conjugate of bin k; bin m is bin 0.
     let bin = |s: &[Complex<f64>], k: usize| -> Complex<f64> {
@@ -139,10 +171,11 @@ fn join_halves(e: &[Complex<f64>], o: &[Complex<f64>], n: usize, norm: f64) -> V
     };
     let step = -TAU / n as f64;
     let (sin_turn, cos_turn) = step.sin_cos();
-    let mut power = Vec::with_capacity(m + 1);
+    let start = *bins.start();
+    let mut power = Vec::with_capacity(bins.clone().count());
     let mut w = Complex::new(1.0, 0.0);
-    for k in 0..=m {
-        if k % ANCHOR == 0 {
+    for k in bins {
+        if (k - start) % ANCHOR == 0 {
             let (s, c) = (step * k as f64).sin_cos();
             w = Complex::new(c, s);
         }
