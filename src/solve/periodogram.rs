@@ -8,11 +8,10 @@
 //! it is planned once, on one thread while the other tapers.
 
 use crate::cores::two_threads;
+use crate::memory::vec_on_huge_pages;
 use realfft::num_complex::Complex;
 use realfft::{RealFftPlanner, RealToComplex};
 use std::f64::consts::{PI, TAU};
-use std::ops::RangeInclusive;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// Series shorter than this are transformed whole on one thread.
@@ -38,32 +37,48 @@ pub(super) fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
         let spectrum = real_dft(&mut tapered)?;
         return Some(spectrum.iter().map(|c| c.norm_sqr() / norm).collect());
     }
-    // One thread plans the halves' FFT (a few ms cold: a sin_cos per twiddle) while the other
-    // tapers; whichever is free first tapers the odd half. Then a half's transform each.
+    // One buffer for the tapered halves and then their spectra, advised onto huge pages: on a
+    // virtual machine the first touch of every 4-KiB page is dear, and five separate buffers
+    // (1 650 faults for a 10-min session) cost as much as the transforms. The power is written
+    // over the tapered halves once they are transformed.
     let m = n / 2;
-    let claimed = AtomicBool::new(false);
-    let claim_odd = || (!claimed.swap(true, Ordering::Relaxed)).then(|| tapered(r, 1, 2));
-    let (e, o, norm) = std::thread::scope(|scope| {
-        let planning = scope.spawn(|| (plan(m), claim_odd()));
-        let (mut even, norm_even) = tapered(r, 0, 2);
-        let odd_here = claim_odd();
-        let (fft, odd_there) = joined(planning);
-        let (mut odd, norm_odd) = odd_here.or(odd_there)?;
-        let fft_odd = fft.clone();
-        let odd_spectrum = scope.spawn(move || transform(&*fft_odd, &mut odd));
-        let e = transform(&*fft, &mut even);
-        let o = joined(odd_spectrum);
-        Some((e?, o?, norm_even + norm_odd))
-    })?;
-    // The radix-2 join, its lower and upper bins on a thread each.
-    let split = m / 2;
-    let power = std::thread::scope(|scope| {
-        let upper = scope.spawn(|| join_halves(&e, &o, n, norm, split + 1..=m));
-        let mut power = join_halves(&e, &o, n, norm, 0..=split);
-        power.extend(joined(upper));
-        power
+    let bins = m / 2 + 1;
+    let mut buffer: Vec<f64> = vec_on_huge_pages(n + 4 * bins);
+    buffer.resize(n + 4 * bins, 0.0);
+    let (halves, spectra) = buffer.split_at_mut(n);
+    let (even, odd) = halves.split_at_mut(m);
+    let (even_spectrum, odd_spectrum) = spectra.split_at_mut(2 * bins);
+    // One thread plans the halves' FFT (a few ms cold: a sin_cos per twiddle) while the other
+    // tapers both; then a half's transform each.
+    let (fft, norm) = std::thread::scope(|scope| {
+        let planning = scope.spawn(|| plan(m));
+        let norm = taper_into(r, 0, 2, even) + taper_into(r, 1, 2, odd);
+        (joined(planning), norm)
     });
-    Some(power)
+    let transformed = std::thread::scope(|scope| {
+        let odd_done = scope.spawn(|| transform_into(&*fft, odd, as_complex(odd_spectrum)));
+        let even_done = transform_into(&*fft, even, as_complex(even_spectrum));
+        even_done.and(joined(odd_done))
+    });
+    transformed?;
+    // The radix-2 join, its lower and upper bins on a thread each.
+    let (power, spectra) = buffer.split_at_mut(n);
+    let (e, o) = spectra.split_at_mut(2 * bins);
+    let (e, o) = (&*as_complex(e), &*as_complex(o));
+    let (lower, upper) = power[..=m].split_at_mut(m / 2 + 1);
+    std::thread::scope(|scope| {
+        scope.spawn(|| join_halves(e, o, n, norm, m / 2 + 1, upper));
+        join_halves(e, o, n, norm, 0, lower);
+    });
+    buffer.truncate(m + 1);
+    Some(buffer)
+}
+
+/// `x` (f64 pairs) as the complex numbers they hold.
+fn as_complex(x: &mut [f64]) -> &mut [Complex<f64>] {
+    // SAFETY: `Complex<f64>` is `#[repr(C)]` `{ re: f64, im: f64 }`: two f64 and their
+    // alignment; the slice covers `x.len() / 2` of them inside `x`, borrowed as `x` is.
+    unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr().cast(), x.len() / 2) }
 }
 
 /// A scoped thread's result, its panic passed on.
@@ -73,17 +88,24 @@ fn joined<T>(handle: std::thread::ScopedJoinHandle<'_, T>) -> T {
         .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
 }
 
-/// The real series `x` through the planned `fft` (bins `0..=len/2`); `x` is used as scratch.
-fn transform(fft: &dyn RealToComplex<f64>, x: &mut [f64]) -> Option<Vec<Complex<f64>>> {
-    let mut spectrum = fft.make_output_vec();
-    fft.process(x, &mut spectrum).ok()?;
-    Some(spectrum)
+/// The real series `x` through the planned `fft` into `spectrum` (bins `0..=len/2`); `x` is
+/// used as scratch.
+fn transform_into(
+    fft: &dyn RealToComplex<f64>,
+    x: &mut [f64],
+    spectrum: &mut [Complex<f64>],
+) -> Option<()> {
+    let mut scratch = vec![Complex::new(0.0, 0.0); fft.get_scratch_len()];
+    fft.process_with_scratch(x, spectrum, &mut scratch).ok()
 }
 
 /// The DFT of the real series `x` (bins `0..=len/2`), planned for its length; `x` is used as
 /// scratch. `None` for an empty series.
 fn real_dft(x: &mut [f64]) -> Option<Vec<Complex<f64>>> {
-    transform(&*plan(x.len()), x)
+    let fft = plan(x.len());
+    let mut spectrum = fft.make_output_vec();
+    transform_into(&*fft, x, &mut spectrum)?;
+    Some(spectrum)
 }
 
 /// A planned forward real FFT.
@@ -132,34 +154,42 @@ pub(super) fn fast_length(n: usize) -> usize {
 /// The samples `parity, parity + stride, …` of `r`, tapered by `h_i` (`i` the index in `r`),
 /// and their `Σh²`.
 fn tapered(r: &[f64], parity: usize, stride: usize) -> (Vec<f64>, f64) {
-    let n = r.len();
-    let step = PI / n as f64;
-    let (sin_turn, cos_turn) = (step * stride as f64).sin_cos();
-    let mut out = Vec::with_capacity(n / stride + 1);
-    let mut norm = 0.0;
-    for (k, block) in r[parity.min(n)..].chunks(ANCHOR * stride).enumerate() {
-        let first = parity + k * ANCHOR * stride;
-        let (mut s, mut c) = (step * (first as f64 + 0.5)).sin_cos();
-        for &x in block.iter().step_by(stride) {
-            let h = s * s;
-            norm += h * h;
-            out.push(x * h);
-            (s, c) = (s * cos_turn + c * sin_turn, c * cos_turn - s * sin_turn);
-        }
-    }
+    let mut out = vec![0.0; r.len().saturating_sub(parity).div_ceil(stride)];
+    let norm = taper_into(r, parity, stride, &mut out);
     (out, norm)
 }
 
+/// [`tapered`] into `out` (as long as the samples taken); their `Σh²`.
+fn taper_into(r: &[f64], parity: usize, stride: usize, out: &mut [f64]) -> f64 {
+    let n = r.len();
+    let step = PI / n as f64;
+    let (sin_turn, cos_turn) = (step * stride as f64).sin_cos();
+    let mut norm = 0.0;
+    let mut slots = out.iter_mut();
+    for (k, block) in r[parity.min(n)..].chunks(ANCHOR * stride).enumerate() {
+        let first = parity + k * ANCHOR * stride;
+        let (mut s, mut c) = (step * (first as f64 + 0.5)).sin_cos();
+        for (&x, slot) in block.iter().step_by(stride).zip(&mut slots) {
+            let h = s * s;
+            norm += h * h;
+            *slot = x * h;
+            (s, c) = (s * cos_turn + c * sin_turn, c * cos_turn - s * sin_turn);
+        }
+    }
+    norm
+}
+
 /// The spectrum of a length-`n` series (`n` even) from those of its even samples `e` and odd
-/// samples `o` (each real, length `m = n/2`, bins `0..=m/2`), as power over `norm`, for the
-/// bins `bins` (of `0..=m`).
+/// samples `o` (each real, length `m = n/2`, bins `0..=m/2`), as power over `norm`, into
+/// `power`: bins `first..first + power.len()` (of `0..=m`).
 fn join_halves(
     e: &[Complex<f64>],
     o: &[Complex<f64>],
     n: usize,
     norm: f64,
-    bins: RangeInclusive<usize>,
-) -> Vec<f64> {
+    first: usize,
+    power: &mut [f64],
+) {
     let m = n / 2;
     // A real series' bin m − k is the conjugate of bin k; bin m is bin 0.
     let bin = |s: &[Complex<f64>], k: usize| -> Complex<f64> {
@@ -171,22 +201,20 @@ fn join_halves(
     };
     let step = -TAU / n as f64;
     let (sin_turn, cos_turn) = step.sin_cos();
-    let start = *bins.start();
-    let mut power = Vec::with_capacity(bins.clone().count());
     let mut w = Complex::new(1.0, 0.0);
-    for k in bins {
-        if (k - start) % ANCHOR == 0 {
+    for (i, slot) in power.iter_mut().enumerate() {
+        let k = first + i;
+        if i % ANCHOR == 0 {
             let (s, c) = (step * k as f64).sin_cos();
             w = Complex::new(c, s);
         }
         let x = bin(e, k % m) + w * bin(o, k % m);
-        power.push(x.norm_sqr() / norm);
+        *slot = x.norm_sqr() / norm;
         w = Complex::new(
             w.re * cos_turn - w.im * sin_turn,
             w.re * sin_turn + w.im * cos_turn,
         );
     }
-    power
 }
 
 #[cfg(test)]
