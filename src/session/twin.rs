@@ -39,8 +39,11 @@ const MAGIC: &[u8; 8] = b"NBSAMPLE";
 pub const TWIN_VERSION: u32 = 1;
 const HEADER_BYTES: usize = 64;
 const ROW_BYTES: usize = 24;
-/// Rows decoded at a time (1 MiB of twin).
-const BLOCK_ROWS: usize = (1 << 20) / ROW_BYTES;
+/// Rows decoded at a time (128 KiB of twin: a buffer that stays in the cache, and whose first
+/// touch is 32 page faults, not the 256 of a MiB).
+const BLOCK_ROWS: usize = (1 << 17) / ROW_BYTES;
+/// Bytes of the CSV hashed at a time.
+const HASH_BLOCK_BYTES: usize = 1 << 17;
 
 /// The header of a twin.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -216,7 +219,7 @@ pub(super) fn read_current(csv: &Path, csv_size: u64) -> Result<Vec<Sample>, Not
     let hash_csv = || -> std::io::Result<(u128, u64)> {
         let mut file = File::open(csv)?;
         let mut hasher = Xxh3Default::new();
-        let mut buf = vec![0u8; 1 << 20];
+        let mut buf = vec![0u8; HASH_BLOCK_BYTES];
         let mut total = 0u64;
         loop {
             let n = file.read(&mut buf)?;
