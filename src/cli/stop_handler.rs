@@ -31,7 +31,7 @@ pub(super) fn install(token: &StopToken, journal: &RecordJournal, db: Option<Str
 /// The second stop request: stop every registered table directly, then write the record and
 /// index it, then exit 130.
 fn emergency_exit(token: &StopToken, journal: &RecordJournal, db: Option<&str>) -> ! {
-    let report = emergency_stop(token, journal, "a second Ctrl-C");
+    let report = emergency_stop(token, journal, "a second Ctrl-C", || {});
     if report.tables.is_empty() {
         eprintln!("second stop request: no turntable has an emergency stop registered");
     }

@@ -37,8 +37,14 @@ pub struct EmergencyStopReport {
 /// Stop every table of the procedure behind `token` through its own emergency path, then close
 /// its record in `journal`. `by` says who asked, for the record: "a second Ctrl-C", "the
 /// operator panel". The token is raised to its second request first, so the procedure, if it
-/// still runs, takes the emergency path too.
-pub fn emergency_stop(token: &StopToken, journal: &RecordJournal, by: &str) -> EmergencyStopReport {
+/// still runs, takes the emergency path too; `wake` is called right after, before the tables'
+/// stops, for whatever the procedure may be waiting on besides the token (the panel's prompt).
+pub fn emergency_stop(
+    token: &StopToken,
+    journal: &RecordJournal,
+    by: &str,
+    wake: impl FnOnce(),
+) -> EmergencyStopReport {
     // Held first: the procedure, stopping on the raised token, must not write its graceful
     // abort over the runs the emergency stop is about to mark (it did, from the panel, while
     // the tables' stops ran).
@@ -46,6 +52,7 @@ pub fn emergency_stop(token: &StopToken, journal: &RecordJournal, by: &str) -> E
     while token.requests() < 2 {
         token.request();
     }
+    wake();
     let tables: Vec<TableStop> = token
         .run_emergency_stops(EMERGENCY_STOP_BUDGET)
         .into_iter()

@@ -15,7 +15,7 @@ use crate::session::{
 };
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, TryLockError};
 use std::time::{Duration, Instant};
 
 /// How long an emergency stop waits for the procedure to finish a write of the record it may
@@ -34,6 +34,9 @@ struct Shared {
     /// writes are dropped from then on, so the stop it set off cannot be written as a graceful
     /// abort while the tables are being stopped, before the record is closed from outside.
     held: AtomicBool,
+    /// Notified when a held record is closed from outside or given back ([`RecordJournal::settled`]
+    /// waits on it).
+    settled: Condvar,
 }
 
 struct Journal {
@@ -101,6 +104,10 @@ impl RecordJournal {
     /// the procedure then writes how it ended itself).
     pub fn release(&self) {
         self.0.held.store(false, Ordering::SeqCst);
+        // Under the lock: a waiter in `settled` is either before its check (and sees the
+        // release) or waiting (and is woken).
+        let _g = self.lock();
+        self.0.settled.notify_all();
     }
 
     /// When an emergency stop holds the record: wait at most `wait` for it to close it, and
@@ -108,23 +115,26 @@ impl RecordJournal {
     /// wait the record as it stands is given (the procedure's writes stay dropped).
     pub(crate) fn settled(&self, wait: Duration) -> Option<TestRecord> {
         let deadline = Instant::now() + wait;
+        let mut g = self.lock();
         loop {
             if !self.0.held.load(Ordering::SeqCst) {
                 return None;
             }
-            {
-                let g = self.lock();
-                let j = g.as_ref()?;
-                if j.closed || Instant::now() >= deadline {
-                    if !j.closed {
-                        tracing::error!(
-                            "the emergency stop did not close the record within {wait:?}; it stands as last written"
-                        );
-                    }
-                    return Some(j.rec.clone());
+            let j = g.as_ref()?;
+            let now = Instant::now();
+            if j.closed || now >= deadline {
+                if !j.closed {
+                    tracing::error!(
+                        "the emergency stop did not close the record within {wait:?}; it stands as last written"
+                    );
                 }
+                return Some(j.rec.clone());
             }
-            std::thread::sleep(Duration::from_millis(10));
+            g = self
+                .0
+                .settled
+                .wait_timeout(g, deadline - now)
+                .map_or_else(|p| p.into_inner().0, |(g, _)| g);
         }
     }
 
@@ -232,6 +242,8 @@ impl RecordJournal {
         j.rec.phases.push(phase);
         j.rec.error = Some(reason.to_string());
         j.rec.finish();
+        // Closed: a procedure waiting for the record (`settled`) takes it as it is written.
+        self.0.settled.notify_all();
         write_record_and_report(&j.dir, &j.rec).map_err(|e| e.to_string())?;
         Ok((path, j.rec.outcome))
     }

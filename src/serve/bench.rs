@@ -437,15 +437,8 @@ impl PanelRun {
     /// ends when it notices; until then the bench refuses a new run.
     pub fn emergency_stop(&self, by: &str) -> Vec<TableStop> {
         tracing::warn!("run {}: EMERGENCY STOP ({by})", self.id);
-        // A procedure waiting at a prompt wakes to the stop at once, not after the tables; the
-        // record is held first, as `emergency_stop` holds it (the procedure must not write its
-        // graceful abort over the run).
-        self.journal.hold();
-        while self.stop.requests() < 2 {
-            self.stop.request();
-        }
-        self.answered.notify_all();
-        let report = emergency_stop(&self.stop, &self.journal, by);
+        // A procedure waiting at a prompt wakes to the stop at once, not after the tables.
+        let report = emergency_stop(&self.stop, &self.journal, by, || self.answered.notify_all());
         for s in &report.tables {
             match &s.error {
                 None => tracing::warn!("run {}: emergency stop: {}: commanded to stop", self.id, s.table),
