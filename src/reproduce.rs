@@ -3,6 +3,7 @@
 //! bidirectional) and a Fig. 3-style calibration curve. Each goes out as CSV plus SVG.
 
 use crate::calibration::calibrate;
+use crate::cores::joined;
 use crate::model::{wrap_deg_pm180, EncoderError, EARTH_RATE_RAD_PER_S, RAD_PER_ARCSEC};
 use crate::plot::{line_chart_svg, Series};
 use crate::session::Sample;
@@ -47,7 +48,7 @@ fn map_parallel<T: Sync, R: Send>(
         let others: Vec<_> = (1..threads).map(|_| scope.spawn(worker)).collect();
         let mut all = worker();
         for h in others {
-            all.extend(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+            all.extend(joined(h));
         }
         all
     });

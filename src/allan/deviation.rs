@@ -7,6 +7,7 @@
 //! τ. Several series (sessions) of one gyro pool their terms at each τ.
 
 use super::chi2::chi2_quantile;
+use crate::cores::joined;
 
 /// A gyro's residual angle on a uniform grid: `angle_rad[k]` at `k·tau0_s` (the rate it
 /// integrates is the residual rate, rad/s).
@@ -195,9 +196,7 @@ pub fn allan_curve(
         for (i, slot) in even {
             *slot = one(grid[i]);
         }
-        if let Err(panic) = h.join() {
-            std::panic::resume_unwind(panic);
-        }
+        joined(h);
     });
     out.into_iter().flatten().collect()
 }

@@ -7,7 +7,7 @@
 //! first error in the file's order, and a partial last line dropped with the same warning.
 
 use super::{parse_row, warn_dropped, RowRules, Sample, SamplesReader};
-use crate::cores::two_threads;
+use crate::cores::{joined, two_threads};
 use crate::input::InputError;
 use crate::memory::vec_on_huge_pages;
 use std::fs::File;
@@ -53,9 +53,7 @@ pub(super) fn read_samples(path: &Path, size: u64) -> Result<Vec<Sample>, InputE
             cut - data_start,
             PartStart::FirstRow,
         );
-        let tail = tail
-            .join()
-            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        let tail = joined(tail);
         (head, tail)
     });
     let mut head = head?;

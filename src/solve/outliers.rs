@@ -49,7 +49,7 @@
 use super::noise::{prior_diff_var, GivenArw};
 use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::{SampleSource, SessionInput, SolveError};
-use crate::cores::two_threads;
+use crate::cores::{joined, two_threads};
 use crate::input::InputError;
 use crate::session::{Sample, SessionMeta, SAMPLES_FILE};
 use serde::Serialize;
@@ -359,10 +359,7 @@ fn scan_slice(fresh: Scanner, samples: &[Sample]) -> Scanner {
     std::thread::scope(|scope| {
         let earlier = scope.spawn(|| scan(other, 0, cut));
         let later = scan(fresh, cut, rows);
-        match earlier.join() {
-            Ok(earlier) => later.after(earlier),
-            Err(panic) => std::panic::resume_unwind(panic),
-        }
+        later.after(joined(earlier))
     })
 }
 

@@ -7,7 +7,7 @@
 //! each: for the 300 000 residuals of a 10-min session, 4 ms cold, more than the transform;
 //! it is planned once, on one thread while the other tapers.
 
-use crate::cores::two_threads;
+use crate::cores::{joined, two_threads};
 use crate::memory::vec_on_huge_pages;
 use realfft::num_complex::Complex;
 use realfft::{RealFftPlanner, RealToComplex};
@@ -79,13 +79,6 @@ fn as_complex(x: &mut [f64]) -> &mut [Complex<f64>] {
     // SAFETY: `Complex<f64>` is `#[repr(C)]` `{ re: f64, im: f64 }`: two f64 and their
     // alignment; the slice covers `x.len() / 2` of them inside `x`, borrowed as `x` is.
     unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr().cast(), x.len() / 2) }
-}
-
-/// A scoped thread's result, its panic passed on.
-fn joined<T>(handle: std::thread::ScopedJoinHandle<'_, T>) -> T {
-    handle
-        .join()
-        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
 }
 
 /// The real series `x` through the planned `fft` into `spectrum` (bins `0..=len/2`); `x` is

@@ -9,7 +9,7 @@ use super::rows::{Layout, RowBuilder};
 use super::span::Span;
 use super::whitening::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::SolveError;
-use crate::cores::two_threads;
+use crate::cores::{joined, two_threads};
 use crate::memory::vec_on_huge_pages;
 use crate::model::EncoderError;
 use crate::session::Sample;
@@ -222,10 +222,7 @@ pub(super) fn accumulate_split<const M: usize, const P: usize>(
         let (mine, theirs) = chunks.split_at_mut(per_thread);
         let other = (!theirs.is_empty()).then(|| scope.spawn(|| run_chunks(samples, theirs)));
         let a = run_chunks(samples, mine);
-        let b = other.map_or(Ok(0), |h| {
-            h.join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
-        });
+        let b = other.map_or(Ok(0), joined);
         Ok::<_, SolveError>(a? + b?)
     });
     let lane_steps = match result {
@@ -310,9 +307,7 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
         });
         // The first half's rows take the second's after it: room for all of them.
         let first = half(&samples[..=middle], vec_on_huge_pages(samples.len()));
-        let second = second
-            .join()
-            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        let second = joined(second);
         let (first_rows, first_dt_s, first_span) = first?;
         let (second_rows, second_dt_s, second_span) = second?;
         Ok((
