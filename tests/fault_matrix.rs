@@ -20,13 +20,20 @@ const RUN_LIMIT: Duration = Duration::from_secs(90);
 /// Rows recorded before a fault is injected mid-run (3 s at 1 kHz).
 const MID_RUN_ROWS: u64 = 3000;
 
-/// One case on the loaded host at a time: the cases with `virtual` take turns, each with its
-/// own CPU hog per core (two at once, each with a hog, starve the virtual bench of the CPU
-/// for seconds on a 2-core host shared with builds: a silence no real RLG would have).
-fn loaded() -> (std::sync::MutexGuard<'static, ()>, CpuHog) {
+/// One bench on the host at a time: every case that starts `virtual` takes its turn, the
+/// loaded ones with a CPU hog per core (below). Two benches at once, even with only one of
+/// them loaded, stalled this 2-core VM's delivery of pty data for seconds: the virtual
+/// dongle's write of 44 bytes blocked 2.8–3.9 s on a full pty while `run` was awake and had
+/// 0 bytes waiting at its port, and a separate pty probe stalled 4.6 s at the same moment.
+/// That silence is the host's kernel, not the bench's, and no real RLG has it.
+fn one_bench() -> std::sync::MutexGuard<'static, ()> {
     static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let guard = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    (guard, CpuHog::start())
+    ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The loaded host: this case's turn ([`one_bench`]) and a CPU hog per core.
+fn loaded() -> (std::sync::MutexGuard<'static, ()>, CpuHog) {
+    (one_bench(), CpuHog::start())
 }
 
 fn code(s: std::process::ExitStatus) -> Option<i32> {
@@ -472,6 +479,7 @@ fn sigkill_of_run_leaves_a_running_record_whose_rows_solve() {
 
 /// A silent or garbage peer ends `run` with exit 3 and an error saying `says`, promptly.
 fn peer_case(b: &Bench, says: &[&str]) {
+    let _turn = one_bench();
     let _virt = b.start_virtual();
     let t0 = Instant::now();
     let mut run = b.start_run();

@@ -58,8 +58,10 @@ pub enum SlcanError {
     Refused(String),
     #[error("SLCAN: no answer to `{0}` within {1:?}")]
     Timeout(String, Duration),
-    #[error("SLCAN: no frame within {0:?}")]
-    NoFrame(Duration),
+    /// Silence for `limit` of awake time (see `device::awake_timeout`); `wall` is the wall
+    /// time waited for the sample (longer when this process was starved of the CPU).
+    #[error("SLCAN: no frame within {limit:?} (awake; {wall:.1?} of wall time)")]
+    NoFrame { limit: Duration, wall: Duration },
     /// The line was busy but carried nothing the RLG decoder could use (frames of other ids,
     /// repeated or late frames, undecodable lines), for longer than 4× the receive timeout.
     #[error("SLCAN: {lines} lines in {wall:?} but no new sample of the RLG ({ignored} of other ids, {repeated} repeated or late, {undecodable} undecodable)")]
@@ -86,9 +88,9 @@ impl DeviceError for SlcanError {
             SlcanError::Frame(e) => e.kind(),
             SlcanError::Malformed(_) | SlcanError::TooLong => ErrorKind::Protocol,
             SlcanError::Refused(_) => ErrorKind::DeviceFault,
-            SlcanError::Timeout(..) | SlcanError::NoFrame(_) | SlcanError::NoUsableFrame { .. } => {
-                ErrorKind::Timeout
-            }
+            SlcanError::Timeout(..)
+            | SlcanError::NoFrame { .. }
+            | SlcanError::NoUsableFrame { .. } => ErrorKind::Timeout,
             SlcanError::Closed | SlcanError::Io { .. } => ErrorKind::Disconnected,
             SlcanError::Config(_) => ErrorKind::Configuration,
         }
@@ -515,7 +517,13 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> RlgSource for SlcanRlg<S> {
         loop {
             let tok = self.read_token(deadline).await?;
             match tok {
-                None if lines == 0 => return Err(SlcanError::NoFrame(self.receive_timeout).into()),
+                None if lines == 0 => {
+                    return Err(SlcanError::NoFrame {
+                        limit: self.receive_timeout,
+                        wall: start.elapsed(),
+                    }
+                    .into())
+                }
                 None => {
                     let now = self.decoder.stats();
                     return Err(SlcanError::NoUsableFrame {
@@ -682,7 +690,10 @@ mod tests {
                     assert!(*lines > 10 && ignored == lines, "{err}");
                     assert!(err.to_string().contains("of other ids"), "{err}");
                 }
-                (false, SlcanError::NoFrame(d)) => assert_eq!(*d, Duration::from_millis(50)),
+                (false, SlcanError::NoFrame { limit, wall }) => {
+                    assert_eq!(*limit, Duration::from_millis(50));
+                    assert!(*wall >= *limit, "{err}");
+                }
                 _ => panic!("other ids {other_ids}: {err}"),
             }
             peer.abort();

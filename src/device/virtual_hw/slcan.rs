@@ -12,6 +12,9 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::{broadcast, watch};
 use tokio_serial::SerialStream;
 
+/// A wait this long on the dongle's side is logged (a 1 kHz RLG has no such pause).
+const SLOW: Duration = Duration::from_millis(500);
+
 /// The simulated SLCAN dongle.
 pub(super) struct SlcanDongle {
     pub(super) bench: SimBench,
@@ -31,6 +34,8 @@ impl SlcanDongle {
         let mut sent: u64 = 0;
         let t0 = tokio::time::Instant::now();
         let mut out: Vec<u8> = Vec::with_capacity(4096);
+        // When the last frames came from the bench's clock (or the last write ended).
+        let mut last_frame = tokio::time::Instant::now();
         loop {
             if self.bench.is_disconnected() {
                 return;
@@ -47,7 +52,7 @@ impl SlcanDongle {
                     for t in toks {
                         let reply: &[u8] = match t {
                             Token::Line(l) => match parse_command(&l) {
-                                Ok(Command::Open) if !open => { open = true; b"\r" }
+                                Ok(Command::Open) if !open => { open = true; last_frame = tokio::time::Instant::now(); b"\r" }
                                 Ok(Command::Close) if open => { open = false; b"\r" }
                                 Ok(Command::Bitrate(_)) | Ok(Command::Timestamps(_)) if open => b"\x07",
                                 Ok(Command::Bitrate(_)) => b"\r",
@@ -63,6 +68,11 @@ impl SlcanDongle {
                     }
                 }
                 f = self.frames.recv() => {
+                    let gap = last_frame.elapsed();
+                    last_frame = tokio::time::Instant::now();
+                    if open && gap > SLOW {
+                        tracing::warn!("virtual SLCAN dongle: no frame from the simulated RLG for {:.2} s (the virtual bench was starved of the CPU)", gap.as_secs_f64());
+                    }
                     // This frame and every other one already queued, written in one go (a
                     // USB dongle delivers bursts too; one write per frame would lose to a
                     // loaded host).
@@ -102,8 +112,17 @@ impl SlcanDongle {
                 _ = shut.changed() => return,
                 _ = tokio::time::sleep(Duration::from_millis(20)) => {}
             }
-            if !out.is_empty() && (wr.write_all(&out).await.is_err() || wr.flush().await.is_err()) {
-                return;
+            if !out.is_empty() {
+                let began = tokio::time::Instant::now();
+                if wr.write_all(&out).await.is_err() || wr.flush().await.is_err() {
+                    return;
+                }
+                let took = began.elapsed();
+                // The frames' gap is counted from here: a slow write is not the clock's.
+                last_frame = tokio::time::Instant::now();
+                if took > SLOW {
+                    tracing::warn!("virtual SLCAN dongle: writing {} bytes took {:.2} s (the pty was full: the client, or the kernel's delivery to it, did not keep up)", out.len(), took.as_secs_f64());
+                }
             }
         }
     }
