@@ -224,7 +224,10 @@ pub struct RlgDecoder {
 /// [`FLOOR_WINDOW_S`] — for a lost turn of the sequence number: losing 2ⁿ frames (n the
 /// sequence width) leaves no trace in the sequence numbers, but puts every later `t` 2ⁿ
 /// periods behind the host for good, so the floor steps up by that much and stays. A stall of
-/// the host only delays frames; they arrive in a burst and the floor comes back.
+/// the host only delays frames; they arrive in a burst and the floor comes back. So a rise is
+/// called a lost turn only when the next window's floor is still up: a stall that holds back
+/// one whole window (any stall shorter than two windows) is not one. A turn lost in the last
+/// two windows of a stream goes unflagged.
 #[derive(Debug, Clone, Copy)]
 pub struct SampleClock {
     period_s: f64,
@@ -236,10 +239,13 @@ pub struct SampleClock {
     floor: f64,
     window_start_s: f64,
     previous_floor: Option<f64>,
+    /// The floor the last window rose above by more than half a turn, until the next window
+    /// tells a lost turn (still up) from a stall (back down).
+    risen_from: Option<f64>,
 }
 
-/// Length of a latency-floor window, s of sample time (longer than any stall the receive
-/// timeouts let through).
+/// Length of a latency-floor window, s of sample time. A stall shorter than two windows is
+/// never taken for a lost turn.
 pub const FLOOR_WINDOW_S: f64 = 2.0;
 
 impl SampleClock {
@@ -253,6 +259,7 @@ impl SampleClock {
             floor: f64::INFINITY,
             window_start_s: f64::NAN,
             previous_floor: None,
+            risen_from: None,
         }
     }
 
@@ -266,16 +273,21 @@ impl SampleClock {
     }
 
     /// Feed the latency floor with a sample at `t` (from [`time_of`](Self::time_of)) received
-    /// at `host_s`; true at the end of a window whose floor rose above the previous window's by
-    /// more than half a turn of the sequence number: a turn was probably lost.
+    /// at `host_s`; true at the end of the second of two windows whose floors both rose above
+    /// the window's before them by more than half a turn of the sequence number: a turn was
+    /// probably lost.
     fn lost_a_turn(&mut self, t: f64, host_s: f64) -> bool {
         if self.window_start_s.is_nan() {
             self.window_start_s = t;
         }
         let mut lost = false;
         if t - self.window_start_s >= FLOOR_WINDOW_S {
-            if let Some(p) = self.previous_floor {
-                lost = self.floor - p > self.half_turn_s;
+            let up_from = |base: f64| self.floor - base > self.half_turn_s;
+            match (self.risen_from.take(), self.previous_floor) {
+                // Still up a window later: lost. Back down: the last window was a stall.
+                (Some(base), _) => lost = up_from(base),
+                (None, Some(p)) if up_from(p) => self.risen_from = Some(p),
+                _ => {}
             }
             self.previous_floor = Some(self.floor);
             self.floor = f64::INFINITY;
@@ -454,23 +466,25 @@ mod tests {
         assert_eq!(d.stats().possible_lost_wraps, 0);
     }
 
-    /// A host stall of 0.9 s (frames delayed, then read in one burst) is not a lost turn of
-    /// the 8-bit sequence; 256 frames really lost (the sequence looks gapless) are.
+    /// A host stall (frames delayed, then read in one burst) is not a lost turn of the 8-bit
+    /// sequence, even one of 3.9 s that holds back a whole 2-s window of the latency floor (a
+    /// loaded 2-core VM stalled pty delivery that long, 2026-12-18); 256 frames really lost
+    /// (the sequence looks gapless) are, before or after such a stall.
     #[test]
     fn lost_sequence_turns_are_told_from_host_stalls() {
         let l = FrameLayout::default_virtual();
-        let run = |lose_a_turn: bool| {
+        let run = |stall_s: f64, lose_turn_at: Option<u64>| {
             let mut d = RlgDecoder::new(l.clone(), 0.001);
             let mut seq = 0u64; // the true sample number
-            for k in 0..10_000u64 {
+            for k in 0..14_000u64 {
                 let t_true = k as f64 * 0.001;
-                // Latency 0.5 ms; a stall from 3.0 s to 3.9 s delivers everything at 3.9 s.
-                let host = if (3.0..3.9).contains(&t_true) {
-                    3.9
+                // Latency 0.5 ms; a stall from 3.0 s delivers everything at its end.
+                let host = if (3.0..3.0 + stall_s).contains(&t_true) {
+                    3.0 + stall_s
                 } else {
                     t_true + 0.0005
                 };
-                if lose_a_turn && (5000..5256).contains(&k) {
+                if lose_turn_at.is_some_and(|at| (at..at + 256).contains(&k)) {
                     seq += 1;
                     continue;
                 }
@@ -479,8 +493,20 @@ mod tests {
             }
             d.stats().possible_lost_wraps
         };
-        assert_eq!(run(false), 0, "a stall is not data loss");
-        assert_eq!(run(true), 1, "a lost turn is flagged once");
+        for stall_s in [0.9, 2.5, 3.9] {
+            assert_eq!(
+                run(stall_s, None),
+                0,
+                "a stall of {stall_s} s is not data loss"
+            );
+            for at in [1000, 8000] {
+                assert_eq!(
+                    run(stall_s, Some(at)),
+                    1,
+                    "a turn lost at sample {at} is flagged once (stall {stall_s} s)"
+                );
+            }
+        }
     }
 
     #[test]

@@ -21,9 +21,9 @@ pub struct StreamStats {
     pub decode_errors: u64,
     /// Frames with another CAN id (not ours), ignored.
     pub ignored: u64,
-    /// Accepted frames that came more than half the sequence range (in periods) after the
-    /// previous one: whole turns of the sequence number may have been lost with them, so the
-    /// time and counts across such a gap cannot be trusted. An integrity event.
+    /// Probable lost turns of the sequence number: the latency floor stepped up by more than
+    /// half the sequence range and stayed up (`can_frame::SampleClock`), so the times and
+    /// counts across the step cannot be trusted. An integrity event.
     pub possible_lost_wraps: u64,
 }
 
