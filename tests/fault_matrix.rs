@@ -20,17 +20,6 @@ const RUN_LIMIT: Duration = Duration::from_secs(90);
 /// Rows recorded before a fault is injected mid-run (3 s at 1 kHz).
 const MID_RUN_ROWS: u64 = 3000;
 
-/// One bench on the host at a time: every case that starts `virtual` takes its turn, the
-/// loaded ones with a CPU hog per core (below). Two benches at once, even with only one of
-/// them loaded, stalled this 2-core VM's delivery of pty data for seconds: the virtual
-/// dongle's write of 44 bytes blocked 2.8–3.9 s on a full pty while `run` was awake and had
-/// 0 bytes waiting at its port, and a separate pty probe stalled 4.6 s at the same moment.
-/// That silence is the host's kernel, not the bench's, and no real RLG has it.
-fn one_bench() -> std::sync::MutexGuard<'static, ()> {
-    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner())
-}
-
 /// The loaded host: this case's turn ([`one_bench`]) and a CPU hog per core.
 fn loaded() -> (std::sync::MutexGuard<'static, ()>, CpuHog) {
     (one_bench(), CpuHog::start())

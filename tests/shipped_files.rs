@@ -8,7 +8,7 @@
 //! fails the test, so a new device file or profile cannot ship untried.
 #[path = "common/fault_bench.rs"]
 mod fault_bench;
-use fault_bench::{northbench, root, CpuHog, Endpoints, Transport};
+use fault_bench::{northbench, one_bench, root, CpuHog, Endpoints, Transport};
 use std::path::Path;
 
 /// Device file → the shipped profiles it is meant to run here (empty: real hardware only;
@@ -142,13 +142,10 @@ fn assert_passed(what: &str, out: &Path, o: &std::process::Output) {
     }
 }
 
-/// One bench at a time on the loaded host: a hog per core and one virtual bench is a busy bench
-/// host; two virtual benches and their runs beside the hogs on two cores starved a virtual
-/// SLCAN server past the adapter's 2-s silence limit in both tests at once (CI, 2026-12-16).
-static ONE_BENCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
+/// One bench at a time on the loaded host ([`one_bench`]): a hog per core and one virtual
+/// bench is a busy bench host.
 fn over_virtual_hardware(transport: Transport) {
-    let _one = ONE_BENCH.lock().unwrap_or_else(|p| p.into_inner());
+    let _one = one_bench();
     let name = transport.file_name();
     let (_, profiles) = MEANT_FOR.iter().find(|(d, _)| *d == name).unwrap();
     let tmp = tempfile::tempdir().unwrap();

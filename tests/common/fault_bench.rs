@@ -30,6 +30,18 @@ pub fn northbench() -> Command {
 mod cpu_hog;
 pub use cpu_hog::CpuHog;
 
+/// One bench on the host at a time, within a test binary: every test that starts `virtual`
+/// takes its turn (the loaded ones add a CPU hog per core, a busy bench host). Two benches at
+/// once on this 2-core VM starved a virtual SLCAN server past the 2-s silence limit (CI,
+/// 2026-12-16) and stalled the kernel's delivery of pty data for seconds: a virtual dongle's
+/// 44-byte write blocked 2.8–3.9 s on a full pty while `run` was awake with 0 bytes waiting
+/// at its port, and a separate pty probe stalled 4.6 s at the same moment (2026-12-18). That
+/// silence is the host's, not the bench's, and no real RLG has it.
+pub fn one_bench() -> std::sync::MutexGuard<'static, ()> {
+    static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+    ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// Lines a child wrote, collected by a thread of their own.
 pub type Lines = Arc<Mutex<Vec<String>>>;
 
