@@ -239,16 +239,16 @@ impl JointLayout {
     }
 }
 
-/// Accumulate every session with its own noise and solve jointly; `unweighted` also sums the
-/// unweighted equations (for each session's residual RMS), a second Gram matrix as costly as
-/// the first.
+/// Accumulate every session with its own noise and solve jointly; `unweighted(si)` also sums
+/// session `si`'s unweighted equations (for its residual RMS), a second Gram matrix as costly
+/// as the first.
 #[allow(clippy::type_complexity)]
 fn joint_fit<S: SampleSource>(
     inputs: &[SessionInput<S>],
     works: &[Work],
     joint: &JointLayout,
     compensation: Option<&EncoderError>,
-    unweighted: bool,
+    unweighted: impl Fn(usize) -> bool,
 ) -> Result<(DVector<f64>, DMatrix<f64>, Vec<(NormalEquations, Span)>), SolveError> {
     let p = joint.params();
     let cols = joint.layout.columns();
@@ -262,7 +262,7 @@ fn joint_fit<S: SampleSource>(
             &joint.layout,
             compensation,
             work.noise,
-            unweighted,
+            unweighted(si),
         )?;
         for i in 0..cols {
             big_b[joint.global(si, i)] += eq.b[i];
@@ -384,19 +384,27 @@ fn solve_gls<S: SampleSource>(
     // weighted by the prior (quantization only), as a session's own first fit is.
     let mut extra = EncoderError::default();
     let mut seeded = false;
+    // Each session's residual sum of squares and rows, where the noise fit's residuals gave
+    // them: that fit has the final one's rows and columns (its weights are the prior's, its
+    // compensation lacks the harmonics it estimates), and the final pass then need not sum a
+    // second, unweighted Gram matrix for it (`noise_fit_rms_is_the_final_fits`).
+    let mut noise_fit_rss: Vec<Option<(f64, u64)>> = vec![None; works.len()];
     if estimate_jointly {
         let noise_layout = Layout {
             harmonics: harmonics.max(JOINT_HARMONICS),
             ..layout
         };
         let nj = JointLayout::new(noise_layout, works.len());
-        let (x, _, _) = joint_fit(inputs, &works, &nj, opts.calibration.as_ref(), false)?;
+        let (x, _, _) = joint_fit(inputs, &works, &nj, opts.calibration.as_ref(), |_| false)?;
         for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
             if work.noise_source != NoiseSource::Estimated {
                 continue;
             }
             let xs = nj.local(&x, si);
             let series = residuals(input, work, &noise_layout, opts.calibration.as_ref(), &xs)?;
+            if noise_layout.harmonics == harmonics {
+                noise_fit_rss[si] = Some(series.rss());
+            }
             match noise_spectrum::estimate(
                 &series,
                 prior_white_term(&input.meta, &work.setup),
@@ -421,7 +429,9 @@ fn solve_gls<S: SampleSource>(
             Some(c) => add_encoder_errors(c, &extra),
             None => extra.clone(),
         };
-        let (x, cov, per_session) = joint_fit(inputs, &works, &joint, Some(&compensation), true)?;
+        let (x, cov, per_session) = joint_fit(inputs, &works, &joint, Some(&compensation), |si| {
+            noise_fit_rss[si].is_none()
+        })?;
         // Fold the harmonic estimate into the compensation for the next iteration.
         extra = add_encoder_errors(&extra, &harmonic_step(&x, &layout, harmonics));
         last = Some((x, cov, per_session));
@@ -486,7 +496,7 @@ fn solve_gls<S: SampleSource>(
     for (si, ((input, work), (eq, span))) in inputs.iter().zip(&works).zip(&per_session).enumerate()
     {
         let xs = joint.local(&x, si);
-        let rss = eq.unweighted_rss(&xs);
+        let (rss, rss_rows) = noise_fit_rss[si].unwrap_or((eq.unweighted_rss(&xs), eq.rows));
         let bias = layout.bias_col().map(|c| xs[c].to_degrees() * S_PER_H);
         let drift = layout
             .drift_col()
@@ -517,7 +527,7 @@ fn solve_gls<S: SampleSource>(
             revolutions: span.revolutions(),
             gyro_bias_deg_per_h: bias,
             gyro_drift_deg_per_h2: drift,
-            residual_rms_arcsec: (rss / eq.rows.max(1) as f64).sqrt() * ARCSEC_PER_RAD,
+            residual_rms_arcsec: (rss / rss_rows.max(1) as f64).sqrt() * ARCSEC_PER_RAD,
             noise: NoiseLevels {
                 arw_deg_per_sqrt_h: arw_deg_per_sqrt_h(work.noise.arw_var_rad2_per_s),
                 arw_sigma_deg_per_sqrt_h: work.walk_relative_sigma.map(|rel| {

@@ -60,6 +60,8 @@ pub(super) struct ResidualSeries {
     fill: usize,
     rows: u64,
     dt_sum_s: f64,
+    /// Σ r² over every row (rad²), before any pair is summed.
+    sum_sq_rad2: f64,
 }
 
 impl ResidualSeries {
@@ -76,12 +78,14 @@ impl ResidualSeries {
     pub(super) fn from_parts(parts: [Vec<f64>; 2], dt_sum_s: f64) -> Self {
         let [mut r, second] = parts;
         let rows = (r.len() + second.len()) as u64;
+        let sum_sq_rad2 = r.iter().chain(&second).map(|v| v * v).sum();
         r.extend_from_slice(&second);
         let mut series = ResidualSeries {
             r,
             stride: 1,
             rows,
             dt_sum_s,
+            sum_sq_rad2,
             ..Default::default()
         };
         while series.r.len() >= MAX_RESIDUALS {
@@ -95,6 +99,7 @@ impl ResidualSeries {
     pub(super) fn push(&mut self, r: f64, dt: f64) {
         self.rows += 1;
         self.dt_sum_s += dt;
+        self.sum_sq_rad2 += r * r;
         self.pending += r;
         self.fill += 1;
         if self.fill == self.stride {
@@ -105,6 +110,11 @@ impl ResidualSeries {
                 self.halve();
             }
         }
+    }
+
+    /// The unweighted residual sum of squares over every row (rad²) and the rows.
+    pub(super) fn rss(&self) -> (f64, u64) {
+        (self.sum_sq_rad2, self.rows)
     }
 
     fn halve(&mut self) {
@@ -504,6 +514,9 @@ mod tests {
                 "n {n}"
             );
             assert_eq!(built.dt_sum_s, pushed.dt_sum_s, "n {n}");
+            let squares: f64 = (0..n).map(|i| value(i) * value(i)).sum();
+            assert_eq!(built.rss(), (squares, n as u64), "n {n}");
+            assert_eq!(pushed.rss(), (squares, n as u64), "n {n}");
         }
     }
 

@@ -8,7 +8,7 @@ use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup, Split};
 use super::whitening::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::{solve, LiveEstimate, NoiseSource, SessionInput, SolveOptions};
-use crate::model::EncoderError;
+use crate::model::{EncoderError, Harmonic};
 use crate::session::Sample;
 
 /// All rows of a pass, through the portable `fill` or the four-lane one.
@@ -579,4 +579,63 @@ fn a_characterized_arw_is_used_and_its_uncertainty_widens_the_sigma() {
     );
     let s = b.sessions[0].noise.arw_sigma_deg_per_sqrt_h.unwrap();
     assert!((s - 0.00003).abs() < 1e-12, "{s}");
+}
+
+/// A joint solve that estimates the noise reports each session's residual RMS from its noise
+/// fit's residuals (the final pass then sums no unweighted Gram matrix): the RMS of the same
+/// rows and columns that the final fit's own unweighted sums give. The reference solves the
+/// same sessions with those noise levels stated, so its final pass sums them.
+#[test]
+fn noise_fit_rms_is_the_final_fits() {
+    let mut sessions = Vec::new();
+    for (direction, seed) in [
+        (crate::simulate::Direction::Cw, 11),
+        (crate::simulate::Direction::Ccw, 12),
+    ] {
+        let mut sc = crate::simulate::Scenario::default();
+        sc.sampling.duration_s = 80.0;
+        sc.sampling.seed = seed;
+        sc.turntable.direction = direction;
+        sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.0035;
+        sc.rlg.declare_arw_in_session = false;
+        sc.encoder.error = EncoderError {
+            a0_arcsec: 0.0,
+            harmonics: vec![Harmonic {
+                k: 1,
+                sin_arcsec: 1.0,
+                cos_arcsec: -0.5,
+            }],
+        };
+        sessions.push((sc.session_meta(), simulated(&sc)));
+    }
+    let inputs = |stated: Option<&[f64]>| -> Vec<SessionInput<Vec<Sample>>> {
+        sessions
+            .iter()
+            .enumerate()
+            .map(|(i, (meta, samples))| {
+                let mut meta = meta.clone();
+                meta.rlg.angle_random_walk_deg_per_sqrt_h = stated.map(|arw| arw[i]);
+                SessionInput {
+                    name: format!("s{i}"),
+                    meta,
+                    source: samples.clone(),
+                }
+            })
+            .collect()
+    };
+    let estimated = solve(&inputs(None), &SolveOptions::default()).unwrap();
+    let arw: Vec<f64> = estimated
+        .sessions
+        .iter()
+        .map(|s| {
+            assert_eq!(s.noise.source, NoiseSource::Estimated);
+            s.noise.arw_deg_per_sqrt_h
+        })
+        .collect();
+    let stated = solve(&inputs(Some(&arw)), &SolveOptions::default()).unwrap();
+    for (e, s) in estimated.sessions.iter().zip(&stated.sessions) {
+        assert_eq!(s.noise.source, NoiseSource::Stated);
+        let (a, b) = (e.residual_rms_arcsec, s.residual_rms_arcsec);
+        assert!(a > 0.1 && (a / b - 1.0).abs() < 1e-6, "{}: RMS {a} against {b}", e.name);
+    }
 }
