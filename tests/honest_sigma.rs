@@ -212,3 +212,64 @@ fn a_slow_counter_pattern_is_not_taken_for_walk() {
         sol.azimuth_sigma_arcsec
     );
 }
+
+/// A joint CW + CCW solve with the noise estimated (its noise fit on every 16th sample of
+/// 288-s sessions at 1 kHz, the paper's eq. (12) encoder harmonics fitted beside): the σ
+/// agrees with the scatter over 60 pairs (rms(error/σ) and median σ / scatter in 0.75–1.3,
+/// about 3 of their spreads), where the walk dominates and near the quantization floor.
+#[test]
+fn joint_solves_with_estimated_noise_give_an_honest_sigma() {
+    joint_monte_carlo(0.003);
+    joint_monte_carlo(0.00003);
+}
+
+fn joint_monte_carlo(arw_deg_per_sqrt_h: f64) {
+    use northbench::model::{Direction, EncoderError};
+    let truth = 226.54;
+    let (mut errs, mut sigmas) = (Vec::new(), Vec::new());
+    for pair in 0..60u64 {
+        let inputs: Vec<SessionInput<Vec<Sample>>> = [Direction::Cw, Direction::Ccw]
+            .into_iter()
+            .enumerate()
+            .map(|(i, direction)| {
+                let mut sc = Scenario::default();
+                sc.sampling.duration_s = 288.0;
+                sc.sampling.seed = 5000 + 2 * pair + i as u64;
+                sc.turntable.direction = direction;
+                sc.rlg.angle_random_walk_deg_per_sqrt_h = arw_deg_per_sqrt_h;
+                // Its harmonics; its constant term is a shift of the encoder's zero, which
+                // no solve can tell from the azimuth.
+                sc.encoder.error = EncoderError {
+                    a0_arcsec: 0.0,
+                    ..EncoderError::paper_eq12()
+                };
+                SessionInput {
+                    name: format!("pair {pair} {direction:?}"),
+                    meta: sc.session_meta(),
+                    source: sc.pass().unwrap().map(|s| s.unwrap()).collect(),
+                }
+            })
+            .collect();
+        let sol = solve(&inputs, &SolveOptions::default()).unwrap();
+        errs.push(wrap_deg_pm180(sol.azimuth_deg - truth) * 3600.0);
+        sigmas.push(sol.azimuth_sigma_arcsec);
+    }
+    let n = errs.len() as f64;
+    let scatter = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let rms_z = (errs
+        .iter()
+        .zip(&sigmas)
+        .map(|(e, s)| (e / s).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    sigmas.sort_by(f64::total_cmp);
+    let median_sigma = sigmas[sigmas.len() / 2];
+    let what = format!(
+        "ARW {arw_deg_per_sqrt_h} °/√h, 60 joint pairs: scatter {scatter:.2}″, median σ {median_sigma:.2}″ (σ/scatter {:.2}), rms(error/σ) {rms_z:.2}",
+        median_sigma / scatter
+    );
+    eprintln!("{what}");
+    assert!((0.75..=1.3).contains(&(median_sigma / scatter)), "{what}");
+    assert!((0.75..=1.3).contains(&rms_z), "{what}");
+}

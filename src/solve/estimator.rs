@@ -1,6 +1,7 @@
 //! The GLS estimator: per-session preparation (span, noise, window), the joint fit over
 //! sessions, the η-iteration with estimated harmonics; and [`solve`], which picks the method.
 
+use super::decimate::Decimated;
 use super::noise::{arw_deg_per_sqrt_h, prior_white_term, GivenArw};
 use super::noise_spectrum::{self, SpectralNoise};
 use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work};
@@ -276,6 +277,25 @@ fn joint_fit<S: SampleSource>(
     Ok((x, cov, per_session))
 }
 
+/// Every session's window decimated for the noise fit ([`Decimated`]), when all of them are
+/// long enough.
+fn decimated_inputs<'a, S: SampleSource>(
+    inputs: &'a [SessionInput<S>],
+    works: &[Work],
+) -> Option<Vec<SessionInput<Decimated<'a, S>>>> {
+    inputs
+        .iter()
+        .zip(works)
+        .map(|(input, work)| {
+            Some(SessionInput {
+                name: input.name.clone(),
+                meta: input.meta.clone(),
+                source: Decimated::new(&input.source, work)?,
+            })
+        })
+        .collect()
+}
+
 /// The first `harmonics` encoder harmonics of a fit, as an encoder error (arcsec). `layout`
 /// places them; a joint vector has them at the same columns (they are shared).
 fn harmonic_step(x: &DVector<f64>, layout: &Layout, harmonics: usize) -> EncoderError {
@@ -395,7 +415,13 @@ fn solve_gls<S: SampleSource>(
             ..layout
         };
         let nj = JointLayout::new(noise_layout, works.len());
-        let (x, _, _) = joint_fit(inputs, &works, &nj, opts.calibration.as_ref(), |_| false)?;
+        // Fitted on every 16th sample (decimate.rs): the fit only takes the Earth term and the
+        // harmonics out of the residuals.
+        let cal = opts.calibration.as_ref();
+        let (x, _, _) = match decimated_inputs(inputs, &works) {
+            Some(decimated) => joint_fit(&decimated, &works, &nj, cal, |_| false)?,
+            None => joint_fit(inputs, &works, &nj, cal, |_| false)?,
+        };
         for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
             if work.noise_source != NoiseSource::Estimated {
                 continue;

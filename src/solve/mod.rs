@@ -16,8 +16,8 @@
 //! estimated noise holds at most 2^19 residuals, 4 MB); a streamed session file is read once
 //! per pass: 2 for one session whose ARW is known (span, fit), 3 when it is estimated (fit,
 //! residuals, fit), and for a joint CW+CCW solve with estimated noise 6 per session (those 2,
-//! a joint fit with 8 harmonics and its residuals for the noise, then the fit and its
-//! η-iteration). Samples held in memory ([`SampleSource::as_slice`]) are accumulated in
+//! a joint fit with 8 harmonics on every 16th sample (`decimate.rs`) and its residuals for the
+//! noise, then the fit and its η-iteration). Samples held in memory ([`SampleSource::as_slice`]) are accumulated in
 //! chunks on two threads, to the same equations.
 //!
 //! **Units and conventions.** At the API: azimuth in degrees from true north to the table's
@@ -35,6 +35,7 @@
 //! |---|---|
 //! | `options.rs`, `solution.rs`, `error.rs` | the public types: what to solve ([`SolveOptions`], [`SessionInput`], [`MAX_HARMONICS`]), what comes back ([`Solution`], and how it is assembled from the fitted parameters), why it fails ([`SolveError`]) |
 //! | `estimator.rs`, `paper.rs`, `live.rs` | [`solve`] and the GLS estimator (per-session span, noise and window; the joint fit; the η-iteration with harmonics); [`Method::Paper`]; [`LiveEstimate`] |
+//! | `decimate.rs` | a session's window decimated to every 16th sample (the pulses summed between them), for the joint noise fit |
 //! | `passes.rs`, `split.rs`, `lanes.rs` | one pass over a session (window, rows, what consumes them: accumulator, residual series, residual profile); the same pass over in-memory samples in chunks on two threads; four chunks side by side in AVX2 lanes |
 //! | `tilt.rs` | the table axis' lean: the fitted Earth columns taken back to a level table |
 //! | `span.rs`, `noise.rs`, `noise_spectrum.rs` | a pass's extent and the whole-revolution window; noise levels (the prior white term; the ARW estimated from the residual spectrum near the table frequency, robust to the counter's deterministic pattern) |
@@ -45,6 +46,7 @@
 //! Unit tests are in `tests.rs` (passes, split, live, noise) and in `whitening/`, `rows/` and
 //! `lanes/` `tests.rs`; their fixtures come from the simulator.
 
+mod decimate;
 mod error;
 mod estimator;
 mod gram;

@@ -583,7 +583,8 @@ fn a_characterized_arw_is_used_and_its_uncertainty_widens_the_sigma() {
 
 /// A joint solve that estimates the noise reports each session's residual RMS from its noise
 /// fit's residuals (the final pass then sums no unweighted Gram matrix): the RMS of the same
-/// rows and columns that the final fit's own unweighted sums give. The reference solves the
+/// rows and columns, against the noise fit's parameters (fitted on every 16th sample of these
+/// 300-s sessions), that the final fit's own unweighted sums give. The reference solves the
 /// same sessions with those noise levels stated, so its final pass sums them.
 #[test]
 fn noise_fit_rms_is_the_final_fits() {
@@ -593,7 +594,7 @@ fn noise_fit_rms_is_the_final_fits() {
         (crate::simulate::Direction::Ccw, 12),
     ] {
         let mut sc = crate::simulate::Scenario::default();
-        sc.sampling.duration_s = 80.0;
+        sc.sampling.duration_s = 300.0;
         sc.sampling.seed = seed;
         sc.turntable.direction = direction;
         sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.0035;
@@ -636,6 +637,11 @@ fn noise_fit_rms_is_the_final_fits() {
     for (e, s) in estimated.sessions.iter().zip(&stated.sessions) {
         assert_eq!(s.noise.source, NoiseSource::Stated);
         let (a, b) = (e.residual_rms_arcsec, s.residual_rms_arcsec);
-        assert!(a > 0.1 && (a / b - 1.0).abs() < 1e-6, "{}: RMS {a} against {b}", e.name);
+        eprintln!("{}: RMS {a} against {b} ({:.1e})", e.name, a / b - 1.0);
+        assert!(
+            a > 0.1 && (a / b - 1.0).abs() < 1e-6,
+            "{}: RMS {a} against {b}",
+            e.name
+        );
     }
 }

@@ -1,0 +1,176 @@
+//! A session decimated for the noise-estimation fit of a joint solve: every `G`-th sample of
+//! the pass's window and its last, each carrying the pulses counted since the one kept before
+//! it; a source ([`Decimated`]) that does it on each pass, held in memory or streamed alike.
+//!
+//! The model is linear in the increments: an increment over `G` sampling periods is the sum
+//! of the `G` it spans, its regressors are theirs summed (the Earth term's interval average,
+//! the harmonics' and the bias' telescoping differences), and its noise is the walk over `G`
+//! periods plus the quantization at its two ends (`e_end − e_start`: the same differenced
+//! white term, tridiagonal as before). So the GLS of the decimated samples is an exact GLS of
+//! the same model with the same noise, on fewer, longer increments: it loses only what the
+//! increments inside a group add about slow terms (its parameters scatter more, within a few
+//! times their σ), for a sixteenth of the rows and of the time. The noise fit only needs
+//! parameters good enough to take the Earth term and the encoder harmonics out of the
+//! residuals; what it leaves sits at the table rate and its harmonics, the bins the spectrum
+//! leaves out. The final fit uses every sample.
+
+use super::passes::Work;
+use super::preprocess::PULSES_UNKNOWN;
+use super::span::Span;
+use super::SampleSource;
+use crate::input::InputError;
+use crate::session::Sample;
+
+/// Most samples a group spans.
+pub(super) const MOST_PER_GROUP: usize = 16;
+
+/// Fewest increments a decimated session keeps (a shorter one is used as it is).
+const LEAST_KEPT_ROWS: u64 = 16_384;
+
+/// Most table angle a decimated increment spans, degrees (0.16° at 10 °/s and 1 kHz): its
+/// regressors stay those of a near-uniform turn.
+const MOST_STEP_DEG: f64 = 0.25;
+
+/// Samples per group for a session of this span (1: not worth decimating).
+fn per_group(span: &Span) -> usize {
+    let rows = span.n.saturating_sub(1);
+    let step_deg = (span.angle_last_deg - span.angle_first_deg).abs() / rows.max(1) as f64;
+    let by_angle = if step_deg > 0.0 {
+        (MOST_STEP_DEG / step_deg).min(MOST_PER_GROUP as f64) as usize
+    } else {
+        1
+    };
+    ((rows / LEAST_KEPT_ROWS) as usize).min(by_angle)
+}
+
+/// A session's samples decimated on every pass: the window of `work` (its whole-revolution
+/// limit) at every `G`-th sample and its last. An increment left out (a repair's
+/// [`PULSES_UNKNOWN`]) ends the group before it and is passed on as it is.
+pub(super) struct Decimated<'a, S> {
+    inner: &'a S,
+    every: usize,
+    limit_deg: f64,
+}
+
+impl<'a, S: SampleSource> Decimated<'a, S> {
+    /// `None` when a group would be a single sample (a short session, or a slow table).
+    pub(super) fn new(inner: &'a S, work: &Work) -> Option<Self> {
+        let every = per_group(&work.span);
+        (every >= 2).then(|| Decimated {
+            inner,
+            every,
+            limit_deg: work.angle_limit_deg.unwrap_or(f64::INFINITY),
+        })
+    }
+}
+
+impl<S: SampleSource> SampleSource for Decimated<'_, S> {
+    type Iter<'b>
+        = DecimatedIter<Either<'b, S::Iter<'b>>>
+    where
+        Self: 'b;
+
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        // Samples in memory are read from their slice (a pass of the source may carry each
+        // through its own layers).
+        let inner = match self.inner.as_slice() {
+            Some(slice) => Either::Slice(slice.iter()),
+            None => Either::Pass(self.inner.pass()?),
+        };
+        Ok(DecimatedIter {
+            inner,
+            every: self.every,
+            limit_deg: self.limit_deg,
+            first_angle_deg: None,
+            pending: None,
+            in_group: 0,
+            queued: None,
+            done: false,
+        })
+    }
+}
+
+/// The samples a [`Decimated`] pass reads: a slice, or a pass of its source.
+pub(super) enum Either<'a, I> {
+    Slice(std::slice::Iter<'a, Sample>),
+    Pass(I),
+}
+
+impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for Either<'_, I> {
+    type Item = Result<Sample, InputError>;
+
+    #[inline]
+    fn next(&mut self) -> Option<Self::Item> {
+        match self {
+            Either::Slice(s) => s.next().map(|s| Ok(*s)),
+            Either::Pass(p) => p.next(),
+        }
+    }
+}
+
+/// One pass of a [`Decimated`] source.
+pub(super) struct DecimatedIter<I> {
+    inner: I,
+    every: usize,
+    limit_deg: f64,
+    first_angle_deg: Option<f64>,
+    /// The latest sample not yet passed on, its pulses those since the last one passed on.
+    pending: Option<Sample>,
+    in_group: usize,
+    /// A sample to pass on after `pending` (an increment left out).
+    queued: Option<Sample>,
+    done: bool,
+}
+
+impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for DecimatedIter<I> {
+    type Item = Result<Sample, InputError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if let Some(s) = self.queued.take() {
+            return Some(Ok(s));
+        }
+        loop {
+            if self.done {
+                return None;
+            }
+            let s = match self.inner.next() {
+                Some(Ok(s)) => s,
+                Some(Err(e)) => return Some(Err(e)),
+                None => {
+                    self.done = true;
+                    return self.pending.take().map(Ok);
+                }
+            };
+            let Some(a0) = self.first_angle_deg else {
+                self.first_angle_deg = Some(s.angle_deg);
+                return Some(Ok(s));
+            };
+            // The window ends before the first sample beyond the limit (as a pass's does).
+            if (s.angle_deg - a0).abs() > self.limit_deg {
+                self.done = true;
+                return self.pending.take().map(Ok);
+            }
+            if s.counts == PULSES_UNKNOWN {
+                self.in_group = 0;
+                return match self.pending.take() {
+                    Some(p) => {
+                        self.queued = Some(s);
+                        Some(Ok(p))
+                    }
+                    None => Some(Ok(s)),
+                };
+            }
+            let counts = self.pending.map_or(0, |p| p.counts) + s.counts;
+            self.in_group += 1;
+            if self.in_group == self.every {
+                self.in_group = 0;
+                self.pending = None;
+                return Some(Ok(Sample { counts, ..s }));
+            }
+            self.pending = Some(Sample { counts, ..s });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
