@@ -22,6 +22,14 @@ struct Outcome {
     median_arw: f64,
 }
 
+/// The RMS of the errors and of the errors in units of their σ.
+fn scatter_and_rms_z(errs: &[f64], sigmas: &[f64]) -> (f64, f64) {
+    let n = errs.len() as f64;
+    let rms = |v: &mut dyn Iterator<Item = f64>| (v.map(|x| x * x).sum::<f64>() / n).sqrt();
+    let z = &mut errs.iter().zip(sigmas).map(|(e, s)| e / s);
+    (rms(&mut errs.iter().copied()), rms(z))
+}
+
 fn monte_carlo(g: &Grid) -> Outcome {
     let truth = 226.54;
     let (mut errs, mut sigmas, mut arws) = (Vec::new(), Vec::new(), Vec::new());
@@ -52,15 +60,7 @@ fn monte_carlo(g: &Grid) -> Outcome {
             );
         }
     }
-    let n = errs.len() as f64;
-    let scatter = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
-    let rms_z = (errs
-        .iter()
-        .zip(&sigmas)
-        .map(|(e, s)| (e / s).powi(2))
-        .sum::<f64>()
-        / n)
-        .sqrt();
+    let (scatter, rms_z) = scatter_and_rms_z(&errs, &sigmas);
     let median = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
@@ -254,15 +254,7 @@ fn joint_monte_carlo(arw_deg_per_sqrt_h: f64) {
         errs.push(wrap_deg_pm180(sol.azimuth_deg - truth) * 3600.0);
         sigmas.push(sol.azimuth_sigma_arcsec);
     }
-    let n = errs.len() as f64;
-    let scatter = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
-    let rms_z = (errs
-        .iter()
-        .zip(&sigmas)
-        .map(|(e, s)| (e / s).powi(2))
-        .sum::<f64>()
-        / n)
-        .sqrt();
+    let (scatter, rms_z) = scatter_and_rms_z(&errs, &sigmas);
     sigmas.sort_by(f64::total_cmp);
     let median_sigma = sigmas[sigmas.len() / 2];
     let what = format!(
