@@ -16,13 +16,13 @@
 
 use super::passes::Work;
 use super::preprocess::PULSES_UNKNOWN;
-use super::span::Span;
+use super::span::{beyond_window, Span};
 use super::SampleSource;
 use crate::input::InputError;
 use crate::session::Sample;
 
 /// Most samples a group spans.
-pub(super) const MOST_PER_GROUP: usize = 16;
+const MOST_PER_GROUP: usize = 16;
 
 /// Fewest increments a decimated session keeps (a shorter one is used as it is).
 const LEAST_KEPT_ROWS: u64 = 16_384;
@@ -146,7 +146,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for DecimatedIter<
                 return Some(Ok(s));
             };
             // The window ends before the first sample beyond the limit (as a pass's does).
-            if (s.angle_deg - a0).abs() > self.limit_deg {
+            if beyond_window(a0, self.limit_deg, &s) {
                 self.done = true;
                 return self.pending.take().map(Ok);
             }

@@ -404,10 +404,10 @@ fn solve_gls<S: SampleSource>(
     // weighted by the prior (quantization only), as a session's own first fit is.
     let mut extra = EncoderError::default();
     let mut seeded = false;
-    // Each session's residual sum of squares and rows, where the noise fit's residuals gave
-    // them: that fit has the final one's rows and columns (its weights are the prior's, its
-    // compensation lacks the harmonics it estimates), and the final pass then need not sum a
-    // second, unweighted Gram matrix for it (`noise_fit_rms_is_the_final_fits`).
+    // Each session's residual sum of squares and rows, where the noise estimate's residual
+    // pass gave them: every row and the final fit's columns, against the noise fit's
+    // parameters (its compensation lacks the harmonics it estimates). The final pass then
+    // need not sum a second, unweighted Gram matrix for it (`noise_fit_rms_is_the_final_fits`).
     let mut noise_fit_rss: Vec<Option<(f64, u64)>> = vec![None; works.len()];
     if estimate_jointly {
         let noise_layout = Layout {
@@ -427,7 +427,7 @@ fn solve_gls<S: SampleSource>(
                 continue;
             }
             let xs = nj.local(&x, si);
-            let series = residuals(input, work, &noise_layout, opts.calibration.as_ref(), &xs)?;
+            let series = residuals(input, work, &noise_layout, cal, &xs)?;
             if noise_layout.harmonics == harmonics {
                 noise_fit_rss[si] = Some(series.rss());
             }

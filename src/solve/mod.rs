@@ -17,8 +17,9 @@
 //! per pass: 2 for one session whose ARW is known (span, fit), 3 when it is estimated (fit,
 //! residuals, fit), and for a joint CW+CCW solve with estimated noise 6 per session (those 2,
 //! a joint fit with 8 harmonics on every 16th sample (`decimate.rs`) and its residuals for the
-//! noise, then the fit and its η-iteration). Samples held in memory ([`SampleSource::as_slice`]) are accumulated in
-//! chunks on two threads, to the same equations.
+//! noise, then the fit and its η-iteration). Samples held in memory
+//! ([`SampleSource::as_slice`]) are accumulated in chunks on two threads, to the same
+//! equations.
 //!
 //! **Units and conventions.** At the API: azimuth in degrees from true north to the table's
 //! zero reference, `[0, 360)`; its σ and the encoder harmonics in arcsec; ARW in °/√h; gyro

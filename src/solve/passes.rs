@@ -5,7 +5,7 @@
 use super::noise_spectrum::ResidualSeries;
 use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::rows::{Layout, RowBuilder, RowState};
-use super::span::Span;
+use super::span::{beyond_window, Span};
 use super::split::{accumulate_split, residuals_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::{NoiseSource, SampleSource, SessionInput, SolveError, MAX_HARMONICS};
@@ -472,9 +472,9 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
             }
             if got == 4 {
                 if let Some(a0) = first_angle_deg {
-                    let inside = four.iter().all(|s| {
-                        (s.angle_deg - a0).abs() <= limit_deg && s.counts != PULSES_UNKNOWN
-                    });
+                    let inside = four
+                        .iter()
+                        .all(|s| !beyond_window(a0, limit_deg, s) && s.counts != PULSES_UNKNOWN);
                     if inside
                         && self.rows.push4_avx2::<M, P>(
                             &mut state,
@@ -592,7 +592,7 @@ fn step<const M: usize, const P: usize>(
     row: &mut [f64; P],
 ) -> Step {
     let a0 = *first_angle_deg.get_or_insert(s.angle_deg);
-    if (s.angle_deg - a0).abs() > limit_deg {
+    if beyond_window(a0, limit_deg, s) {
         return Step::Cut;
     }
     span.push(s);

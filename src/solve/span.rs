@@ -83,6 +83,13 @@ impl Span {
     }
 }
 
+/// True when sample `s` lies beyond a pass's window of `limit_deg` from the angle of its first
+/// sample, `first_deg` (the window ends before the first such sample).
+#[inline(always)]
+pub(super) fn beyond_window(first_deg: f64, limit_deg: f64, s: &Sample) -> bool {
+    (s.angle_deg - first_deg).abs() > limit_deg
+}
+
 /// The angle window (deg) of the whole revolutions in `revs` revolutions. A run of exactly N
 /// revolutions measures N·360° less a little encoder noise: 0.001 rev (0.36°) of slack keeps it
 /// at N instead of cutting it to N − 1.

@@ -6,7 +6,7 @@ use super::lanes;
 use super::noise_spectrum::ResidualSeries;
 use super::passes::{accumulate_rows, residual, RowPass, Step, Work};
 use super::rows::{Layout, RowBuilder};
-use super::span::Span;
+use super::span::{beyond_window, Span};
 use super::whitening::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::SolveError;
 use crate::cores::{joined, two_threads};
@@ -247,7 +247,7 @@ fn windowed<'a>(samples: &'a [Sample], work: &Work) -> &'a [Sample] {
     let cut = match (work.angle_limit_deg, samples.first()) {
         (Some(limit_deg), Some(first)) => samples
             .iter()
-            .position(|s| (s.angle_deg - first.angle_deg).abs() > limit_deg)
+            .position(|s| beyond_window(first.angle_deg, limit_deg, s))
             .unwrap_or(samples.len()),
         _ => samples.len(),
     };

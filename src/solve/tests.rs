@@ -173,14 +173,14 @@ fn four_lane_step_takes_compensated_samples() {
 }
 
 /// The samples of a simulated run.
-fn simulated(sc: &crate::simulate::Scenario) -> Vec<Sample> {
+pub(super) fn simulated(sc: &crate::simulate::Scenario) -> Vec<Sample> {
     crate::simulate::Simulator::new(sc)
         .map(|s| s.sample())
         .collect()
 }
 
 /// A pass's working state for a simulated run, with the noise and window given.
-fn test_work(
+pub(super) fn test_work(
     sc: &crate::simulate::Scenario,
     noise: IncrementNoise,
     angle_limit_deg: Option<f64>,

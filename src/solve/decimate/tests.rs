@@ -3,34 +3,19 @@
 
 use super::*;
 use crate::solve::passes::{accumulate_rows, RowPass};
-use crate::solve::preprocess::Setup;
 use crate::solve::rows::Layout;
+use crate::solve::tests::{simulated, test_work};
 use crate::solve::whitening::{solve_normal, GlsAccumulator, IncrementNoise};
-use crate::solve::NoiseSource;
-
-fn simulated(sc: &crate::simulate::Scenario) -> Vec<Sample> {
-    crate::simulate::Simulator::new(sc)
-        .map(|s| s.sample())
-        .collect()
-}
 
 /// The working state of a pass over `samples`: their span, the window given.
 fn work(sc: &crate::simulate::Scenario, samples: &[Sample], angle_limit_deg: Option<f64>) -> Work {
-    let mut span = Span::default();
-    samples.iter().for_each(|s| span.push(s));
-    Work {
-        setup: Setup::from_meta(&sc.session_meta()),
-        noise: IncrementNoise {
-            arw_var_rad2_per_s: 0.0,
-            diff_var_rad2: 1e-12,
-        },
-        noise_source: NoiseSource::Stated,
-        noise_sigma_factor: 1.0,
-        walk_relative_sigma: None,
-        span,
-        angle_limit_deg,
-        span_known: true,
-    }
+    let noise = IncrementNoise {
+        arw_var_rad2_per_s: 0.0,
+        diff_var_rad2: 1e-12,
+    };
+    let mut work = test_work(sc, noise, angle_limit_deg);
+    samples.iter().for_each(|s| work.span.push(s));
+    work
 }
 
 fn pass_of<S: SampleSource>(source: &S) -> Vec<Sample> {
