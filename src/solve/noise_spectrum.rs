@@ -72,14 +72,12 @@ impl ResidualSeries {
         }
     }
 
-    /// The series of a pass computed in parts (each part's residuals, rad, in order) over
-    /// `dt_sum_s` (s) in all: the one a pass pushing every row gives (to the rounding of
-    /// sums of four and more), built without a row-by-row push.
-    pub(super) fn from_parts(parts: [Vec<f64>; 2], dt_sum_s: f64) -> Self {
-        let [mut r, second] = parts;
-        let rows = (r.len() + second.len()) as u64;
-        let sum_sq_rad2 = r.iter().chain(&second).map(|v| v * v).sum();
-        r.extend_from_slice(&second);
+    /// The series of a pass's every residual `r` (rad, in order) over `dt_sum_s` (s) in all:
+    /// the one a pass pushing every row gives (to the rounding of sums of four and more),
+    /// built without a row-by-row push.
+    pub(super) fn from_rows(r: Vec<f64>, dt_sum_s: f64) -> Self {
+        let rows = r.len() as u64;
+        let sum_sq_rad2 = r.iter().map(|v| v * v).sum();
         let mut series = ResidualSeries {
             r,
             stride: 1,
@@ -177,7 +175,20 @@ pub(super) fn estimate(
     let g = |j: usize| 2.0 - 2.0 * (std::f64::consts::TAU * j as f64 / n as f64).cos();
 
     // The white term: the metadata's, or the spectrum's upper half where that is higher.
-    let upper: Vec<f64> = (half / 2 + 1..=half).map(|j| power[j] / g(j)).collect();
+    // (g by a rotation from bin to bin: a `cos` per bin of the half was ~0.5 ms.)
+    let upper: Vec<f64> = {
+        let step = std::f64::consts::TAU / n as f64;
+        let (sin_turn, cos_turn) = step.sin_cos();
+        let first = half / 2 + 1;
+        let (mut s, mut c) = (step * first as f64).sin_cos();
+        (first..=half)
+            .map(|j| {
+                let gj = 2.0 - 2.0 * c;
+                (s, c) = (s * cos_turn + c * sin_turn, c * cos_turn - s * sin_turn);
+                power[j] / gj
+            })
+            .collect()
+    };
     let q_upper = median(&upper) / median_of_exponentials(upper.len());
     let q = prior.q_rad2.max(q_upper);
     // Near the table frequency only the random part of it is there: the counter's and the
@@ -489,24 +500,18 @@ mod tests {
         assert_eq!(s.rows, n as u64);
     }
 
-    /// A series built from two parts is the one pushed row by row: the same sums (exactly,
-    /// the values being small whole numbers), stride, trailing rows and totals, for lengths
-    /// under the limit, just over it, and four times over it with an odd split.
+    /// A series built from all its rows at once is the one pushed row by row: the same sums
+    /// (exactly, the values being small whole numbers), stride, trailing rows and totals, for
+    /// lengths under the limit, just over it, and four times over it and odd.
     #[test]
-    fn a_series_from_parts_is_the_one_pushed_row_by_row() {
-        for (n, split) in [
-            (1000, 333),
-            (MAX_RESIDUALS + 1, MAX_RESIDUALS / 2),
-            (MAX_RESIDUALS * 4 + 3, 2 * MAX_RESIDUALS + 1),
-        ] {
+    fn a_series_from_its_rows_is_the_one_pushed_row_by_row() {
+        for n in [1000, MAX_RESIDUALS + 1, MAX_RESIDUALS * 4 + 3] {
             let value = |i: usize| ((i * 7) % 5) as f64 - 2.0;
             let mut pushed = ResidualSeries::new();
             for i in 0..n {
                 pushed.push(value(i), 0.5);
             }
-            let first: Vec<f64> = (0..split).map(value).collect();
-            let second: Vec<f64> = (split..n).map(value).collect();
-            let built = ResidualSeries::from_parts([first, second], 0.5 * n as f64);
+            let built = ResidualSeries::from_rows((0..n).map(value).collect(), 0.5 * n as f64);
             assert_eq!(built.r, pushed.r, "n {n}");
             assert_eq!(
                 (built.stride, built.fill, built.pending, built.rows),

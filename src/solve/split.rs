@@ -269,8 +269,8 @@ fn chunk_pass<const M: usize, const P: usize>(
     pass
 }
 
-/// The residual series against `x` of in-memory samples, in two halves on two threads: the
-/// second half's residuals are kept and appended to the first's in order, so the series is
+/// The residual series against `x` of in-memory samples, in two halves on two threads, each
+/// writing its residuals into its part of one buffer (on huge pages), in order: the series is
 /// the one pass's, to the rounding of the second half's first phasor. `None` where the pass
 /// is not worth splitting.
 pub(super) fn residuals_split<const M: usize, const P: usize>(
@@ -285,35 +285,39 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
         return None;
     }
     let residual = |v: &[f64; P]| residual::<M, P>(v, x);
-    // Halves sharing their middle sample (the second's first, to start its builder); each
-    // keeps its residuals, joined in order after.
+    // Halves sharing their middle sample (the second's first, to start its builder). The
+    // first half has at most `middle` rows, the second at most the rest: each writes into its
+    // part of the buffer, and a first half with fewer rows (a sample with unknown pulses
+    // gives none) has the second's moved up to it after.
     let middle = samples.len() / 2;
+    let mut all: Vec<f64> = vec_on_huge_pages(samples.len());
+    all.resize(samples.len(), 0.0);
+    let (first_part, second_part) = all.split_at_mut(middle);
     // The pass's origins are the window's first sample's, in both halves.
-    let half = |part: &[Sample], mut rows: Vec<f64>| {
+    let half = |part: &[Sample], out: &mut [f64]| {
         let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
-        let mut dt_sum_s = 0.0;
+        let (mut n, mut dt_sum_s) = (0, 0.0);
         pass.run_rows(&part, |v, dt| {
-            rows.push(residual(v));
+            out[n] = residual(v);
+            n += 1;
             dt_sum_s += dt;
         })?;
-        Ok::<_, SolveError>((rows, dt_sum_s, pass.span))
+        Ok::<_, SolveError>((n, dt_sum_s, pass.span))
     };
-    let result = std::thread::scope(|scope| {
-        let second = scope.spawn(|| {
-            half(
-                &samples[middle..],
-                Vec::with_capacity(samples.len() - middle),
-            )
-        });
-        // The first half's rows take the second's after it: room for all of them.
-        let first = half(&samples[..=middle], vec_on_huge_pages(samples.len()));
-        let second = joined(second);
-        let (first_rows, first_dt_s, first_span) = first?;
-        let (second_rows, second_dt_s, second_span) = second?;
+    let halves = std::thread::scope(|scope| {
+        let second = scope.spawn(|| half(&samples[middle..], second_part));
+        let first = half(&samples[..=middle], first_part);
+        (first, joined(second))
+    });
+    let result = (|| {
+        let (first_rows, first_dt_s, first_span) = halves.0?;
+        let (second_rows, second_dt_s, second_span) = halves.1?;
+        all.copy_within(middle..middle + second_rows, first_rows);
+        all.truncate(first_rows + second_rows);
         Ok((
-            ResidualSeries::from_parts([first_rows, second_rows], first_dt_s + second_dt_s),
+            ResidualSeries::from_rows(all, first_dt_s + second_dt_s),
             Span::joined(&first_span, &second_span, &samples[middle]),
         ))
-    });
+    })();
     Some(result)
 }
