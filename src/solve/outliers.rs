@@ -491,7 +491,10 @@ struct Flag {
 /// The scan's state over one pass.
 #[derive(Clone)]
 struct Scanner {
-    q_rad: f64,
+    /// 1/Q (pulses per rad) and 1/T (per s): the per-row arithmetic multiplies by them (a
+    /// division per row was a third of the scan).
+    pulses_per_rad: f64,
+    per_period: f64,
     sin_theta: f64,
     vertical_rad_s: f64,
     /// Expected Earth-rate amplitude A/Q, pulses per second.
@@ -520,7 +523,8 @@ impl Scanner {
         let arw_var = GivenArw::of(meta).map_or(0.0, |g| g.var_rad2_per_s());
         let var = 2.0 * prior_diff_var(meta, &setup) + arw_var * period_s;
         Scanner {
-            q_rad: setup.q_rad,
+            pulses_per_rad: 1.0 / setup.q_rad,
+            per_period: 1.0 / period_s,
             sin_theta: setup.sin_theta,
             vertical_rad_s: setup.vertical_rate_rad_s,
             earth_pulses_per_s: setup.expected_amplitude_rad_s / setup.q_rad,
@@ -583,7 +587,7 @@ impl Scanner {
             t_s: s.t_s,
             dt_s,
             counts: s.counts,
-            r: s.counts as f64 - motion_rad / self.q_rad,
+            r: s.counts as f64 - motion_rad * self.pulses_per_rad,
         });
         if self.rows.len() == BLOCK_ROWS {
             self.judge_block();
@@ -598,7 +602,7 @@ impl Scanner {
 
     /// The level and scales of the rows held.
     fn scale(&mut self) -> Scale {
-        let t = self.period_s;
+        let (t, per_period) = (self.period_s, self.per_period);
         self.scratch.clear();
         self.scratch.extend(self.rows.iter().map(|r| r.r));
         let median = Self::median(&mut self.scratch);
@@ -621,7 +625,7 @@ impl Scanner {
         self.scratch.extend(
             self.rows
                 .iter()
-                .map(|r| (r.dt_s - round_half_away(r.dt_s / t) * t).abs()),
+                .map(|r| (r.dt_s - round_half_away(r.dt_s * per_period) * t).abs()),
         );
         // A sample clock's steps are all within the floor: then σ_t cannot raise τ, and its
         // median is not needed (a third of the scan's time).
@@ -656,11 +660,14 @@ impl Scanner {
             self.jittery_blocks += 1;
             self.max_jitter_s = self.max_jitter_s.max(scale.sigma_t);
         }
-        let t = self.period_s;
+        let (t, level_per_s) = (self.period_s, scale.level * self.per_period);
+        // The largest |dev| of the rows within the noise; over σ after the loop (division is
+        // monotonic: the same as the largest of the ratios).
+        let mut largest_dev = 0.0f64;
         for row in &self.rows {
-            let m = round_half_away(row.dt_s / t);
+            let m = round_half_away(row.dt_s * self.per_period);
             let d = row.dt_s - m * t;
-            let dev = row.r - scale.level * row.dt_s / t;
+            let dev = row.r - level_per_s * row.dt_s;
             let tol = OUTLIER_THRESHOLD_SIGMA * scale.sigma
                 + 2.0 * self.earth_pulses_per_s * (row.dt_s - t).abs();
             // A NaN (an absurd count from a non-file source) is beyond too.
@@ -686,7 +693,7 @@ impl Scanner {
                 }
                 continue;
             }
-            self.largest_residual_sigma = self.largest_residual_sigma.max(dev.abs() / scale.sigma);
+            largest_dev = largest_dev.max(dev.abs());
             if scale.grid && m >= 2.0 {
                 self.gaps_total += 1;
                 if self.gaps.len() < MAX_LISTED {
@@ -705,6 +712,7 @@ impl Scanner {
                 }
             }
         }
+        self.largest_residual_sigma = self.largest_residual_sigma.max(largest_dev / scale.sigma);
         self.rows.clear();
     }
 
