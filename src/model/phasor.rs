@@ -7,8 +7,9 @@
 pub(crate) type Phasor = (f64, f64);
 
 /// Largest half-angle step (rad) taken by [`small_turn`]: its truncation error is below
-/// `x⁶/720 ≈ 1.4·10⁻²¹` there.
-pub(crate) const SMALL_HALF_STEP_RAD: f64 = 1e-3;
+/// `x⁶/720 ≈ 9·10⁻²⁰` there (a step of 0.23°: the solver's decimated increments, 0.2° at
+/// most, take it too).
+pub(crate) const SMALL_HALF_STEP_RAD: f64 = 2e-3;
 
 /// Steps between two exact settings of a carried phasor.
 pub(crate) const ANCHOR_STEPS: u32 = 4096;

@@ -1,4 +1,5 @@
-//! A session decimated for the noise-estimation fit of a joint solve: every `G`-th sample of
+//! A session decimated for the noise-estimation fits (a session's own first fit, and the joint
+//! fit with harmonics of a solve of both directions): every `G`-th sample of
 //! the pass's window and its last, each carrying the pulses counted since the one kept before
 //! it; a source ([`Decimated`]) that does it on each pass, held in memory or streamed alike.
 //!
@@ -28,8 +29,12 @@ const MOST_PER_GROUP: usize = 16;
 const LEAST_KEPT_ROWS: u64 = 16_384;
 
 /// Most table angle a decimated increment spans, degrees (0.16° at 10 °/s and 1 kHz): its
-/// regressors stay those of a near-uniform turn.
-const MOST_STEP_DEG: f64 = 0.25;
+/// regressors stay those of a near-uniform turn, and its rows are built by the Taylor step
+/// (a half step under `SMALL_HALF_STEP_RAD`, 0.23°) instead of a `sin_cos` or three per row.
+const MOST_STEP_DEG: f64 = 0.2;
+const _: () = assert!(
+    MOST_STEP_DEG / 2.0 * std::f64::consts::PI / 180.0 < crate::model::phasor::SMALL_HALF_STEP_RAD
+);
 
 /// Samples per group for a session of this span (1: not worth decimating).
 fn per_group(span: &Span) -> usize {

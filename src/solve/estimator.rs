@@ -106,7 +106,22 @@ fn prepare<S: SampleSource>(
     };
     let cal = opts.calibration.as_ref();
     let span = if given.is_none() && !estimate_jointly {
-        let (eq, span) = accumulate(input, &work, &layout, cal, prior, false)?;
+        // The span first: it sets the decimation of the first fit, which (as the joint noise
+        // fit) only needs parameters good enough to take the Earth term out of the residuals
+        // (decimate.rs); the residuals are then every sample's.
+        let span = known_span.map_or_else(|| session_span(input), Ok)?;
+        work.span = span;
+        let eq = match Decimated::new(&input.source, &work) {
+            Some(source) => {
+                let decimated = SessionInput {
+                    name: input.name.clone(),
+                    meta: input.meta.clone(),
+                    source,
+                };
+                accumulate(&decimated, &work, &layout, cal, prior, false)?.0
+            }
+            None => accumulate(input, &work, &layout, cal, prior, false)?.0,
+        };
         let (x, _) = solve_normal(&eq.n, &eq.b).ok_or_else(|| SolveError::SingularSession {
             session: input.name.clone(),
             samples: span.n,

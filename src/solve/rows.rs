@@ -287,8 +287,9 @@ impl RowBuilder {
             ]),
             one(std::f64::consts::PI / 180.0),
         );
-        // e^{iδ} for |δ| < 8·10⁻³ (rad): Taylor to x⁶ and x⁷ (error < 10⁻²¹). Both phasors
-        // carried from sample to sample (the reading's and the half angle's) step by it.
+        // e^{iδ} for |δ| < 1.6·10⁻² (rad): Taylor to x⁶ and x⁷ (error below δ⁸/8! < 10⁻¹⁹).
+        // Both phasors carried from sample to sample (the reading's and the half angle's)
+        // step by it: up to four samples' travel, each under 2·SMALL_HALF_STEP_RAD.
         let taylor = |delta: __m256d| {
             let x2 = _mm256_mul_pd(delta, delta);
             let poly = |c: [f64; 4]| {
@@ -320,7 +321,8 @@ impl RowBuilder {
             Some(c) => {
                 let delta = _mm256_sub_pd(raw, one(st.prev_raw_rad));
                 let abs = _mm256_andnot_pd(one(-0.0), delta);
-                if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, one(8e-3))) != 0b1111 {
+                let most = one(8.0 * SMALL_HALF_STEP_RAD);
+                if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, most)) != 0b1111 {
                     return false;
                 }
                 let (c1, s1) = turn(st.prev_raw, taylor(delta));
@@ -358,10 +360,11 @@ impl RowBuilder {
         let diff = _mm256_sub_pd(alpha, alpha_prev);
         let half_step = _mm256_mul_pd(one(0.5), diff);
         let abs = _mm256_andnot_pd(one(-0.0), half_step);
-        if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, one(1e-3))) != 0b1111 {
+        let small = one(SMALL_HALF_STEP_RAD);
+        if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, small)) != 0b1111 {
             return false;
         }
-        // e^{iα_i/2}: the previous half angle's turned by δ = (α_i − α_prev)/2 ≤ 4·10⁻³.
+        // e^{iα_i/2}: the previous half angle's turned by δ = (α_i − α_prev)/2 < 8·10⁻³.
         let delta = _mm256_mul_pd(one(0.5), _mm256_sub_pd(alpha, one(st.prev_alpha_rad)));
         let (hc, hs) = turn(st.prev_half, taylor(delta));
         let hpc = shift_in(hc, st.prev_half.0);
