@@ -34,10 +34,18 @@ def wall(cmd):
     return time.perf_counter() - t0
 
 
+# The sessions' gyro noise (the simulator's default is none): what the solve estimates.
+ARW_DEG_PER_SQRT_H = 0.0003
+SCENARIO = f"[rlg]\nangle_random_walk_deg_per_sqrt_h = {ARW_DEG_PER_SQRT_H}\n"
+
+
 def simulate(nb, out, direction, seed):
+    scenario = out + ".scenario.toml"
+    with open(scenario, "w") as f:
+        f.write(SCENARIO)
     subprocess.run(
-        [nb, "simulate", "--out", out, "--duration-s", "600", "--direction", direction,
-         "--seed", str(seed), "--encoder-error", CAL],
+        [nb, "simulate", "--out", out, "--scenario", scenario, "--duration-s", "600",
+         "--direction", direction, "--seed", str(seed), "--encoder-error", CAL],
         check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
@@ -51,14 +59,16 @@ def main():
     if not os.path.exists(nb):
         sys.exit(f"{nb} is missing: cargo build --release first")
     base = a.keep or tempfile.mkdtemp(prefix="nb-bench-")
-    cw, ccw = os.path.join(base, "cw"), os.path.join(base, "ccw")
+    # Named by their noise, so that sessions kept from a run at another level are not reused.
+    tag = f"arw{ARW_DEG_PER_SQRT_H}"
+    cw, ccw = os.path.join(base, f"cw-{tag}"), os.path.join(base, f"ccw-{tag}")
     for d, direction, seed in [(cw, "cw", 1), (ccw, "ccw", 2)]:
         if not os.path.exists(d):
             simulate(nb, d, direction, seed)
     for d in (cw, ccw):
         if not os.path.exists(os.path.join(d, "samples.bin")):
             print(f"note: {d} has no samples.bin (written by an older build?): the CSV is parsed")
-    csv_only = os.path.join(base, "cw-csv-only")
+    csv_only = os.path.join(base, f"cw-{tag}-csv-only")
     if not os.path.exists(csv_only):
         os.makedirs(csv_only)
         for f in ("session.toml", "samples.csv"):
