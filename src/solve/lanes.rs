@@ -7,9 +7,11 @@
 //! chunks. Rows, whitening and sums are those of [`RowBuilder::push`] and
 //! [`GlsAccumulator::push`], to rounding, so a pass gives the same equations either way.
 //!
-//! It covers the plain case only: no encoder harmonics in the model (`M` ≤ 5), no
-//! compensation, half-steps below 10⁻³ rad (as the row builder's Taylor step), |counts| < 2²⁴
-//! a sample, intervals Δt ≥ 0 that keep the minors in range. [`advance`] stops before the
+//! It covers the plain case only: no encoder harmonics in the model (`M` ≤ 5), a compensation
+//! (if any) evaluated by powers of `e^{iα′}` (carried from reading to reading by the same
+//! Taylor step, as the four-sample builder carries it), half-steps below
+//! [`SMALL_HALF_STEP_RAD`] (as the row builder's Taylor step), |counts| < 2²⁴ a sample,
+//! intervals Δt ≥ 0 that keep the minors in range. [`advance`] stops before the
 //! first step that is not plain, for the caller to take that one row by row. The unweighted
 //! sums (for the residual RMS) are taken on every row, as in the accumulator.
 
@@ -18,6 +20,8 @@
 
 use super::rows::{RowBuilder, RowState};
 use super::whitening::GlsAccumulator;
+#[cfg(target_arch = "x86_64")]
+use crate::model::phasor::SMALL_HALF_STEP_RAD;
 use crate::session::Sample;
 
 /// One lane: a chunk's builder state, its accumulator and the samples it takes next.
@@ -45,15 +49,15 @@ const ANCHOR_STEPS: usize = 1024;
 /// Minors are renormalised (by a power of two, exactly) every this many steps.
 const NORMALISE_STEPS: usize = 8;
 
-/// True when [`advance`] can take this pass's rows: the plain model, and a CPU with AVX2 and
-/// FMA.
+/// True when [`advance`] can take this pass's rows: the plain model (a compensation by
+/// powers at most), and a CPU with AVX2 and FMA.
 pub(super) fn usable<const M: usize>(builder: &RowBuilder) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::is_x86_feature_detected as has;
         M <= MAX_M
             && builder.layout.harmonics == 0
-            && builder.compensation.is_none()
+            && builder.compensator().is_none_or(|c| c.by_powers())
             && has!("avx2")
             && has!("fma")
     }
@@ -132,7 +136,14 @@ pub(super) fn advance<const M: usize, const P: usize>(
 #[cold]
 #[inline(never)]
 fn half_phasor(alpha_rad: f64) -> (f64, f64) {
-    let (s, c) = (0.5 * alpha_rad).sin_cos();
+    unit_phasor(0.5 * alpha_rad)
+}
+
+/// `(cos x, sin x)`, out of line (rare: the anchors).
+#[cold]
+#[inline(never)]
+fn unit_phasor(x: f64) -> (f64, f64) {
+    let (s, c) = x.sin_cos();
     (c, s)
 }
 
@@ -178,6 +189,18 @@ macro_rules! advance_body {
         // The diagonal must not fall below 2c/s (that is Δt ≥ 0: Σ stays positive definite)
         // nor leave [10⁻³⁰, 10³⁰] (the minors stay in range between renormalisations).
         let a_min = one(w0.two_c.max(1e-30));
+        // The encoder compensation, when the rows apply one (by powers, `usable`): each lane
+        // carries its reading α′ and e^{iα′}, and evaluates f, f′ as
+        // `EncoderEval::error_and_slope_from_unit` does, operation by operation.
+        let compensator = $builder.compensator();
+        let compensated = compensator.is_some();
+        let coefficients = compensator.map_or(&[][..], |c| c.coefficients_arcsec());
+        let a0_arcsec = one(compensator.map_or(0.0, |c| c.a0_arcsec()));
+        let rad_per_arcsec = one(crate::model::RAD_PER_ARCSEC);
+        let mut raw_prev = gather(&|l| ls[l].state.prev_raw_rad);
+        let mut rc_prev = gather(&|l| ls[l].state.prev_raw.0);
+        let mut rs_prev = gather(&|l| ls[l].state.prev_raw.1);
+        let small_half_step = one(SMALL_HALF_STEP_RAD);
         let unweighted = ls[0].acc.unweighted;
         let mut n = ls[0].acc.n;
 
@@ -231,6 +254,17 @@ macro_rules! advance_body {
                 ];
                 hc_prev = _mm256_set_pd(h[3].0, h[2].0, h[1].0, h[0].0);
                 hs_prev = _mm256_set_pd(h[3].1, h[2].1, h[1].1, h[0].1);
+                if compensated {
+                    let r = lanes_of(raw_prev);
+                    let e = [
+                        unit_phasor(r[0]),
+                        unit_phasor(r[1]),
+                        unit_phasor(r[2]),
+                        unit_phasor(r[3]),
+                    ];
+                    rc_prev = _mm256_set_pd(e[3].0, e[2].0, e[1].0, e[0].0);
+                    rs_prev = _mm256_set_pd(e[3].1, e[2].1, e[1].1, e[0].1);
+                }
             }
             if k % NORMALISE_STEPS == 0 {
                 // Multiply both minors by 2^−e, e the newer one's exponent: exact, and only
@@ -245,7 +279,7 @@ macro_rules! advance_body {
             }
             let s = [&samples[0][k], &samples[1][k], &samples[2][k], &samples[3][k]];
             let t = _mm256_set_pd(s[3].t_s, s[2].t_s, s[1].t_s, s[0].t_s);
-            let alpha = _mm256_mul_pd(
+            let raw = _mm256_mul_pd(
                 _mm256_set_pd(
                     s[3].angle_deg,
                     s[2].angle_deg,
@@ -254,6 +288,53 @@ macro_rules! advance_body {
                 ),
                 deg,
             );
+            // α: the reading, compensated (α′ − f/(1 + f′)) when a calibration is applied,
+            // from e^{iα′} turned on from the previous reading's by the Taylor step.
+            let (alpha, rc, rs, raw_small) = if compensated {
+                let delta = _mm256_sub_pd(raw, raw_prev);
+                let x2 = _mm256_mul_pd(delta, delta);
+                let cd =
+                    _mm256_fnmadd_pd(x2, _mm256_fnmadd_pd(x2, one(1.0 / 24.0), one(0.5)), one(1.0));
+                let sd = _mm256_mul_pd(
+                    delta,
+                    _mm256_fnmadd_pd(
+                        x2,
+                        _mm256_fnmadd_pd(x2, one(1.0 / 120.0), one(1.0 / 6.0)),
+                        one(1.0),
+                    ),
+                );
+                let rc = _mm256_fmsub_pd(rc_prev, cd, _mm256_mul_pd(rs_prev, sd));
+                let rs = _mm256_fmadd_pd(rc_prev, sd, _mm256_mul_pd(rs_prev, cd));
+                let (mut cs, mut sn) = (rc, rs);
+                let mut f = a0_arcsec;
+                let mut d = zero;
+                for (k, &(a, b)) in coefficients.iter().enumerate() {
+                    if k > 0 {
+                        let next_cs = _mm256_sub_pd(_mm256_mul_pd(cs, rc), _mm256_mul_pd(sn, rs));
+                        sn = _mm256_add_pd(_mm256_mul_pd(cs, rs), _mm256_mul_pd(sn, rc));
+                        cs = next_cs;
+                    }
+                    let (a, b) = (one(a), one(b));
+                    f = _mm256_add_pd(f, _mm256_add_pd(_mm256_mul_pd(a, sn), _mm256_mul_pd(b, cs)));
+                    d = _mm256_add_pd(
+                        d,
+                        _mm256_mul_pd(
+                            one((k + 1) as f64),
+                            _mm256_sub_pd(_mm256_mul_pd(a, cs), _mm256_mul_pd(b, sn)),
+                        ),
+                    );
+                }
+                let (f, d) = (_mm256_mul_pd(f, rad_per_arcsec), _mm256_mul_pd(d, rad_per_arcsec));
+                let alpha = _mm256_sub_pd(raw, _mm256_div_pd(f, _mm256_add_pd(one(1.0), d)));
+                // The reading's own step within the Taylor step's reach.
+                let within = _mm256_cmp_pd::<_CMP_LT_OQ>(
+                    _mm256_andnot_pd(abs_mask, delta),
+                    _mm256_add_pd(small_half_step, small_half_step),
+                );
+                (alpha, rc, rs, within)
+            } else {
+                (raw, zero, zero, _mm256_castsi256_pd(_mm256_set1_epi64x(-1)))
+            };
             let counts_i = _mm256_set_epi64x(s[3].counts, s[2].counts, s[1].counts, s[0].counts);
             let counts = _mm256_sub_pd(
                 _mm256_castsi256_pd(_mm256_add_epi64(counts_i, magic_i)),
@@ -265,7 +346,13 @@ macro_rules! advance_body {
             let a = _mm256_fmadd_pd(arw_n, dt, two_c);
             let plain = _mm256_and_pd(
                 _mm256_and_pd(
-                    _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(abs_mask, half_step), one(1e-3)),
+                    _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_LT_OQ>(
+                            _mm256_andnot_pd(abs_mask, half_step),
+                            small_half_step,
+                        ),
+                        raw_small,
+                    ),
                     _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(abs_mask, counts), one(16_777_216.0)),
                 ),
                 _mm256_and_pd(
@@ -356,6 +443,11 @@ macro_rules! advance_body {
             t_prev = t;
             hc_prev = hc;
             hs_prev = hs;
+            if compensated {
+                raw_prev = raw;
+                rc_prev = rc;
+                rs_prev = rs;
+            }
             n += 1;
             k += 1;
         }
@@ -365,6 +457,7 @@ macro_rules! advance_body {
         _mm256_storeu_si256(counts.as_mut_ptr().cast(), counts_sum);
         let (t_prev, alpha_prev) = (lanes_of(t_prev), lanes_of(alpha_prev));
         let (hc_prev, hs_prev) = (lanes_of(hc_prev), lanes_of(hs_prev));
+        let (raw_prev, rc_prev, rs_prev) = (lanes_of(raw_prev), lanes_of(rc_prev), lanes_of(rs_prev));
         let (p1, p2, gain) = (lanes_of(p1), lanes_of(p2), lanes_of(gain));
         let (ug_prev, gg) = (lanes_of(ug_prev), lanes_of(gg));
         let u_prev = u_prev.map(lanes_of);
@@ -376,6 +469,10 @@ macro_rules! advance_body {
             st.prev_t_s = t_prev[l];
             st.prev_alpha_rad = alpha_prev[l];
             st.prev_half = (hc_prev[l], hs_prev[l]);
+            if compensated {
+                st.prev_raw_rad = raw_prev[l];
+                st.prev_raw = (rc_prev[l], rs_prev[l]);
+            }
             // Steps since the last exact phasor (at k = 0 and every ANCHOR_STEPS).
             st.since_anchor = if k == 0 { 0 } else { ((k - 1) % ANCHOR_STEPS + 1) as u32 };
             let acc = &mut *lane.acc;

@@ -78,7 +78,6 @@ fn compensate_out_of_line(c: &EncoderEval, raw_rad: f64) -> (f64, Phasor) {
 pub(crate) struct RowBuilder {
     pub(super) setup: Setup,
     pub(super) layout: Layout,
-    pub(super) compensation: Option<EncoderError>,
     /// The compensation ready for evaluation, sample after sample.
     compensator: Option<EncoderEval>,
     pub(super) psi: Phasor,
@@ -114,12 +113,13 @@ impl RowBuilder {
         assert!(layout.harmonics <= MAX_HARMONICS && layout.bias);
         let psi = (setup.psi_rad.cos(), setup.psi_rad.sin());
         let psi_is_zero = setup.psi_rad == 0.0;
-        let compensation = compensation.filter(|c| !c.is_zero());
         RowBuilder {
             setup,
             layout,
-            compensator: compensation.as_ref().map(EncoderError::eval),
-            compensation,
+            compensator: compensation
+                .filter(|c| !c.is_zero())
+                .as_ref()
+                .map(EncoderError::eval),
             psi,
             psi_is_zero,
             fixed_t_ref: false,
@@ -135,6 +135,11 @@ impl RowBuilder {
                 prev_raw: (1.0, 0.0),
             },
         }
+    }
+
+    /// The compensation ready for evaluation, if the rows apply one.
+    pub(super) fn compensator(&self) -> Option<&EncoderEval> {
+        self.compensator.as_ref()
     }
 
     /// Measure the drift column's time from `t_s` instead of the first sample's time (a pass

@@ -216,6 +216,8 @@ fn split_pass_matches_one_pass() {
         period_s: f64,
         duration_s: f64,
         rate_dps: f64,
+        /// The rows compensated by the paper's eq. 12 encoder error.
+        calibrated: bool,
     }
     let base = Case {
         name: "plain",
@@ -228,6 +230,7 @@ fn split_pass_matches_one_pass() {
         period_s: 0.001,
         duration_s: 90.0,
         rate_dps: 10.0,
+        calibrated: false,
     };
     let cases = [
         Case { ..base },
@@ -257,6 +260,20 @@ fn split_pass_matches_one_pass() {
         Case {
             name: "little random walk",
             arw: 8.0e-16,
+            ..base
+        },
+        // A calibration applied: the lanes compensate as the row builder does.
+        Case {
+            name: "calibrated",
+            calibrated: true,
+            ..base
+        },
+        Case {
+            name: "calibrated, glitches, offset, ccw",
+            calibrated: true,
+            glitches: true,
+            psi_deg: -20.0,
+            ccw: true,
             ..base
         },
         // 30 °/s at 100 Hz: every step too large for the lanes; the block loops take over.
@@ -296,11 +313,13 @@ fn split_pass_matches_one_pass() {
             bias: true,
             drift: case.drift,
         };
+        let calibration = case.calibrated.then(EncoderError::paper_eq12);
         compare_split(
             case.name,
             &samples,
             &work,
             &layout,
+            calibration.as_ref(),
             !case.glitches,
             (case.period_s == 0.001).then_some(case.arw > 0.0),
         );
@@ -364,7 +383,7 @@ proptest::proptest! {
             >= whitening::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
         let expect = (window_fraction.is_none() && gap.is_none() && enough).then_some(true);
         let clean = jumps.is_empty() && outsize.is_empty();
-        compare_split("random run", &samples, &work, &layout, clean, expect);
+        compare_split("random run", &samples, &work, &layout, None, clean, expect);
     }
 }
 
@@ -377,6 +396,7 @@ fn compare_split(
     samples: &[Sample],
     work: &Work,
     layout: &Layout,
+    compensation: Option<&EncoderError>,
     clean: bool,
     expect_lanes: Option<bool>,
 ) {
@@ -386,15 +406,16 @@ fn compare_split(
         samples: &[Sample],
         work: &Work,
         layout: &Layout,
+        compensation: Option<&EncoderError>,
         noise: IncrementNoise,
     ) -> (NormalEquations, Span, Split) {
-        let mut pass = RowPass::<M, P>::new(work, layout, None);
+        let mut pass = RowPass::<M, P>::new(work, layout, compensation);
         let mut acc = GlsAccumulator::<M, P>::new(noise, true);
         accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
         let setup = ChunkSetup {
             work,
             layout,
-            compensation: None,
+            compensation,
             noise,
             unweighted: true,
         };
@@ -404,9 +425,9 @@ fn compare_split(
         (acc.equations(), pass.span, split)
     }
     let (one, span, split) = if layout.drift {
-        both::<5, 8>(samples, work, layout, work.noise)
+        both::<5, 8>(samples, work, layout, compensation, work.noise)
     } else {
-        both::<4, 4>(samples, work, layout, work.noise)
+        both::<4, 4>(samples, work, layout, compensation, work.noise)
     };
     let rows = one.rows;
     assert_eq!(split.equations.rows, rows, "{name}");
