@@ -15,7 +15,6 @@
 //! residuals; what it leaves sits at the table rate and its harmonics, the bins the spectrum
 //! leaves out. The final fit uses every sample.
 
-use super::passes::Work;
 use super::preprocess::PULSES_UNKNOWN;
 use super::span::{beyond_window, Span};
 use super::SampleSource;
@@ -58,15 +57,32 @@ pub(super) struct Decimated<'a, S> {
 }
 
 impl<'a, S: SampleSource> Decimated<'a, S> {
-    /// `None` when a group would be a single sample (a short session, or a slow table).
-    pub(super) fn new(inner: &'a S, work: &Work) -> Option<Self> {
-        let every = per_group(&work.span);
+    /// A session of `span` for a noise fit over the window of `limit_deg` (whole
+    /// revolutions, if trimming); `None` when a group would be a single sample (a short
+    /// session, or a slow table).
+    pub(super) fn new(inner: &'a S, span: &Span, limit_deg: Option<f64>) -> Option<Self> {
+        Self::every(inner, per_group(span), limit_deg)
+    }
+
+    /// Groups of `every` samples (`None` below 2): a residual series held at that stride
+    /// ([`held_stride`](super::noise_spectrum::held_stride)) taken from the decimated
+    /// session, its rows the sums of those the series would sum.
+    pub(super) fn every(inner: &'a S, every: usize, limit_deg: Option<f64>) -> Option<Self> {
         (every >= 2).then(|| Decimated {
             inner,
             every,
-            limit_deg: work.angle_limit_deg.unwrap_or(f64::INFINITY),
+            limit_deg: limit_deg.unwrap_or(f64::INFINITY),
         })
     }
+}
+
+/// Samples in memory decimated by `every` as a [`Decimated`] pass takes them, with no window
+/// (the slice is one already): for a pass split into parts, each starting at a group's end.
+pub(super) fn decimated_slice(
+    samples: &[Sample],
+    every: usize,
+) -> DecimatedIter<Either<'_, std::iter::Empty<Result<Sample, InputError>>>> {
+    DecimatedIter::new(Either::Slice(samples.iter()), every, f64::INFINITY)
 }
 
 impl<S: SampleSource> SampleSource for Decimated<'_, S> {
@@ -82,16 +98,7 @@ impl<S: SampleSource> SampleSource for Decimated<'_, S> {
             Some(slice) => Either::Slice(slice.iter()),
             None => Either::Pass(self.inner.pass()?),
         };
-        Ok(DecimatedIter {
-            inner,
-            every: self.every,
-            limit_deg: self.limit_deg,
-            first_angle_deg: None,
-            pending: None,
-            in_group: 0,
-            queued: None,
-            done: false,
-        })
+        Ok(DecimatedIter::new(inner, self.every, self.limit_deg))
     }
 }
 
@@ -125,6 +132,21 @@ pub(super) struct DecimatedIter<I> {
     /// A sample to pass on after `pending` (an increment left out).
     queued: Option<Sample>,
     done: bool,
+}
+
+impl<I> DecimatedIter<I> {
+    fn new(inner: I, every: usize, limit_deg: f64) -> Self {
+        DecimatedIter {
+            inner,
+            every,
+            limit_deg,
+            first_angle_deg: None,
+            pending: None,
+            in_group: 0,
+            queued: None,
+            done: false,
+        }
+    }
 }
 
 impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for DecimatedIter<I> {

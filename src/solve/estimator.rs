@@ -3,7 +3,7 @@
 
 use super::decimate::Decimated;
 use super::noise::{arw_deg_per_sqrt_h, prior_white_term, GivenArw};
-use super::noise_spectrum::{self, SpectralNoise};
+use super::noise_spectrum::{self, held_stride, SpectralNoise};
 use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work};
 use super::preprocess::Setup;
 use super::rows::Layout;
@@ -111,7 +111,7 @@ fn prepare<S: SampleSource>(
         // (decimate.rs); the residuals are then every sample's.
         let span = known_span.map_or_else(|| session_span(input), Ok)?;
         work.span = span;
-        let eq = match Decimated::new(&input.source, &work) {
+        let eq = match Decimated::new(&input.source, &span, work.angle_limit_deg) {
             Some(source) => {
                 let decimated = SessionInput {
                     name: input.name.clone(),
@@ -126,7 +126,9 @@ fn prepare<S: SampleSource>(
             session: input.name.clone(),
             samples: span.n,
         })?;
-        let series = residuals(input, &work, &layout, cal, &x)?;
+        // At the stride the series is held at (pairs for a 10-min session at 1 kHz), from the
+        // session decimated to it: the same sums, half the rows to build.
+        let series = residuals(input, &work, &layout, cal, &x, held_stride(span.n))?;
         let started = std::time::Instant::now();
         let estimate = noise_spectrum::estimate(&series, white, span.revolutions());
         tracing::debug!(
@@ -305,7 +307,7 @@ fn decimated_inputs<'a, S: SampleSource>(
             Some(SessionInput {
                 name: input.name.clone(),
                 meta: input.meta.clone(),
-                source: Decimated::new(&input.source, work)?,
+                source: Decimated::new(&input.source, &work.span, work.angle_limit_deg)?,
             })
         })
         .collect()
@@ -442,7 +444,8 @@ fn solve_gls<S: SampleSource>(
                 continue;
             }
             let xs = nj.local(&x, si);
-            let series = residuals(input, work, &noise_layout, cal, &xs)?;
+            // Every row: their squares give the session's residual RMS.
+            let series = residuals(input, work, &noise_layout, cal, &xs, 1)?;
             if noise_layout.harmonics == harmonics {
                 noise_fit_rss[si] = Some(series.rss());
             }

@@ -29,7 +29,10 @@
 //!
 //! **Long records** are held at most [`MAX_RESIDUALS`] rows: beyond it consecutive residuals
 //! are summed in pairs (the walk over the pair, the quantization errors at its two ends, the
-//! same model), which gives up only frequencies far above `f_t`. The periodogram is taken over
+//! same model), which gives up only frequencies far above `f_t`. A session's own noise fit
+//! takes such a series from the session decimated to that stride ([`held_stride`]): a row
+//! over two periods is the two rows' sum (its regressors are the interval averages, exact
+//! for a steady turn), for half the rows to build. The periodogram is taken over
 //! the longest prefix the FFT takes fast (all but at most 2 % of the residuals,
 //! [`fast_length`]), with `R` scaled to it: a length with a large prime factor made the
 //! transform five times slower.
@@ -48,6 +51,16 @@ const BAND: f64 = 3.0;
 pub(super) const EXCLUDED_HARMONICS: usize = 8;
 /// Fewest residual rows to estimate from.
 const MIN_ROWS: usize = 4 * MIN_BINS;
+
+/// Rows per residual a series of `rows` rows is held at (a power of two: the pairs, fours…
+/// that keep it under [`MAX_RESIDUALS`]).
+pub(super) fn held_stride(rows: u64) -> usize {
+    let mut stride = 1u64;
+    while rows / stride >= MAX_RESIDUALS as u64 {
+        stride *= 2;
+    }
+    stride as usize
+}
 
 /// A fit's increment residuals (rad), in order, summed in pairs whenever they pass
 /// [`MAX_RESIDUALS`].

@@ -2,6 +2,7 @@
 //! whitening accumulator, the residual series, the residual profile). The per-sample step and
 //! the row feed the hot loops pull from live here.
 
+use super::decimate::Decimated;
 use super::noise_spectrum::ResidualSeries;
 use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::rows::{Layout, RowBuilder, RowState};
@@ -67,8 +68,9 @@ pub(super) enum PassKind<'a> {
         noise: IncrementNoise,
         unweighted: bool,
     },
-    /// Residual statistics against parameters `x`.
-    Residuals { x: &'a DVector<f64> },
+    /// Residual statistics against parameters `x`, of the session decimated by `every`
+    /// (1: every row; [`Decimated::every`]).
+    Residuals { x: &'a DVector<f64>, every: usize },
     /// Mean residual against table angle, in `bins` bins over a revolution.
     Profile { x: &'a DVector<f64>, bins: usize },
 }
@@ -139,17 +141,20 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
             accumulate_rows(&mut pass, input.source.pass()?, &mut acc)?;
             PassOutput::Equations(acc.equations())
         }
-        PassKind::Residuals { x } => {
+        PassKind::Residuals { x, every } => {
             if let Some(samples) = input.source.as_slice() {
-                if let Some(r) = residuals_split::<M, P>(samples, work, layout, compensation, x) {
+                let split = residuals_split::<M, P>(samples, work, layout, compensation, x, every);
+                if let Some(r) = split {
                     let (series, span) = r?;
                     return Ok((PassOutput::Residuals(series), span));
                 }
             }
             let mut stats = ResidualSeries::new();
-            pass.run_rows(&input.source, |v, dt| {
-                stats.push(residual::<M, P>(v, x), dt)
-            })?;
+            let push = |v: &[f64; P], dt| stats.push(residual::<M, P>(v, x), dt);
+            match Decimated::every(&input.source, every, work.angle_limit_deg) {
+                Some(decimated) => pass.run_rows(&decimated, push)?,
+                None => pass.run_rows(&input.source, push)?,
+            }
             PassOutput::Residuals(stats)
         }
         PassKind::Profile { x, bins } => {
@@ -244,9 +249,19 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
     pub(super) fn run_rows<S: SampleSource>(
         &mut self,
         source: &S,
+        f: impl FnMut(&[f64; P], f64),
+    ) -> Result<(), SolveError> {
+        self.run_rows_of(source.pass()?, f)
+    }
+
+    /// [`run_rows`](Self::run_rows) over the samples `samples` yields.
+    #[inline(always)]
+    pub(super) fn run_rows_of<I: Iterator<Item = Result<Sample, InputError>>>(
+        &mut self,
+        samples: I,
         mut f: impl FnMut(&[f64; P], f64),
     ) -> Result<(), SolveError> {
-        let mut feed = Feed::new(self, source.pass()?);
+        let mut feed = Feed::new(self, samples);
         // The padding after M stays zero: rows only ever write their first M values.
         let mut block = [[0.0; P]; whitening::ROW_BLOCK];
         let mut dts_s = [0.0; whitening::ROW_BLOCK];
@@ -730,15 +745,18 @@ pub(super) fn accumulate<S: SampleSource>(
     }
 }
 
-/// A residual pass against `x`: the increment residuals, for the noise estimate.
+/// A residual pass against `x`: the increment residuals, for the noise estimate, of the
+/// session decimated by `every` (1: every row).
 pub(super) fn residuals<S: SampleSource>(
     input: &SessionInput<S>,
     work: &Work,
     layout: &Layout,
     compensation: Option<&EncoderError>,
     x: &DVector<f64>,
+    every: usize,
 ) -> Result<ResidualSeries, SolveError> {
-    match run_pass(input, work, layout, compensation, PassKind::Residuals { x })? {
+    let kind = PassKind::Residuals { x, every };
+    match run_pass(input, work, layout, compensation, kind)? {
         (PassOutput::Residuals(r), _) => Ok(r),
         _ => Err(SolveError::Internal("wrong pass")),
     }

@@ -2,6 +2,7 @@
 //! side in vector lanes ([`lanes`]) where the model is plain, merged exactly
 //! ([`merge_chain`]).
 
+use super::decimate::decimated_slice;
 use super::lanes;
 use super::noise_spectrum::ResidualSeries;
 use super::passes::{accumulate_rows, residual, RowPass, Step, Work};
@@ -269,39 +270,51 @@ fn chunk_pass<const M: usize, const P: usize>(
     pass
 }
 
-/// The residual series against `x` of in-memory samples, in two halves on two threads, each
-/// writing its residuals into its part of one buffer (on huge pages), in order: the series is
-/// the one pass's, to the rounding of the second half's first phasor. `None` where the pass
-/// is not worth splitting.
+/// The residual series against `x` of in-memory samples decimated by `every` (1: every
+/// row), in two halves on two threads, each writing its residuals into its part of one
+/// buffer (on huge pages), in order: the series is the one pass's, to the rounding of the
+/// second half's first phasor. `None` where the pass is not worth splitting.
 pub(super) fn residuals_split<const M: usize, const P: usize>(
     samples: &[Sample],
     work: &Work,
     layout: &Layout,
     compensation: Option<&EncoderError>,
     x: &DVector<f64>,
+    every: usize,
 ) -> Option<Result<(ResidualSeries, Span), SolveError>> {
     let samples = windowed(samples, work);
     if samples.len() < SPLIT_MIN_SAMPLES || !two_threads() {
         return None;
     }
     let residual = |v: &[f64; P]| residual::<M, P>(v, x);
-    // Halves sharing their middle sample (the second's first, to start its builder). The
-    // first half has at most `middle` rows, the second at most the rest: each writes into its
-    // part of the buffer, and a first half with fewer rows (a sample with unknown pulses
-    // gives none) has the second's moved up to it after.
-    let middle = samples.len() / 2;
-    let mut all: Vec<f64> = vec_on_huge_pages(samples.len());
-    all.resize(samples.len(), 0.0);
-    let (first_part, second_part) = all.split_at_mut(middle);
+    // Halves sharing their middle sample (the second's first, to start its builder), the
+    // middle at a group's end so that the second half's groups are the pass's. Each writes
+    // into its part of the buffer, sized for the rows a half gives without a left-out
+    // increment (a sample with unknown pulses ends a group early: should a half give more,
+    // the pass is not split), and the second's are moved up to the first's after.
+    let every = every.max(1);
+    let middle = samples.len() / 2 / every * every;
+    let rows_of = |samples_in: usize| (samples_in - 1).div_ceil(every);
+    let (first_slots, second_slots) = (rows_of(middle + 1), rows_of(samples.len() - middle));
+    let mut all: Vec<f64> = vec_on_huge_pages(first_slots + second_slots);
+    all.resize(first_slots + second_slots, 0.0);
+    let (first_part, second_part) = all.split_at_mut(first_slots);
     // The pass's origins are the window's first sample's, in both halves.
     let half = |part: &[Sample], out: &mut [f64]| {
         let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
         let (mut n, mut dt_sum_s) = (0, 0.0);
-        pass.run_rows(&part, |v, dt| {
-            out[n] = residual(v);
+        let push = |v: &[f64; P], dt| {
+            if let Some(slot) = out.get_mut(n) {
+                *slot = residual(v);
+            }
             n += 1;
             dt_sum_s += dt;
-        })?;
+        };
+        if every > 1 {
+            pass.run_rows_of(decimated_slice(part, every), push)?;
+        } else {
+            pass.run_rows(&part, push)?;
+        }
         Ok::<_, SolveError>((n, dt_sum_s, pass.span))
     };
     let halves = std::thread::scope(|scope| {
@@ -309,15 +322,18 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
         let first = half(&samples[..=middle], first_part);
         (first, joined(second))
     });
-    let result = (|| {
-        let (first_rows, first_dt_s, first_span) = halves.0?;
-        let (second_rows, second_dt_s, second_span) = halves.1?;
-        all.copy_within(middle..middle + second_rows, first_rows);
-        all.truncate(first_rows + second_rows);
-        Ok((
-            ResidualSeries::from_rows(all, first_dt_s + second_dt_s),
-            Span::joined(&first_span, &second_span, &samples[middle]),
-        ))
-    })();
-    Some(result)
+    let ((first_rows, first_dt_s, first_span), (second_rows, second_dt_s, second_span)) =
+        match halves {
+            (Ok(a), Ok(b)) => (a, b),
+            (Err(e), _) | (_, Err(e)) => return Some(Err(e)),
+        };
+    if first_rows > first_slots || second_rows > second_slots {
+        return None;
+    }
+    all.copy_within(first_slots..first_slots + second_rows, first_rows);
+    all.truncate(first_rows + second_rows);
+    Some(Ok((
+        ResidualSeries::from_rows(all, first_dt_s + second_dt_s),
+        Span::joined(&first_span, &second_span, &samples[middle]),
+    )))
 }

@@ -2,7 +2,7 @@
 //! passed on, the same model fitted.
 
 use super::*;
-use crate::solve::passes::{accumulate_rows, RowPass};
+use crate::solve::passes::{accumulate_rows, RowPass, Work};
 use crate::solve::rows::Layout;
 use crate::solve::tests::{simulated, test_work};
 use crate::solve::whitening::{solve_normal, GlsAccumulator, IncrementNoise};
@@ -39,7 +39,9 @@ fn groups_keep_every_pulse_and_the_window_ends() {
         .copied()
         .collect();
     assert!(window.len() < samples.len());
-    let kept = pass_of(&Decimated::new(&samples, &w).expect("long enough to decimate"));
+    let kept = pass_of(
+        &Decimated::new(&samples, &w.span, w.angle_limit_deg).expect("long enough to decimate"),
+    );
     assert_eq!(kept[0], window[0]);
     let (last, window_last) = (kept[kept.len() - 1], window[window.len() - 1]);
     assert_eq!(
@@ -53,7 +55,7 @@ fn groups_keep_every_pulse_and_the_window_ends() {
 
     sc.sampling.duration_s = 30.0;
     let short = simulated(&sc);
-    assert!(Decimated::new(&short, &work(&sc, &short, None)).is_none());
+    assert!(Decimated::new(&short, &work(&sc, &short, None).span, None).is_none());
 }
 
 /// A left-out increment ends the group before it and is passed on: the pulses on either side
@@ -67,7 +69,7 @@ fn a_left_out_increment_ends_its_group() {
     let cut = 1000 * MOST_PER_GROUP + 5;
     let lost = samples[cut].counts;
     samples[cut].counts = PULSES_UNKNOWN;
-    let kept = pass_of(&Decimated::new(&samples, &w).unwrap());
+    let kept = pass_of(&Decimated::new(&samples, &w.span, w.angle_limit_deg).unwrap());
     let at = kept
         .iter()
         .position(|s| s.counts == PULSES_UNKNOWN)
@@ -118,7 +120,7 @@ fn the_decimated_fit_is_the_same_model() {
         let eq = acc.equations();
         solve_normal(&eq.n, &eq.b).unwrap()
     };
-    let kept = pass_of(&Decimated::new(&samples, &w).unwrap());
+    let kept = pass_of(&Decimated::new(&samples, &w.span, w.angle_limit_deg).unwrap());
     assert!(kept.len() * 10 < samples.len());
     let ((x, _), (xd, cov)) = (fit(&samples), fit(&kept));
     for j in 0..6 {
