@@ -111,6 +111,8 @@ fn prepare<S: SampleSource>(
         // (decimate.rs); the residuals are then every sample's.
         let span = known_span.map_or_else(|| session_span(input), Ok)?;
         work.span = span;
+        // The residual spectrum's FFT planned meanwhile (its length is known now).
+        noise_spectrum::plan_ahead(span.n.saturating_sub(1));
         let eq = match Decimated::new(&input.source, &span, work.angle_limit_deg) {
             Some(source) => {
                 let decimated = SessionInput {

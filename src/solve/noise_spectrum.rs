@@ -62,6 +62,12 @@ pub(super) fn held_stride(rows: u64) -> usize {
     stride as usize
 }
 
+/// Plan the spectrum of the residuals of `rows` rows taken at [`held_stride`] ahead of them
+/// ([`periodogram::plan_ahead`](super::periodogram::plan_ahead)).
+pub(super) fn plan_ahead(rows: u64) {
+    super::periodogram::plan_ahead(rows.div_ceil(held_stride(rows) as u64) as usize);
+}
+
 /// A fit's increment residuals (rad), in order, summed in pairs whenever they pass
 /// [`MAX_RESIDUALS`].
 #[derive(Debug, Default)]

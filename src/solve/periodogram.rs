@@ -101,6 +101,18 @@ fn real_dft(x: &mut [f64]) -> Option<Vec<Complex<f64>>> {
     Some(spectrum)
 }
 
+/// Plan, on a thread of its own, the FFT that [`periodogram`] of `n` values (cut to
+/// [`fast_length`]) takes when it splits them: the plan is kept ([`plan`]), so the periodogram
+/// finds it ready, or waits for it, instead of planning it then while the other core only
+/// tapers. For a caller that knows the series' length before the pass that gives it.
+pub(super) fn plan_ahead(n: usize) {
+    let n = fast_length(n);
+    if n % 2 == 1 || n < SPLIT_MIN || !two_threads() {
+        return;
+    }
+    std::thread::spawn(move || drop(plan(n / 2)));
+}
+
 /// A planned forward real FFT.
 type Plan = Arc<dyn RealToComplex<f64>>;
 
