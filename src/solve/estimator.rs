@@ -163,11 +163,10 @@ fn prepare<S: SampleSource>(
 /// memory: a source that scans for outliers on its first pass scans a slice at once, on both
 /// cores, and a pass sample by sample on one).
 fn session_span<S: SampleSource>(input: &SessionInput<S>) -> Result<Span, SolveError> {
-    let mut span = Span::default();
     if let Some(samples) = input.source.as_slice() {
-        samples.iter().for_each(|s| span.push(s));
-        return Ok(span);
+        return Ok(Span::of_slice(samples));
     }
+    let mut span = Span::default();
     for s in input.source.pass()? {
         span.push(&s?);
     }

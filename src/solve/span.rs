@@ -27,6 +27,33 @@ impl Span {
         self.n += n;
     }
 
+    /// The span of `samples` pushed one by one, taken at once: the ends, and the counts
+    /// summed exactly (without those left out, [`PULSES_UNKNOWN`]) and saturated at the end
+    /// (push saturates each sum: the same but for sums that leave the range and come back).
+    pub(super) fn of_slice(samples: &[Sample]) -> Span {
+        let (Some(first), Some(last)) = (samples.first(), samples.last()) else {
+            return Span::default();
+        };
+        let counts: i128 = samples
+            .iter()
+            .map(|s| {
+                if s.counts == PULSES_UNKNOWN {
+                    0
+                } else {
+                    s.counts as i128
+                }
+            })
+            .sum();
+        Span {
+            n: samples.len() as u64,
+            t_first: first.t_s,
+            t_last: last.t_s,
+            angle_first_deg: first.angle_deg,
+            angle_last_deg: last.angle_deg,
+            counts: counts.clamp(i64::MIN as i128, i64::MAX as i128) as i64,
+        }
+    }
+
     pub(super) fn push(&mut self, s: &Sample) {
         if self.n == 0 {
             self.t_first = s.t_s;
@@ -95,4 +122,32 @@ pub(super) fn beyond_window(first_deg: f64, limit_deg: f64, s: &Sample) -> bool 
 /// at N instead of cutting it to N − 1.
 pub(super) fn whole_revolutions_deg(revs: f64) -> f64 {
     (revs + 1e-3).floor() * 360.0 + 0.36
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fields(s: &Span) -> (u64, f64, f64, f64, f64, i64) {
+        let (a, b) = (s.angle_first_deg, s.angle_last_deg);
+        (s.n, s.t_first, s.t_last, a, b, s.counts)
+    }
+
+    /// A slice's span taken at once is the one pushed sample by sample: the ends, the count
+    /// and the pulses, a left-out increment's not among them; an empty slice has none.
+    #[test]
+    fn a_slice_spans_as_its_samples_pushed() {
+        let mut samples: Vec<Sample> = (0..10_001)
+            .map(|i| Sample {
+                t_s: 0.001 * i as f64,
+                angle_deg: 5.0 - 0.01 * i as f64,
+                counts: if i == 0 { 0 } else { 38 + (i % 3) as i64 },
+            })
+            .collect();
+        samples[4321].counts = PULSES_UNKNOWN;
+        let mut pushed = Span::default();
+        samples.iter().for_each(|s| pushed.push(s));
+        assert_eq!(fields(&Span::of_slice(&samples)), fields(&pushed));
+        assert_eq!(fields(&Span::of_slice(&[])), fields(&Span::default()));
+    }
 }
