@@ -7,7 +7,7 @@ use super::rows::Layout;
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup, Split};
 use super::whitening::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
-use super::{solve, LiveEstimate, NoiseSource, SessionInput, SolveOptions};
+use super::{solve, LiveEstimate, NoiseSource, SampleSource, SessionInput, SolveOptions};
 use crate::model::{EncoderError, Harmonic};
 use crate::session::Sample;
 
@@ -665,4 +665,49 @@ fn noise_fit_rms_is_the_final_fits() {
             e.name
         );
     }
+}
+
+/// A session streamed as from disk (no slice in memory), counting its passes.
+struct CountedPasses {
+    samples: Vec<Sample>,
+    passes: std::cell::Cell<usize>,
+}
+
+impl SampleSource for CountedPasses {
+    type Iter<'a> = crate::session::SliceIter<'a>;
+    fn pass(&self) -> Result<Self::Iter<'_>, crate::input::InputError> {
+        self.passes.set(self.passes.get() + 1);
+        self.samples.pass()
+    }
+}
+
+/// How often a streamed solve reads each session (what docs/physics.md states): once with
+/// the ARW stated; four times when it is estimated (the span, the decimated noise fit, its
+/// residuals, the final fit), alone or in a joint CW + CCW solve.
+#[test]
+fn a_streamed_solve_reads_each_session_so_often() {
+    let session = |direction, stated: bool| {
+        let mut sc = crate::simulate::Scenario::default();
+        sc.sampling.duration_s = 120.0;
+        sc.turntable.direction = direction;
+        sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.003;
+        sc.rlg.declare_arw_in_session = stated;
+        SessionInput {
+            name: format!("{direction:?}"),
+            meta: sc.session_meta(),
+            source: CountedPasses {
+                samples: simulated(&sc),
+                passes: std::cell::Cell::new(0),
+            },
+        }
+    };
+    use crate::simulate::Direction::{Ccw, Cw};
+    let opts = SolveOptions::default();
+    let passes = |inputs: &[SessionInput<CountedPasses>]| -> Vec<usize> {
+        solve(inputs, &opts).unwrap();
+        inputs.iter().map(|i| i.source.passes.get()).collect()
+    };
+    assert_eq!(passes(&[session(Cw, true)]), [1]);
+    assert_eq!(passes(&[session(Cw, false)]), [4]);
+    assert_eq!(passes(&[session(Cw, false), session(Ccw, false)]), [4, 4]);
 }
