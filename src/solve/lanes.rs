@@ -18,6 +18,8 @@
 // Index loops over fixed-size rows are how the loops unroll into register code.
 #![allow(clippy::needless_range_loop)]
 
+#[cfg(target_arch = "x86_64")]
+use super::rows::compensated4;
 use super::rows::{RowBuilder, RowState};
 use super::whitening::GlsAccumulator;
 #[cfg(target_arch = "x86_64")]
@@ -192,11 +194,7 @@ macro_rules! advance_body {
         // The encoder compensation, when the rows apply one (by powers, `usable`): each lane
         // carries its reading α′ and e^{iα′}, and evaluates f, f′ as
         // `EncoderEval::error_and_slope_from_unit` does, operation by operation.
-        let compensator = $builder.compensator();
-        let compensated = compensator.is_some();
-        let coefficients = compensator.map_or(&[][..], |c| c.coefficients_arcsec());
-        let a0_arcsec = one(compensator.map_or(0.0, |c| c.a0_arcsec()));
-        let rad_per_arcsec = one(crate::model::RAD_PER_ARCSEC);
+        let compensated = $builder.compensator().is_some();
         let mut raw_prev = gather(&|l| ls[l].state.prev_raw_rad);
         let mut rc_prev = gather(&|l| ls[l].state.prev_raw.0);
         let mut rs_prev = gather(&|l| ls[l].state.prev_raw.1);
@@ -245,25 +243,17 @@ macro_rules! advance_body {
                 break;
             }
             if k % ANCHOR_STEPS == 0 {
-                let a = lanes_of(alpha_prev);
-                let h = [
-                    half_phasor(a[0]),
-                    half_phasor(a[1]),
-                    half_phasor(a[2]),
-                    half_phasor(a[3]),
-                ];
-                hc_prev = _mm256_set_pd(h[3].0, h[2].0, h[1].0, h[0].0);
-                hs_prev = _mm256_set_pd(h[3].1, h[2].1, h[1].1, h[0].1);
+                // Each lane's phasor `phasor(x)` of its value of `v`, set exactly.
+                let exact = |v: __m256d, phasor: fn(f64) -> (f64, f64)| {
+                    let e = lanes_of(v).map(phasor);
+                    (
+                        _mm256_set_pd(e[3].0, e[2].0, e[1].0, e[0].0),
+                        _mm256_set_pd(e[3].1, e[2].1, e[1].1, e[0].1),
+                    )
+                };
+                (hc_prev, hs_prev) = exact(alpha_prev, half_phasor);
                 if compensated {
-                    let r = lanes_of(raw_prev);
-                    let e = [
-                        unit_phasor(r[0]),
-                        unit_phasor(r[1]),
-                        unit_phasor(r[2]),
-                        unit_phasor(r[3]),
-                    ];
-                    rc_prev = _mm256_set_pd(e[3].0, e[2].0, e[1].0, e[0].0);
-                    rs_prev = _mm256_set_pd(e[3].1, e[2].1, e[1].1, e[0].1);
+                    (rc_prev, rs_prev) = exact(raw_prev, unit_phasor);
                 }
             }
             if k % NORMALISE_STEPS == 0 {
@@ -290,7 +280,7 @@ macro_rules! advance_body {
             );
             // α: the reading, compensated (α′ − f/(1 + f′)) when a calibration is applied,
             // from e^{iα′} turned on from the previous reading's by the Taylor step.
-            let (alpha, rc, rs, raw_small) = if compensated {
+            let (alpha, rc, rs, raw_small) = if let Some(compensator) = $builder.compensator() {
                 let delta = _mm256_sub_pd(raw, raw_prev);
                 let x2 = _mm256_mul_pd(delta, delta);
                 let cd =
@@ -305,27 +295,7 @@ macro_rules! advance_body {
                 );
                 let rc = _mm256_fmsub_pd(rc_prev, cd, _mm256_mul_pd(rs_prev, sd));
                 let rs = _mm256_fmadd_pd(rc_prev, sd, _mm256_mul_pd(rs_prev, cd));
-                let (mut cs, mut sn) = (rc, rs);
-                let mut f = a0_arcsec;
-                let mut d = zero;
-                for (k, &(a, b)) in coefficients.iter().enumerate() {
-                    if k > 0 {
-                        let next_cs = _mm256_sub_pd(_mm256_mul_pd(cs, rc), _mm256_mul_pd(sn, rs));
-                        sn = _mm256_add_pd(_mm256_mul_pd(cs, rs), _mm256_mul_pd(sn, rc));
-                        cs = next_cs;
-                    }
-                    let (a, b) = (one(a), one(b));
-                    f = _mm256_add_pd(f, _mm256_add_pd(_mm256_mul_pd(a, sn), _mm256_mul_pd(b, cs)));
-                    d = _mm256_add_pd(
-                        d,
-                        _mm256_mul_pd(
-                            one((k + 1) as f64),
-                            _mm256_sub_pd(_mm256_mul_pd(a, cs), _mm256_mul_pd(b, sn)),
-                        ),
-                    );
-                }
-                let (f, d) = (_mm256_mul_pd(f, rad_per_arcsec), _mm256_mul_pd(d, rad_per_arcsec));
-                let alpha = _mm256_sub_pd(raw, _mm256_div_pd(f, _mm256_add_pd(one(1.0), d)));
+                let alpha = compensated4(compensator, raw, rc, rs);
                 // The reading's own step within the Taylor step's reach.
                 let within = _mm256_cmp_pd::<_CMP_LT_OQ>(
                     _mm256_andnot_pd(abs_mask, delta),

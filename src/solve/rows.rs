@@ -331,28 +331,8 @@ impl RowBuilder {
                     return false;
                 }
                 let (c1, s1) = turn(st.prev_raw, taylor(delta));
-                let (mut cs, mut sn) = (c1, s1);
-                let mut f = one(c.a0_arcsec());
-                let mut d = _mm256_setzero_pd();
-                for (k, &(a, b)) in c.coefficients_arcsec().iter().enumerate() {
-                    if k > 0 {
-                        let next_cs = _mm256_sub_pd(_mm256_mul_pd(cs, c1), _mm256_mul_pd(sn, s1));
-                        sn = _mm256_add_pd(_mm256_mul_pd(cs, s1), _mm256_mul_pd(sn, c1));
-                        cs = next_cs;
-                    }
-                    let (a, b) = (one(a), one(b));
-                    f = _mm256_add_pd(f, _mm256_add_pd(_mm256_mul_pd(a, sn), _mm256_mul_pd(b, cs)));
-                    d = _mm256_add_pd(
-                        d,
-                        _mm256_mul_pd(
-                            one((k + 1) as f64),
-                            _mm256_sub_pd(_mm256_mul_pd(a, cs), _mm256_mul_pd(b, sn)),
-                        ),
-                    );
-                }
-                let rad = one(crate::model::RAD_PER_ARCSEC);
-                let (f, d) = (_mm256_mul_pd(f, rad), _mm256_mul_pd(d, rad));
-                let alpha = _mm256_sub_pd(raw, _mm256_div_pd(f, _mm256_add_pd(one(1.0), d)));
+                // SAFETY: this function is compiled with AVX2 (its caller vouches for the CPU).
+                let alpha = unsafe { compensated4(c, raw, c1, s1) };
                 (alpha, Some((c1, s1)))
             }
         };
@@ -487,6 +467,50 @@ impl RowBuilder {
             *slot = (z.1, z.0);
             z = mul(z, full);
         }
+    }
+}
+
+/// The compensated angle `α = α′ − f(α′)/(1 + f′(α′))` (rad) of four readings `raw` (rad),
+/// given `e^{iα′} = (c1, s1)`: `f` and `f′` by powers of `e^{iα′}`, as
+/// [`EncoderEval::error_and_slope_from_unit`] takes them, operation by operation (no fused
+/// products in the sums). For the four-sample builder and the vector lanes alike.
+///
+/// # Safety
+/// The CPU must have AVX2; call it from code compiled with AVX2, where it is inlined.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(super) unsafe fn compensated4(
+    c: &EncoderEval,
+    raw: std::arch::x86_64::__m256d,
+    c1: std::arch::x86_64::__m256d,
+    s1: std::arch::x86_64::__m256d,
+) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller vouches for AVX2.
+    unsafe {
+        let one = _mm256_set1_pd;
+        let (mut cs, mut sn) = (c1, s1);
+        let mut f = one(c.a0_arcsec());
+        let mut d = _mm256_setzero_pd();
+        for (k, &(a, b)) in c.coefficients_arcsec().iter().enumerate() {
+            if k > 0 {
+                let next_cs = _mm256_sub_pd(_mm256_mul_pd(cs, c1), _mm256_mul_pd(sn, s1));
+                sn = _mm256_add_pd(_mm256_mul_pd(cs, s1), _mm256_mul_pd(sn, c1));
+                cs = next_cs;
+            }
+            let (a, b) = (one(a), one(b));
+            f = _mm256_add_pd(f, _mm256_add_pd(_mm256_mul_pd(a, sn), _mm256_mul_pd(b, cs)));
+            d = _mm256_add_pd(
+                d,
+                _mm256_mul_pd(
+                    one((k + 1) as f64),
+                    _mm256_sub_pd(_mm256_mul_pd(a, cs), _mm256_mul_pd(b, sn)),
+                ),
+            );
+        }
+        let rad = one(crate::model::RAD_PER_ARCSEC);
+        let (f, d) = (_mm256_mul_pd(f, rad), _mm256_mul_pd(d, rad));
+        _mm256_sub_pd(raw, _mm256_div_pd(f, _mm256_add_pd(one(1.0), d)))
     }
 }
 
