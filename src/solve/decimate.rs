@@ -81,24 +81,90 @@ impl<'a, S: SampleSource> Decimated<'a, S> {
 pub(super) fn decimated_slice(
     samples: &[Sample],
     every: usize,
-) -> DecimatedIter<Either<'_, std::iter::Empty<Result<Sample, InputError>>>> {
-    DecimatedIter::new(Either::Slice(samples.iter()), every, f64::INFINITY)
+) -> DecimatedPass<'_, std::iter::Empty<Result<Sample, InputError>>> {
+    DecimatedPass::of_slice(samples, every, f64::INFINITY)
 }
 
 impl<S: SampleSource> SampleSource for Decimated<'_, S> {
     type Iter<'b>
-        = DecimatedIter<Either<'b, S::Iter<'b>>>
+        = DecimatedPass<'b, S::Iter<'b>>
     where
         Self: 'b;
 
     fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
         // Samples in memory are read from their slice (a pass of the source may carry each
         // through its own layers).
-        let inner = match self.inner.as_slice() {
-            Some(slice) => Either::Slice(slice.iter()),
-            None => Either::Pass(self.inner.pass()?),
+        Ok(match self.inner.as_slice() {
+            Some(slice) => DecimatedPass::of_slice(slice, self.every, self.limit_deg),
+            None => DecimatedPass::Each(DecimatedIter::new(
+                Either::Pass(self.inner.pass()?),
+                self.every,
+                self.limit_deg,
+            )),
+        })
+    }
+}
+
+/// A [`Decimated`] pass: whole groups of a slice at a time where no increment in its window
+/// is left out, sample by sample otherwise (and from a stream); the same samples either way.
+pub(super) enum DecimatedPass<'a, I> {
+    Groups {
+        first: Option<Sample>,
+        groups: std::slice::Chunks<'a, Sample>,
+    },
+    Each(DecimatedIter<Either<'a, I>>),
+}
+
+impl<'a, I> DecimatedPass<'a, I> {
+    fn of_slice(samples: &'a [Sample], every: usize, limit_deg: f64) -> Self {
+        let window = match samples.first() {
+            Some(first) if limit_deg.is_finite() => {
+                let a0 = first.angle_deg;
+                let cut = samples
+                    .iter()
+                    .position(|s| beyond_window(a0, limit_deg, s))
+                    .unwrap_or(samples.len());
+                &samples[..cut]
+            }
+            _ => samples,
         };
-        Ok(DecimatedIter::new(inner, self.every, self.limit_deg))
+        let rest = window.get(1..).unwrap_or(&[]);
+        if rest.iter().any(|s| s.counts == PULSES_UNKNOWN) {
+            return DecimatedPass::Each(DecimatedIter::new(
+                Either::Slice(window.iter()),
+                every,
+                f64::INFINITY,
+            ));
+        }
+        DecimatedPass::Groups {
+            first: window.first().copied(),
+            groups: rest.chunks(every),
+        }
+    }
+}
+
+impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for DecimatedPass<'_, I> {
+    type Item = Result<Sample, InputError>;
+
+    #[inline]
+    fn next(&mut self) -> Option<Self::Item> {
+        match self {
+            DecimatedPass::Groups { first, groups } => {
+                if let Some(s) = first.take() {
+                    return Some(Ok(s));
+                }
+                // A group's last sample, carrying the group's pulses (summed in order, as
+                // DecimatedIter sums them).
+                groups.next().map(|g| {
+                    let counts = g.iter().fold(0i64, |sum, s| sum + s.counts);
+                    Ok(Sample {
+                        counts,
+                        ..g[g.len() - 1]
+                    })
+                })
+            }
+            DecimatedPass::Each(each) => each.next(),
+        }
     }
 }
 

@@ -133,3 +133,49 @@ fn the_decimated_fit_is_the_same_model() {
         );
     }
 }
+
+/// The samples of `samples` streamed (no slice to read), as from disk.
+struct Streamed(Vec<Sample>);
+
+impl SampleSource for Streamed {
+    type Iter<'a> = crate::session::SliceIter<'a>;
+    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
+        self.0.pass()
+    }
+}
+
+/// A slice decimated a whole group at a time gives the samples the sample-by-sample pass of
+/// a stream gives, bit for bit: with a window or none, groups of 2 and 16, with a left-out
+/// increment (the slice then goes sample by sample too).
+#[test]
+fn a_slice_decimates_as_a_stream_does() {
+    let mut sc = crate::simulate::Scenario::default();
+    sc.sampling.duration_s = 100.0;
+    let mut samples = simulated(&sc);
+    let bits = |v: &[Sample]| -> Vec<(u64, u64, i64)> {
+        v.iter()
+            .map(|s| (s.t_s.to_bits(), s.angle_deg.to_bits(), s.counts))
+            .collect()
+    };
+    for unknown in [false, true] {
+        if unknown {
+            samples[5_000].counts = PULSES_UNKNOWN;
+        }
+        let streamed = Streamed(samples.clone());
+        for (every, limit_deg) in [
+            (2, None),
+            (16, None),
+            (16, Some(360.0 * 2.5)),
+            (2, Some(1.0)),
+        ] {
+            let slice = pass_of(&Decimated::every(&samples, every, limit_deg).unwrap());
+            let stream = pass_of(&Decimated::every(&streamed, every, limit_deg).unwrap());
+            assert!(slice.len() > 1, "{every} {limit_deg:?}");
+            assert_eq!(
+                bits(&slice),
+                bits(&stream),
+                "{every} {limit_deg:?} {unknown}"
+            );
+        }
+    }
+}
