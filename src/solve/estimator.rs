@@ -108,11 +108,12 @@ fn prepare<S: SampleSource>(
     let span = if given.is_none() && !estimate_jointly {
         // The span first: it sets the decimation of the first fit, which (as the joint noise
         // fit) only needs parameters good enough to take the Earth term out of the residuals
-        // (decimate.rs); the residuals are then every sample's.
+        // (decimate.rs); the residuals are then the whole session's.
         let span = known_span.map_or_else(|| session_span(input), Ok)?;
         work.span = span;
+        let rows = span.n.saturating_sub(1);
         // The residual spectrum's FFT planned meanwhile (its length is known now).
-        noise_spectrum::plan_ahead(span.n.saturating_sub(1));
+        noise_spectrum::plan_ahead(rows);
         let eq = match Decimated::new(&input.source, &span, work.angle_limit_deg) {
             Some(source) => {
                 let decimated = SessionInput {
@@ -130,7 +131,7 @@ fn prepare<S: SampleSource>(
         })?;
         // At the stride the series is held at (pairs for a 10-min session at 1 kHz), from the
         // session decimated to it: the same sums, half the rows to build.
-        let series = residuals(input, &work, &layout, cal, &x, held_stride(span.n))?;
+        let series = residuals(input, &work, &layout, cal, &x, held_stride(rows))?;
         let started = std::time::Instant::now();
         let estimate = noise_spectrum::estimate(&series, white, span.revolutions());
         tracing::debug!(
