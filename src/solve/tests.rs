@@ -179,6 +179,16 @@ pub(super) fn simulated(sc: &crate::simulate::Scenario) -> Vec<Sample> {
         .collect()
 }
 
+/// Samples streamed as from disk: no slice to read, so every pass goes sample by sample.
+pub(super) struct Streamed(pub(super) Vec<Sample>);
+
+impl SampleSource for Streamed {
+    type Iter<'a> = crate::session::SliceIter<'a>;
+    fn pass(&self) -> Result<Self::Iter<'_>, crate::input::InputError> {
+        self.0.pass()
+    }
+}
+
 /// A pass's working state for a simulated run, with the noise and window given.
 pub(super) fn test_work(
     sc: &crate::simulate::Scenario,

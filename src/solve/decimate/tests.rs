@@ -4,7 +4,7 @@
 use super::*;
 use crate::solve::passes::{accumulate_rows, RowPass, Work};
 use crate::solve::rows::Layout;
-use crate::solve::tests::{simulated, test_work};
+use crate::solve::tests::{simulated, test_work, Streamed};
 use crate::solve::whitening::{solve_normal, GlsAccumulator, IncrementNoise};
 
 /// The working state of a pass over `samples`: their span, the window given.
@@ -131,16 +131,6 @@ fn the_decimated_fit_is_the_same_model() {
             xd[j],
             x[j]
         );
-    }
-}
-
-/// The samples of `samples` streamed (no slice to read), as from disk.
-struct Streamed(Vec<Sample>);
-
-impl SampleSource for Streamed {
-    type Iter<'a> = crate::session::SliceIter<'a>;
-    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
-        self.0.pass()
     }
 }
 

@@ -10,6 +10,7 @@ use crate::solve::noise::prior_diff_var;
 use crate::solve::passes::{accumulate_rows, RowPass, Work};
 use crate::solve::rows::Layout;
 use crate::solve::span::Span;
+use crate::solve::tests::Streamed;
 use crate::solve::whitening::{GlsAccumulator, IncrementNoise, NormalEquations};
 use crate::solve::{solve, Method, NoiseSource, SolveOptions};
 use rand::{Rng, SeedableRng};
@@ -503,16 +504,6 @@ fn the_checked_solve_scans_in_its_first_pass() {
     assert_eq!(inputs[0].source.inner.passes.get(), 2 * passes);
     let repaired = scan(&sc, &bad).repair(input(&sc, bad)).unwrap();
     assert_eq!(solution.azimuth_deg, azimuth(&repaired).0);
-}
-
-/// A source streamed as from disk: no slice, so the scan takes one pass.
-struct Streamed(Vec<Sample>);
-
-impl SampleSource for Streamed {
-    type Iter<'a> = crate::session::SliceIter<'a>;
-    fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
-        self.0.pass()
-    }
 }
 
 /// The scan of samples in memory (two halves on two threads) is the one-pass scan, field for
