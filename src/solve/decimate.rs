@@ -16,7 +16,7 @@
 //! leaves out. The final fit uses every sample.
 
 use super::preprocess::PULSES_UNKNOWN;
-use super::span::{beyond_window, Span};
+use super::span::{beyond_window, window, Span};
 use super::SampleSource;
 use crate::input::InputError;
 use crate::session::Sample;
@@ -117,17 +117,7 @@ pub(super) enum DecimatedPass<'a, I> {
 
 impl<'a, I> DecimatedPass<'a, I> {
     fn of_slice(samples: &'a [Sample], every: usize, limit_deg: f64) -> Self {
-        let window = match samples.first() {
-            Some(first) if limit_deg.is_finite() => {
-                let a0 = first.angle_deg;
-                let cut = samples
-                    .iter()
-                    .position(|s| beyond_window(a0, limit_deg, s))
-                    .unwrap_or(samples.len());
-                &samples[..cut]
-            }
-            _ => samples,
-        };
+        let window = window(samples, limit_deg);
         let rest = window.get(1..).unwrap_or(&[]);
         if rest.iter().any(|s| s.counts == PULSES_UNKNOWN) {
             return DecimatedPass::Each(DecimatedIter::new(

@@ -117,6 +117,21 @@ pub(super) fn beyond_window(first_deg: f64, limit_deg: f64, s: &Sample) -> bool 
     (s.angle_deg - first_deg).abs() > limit_deg
 }
 
+/// The samples of a pass's window of `limit_deg` (infinite: no window): up to the first
+/// beyond it ([`beyond_window`]).
+pub(super) fn window(samples: &[Sample], limit_deg: f64) -> &[Sample] {
+    match samples.first() {
+        Some(first) if limit_deg.is_finite() => {
+            let cut = samples
+                .iter()
+                .position(|s| beyond_window(first.angle_deg, limit_deg, s))
+                .unwrap_or(samples.len());
+            &samples[..cut]
+        }
+        _ => samples,
+    }
+}
+
 /// The angle window (deg) of the whole revolutions in `revs` revolutions. A run of exactly N
 /// revolutions measures N·360° less a little encoder noise: 0.001 rev (0.36°) of slack keeps it
 /// at N instead of cutting it to N − 1.

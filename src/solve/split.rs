@@ -7,7 +7,7 @@ use super::lanes;
 use super::noise_spectrum::ResidualSeries;
 use super::passes::{accumulate_rows, residual, RowPass, Step, Work};
 use super::rows::{Layout, RowBuilder};
-use super::span::{beyond_window, Span};
+use super::span::{window, Span};
 use super::whitening::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
 use super::SolveError;
 use crate::cores::{joined, two_threads};
@@ -245,14 +245,7 @@ pub(super) fn accumulate_split<const M: usize, const P: usize>(
 
 /// The samples of the pass's window: up to the first beyond the whole-revolution limit.
 fn windowed<'a>(samples: &'a [Sample], work: &Work) -> &'a [Sample] {
-    let cut = match (work.angle_limit_deg, samples.first()) {
-        (Some(limit_deg), Some(first)) => samples
-            .iter()
-            .position(|s| beyond_window(first.angle_deg, limit_deg, s))
-            .unwrap_or(samples.len()),
-        _ => samples.len(),
-    };
-    &samples[..cut]
+    window(samples, work.angle_limit_deg.unwrap_or(f64::INFINITY))
 }
 
 /// A pass's row builder for the chunk of `samples` (the window, applied already) that starts
