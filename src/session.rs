@@ -24,6 +24,7 @@ use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+mod mapped;
 mod meta;
 mod read_parallel;
 mod row_text;
@@ -42,7 +43,10 @@ pub const SAMPLES_FILE: &str = "samples.csv";
 pub const SAMPLES_HEADER: &str = "t_s,angle_deg,counts";
 
 /// One aligned sample: what `samples.csv` holds per row.
+/// Laid out as the binary twin's rows (`#[repr(C)]`, [`TWIN_FILE`]), so a twin can be used
+/// where it lies.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[repr(C)]
 pub struct Sample {
     /// Time, s.
     pub t_s: f64,
@@ -535,9 +539,9 @@ pub const IN_MEMORY_MAX_FILE_BYTES: u64 = 128 << 20;
 /// [`IN_MEMORY_MAX_FILE_BYTES`] (each pass is then a walk over memory, split between threads),
 /// else streamed from disk afresh on each pass. Both give the same samples and the same errors
 /// (file, line, column), and both drop a row cut at the end.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub enum SessionSamples {
-    InMemory(Vec<Sample>),
+    InMemory(HeldSamples),
     /// The path of `samples.csv`.
     OnDisk(PathBuf),
 }
@@ -577,7 +581,26 @@ impl SessionSamples {
             "read into memory in {:.1} ms",
             started.elapsed().as_secs_f64() * 1e3
         );
-        Ok(SessionSamples::InMemory(samples))
+        Ok(SessionSamples::InMemory(HeldSamples::Decoded(samples)))
+    }
+}
+
+/// A session's samples held in memory: decoded into a vector (from the CSV, or from a twin
+/// that could not be mapped), or a binary twin's rows mapped where they lie (`mapped.rs`).
+/// Either way the same rows, bit for bit.
+#[derive(Debug)]
+pub enum HeldSamples {
+    Decoded(Vec<Sample>),
+    Mapped(mapped::MappedRows),
+}
+
+impl std::ops::Deref for HeldSamples {
+    type Target = [Sample];
+    fn deref(&self) -> &[Sample] {
+        match self {
+            HeldSamples::Decoded(v) => v,
+            HeldSamples::Mapped(m) => m.as_slice(),
+        }
     }
 }
 

@@ -22,7 +22,8 @@
 //! ([`IN_MEMORY_MAX_FILE_BYTES`](super::IN_MEMORY_MAX_FILE_BYTES)): longer sessions stream from
 //! the CSV, and their twin would never be read.
 
-use super::{RowRules, Sample, IN_MEMORY_MAX_FILE_BYTES};
+use super::mapped::MappedRows;
+use super::{HeldSamples, RowRules, Sample, IN_MEMORY_MAX_FILE_BYTES};
 use crate::cores::two_threads;
 use crate::memory::vec_on_huge_pages;
 use std::fs::File;
@@ -188,7 +189,7 @@ pub(super) enum NotUsed {
 /// The rows of the twin beside `csv` (`csv_size` bytes long), when it names the CSV's exact
 /// bytes and every row passes the row rules: the same rows, bit for bit, that reading the CSV
 /// gives. The CSV is hashed on one thread while the twin is decoded on the other.
-pub(super) fn read_current(csv: &Path, csv_size: u64) -> Result<Vec<Sample>, NotUsed> {
+pub(super) fn read_current(csv: &Path, csv_size: u64) -> Result<HeldSamples, NotUsed> {
     let twin_path = csv.with_file_name(TWIN_FILE);
     let unreadable = |e: std::io::Error| NotUsed::Unreadable(e.to_string());
     let mut twin = match File::open(&twin_path) {
@@ -230,10 +231,14 @@ pub(super) fn read_current(csv: &Path, csv_size: u64) -> Result<Vec<Sample>, Not
             total += n as u64;
         }
     };
-    // Decoded and checked against the row rules on this thread while the CSV is hashed on
-    // the other (the check after the join had been serial).
-    let mut decode = move || -> std::io::Result<(Vec<Sample>, bool)> {
+    // Mapped (or else decoded) and checked against the row rules on this thread while the CSV
+    // is hashed on the other (the check after the join had been serial).
+    let mut decode = move || -> std::io::Result<(HeldSamples, bool)> {
         let rows = header.rows as usize;
+        if let Some(mapped) = MappedRows::map(&twin, HEADER_BYTES, rows) {
+            let rules_hold = RowRules::all_pass(mapped.as_slice());
+            return Ok((HeldSamples::Mapped(mapped), rules_hold));
+        }
         let mut samples = vec_on_huge_pages(rows);
         let mut buf = vec![0u8; BLOCK_ROWS * ROW_BYTES];
         while samples.len() < rows {
@@ -242,7 +247,7 @@ pub(super) fn read_current(csv: &Path, csv_size: u64) -> Result<Vec<Sample>, Not
             samples.extend(buf[..take].chunks_exact(ROW_BYTES).map(decode_row));
         }
         let rules_hold = RowRules::all_pass(&samples);
-        Ok((samples, rules_hold))
+        Ok((HeldSamples::Decoded(samples), rules_hold))
     };
     let (hashed, samples) = if two_threads() {
         std::thread::scope(|scope| {
@@ -305,7 +310,7 @@ mod tests {
 
     fn loaded(dir: &Path) -> Vec<Sample> {
         match SessionSamples::load(Session::open(dir).unwrap()).unwrap() {
-            SessionSamples::InMemory(v) => v,
+            SessionSamples::InMemory(v) => v.to_vec(),
             SessionSamples::OnDisk(p) => panic!("{} not read into memory", p.display()),
         }
     }
@@ -328,9 +333,23 @@ mod tests {
         assert!(dir.path().join(TWIN_FILE).exists());
         assert!(!dir.path().join(PARTIAL_FILE).exists());
         let twin = read_current(&dir.path().join(SAMPLES_FILE), csv_size(dir.path())).unwrap();
+        // On Linux the twin is used where it lies, not copied.
+        if cfg!(all(target_os = "linux", target_endian = "little")) {
+            assert!(matches!(twin, HeldSamples::Mapped(_)), "{twin:?}");
+        }
         let csv = csv_rows(dir.path());
         assert_eq!(csv.len(), 5000);
         assert!(bits(&twin) == bits(&csv), "twin rows differ from the CSV's");
+        // Decoded, the same rows.
+        let bytes = std::fs::read(dir.path().join(TWIN_FILE)).unwrap();
+        let decoded: Vec<Sample> = bytes[HEADER_BYTES..]
+            .chunks_exact(ROW_BYTES)
+            .map(decode_row)
+            .collect();
+        assert!(
+            bits(&decoded) == bits(&csv),
+            "decoded twin rows differ from the CSV's"
+        );
         assert!(bits(&loaded(dir.path())) == bits(&csv));
     }
 
