@@ -44,7 +44,8 @@
 //!   increment.
 //!
 //! A sample left with no increment on either side (the first or last one next to a left-out
-//! increment, or one between two) is dropped. Memory: one block and the outliers.
+//! increment, or one between two) is dropped. Memory: one block and the outliers. A block's
+//! rows are held and judged column by column (`outliers/block.rs`).
 
 use super::noise::{prior_diff_var, GivenArw};
 use super::preprocess::{Setup, PULSES_UNKNOWN};
@@ -52,6 +53,7 @@ use super::{SampleSource, SessionInput, SolveError};
 use crate::cores::{joined, two_threads};
 use crate::input::InputError;
 use crate::session::{Sample, SessionMeta, SAMPLES_FILE};
+use block::{Held, Limits, Scale, COUNT_BAD, GAP, TIME_BAD};
 use serde::Serialize;
 use std::fmt;
 use std::path::PathBuf;
@@ -444,33 +446,6 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for RepairedIter<'
     }
 }
 
-/// One row as the scanner keeps it until its block is judged.
-#[derive(Debug, Clone, Copy)]
-struct Row {
-    /// Index of the sample that ends the increment.
-    index: u64,
-    t_s: f64,
-    dt_s: f64,
-    counts: i64,
-    /// Residual, pulses.
-    r: f64,
-}
-
-/// A block's level and scales.
-#[derive(Debug, Clone, Copy)]
-struct Scale {
-    /// Mean residual of the rows within the noise, pulses per period.
-    level: f64,
-    /// σ of the residual, pulses.
-    sigma: f64,
-    /// σ of the time steps' distance from the grid, s.
-    sigma_t: f64,
-    /// Grid tolerance, s.
-    tau: f64,
-    /// The grid test applies.
-    grid: bool,
-}
-
 /// A row beyond the noise or off the grid, before classification.
 #[derive(Debug, Clone, Copy)]
 struct Flag {
@@ -494,16 +469,10 @@ struct Scanner {
     /// 1/Q (pulses per rad) and 1/T (per s): the per-row arithmetic multiplies by them (a
     /// division per row was a third of the scan).
     pulses_per_rad: f64,
-    per_period: f64,
     sin_theta: f64,
     vertical_rad_s: f64,
-    /// Expected Earth-rate amplitude A/Q, pulses per second.
-    earth_pulses_per_s: f64,
-    period_s: f64,
-    sigma_prior: f64,
-    tau_min_s: f64,
-    rows: Vec<Row>,
-    scratch: Vec<f64>,
+    limits: Limits,
+    held: Held,
     prev_scale: Option<Scale>,
     flags: Vec<Flag>,
     /// Flags beyond those kept (not repairable then).
@@ -524,15 +493,16 @@ impl Scanner {
         let var = 2.0 * prior_diff_var(meta, &setup) + arw_var * period_s;
         Scanner {
             pulses_per_rad: 1.0 / setup.q_rad,
-            per_period: 1.0 / period_s,
             sin_theta: setup.sin_theta,
             vertical_rad_s: setup.vertical_rate_rad_s,
-            earth_pulses_per_s: setup.expected_amplitude_rad_s / setup.q_rad,
-            period_s,
-            sigma_prior: var.sqrt() / setup.q_rad,
-            tau_min_s: 1e-6 + 1e-4 * period_s,
-            rows: Vec::with_capacity(BLOCK_ROWS),
-            scratch: Vec::with_capacity(BLOCK_ROWS),
+            limits: Limits {
+                period_s,
+                per_period: 1.0 / period_s,
+                sigma_prior: var.sqrt() / setup.q_rad,
+                tau_min_s: 1e-6 + 1e-4 * period_s,
+                earth_pulses_per_s: setup.expected_amplitude_rad_s / setup.q_rad,
+            },
+            held: Held::new(),
             prev_scale: None,
             flags: Vec::new(),
             flags_dropped: 0,
@@ -548,7 +518,7 @@ impl Scanner {
     /// This scan of the rows after `earlier`'s, which ended at a block boundary: the state one
     /// scanner over all the rows would have (the same lists, caps and counts).
     fn after(mut self, earlier: Scanner) -> Scanner {
-        debug_assert!(earlier.rows.is_empty());
+        debug_assert_eq!(earlier.held.len(), 0);
         let mut flags = earlier.flags;
         let mut flags_dropped = earlier.flags_dropped + self.flags_dropped;
         for f in self.flags {
@@ -582,77 +552,22 @@ impl Scanner {
         let dt_s = s.t_s - p.t_s;
         let motion_rad =
             (s.angle_deg - p.angle_deg).to_radians() * self.sin_theta + self.vertical_rad_s * dt_s;
-        self.rows.push(Row {
-            index,
-            t_s: s.t_s,
-            dt_s,
-            counts: s.counts,
-            r: s.counts as f64 - motion_rad * self.pulses_per_rad,
-        });
-        if self.rows.len() == BLOCK_ROWS {
+        let r = s.counts as f64 - motion_rad * self.pulses_per_rad;
+        self.held.push(index, s.t_s, dt_s, s.counts, r);
+        if self.held.len() == BLOCK_ROWS {
             self.judge_block();
-        }
-    }
-
-    /// The median of `scratch` (the upper one for an even count); reorders it.
-    fn median(scratch: &mut [f64]) -> f64 {
-        let k = scratch.len() / 2;
-        *scratch.select_nth_unstable_by(k, f64::total_cmp).1
-    }
-
-    /// The level and scales of the rows held.
-    fn scale(&mut self) -> Scale {
-        let (t, per_period) = (self.period_s, self.per_period);
-        self.scratch.clear();
-        self.scratch.extend(self.rows.iter().map(|r| r.r));
-        let median = Self::median(&mut self.scratch);
-        self.scratch.clear();
-        self.scratch
-            .extend(self.rows.iter().map(|r| (r.r - median).abs()));
-        let sigma = (MAD_TO_SIGMA * Self::median(&mut self.scratch)).max(self.sigma_prior);
-        // The level is the mean of the rows within the noise: the median of whole pulses sits
-        // on one of two lattice values, up to half a pulse from the mean, which a gap of m
-        // periods would multiply by m.
-        let (mut sum, mut n) = (0.0, 0u32);
-        for r in &self.rows {
-            if (r.r - median).abs() <= OUTLIER_THRESHOLD_SIGMA * sigma {
-                sum += r.r;
-                n += 1;
-            }
-        }
-        let level = if n > 0 { sum / n as f64 } else { median };
-        self.scratch.clear();
-        self.scratch.extend(
-            self.rows
-                .iter()
-                .map(|r| (r.dt_s - round_half_away(r.dt_s * per_period) * t).abs()),
-        );
-        // A sample clock's steps are all within the floor: then σ_t cannot raise τ, and its
-        // median is not needed (a third of the scan's time).
-        let largest = self.scratch.iter().fold(0.0f64, |a, &d| a.max(d));
-        let sigma_t = if MAD_TO_SIGMA * OUTLIER_THRESHOLD_SIGMA * largest <= self.tau_min_s {
-            0.0
-        } else {
-            MAD_TO_SIGMA * Self::median(&mut self.scratch)
-        };
-        let tau = (OUTLIER_THRESHOLD_SIGMA * sigma_t).max(self.tau_min_s);
-        Scale {
-            level,
-            sigma,
-            sigma_t,
-            tau,
-            grid: sigma_t < JITTER_LIMIT_PERIODS * t,
         }
     }
 
     /// Judge the rows held against their block's scale, then let them go.
     fn judge_block(&mut self) {
-        if self.rows.is_empty() {
+        if self.held.len() == 0 {
             return;
         }
+        let limits = self.limits;
         let scale = match self.prev_scale {
-            Some(prev) if self.rows.len() < MIN_BLOCK_ROWS => prev,
-            _ => self.scale(),
+            Some(prev) if self.held.len() < MIN_BLOCK_ROWS => prev,
+            _ => self.held.scale(&limits),
         };
         self.prev_scale = Some(scale);
         self.sigmas.push(scale.sigma);
@@ -660,65 +575,61 @@ impl Scanner {
             self.jittery_blocks += 1;
             self.max_jitter_s = self.max_jitter_s.max(scale.sigma_t);
         }
-        let (t, level_per_s) = (self.period_s, scale.level * self.per_period);
-        // The largest |dev| of the rows within the noise; over σ after the loop (division is
-        // monotonic: the same as the largest of the ratios).
-        let mut largest_dev = 0.0f64;
-        for row in &self.rows {
-            let m = round_half_away(row.dt_s * self.per_period);
-            let d = row.dt_s - m * t;
-            let dev = row.r - level_per_s * row.dt_s;
-            let tol = OUTLIER_THRESHOLD_SIGMA * scale.sigma
-                + 2.0 * self.earth_pulses_per_s * (row.dt_s - t).abs();
-            // A NaN (an absurd count from a non-file source) is beyond too.
-            let count_bad = dev.abs() > tol || dev.is_nan();
-            let time_bad = scale.grid && (m < 1.0 || d.abs() > scale.tau);
-            if count_bad || time_bad {
+        // The largest |dev| of the rows within the noise; over σ here (division is monotonic:
+        // the same as the largest of the ratios).
+        let (marked, largest_dev) = self.held.mark(&scale, &limits);
+        for (i, mark) in marked {
+            let held = &self.held;
+            let v = held.verdict(i, &scale, &limits);
+            let (index, t_s, dt_s, counts) = (
+                held.first + i as u64,
+                held.t_s[i],
+                held.dt_s[i],
+                held.counts[i],
+            );
+            if mark & (COUNT_BAD | TIME_BAD) != 0 {
                 if self.flags.len() < FLAGS_KEPT {
                     self.flags.push(Flag {
-                        index: row.index,
-                        t_s: row.t_s,
-                        dt_s: row.dt_s,
-                        counts: row.counts,
-                        dev,
-                        tol,
+                        index,
+                        t_s,
+                        dt_s,
+                        counts,
+                        dev: v.dev,
+                        tol: v.tol,
                         sigma: scale.sigma,
                         tau: scale.tau,
                         grid: scale.grid,
-                        count_bad,
-                        time_bad,
+                        count_bad: v.count_bad,
+                        time_bad: v.time_bad,
                     });
                 } else {
                     self.flags_dropped += 1;
                 }
                 continue;
             }
-            largest_dev = largest_dev.max(dev.abs());
-            if scale.grid && m >= 2.0 {
-                self.gaps_total += 1;
-                if self.gaps.len() < MAX_LISTED {
-                    self.gaps.push(Finding {
-                        line: line_of(row.index),
-                        t_s: row.t_s,
-                        kind: FindingKind::Gap,
-                        detail: format!(
-                            "{} s since the previous row = {m} periods ({} sample(s) missing); the pulses cover it ({} where the table motion and the mean level give {:.1})",
-                            row.dt_s,
-                            m - 1.0,
-                            row.counts,
-                            row.counts as f64 - dev
-                        ),
-                    });
-                }
+            debug_assert_eq!(mark, GAP);
+            self.gaps_total += 1;
+            if self.gaps.len() < MAX_LISTED {
+                let m = v.m;
+                self.gaps.push(Finding {
+                    line: line_of(index),
+                    t_s,
+                    kind: FindingKind::Gap,
+                    detail: format!(
+                        "{dt_s} s since the previous row = {m} periods ({} sample(s) missing); the pulses cover it ({counts} where the table motion and the mean level give {:.1})",
+                        m - 1.0,
+                        counts as f64 - v.dev
+                    ),
+                });
             }
         }
         self.largest_residual_sigma = self.largest_residual_sigma.max(largest_dev / scale.sigma);
-        self.rows.clear();
+        self.held.clear();
     }
 
     fn finish(mut self, name: &str, samples: u64) -> OutlierScan {
         self.judge_block();
-        let t = self.period_s;
+        let t = self.limits.period_s;
         let mut findings = Vec::new();
         let mut findings_total = self.flags_dropped;
         let mut repairs: Vec<(u64, Repair)> = Vec::new();
@@ -741,9 +652,9 @@ impl Scanner {
         let repairs = drop_isolated(repairs, samples);
         let blocks = self.sigmas.len();
         let sigma_pulses = if self.sigmas.is_empty() {
-            self.sigma_prior
+            self.limits.sigma_prior
         } else {
-            Self::median(&mut self.sigmas)
+            Held::median(&mut self.sigmas)
         };
         OutlierScan {
             session: name.to_owned(),
@@ -760,21 +671,6 @@ impl Scanner {
             max_jitter_s: self.max_jitter_s,
             repairs,
         }
-    }
-}
-
-/// `x.round()` (halves away from zero), without the library call `round` is on a baseline
-/// x86-64 (no SSE4.1): the scan rounds every time step twice. Exact: below 2⁵² the fraction
-/// `x − trunc(x)` is exact; beyond, every double is whole.
-#[inline(always)]
-fn round_half_away(x: f64) -> f64 {
-    if x.abs() < 4_503_599_627_370_496.0 {
-        let whole = x as i64;
-        let frac = x - whole as f64;
-        // `copysign`: a result of zero keeps the sign of `x`, as `round` gives it.
-        ((whole + (frac >= 0.5) as i64 - (frac <= -0.5) as i64) as f64).copysign(x)
-    } else {
-        x.round()
     }
 }
 
@@ -880,6 +776,7 @@ fn drop_isolated(repairs: Vec<(u64, Repair)>, samples: u64) -> Vec<(u64, Repair)
     out
 }
 
+mod block;
 mod checked;
 #[cfg(test)]
 mod tests;

@@ -556,8 +556,8 @@ fn a_split_scan_is_the_one_pass_scan() {
 }
 
 proptest::proptest! {
-    /// The scan's rounding is `f64::round`, bit for bit: halves, near-halves, negatives,
-    /// large and non-finite values.
+    /// The scan's roundings (by integer conversion, and by `trunc` for the AVX2 loops) are
+    /// `f64::round`, bit for bit: halves, near-halves, negatives, large and non-finite values.
     #[test]
     fn round_half_away_is_round(
         whole in -1e6f64..1e6,
@@ -565,7 +565,15 @@ proptest::proptest! {
         any in proptest::num::f64::ANY,
     ) {
         for x in [whole.trunc() + frac, whole, any, -0.0, 4.5e15, -4.5e15 - 0.5, 1e300] {
-            proptest::prop_assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{}", x);
+            proptest::prop_assert_eq!(super::block::round_half_away(x).to_bits(), x.round().to_bits(), "{}", x);
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                use std::arch::x86_64::*;
+                let mut got = [0.0f64; 4];
+                // SAFETY: the CPU has AVX2 and FMA.
+                unsafe { _mm256_storeu_pd(got.as_mut_ptr(), super::block::round_half_away4(_mm256_set1_pd(x))) };
+                proptest::prop_assert_eq!(got[0].to_bits(), x.round().to_bits(), "{} (4 lanes)", x);
+            }
         }
     }
 }
