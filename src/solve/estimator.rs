@@ -121,9 +121,9 @@ fn prepare<S: SampleSource>(
                     meta: input.meta.clone(),
                     source,
                 };
-                accumulate(&decimated, &work, &layout, cal, prior, false)?.0
+                accumulate(&decimated, &work, &layout, cal, prior, false, None)?.0
             }
-            None => accumulate(input, &work, &layout, cal, prior, false)?.0,
+            None => accumulate(input, &work, &layout, cal, prior, false, None)?.0,
         };
         let (x, _) = solve_normal(&eq.n, &eq.b).ok_or_else(|| SolveError::SingularSession {
             session: input.name.clone(),
@@ -259,16 +259,26 @@ impl JointLayout {
     }
 }
 
-/// Accumulate every session with its own noise and solve jointly; `unweighted(si)` also sums
-/// session `si`'s unweighted equations (for its residual RMS), a second Gram matrix as costly
-/// as the first.
+/// What a joint fit sums for a session's residual RMS.
+enum RmsSums<'a> {
+    /// Nothing (a fit whose RMS is not reported).
+    None,
+    /// The unweighted equations: the RMS against the fit's own parameters, for a second Gram
+    /// matrix as costly as the first.
+    Equations,
+    /// The residual sum of squares against these parameters (a dot product a row).
+    Against(&'a [f64]),
+}
+
+/// Accumulate every session with its own noise and solve jointly; `rms(si)` says what is
+/// summed for session `si`'s residual RMS.
 #[allow(clippy::type_complexity)]
-fn joint_fit<S: SampleSource>(
+fn joint_fit<'a, S: SampleSource>(
     inputs: &[SessionInput<S>],
     works: &[Work],
     joint: &JointLayout,
     compensation: Option<&EncoderError>,
-    unweighted: impl Fn(usize) -> bool,
+    rms: impl Fn(usize) -> RmsSums<'a>,
 ) -> Result<(DVector<f64>, DMatrix<f64>, Vec<(NormalEquations, Span)>), SolveError> {
     let p = joint.params();
     let cols = joint.layout.columns();
@@ -276,13 +286,19 @@ fn joint_fit<S: SampleSource>(
     let mut big_b = DVector::zeros(p);
     let mut per_session = Vec::with_capacity(works.len());
     for (si, (input, work)) in inputs.iter().zip(works).enumerate() {
+        let (unweighted, rss_against) = match rms(si) {
+            RmsSums::None => (false, None),
+            RmsSums::Equations => (true, None),
+            RmsSums::Against(x) => (false, Some(x)),
+        };
         let (eq, span) = accumulate(
             input,
             work,
             &joint.layout,
             compensation,
             work.noise,
-            unweighted(si),
+            unweighted,
+            rss_against,
         )?;
         for i in 0..cols {
             big_b[joint.global(si, i)] += eq.b[i];
@@ -423,11 +439,12 @@ fn solve_gls<S: SampleSource>(
     // weighted by the prior (quantization only), as a session's own first fit is.
     let mut extra = EncoderError::default();
     let mut seeded = false;
-    // Each session's residual sum of squares and rows, where the noise estimate's residual
-    // pass gave them: every row and the final fit's columns, against the noise fit's
-    // parameters (its compensation lacks the harmonics it estimates). The final pass then
-    // need not sum a second, unweighted Gram matrix for it (`noise_fit_rms_is_the_final_fits`).
-    let mut noise_fit_rss: Vec<Option<(f64, u64)>> = vec![None; works.len()];
+    // Each session's noise fit parameters in the final fit's columns, where its noise is
+    // estimated from a fit with the same columns: the final pass sums the residuals' squares
+    // against them for the session's RMS, a dot product a row, and need not sum a second,
+    // unweighted Gram matrix (`noise_fit_rms_is_the_final_fits`). The harmonics are zero: the
+    // final rows are compensated by the noise fit's.
+    let mut noise_fit_x: Vec<Option<Vec<f64>>> = vec![None; works.len()];
     if estimate_jointly {
         let noise_layout = Layout {
             harmonics: harmonics.max(JOINT_HARMONICS),
@@ -438,19 +455,26 @@ fn solve_gls<S: SampleSource>(
         // harmonics out of the residuals.
         let cal = opts.calibration.as_ref();
         let (x, _, _) = match decimated_inputs(inputs, &works) {
-            Some(decimated) => joint_fit(&decimated, &works, &nj, cal, |_| false)?,
-            None => joint_fit(inputs, &works, &nj, cal, |_| false)?,
+            Some(decimated) => joint_fit(&decimated, &works, &nj, cal, |_| RmsSums::None)?,
+            None => joint_fit(inputs, &works, &nj, cal, |_| RmsSums::None)?,
         };
         for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
             if work.noise_source != NoiseSource::Estimated {
                 continue;
             }
             let xs = nj.local(&x, si);
-            // Every row: their squares give the session's residual RMS.
-            let series = residuals(input, work, &noise_layout, cal, &xs, 1)?;
             if noise_layout.harmonics == harmonics {
-                noise_fit_rss[si] = Some(series.rss());
+                let mut x0: Vec<f64> = xs.iter().copied().collect();
+                for k in 1..=harmonics {
+                    let c = layout.harmonic_col(k);
+                    (x0[c], x0[c + 1]) = (0.0, 0.0);
+                }
+                noise_fit_x[si] = Some(x0);
             }
+            // At the stride the series is held at, from the session decimated to it (as for a
+            // session alone).
+            let rows = work.span.n.saturating_sub(1);
+            let series = residuals(input, work, &noise_layout, cal, &xs, held_stride(rows))?;
             match noise_spectrum::estimate(
                 &series,
                 prior_white_term(&input.meta, &work.setup),
@@ -476,7 +500,9 @@ fn solve_gls<S: SampleSource>(
             None => extra.clone(),
         };
         let (x, cov, per_session) = joint_fit(inputs, &works, &joint, Some(&compensation), |si| {
-            noise_fit_rss[si].is_none()
+            noise_fit_x[si]
+                .as_deref()
+                .map_or(RmsSums::Equations, RmsSums::Against)
         })?;
         // Fold the harmonic estimate into the compensation for the next iteration.
         extra = add_encoder_errors(&extra, &harmonic_step(&x, &layout, harmonics));
@@ -542,7 +568,8 @@ fn solve_gls<S: SampleSource>(
     for (si, ((input, work), (eq, span))) in inputs.iter().zip(&works).zip(&per_session).enumerate()
     {
         let xs = joint.local(&x, si);
-        let (rss, rss_rows) = noise_fit_rss[si].unwrap_or((eq.unweighted_rss(&xs), eq.rows));
+        let rss = eq.rss_against.unwrap_or_else(|| eq.unweighted_rss(&xs));
+        let rss_rows = eq.rows;
         let bias = layout.bias_col().map(|c| xs[c].to_degrees() * S_PER_H);
         let drift = layout
             .drift_col()

@@ -79,8 +79,6 @@ pub(super) struct ResidualSeries {
     fill: usize,
     rows: u64,
     dt_sum_s: f64,
-    /// Σ r² over every row (rad²), before any pair is summed.
-    sum_sq_rad2: f64,
 }
 
 impl ResidualSeries {
@@ -96,13 +94,11 @@ impl ResidualSeries {
     /// built without a row-by-row push.
     pub(super) fn from_rows(r: Vec<f64>, dt_sum_s: f64) -> Self {
         let rows = r.len() as u64;
-        let sum_sq_rad2 = r.iter().map(|v| v * v).sum();
         let mut series = ResidualSeries {
             r,
             stride: 1,
             rows,
             dt_sum_s,
-            sum_sq_rad2,
             ..Default::default()
         };
         while series.r.len() >= MAX_RESIDUALS {
@@ -116,7 +112,6 @@ impl ResidualSeries {
     pub(super) fn push(&mut self, r: f64, dt: f64) {
         self.rows += 1;
         self.dt_sum_s += dt;
-        self.sum_sq_rad2 += r * r;
         self.pending += r;
         self.fill += 1;
         if self.fill == self.stride {
@@ -127,11 +122,6 @@ impl ResidualSeries {
                 self.halve();
             }
         }
-    }
-
-    /// The unweighted residual sum of squares over every row (rad²) and the rows.
-    pub(super) fn rss(&self) -> (f64, u64) {
-        (self.sum_sq_rad2, self.rows)
     }
 
     fn halve(&mut self) {
@@ -538,9 +528,6 @@ mod tests {
                 "n {n}"
             );
             assert_eq!(built.dt_sum_s, pushed.dt_sum_s, "n {n}");
-            let squares: f64 = (0..n).map(|i| value(i) * value(i)).sum();
-            assert_eq!(built.rss(), (squares, n as u64), "n {n}");
-            assert_eq!(pushed.rss(), (squares, n as u64), "n {n}");
         }
     }
 

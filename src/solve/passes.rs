@@ -63,10 +63,12 @@ macro_rules! with_row_len {
 
 /// What one pass over a session computes.
 pub(super) enum PassKind<'a> {
-    /// Whitened normal equations (and unweighted ones when `unweighted`).
+    /// Whitened normal equations (and unweighted ones when `unweighted`, or only the
+    /// unweighted residual sum of squares against `rss_against`).
     Accumulate {
         noise: IncrementNoise,
         unweighted: bool,
+        rss_against: Option<&'a [f64]>,
     },
     /// Residual statistics against parameters `x`, of the session decimated by `every`
     /// (1: every row; [`Decimated::every`]).
@@ -117,7 +119,11 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
 ) -> Result<(PassOutput, Span), SolveError> {
     let mut pass = RowPass::<M, P>::new(work, layout, compensation);
     let out = match kind {
-        PassKind::Accumulate { noise, unweighted } => {
+        PassKind::Accumulate {
+            noise,
+            unweighted,
+            rss_against,
+        } => {
             if let Some(samples) = input.source.as_slice() {
                 let setup = ChunkSetup {
                     work,
@@ -125,6 +131,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                     compensation,
                     noise,
                     unweighted,
+                    rss_against,
                 };
                 if let Some(r) = accumulate_split::<M, P>(samples, &setup) {
                     let split = r?;
@@ -138,6 +145,9 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                 }
             }
             let mut acc = GlsAccumulator::<M, P>::new(noise, unweighted);
+            if let Some(x) = rss_against {
+                acc = acc.with_rss_against(x);
+            }
             accumulate_rows(&mut pass, input.source.pass()?, &mut acc)?;
             PassOutput::Equations(acc.equations())
         }
@@ -737,8 +747,13 @@ pub(super) fn accumulate<S: SampleSource>(
     compensation: Option<&EncoderError>,
     noise: IncrementNoise,
     unweighted: bool,
+    rss_against: Option<&[f64]>,
 ) -> Result<(NormalEquations, Span), SolveError> {
-    let kind = PassKind::Accumulate { noise, unweighted };
+    let kind = PassKind::Accumulate {
+        noise,
+        unweighted,
+        rss_against,
+    };
     match run_pass(input, work, layout, compensation, kind)? {
         (PassOutput::Equations(e), span) => Ok((e, span)),
         _ => Err(SolveError::Internal("wrong pass")),

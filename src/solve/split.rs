@@ -43,6 +43,8 @@ pub(super) struct ChunkSetup<'a> {
     pub(super) noise: IncrementNoise,
     /// Also sum the unweighted equations (for the residual RMS).
     pub(super) unweighted: bool,
+    /// Or only the residual sum of squares against these parameters (not in the lanes).
+    pub(super) rss_against: Option<&'a [f64]>,
 }
 
 impl<const M: usize, const P: usize> Chunk<M, P> {
@@ -54,6 +56,10 @@ impl<const M: usize, const P: usize> Chunk<M, P> {
             GlsAccumulator::new(noise, unweighted)
         } else {
             GlsAccumulator::new_chunk_after(noise, unweighted)
+        };
+        let acc = match setup.rss_against {
+            Some(x) => acc.with_rss_against(x),
+            None => acc,
         };
         Chunk {
             pass,
@@ -206,7 +212,8 @@ pub(super) fn accumulate_split<const M: usize, const P: usize>(
         .fold(f64::INFINITY, f64::min);
     let walk = noise.arw_var_rad2_per_s * shortest_middle_s;
     let lanes_fit = walk >= whitening::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
-    let (per_thread, bounds) = if lanes_fit && lanes::usable::<M>(&probe) {
+    let in_lanes = lanes_fit && setup.rss_against.is_none() && lanes::usable::<M>(&probe);
+    let (per_thread, bounds) = if in_lanes {
         (4, lane_bounds)
     } else {
         (1, bounds_for(threads))

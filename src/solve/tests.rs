@@ -428,6 +428,7 @@ fn compare_split(
             compensation,
             noise,
             unweighted: true,
+            rss_against: None,
         };
         let split = accumulate_split::<M, P>(samples, &setup)
             .expect("long enough to split")
@@ -521,6 +522,7 @@ fn residual_rss_is_the_sum_over_every_row() {
             compensation: None,
             noise,
             unweighted: true,
+            rss_against: None,
         };
         let split = accumulate_split::<4, 4>(&samples, &setup).unwrap().unwrap();
         let eq = split.equations;
@@ -612,11 +614,11 @@ fn a_characterized_arw_is_used_and_its_uncertainty_widens_the_sigma() {
     assert!((s - 0.00003).abs() < 1e-12, "{s}");
 }
 
-/// A joint solve that estimates the noise reports each session's residual RMS from its noise
-/// fit's residuals (the final pass then sums no unweighted Gram matrix): the RMS of the same
-/// rows and columns, against the noise fit's parameters (fitted on every 16th sample of these
-/// 300-s sessions), that the final fit's own unweighted sums give. The reference solves the
-/// same sessions with those noise levels stated, so its final pass sums them.
+/// A joint solve that estimates the noise reports each session's residual RMS from the final
+/// pass's residuals against the noise fit's parameters (a dot product a row; that pass then
+/// sums no unweighted Gram matrix): the RMS that the final fit's own unweighted sums give. The
+/// reference solves the same sessions with those noise levels stated, so its final pass sums
+/// them. Streamed (no slice: the row-by-row kernels, not the split pass), the same RMS.
 #[test]
 fn noise_fit_rms_is_the_final_fits() {
     let mut sessions = Vec::new();
@@ -665,6 +667,23 @@ fn noise_fit_rms_is_the_final_fits() {
         })
         .collect();
     let stated = solve(&inputs(Some(&arw)), &SolveOptions::default()).unwrap();
+    let streamed: Vec<SessionInput<Streamed>> = inputs(None)
+        .into_iter()
+        .map(|i| SessionInput {
+            name: i.name,
+            meta: i.meta,
+            source: Streamed(i.source),
+        })
+        .collect();
+    let streamed = solve(&streamed, &SolveOptions::default()).unwrap();
+    for (e, s) in estimated.sessions.iter().zip(&streamed.sessions) {
+        let (a, b) = (e.residual_rms_arcsec, s.residual_rms_arcsec);
+        assert!(
+            (a / b - 1.0).abs() < 1e-9,
+            "{}: RMS {a}, streamed {b}",
+            e.name
+        );
+    }
     for (e, s) in estimated.sessions.iter().zip(&stated.sessions) {
         assert_eq!(s.noise.source, NoiseSource::Stated);
         let (a, b) = (e.residual_rms_arcsec, s.residual_rms_arcsec);

@@ -279,6 +279,7 @@ macro_rules! push_block_simd {
             n += 1;
         }
         if weights.in_range() {
+            $self.rss += $self.rss_of(&$rows[..$k]);
             for j in 0..M {
                 store(&wtw[j], &mut $self.wtw[j]);
             }
@@ -306,6 +307,11 @@ pub(crate) struct GlsAccumulator<const M: usize, const P: usize> {
     pub(super) weights: Weights,
     /// Also sum the unweighted `[H y]ᵀ [H y]` (for the residual RMS).
     pub(super) unweighted: bool,
+    /// Or only the residual sum of squares against given parameters x: the row weights
+    /// `[−x, 1, 0 …]` of its residual ([`with_rss_against`](Self::with_rss_against)), and the
+    /// sum (rad²).
+    pub(super) rss_weights: Option<[f64; P]>,
+    pub(super) rss: f64,
     pub(super) u_prev: [f64; P],
     /// [H y]ᵀ (Σ/s)⁻¹ [H y] (the upper triangle is read; the lanes keep only that).
     pub(super) wtw: [[f64; P]; M],
@@ -338,6 +344,9 @@ pub(crate) struct NormalEquations {
     pub(crate) ub: DVector<f64>,
     pub(crate) uyy: f64,
     pub(crate) unweighted_rows: u64,
+    /// The unweighted residual sum of squares over all rows against the parameters the
+    /// accumulator was given ([`GlsAccumulator::with_rss_against`]), rad².
+    pub(crate) rss_against: Option<f64>,
     /// Rows pushed.
     pub(crate) rows: u64,
 }
@@ -377,6 +386,8 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
                 gain: 0.0,
             },
             unweighted,
+            rss_weights: None,
+            rss: 0.0,
             u_prev: [0.0; P],
             wtw: [[0.0; P]; M],
             utu: [[0.0; P]; M],
@@ -400,6 +411,33 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         }
     }
 
+    /// Also sum the unweighted residual sum of squares against parameters `x` (the first
+    /// `M − 1` values): `Σ (y − h·x)²`, a dot product a row where the unweighted equations
+    /// would be a second Gram matrix.
+    pub(crate) fn with_rss_against(mut self, x: &[f64]) -> Self {
+        let mut w = [0.0; P];
+        for (wj, xj) in w.iter_mut().zip(&x[..M - 1]) {
+            *wj = -xj;
+        }
+        w[M - 1] = 1.0;
+        self.rss_weights = Some(w);
+        self
+    }
+
+    /// The residuals' squares of `rows` against the given parameters, summed (0 without).
+    #[inline(always)]
+    fn rss_of(&self, rows: &[[f64; P]]) -> f64 {
+        let Some(w) = &self.rss_weights else {
+            return 0.0;
+        };
+        rows.iter()
+            .map(|v| {
+                let r: f64 = v.iter().zip(w).map(|(a, b)| a * b).sum();
+                r * r
+            })
+            .sum()
+    }
+
     /// Add one row `v = [h…, y, 0…]` for an interval of `dt_s` seconds.
     #[inline(always)]
     pub(crate) fn push<const F: bool>(&mut self, v: &[f64; P], dt_s: f64) {
@@ -414,6 +452,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     #[inline(always)]
     fn push_row<const F: bool>(&mut self, v: &[f64; P], dt_s: f64, last_of_chunk: bool) {
+        self.rss += self.rss_of(std::slice::from_ref(v));
         if self.unweighted {
             for j in 0..M {
                 for i in 0..P {
@@ -605,6 +644,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
             }
             return;
         }
+        self.rss += self.rss_of(&rows[..k]);
         self.weights = weights;
         self.weights.keep_in_range(1e-100);
         self.u_prev = u_prev;
@@ -659,7 +699,15 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     /// The sums as run-time-sized matrices.
     pub(crate) fn equations(&self) -> NormalEquations {
         let unweighted_rows = if self.unweighted { self.n } else { 0 };
-        assemble(&self.wtw, self.scale, &self.utu, self.n, unweighted_rows)
+        let rss = self.rss_weights.map(|_| self.rss);
+        assemble(
+            &self.wtw,
+            self.scale,
+            &self.utu,
+            self.n,
+            unweighted_rows,
+            rss,
+        )
     }
 }
 
@@ -670,6 +718,7 @@ fn assemble<const M: usize, const P: usize>(
     utu: &[[f64; P]; M],
     rows: u64,
     unweighted_rows: u64,
+    rss_against: Option<f64>,
 ) -> NormalEquations {
     let p = M - 1;
     let sym = |t: &[[f64; P]; M], i: usize, j: usize| if i <= j { t[i][j] } else { t[j][i] };
@@ -681,6 +730,7 @@ fn assemble<const M: usize, const P: usize>(
         ub: DVector::from_fn(p, |i, _| utu[i][p]),
         uyy: utu[p][p],
         unweighted_rows,
+        rss_against,
         rows,
     }
 }
@@ -705,7 +755,11 @@ pub(crate) fn merge_chain<const M: usize, const P: usize>(
     let mut w = [[0.0; P]; M];
     let mut utu = [[0.0; P]; M];
     let (mut rows, mut unweighted_rows) = (0, 0);
+    let mut rss = chunks.first().and_then(|a| a.rss_weights).map(|_| 0.0);
     for a in chunks {
+        if let Some(sum) = &mut rss {
+            *sum += a.rss;
+        }
         for j in 0..M {
             for i in 0..P {
                 w[j][i] += a.wtw[j][i];
@@ -716,7 +770,7 @@ pub(crate) fn merge_chain<const M: usize, const P: usize>(
         unweighted_rows += if a.unweighted { a.n } else { 0 };
     }
     let Some(first) = chunks.first() else {
-        return assemble(&w, 1.0, &utu, 0, 0);
+        return assemble(&w, 1.0, &utu, 0, 0, None);
     };
     // Without quantization (c = 0) the chunks are independent and nothing is coupled.
     let c = first.weights.c;
@@ -747,7 +801,7 @@ pub(crate) fn merge_chain<const M: usize, const P: usize>(
             }
         }
     }
-    assemble(&w, first.scale, &utu, rows, unweighted_rows)
+    assemble(&w, first.scale, &utu, rows, unweighted_rows, rss)
 }
 
 /// Solve `N x = b` for a symmetric positive definite `N`, with Jacobi scaling for conditioning.
