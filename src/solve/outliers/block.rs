@@ -409,7 +409,7 @@ fn verdict(j: &Judge, r: f64, dt: f64) -> Verdict {
     }
 }
 
-/// Lanes of the loops below: independent partial results the compiler keeps in one vector.
+/// Lanes of the loops below: the partial sums and maxima one 4-lane vector holds.
 const LANES: usize = 4;
 
 /// The level's sum and count over the rows within `K·σ` of `median`, in [`LANES`] interleaved
