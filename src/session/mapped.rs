@@ -43,9 +43,10 @@ unsafe impl Send for MappedRows {}
 unsafe impl Sync for MappedRows {}
 
 impl MappedRows {
-    /// Map `file`, whose length is `rows_at + 24 × rows` (checked by the caller from its
-    /// header), its rows starting at byte `rows_at` (a multiple of 8). `None` where mapping is
-    /// not available or is refused: the caller decodes the file instead.
+    /// Map `file`, whose length is `rows_at + 24 × rows` (the caller checks it against the
+    /// header; checked again here, as the slice's soundness rests on it), its rows starting at
+    /// byte `rows_at` (a multiple of 8). `None` where mapping is not available or is refused:
+    /// the caller decodes the file instead.
     pub(super) fn map(file: &File, rows_at: usize, rows: usize) -> Option<MappedRows> {
         if !cfg!(all(target_os = "linux", target_endian = "little")) || rows_at % 8 != 0 {
             return None;

@@ -10,7 +10,7 @@ use super::rows::Layout;
 use super::solution::{azimuth_from, finish};
 use super::span::{whole_revolutions_deg, Span};
 use super::tilt::{combined_tilt, Untilt};
-use super::whitening::{solve_normal, IncrementNoise, NormalEquations};
+use super::whitening::{solve_normal, IncrementNoise, NormalEquations, RmsSums};
 use super::{
     paper, HarmonicEstimate, Method, NoiseLevels, NoiseSource, SampleSource, SessionInput,
     SessionResult, Solution, SolveError, SolveOptions, TiltCompensation, DEFAULT_HARMONICS,
@@ -121,9 +121,9 @@ fn prepare<S: SampleSource>(
                     meta: input.meta.clone(),
                     source,
                 };
-                accumulate(&decimated, &work, &layout, cal, prior, false, None)?.0
+                accumulate(&decimated, &work, &layout, cal, prior, RmsSums::None)?.0
             }
-            None => accumulate(input, &work, &layout, cal, prior, false, None)?.0,
+            None => accumulate(input, &work, &layout, cal, prior, RmsSums::None)?.0,
         };
         let (x, _) = solve_normal(&eq.n, &eq.b).ok_or_else(|| SolveError::SingularSession {
             session: input.name.clone(),
@@ -259,17 +259,6 @@ impl JointLayout {
     }
 }
 
-/// What a joint fit sums for a session's residual RMS.
-enum RmsSums<'a> {
-    /// Nothing (a fit whose RMS is not reported).
-    None,
-    /// The unweighted equations: the RMS against the fit's own parameters, for a second Gram
-    /// matrix as costly as the first.
-    Equations,
-    /// The residual sum of squares against these parameters (a dot product a row).
-    Against(&'a [f64]),
-}
-
 /// Accumulate every session with its own noise and solve jointly; `rms(si)` says what is
 /// summed for session `si`'s residual RMS.
 #[allow(clippy::type_complexity)]
@@ -286,19 +275,13 @@ fn joint_fit<'a, S: SampleSource>(
     let mut big_b = DVector::zeros(p);
     let mut per_session = Vec::with_capacity(works.len());
     for (si, (input, work)) in inputs.iter().zip(works).enumerate() {
-        let (unweighted, rss_against) = match rms(si) {
-            RmsSums::None => (false, None),
-            RmsSums::Equations => (true, None),
-            RmsSums::Against(x) => (false, Some(x)),
-        };
         let (eq, span) = accumulate(
             input,
             work,
             &joint.layout,
             compensation,
             work.noise,
-            unweighted,
-            rss_against,
+            rms(si),
         )?;
         for i in 0..cols {
             big_b[joint.global(si, i)] += eq.b[i];

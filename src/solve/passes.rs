@@ -8,7 +8,7 @@ use super::preprocess::{Setup, PULSES_UNKNOWN};
 use super::rows::{Layout, RowBuilder, RowState};
 use super::span::{beyond_window, Span};
 use super::split::{accumulate_split, residuals_split, ChunkSetup};
-use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations};
+use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums};
 use super::{NoiseSource, SampleSource, SessionInput, SolveError, MAX_HARMONICS};
 use crate::input::InputError;
 use crate::model::{EncoderError, ARCSEC_PER_RAD};
@@ -63,12 +63,10 @@ macro_rules! with_row_len {
 
 /// What one pass over a session computes.
 pub(super) enum PassKind<'a> {
-    /// Whitened normal equations (and unweighted ones when `unweighted`, or only the
-    /// unweighted residual sum of squares against `rss_against`).
+    /// Whitened normal equations, and what `rms` says for the residual RMS.
     Accumulate {
         noise: IncrementNoise,
-        unweighted: bool,
-        rss_against: Option<&'a [f64]>,
+        rms: RmsSums<'a>,
     },
     /// Residual statistics against parameters `x`, of the session decimated by `every`
     /// (1: every row; [`Decimated::every`]).
@@ -119,19 +117,14 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
 ) -> Result<(PassOutput, Span), SolveError> {
     let mut pass = RowPass::<M, P>::new(work, layout, compensation);
     let out = match kind {
-        PassKind::Accumulate {
-            noise,
-            unweighted,
-            rss_against,
-        } => {
+        PassKind::Accumulate { noise, rms } => {
             if let Some(samples) = input.source.as_slice() {
                 let setup = ChunkSetup {
                     work,
                     layout,
                     compensation,
                     noise,
-                    unweighted,
-                    rss_against,
+                    rms,
                 };
                 if let Some(r) = accumulate_split::<M, P>(samples, &setup) {
                     let split = r?;
@@ -144,10 +137,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                     return Ok((PassOutput::Equations(split.equations), split.span));
                 }
             }
-            let mut acc = GlsAccumulator::<M, P>::new(noise, unweighted);
-            if let Some(x) = rss_against {
-                acc = acc.with_rss_against(x);
-            }
+            let mut acc = rms.accumulator::<M, P>(noise, false);
             accumulate_rows(&mut pass, input.source.pass()?, &mut acc)?;
             PassOutput::Equations(acc.equations())
         }
@@ -746,14 +736,9 @@ pub(super) fn accumulate<S: SampleSource>(
     layout: &Layout,
     compensation: Option<&EncoderError>,
     noise: IncrementNoise,
-    unweighted: bool,
-    rss_against: Option<&[f64]>,
+    rms: RmsSums<'_>,
 ) -> Result<(NormalEquations, Span), SolveError> {
-    let kind = PassKind::Accumulate {
-        noise,
-        unweighted,
-        rss_against,
-    };
+    let kind = PassKind::Accumulate { noise, rms };
     match run_pass(input, work, layout, compensation, kind)? {
         (PassOutput::Equations(e), span) => Ok((e, span)),
         _ => Err(SolveError::Internal("wrong pass")),

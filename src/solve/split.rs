@@ -8,7 +8,9 @@ use super::noise_spectrum::ResidualSeries;
 use super::passes::{accumulate_rows, residual, RowPass, Step, Work};
 use super::rows::{Layout, RowBuilder};
 use super::span::{window, Span};
-use super::whitening::{self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations};
+use super::whitening::{
+    self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums,
+};
 use super::SolveError;
 use crate::cores::{joined, two_threads};
 use crate::memory::vec_on_huge_pages;
@@ -41,26 +43,16 @@ pub(super) struct ChunkSetup<'a> {
     pub(super) layout: &'a Layout,
     pub(super) compensation: Option<&'a EncoderError>,
     pub(super) noise: IncrementNoise,
-    /// Also sum the unweighted equations (for the residual RMS).
-    pub(super) unweighted: bool,
-    /// Or only the residual sum of squares against these parameters (not in the lanes).
-    pub(super) rss_against: Option<&'a [f64]>,
+    /// What is summed for the residual RMS (a sum against given parameters: not in the
+    /// lanes).
+    pub(super) rms: RmsSums<'a>,
 }
 
 impl<const M: usize, const P: usize> Chunk<M, P> {
     /// A chunk of `samples`, already cut to the pass's window.
     fn new(samples: &[Sample], setup: &ChunkSetup<'_>, start: usize, end: usize) -> Self {
-        let (noise, unweighted) = (setup.noise, setup.unweighted);
         let pass = chunk_pass::<M, P>(samples, setup.work, setup.layout, setup.compensation);
-        let acc = if start == 0 {
-            GlsAccumulator::new(noise, unweighted)
-        } else {
-            GlsAccumulator::new_chunk_after(noise, unweighted)
-        };
-        let acc = match setup.rss_against {
-            Some(x) => acc.with_rss_against(x),
-            None => acc,
-        };
+        let acc = setup.rms.accumulator(setup.noise, start > 0);
         Chunk {
             pass,
             acc,
@@ -212,7 +204,8 @@ pub(super) fn accumulate_split<const M: usize, const P: usize>(
         .fold(f64::INFINITY, f64::min);
     let walk = noise.arw_var_rad2_per_s * shortest_middle_s;
     let lanes_fit = walk >= whitening::MIDDLE_CHUNK_MIN_WALK * noise.diff_var_rad2;
-    let in_lanes = lanes_fit && setup.rss_against.is_none() && lanes::usable::<M>(&probe);
+    let rss_against = matches!(setup.rms, RmsSums::Against(_));
+    let in_lanes = lanes_fit && !rss_against && lanes::usable::<M>(&probe);
     let (per_thread, bounds) = if in_lanes {
         (4, lane_bounds)
     } else {

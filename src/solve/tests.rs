@@ -6,7 +6,9 @@ use super::preprocess::Setup;
 use super::rows::Layout;
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup, Split};
-use super::whitening::{self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations};
+use super::whitening::{
+    self, solve_normal, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums,
+};
 use super::{solve, LiveEstimate, NoiseSource, SampleSource, SessionInput, SolveOptions};
 use crate::model::{EncoderError, Harmonic};
 use crate::session::Sample;
@@ -427,8 +429,7 @@ fn compare_split(
             layout,
             compensation,
             noise,
-            unweighted: true,
-            rss_against: None,
+            rms: RmsSums::Equations,
         };
         let split = accumulate_split::<M, P>(samples, &setup)
             .expect("long enough to split")
@@ -521,8 +522,7 @@ fn residual_rss_is_the_sum_over_every_row() {
             layout: &layout,
             compensation: None,
             noise,
-            unweighted: true,
-            rss_against: None,
+            rms: RmsSums::Equations,
         };
         let split = accumulate_split::<4, 4>(&samples, &setup).unwrap().unwrap();
         let eq = split.equations;

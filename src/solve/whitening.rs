@@ -332,6 +332,40 @@ pub(crate) struct GlsAccumulator<const M: usize, const P: usize> {
     pub(super) front_back: f64,
 }
 
+/// What an accumulate pass sums, besides the whitened equations, for a residual RMS.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum RmsSums<'a> {
+    /// Nothing (a fit whose RMS is not reported).
+    None,
+    /// The unweighted equations: the RMS against any parameters, the fit's own among them,
+    /// for a second Gram matrix as costly as the first.
+    Equations,
+    /// Only the residual sum of squares against these parameters (a dot product a row;
+    /// [`GlsAccumulator::with_rss_against`]).
+    Against(&'a [f64]),
+}
+
+impl RmsSums<'_> {
+    /// An accumulator that sums these: a pass's first chunk (or whole pass), or with
+    /// `chunk_after` a later chunk of a split pass ([`GlsAccumulator::new_chunk_after`]).
+    pub(crate) fn accumulator<const M: usize, const P: usize>(
+        self,
+        noise: IncrementNoise,
+        chunk_after: bool,
+    ) -> GlsAccumulator<M, P> {
+        let unweighted = matches!(self, RmsSums::Equations);
+        let acc = if chunk_after {
+            GlsAccumulator::new_chunk_after(noise, unweighted)
+        } else {
+            GlsAccumulator::new(noise, unweighted)
+        };
+        match self {
+            RmsSums::Against(x) => acc.with_rss_against(x),
+            _ => acc,
+        }
+    }
+}
+
 /// The accumulated sums, sized at run time.
 #[derive(Debug, Clone)]
 pub(crate) struct NormalEquations {
@@ -755,11 +789,11 @@ pub(crate) fn merge_chain<const M: usize, const P: usize>(
     let mut w = [[0.0; P]; M];
     let mut utu = [[0.0; P]; M];
     let (mut rows, mut unweighted_rows) = (0, 0);
-    let mut rss = chunks.first().and_then(|a| a.rss_weights).map(|_| 0.0);
+    let rss = chunks
+        .first()
+        .and_then(|a| a.rss_weights)
+        .map(|_| chunks.iter().map(|a| a.rss).sum());
     for a in chunks {
-        if let Some(sum) = &mut rss {
-            *sum += a.rss;
-        }
         for j in 0..M {
             for i in 0..P {
                 w[j][i] += a.wtw[j][i];
