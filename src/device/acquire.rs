@@ -304,7 +304,7 @@ async fn run(
     loop {
         let s = next(rlg).await?;
         n += 1;
-        if n % poll == 0 {
+        if n.is_multiple_of(poll) {
             let st = tt.status().await?;
             if st.faults != 0 {
                 return Err(GenericError::new(
@@ -416,7 +416,7 @@ async fn run(
             }
             (SyncMode::Timestamped, _) => {
                 pairer.push_sample(s);
-                if k % poll == 0 || done {
+                if k.is_multiple_of(poll) || done {
                     let st = tt.status().await?;
                     pairer.push_poll(last_ts, st.angle_deg);
                 }

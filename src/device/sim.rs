@@ -250,7 +250,7 @@ impl FrameFaults {
     /// its successor).
     pub fn apply(&mut self, f: CanFrame, out: &mut Vec<CanFrame>) {
         self.n += 1;
-        let hit = |every: u64, n: u64| every > 0 && n % every == 0;
+        let hit = |every: u64, n: u64| every > 0 && n.is_multiple_of(every);
         if hit(self.drop_every_n, self.n) {
             return;
         }

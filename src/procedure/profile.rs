@@ -115,7 +115,7 @@ impl DirectionScheme {
         match self {
             DirectionScheme::Cw => Direction::Cw,
             DirectionScheme::Ccw => Direction::Ccw,
-            DirectionScheme::Alternate if run_index % 2 == 0 => Direction::Cw,
+            DirectionScheme::Alternate if run_index.is_multiple_of(2) => Direction::Cw,
             DirectionScheme::Alternate => Direction::Ccw,
         }
     }

@@ -89,7 +89,7 @@ impl Acquirer for SimAcquirer {
             w.push(&sample).map_err(io)?;
             progress.push(&sample);
             n += 1;
-            if n % flush_every == 0 {
+            if n.is_multiple_of(flush_every) {
                 w.flush().map_err(io)?;
                 progress.update();
                 if stop.is_requested() {

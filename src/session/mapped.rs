@@ -48,7 +48,7 @@ impl MappedRows {
     /// byte `rows_at` (a multiple of 8). `None` where mapping is not available or is refused:
     /// the caller decodes the file instead.
     pub(super) fn map(file: &File, rows_at: usize, rows: usize) -> Option<MappedRows> {
-        if !cfg!(all(target_os = "linux", target_endian = "little")) || rows_at % 8 != 0 {
+        if !cfg!(all(target_os = "linux", target_endian = "little")) || !rows_at.is_multiple_of(8) {
             return None;
         }
         let len = rows

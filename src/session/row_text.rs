@@ -152,7 +152,7 @@ fn nearest_double(w: u64, places: usize) -> Option<f64> {
         let scaled = (w as u128) << shift;
         let low = (2 * m as u128 - 1) * ten_p;
         let high = (2 * m as u128 + 1) * ten_p;
-        let even = m % 2 == 0;
+        let even = m.is_multiple_of(2);
         d = match (scaled.cmp(&low), scaled.cmp(&high)) {
             (std::cmp::Ordering::Less, _) => f64::from_bits(bits - 1),
             (_, std::cmp::Ordering::Greater) => f64::from_bits(bits + 1),

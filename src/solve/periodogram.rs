@@ -144,7 +144,7 @@ pub(super) fn fast_length(n: usize) -> usize {
     }
     let smooth = |mut m: usize| {
         for p in [2, 3, 5, 7] {
-            while m % p == 0 {
+            while m.is_multiple_of(p) {
                 m /= p;
             }
         }
@@ -255,11 +255,11 @@ mod tests {
         let smooth = |m: usize| {
             let mut r = m;
             for p in [2, 3, 5, 7] {
-                while r % p == 0 {
+                while r.is_multiple_of(p) {
                     r /= p;
                 }
             }
-            r == 1 && m % 2 == 0
+            r == 1 && m.is_multiple_of(2)
         };
         for n in (SPLIT_MIN..1_100_000).step_by(997) {
             let m = fast_length(n);

@@ -242,7 +242,7 @@ fn parse_frame(s: &str) -> Result<Option<CanFrame>, String> {
     if !compact.is_empty() && !hex(&compact) {
         return Err(format!("data `{data_text}` is not hexadecimal bytes"));
     }
-    if compact.len() % 2 != 0 {
+    if !compact.len().is_multiple_of(2) {
         return Err(format!(
             "data `{data_text}` has an odd number of hex digits"
         ));

@@ -95,7 +95,7 @@ impl RlgSource for ReplayRlg {
                     .get_or_insert((tokio::time::Instant::now(), t_us));
                 tokio::time::sleep_until(t0 + Duration::from_micros(t_us.saturating_sub(first)))
                     .await;
-            } else if self.frames.len() % 256 == 0 {
+            } else if self.frames.len().is_multiple_of(256) {
                 tokio::task::yield_now().await;
             }
             let origin = *self.origin_us.get_or_insert(t_us);

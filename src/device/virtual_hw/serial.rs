@@ -154,7 +154,7 @@ impl SerialTurntableServer {
                 lines += 1;
                 let mut out = Vec::new();
                 if self.bench.faults.garbage_every_n > 0
-                    && lines % self.bench.faults.garbage_every_n == 0
+                    && lines.is_multiple_of(self.bench.faults.garbage_every_n)
                 {
                     out.extend_from_slice(&garbage(&mut rng));
                     out.extend_from_slice(&term);

@@ -81,7 +81,7 @@ impl SlcanDongle {
                         match f {
                             Ok(f) if open => {
                                 sent += 1;
-                                if self.garbage_every_n > 0 && sent % self.garbage_every_n == 0 {
+                                if self.garbage_every_n > 0 && sent.is_multiple_of(self.garbage_every_n) {
                                     out.extend_from_slice(&garbage(&mut rng));
                                     out.push(b'\r');
                                 }

@@ -67,7 +67,7 @@ fn arcsec_between(a_deg: f64, b_deg: f64) -> f64 {
 fn varied(seed: u64, duration_s: f64) -> Scenario {
     let mut sc = bench(seed, duration_s);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    sc.turntable.direction = if seed % 2 == 0 {
+    sc.turntable.direction = if seed.is_multiple_of(2) {
         Direction::Cw
     } else {
         Direction::Ccw
@@ -77,23 +77,23 @@ fn varied(seed: u64, duration_s: f64) -> Scenario {
         13 => 9.967, // 38.50
         _ => rng.random_range(5.0..20.0),
     };
-    if seed % 3 == 0 {
+    if seed.is_multiple_of(3) {
         sc.encoder.noise_arcsec = 0.3;
     }
-    if seed % 4 == 0 {
+    if seed.is_multiple_of(4) {
         sc.encoder.error = EncoderError::paper_eq12();
     }
     sc.rlg.bias_deg_per_h = rng.random_range(-1.0..1.0);
-    if seed % 6 == 0 {
+    if seed.is_multiple_of(6) {
         sc.rlg.bias_instability_deg_per_h = 0.01;
     }
-    if seed % 5 == 0 {
+    if seed.is_multiple_of(5) {
         sc.turntable.rate_ripple_dps = 0.05;
     }
     if seed % 10 == 9 {
         sc.sampling.period_s = 0.01;
     }
-    sc.rlg.declare_arw_in_session = seed % 7 != 0;
+    sc.rlg.declare_arw_in_session = !seed.is_multiple_of(7);
     sc
 }
 
