@@ -24,7 +24,7 @@ pub(super) unsafe fn add_upper<const M: usize, const P: usize>(
     sums: &mut [[f64; P]; M],
     z: &[[f64; P]],
 ) {
-    const { assert!(P % 4 == 0 && P >= M) };
+    const { assert!(P.is_multiple_of(4) && P >= M) };
     let lanes = P / 4;
     for j0 in (0..M).step_by(4) {
         let rows = (M - j0).min(4);
@@ -94,9 +94,134 @@ unsafe fn tile<const R: usize, const Q: usize, const M: usize, const P: usize>(
     }
 }
 
+/// [`add_upper`] in 8-lane AVX-512 vectors: tiles of 8 rows of `S` by up to 3 vectors (24
+/// columns), and a 4-lane vector for the last 4 columns where `P` is not a whole number of
+/// 8-lane ones. A last group of fewer than 8 (or 4) rows is summed through a scratch of
+/// whole tile rows: its rows past `M` multiply the zero padding of `z` and are dropped.
+///
+/// # Safety
+/// The CPU must have AVX-512F (and AVX2, FMA).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,avx512f")]
+pub(super) unsafe fn add_upper_avx512<const M: usize, const P: usize>(
+    sums: &mut [[f64; P]; M],
+    z: &[[f64; P]],
+) {
+    const { assert!(P.is_multiple_of(4) && P >= M) };
+    let wide = P / 8;
+    let tail = P % 8 == 4;
+    for j0 in (0..M).step_by(8) {
+        let rows = (M - j0).min(8);
+        let tile_rows = if rows > 4 { 8 } else { 4 };
+        let mut scratch = [[0.0; P]; 8];
+        let whole = j0 + tile_rows <= M;
+        let target: &mut [[f64; P]] = if whole {
+            &mut sums[j0..j0 + tile_rows]
+        } else {
+            scratch[..rows].copy_from_slice(&sums[j0..M]);
+            &mut scratch[..tile_rows]
+        };
+        let mut q0 = j0 / 8;
+        loop {
+            let mut vectors = (wide - q0).min(3);
+            let mut last = q0 + vectors == wide;
+            if last && tail && vectors == 3 {
+                (vectors, last) = (2, false);
+            }
+            let with_tail = last && tail;
+            // SAFETY: 8·(q0 + vectors) (+ 4 with the tail) ≤ P, j0 + tile_rows ≤ P (P is a
+            // multiple of 4 at least M), and `target` holds tile_rows rows.
+            unsafe {
+                match (tile_rows, vectors) {
+                    (8, 3) => tile512::<8, 3, P>(target, z, j0, q0, with_tail),
+                    (8, 2) => tile512::<8, 2, P>(target, z, j0, q0, with_tail),
+                    (8, 1) => tile512::<8, 1, P>(target, z, j0, q0, with_tail),
+                    (8, _) => tile512::<8, 0, P>(target, z, j0, q0, with_tail),
+                    (_, 3) => tile512::<4, 3, P>(target, z, j0, q0, with_tail),
+                    (_, 2) => tile512::<4, 2, P>(target, z, j0, q0, with_tail),
+                    (_, 1) => tile512::<4, 1, P>(target, z, j0, q0, with_tail),
+                    (_, _) => tile512::<4, 0, P>(target, z, j0, q0, with_tail),
+                }
+            }
+            q0 += vectors;
+            if last {
+                break;
+            }
+        }
+        if !whole {
+            sums[j0..M].copy_from_slice(&scratch[..rows]);
+        }
+    }
+}
+
+/// Rows `j0..j0+R` of the sums (`target`, R rows) by 8-lane vectors `q0..q0+Q` and, with
+/// `tail`, the 4-lane vector after them, over every row of `z`.
+///
+/// # Safety
+/// AVX-512F; `target` has R rows, `j0 + R ≤ P`, `8·(q0 + Q) + 4·tail ≤ P`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,avx512f")]
+#[inline]
+unsafe fn tile512<const R: usize, const Q: usize, const P: usize>(
+    target: &mut [[f64; P]],
+    z: &[[f64; P]],
+    j0: usize,
+    q0: usize,
+    tail: bool,
+) {
+    let target: &mut [[f64; P]; R] = target.try_into().expect("a tile's rows");
+    let t0 = 8 * (q0 + Q);
+    let mut acc = [[_mm512_setzero_pd(); Q]; R];
+    let mut acc_tail = [_mm256_setzero_pd(); R];
+    for jj in 0..R {
+        // SAFETY: within the bounds the caller guarantees.
+        unsafe {
+            for qq in 0..Q {
+                acc[jj][qq] = _mm512_loadu_pd(target[jj].as_ptr().add(8 * (q0 + qq)));
+            }
+            if tail {
+                acc_tail[jj] = _mm256_loadu_pd(target[jj].as_ptr().add(t0));
+            }
+        }
+    }
+    for row in z {
+        let p = row.as_ptr();
+        // SAFETY: 8·(q0 + Q) + 4·tail ≤ P and j0 + R ≤ P: every read is inside the row.
+        unsafe {
+            let x: [__m512d; Q] = std::array::from_fn(|qq| _mm512_loadu_pd(p.add(8 * (q0 + qq))));
+            let xt = if tail {
+                _mm256_loadu_pd(p.add(t0))
+            } else {
+                _mm256_setzero_pd()
+            };
+            for jj in 0..R {
+                let v = *p.add(j0 + jj);
+                let b = _mm512_set1_pd(v);
+                for qq in 0..Q {
+                    acc[jj][qq] = _mm512_fmadd_pd(b, x[qq], acc[jj][qq]);
+                }
+                if tail {
+                    acc_tail[jj] = _mm256_fmadd_pd(_mm256_set1_pd(v), xt, acc_tail[jj]);
+                }
+            }
+        }
+    }
+    for jj in 0..R {
+        // SAFETY: as the loads.
+        unsafe {
+            for qq in 0..Q {
+                _mm512_storeu_pd(target[jj].as_mut_ptr().add(8 * (q0 + qq)), acc[jj][qq]);
+            }
+            if tail {
+                _mm256_storeu_pd(target[jj].as_mut_ptr().add(t0), acc_tail[jj]);
+            }
+        }
+    }
+}
+
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
-    use super::add_upper;
+    use super::{add_upper, add_upper_avx512};
 
     /// The tiles add the plain double loop's sums, exactly (the values are quarters, so every
     /// product and sum is exact whatever the order), for every shape of tile.
@@ -116,10 +241,18 @@ mod tests {
             let mut got = start;
             // SAFETY: checked above.
             unsafe { add_upper::<M, P>(&mut got, &z) };
+            let mut got_512 = has!("avx512f").then_some(start);
+            if let Some(g) = &mut got_512 {
+                // SAFETY: checked just now.
+                unsafe { add_upper_avx512::<M, P>(g, &z) };
+            }
             for j in 0..M {
                 for i in j..P {
                     let want = start[j][i] + z.iter().map(|r| r[j] * r[i]).sum::<f64>();
                     assert_eq!(got[j][i], want, "M = {M}, P = {P}, [{j}][{i}]");
+                    if let Some(g) = &got_512 {
+                        assert_eq!(g[j][i], want, "AVX-512: M = {M}, P = {P}, [{j}][{i}]");
+                    }
                 }
             }
         }
@@ -129,5 +262,10 @@ mod tests {
         check::<6, 8>();
         check::<3, 4>();
         check::<18, 32>();
+        check::<21, 24>();
+        check::<29, 32>();
+        check::<25, 28>();
+        check::<17, 20>();
+        check::<11, 12>();
     }
 }

@@ -597,7 +597,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     pub(crate) unsafe fn push_all_avx512<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
         if M * (P / 4) > 24 {
             // SAFETY: the caller vouches for the CPU.
-            return unsafe { self.push_all_wide(feed) };
+            return unsafe { self.push_all_wide_avx512(feed) };
         }
         for_each_block(
             // SAFETY: the caller vouches for the CPU.
@@ -626,6 +626,23 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         feed
     }
 
+    /// [`push_all_wide`](Self::push_all_wide) with the Gram matrix in 8-lane AVX-512 tiles
+    /// ([`gram::add_upper_avx512`]; its sums are the 4-lane tiles' to rounding).
+    ///
+    /// # Safety
+    /// As [`push_all_avx512`](Self::push_all_avx512).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+    unsafe fn push_all_wide_avx512<R: RowFeedAvx2<P>>(&mut self, mut feed: R) -> R {
+        let mut z = [[0.0; P]; ROW_BLOCK];
+        for_each_block(
+            // SAFETY: the caller vouches for the CPU.
+            |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
+            |rows, dts, k| unsafe { self.push_block_wide_avx512(rows, dts, k, &mut z) },
+        );
+        feed
+    }
+
     /// The first `k` rows of a block, through `z` ([`push_all_wide`](Self::push_all_wide)).
     ///
     /// # Safety
@@ -634,6 +651,43 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     #[target_feature(enable = "avx2,fma")]
     #[inline(never)]
     unsafe fn push_block_wide(
+        &mut self,
+        rows: &[[f64; P]; ROW_BLOCK],
+        dts: &[f64; ROW_BLOCK],
+        k: usize,
+        z: &mut [[f64; P]; ROW_BLOCK],
+    ) {
+        // SAFETY: the caller vouches for the CPU.
+        unsafe { self.push_block_wide_with::<false>(rows, dts, k, z) }
+    }
+
+    /// [`push_block_wide`](Self::push_block_wide) compiled with AVX-512 (the Gram matrix in
+    /// 8-lane tiles).
+    ///
+    /// # Safety
+    /// As [`push_all_avx512`](Self::push_all_avx512).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+    #[inline(never)]
+    unsafe fn push_block_wide_avx512(
+        &mut self,
+        rows: &[[f64; P]; ROW_BLOCK],
+        dts: &[f64; ROW_BLOCK],
+        k: usize,
+        z: &mut [[f64; P]; ROW_BLOCK],
+    ) {
+        // SAFETY: the caller vouches for the CPU.
+        unsafe { self.push_block_wide_with::<true>(rows, dts, k, z) }
+    }
+
+    /// The body of [`push_block_wide`](Self::push_block_wide) and its AVX-512 twin (inlined
+    /// into each, compiled with its features); `AVX512`: the Gram matrix in 8-lane tiles.
+    ///
+    /// # Safety
+    /// AVX2 and FMA, and AVX-512F with `AVX512`.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn push_block_wide_with<const AVX512: bool>(
         &mut self,
         rows: &[[f64; P]; ROW_BLOCK],
         dts: &[f64; ROW_BLOCK],
@@ -687,9 +741,16 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         self.n = n;
         // SAFETY: the caller vouches for the CPU.
         unsafe {
-            gram::add_upper::<M, P>(&mut self.wtw, &z[..k]);
-            if self.unweighted {
-                gram::add_upper::<M, P>(&mut self.utu, &rows[..k]);
+            if AVX512 {
+                gram::add_upper_avx512::<M, P>(&mut self.wtw, &z[..k]);
+                if self.unweighted {
+                    gram::add_upper_avx512::<M, P>(&mut self.utu, &rows[..k]);
+                }
+            } else {
+                gram::add_upper::<M, P>(&mut self.wtw, &z[..k]);
+                if self.unweighted {
+                    gram::add_upper::<M, P>(&mut self.utu, &rows[..k]);
+                }
             }
         }
     }
