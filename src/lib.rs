@@ -12,7 +12,7 @@
 //!
 //! | layer | modules |
 //! |---|---|
-//! | plumbing | [`input`] (user-input errors with file, line, key), [`stop`] (the operator's stop token), `time`, `plot`, `cores` (threads for in-memory work), `memory` (large buffers on huge pages) |
+//! | plumbing | [`input`] (user-input errors with file, line, key), [`stop`] (the operator's stop token), `time`, `plot`, `cores` (threads for in-memory work, and jobs such as the sessions of a joint solve a core each), `memory` (large buffers on huge pages) |
 //! | physics | [`model`]: constants, conventions, [`Direction`], the encoder error, the bench physics |
 //! | interchange | [`session`]: the session directory format, [`SampleSource`] |
 //! | producers and solvers | [`simulate`] · [`solve`](mod@solve) (neither uses the other) |

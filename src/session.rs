@@ -476,8 +476,9 @@ impl<R: BufRead> Iterator for SamplesReader<R> {
 }
 
 /// Samples that can be read from the start, as often as needed: each [`pass`](Self::pass) is
-/// a fresh iterator over the same samples (the solvers make several passes).
-pub trait SampleSource {
+/// a fresh iterator over the same samples (the solvers make several passes). Shared between
+/// threads: a joint solve works on its sessions side by side.
+pub trait SampleSource: Sync {
     type Iter<'a>: Iterator<Item = Result<Sample, InputError>>
     where
         Self: 'a;

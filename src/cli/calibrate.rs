@@ -45,11 +45,7 @@ pub(super) fn calibrate_cmd(a: CalibrateArgs) -> Result<ExitStatus, CliError> {
         )
         .into());
     }
-    let inputs = a
-        .sessions
-        .iter()
-        .map(|d| SessionInput::open(d))
-        .collect::<Result<Vec<_>, _>>()?;
+    let inputs = SessionInput::open_all(&a.sessions)?;
     let cal = crate::calibration::calibrate(&inputs, a.harmonics, prior.as_ref())?;
     for w in &cal.solution.warnings {
         tracing::warn!("{w}");

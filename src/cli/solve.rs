@@ -75,11 +75,7 @@ pub(super) fn solve_cmd(a: SolveArgs) -> Result<ExitStatus, CliError> {
         harmonics: a.harmonics,
         residual_profile: false,
     };
-    let inputs = a
-        .sessions
-        .iter()
-        .map(|d| SessionInput::open(d))
-        .collect::<Result<Vec<_>, _>>()?;
+    let inputs = SessionInput::open_all(&a.sessions)?;
     // Gross outliers, scanned in the solve's first pass: refused, or repaired when asked.
     let started = std::time::Instant::now();
     let checked = solve::solve_checked(inputs, &opts, a.repair_outliers)?;

@@ -8,7 +8,7 @@ use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work}
 use super::preprocess::Setup;
 use super::rows::Layout;
 use super::solution::{azimuth_from, finish};
-use super::span::{whole_revolutions_deg, Span};
+use super::span::{whole_revolutions_deg, window, Span};
 use super::tilt::{combined_tilt, Untilt};
 use super::whitening::{solve_normal, IncrementNoise, NormalEquations, RmsSums};
 use super::{
@@ -16,6 +16,7 @@ use super::{
     SessionResult, Solution, SolveError, SolveOptions, TiltCompensation, DEFAULT_HARMONICS,
     MAX_HARMONICS,
 };
+use crate::cores;
 use crate::model::{Direction, EncoderError, Harmonic, ARCSEC_PER_RAD, S_PER_H};
 use nalgebra::{DMatrix, DVector};
 
@@ -113,7 +114,7 @@ fn prepare<S: SampleSource>(
         work.span = span;
         let rows = span.n.saturating_sub(1);
         // The residual spectrum's FFT planned meanwhile (its length is known now).
-        noise_spectrum::plan_ahead(rows);
+        noise_spectrum::plan_ahead(rows, rows);
         let eq = match Decimated::new(&input.source, &span, work.angle_limit_deg) {
             Some(source) => {
                 let decimated = SessionInput {
@@ -267,22 +268,27 @@ fn joint_fit<'a, S: SampleSource>(
     works: &[Work],
     joint: &JointLayout,
     compensation: Option<&EncoderError>,
-    rms: impl Fn(usize) -> RmsSums<'a>,
+    rms: impl Fn(usize) -> RmsSums<'a> + Sync,
 ) -> Result<(DVector<f64>, DMatrix<f64>, Vec<(NormalEquations, Span)>), SolveError> {
     let p = joint.params();
     let cols = joint.layout.columns();
     let mut big_n = DMatrix::zeros(p, p);
     let mut big_b = DVector::zeros(p);
     let mut per_session = Vec::with_capacity(works.len());
-    for (si, (input, work)) in inputs.iter().zip(works).enumerate() {
-        let (eq, span) = accumulate(
-            input,
+    // The sessions side by side, one a core.
+    let sums = cores::each(inputs.len(), |si| {
+        let work = &works[si];
+        accumulate(
+            &inputs[si],
             work,
             &joint.layout,
             compensation,
             work.noise,
             rms(si),
-        )?;
+        )
+    });
+    for (si, sum) in sums.into_iter().enumerate() {
+        let (eq, span) = sum?;
         for i in 0..cols {
             big_b[joint.global(si, i)] += eq.b[i];
             for j in 0..cols {
@@ -364,9 +370,8 @@ fn solve_gls<S: SampleSource>(
     // first: their spans tell whether both directions are there.
     let spans = if inputs.len() > 1 && inputs.iter().any(|i| GivenArw::of(&i.meta).is_none()) {
         Some(
-            inputs
-                .iter()
-                .map(session_span)
+            cores::each(inputs.len(), |i| session_span(&inputs[i]))
+                .into_iter()
                 .collect::<Result<Vec<_>, _>>()?,
         )
     } else {
@@ -376,21 +381,25 @@ fn solve_gls<S: SampleSource>(
         spans.iter().any(|s| s.direction() == Direction::Cw)
             && spans.iter().any(|s| s.direction() == Direction::Ccw)
     });
-    let mut works = inputs
-        .iter()
-        .enumerate()
-        .map(|(i, input)| {
-            let known_span = spans.as_ref().map(|s| s[i]);
-            prepare(
-                input,
-                opts,
-                need_span,
-                known_span,
-                estimate_jointly,
-                &mut warnings,
-            )
-        })
-        .collect::<Result<Vec<_>, _>>()?;
+    // The sessions side by side, one a core; their warnings in session order.
+    let prepared = cores::each(inputs.len(), |i| {
+        let known_span = spans.as_ref().map(|s| s[i]);
+        let mut notes = Vec::new();
+        let work = prepare(
+            &inputs[i],
+            opts,
+            need_span,
+            known_span,
+            estimate_jointly,
+            &mut notes,
+        );
+        (work, notes)
+    });
+    let mut works = Vec::with_capacity(inputs.len());
+    for (work, mut notes) in prepared {
+        warnings.append(&mut notes);
+        works.push(work?);
+    }
 
     let has_cw = works.iter().any(|w| w.span.direction() == Direction::Cw);
     let has_ccw = works.iter().any(|w| w.span.direction() == Direction::Ccw);
@@ -434,6 +443,19 @@ fn solve_gls<S: SampleSource>(
             ..layout
         };
         let nj = JointLayout::new(noise_layout, works.len());
+        // The residual spectrum's FFT planned meanwhile (the sessions of a joint solve mostly
+        // have one length: one plan is kept), for the rows of the window, which a session in
+        // memory tells.
+        let first_estimated =
+            (0..works.len()).find(|&si| works[si].noise_source == NoiseSource::Estimated);
+        if let Some(si) = first_estimated {
+            if let Some(samples) = inputs[si].source.as_slice() {
+                let work = &works[si];
+                let limit_deg = work.angle_limit_deg.unwrap_or(f64::INFINITY);
+                let in_window = window(samples, limit_deg).len().saturating_sub(1) as u64;
+                noise_spectrum::plan_ahead(work.span.n.saturating_sub(1), in_window);
+            }
+        }
         // Fitted on every 16th sample (decimate.rs): the fit only takes the Earth term and the
         // harmonics out of the residuals.
         let cal = opts.calibration.as_ref();
@@ -441,30 +463,42 @@ fn solve_gls<S: SampleSource>(
             Some(decimated) => joint_fit(&decimated, &works, &nj, cal, |_| RmsSums::None)?,
             None => joint_fit(inputs, &works, &nj, cal, |_| RmsSums::None)?,
         };
-        for (si, (input, work)) in inputs.iter().zip(works.iter_mut()).enumerate() {
-            if work.noise_source != NoiseSource::Estimated {
+        let estimated = |si: usize| works[si].noise_source == NoiseSource::Estimated;
+        for (si, slot) in noise_fit_x.iter_mut().enumerate() {
+            if !(estimated(si) && noise_layout.harmonics == harmonics) {
                 continue;
             }
-            let xs = nj.local(&x, si);
-            if noise_layout.harmonics == harmonics {
-                let mut x0: Vec<f64> = xs.iter().copied().collect();
-                for k in 1..=harmonics {
-                    let c = layout.harmonic_col(k);
-                    (x0[c], x0[c + 1]) = (0.0, 0.0);
-                }
-                noise_fit_x[si] = Some(x0);
+            let mut x0: Vec<f64> = nj.local(&x, si).iter().copied().collect();
+            for k in 1..=harmonics {
+                let c = layout.harmonic_col(k);
+                (x0[c], x0[c + 1]) = (0.0, 0.0);
+            }
+            *slot = Some(x0);
+        }
+        // Each session's noise from its residual spectrum, the sessions side by side.
+        let estimates = cores::each(inputs.len(), |si| {
+            let (input, work) = (&inputs[si], &works[si]);
+            if !estimated(si) {
+                return Ok(None);
             }
             // At the stride the series is held at, from the session decimated to it (as for a
             // session alone).
+            let xs = nj.local(&x, si);
             let rows = work.span.n.saturating_sub(1);
             let series = residuals(input, work, &noise_layout, cal, &xs, held_stride(rows))?;
-            match noise_spectrum::estimate(
+            let white = prior_white_term(&input.meta, &work.setup);
+            Ok::<_, SolveError>(Some(noise_spectrum::estimate(
                 &series,
-                prior_white_term(&input.meta, &work.setup),
+                white,
                 work.span.revolutions(),
-            ) {
-                Some(est) => take_estimate(work, &est),
-                None => no_estimate(work, &input.name, work.span.n, &mut warnings),
+            )))
+        });
+        for (si, estimate) in estimates.into_iter().enumerate() {
+            let work = &mut works[si];
+            match estimate? {
+                None => {}
+                Some(Some(est)) => take_estimate(work, &est),
+                Some(None) => no_estimate(work, &inputs[si].name, work.span.n, &mut warnings),
             }
         }
         // Its harmonics start the η-iteration below, in place of a first final fit

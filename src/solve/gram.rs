@@ -5,7 +5,10 @@
 //! The sum is taken a tile at a time: 4 rows of `S` by up to 3 vectors (12 columns), 12
 //! accumulators held in registers over the whole block of rows, each row read as 3 vector
 //! loads and 4 broadcasts. Tiles cover the upper triangle from the vector holding the diagonal
-//! on; the few sums left of the diagonal within it are filled too and never read.
+//! on; the few sums left of the diagonal within it are filled too and never read. Where the CPU
+//! has AVX-512, [`add_upper_avx512`] takes tiles of 8 rows by up to 3 eight-lane vectors (24
+//! columns): 45 multiply-adds a 21-value row against 81, each sum by the same fused
+//! multiply-adds in the same row order, so the sums are the 4-lane tiles' bit for bit.
 
 // Index loops over fixed-size rows are how the tiles unroll into registers.
 #![allow(clippy::needless_range_loop)]

@@ -64,8 +64,10 @@ pub(super) fn held_stride(rows: u64) -> usize {
 
 /// Plan the spectrum of the residuals of `rows` rows taken at [`held_stride`] ahead of them
 /// ([`periodogram::plan_ahead`](super::periodogram::plan_ahead)).
-pub(super) fn plan_ahead(rows: u64) {
-    super::periodogram::plan_ahead(rows.div_ceil(held_stride(rows) as u64) as usize);
+/// `rows` are the session's, `in_window` those of the pass's window (its whole revolutions):
+/// the stride is the session's, the series the window's.
+pub(super) fn plan_ahead(rows: u64, in_window: u64) {
+    super::periodogram::plan_ahead(in_window.div_ceil(held_stride(rows) as u64) as usize);
 }
 
 /// A fit's increment residuals (rad), in order, summed in pairs whenever they pass

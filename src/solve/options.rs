@@ -74,6 +74,14 @@ impl SessionInput<SessionSamples> {
             source: SessionSamples::load(s.source)?,
         })
     }
+
+    /// [`open`](Self::open) each of `dirs`, side by side (a core each), in their order; the
+    /// first that fails (in that order) is the error.
+    pub fn open_all<P: AsRef<std::path::Path> + Sync>(dirs: &[P]) -> Result<Vec<Self>, InputError> {
+        crate::cores::each(dirs.len(), |i| Self::open(dirs[i].as_ref()))
+            .into_iter()
+            .collect()
+    }
 }
 
 impl SessionInput<Session> {

@@ -5,7 +5,7 @@
 use super::decimate::Decimated;
 use super::noise_spectrum::ResidualSeries;
 use super::preprocess::{Setup, PULSES_UNKNOWN};
-use super::rows::{Layout, RowBuilder, RowState};
+use super::rows::{Layout, ResidualWeights, RowBuilder, RowState};
 use super::span::{beyond_window, Span};
 use super::split::{accumulate_split, residuals_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums};
@@ -138,7 +138,14 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                 }
             }
             let mut acc = rms.accumulator::<M, P>(noise, false);
-            accumulate_rows(&mut pass, input.source.pass()?, &mut acc)?;
+            match input.source.as_slice() {
+                // Not split (a short pass, or a job with one core): over the slice itself, not
+                // through the source's layers (a scanning tee, a repair) sample by sample.
+                Some(samples) => {
+                    accumulate_rows(&mut pass, SampleSource::pass(&samples)?, &mut acc)?
+                }
+                None => accumulate_rows(&mut pass, input.source.pass()?, &mut acc)?,
+            }
             PassOutput::Equations(acc.equations())
         }
         PassKind::Residuals { x, every } => {
@@ -150,10 +157,14 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                 }
             }
             let mut stats = ResidualSeries::new();
-            let push = |v: &[f64; P], dt| stats.push(residual::<M, P>(v, x), dt);
+            let weights = ResidualWeights::<P>::new::<M>(x.as_slice());
+            let push = |v: &[f64; P], dt| stats.push(weights.residual(v), dt);
             match Decimated::every(&input.source, every, work.angle_limit_deg) {
                 Some(decimated) => pass.run_rows(&decimated, push)?,
-                None => pass.run_rows(&input.source, push)?,
+                None => match input.source.as_slice() {
+                    Some(samples) => pass.run_rows(&samples, push)?,
+                    None => pass.run_rows(&input.source, push)?,
+                },
             }
             PassOutput::Residuals(stats)
         }
@@ -163,8 +174,9 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
             let mut sum = vec![0.0; bins];
             let mut n = vec![0u64; bins];
             let mut cumulative = 0.0;
+            let weights = ResidualWeights::<P>::new::<M>(x.as_slice());
             pass.run(&input.source, |v, _, angle_deg| {
-                cumulative += residual::<M, P>(v, x);
+                cumulative += weights.residual(v);
                 let b = ((crate::model::wrap_deg_0_360(angle_deg) / 360.0 * bins as f64) as usize)
                     .min(bins - 1);
                 sum[b] += cumulative;
@@ -181,16 +193,6 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
         }
     };
     Ok((out, pass.span))
-}
-
-/// A row's residual against parameters `x`: its Y less the columns times `x`.
-#[inline(always)]
-pub(super) fn residual<const M: usize, const P: usize>(v: &[f64; P], x: &DVector<f64>) -> f64 {
-    let mut r = v[M - 1];
-    for j in 0..M - 1 {
-        r -= v[j] * x[j];
-    }
-    r
 }
 
 /// The per-pass state of row building, with the loop generic over what consumes the rows.

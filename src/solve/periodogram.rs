@@ -3,7 +3,8 @@
 //! `P_j = |DFT(h·r)_j|² / Σh²` for `j = 0..=n/2`, `h_i = sin²(π(i + ½)/n)`. A long even-length
 //! series is split into its even and odd samples, each half's real FFT (length `n/2`) taken
 //! on its own thread, and the two joined by the radix-2 step `X_j = E_j + e^{−2πij/n}·O_j`, half
-//! the bins on each thread. Planning the halves' FFT takes its twiddle factors, a `sin_cos`
+//! the bins on each thread (one after the other on a thread that has one core, a job beside
+//! another: the same bins, and half the twiddles to plan). Planning the halves' FFT takes its twiddle factors, a `sin_cos`
 //! each: for the 300 000 residuals of a 10-min session, 4 ms cold, more than the transform;
 //! it is planned once, on one thread while the other tapers.
 
@@ -32,11 +33,14 @@ pub(super) fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
     if n == 0 {
         return None;
     }
-    if n % 2 == 1 || n < SPLIT_MIN || !two_threads() {
+    if n % 2 == 1 || n < SPLIT_MIN {
         let (mut tapered, norm) = tapered(r, 0, 1);
         let spectrum = real_dft(&mut tapered)?;
         return Some(spectrum.iter().map(|c| c.norm_sqr() / norm).collect());
     }
+    // Split even on one thread (a job beside another): half-length transforms plan half the
+    // twiddles, and the bins are the same as on two.
+    let both = two_threads();
     // One buffer for the tapered halves and then their spectra, advised onto huge pages: on a
     // virtual machine the first touch of every 4-KiB page is dear, and five separate buffers
     // (1 650 faults for a 10-min session) cost as much as the transforms. The power is written
@@ -51,14 +55,20 @@ pub(super) fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
     // One thread plans the halves' FFT (a few ms cold: a sin_cos per twiddle) while the other
     // tapers both; then a half's transform each.
     let (fft, norm) = std::thread::scope(|scope| {
-        let planning = scope.spawn(|| plan(m));
+        let planning = both.then(|| scope.spawn(|| plan(m)));
         let norm = taper_into(r, 0, 2, even) + taper_into(r, 1, 2, odd);
-        (joined(planning), norm)
+        (planning.map_or_else(|| plan(m), joined), norm)
     });
+    let fft = &*fft;
+    let mut odd_transform = move || transform_into(fft, odd, as_complex(odd_spectrum));
     let transformed = std::thread::scope(|scope| {
-        let odd_done = scope.spawn(|| transform_into(&*fft, odd, as_complex(odd_spectrum)));
-        let even_done = transform_into(&*fft, even, as_complex(even_spectrum));
-        even_done.and(joined(odd_done))
+        if both {
+            let odd_done = scope.spawn(odd_transform);
+            let even_done = transform_into(fft, even, as_complex(even_spectrum));
+            even_done.and(joined(odd_done))
+        } else {
+            transform_into(fft, even, as_complex(even_spectrum)).and(odd_transform())
+        }
     });
     transformed?;
     // The radix-2 join, its lower and upper bins on a thread each.
@@ -67,7 +77,11 @@ pub(super) fn periodogram(r: &[f64]) -> Option<Vec<f64>> {
     let (e, o) = (&*as_complex(e), &*as_complex(o));
     let (lower, upper) = power[..=m].split_at_mut(m / 2 + 1);
     std::thread::scope(|scope| {
-        scope.spawn(|| join_halves(e, o, n, norm, m / 2 + 1, upper));
+        if both {
+            scope.spawn(|| join_halves(e, o, n, norm, m / 2 + 1, upper));
+        } else {
+            join_halves(e, o, n, norm, m / 2 + 1, upper);
+        }
         join_halves(e, o, n, norm, 0, lower);
     });
     buffer.truncate(m + 1);
@@ -295,14 +309,14 @@ mod tests {
     /// at both ends, the middle, across the anchors and at the halves' own Nyquist bin.
     #[test]
     fn a_split_series_gives_the_whole_transforms_bins() {
-        if !two_threads() {
-            eprintln!("one core: the split is not taken");
-            return;
-        }
         for n in [SPLIT_MIN, 300_000, 2 * 3 * 5 * 7 * 11 * 13 * 17] {
             let r = series(n);
             let p = periodogram(&r).unwrap();
             assert_eq!(p.len(), n / 2 + 1);
+            // On one thread (two jobs side by side, a core each): the same bins, bit for bit.
+            for alone in crate::cores::each(2, |_| periodogram(&r).unwrap()) {
+                assert!(alone == p, "n {n}: the split on one thread differs");
+            }
             let (mut whole, norm) = tapered(&r, 0, 1);
             let spectrum = real_dft(&mut whole).unwrap();
             let scale = spectrum

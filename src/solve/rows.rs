@@ -52,6 +52,38 @@ impl Layout {
     }
 }
 
+/// A row's residual against parameters `x` as one dot product: the row `[h…, y, 0…]` times
+/// the weights `[−x, 1, 0…]`, in four interleaved partial sums (a 4-lane vector; summed one
+/// after the other, each row was a chain of `M` dependent adds).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ResidualWeights<const P: usize>([f64; P]);
+
+impl<const P: usize> ResidualWeights<P> {
+    /// For rows `M` long (`M − 1` columns, then y), `x` at least `M − 1` long (its first
+    /// `M − 1` values are used).
+    pub(crate) fn new<const M: usize>(x: &[f64]) -> Self {
+        const { assert!(P.is_multiple_of(4) && P >= M) };
+        let mut w = [0.0; P];
+        for (wj, xj) in w.iter_mut().zip(&x[..M - 1]) {
+            *wj = -xj;
+        }
+        w[M - 1] = 1.0;
+        ResidualWeights(w)
+    }
+
+    /// `y − h·x` of the row `v` (rad).
+    #[inline(always)]
+    pub(crate) fn residual(&self, v: &[f64; P]) -> f64 {
+        let mut lanes = [0.0; 4];
+        for (vq, wq) in v.chunks_exact(4).zip(self.0.chunks_exact(4)) {
+            for l in 0..4 {
+                lanes[l] += vq[l] * wq[l];
+            }
+        }
+        (lanes[0] + lanes[1]) + (lanes[2] + lanes[3])
+    }
+}
+
 /// `x.sin_cos()`, never inlined (see [`RowBuilder::push`]).
 #[cold]
 #[inline(never)]
@@ -256,8 +288,9 @@ impl RowBuilder {
     /// re-anchor, a compensation (if any) evaluated by powers. The encoder harmonic columns
     /// come from powers of e^{iα} = (e^{iα/2})², as [`harmonics_of`](Self::harmonics_of)
     /// takes them.
-    /// Fills `rows[..4]` (first `M` values) and `dts_s[..4]` and returns true; returns false
-    /// (and changes nothing) where the case is not plain, for the caller to go row by row.
+    /// Fills `rows[..4]` (all `P` values: the padding past `M` zero) and `dts_s[..4]` and
+    /// returns true; returns false (and changes nothing) where the case is not plain, for the
+    /// caller to go row by row.
     ///
     /// The half-angle phasors come from the previous sample's by a 7th-order Taylor step of
     /// up to four samples' travel, so the recurrence is carried once per four samples; the
@@ -340,6 +373,8 @@ impl RowBuilder {
         let shift_in = |v: __m256d, first: f64| {
             _mm256_blend_pd::<0b0001>(_mm256_permute4x64_pd::<0b10_01_00_00>(v), one(first))
         };
+        // The fourth row's value of a vector.
+        let last_lane = |v: __m256d| _mm256_cvtsd_f64(_mm256_permute4x64_pd::<0xFF>(v));
         let alpha_prev = shift_in(alpha, st.prev_alpha_rad);
         let t_prev = shift_in(t, st.prev_t_s);
         let diff = _mm256_sub_pd(alpha, alpha_prev);
@@ -391,9 +426,15 @@ impl RowBuilder {
             dt,
             _mm256_fmsub_pd(one(0.5), _mm256_add_pd(t, t_prev), one(st.t_ref_s)),
         );
+        // The row's columns as vectors of the four rows, in the layout's order (zero past
+        // `M`: the padding), then written out four columns at a time by 4×4 transposes.
+        const { assert!(P.is_multiple_of(4) && P >= M && P <= 32) };
+        let zero = _mm256_setzero_pd();
+        let mut cols = [zero; 32];
+        cols[0] = _mm256_mul_pd(w, ec);
+        cols[1] = _mm256_sub_pd(zero, _mm256_mul_pd(w, es));
         // The harmonic columns: −sinθ·(sin kα_i − sin kα_{i−1}, cos kα_i − cos kα_{i−1}) per
         // arcsec, with e^{ikα} by the products `mul` takes (unfused).
-        let mut harm = [[0.0; 4]; 2 * MAX_HARMONICS];
         if layout.harmonics > 0 {
             let fc = _mm256_sub_pd(_mm256_mul_pd(hc, hc), _mm256_mul_pd(hs, hs));
             let fs = _mm256_add_pd(_mm256_mul_pd(hc, hs), _mm256_mul_pd(hs, hc));
@@ -403,57 +444,50 @@ impl RowBuilder {
                 let (prev_sin, prev_cos) = st.prev_harm[k];
                 let ds = _mm256_sub_pd(zs, shift_in(zs, prev_sin));
                 let dc = _mm256_sub_pd(zc, shift_in(zc, prev_cos));
-                _mm256_storeu_pd(harm[2 * k].as_mut_ptr(), _mm256_mul_pd(scale, ds));
-                _mm256_storeu_pd(harm[2 * k + 1].as_mut_ptr(), _mm256_mul_pd(scale, dc));
-                let (mut last_c, mut last_s) = ([0.0; 4], [0.0; 4]);
-                _mm256_storeu_pd(last_c.as_mut_ptr(), zc);
-                _mm256_storeu_pd(last_s.as_mut_ptr(), zs);
-                st.prev_harm[k] = (last_s[3], last_c[3]);
+                cols[2 + 2 * k] = _mm256_mul_pd(scale, ds);
+                cols[3 + 2 * k] = _mm256_mul_pd(scale, dc);
+                st.prev_harm[k] = (last_lane(zs), last_lane(zc));
                 let next_c = _mm256_sub_pd(_mm256_mul_pd(zc, fc), _mm256_mul_pd(zs, fs));
                 zs = _mm256_add_pd(_mm256_mul_pd(zc, fs), _mm256_mul_pd(zs, fc));
                 zc = next_c;
             }
         }
-        let mut cols = [[0.0; 4]; 5];
-        _mm256_storeu_pd(cols[0].as_mut_ptr(), _mm256_mul_pd(w, ec));
-        _mm256_storeu_pd(
-            cols[1].as_mut_ptr(),
-            _mm256_sub_pd(_mm256_setzero_pd(), _mm256_mul_pd(w, es)),
-        );
-        _mm256_storeu_pd(cols[2].as_mut_ptr(), dt);
-        _mm256_storeu_pd(cols[3].as_mut_ptr(), drift);
-        _mm256_storeu_pd(cols[4].as_mut_ptr(), y);
-        let mut h = [0.0; 4];
-        let mut hsn = [0.0; 4];
-        _mm256_storeu_pd(h.as_mut_ptr(), hc);
-        _mm256_storeu_pd(hsn.as_mut_ptr(), hs);
-        for i in 0..4 {
-            let row = &mut rows[i];
-            row[0] = cols[0][i];
-            row[1] = cols[1][i];
-            for j in 0..2 * layout.harmonics {
-                row[2 + j] = harm[j][i];
-            }
-            let bias = 2 + 2 * layout.harmonics;
-            row[bias] = cols[2][i];
-            if layout.drift {
-                row[bias + 1] = cols[3][i];
-            }
-            row[M - 1] = cols[4][i];
-            dts_s[i] = cols[2][i];
+        let bias = 2 + 2 * layout.harmonics;
+        cols[bias] = dt;
+        if layout.drift {
+            cols[bias + 1] = drift;
         }
+        cols[M - 1] = y;
+        for g in 0..P / 4 {
+            let (a, b, c, d) = (
+                cols[4 * g],
+                cols[4 * g + 1],
+                cols[4 * g + 2],
+                cols[4 * g + 3],
+            );
+            let (ab_even, ab_odd) = (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b));
+            let (cd_even, cd_odd) = (_mm256_unpacklo_pd(c, d), _mm256_unpackhi_pd(c, d));
+            let out = [
+                _mm256_permute2f128_pd::<0x20>(ab_even, cd_even),
+                _mm256_permute2f128_pd::<0x20>(ab_odd, cd_odd),
+                _mm256_permute2f128_pd::<0x31>(ab_even, cd_even),
+                _mm256_permute2f128_pd::<0x31>(ab_odd, cd_odd),
+            ];
+            for (row, v) in rows[..4].iter_mut().zip(out) {
+                _mm256_storeu_pd(row[4 * g..].as_mut_ptr(), v);
+            }
+        }
+        _mm256_storeu_pd(dts_s.as_mut_ptr(), dt);
+        let (hc3, hs3) = (last_lane(hc), last_lane(hs));
         st.prev_t_s = s[3].t_s;
         let mut a = [0.0; 4];
         _mm256_storeu_pd(a.as_mut_ptr(), alpha);
         st.prev_alpha_rad = a[3];
         if let Some((c1, s1)) = raw_phasor {
-            let (mut rc, mut rs) = ([0.0; 4], [0.0; 4]);
-            _mm256_storeu_pd(rc.as_mut_ptr(), c1);
-            _mm256_storeu_pd(rs.as_mut_ptr(), s1);
-            st.prev_raw = (rc[3], rs[3]);
+            st.prev_raw = (last_lane(c1), last_lane(s1));
             st.prev_raw_rad = s[3].angle_deg.to_radians();
         }
-        st.prev_half = (h[3], hsn[3]);
+        st.prev_half = (hc3, hs3);
         st.since_anchor += 4;
         true
     }

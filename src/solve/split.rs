@@ -5,8 +5,8 @@
 use super::decimate::decimated_slice;
 use super::lanes;
 use super::noise_spectrum::ResidualSeries;
-use super::passes::{accumulate_rows, residual, RowPass, Step, Work};
-use super::rows::{Layout, RowBuilder};
+use super::passes::{accumulate_rows, RowPass, Step, Work};
+use super::rows::{Layout, ResidualWeights, RowBuilder};
 use super::span::{window, Span};
 use super::whitening::{
     self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums,
@@ -279,7 +279,8 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
     if samples.len() < SPLIT_MIN_SAMPLES || !two_threads() {
         return None;
     }
-    let residual = |v: &[f64; P]| residual::<M, P>(v, x);
+    let weights = ResidualWeights::<P>::new::<M>(x.as_slice());
+    let residual = |v: &[f64; P]| weights.residual(v);
     // Halves sharing their middle sample (the second's first, to start its builder), the
     // middle at a group's end so that the second half's groups are the pass's. Each writes
     // into its part of the buffer, sized for the rows a half gives without a left-out

@@ -699,13 +699,14 @@ fn noise_fit_rms_is_the_final_fits() {
 /// A session streamed as from disk (no slice in memory), counting its passes.
 struct CountedPasses {
     samples: Vec<Sample>,
-    passes: std::cell::Cell<usize>,
+    passes: std::sync::atomic::AtomicUsize,
 }
 
 impl SampleSource for CountedPasses {
     type Iter<'a> = crate::session::SliceIter<'a>;
     fn pass(&self) -> Result<Self::Iter<'_>, crate::input::InputError> {
-        self.passes.set(self.passes.get() + 1);
+        self.passes
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         self.samples.pass()
     }
 }
@@ -726,7 +727,7 @@ fn a_streamed_solve_reads_each_session_so_often() {
             meta: sc.session_meta(),
             source: CountedPasses {
                 samples: simulated(&sc),
-                passes: std::cell::Cell::new(0),
+                passes: std::sync::atomic::AtomicUsize::new(0),
             },
         }
     };
@@ -734,7 +735,10 @@ fn a_streamed_solve_reads_each_session_so_often() {
     let opts = SolveOptions::default();
     let passes = |inputs: &[SessionInput<CountedPasses>]| -> Vec<usize> {
         solve(inputs, &opts).unwrap();
-        inputs.iter().map(|i| i.source.passes.get()).collect()
+        inputs
+            .iter()
+            .map(|i| i.source.passes.load(std::sync::atomic::Ordering::Relaxed))
+            .collect()
     };
     assert_eq!(passes(&[session(Cw, true)]), [1]);
     assert_eq!(passes(&[session(Cw, false)]), [4]);

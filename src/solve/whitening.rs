@@ -37,6 +37,7 @@ use nalgebra::{DMatrix, DVector};
 
 #[cfg(target_arch = "x86_64")]
 use super::gram;
+use super::rows::ResidualWeights;
 
 /// Noise model of the increments (all in rad², rad²/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -310,7 +311,7 @@ pub(crate) struct GlsAccumulator<const M: usize, const P: usize> {
     /// Or only the residual sum of squares against given parameters x: the row weights
     /// `[−x, 1, 0 …]` of its residual ([`with_rss_against`](Self::with_rss_against)), and the
     /// sum (rad²).
-    pub(super) rss_weights: Option<[f64; P]>,
+    pub(super) rss_weights: Option<ResidualWeights<P>>,
     pub(super) rss: f64,
     pub(super) u_prev: [f64; P],
     /// [H y]ᵀ (Σ/s)⁻¹ [H y] (the upper triangle is read; the lanes keep only that).
@@ -449,12 +450,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     /// `M − 1` values): `Σ (y − h·x)²`, a dot product a row where the unweighted equations
     /// would be a second Gram matrix.
     pub(crate) fn with_rss_against(mut self, x: &[f64]) -> Self {
-        let mut w = [0.0; P];
-        for (wj, xj) in w.iter_mut().zip(&x[..M - 1]) {
-            *wj = -xj;
-        }
-        w[M - 1] = 1.0;
-        self.rss_weights = Some(w);
+        self.rss_weights = Some(ResidualWeights::new::<M>(x));
         self
     }
 
@@ -464,12 +460,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         let Some(w) = &self.rss_weights else {
             return 0.0;
         };
-        rows.iter()
-            .map(|v| {
-                let r: f64 = v.iter().zip(w).map(|(a, b)| a * b).sum();
-                r * r
-            })
-            .sum()
+        rows.iter().map(|v| w.residual(v).powi(2)).sum()
     }
 
     /// Add one row `v = [h…, y, 0…]` for an interval of `dt_s` seconds.

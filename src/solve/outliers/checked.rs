@@ -7,7 +7,7 @@ use super::{scan_outliers, scan_slice, OutlierScan, Repaired, Scanner};
 use crate::input::InputError;
 use crate::session::{Sample, SessionMeta};
 use crate::solve::{solve, SampleSource, SessionInput, Solution, SolveError, SolveOptions};
-use std::cell::RefCell;
+use std::sync::Mutex;
 
 /// What [`solve_checked`] did.
 pub enum Checked<S> {
@@ -92,8 +92,8 @@ pub struct Scanning<S> {
     inner: S,
     name: String,
     /// The scanner, until the first pass takes it.
-    scanner: RefCell<Option<Scanner>>,
-    scan: RefCell<Option<OutlierScan>>,
+    scanner: Mutex<Option<Scanner>>,
+    scan: Mutex<Option<OutlierScan>>,
 }
 
 impl<S> Scanning<S> {
@@ -101,14 +101,14 @@ impl<S> Scanning<S> {
         Scanning {
             inner,
             name: name.to_owned(),
-            scanner: RefCell::new(Some(Scanner::new(meta))),
-            scan: RefCell::new(None),
+            scanner: Mutex::new(Some(Scanner::new(meta))),
+            scan: Mutex::new(None),
         }
     }
 
     /// The scan, when the first pass ran to its end.
     pub fn take_scan(&self) -> Option<OutlierScan> {
-        self.scan.borrow_mut().take()
+        lock(&self.scan).take()
     }
 }
 
@@ -122,7 +122,7 @@ impl<S: SampleSource> SampleSource for Scanning<S> {
         let inner = self.inner.pass()?;
         Ok(ScanningIter {
             inner,
-            state: self.scanner.borrow_mut().take().map(|scanner| Tee {
+            state: lock(&self.scanner).take().map(|scanner| Tee {
                 scanner,
                 prev: None,
                 n: 0,
@@ -136,10 +136,11 @@ impl<S: SampleSource> SampleSource for Scanning<S> {
     /// milliseconds), so the solve's passes can split the slice between threads.
     fn as_slice(&self) -> Option<&[Sample]> {
         let slice = self.inner.as_slice()?;
-        if let Some(scanner) = self.scanner.borrow_mut().take() {
+        let scanner = lock(&self.scanner).take();
+        if let Some(scanner) = scanner {
             let started = std::time::Instant::now();
             let scanner = scan_slice(scanner, slice);
-            *self.scan.borrow_mut() = Some(scanner.finish(&self.name, slice.len() as u64));
+            *lock(&self.scan) = Some(scanner.finish(&self.name, slice.len() as u64));
             tracing::debug!(
                 session = self.name,
                 "outlier scan: {:.1} ms",
@@ -148,6 +149,12 @@ impl<S: SampleSource> SampleSource for Scanning<S> {
         }
         Some(slice)
     }
+}
+
+/// The value behind `m`: a panic elsewhere while it was held leaves nothing half-done here (the
+/// scanner and its scan are each replaced whole).
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// The scanner's state along the first pass.
@@ -162,7 +169,7 @@ pub struct ScanningIter<'a, I> {
     inner: I,
     state: Option<Tee>,
     name: &'a str,
-    out: &'a RefCell<Option<OutlierScan>>,
+    out: &'a Mutex<Option<OutlierScan>>,
 }
 
 impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for ScanningIter<'_, I> {
@@ -184,7 +191,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for ScanningIter<'
                 Some(Err(_)) => self.state = None,
                 None => {
                     if let Some(tee) = self.state.take() {
-                        *self.out.borrow_mut() = Some(tee.scanner.finish(self.name, tee.n));
+                        *lock(self.out) = Some(tee.scanner.finish(self.name, tee.n));
                     }
                 }
             }

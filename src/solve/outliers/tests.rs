@@ -14,7 +14,7 @@ use crate::solve::tests::Streamed;
 use crate::solve::whitening::{GlsAccumulator, IncrementNoise, NormalEquations};
 use crate::solve::{solve, Method, NoiseSource, SolveOptions};
 use rand::{Rng, SeedableRng};
-use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 
 /// The paper's ARW (°/√h), the shipped simulated bench's (docs/physics.md, Noise).
 const PAPER_ARW: f64 = 0.0003;
@@ -417,13 +417,13 @@ fn long_gaps_are_gaps_and_the_paper_method_takes_a_repair() {
 /// A source that counts its passes (and is streamed, as from disk).
 struct Counted {
     samples: Vec<Sample>,
-    passes: Cell<usize>,
+    passes: AtomicUsize,
 }
 
 impl SampleSource for Counted {
     type Iter<'a> = crate::session::SliceIter<'a>;
     fn pass(&self) -> Result<Self::Iter<'_>, InputError> {
-        self.passes.set(self.passes.get() + 1);
+        self.passes.fetch_add(1, Relaxed);
         self.samples.pass()
     }
 }
@@ -433,7 +433,7 @@ fn counted(sc: &Scenario, samples: Vec<Sample>) -> SessionInput<Counted> {
         sc,
         Counted {
             samples,
-            passes: Cell::new(0),
+            passes: AtomicUsize::new(0),
         },
     )
 }
@@ -447,7 +447,7 @@ fn the_checked_solve_scans_in_its_first_pass() {
     let clean = samples(&sc);
     let plain = counted(&sc, clean.clone());
     let want = solve(std::slice::from_ref(&plain), &SolveOptions::default()).unwrap();
-    let passes = plain.source.passes.get();
+    let passes = plain.source.passes.load(Relaxed);
     let alone = scan_outliers(&plain).unwrap();
     let Checked::Solved {
         solution,
@@ -462,7 +462,7 @@ fn the_checked_solve_scans_in_its_first_pass() {
     else {
         panic!("a clean session is solved");
     };
-    assert_eq!(inputs[0].source.inner.passes.get(), passes);
+    assert_eq!(inputs[0].source.inner.passes.load(Relaxed), passes);
     assert_eq!(solution.azimuth_deg, want.azimuth_deg);
     assert_eq!(scans[0].findings_total, 0);
     assert_eq!(scans[0].rows, alone.rows);
@@ -501,7 +501,7 @@ fn the_checked_solve_scans_in_its_first_pass() {
     else {
         panic!("repaired when asked");
     };
-    assert_eq!(inputs[0].source.inner.passes.get(), 2 * passes);
+    assert_eq!(inputs[0].source.inner.passes.load(Relaxed), 2 * passes);
     let repaired = scan(&sc, &bad).repair(input(&sc, bad)).unwrap();
     assert_eq!(solution.azimuth_deg, azimuth(&repaired).0);
 }
