@@ -343,9 +343,7 @@ const SPLIT_MIN_SAMPLES: usize = 50_000;
 /// as in one pass), and merged ([`Scanner::after`]): the same scan.
 fn scan_slice(fresh: Scanner, samples: &[Sample]) -> Scanner {
     let scan = |mut scanner: Scanner, from: usize, to: usize| {
-        for (i, w) in samples[from..=to].windows(2).enumerate() {
-            scanner.push((from + i + 1) as u64, &w[0], &w[1]);
-        }
+        scanner.push_slice(from as u64, &samples[from..=to]);
         scanner
     };
     if samples.len() < 2 {
@@ -546,16 +544,47 @@ impl Scanner {
         self
     }
 
-    /// The row that sample `index` (`s`, after `p`) ends.
-    #[inline]
-    fn push(&mut self, index: u64, p: &Sample, s: &Sample) {
+    /// The row's residual, pulses (see the module doc), of the increment from `p` to `s`.
+    #[inline(always)]
+    fn residual(&self, p: &Sample, s: &Sample) -> f64 {
         let dt_s = s.t_s - p.t_s;
         let motion_rad =
             (s.angle_deg - p.angle_deg).to_radians() * self.sin_theta + self.vertical_rad_s * dt_s;
-        let r = s.counts as f64 - motion_rad * self.pulses_per_rad;
-        self.held.push(index, s.t_s, dt_s, s.counts, r);
+        s.counts as f64 - motion_rad * self.pulses_per_rad
+    }
+
+    /// The row that sample `index` (`s`, after `p`) ends.
+    #[inline]
+    fn push(&mut self, index: u64, p: &Sample, s: &Sample) {
+        let r = self.residual(p, s);
+        self.held.push(index, s.t_s, s.t_s - p.t_s, s.counts, r);
         if self.held.len() == BLOCK_ROWS {
             self.judge_block();
+        }
+    }
+
+    /// The rows of `samples` (the one ending at `samples[i]` is sample `first + i`'s), as
+    /// [`push`](Self::push) takes them one by one, held a block's run at a time.
+    fn push_slice(&mut self, first: u64, samples: &[Sample]) {
+        let mut at = 0;
+        while at + 1 < samples.len() {
+            let take = (BLOCK_ROWS - self.held.len()).min(samples.len() - 1 - at);
+            let run = &samples[at..=at + take];
+            let this = &*self;
+            let residuals = run.windows(2).map(|w| this.residual(&w[0], &w[1]));
+            let residuals: [f64; BLOCK_ROWS] = {
+                let mut r = [0.0; BLOCK_ROWS];
+                for (slot, v) in r.iter_mut().zip(residuals) {
+                    *slot = v;
+                }
+                r
+            };
+            self.held
+                .extend(first + at as u64 + 1, run, &residuals[..take]);
+            at += take;
+            if self.held.len() == BLOCK_ROWS {
+                self.judge_block();
+            }
         }
     }
 

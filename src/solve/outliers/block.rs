@@ -8,6 +8,7 @@
 //! off the grid or after a gap (a few per session, if any) are then looked at one by one.
 
 use super::{BLOCK_ROWS, JITTER_LIMIT_PERIODS, MAD_TO_SIGMA, OUTLIER_THRESHOLD_SIGMA};
+use crate::session::Sample;
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
@@ -113,6 +114,22 @@ impl Held {
         self.dt_s.push(dt_s);
         self.counts.push(counts);
         self.r.push(r);
+    }
+
+    /// Hold the rows of `run` (row `i` the increment from `run[i]` to `run[i + 1]`, ending at
+    /// sample `index + i`), their residuals `r`, after those held (consecutive).
+    pub(super) fn extend(&mut self, index: u64, run: &[Sample], r: &[f64]) {
+        debug_assert_eq!(run.len(), r.len() + 1);
+        if self.r.is_empty() {
+            self.first = index;
+        }
+        debug_assert_eq!(index, self.first + self.r.len() as u64);
+        let ends = &run[1..];
+        self.t_s.extend(ends.iter().map(|s| s.t_s));
+        self.dt_s
+            .extend(run.windows(2).map(|w| w[1].t_s - w[0].t_s));
+        self.counts.extend(ends.iter().map(|s| s.counts));
+        self.r.extend_from_slice(r);
     }
 
     pub(super) fn clear(&mut self) {
