@@ -103,8 +103,8 @@ impl EncoderEval {
     }
 
     /// f(α) (rad) and f′(α) (rad/rad) from `e1 = (cos α, sin α)`, for an error evaluated
-    /// [`by_powers`](Self::by_powers). The arithmetic, operation by operation, that a vector
-    /// version must repeat to give the same angles.
+    /// [`by_powers`](Self::by_powers). A vector version may take the powers and sums
+    /// otherwise (f is arcseconds: its last bits move the compensated angle far below an ulp).
     #[inline]
     pub fn error_and_slope_from_unit(&self, e1: (f64, f64)) -> (f64, f64) {
         debug_assert!(self.by_powers());

@@ -91,6 +91,17 @@ impl ResidualSeries {
         }
     }
 
+    /// An empty series with room for `rows` residuals (up to [`MAX_RESIDUALS`]), on huge
+    /// pages where the system has them: a fresh process's pages are faulted in one by one
+    /// otherwise, 4 KiB at a time as the series grows (a few ms for a 10-min session).
+    pub(super) fn with_capacity(rows: usize) -> Self {
+        ResidualSeries {
+            r: crate::memory::vec_on_huge_pages(rows.min(MAX_RESIDUALS)),
+            stride: 1,
+            ..Default::default()
+        }
+    }
+
     /// The series of a pass's every residual `r` (rad, in order) over `dt_sum_s` (s) in all:
     /// the one a pass pushing every row gives (to the rounding of sums of four and more),
     /// built without a row-by-row push.

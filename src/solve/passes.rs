@@ -156,14 +156,18 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                     return Ok((PassOutput::Residuals(series), span));
                 }
             }
-            let mut stats = ResidualSeries::new();
+            // A series in memory tells how many residuals it gives (its window's at most).
+            let mut stats = match input.source.as_slice() {
+                Some(samples) => ResidualSeries::with_capacity(samples.len() / every.max(1) + 1),
+                None => ResidualSeries::new(),
+            };
             let weights = ResidualWeights::<P>::new::<M>(x.as_slice());
-            let push = |v: &[f64; P], dt| stats.push(weights.residual(v), dt);
+            let push = |r, dt| stats.push(r, dt);
             match Decimated::every(&input.source, every, work.angle_limit_deg) {
-                Some(decimated) => pass.run_rows(&decimated, push)?,
+                Some(decimated) => pass.run_residuals(&decimated, &weights, push)?,
                 None => match input.source.as_slice() {
-                    Some(samples) => pass.run_rows(&samples, push)?,
-                    None => pass.run_rows(&input.source, push)?,
+                    Some(samples) => pass.run_residuals(&samples, &weights, push)?,
+                    None => pass.run_residuals(&input.source, &weights, push)?,
                 },
             }
             PassOutput::Residuals(stats)
@@ -244,24 +248,26 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
     }
 
     /// Feed samples until the window ends, a block of rows at a time (four at a time in vector
-    /// lanes where the case allows, [`Feed::fill_m_avx2`]); `f(row, dt)` for every row. For
-    /// the passes that need no table angle (the residual passes): the same rows as
-    /// [`run`](Self::run) gives, built as the accumulate passes build theirs.
+    /// lanes where the case allows, [`Feed::fill_m_avx2`]); `f(r, dt)` for every row, `r` its
+    /// residual against `weights`. For the residual passes: the rows [`run`](Self::run)
+    /// gives, built as the accumulate passes build theirs.
     #[inline(always)]
-    pub(super) fn run_rows<S: SampleSource>(
+    pub(super) fn run_residuals<S: SampleSource>(
         &mut self,
         source: &S,
-        f: impl FnMut(&[f64; P], f64),
+        weights: &ResidualWeights<P>,
+        f: impl FnMut(f64, f64),
     ) -> Result<(), SolveError> {
-        self.run_rows_of(source.pass()?, f)
+        self.run_residuals_of(source.pass()?, weights, f)
     }
 
-    /// [`run_rows`](Self::run_rows) over the samples `samples` yields.
+    /// [`run_residuals`](Self::run_residuals) over the samples `samples` yields.
     #[inline(always)]
-    pub(super) fn run_rows_of<I: Iterator<Item = Result<Sample, InputError>>>(
+    pub(super) fn run_residuals_of<I: Iterator<Item = Result<Sample, InputError>>>(
         &mut self,
         samples: I,
-        mut f: impl FnMut(&[f64; P], f64),
+        weights: &ResidualWeights<P>,
+        mut f: impl FnMut(f64, f64),
     ) -> Result<(), SolveError> {
         let mut feed = Feed::new(self, samples);
         // The padding after M stays zero: rows only ever write their first M values.
@@ -273,17 +279,26 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
             has!("avx2") && has!("fma")
         };
         loop {
+            // Each row's residual in its first value.
+            let by_rows =
+                |feed: &mut Feed<I>, block: &mut [[f64; P]; whitening::ROW_BLOCK], dts| {
+                    let k = feed.fill_m::<M, P>(block, dts);
+                    for row in &mut block[..k] {
+                        row[0] = weights.residual(row);
+                    }
+                    k
+                };
             #[cfg(target_arch = "x86_64")]
             let k = if vector {
                 // SAFETY: the CPU has AVX2 and FMA (checked above).
-                unsafe { feed.fill_m_avx2::<M, P>(&mut block, &mut dts_s) }
+                unsafe { feed.fill_m_avx2::<M, P>(&mut block, &mut dts_s, Some(weights)) }
             } else {
-                feed.fill_m::<M, P>(&mut block, &mut dts_s)
+                by_rows(&mut feed, &mut block, &mut dts_s)
             };
             #[cfg(not(target_arch = "x86_64"))]
-            let k = feed.fill_m::<M, P>(&mut block, &mut dts_s);
+            let k = by_rows(&mut feed, &mut block, &mut dts_s);
             for (row, &dt) in block[..k].iter().zip(&dts_s[..k]) {
-                f(row, dt);
+                f(row[0], dt);
             }
             // A sample with unknown pulses ends a block; a residual pass has no chain to
             // restart and goes on after it.
@@ -445,7 +460,8 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
     }
 
     /// [`fill_m`](Self::fill_m), four rows at a time in vector lanes where the case is plain
-    /// ([`RowBuilder::push4_avx2`]), row by row otherwise.
+    /// ([`RowBuilder::push4_avx2`]), row by row otherwise. With `residuals`, each row's
+    /// residual against those weights only, in its first value.
     ///
     /// # Safety
     /// The CPU must have AVX2 and FMA.
@@ -456,6 +472,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         &mut self,
         rows: &mut [[f64; P]; whitening::ROW_BLOCK],
         dts_s: &mut [f64; whitening::ROW_BLOCK],
+        residuals: Option<&ResidualWeights<P>>,
     ) -> usize {
         if self.cut || self.broke || self.failed.is_some() || (self.ended && self.held_len == 0) {
             return 0;
@@ -498,6 +515,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                             &four,
                             &mut rows[k..k + 4],
                             &mut dts_s[k..k + 4],
+                            residuals,
                         )
                     {
                         for s in &four {
@@ -520,6 +538,9 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                     &mut rows[k],
                 ) {
                     Step::Row(dt) => {
+                        if let Some(weights) = residuals {
+                            rows[k][0] = weights.residual(&rows[k]);
+                        }
                         dts_s[k] = dt;
                         k += 1;
                     }
@@ -661,7 +682,7 @@ impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputErro
         rows: &mut [[f64; P]; whitening::ROW_BLOCK],
         dts_s: &mut [f64; whitening::ROW_BLOCK],
     ) -> usize {
-        self.0.fill_m_avx2::<M, P>(rows, dts_s)
+        self.0.fill_m_avx2::<M, P>(rows, dts_s, None)
     }
 }
 

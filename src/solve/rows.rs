@@ -127,9 +127,6 @@ pub(crate) struct RowState {
     pub(super) prev_t_s: f64,
     pub(super) prev_alpha_rad: f64,
     pub(super) prev_half: Phasor,
-    /// (sin kα, cos kα) of the previous sample, k = 1..=harmonics (room for
-    /// [`MAX_HARMONICS`]).
-    pub(super) prev_harm: [(f64, f64); MAX_HARMONICS],
     pub(super) t_ref_s: f64,
     pub(super) since_anchor: u32,
     /// With a compensation: the previous reading α′ (rad) and e^{iα′}, exact from a row built
@@ -160,7 +157,6 @@ impl RowBuilder {
                 prev_t_s: 0.0,
                 prev_alpha_rad: 0.0,
                 prev_half: (1.0, 0.0),
-                prev_harm: [(0.0, 0.0); MAX_HARMONICS],
                 t_ref_s: 0.0,
                 since_anchor: 0,
                 prev_raw_rad: 0.0,
@@ -224,11 +220,6 @@ impl RowBuilder {
             if !self.fixed_t_ref {
                 st.t_ref_s = s.t_s;
             }
-            if layout.harmonics > 0 {
-                let mut h = [(0.0, 0.0); MAX_HARMONICS];
-                Self::harmonics_of(layout.harmonics, (ch, sh), &mut h);
-                st.prev_harm = h;
-            }
             return None;
         }
         let half_step = 0.5 * (alpha - st.prev_alpha_rad);
@@ -246,11 +237,14 @@ impl RowBuilder {
         let y = s.counts as f64 * setup.q_rad
             - (alpha - st.prev_alpha_rad) * setup.sin_theta
             - setup.vertical_rate_rad_s * dt;
-        let sinc = if small {
+        // sin δ and cos δ of the half step δ.
+        let (sinc, cos_half_step) = if small {
             let x2 = half_step * half_step;
-            1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0))
+            let cos = 1.0 - x2 * (0.5 - x2 * (1.0 / 24.0 - x2 * (1.0 / 720.0)));
+            (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0)), cos)
         } else {
-            sin_cos_out_of_line(half_step).0 / half_step
+            let (sn, cs) = sin_cos_out_of_line(half_step);
+            (sn / half_step, cs)
         };
         // e^{i(η+ψ)} = e^{iα_i/2} e^{iα_{i−1}/2} e^{iψ}.
         let eta = mul(half, st.prev_half);
@@ -263,14 +257,19 @@ impl RowBuilder {
         out[0] = w * c;
         out[1] = -w * sn;
         if layout.harmonics > 0 {
-            let mut cur = [(0.0, 0.0); MAX_HARMONICS];
-            Self::harmonics_of(layout.harmonics, half, &mut cur);
-            let scale = -setup.sin_theta * crate::model::RAD_PER_ARCSEC;
+            // −sinθ·(sin kα_i − sin kα_{i−1}, cos kα_i − cos kα_{i−1}) per arcsec as
+            // −sinθ·2 sin kδ·(cos kη, −sin kη): sin kδ by the Chebyshev recurrence, e^{ikη} by
+            // powers (no difference of nearly equal values, no previous sample's harmonics).
+            let two_scale = -2.0 * setup.sin_theta * crate::model::RAD_PER_ARCSEC;
+            let two_cos = 2.0 * cos_half_step;
+            let (mut s_prev, mut s_k) = (0.0, two_scale * (half_step * sinc));
+            let mut z = eta;
             for k in 0..layout.harmonics {
-                out[2 + 2 * k] = scale * (cur[k].0 - st.prev_harm[k].0);
-                out[3 + 2 * k] = scale * (cur[k].1 - st.prev_harm[k].1);
+                out[2 + 2 * k] = s_k * z.0;
+                out[3 + 2 * k] = -(s_k * z.1);
+                (s_prev, s_k) = (s_k, two_cos * s_k - s_prev);
+                z = mul(z, eta);
             }
-            st.prev_harm = cur;
         }
         let col = 2 + 2 * layout.harmonics;
         out[col] = dt;
@@ -286,11 +285,12 @@ impl RowBuilder {
 
     /// Four rows at once, in 4-lane vectors: small steps, the builder started and not due to
     /// re-anchor, a compensation (if any) evaluated by powers. The encoder harmonic columns
-    /// come from powers of e^{iα} = (e^{iα/2})², as [`harmonics_of`](Self::harmonics_of)
-    /// takes them.
+    /// are taken as [`push`](Self::push) takes them.
     /// Fills `rows[..4]` (all `P` values: the padding past `M` zero) and `dts_s[..4]` and
     /// returns true; returns false (and changes nothing) where the case is not plain, for the
-    /// caller to go row by row.
+    /// caller to go row by row. With `residuals`, a residual pass's: only each row's residual
+    /// against those weights, in its first value (by the sums [`ResidualWeights::residual`]
+    /// takes, bit for bit, from the columns as they are built: no row is written out).
     ///
     /// The half-angle phasors come from the previous sample's by a 7th-order Taylor step of
     /// up to four samples' travel, so the recurrence is carried once per four samples; the
@@ -307,6 +307,7 @@ impl RowBuilder {
         s: &[Sample; 4],
         rows: &mut [[f64; P]],
         dts_s: &mut [f64],
+        residuals: Option<&ResidualWeights<P>>,
     ) -> bool {
         use std::arch::x86_64::*;
         let layout = const { Layout::with_bias_for_row_len(M) };
@@ -392,6 +393,7 @@ impl RowBuilder {
         // e^{iη} = e^{iα_i/2} e^{iα_{i−1}/2} (then e^{iψ}).
         let mut ec = _mm256_fmsub_pd(hc, hpc, _mm256_mul_pd(hs, hps));
         let mut es = _mm256_fmadd_pd(hc, hps, _mm256_mul_pd(hs, hpc));
+        let eta = (ec, es);
         if !self.psi_is_zero {
             let (c, sn) = (one(self.psi.0), one(self.psi.1));
             let rc = _mm256_fmsub_pd(ec, c, _mm256_mul_pd(es, sn));
@@ -434,22 +436,47 @@ impl RowBuilder {
         cols[0] = _mm256_mul_pd(w, ec);
         cols[1] = _mm256_sub_pd(zero, _mm256_mul_pd(w, es));
         // The harmonic columns: −sinθ·(sin kα_i − sin kα_{i−1}, cos kα_i − cos kα_{i−1}) per
-        // arcsec, with e^{ikα} by the products `mul` takes (unfused).
+        // arcsec, as `push` takes them: −sinθ·2 sin kδ·(cos kη, −sin kη). The orders are
+        // taken two apart (e^{i(k+2)η} = e^{ikη}·e^{2iη}; sin (k+2)δ by the Chebyshev
+        // recurrence of step 2δ), in two chains half as long as one.
         if layout.harmonics > 0 {
-            let fc = _mm256_sub_pd(_mm256_mul_pd(hc, hc), _mm256_mul_pd(hs, hs));
-            let fs = _mm256_add_pd(_mm256_mul_pd(hc, hs), _mm256_mul_pd(hs, hc));
-            let (mut zc, mut zs) = (fc, fs);
-            let scale = one(-setup.sin_theta * crate::model::RAD_PER_ARCSEC);
+            const H: usize = MAX_HARMONICS;
+            let cos_half_step = _mm256_fnmadd_pd(
+                hx2,
+                _mm256_fnmadd_pd(
+                    hx2,
+                    _mm256_fnmadd_pd(hx2, one(1.0 / 720.0), one(1.0 / 24.0)),
+                    one(0.5),
+                ),
+                one(1.0),
+            );
+            let two_cos = _mm256_add_pd(cos_half_step, cos_half_step);
+            // 2 cos 2δ = (2 cos δ)² − 2.
+            let two_cos2 = _mm256_fmsub_pd(two_cos, two_cos, one(2.0));
+            let two_scale = one(-2.0 * setup.sin_theta * crate::model::RAD_PER_ARCSEC);
+            let (c1, s1) = eta;
+            let c2 = _mm256_fmsub_pd(c1, c1, _mm256_mul_pd(s1, s1));
+            let s2 = _mm256_mul_pd(_mm256_add_pd(c1, c1), s1);
+            let (mut zc, mut zs, mut sk) = ([zero; H], [zero; H], [zero; H]);
+            let s_1 = _mm256_mul_pd(two_scale, _mm256_mul_pd(half_step, sinc));
+            (zc[0], zs[0], sk[0]) = (c1, s1, s_1);
+            if layout.harmonics > 1 {
+                (zc[1], zs[1], sk[1]) = (c2, s2, _mm256_mul_pd(two_cos, s_1));
+            }
+            for k in 2..layout.harmonics {
+                zc[k] = _mm256_fmsub_pd(zc[k - 2], c2, _mm256_mul_pd(zs[k - 2], s2));
+                zs[k] = _mm256_fmadd_pd(zc[k - 2], s2, _mm256_mul_pd(zs[k - 2], c2));
+                // sin (k+1)δ from orders k−1 and k−3 (sin(−δ) = −sin δ, sin 0 = 0).
+                let before = match k {
+                    2 => _mm256_sub_pd(zero, s_1),
+                    3 => zero,
+                    _ => sk[k - 4],
+                };
+                sk[k] = _mm256_fmsub_pd(two_cos2, sk[k - 2], before);
+            }
             for k in 0..layout.harmonics {
-                let (prev_sin, prev_cos) = st.prev_harm[k];
-                let ds = _mm256_sub_pd(zs, shift_in(zs, prev_sin));
-                let dc = _mm256_sub_pd(zc, shift_in(zc, prev_cos));
-                cols[2 + 2 * k] = _mm256_mul_pd(scale, ds);
-                cols[3 + 2 * k] = _mm256_mul_pd(scale, dc);
-                st.prev_harm[k] = (last_lane(zs), last_lane(zc));
-                let next_c = _mm256_sub_pd(_mm256_mul_pd(zc, fc), _mm256_mul_pd(zs, fs));
-                zs = _mm256_add_pd(_mm256_mul_pd(zc, fs), _mm256_mul_pd(zs, fc));
-                zc = next_c;
+                cols[2 + 2 * k] = _mm256_mul_pd(sk[k], zc[k]);
+                cols[3 + 2 * k] = _mm256_sub_pd(zero, _mm256_mul_pd(sk[k], zs[k]));
             }
         }
         let bias = 2 + 2 * layout.harmonics;
@@ -458,7 +485,29 @@ impl RowBuilder {
             cols[bias + 1] = drift;
         }
         cols[M - 1] = y;
+        if let Some(weights) = residuals {
+            let w = &weights.0;
+            let mut lanes = [zero; 4];
+            for q in 0..P / 4 {
+                for l in 0..4 {
+                    let term = _mm256_mul_pd(cols[4 * q + l], one(w[4 * q + l]));
+                    lanes[l] = _mm256_add_pd(lanes[l], term);
+                }
+            }
+            let r = _mm256_add_pd(
+                _mm256_add_pd(lanes[0], lanes[1]),
+                _mm256_add_pd(lanes[2], lanes[3]),
+            );
+            let mut each = [0.0; 4];
+            _mm256_storeu_pd(each.as_mut_ptr(), r);
+            for (row, r) in rows[..4].iter_mut().zip(each) {
+                row[0] = r;
+            }
+        }
         for g in 0..P / 4 {
+            if residuals.is_some() {
+                break;
+            }
             let (a, b, c, d) = (
                 cols[4 * g],
                 cols[4 * g + 1],
@@ -491,26 +540,16 @@ impl RowBuilder {
         st.since_anchor += 4;
         true
     }
-
-    /// (sin kα, cos kα) for k = 1..=harmonics, from e^{iα/2}.
-    #[inline(always)]
-    fn harmonics_of(harmonics: usize, half: Phasor, out: &mut [(f64, f64); MAX_HARMONICS]) {
-        let full = mul(half, half);
-        let mut z = full;
-        for slot in out.iter_mut().take(harmonics) {
-            *slot = (z.1, z.0);
-            z = mul(z, full);
-        }
-    }
 }
 
 /// The compensated angle `α = α′ − f(α′)/(1 + f′(α′))` (rad) of four readings `raw` (rad),
-/// given `e^{iα′} = (c1, s1)`: `f` and `f′` by powers of `e^{iα′}`, as
-/// [`EncoderEval::error_and_slope_from_unit`] takes them, operation by operation (no fused
-/// products in the sums). For the four-sample builder and the vector lanes alike.
+/// given `e^{iα′} = (c1, s1)`: `f` and `f′` as [`EncoderEval::error_and_slope_from_unit`] takes
+/// them, but with the powers two orders apart in two chains and the sums by fused multiply-adds
+/// (f is arcseconds: its rounding moves α far below an ulp). For the four-sample builder and
+/// the vector lanes alike.
 ///
 /// # Safety
-/// The CPU must have AVX2; call it from code compiled with AVX2, where it is inlined.
+/// The CPU must have AVX2 and FMA; call it from code compiled with them, where it is inlined.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 pub(super) unsafe fn compensated4(
@@ -520,28 +559,48 @@ pub(super) unsafe fn compensated4(
     s1: std::arch::x86_64::__m256d,
 ) -> std::arch::x86_64::__m256d {
     use std::arch::x86_64::*;
-    // SAFETY: the caller vouches for AVX2.
+    // SAFETY: the caller vouches for AVX2 and FMA.
     unsafe {
         let one = _mm256_set1_pd;
-        let (mut cs, mut sn) = (c1, s1);
-        let mut f = one(c.a0_arcsec());
-        let mut d = _mm256_setzero_pd();
-        for (k, &(a, b)) in c.coefficients_arcsec().iter().enumerate() {
-            if k > 0 {
-                let next_cs = _mm256_sub_pd(_mm256_mul_pd(cs, c1), _mm256_mul_pd(sn, s1));
-                sn = _mm256_add_pd(_mm256_mul_pd(cs, s1), _mm256_mul_pd(sn, c1));
-                cs = next_cs;
+        // cos kα′ and sin kα′ two orders apart (e^{i(k+2)α′} = e^{ikα′}·e^{2iα′}): the odd
+        // orders and the even ones in two chains, each summed into sums of its own.
+        let c2 = _mm256_fmsub_pd(c1, c1, _mm256_mul_pd(s1, s1));
+        let s2 = _mm256_mul_pd(_mm256_add_pd(c1, c1), s1);
+        let zero = _mm256_setzero_pd();
+        let (mut f_odd, mut f_even) = (one(c.a0_arcsec()), zero);
+        let (mut d_odd, mut d_even) = (zero, zero);
+        let (mut co, mut so) = (c1, s1);
+        let (mut ce, mut se) = (c2, s2);
+        for (j, pair) in c.coefficients_arcsec().chunks(2).enumerate() {
+            if j > 0 {
+                (co, so) = (
+                    _mm256_fmsub_pd(co, c2, _mm256_mul_pd(so, s2)),
+                    _mm256_fmadd_pd(co, s2, _mm256_mul_pd(so, c2)),
+                );
+                (ce, se) = (
+                    _mm256_fmsub_pd(ce, c2, _mm256_mul_pd(se, s2)),
+                    _mm256_fmadd_pd(ce, s2, _mm256_mul_pd(se, c2)),
+                );
             }
-            let (a, b) = (one(a), one(b));
-            f = _mm256_add_pd(f, _mm256_add_pd(_mm256_mul_pd(a, sn), _mm256_mul_pd(b, cs)));
-            d = _mm256_add_pd(
-                d,
-                _mm256_mul_pd(
-                    one((k + 1) as f64),
-                    _mm256_sub_pd(_mm256_mul_pd(a, cs), _mm256_mul_pd(b, sn)),
-                ),
+            let (a, b) = pair[0];
+            let order = (2 * j + 1) as f64;
+            f_odd = _mm256_fmadd_pd(one(a), so, _mm256_fmadd_pd(one(b), co, f_odd));
+            d_odd = _mm256_fmadd_pd(
+                one(order * a),
+                co,
+                _mm256_fnmadd_pd(one(order * b), so, d_odd),
             );
+            if let Some(&(a, b)) = pair.get(1) {
+                let order = order + 1.0;
+                f_even = _mm256_fmadd_pd(one(a), se, _mm256_fmadd_pd(one(b), ce, f_even));
+                d_even = _mm256_fmadd_pd(
+                    one(order * a),
+                    ce,
+                    _mm256_fnmadd_pd(one(order * b), se, d_even),
+                );
+            }
         }
+        let (f, d) = (_mm256_add_pd(f_odd, f_even), _mm256_add_pd(d_odd, d_even));
         let rad = one(crate::model::RAD_PER_ARCSEC);
         let (f, d) = (_mm256_mul_pd(f, rad), _mm256_mul_pd(d, rad));
         _mm256_sub_pd(raw, _mm256_div_pd(f, _mm256_add_pd(one(1.0), d)))

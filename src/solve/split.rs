@@ -280,7 +280,6 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
         return None;
     }
     let weights = ResidualWeights::<P>::new::<M>(x.as_slice());
-    let residual = |v: &[f64; P]| weights.residual(v);
     // Halves sharing their middle sample (the second's first, to start its builder), the
     // middle at a group's end so that the second half's groups are the pass's. Each writes
     // into its part of the buffer, sized for the rows a half gives without a left-out
@@ -297,17 +296,17 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
     let half = |part: &[Sample], out: &mut [f64]| {
         let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
         let (mut n, mut dt_sum_s) = (0, 0.0);
-        let push = |v: &[f64; P], dt| {
+        let push = |r, dt| {
             if let Some(slot) = out.get_mut(n) {
-                *slot = residual(v);
+                *slot = r;
             }
             n += 1;
             dt_sum_s += dt;
         };
         if every > 1 {
-            pass.run_rows_of(decimated_slice(part, every), push)?;
+            pass.run_residuals_of(decimated_slice(part, every), &weights, push)?;
         } else {
-            pass.run_rows(&part, push)?;
+            pass.run_residuals(&part, &weights, push)?;
         }
         Ok::<_, SolveError>((n, dt_sum_s, pass.span))
     };

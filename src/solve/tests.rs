@@ -31,7 +31,7 @@ fn rows_of<const M: usize, const P: usize>(
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the caller checked the CPU.
             unsafe {
-                feed.fill_m_avx2::<M, P>(&mut block, &mut block_dts)
+                feed.fill_m_avx2::<M, P>(&mut block, &mut block_dts, None)
             }
             #[cfg(not(target_arch = "x86_64"))]
             feed.fill_m::<M, P>(&mut block, &mut block_dts)
@@ -160,7 +160,7 @@ fn four_lane_step_takes_compensated_samples() {
     let (mut rows, mut dts) = ([[0.0; 8]; 4], [0.0; 4]);
     let four: [Sample; 4] = samples[1..5].try_into().unwrap();
     // SAFETY: the CPU was checked above.
-    let taken = unsafe { b.push4_avx2::<5, 8>(&mut st, &four, &mut rows, &mut dts) };
+    let taken = unsafe { b.push4_avx2::<5, 8>(&mut st, &four, &mut rows, &mut dts, None) };
     assert!(taken, "the four-lane step refused a compensated pass");
     // And a joint fit's rows: eight harmonics, compensated.
     let layout = Layout::with_bias_for_row_len(20);
@@ -170,7 +170,7 @@ fn four_lane_step_takes_compensated_samples() {
     let mut st = b.state;
     let (mut rows, mut dts) = ([[0.0; 20]; 4], [0.0; 4]);
     // SAFETY: the CPU was checked above.
-    let taken = unsafe { b.push4_avx2::<20, 20>(&mut st, &four, &mut rows, &mut dts) };
+    let taken = unsafe { b.push4_avx2::<20, 20>(&mut st, &four, &mut rows, &mut dts, None) };
     assert!(taken, "the four-lane step refused rows with harmonics");
 }
 
