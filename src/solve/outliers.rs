@@ -461,14 +461,31 @@ struct Flag {
     time_bad: bool,
 }
 
-/// The scan's state over one pass.
-#[derive(Clone)]
-struct Scanner {
-    /// 1/Q (pulses per rad) and 1/T (per s): the per-row arithmetic multiplies by them (a
-    /// division per row was a third of the scan).
+/// What a row's pulses should be from the table's motion alone: the residual's model.
+#[derive(Debug, Clone, Copy)]
+struct TableMotion {
+    /// 1/Q (pulses per rad): the per-row arithmetic multiplies by it (a division per row was
+    /// a third of the scan).
     pulses_per_rad: f64,
     sin_theta: f64,
     vertical_rad_s: f64,
+}
+
+impl TableMotion {
+    /// The row's residual, pulses (see the module doc), of the increment from `p` to `s`.
+    #[inline(always)]
+    fn residual(&self, p: &Sample, s: &Sample) -> f64 {
+        let dt_s = s.t_s - p.t_s;
+        let motion_rad =
+            (s.angle_deg - p.angle_deg).to_radians() * self.sin_theta + self.vertical_rad_s * dt_s;
+        s.counts as f64 - motion_rad * self.pulses_per_rad
+    }
+}
+
+/// The scan's state over one pass.
+#[derive(Clone)]
+struct Scanner {
+    motion: TableMotion,
     limits: Limits,
     held: Held,
     prev_scale: Option<Scale>,
@@ -490,9 +507,11 @@ impl Scanner {
         let arw_var = GivenArw::of(meta).map_or(0.0, |g| g.var_rad2_per_s());
         let var = 2.0 * prior_diff_var(meta, &setup) + arw_var * period_s;
         Scanner {
-            pulses_per_rad: 1.0 / setup.q_rad,
-            sin_theta: setup.sin_theta,
-            vertical_rad_s: setup.vertical_rate_rad_s,
+            motion: TableMotion {
+                pulses_per_rad: 1.0 / setup.q_rad,
+                sin_theta: setup.sin_theta,
+                vertical_rad_s: setup.vertical_rate_rad_s,
+            },
             limits: Limits {
                 period_s,
                 per_period: 1.0 / period_s,
@@ -544,19 +563,10 @@ impl Scanner {
         self
     }
 
-    /// The row's residual, pulses (see the module doc), of the increment from `p` to `s`.
-    #[inline(always)]
-    fn residual(&self, p: &Sample, s: &Sample) -> f64 {
-        let dt_s = s.t_s - p.t_s;
-        let motion_rad =
-            (s.angle_deg - p.angle_deg).to_radians() * self.sin_theta + self.vertical_rad_s * dt_s;
-        s.counts as f64 - motion_rad * self.pulses_per_rad
-    }
-
     /// The row that sample `index` (`s`, after `p`) ends.
     #[inline]
     fn push(&mut self, index: u64, p: &Sample, s: &Sample) {
-        let r = self.residual(p, s);
+        let r = self.motion.residual(p, s);
         self.held.push(index, s.t_s, s.t_s - p.t_s, s.counts, r);
         if self.held.len() == BLOCK_ROWS {
             self.judge_block();
@@ -569,18 +579,11 @@ impl Scanner {
         let mut at = 0;
         while at + 1 < samples.len() {
             let take = (BLOCK_ROWS - self.held.len()).min(samples.len() - 1 - at);
-            let run = &samples[at..=at + take];
-            let this = &*self;
-            let residuals = run.windows(2).map(|w| this.residual(&w[0], &w[1]));
-            let residuals: [f64; BLOCK_ROWS] = {
-                let mut r = [0.0; BLOCK_ROWS];
-                for (slot, v) in r.iter_mut().zip(residuals) {
-                    *slot = v;
-                }
-                r
-            };
+            let motion = self.motion;
             self.held
-                .extend(first + at as u64 + 1, run, &residuals[..take]);
+                .extend(first + at as u64 + 1, &samples[at..=at + take], |p, s| {
+                    motion.residual(p, s)
+                });
             at += take;
             if self.held.len() == BLOCK_ROWS {
                 self.judge_block();

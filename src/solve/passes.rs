@@ -118,7 +118,8 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
     let mut pass = RowPass::<M, P>::new(work, layout, compensation);
     let out = match kind {
         PassKind::Accumulate { noise, rms } => {
-            if let Some(samples) = input.source.as_slice() {
+            let in_memory = input.source.as_slice();
+            if let Some(samples) = in_memory {
                 let setup = ChunkSetup {
                     work,
                     layout,
@@ -138,7 +139,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                 }
             }
             let mut acc = rms.accumulator::<M, P>(noise, false);
-            match input.source.as_slice() {
+            match in_memory {
                 // Not split (a short pass, or a job with one core): over the slice itself, not
                 // through the source's layers (a scanning tee, a repair) sample by sample.
                 Some(samples) => {
@@ -149,7 +150,8 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
             PassOutput::Equations(acc.equations())
         }
         PassKind::Residuals { x, every } => {
-            if let Some(samples) = input.source.as_slice() {
+            let in_memory = input.source.as_slice();
+            if let Some(samples) = in_memory {
                 let split = residuals_split::<M, P>(samples, work, layout, compensation, x, every);
                 if let Some(r) = split {
                     let (series, span) = r?;
@@ -157,7 +159,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                 }
             }
             // A series in memory tells how many residuals it gives (its window's at most).
-            let mut stats = match input.source.as_slice() {
+            let mut stats = match in_memory {
                 Some(samples) => ResidualSeries::with_capacity(samples.len() / every.max(1) + 1),
                 None => ResidualSeries::new(),
             };
@@ -165,7 +167,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
             let push = |r, dt| stats.push(r, dt);
             match Decimated::every(&input.source, every, work.angle_limit_deg) {
                 Some(decimated) => pass.run_residuals(&decimated, &weights, push)?,
-                None => match input.source.as_slice() {
+                None => match in_memory {
                     Some(samples) => pass.run_residuals(&samples, &weights, push)?,
                     None => pass.run_residuals(&input.source, &weights, push)?,
                 },

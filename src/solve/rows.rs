@@ -485,45 +485,46 @@ impl RowBuilder {
             cols[bias + 1] = drift;
         }
         cols[M - 1] = y;
-        if let Some(weights) = residuals {
-            let w = &weights.0;
-            let mut lanes = [zero; 4];
-            for q in 0..P / 4 {
-                for l in 0..4 {
-                    let term = _mm256_mul_pd(cols[4 * q + l], one(w[4 * q + l]));
-                    lanes[l] = _mm256_add_pd(lanes[l], term);
+        match residuals {
+            Some(weights) => {
+                let w = &weights.0;
+                let mut lanes = [zero; 4];
+                for q in 0..P / 4 {
+                    for l in 0..4 {
+                        let term = _mm256_mul_pd(cols[4 * q + l], one(w[4 * q + l]));
+                        lanes[l] = _mm256_add_pd(lanes[l], term);
+                    }
+                }
+                let r = _mm256_add_pd(
+                    _mm256_add_pd(lanes[0], lanes[1]),
+                    _mm256_add_pd(lanes[2], lanes[3]),
+                );
+                let mut each = [0.0; 4];
+                _mm256_storeu_pd(each.as_mut_ptr(), r);
+                for (row, r) in rows[..4].iter_mut().zip(each) {
+                    row[0] = r;
                 }
             }
-            let r = _mm256_add_pd(
-                _mm256_add_pd(lanes[0], lanes[1]),
-                _mm256_add_pd(lanes[2], lanes[3]),
-            );
-            let mut each = [0.0; 4];
-            _mm256_storeu_pd(each.as_mut_ptr(), r);
-            for (row, r) in rows[..4].iter_mut().zip(each) {
-                row[0] = r;
-            }
-        }
-        for g in 0..P / 4 {
-            if residuals.is_some() {
-                break;
-            }
-            let (a, b, c, d) = (
-                cols[4 * g],
-                cols[4 * g + 1],
-                cols[4 * g + 2],
-                cols[4 * g + 3],
-            );
-            let (ab_even, ab_odd) = (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b));
-            let (cd_even, cd_odd) = (_mm256_unpacklo_pd(c, d), _mm256_unpackhi_pd(c, d));
-            let out = [
-                _mm256_permute2f128_pd::<0x20>(ab_even, cd_even),
-                _mm256_permute2f128_pd::<0x20>(ab_odd, cd_odd),
-                _mm256_permute2f128_pd::<0x31>(ab_even, cd_even),
-                _mm256_permute2f128_pd::<0x31>(ab_odd, cd_odd),
-            ];
-            for (row, v) in rows[..4].iter_mut().zip(out) {
-                _mm256_storeu_pd(row[4 * g..].as_mut_ptr(), v);
+            None => {
+                for g in 0..P / 4 {
+                    let (a, b, c, d) = (
+                        cols[4 * g],
+                        cols[4 * g + 1],
+                        cols[4 * g + 2],
+                        cols[4 * g + 3],
+                    );
+                    let (ab_even, ab_odd) = (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b));
+                    let (cd_even, cd_odd) = (_mm256_unpacklo_pd(c, d), _mm256_unpackhi_pd(c, d));
+                    let out = [
+                        _mm256_permute2f128_pd::<0x20>(ab_even, cd_even),
+                        _mm256_permute2f128_pd::<0x20>(ab_odd, cd_odd),
+                        _mm256_permute2f128_pd::<0x31>(ab_even, cd_even),
+                        _mm256_permute2f128_pd::<0x31>(ab_odd, cd_odd),
+                    ];
+                    for (row, v) in rows[..4].iter_mut().zip(out) {
+                        _mm256_storeu_pd(row[4 * g..].as_mut_ptr(), v);
+                    }
+                }
             }
         }
         _mm256_storeu_pd(dts_s.as_mut_ptr(), dt);

@@ -117,9 +117,13 @@ impl Held {
     }
 
     /// Hold the rows of `run` (row `i` the increment from `run[i]` to `run[i + 1]`, ending at
-    /// sample `index + i`), their residuals `r`, after those held (consecutive).
-    pub(super) fn extend(&mut self, index: u64, run: &[Sample], r: &[f64]) {
-        debug_assert_eq!(run.len(), r.len() + 1);
+    /// sample `index + i`) after those held (consecutive), `residual(p, s)` each one's.
+    pub(super) fn extend(
+        &mut self,
+        index: u64,
+        run: &[Sample],
+        residual: impl Fn(&Sample, &Sample) -> f64,
+    ) {
         if self.r.is_empty() {
             self.first = index;
         }
@@ -129,7 +133,8 @@ impl Held {
         self.dt_s
             .extend(run.windows(2).map(|w| w[1].t_s - w[0].t_s));
         self.counts.extend(ends.iter().map(|s| s.counts));
-        self.r.extend_from_slice(r);
+        self.r
+            .extend(run.windows(2).map(|w| residual(&w[0], &w[1])));
     }
 
     pub(super) fn clear(&mut self) {
