@@ -9,7 +9,7 @@
 //!
 //! It covers the plain case only: no encoder harmonics in the model (`M` ≤ 5), a compensation
 //! (if any) evaluated by powers of `e^{iα′}` (carried from reading to reading by the same
-//! Taylor step, as the four-sample builder carries it), half-steps below
+//! Taylor step, as the vector row builders carry it), half-steps below
 //! [`SMALL_HALF_STEP_RAD`] (as the row builder's Taylor step), |counts| < 2²⁴ a sample,
 //! intervals Δt ≥ 0 that keep the minors in range. [`advance`] stops before the
 //! first step that is not plain, for the caller to take that one row by row. The unweighted
@@ -19,7 +19,7 @@
 #![allow(clippy::needless_range_loop)]
 
 #[cfg(target_arch = "x86_64")]
-use super::rows::compensated4;
+use super::rows::compensated as compensated_angle;
 use super::rows::{RowBuilder, RowState};
 use super::whitening::GlsAccumulator;
 #[cfg(target_arch = "x86_64")]
@@ -295,7 +295,7 @@ macro_rules! advance_body {
                 );
                 let rc = _mm256_fmsub_pd(rc_prev, cd, _mm256_mul_pd(rs_prev, sd));
                 let rs = _mm256_fmadd_pd(rc_prev, sd, _mm256_mul_pd(rs_prev, cd));
-                let alpha = compensated4(compensator, raw, rc, rs);
+                let alpha = compensated_angle(compensator, raw, rc, rs);
                 // The reading's own step within the Taylor step's reach.
                 let within = _mm256_cmp_pd::<_CMP_LT_OQ>(
                     _mm256_andnot_pd(abs_mask, delta),

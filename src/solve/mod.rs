@@ -40,7 +40,7 @@
 //! | `passes.rs`, `split.rs`, `lanes.rs` | one pass over a session (window, rows, what consumes them: accumulator, residual series, residual profile); the same pass over in-memory samples in chunks on two threads; four chunks side by side in AVX2 lanes |
 //! | `tilt.rs` | the table axis' lean: the fitted Earth columns taken back to a level table |
 //! | `span.rs`, `noise.rs`, `noise_spectrum.rs` | a pass's extent and the whole-revolution window; noise levels (the prior white term; the ARW estimated from the residual spectrum near the table frequency, robust to the counter's deterministic pattern) |
-//! | `rows.rs`, `preprocess.rs` | the GLS regressor rows (which columns, and the row builder); the setup constants and the eq. (5) increments |
+//! | `rows.rs`, `simd.rs`, `preprocess.rs` | the GLS regressor rows (which columns, and the row builder: one row, or four or eight at once in vectors); `f64` vectors of 4 (AVX2) or 8 (AVX-512) lanes behind one trait, so a kernel is written once for both widths; the setup constants and the eq. (5) increments |
 //! | `outliers.rs`, `outliers/checked.rs` | the gross-outlier scan of a session ([`scan_outliers`]: rows far beyond the per-sample noise, time steps off the sampling grid) and its repair ([`Repaired`]); a solve that scans in its own first pass and refuses or repairs ([`solve_checked`]) |
 //! | `whitening.rs`, `gram.rs` | the `L D Lᵀ` whitening accumulator, its normal equations, the exact merge of chunks, their solve; a block's Gram matrix in AVX2 tiles (the accumulator's kernel for wide rows) |
 //!
@@ -62,6 +62,8 @@ mod passes;
 mod periodogram;
 mod preprocess;
 mod rows;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 mod solution;
 mod span;
 mod split;

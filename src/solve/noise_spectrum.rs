@@ -120,21 +120,35 @@ impl ResidualSeries {
         series
     }
 
-    /// One row's residual `r` (rad) over its interval `dt` (s).
-    #[inline]
-    pub(super) fn push(&mut self, r: f64, dt: f64) {
-        self.rows += 1;
-        self.dt_sum_s += dt;
-        self.pending += r;
-        self.fill += 1;
-        if self.fill == self.stride {
-            self.r.push(self.pending);
-            self.pending = 0.0;
-            self.fill = 0;
-            if self.r.len() >= MAX_RESIDUALS {
-                self.halve();
+    /// Each row's residual (its first value, rad) over its interval (`dts_s`, s), in order:
+    /// every `stride` of them summed into one value of the series, which is halved (pairs
+    /// summed, the stride doubled) when it reaches [`MAX_RESIDUALS`]. The running sums are
+    /// held in locals for the block (pushed a row a call, they went through memory).
+    pub(super) fn push_rows<const P: usize>(&mut self, rows: &[[f64; P]], dts_s: &[f64]) {
+        let (mut dt_sum_s, mut pending, mut fill) = (self.dt_sum_s, self.pending, self.fill);
+        for (row, &dt) in rows.iter().zip(dts_s) {
+            self.rows += 1;
+            dt_sum_s += dt;
+            pending += row[0];
+            fill += 1;
+            if fill == self.stride {
+                self.r.push(pending);
+                pending = 0.0;
+                fill = 0;
+                if self.r.len() >= MAX_RESIDUALS {
+                    (self.pending, self.fill) = (pending, fill);
+                    self.halve();
+                    (pending, fill) = (self.pending, self.fill);
+                }
             }
         }
+        (self.dt_sum_s, self.pending, self.fill) = (dt_sum_s, pending, fill);
+    }
+
+    /// One row's residual `r` (rad) over its interval `dt` (s).
+    #[cfg(test)]
+    pub(super) fn push(&mut self, r: f64, dt: f64) {
+        self.push_rows(&[[r]], &[dt]);
     }
 
     fn halve(&mut self) {

@@ -5,7 +5,9 @@
 use super::decimate::Decimated;
 use super::noise_spectrum::ResidualSeries;
 use super::preprocess::{Setup, PULSES_UNKNOWN};
-use super::rows::{Layout, ResidualWeights, RowBuilder, RowState};
+use super::rows::{Layout, ResidualWeights, RowBuilder, RowState, RowsOut};
+#[cfg(target_arch = "x86_64")]
+use super::simd::F64s;
 use super::span::{beyond_window, Span};
 use super::split::{accumulate_split, residuals_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums};
@@ -164,7 +166,7 @@ fn run_pass_m<const M: usize, const P: usize, S: SampleSource>(
                 None => ResidualSeries::new(),
             };
             let weights = ResidualWeights::<P>::new::<M>(x.as_slice());
-            let push = |r, dt| stats.push(r, dt);
+            let push = |rows: &[[f64; P]], dts: &[f64]| stats.push_rows(rows, dts);
             match Decimated::every(&input.source, every, work.angle_limit_deg) {
                 Some(decimated) => pass.run_residuals(&decimated, &weights, push)?,
                 None => match in_memory {
@@ -249,16 +251,17 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
         r
     }
 
-    /// Feed samples until the window ends, a block of rows at a time (four at a time in vector
-    /// lanes where the case allows, [`Feed::fill_m_avx2`]); `f(r, dt)` for every row, `r` its
-    /// residual against `weights`. For the residual passes: the rows [`run`](Self::run)
-    /// gives, built as the accumulate passes build theirs.
+    /// Feed samples until the window ends, a block of rows at a time (four or eight at a time
+    /// in vector lanes where the case allows, [`Feed::fill_m_avx2`], [`Feed::fill_m_avx512`]);
+    /// `f(rows, dts)` for every block, each row's first value its residual against `weights`
+    /// (rad) and `dts` the rows' intervals (s). For the residual passes: the rows
+    /// [`run`](Self::run) gives, built as the accumulate passes build theirs.
     #[inline(always)]
     pub(super) fn run_residuals<S: SampleSource>(
         &mut self,
         source: &S,
         weights: &ResidualWeights<P>,
-        f: impl FnMut(f64, f64),
+        f: impl FnMut(&[[f64; P]], &[f64]),
     ) -> Result<(), SolveError> {
         self.run_residuals_of(source.pass()?, weights, f)
     }
@@ -269,16 +272,17 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
         &mut self,
         samples: I,
         weights: &ResidualWeights<P>,
-        mut f: impl FnMut(f64, f64),
+        mut f: impl FnMut(&[[f64; P]], &[f64]),
     ) -> Result<(), SolveError> {
         let mut feed = Feed::new(self, samples);
         // The padding after M stays zero: rows only ever write their first M values.
         let mut block = [[0.0; P]; whitening::ROW_BLOCK];
         let mut dts_s = [0.0; whitening::ROW_BLOCK];
         #[cfg(target_arch = "x86_64")]
-        let vector = {
+        let (vector, wide) = {
             use std::arch::is_x86_feature_detected as has;
-            has!("avx2") && has!("fma")
+            let vector = has!("avx2") && has!("fma");
+            (vector, vector && has!("avx512f") && has!("avx512vl"))
         };
         loop {
             // Each row's residual in its first value.
@@ -291,17 +295,22 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
                     k
                 };
             #[cfg(target_arch = "x86_64")]
-            let k = if vector {
+            let k = if wide {
+                // SAFETY: the CPU has AVX2, FMA, AVX-512F and AVX-512VL (checked above).
+                unsafe {
+                    feed.fill_m_avx512::<M, P>(&mut block, &mut dts_s, RowsOut::Residuals(weights))
+                }
+            } else if vector {
                 // SAFETY: the CPU has AVX2 and FMA (checked above).
-                unsafe { feed.fill_m_avx2::<M, P>(&mut block, &mut dts_s, Some(weights)) }
+                unsafe {
+                    feed.fill_m_avx2::<M, P>(&mut block, &mut dts_s, RowsOut::Residuals(weights))
+                }
             } else {
                 by_rows(&mut feed, &mut block, &mut dts_s)
             };
             #[cfg(not(target_arch = "x86_64"))]
             let k = by_rows(&mut feed, &mut block, &mut dts_s);
-            for (row, &dt) in block[..k].iter().zip(&dts_s[..k]) {
-                f(row[0], dt);
-            }
+            f(&block[..k], &dts_s[..k]);
             // A sample with unknown pulses ends a block; a residual pass has no chain to
             // restart and goes on after it.
             if k == 0 && !std::mem::take(&mut feed.broke) {
@@ -345,8 +354,9 @@ pub(super) struct Feed<I> {
     /// A sample with unknown pulses ended the chain of increments: the block before it is
     /// handed on, and the accumulator starts a new chain ([`accumulate_rows`]).
     broke: bool,
-    /// Samples pulled past a break, to be pulled again (last first).
-    held: [Sample; 3],
+    /// Samples pulled past a break, to be pulled again (last first): at most a vector step's
+    /// group less one.
+    held: [Sample; 7],
     held_len: usize,
     failed: Option<InputError>,
     samples: I,
@@ -367,7 +377,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                 t_s: 0.0,
                 angle_deg: 0.0,
                 counts: 0,
-            }; 3],
+            }; 7],
             held_len: 0,
             failed: None,
             samples,
@@ -461,9 +471,8 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         k
     }
 
-    /// [`fill_m`](Self::fill_m), four rows at a time in vector lanes where the case is plain
-    /// ([`RowBuilder::push4_avx2`]), row by row otherwise. With `residuals`, each row's
-    /// residual against those weights only, in its first value.
+    /// [`fill_m`](Self::fill_m), four rows at a time in AVX2 vectors where the case is plain
+    /// ([`fill_m_lanes`](Self::fill_m_lanes)).
     ///
     /// # Safety
     /// The CPU must have AVX2 and FMA.
@@ -474,7 +483,45 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         &mut self,
         rows: &mut [[f64; P]; whitening::ROW_BLOCK],
         dts_s: &mut [f64; whitening::ROW_BLOCK],
-        residuals: Option<&ResidualWeights<P>>,
+        out: RowsOut<'_, f64, P>,
+    ) -> usize {
+        use std::arch::x86_64::__m256d;
+        // SAFETY: compiled with AVX2 and FMA (the caller vouches for the CPU).
+        unsafe { self.fill_m_lanes::<__m256d, M, P>(rows, dts_s, out) }
+    }
+
+    /// [`fill_m`](Self::fill_m), eight rows at a time in AVX-512 vectors where the case is
+    /// plain ([`fill_m_lanes`](Self::fill_m_lanes)).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+    #[inline]
+    pub(super) unsafe fn fill_m_avx512<const M: usize, const P: usize>(
+        &mut self,
+        rows: &mut [[f64; P]; whitening::ROW_BLOCK],
+        dts_s: &mut [f64; whitening::ROW_BLOCK],
+        out: RowsOut<'_, f64, P>,
+    ) -> usize {
+        use std::arch::x86_64::__m512d;
+        // SAFETY: compiled with the features `__m512d` needs (the caller vouches for the CPU).
+        unsafe { self.fill_m_lanes::<__m512d, M, P>(rows, dts_s, out) }
+    }
+
+    /// [`fill_m`](Self::fill_m), `L` = `V::LANES` rows at a time in vector lanes where the
+    /// case is plain ([`RowBuilder::push_lanes`]), row by row otherwise; the rows made into
+    /// what `out` says (its sum of squares added to).
+    ///
+    /// # Safety
+    /// The CPU features `V` needs; inlined into a function compiled with them.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn fill_m_lanes<V: F64s, const M: usize, const P: usize>(
+        &mut self,
+        rows: &mut [[f64; P]; whitening::ROW_BLOCK],
+        dts_s: &mut [f64; whitening::ROW_BLOCK],
+        mut out: RowsOut<'_, f64, P>,
     ) -> usize {
         if self.cut || self.broke || self.failed.is_some() || (self.ended && self.held_len == 0) {
             return 0;
@@ -484,20 +531,24 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
         let mut first_angle_deg = self.first_angle_deg;
         let limit_deg = self.limit_deg;
         let mut k = 0;
-        // Four samples at a time: each gives at most one row, so the block never overflows.
-        'block: while k + 4 <= whitening::ROW_BLOCK {
-            // Up to four samples; whatever stops the pass ends the block after them.
-            let mut four = [Sample {
+        let lanes = V::LANES;
+        // The vector steps' squares, in lanes (summed into `out`'s at the end).
+        // SAFETY: the caller vouches for the features `V` needs.
+        let mut squares = unsafe { V::zero() };
+        // `L` samples at a time: each gives at most one row, so the block never overflows.
+        'block: while k + lanes <= whitening::ROW_BLOCK {
+            // Up to `L` samples; whatever stops the pass ends the block after them.
+            let mut group = [Sample {
                 t_s: 0.0,
                 angle_deg: 0.0,
                 counts: 0,
-            }; 4];
+            }; 8];
             let mut got = 0;
             let mut stop = false;
-            while got < 4 {
+            while got < lanes {
                 match self.pull() {
                     Some(s) => {
-                        four[got] = s;
+                        group[got] = s;
                         got += 1;
                     }
                     None => {
@@ -506,30 +557,39 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                     }
                 }
             }
-            if got == 4 {
+            if got == lanes {
                 if let Some(a0) = first_angle_deg {
-                    let inside = four
+                    let inside = group[..lanes]
                         .iter()
                         .all(|s| !beyond_window(a0, limit_deg, s) && s.counts != PULSES_UNKNOWN);
+                    // SAFETY: the caller vouches for the features `V` needs.
                     if inside
-                        && self.rows.push4_avx2::<M, P>(
-                            &mut state,
-                            &four,
-                            &mut rows[k..k + 4],
-                            &mut dts_s[k..k + 4],
-                            residuals,
-                        )
+                        && unsafe {
+                            self.rows.push_lanes::<V, M, P>(
+                                &mut state,
+                                &group[..lanes],
+                                &mut rows[k..k + lanes],
+                                &mut dts_s[k..k + lanes],
+                                match &out {
+                                    RowsOut::Rows => RowsOut::Rows,
+                                    RowsOut::Residuals(w) => RowsOut::Residuals(w),
+                                    RowsOut::RowsAndSquares(w, _) => {
+                                        RowsOut::RowsAndSquares(w, &mut squares)
+                                    }
+                                },
+                            )
+                        }
                     {
-                        for s in &four {
+                        for s in &group[..lanes] {
                             span.push(s);
                         }
-                        k += 4;
+                        k += lanes;
                         continue 'block;
                     }
                 }
             }
             // Row by row.
-            for (j, s) in four[..got].iter().enumerate() {
+            for (j, s) in group[..got].iter().enumerate() {
                 match step::<M, P>(
                     &self.rows,
                     &mut state,
@@ -540,8 +600,12 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                     &mut rows[k],
                 ) {
                     Step::Row(dt) => {
-                        if let Some(weights) = residuals {
-                            rows[k][0] = weights.residual(&rows[k]);
+                        match &mut out {
+                            RowsOut::Rows => {}
+                            RowsOut::Residuals(w) => rows[k][0] = w.residual(&rows[k]),
+                            RowsOut::RowsAndSquares(w, sum) => {
+                                **sum += w.residual(&rows[k]).powi(2)
+                            }
                         }
                         dts_s[k] = dt;
                         k += 1;
@@ -549,7 +613,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                     Step::NoRow => {}
                     Step::Break => {
                         // The chain ends here; the samples after it start the next one.
-                        for (h, later) in four[j + 1..got].iter().rev().enumerate() {
+                        for (h, later) in group[j + 1..got].iter().rev().enumerate() {
                             self.held[h] = *later;
                         }
                         self.held_len = got - j - 1;
@@ -565,6 +629,12 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
             if stop {
                 break;
             }
+        }
+        if let RowsOut::RowsAndSquares(_, sum) = out {
+            let mut each = [0.0; 8];
+            // SAFETY: as above.
+            unsafe { squares.store(&mut each) };
+            *sum += each[..lanes].iter().sum::<f64>();
         }
         self.state = state;
         self.span = span;
@@ -651,15 +721,46 @@ fn step<const M: usize, const P: usize>(
     }
 }
 
-/// A [`Feed`] for rows of a fixed length `M`.
-struct FeedM<const M: usize, I>(Feed<I>);
+/// A [`Feed`] for rows of a fixed length `M`, for an accumulator; with `squares`, the rows'
+/// residuals against those weights squared and summed as the rows are built.
+struct FeedM<const M: usize, const P: usize, I> {
+    feed: Feed<I>,
+    squares: Option<(ResidualWeights<P>, f64)>,
+}
+
+impl<const M: usize, const P: usize, I> FeedM<M, P, I> {
+    /// The feed, and what the vector feeds make of its rows.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    fn split(&mut self) -> (&mut Feed<I>, RowsOut<'_, f64, P>) {
+        let out = match &mut self.squares {
+            Some((w, sum)) => RowsOut::RowsAndSquares(w, sum),
+            None => RowsOut::Rows,
+        };
+        (&mut self.feed, out)
+    }
+
+    /// Add the squares of `rows`' residuals (rows built one by one).
+    #[inline(always)]
+    fn add_squares(&mut self, rows: &[[f64; P]]) {
+        if let Some((w, sum)) = &mut self.squares {
+            for row in rows {
+                *sum += w.residual(row).powi(2);
+            }
+        }
+    }
+}
 
 impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>>
-    whitening::RowFeed<P> for FeedM<M, I>
+    whitening::RowFeed<P> for FeedM<M, P, I>
 {
     #[inline(always)]
     fn next_row(&mut self, row: &mut [f64; P]) -> Option<(f64, f64)> {
-        self.0.next_row_m::<M, P>(row)
+        let next = self.feed.next_row_m::<M, P>(row);
+        if next.is_some() {
+            self.add_squares(std::slice::from_ref(row));
+        }
+        next
     }
 
     /// Out of line: one call per block, and the summing loop around it keeps its registers.
@@ -669,13 +770,15 @@ impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputErro
         rows: &mut [[f64; P]; whitening::ROW_BLOCK],
         dts_s: &mut [f64; whitening::ROW_BLOCK],
     ) -> usize {
-        self.0.fill_m::<M, P>(rows, dts_s)
+        let k = self.feed.fill_m::<M, P>(rows, dts_s);
+        self.add_squares(&rows[..k]);
+        k
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>>
-    whitening::RowFeedAvx2<P> for FeedM<M, I>
+    whitening::RowFeedAvx2<P> for FeedM<M, P, I>
 {
     #[target_feature(enable = "avx2,fma")]
     #[inline(never)]
@@ -684,7 +787,19 @@ impl<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputErro
         rows: &mut [[f64; P]; whitening::ROW_BLOCK],
         dts_s: &mut [f64; whitening::ROW_BLOCK],
     ) -> usize {
-        self.0.fill_m_avx2::<M, P>(rows, dts_s, None)
+        let (feed, out) = self.split();
+        feed.fill_m_avx2::<M, P>(rows, dts_s, out)
+    }
+
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+    #[inline(never)]
+    unsafe fn fill_avx512(
+        &mut self,
+        rows: &mut [[f64; P]; whitening::ROW_BLOCK],
+        dts_s: &mut [f64; whitening::ROW_BLOCK],
+    ) -> usize {
+        let (feed, out) = self.split();
+        feed.fill_m_avx512::<M, P>(rows, dts_s, out)
     }
 }
 
@@ -712,14 +827,25 @@ pub(super) fn accumulate_rows<const M: usize, const P: usize>(
     samples: impl Iterator<Item = Result<Sample, InputError>>,
     acc: &mut GlsAccumulator<M, P>,
 ) -> Result<(), SolveError> {
-    let mut feed = FeedM::<M, _>(Feed::new(pass, samples));
-    loop {
+    // The residual squares against a given fit are summed where the rows are built (from the
+    // builder's columns), not by the accumulator from the rows read back.
+    let squares = acc.rss_weights.take().map(|w| (w, 0.0));
+    let mut feed = FeedM::<M, P, _> {
+        feed: Feed::new(pass, samples),
+        squares,
+    };
+    let done = loop {
         feed = push_all(acc, feed);
-        if !std::mem::take(&mut feed.0.broke) {
-            return feed.0.finish(pass);
+        if !std::mem::take(&mut feed.feed.broke) {
+            break feed.feed.finish(pass);
         }
         restart_chain(acc);
+    };
+    if let Some((w, sum)) = feed.squares {
+        acc.rss_weights = Some(w);
+        acc.rss += sum;
     }
+    done
 }
 
 /// [`GlsAccumulator::push_all`] until `feed` ends or breaks, with AVX2 vectors when the CPU
@@ -727,8 +853,8 @@ pub(super) fn accumulate_rows<const M: usize, const P: usize>(
 #[inline]
 fn push_all<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, InputError>>>(
     acc: &mut GlsAccumulator<M, P>,
-    feed: FeedM<M, I>,
-) -> FeedM<M, I> {
+    feed: FeedM<M, P, I>,
+) -> FeedM<M, P, I> {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::is_x86_feature_detected as has;

@@ -1,8 +1,10 @@
 //! The GLS regressor rows `[h…, Y]`, one per increment: which columns ([`Layout`]) and how
 //! they are built ([`RowBuilder`]: a phasor recurrence instead of a sine and cosine per
-//! sample, and four rows at once in AVX2 vectors).
+//! sample, and four or eight rows at once in AVX2 or AVX-512 vectors).
 
 use super::preprocess::Setup;
+#[cfg(target_arch = "x86_64")]
+use super::simd::F64s;
 use super::MAX_HARMONICS;
 use crate::model::phasor::{mul, small_turn, Phasor, ANCHOR_STEPS, SMALL_HALF_STEP_RAD};
 use crate::model::{EncoderError, EncoderEval};
@@ -84,6 +86,20 @@ impl<const P: usize> ResidualWeights<P> {
     }
 }
 
+/// What a block of vector rows is made into: `A` holds the sum of squares
+/// ([`RowsOut::RowsAndSquares`]): a vector of lanes in a vector step, a number for a block.
+#[derive(Debug)]
+pub(crate) enum RowsOut<'a, A, const P: usize> {
+    /// The rows, written out.
+    Rows,
+    /// Only each row's residual against the weights, in its first value (a residual pass).
+    Residuals(&'a ResidualWeights<P>),
+    /// The rows written out, and the squares of their residuals against the weights added
+    /// into `A` (an accumulate pass that sums the residual squares against a given fit: from
+    /// the columns as they are built, not the rows read back).
+    RowsAndSquares(&'a ResidualWeights<P>, &'a mut A),
+}
+
 /// `x.sin_cos()`, never inlined (see [`RowBuilder::push`]).
 #[cold]
 #[inline(never)]
@@ -92,7 +108,7 @@ fn sin_cos_out_of_line(x: f64) -> (f64, f64) {
 }
 
 /// The compensated angle (rad) of the reading `raw_rad`, and `e^{iα′}` of the reading when
-/// the error is evaluated by powers (the four-lane builder carries it on), never inlined (see
+/// the error is evaluated by powers (the vector builders carry it on), never inlined (see
 /// [`RowBuilder::push`]).
 #[inline(never)]
 fn compensate_out_of_line(c: &EncoderEval, raw_rad: f64) -> (f64, Phasor) {
@@ -283,328 +299,341 @@ impl RowBuilder {
         Some(dt)
     }
 
-    /// Four rows at once, in 4-lane vectors: small steps, the builder started and not due to
-    /// re-anchor, a compensation (if any) evaluated by powers. The encoder harmonic columns
-    /// are taken as [`push`](Self::push) takes them.
-    /// Fills `rows[..4]` (all `P` values: the padding past `M` zero) and `dts_s[..4]` and
-    /// returns true; returns false (and changes nothing) where the case is not plain, for the
-    /// caller to go row by row. With `residuals`, a residual pass's: only each row's residual
-    /// against those weights, in its first value (by the sums [`ResidualWeights::residual`]
-    /// takes, bit for bit, from the columns as they are built: no row is written out).
-    ///
-    /// The half-angle phasors come from the previous sample's by a 7th-order Taylor step of
-    /// up to four samples' travel, so the recurrence is carried once per four samples; the
-    /// rows agree with [`push`](Self::push)'s to rounding.
+    /// Four rows at once, in 4-lane AVX2 vectors ([`push_lanes`](Self::push_lanes); the
+    /// passes call that inside their own vector code, the tests this).
     ///
     /// # Safety
     /// The CPU must have AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     #[inline]
+    #[cfg(test)]
     pub(crate) unsafe fn push4_avx2<const M: usize, const P: usize>(
         &self,
         st: &mut RowState,
         s: &[Sample; 4],
         rows: &mut [[f64; P]],
         dts_s: &mut [f64],
-        residuals: Option<&ResidualWeights<P>>,
+        out: RowsOut<'_, std::arch::x86_64::__m256d, P>,
     ) -> bool {
-        use std::arch::x86_64::*;
+        // SAFETY: this function is compiled with AVX2 and FMA (its caller vouches for the CPU).
+        unsafe { self.push_lanes::<_, M, P>(st, s, rows, dts_s, out) }
+    }
+
+    /// Eight rows at once, in 8-lane AVX-512 vectors ([`push_lanes`](Self::push_lanes)).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+    #[inline]
+    #[cfg(test)]
+    pub(crate) unsafe fn push8_avx512<const M: usize, const P: usize>(
+        &self,
+        st: &mut RowState,
+        s: &[Sample; 8],
+        rows: &mut [[f64; P]],
+        dts_s: &mut [f64],
+        out: RowsOut<'_, std::arch::x86_64::__m512d, P>,
+    ) -> bool {
+        // SAFETY: this function is compiled with the features `__m512d` needs (its caller
+        // vouches for the CPU).
+        unsafe { self.push_lanes::<_, M, P>(st, s, rows, dts_s, out) }
+    }
+
+    /// `L` rows at once (`L` = `V::LANES`, one sample a lane): small steps, the builder
+    /// started and not due to re-anchor, a compensation (if any) evaluated by powers. The
+    /// encoder harmonic columns are taken as [`push`](Self::push) takes them.
+    /// Fills `rows[..L]` (all `P` values: the padding past `M` zero) and `dts_s[..L]` and
+    /// returns true; returns false (and changes nothing) where the case is not plain, for the
+    /// caller to go row by row. What is made of the rows is `out`'s: a residual's is taken by
+    /// the sums [`ResidualWeights::residual`] takes, bit for bit, from the columns as they are
+    /// built.
+    ///
+    /// The half-angle phasors come from the previous sample's by a 7th-order Taylor step of
+    /// up to `L` samples' travel, so the recurrence is carried once per `L` samples; the rows
+    /// agree with [`push`](Self::push)'s to rounding. A row's arithmetic does not depend on
+    /// its lane, so the widths differ only by where each step starts.
+    ///
+    /// # Safety
+    /// The CPU features `V` needs ([`F64s`]); inlined into a function compiled with them.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    pub(super) unsafe fn push_lanes<V: F64s, const M: usize, const P: usize>(
+        &self,
+        st: &mut RowState,
+        s: &[Sample],
+        rows: &mut [[f64; P]],
+        dts_s: &mut [f64],
+        out: RowsOut<'_, V, P>,
+    ) -> bool {
         let layout = const { Layout::with_bias_for_row_len(M) };
-        if !st.started || st.since_anchor + 4 >= ANCHOR_STEPS || rows.len() < 4 || dts_s.len() < 4 {
+        let lanes = V::LANES;
+        if !st.started
+            || st.since_anchor + lanes as u32 >= ANCHOR_STEPS
+            || s.len() < lanes
+            || rows.len() < lanes
+            || dts_s.len() < lanes
+        {
             return false;
         }
-        let set = |a: [f64; 4]| _mm256_set_pd(a[3], a[2], a[1], a[0]);
-        let one = _mm256_set1_pd;
-        let t = set([s[0].t_s, s[1].t_s, s[2].t_s, s[3].t_s]);
-        let raw = _mm256_mul_pd(
-            set([
-                s[0].angle_deg,
-                s[1].angle_deg,
-                s[2].angle_deg,
-                s[3].angle_deg,
-            ]),
-            one(std::f64::consts::PI / 180.0),
-        );
-        // e^{iδ} for |δ| < 1.6·10⁻² (rad): Taylor to x⁶ and x⁷ (error below δ⁸/8! < 10⁻¹⁹).
-        // Both phasors carried from sample to sample (the reading's and the half angle's)
-        // step by it: up to four samples' travel, each under 2·SMALL_HALF_STEP_RAD.
-        let taylor = |delta: __m256d| {
-            let x2 = _mm256_mul_pd(delta, delta);
-            let poly = |c: [f64; 4]| {
-                let mut r = one(c[3]);
-                for &k in c[..3].iter().rev() {
-                    r = _mm256_fmadd_pd(r, x2, one(k));
+        // SAFETY: the caller vouches for the features `V` needs.
+        unsafe {
+            let t = V::from_fn(|l| s[l].t_s);
+            let raw = V::from_fn(|l| s[l].angle_deg).mul(V::splat(std::f64::consts::PI / 180.0));
+            // α as `push` takes it: the reading, compensated when a calibration is applied,
+            // from e^{iα′} turned on from the previous reading's.
+            let (alpha, raw_phasor) = match &self.compensator {
+                None => (raw, None),
+                Some(c) if !c.by_powers() => return false,
+                Some(c) => {
+                    let delta = raw.sub(V::splat(st.prev_raw_rad));
+                    if !delta.all_abs_below(V::splat(2.0 * lanes as f64 * SMALL_HALF_STEP_RAD)) {
+                        return false;
+                    }
+                    let (c1, s1) = turn(st.prev_raw, taylor_turn(delta));
+                    (compensated(c, raw, c1, s1), Some((c1, s1)))
                 }
-                r
             };
-            (
-                poly([1.0, -0.5, 1.0 / 24.0, -1.0 / 720.0]),
-                _mm256_mul_pd(delta, poly([1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0])),
-            )
-        };
-        // The phasor p turned by e^{iδ} = (cd, sd).
-        let turn = |p: Phasor, (cd, sd): (__m256d, __m256d)| {
-            let (pc, ps) = (one(p.0), one(p.1));
-            (
-                _mm256_fmsub_pd(pc, cd, _mm256_mul_pd(ps, sd)),
-                _mm256_fmadd_pd(pc, sd, _mm256_mul_pd(ps, cd)),
-            )
-        };
-        // α as `push` takes it: the reading, compensated when a calibration is applied, by
-        // `EncoderEval::compensate_from_unit`'s arithmetic, operation by operation (no fused
-        // products in the sum), from e^{iα′} turned on from the previous reading's.
-        let (alpha, raw_phasor) = match &self.compensator {
-            None => (raw, None),
-            Some(c) if !c.by_powers() => return false,
-            Some(c) => {
-                let delta = _mm256_sub_pd(raw, one(st.prev_raw_rad));
-                let abs = _mm256_andnot_pd(one(-0.0), delta);
-                let most = one(8.0 * SMALL_HALF_STEP_RAD);
-                if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, most)) != 0b1111 {
-                    return false;
-                }
-                let (c1, s1) = turn(st.prev_raw, taylor(delta));
-                // SAFETY: this function is compiled with AVX2 (its caller vouches for the CPU).
-                let alpha = unsafe { compensated4(c, raw, c1, s1) };
-                (alpha, Some((c1, s1)))
+            // The previous sample of each lane: [prev, s0, s1, …].
+            let alpha_prev = alpha.shift_in(st.prev_alpha_rad);
+            let t_prev = t.shift_in(st.prev_t_s);
+            let diff = alpha.sub(alpha_prev);
+            let half_step = V::splat(0.5).mul(diff);
+            if !half_step.all_abs_below(V::splat(SMALL_HALF_STEP_RAD)) {
+                return false;
             }
-        };
-        // The previous sample of each lane: [prev, s0, s1, s2].
-        let shift_in = |v: __m256d, first: f64| {
-            _mm256_blend_pd::<0b0001>(_mm256_permute4x64_pd::<0b10_01_00_00>(v), one(first))
-        };
-        // The fourth row's value of a vector.
-        let last_lane = |v: __m256d| _mm256_cvtsd_f64(_mm256_permute4x64_pd::<0xFF>(v));
-        let alpha_prev = shift_in(alpha, st.prev_alpha_rad);
-        let t_prev = shift_in(t, st.prev_t_s);
-        let diff = _mm256_sub_pd(alpha, alpha_prev);
-        let half_step = _mm256_mul_pd(one(0.5), diff);
-        let abs = _mm256_andnot_pd(one(-0.0), half_step);
-        let small = one(SMALL_HALF_STEP_RAD);
-        if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(abs, small)) != 0b1111 {
-            return false;
-        }
-        // e^{iα_i/2}: the previous half angle's turned by δ = (α_i − α_prev)/2 < 8·10⁻³.
-        let delta = _mm256_mul_pd(one(0.5), _mm256_sub_pd(alpha, one(st.prev_alpha_rad)));
-        let (hc, hs) = turn(st.prev_half, taylor(delta));
-        let hpc = shift_in(hc, st.prev_half.0);
-        let hps = shift_in(hs, st.prev_half.1);
-        // e^{iη} = e^{iα_i/2} e^{iα_{i−1}/2} (then e^{iψ}).
-        let mut ec = _mm256_fmsub_pd(hc, hpc, _mm256_mul_pd(hs, hps));
-        let mut es = _mm256_fmadd_pd(hc, hps, _mm256_mul_pd(hs, hpc));
-        let eta = (ec, es);
-        if !self.psi_is_zero {
-            let (c, sn) = (one(self.psi.0), one(self.psi.1));
-            let rc = _mm256_fmsub_pd(ec, c, _mm256_mul_pd(es, sn));
-            es = _mm256_fmadd_pd(ec, sn, _mm256_mul_pd(es, c));
-            ec = rc;
-        }
-        let dt = _mm256_sub_pd(t, t_prev);
-        let hx2 = _mm256_mul_pd(half_step, half_step);
-        let sinc = _mm256_fnmadd_pd(
-            hx2,
-            _mm256_fnmadd_pd(hx2, one(1.0 / 120.0), one(1.0 / 6.0)),
-            one(1.0),
-        );
-        let w = _mm256_mul_pd(dt, sinc);
-        let setup = &self.setup;
-        let counts = set([
-            s[0].counts as f64,
-            s[1].counts as f64,
-            s[2].counts as f64,
-            s[3].counts as f64,
-        ]);
-        let y = _mm256_fnmadd_pd(
-            one(setup.vertical_rate_rad_s),
-            dt,
-            _mm256_fnmadd_pd(
-                diff,
-                one(setup.sin_theta),
-                _mm256_mul_pd(counts, one(setup.q_rad)),
-            ),
-        );
-        let drift = _mm256_mul_pd(
-            dt,
-            _mm256_fmsub_pd(one(0.5), _mm256_add_pd(t, t_prev), one(st.t_ref_s)),
-        );
-        // The row's columns as vectors of the four rows, in the layout's order (zero past
-        // `M`: the padding), then written out four columns at a time by 4×4 transposes.
-        const { assert!(P.is_multiple_of(4) && P >= M && P <= 32) };
-        let zero = _mm256_setzero_pd();
-        let mut cols = [zero; 32];
-        cols[0] = _mm256_mul_pd(w, ec);
-        cols[1] = _mm256_sub_pd(zero, _mm256_mul_pd(w, es));
-        // The harmonic columns: −sinθ·(sin kα_i − sin kα_{i−1}, cos kα_i − cos kα_{i−1}) per
-        // arcsec, as `push` takes them: −sinθ·2 sin kδ·(cos kη, −sin kη). The orders are
-        // taken two apart (e^{i(k+2)η} = e^{ikη}·e^{2iη}; sin (k+2)δ by the Chebyshev
-        // recurrence of step 2δ), in two chains half as long as one.
-        if layout.harmonics > 0 {
-            const H: usize = MAX_HARMONICS;
-            let cos_half_step = _mm256_fnmadd_pd(
-                hx2,
-                _mm256_fnmadd_pd(
-                    hx2,
-                    _mm256_fnmadd_pd(hx2, one(1.0 / 720.0), one(1.0 / 24.0)),
-                    one(0.5),
-                ),
-                one(1.0),
+            // e^{iα_i/2}: the previous half angle's turned by δ = (α_i − α_prev)/2 < 1.6·10⁻².
+            let delta = V::splat(0.5).mul(alpha.sub(V::splat(st.prev_alpha_rad)));
+            let (hc, hs) = turn(st.prev_half, taylor_turn(delta));
+            let hpc = hc.shift_in(st.prev_half.0);
+            let hps = hs.shift_in(st.prev_half.1);
+            // e^{iη} = e^{iα_i/2} e^{iα_{i−1}/2} (then e^{iψ}).
+            let mut ec = hc.mul_sub(hpc, hs.mul(hps));
+            let mut es = hc.mul_add(hps, hs.mul(hpc));
+            let eta = (ec, es);
+            if !self.psi_is_zero {
+                let (c, sn) = (V::splat(self.psi.0), V::splat(self.psi.1));
+                let rc = ec.mul_sub(c, es.mul(sn));
+                es = ec.mul_add(sn, es.mul(c));
+                ec = rc;
+            }
+            let dt = t.sub(t_prev);
+            let hx2 = half_step.mul(half_step);
+            let sinc = hx2.neg_mul_add(
+                hx2.neg_mul_add(V::splat(1.0 / 120.0), V::splat(1.0 / 6.0)),
+                V::splat(1.0),
             );
-            let two_cos = _mm256_add_pd(cos_half_step, cos_half_step);
-            // 2 cos 2δ = (2 cos δ)² − 2.
-            let two_cos2 = _mm256_fmsub_pd(two_cos, two_cos, one(2.0));
-            let two_scale = one(-2.0 * setup.sin_theta * crate::model::RAD_PER_ARCSEC);
-            let (c1, s1) = eta;
-            let c2 = _mm256_fmsub_pd(c1, c1, _mm256_mul_pd(s1, s1));
-            let s2 = _mm256_mul_pd(_mm256_add_pd(c1, c1), s1);
-            let (mut zc, mut zs, mut sk) = ([zero; H], [zero; H], [zero; H]);
-            let s_1 = _mm256_mul_pd(two_scale, _mm256_mul_pd(half_step, sinc));
-            (zc[0], zs[0], sk[0]) = (c1, s1, s_1);
-            if layout.harmonics > 1 {
-                (zc[1], zs[1], sk[1]) = (c2, s2, _mm256_mul_pd(two_cos, s_1));
-            }
-            for k in 2..layout.harmonics {
-                zc[k] = _mm256_fmsub_pd(zc[k - 2], c2, _mm256_mul_pd(zs[k - 2], s2));
-                zs[k] = _mm256_fmadd_pd(zc[k - 2], s2, _mm256_mul_pd(zs[k - 2], c2));
-                // sin (k+1)δ from orders k−1 and k−3 (sin(−δ) = −sin δ, sin 0 = 0).
-                let before = match k {
-                    2 => _mm256_sub_pd(zero, s_1),
-                    3 => zero,
-                    _ => sk[k - 4],
-                };
-                sk[k] = _mm256_fmsub_pd(two_cos2, sk[k - 2], before);
-            }
-            for k in 0..layout.harmonics {
-                cols[2 + 2 * k] = _mm256_mul_pd(sk[k], zc[k]);
-                cols[3 + 2 * k] = _mm256_sub_pd(zero, _mm256_mul_pd(sk[k], zs[k]));
-            }
-        }
-        let bias = 2 + 2 * layout.harmonics;
-        cols[bias] = dt;
-        if layout.drift {
-            cols[bias + 1] = drift;
-        }
-        cols[M - 1] = y;
-        match residuals {
-            Some(weights) => {
-                let w = &weights.0;
-                let mut lanes = [zero; 4];
-                for q in 0..P / 4 {
-                    for l in 0..4 {
-                        let term = _mm256_mul_pd(cols[4 * q + l], one(w[4 * q + l]));
-                        lanes[l] = _mm256_add_pd(lanes[l], term);
-                    }
-                }
-                let r = _mm256_add_pd(
-                    _mm256_add_pd(lanes[0], lanes[1]),
-                    _mm256_add_pd(lanes[2], lanes[3]),
+            let w = dt.mul(sinc);
+            let setup = &self.setup;
+            let counts = V::from_fn(|l| s[l].counts as f64);
+            let y = V::splat(setup.vertical_rate_rad_s).neg_mul_add(
+                dt,
+                diff.neg_mul_add(V::splat(setup.sin_theta), counts.mul(V::splat(setup.q_rad))),
+            );
+            let drift = dt.mul(V::splat(0.5).mul_sub(t.add(t_prev), V::splat(st.t_ref_s)));
+            // The row's columns as vectors of the `L` rows, in the layout's order (zero past
+            // `M`: the padding), then written out by transposes.
+            const { assert!(P.is_multiple_of(4) && P >= M && P <= 32) };
+            let zero = V::zero();
+            let mut cols = [zero; 32];
+            cols[0] = w.mul(ec);
+            cols[1] = zero.sub(w.mul(es));
+            // The harmonic columns: −sinθ·(sin kα_i − sin kα_{i−1}, cos kα_i − cos kα_{i−1})
+            // per arcsec, as `push` takes them: −sinθ·2 sin kδ·(cos kη, −sin kη). The orders
+            // are taken two apart (e^{i(k+2)η} = e^{ikη}·e^{2iη}; sin (k+2)δ by the Chebyshev
+            // recurrence of step 2δ), in two chains half as long as one.
+            if layout.harmonics > 0 {
+                const H: usize = MAX_HARMONICS;
+                let cos_half_step = hx2.neg_mul_add(
+                    hx2.neg_mul_add(
+                        hx2.neg_mul_add(V::splat(1.0 / 720.0), V::splat(1.0 / 24.0)),
+                        V::splat(0.5),
+                    ),
+                    V::splat(1.0),
                 );
-                let mut each = [0.0; 4];
-                _mm256_storeu_pd(each.as_mut_ptr(), r);
-                for (row, r) in rows[..4].iter_mut().zip(each) {
-                    row[0] = r;
+                let two_cos = cos_half_step.add(cos_half_step);
+                // 2 cos 2δ = (2 cos δ)² − 2.
+                let two_cos2 = two_cos.mul_sub(two_cos, V::splat(2.0));
+                let two_scale = V::splat(-2.0 * setup.sin_theta * crate::model::RAD_PER_ARCSEC);
+                let (c1, s1) = eta;
+                let c2 = c1.mul_sub(c1, s1.mul(s1));
+                let s2 = c1.add(c1).mul(s1);
+                let (mut zc, mut zs, mut sk) = ([zero; H], [zero; H], [zero; H]);
+                let s_1 = two_scale.mul(half_step.mul(sinc));
+                (zc[0], zs[0], sk[0]) = (c1, s1, s_1);
+                if layout.harmonics > 1 {
+                    (zc[1], zs[1], sk[1]) = (c2, s2, two_cos.mul(s_1));
+                }
+                for k in 2..layout.harmonics {
+                    zc[k] = zc[k - 2].mul_sub(c2, zs[k - 2].mul(s2));
+                    zs[k] = zc[k - 2].mul_add(s2, zs[k - 2].mul(c2));
+                    // sin (k+1)δ from orders k−1 and k−3 (sin(−δ) = −sin δ, sin 0 = 0).
+                    let before = match k {
+                        2 => zero.sub(s_1),
+                        3 => zero,
+                        _ => sk[k - 4],
+                    };
+                    sk[k] = two_cos2.mul_sub(sk[k - 2], before);
+                }
+                for k in 0..layout.harmonics {
+                    cols[2 + 2 * k] = sk[k].mul(zc[k]);
+                    cols[3 + 2 * k] = zero.sub(sk[k].mul(zs[k]));
                 }
             }
-            None => {
-                for g in 0..P / 4 {
-                    let (a, b, c, d) = (
-                        cols[4 * g],
-                        cols[4 * g + 1],
-                        cols[4 * g + 2],
-                        cols[4 * g + 3],
-                    );
-                    let (ab_even, ab_odd) = (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b));
-                    let (cd_even, cd_odd) = (_mm256_unpacklo_pd(c, d), _mm256_unpackhi_pd(c, d));
-                    let out = [
-                        _mm256_permute2f128_pd::<0x20>(ab_even, cd_even),
-                        _mm256_permute2f128_pd::<0x20>(ab_odd, cd_odd),
-                        _mm256_permute2f128_pd::<0x31>(ab_even, cd_even),
-                        _mm256_permute2f128_pd::<0x31>(ab_odd, cd_odd),
-                    ];
-                    for (row, v) in rows[..4].iter_mut().zip(out) {
-                        _mm256_storeu_pd(row[4 * g..].as_mut_ptr(), v);
+            let bias = 2 + 2 * layout.harmonics;
+            cols[bias] = dt;
+            if layout.drift {
+                cols[bias + 1] = drift;
+            }
+            cols[M - 1] = y;
+            match out {
+                RowsOut::Rows => V::write_rows::<P>(&cols, rows),
+                RowsOut::Residuals(weights) => {
+                    let mut each = [0.0; 8];
+                    residual_lanes(&cols, weights).store(&mut each);
+                    for (row, r) in rows[..lanes].iter_mut().zip(each) {
+                        row[0] = r;
                     }
                 }
+                RowsOut::RowsAndSquares(weights, squares) => {
+                    let r = residual_lanes(&cols, weights);
+                    *squares = r.mul_add(r, *squares);
+                    V::write_rows::<P>(&cols, rows);
+                }
             }
+            dt.store(dts_s);
+            st.prev_t_s = s[lanes - 1].t_s;
+            st.prev_alpha_rad = alpha.last();
+            if let Some((c1, s1)) = raw_phasor {
+                st.prev_raw = (c1.last(), s1.last());
+                st.prev_raw_rad = s[lanes - 1].angle_deg.to_radians();
+            }
+            st.prev_half = (hc.last(), hs.last());
+            st.since_anchor += lanes as u32;
         }
-        _mm256_storeu_pd(dts_s.as_mut_ptr(), dt);
-        let (hc3, hs3) = (last_lane(hc), last_lane(hs));
-        st.prev_t_s = s[3].t_s;
-        let mut a = [0.0; 4];
-        _mm256_storeu_pd(a.as_mut_ptr(), alpha);
-        st.prev_alpha_rad = a[3];
-        if let Some((c1, s1)) = raw_phasor {
-            st.prev_raw = (last_lane(c1), last_lane(s1));
-            st.prev_raw_rad = s[3].angle_deg.to_radians();
-        }
-        st.prev_half = (hc3, hs3);
-        st.since_anchor += 4;
         true
     }
 }
 
-/// The compensated angle `α = α′ − f(α′)/(1 + f′(α′))` (rad) of four readings `raw` (rad),
-/// given `e^{iα′} = (c1, s1)`: `f` and `f′` as [`EncoderEval::error_and_slope_from_unit`] takes
+/// Each lane's row's residual `y − h·x` against `weights`, from the rows' columns `cols`
+/// (`cols[j]` lane ℓ is row ℓ's value `j`), by the sums of [`ResidualWeights::residual`].
+///
+/// # Safety
+/// As [`taylor_turn`].
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn residual_lanes<V: F64s, const P: usize>(
+    cols: &[V; 32],
+    weights: &ResidualWeights<P>,
+) -> V {
+    // SAFETY: the caller vouches for the features.
+    unsafe {
+        let w = &weights.0;
+        let mut sums = [V::zero(); 4];
+        for q in 0..P / 4 {
+            for l in 0..4 {
+                sums[l] = sums[l].add(cols[4 * q + l].mul(V::splat(w[4 * q + l])));
+            }
+        }
+        sums[0].add(sums[1]).add(sums[2].add(sums[3]))
+    }
+}
+
+/// `e^{iδ}` for |δ| < 3.2·10⁻² (rad): Taylor to δ⁶ and δ⁷ (error below δ⁸/8! < 3·10⁻¹⁷).
+/// The vector builders carry both phasors (the reading's and the half angle's) by it from
+/// sample to sample: up to 8 samples' travel, each under 2·[`SMALL_HALF_STEP_RAD`].
+///
+/// # Safety
+/// As [`RowBuilder::push_lanes`] (a function, not a closure: a closure would not be compiled
+/// with its caller's features, and its intrinsics would not inline).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn taylor_turn<V: F64s>(delta: V) -> (V, V) {
+    // SAFETY: the caller vouches for the features.
+    unsafe {
+        let x2 = delta.mul(delta);
+        (
+            poly(x2, [1.0, -0.5, 1.0 / 24.0, -1.0 / 720.0]),
+            delta.mul(poly(x2, [1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0])),
+        )
+    }
+}
+
+/// `c₀ + c₁x + c₂x² + c₃x³` by Horner's rule, in every lane.
+///
+/// # Safety
+/// As [`taylor_turn`].
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn poly<V: F64s>(x: V, c: [f64; 4]) -> V {
+    // SAFETY: the caller vouches for the features.
+    unsafe {
+        let mut r = V::splat(c[3]);
+        for &k in c[..3].iter().rev() {
+            r = r.mul_add(x, V::splat(k));
+        }
+        r
+    }
+}
+
+/// The phasor `p` turned by `e^{iδ} = (cd, sd)`, in every lane.
+///
+/// # Safety
+/// As [`taylor_turn`].
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn turn<V: F64s>(p: Phasor, (cd, sd): (V, V)) -> (V, V) {
+    // SAFETY: the caller vouches for the features.
+    unsafe {
+        let (pc, ps) = (V::splat(p.0), V::splat(p.1));
+        (pc.mul_sub(cd, ps.mul(sd)), pc.mul_add(sd, ps.mul(cd)))
+    }
+}
+
+/// The compensated angle `α = α′ − f(α′)/(1 + f′(α′))` (rad) of readings `raw` (rad), given
+/// `e^{iα′} = (c1, s1)`: `f` and `f′` as [`EncoderEval::error_and_slope_from_unit`] takes
 /// them, but with the powers two orders apart in two chains and the sums by fused multiply-adds
-/// (f is arcseconds: its rounding moves α far below an ulp). For the four-sample builder and
+/// (f is arcseconds: its rounding moves α far below an ulp). For the vector row builders and
 /// the vector lanes alike.
 ///
 /// # Safety
-/// The CPU must have AVX2 and FMA; call it from code compiled with them, where it is inlined.
+/// The CPU features `V` needs ([`F64s`]); call it from code compiled with them, where it is
+/// inlined.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-pub(super) unsafe fn compensated4(
-    c: &EncoderEval,
-    raw: std::arch::x86_64::__m256d,
-    c1: std::arch::x86_64::__m256d,
-    s1: std::arch::x86_64::__m256d,
-) -> std::arch::x86_64::__m256d {
-    use std::arch::x86_64::*;
-    // SAFETY: the caller vouches for AVX2 and FMA.
+pub(super) unsafe fn compensated<V: F64s>(c: &EncoderEval, raw: V, c1: V, s1: V) -> V {
+    // SAFETY: the caller vouches for the features.
     unsafe {
-        let one = _mm256_set1_pd;
         // cos kα′ and sin kα′ two orders apart (e^{i(k+2)α′} = e^{ikα′}·e^{2iα′}): the odd
         // orders and the even ones in two chains, each summed into sums of its own.
-        let c2 = _mm256_fmsub_pd(c1, c1, _mm256_mul_pd(s1, s1));
-        let s2 = _mm256_mul_pd(_mm256_add_pd(c1, c1), s1);
-        let zero = _mm256_setzero_pd();
-        let (mut f_odd, mut f_even) = (one(c.a0_arcsec()), zero);
+        let c2 = c1.mul_sub(c1, s1.mul(s1));
+        let s2 = c1.add(c1).mul(s1);
+        let zero = V::zero();
+        let (mut f_odd, mut f_even) = (V::splat(c.a0_arcsec()), zero);
         let (mut d_odd, mut d_even) = (zero, zero);
         let (mut co, mut so) = (c1, s1);
         let (mut ce, mut se) = (c2, s2);
         for (j, pair) in c.coefficients_arcsec().chunks(2).enumerate() {
             if j > 0 {
-                (co, so) = (
-                    _mm256_fmsub_pd(co, c2, _mm256_mul_pd(so, s2)),
-                    _mm256_fmadd_pd(co, s2, _mm256_mul_pd(so, c2)),
-                );
-                (ce, se) = (
-                    _mm256_fmsub_pd(ce, c2, _mm256_mul_pd(se, s2)),
-                    _mm256_fmadd_pd(ce, s2, _mm256_mul_pd(se, c2)),
-                );
+                (co, so) = (co.mul_sub(c2, so.mul(s2)), co.mul_add(s2, so.mul(c2)));
+                (ce, se) = (ce.mul_sub(c2, se.mul(s2)), ce.mul_add(s2, se.mul(c2)));
             }
             let (a, b) = pair[0];
             let order = (2 * j + 1) as f64;
-            f_odd = _mm256_fmadd_pd(one(a), so, _mm256_fmadd_pd(one(b), co, f_odd));
-            d_odd = _mm256_fmadd_pd(
-                one(order * a),
-                co,
-                _mm256_fnmadd_pd(one(order * b), so, d_odd),
-            );
+            f_odd = V::splat(a).mul_add(so, V::splat(b).mul_add(co, f_odd));
+            d_odd = V::splat(order * a).mul_add(co, V::splat(order * b).neg_mul_add(so, d_odd));
             if let Some(&(a, b)) = pair.get(1) {
                 let order = order + 1.0;
-                f_even = _mm256_fmadd_pd(one(a), se, _mm256_fmadd_pd(one(b), ce, f_even));
-                d_even = _mm256_fmadd_pd(
-                    one(order * a),
-                    ce,
-                    _mm256_fnmadd_pd(one(order * b), se, d_even),
-                );
+                f_even = V::splat(a).mul_add(se, V::splat(b).mul_add(ce, f_even));
+                d_even =
+                    V::splat(order * a).mul_add(ce, V::splat(order * b).neg_mul_add(se, d_even));
             }
         }
-        let (f, d) = (_mm256_add_pd(f_odd, f_even), _mm256_add_pd(d_odd, d_even));
-        let rad = one(crate::model::RAD_PER_ARCSEC);
-        let (f, d) = (_mm256_mul_pd(f, rad), _mm256_mul_pd(d, rad));
-        _mm256_sub_pd(raw, _mm256_div_pd(f, _mm256_add_pd(one(1.0), d)))
+        let (f, d) = (f_odd.add(f_even), d_odd.add(d_even));
+        let rad = V::splat(crate::model::RAD_PER_ARCSEC);
+        let (f, d) = (f.mul(rad), d.mul(rad));
+        raw.sub(f.div(V::splat(1.0).add(d)))
     }
 }
 

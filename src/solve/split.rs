@@ -296,12 +296,14 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
     let half = |part: &[Sample], out: &mut [f64]| {
         let mut pass = chunk_pass::<M, P>(samples, work, layout, compensation);
         let (mut n, mut dt_sum_s) = (0, 0.0);
-        let push = |r, dt| {
-            if let Some(slot) = out.get_mut(n) {
-                *slot = r;
+        let push = |rows: &[[f64; P]], dts: &[f64]| {
+            for (row, &dt) in rows.iter().zip(dts) {
+                if let Some(slot) = out.get_mut(n) {
+                    *slot = row[0];
+                }
+                n += 1;
+                dt_sum_s += dt;
             }
-            n += 1;
-            dt_sum_s += dt;
         };
         if every > 1 {
             pass.run_residuals_of(decimated_slice(part, every), &weights, push)?;

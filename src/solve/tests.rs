@@ -3,7 +3,7 @@
 
 use super::passes::{accumulate_rows, Feed, RowPass, Work};
 use super::preprocess::Setup;
-use super::rows::Layout;
+use super::rows::{Layout, RowsOut};
 use super::span::Span;
 use super::split::{accumulate_split, ChunkSetup, Split};
 use super::whitening::{
@@ -13,12 +13,13 @@ use super::{solve, LiveEstimate, NoiseSource, SampleSource, SessionInput, SolveO
 use crate::model::{EncoderError, Harmonic};
 use crate::session::Sample;
 
-/// All rows of a pass, through the portable `fill` or the four-lane one.
+/// All rows of a pass, through the portable `fill` (`lanes` 1) or the four-lane (4) or
+/// eight-lane (8) one.
 fn rows_of<const M: usize, const P: usize>(
     work: &Work,
     samples: &[Sample],
     compensation: Option<&EncoderError>,
-    vector: bool,
+    lanes: usize,
 ) -> (Vec<[f64; P]>, Vec<f64>, Span) {
     let layout = Layout::with_bias_for_row_len(M);
     let pass = RowPass::<M, P>::new(work, &layout, compensation);
@@ -27,16 +28,15 @@ fn rows_of<const M: usize, const P: usize>(
     let mut block = [[0.0; P]; whitening::ROW_BLOCK];
     let mut block_dts = [0.0; whitening::ROW_BLOCK];
     loop {
-        let k = if vector {
+        let k = match lanes {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the caller checked the CPU.
-            unsafe {
-                feed.fill_m_avx2::<M, P>(&mut block, &mut block_dts, None)
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            feed.fill_m::<M, P>(&mut block, &mut block_dts)
-        } else {
-            feed.fill_m::<M, P>(&mut block, &mut block_dts)
+            4 => unsafe { feed.fill_m_avx2::<M, P>(&mut block, &mut block_dts, RowsOut::Rows) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            8 => unsafe { feed.fill_m_avx512::<M, P>(&mut block, &mut block_dts, RowsOut::Rows) },
+            1 => feed.fill_m::<M, P>(&mut block, &mut block_dts),
+            other => panic!("no {other}-lane feed here"),
         };
         if k == 0 {
             break;
@@ -47,25 +47,32 @@ fn rows_of<const M: usize, const P: usize>(
     (rows, dts, feed.span)
 }
 
-/// The four-lane row builder gives the row-by-row builder's rows to rounding, with and
-/// without drift, mount offset and a calibration's compensation, over re-anchoring points and
-/// a trimmed window.
+/// The four-lane and eight-lane row builders give the row-by-row builder's rows to rounding,
+/// with and without drift, mount offset and a calibration's compensation, over re-anchoring
+/// points and a trimmed window.
 #[cfg(target_arch = "x86_64")]
 #[test]
-fn four_lane_rows_match_row_by_row() {
+fn vector_rows_match_row_by_row() {
     use std::arch::is_x86_feature_detected as has;
     if !(has!("avx2") && has!("fma")) {
         eprintln!("no AVX2 + FMA here: nothing to compare");
         return;
     }
+    let widths: &[usize] = if has!("avx512f") && has!("avx512vl") {
+        &[4, 8]
+    } else {
+        eprintln!("no AVX-512 here: the four-lane builder only");
+        &[4]
+    };
     fn compare<const M: usize, const P: usize>(
         work: &Work,
         samples: &[Sample],
         compensation: Option<&EncoderError>,
+        lanes: usize,
     ) {
-        let (ra, da, sa) = rows_of::<M, P>(work, samples, compensation, false);
-        let (rb, db, sb) = rows_of::<M, P>(work, samples, compensation, true);
-        assert_eq!(ra.len(), rb.len(), "M = {M}");
+        let (ra, da, sa) = rows_of::<M, P>(work, samples, compensation, 1);
+        let (rb, db, sb) = rows_of::<M, P>(work, samples, compensation, lanes);
+        assert_eq!(ra.len(), rb.len(), "M = {M}, {lanes} lanes");
         assert_eq!((sa.n, sa.counts, sa.t_last), (sb.n, sb.counts, sb.t_last));
         // A compensated angle is α′ − f/(1 + f′) rounded: the two builders' f differ in the
         // last bits (one takes e^{iα′} from sin_cos, the other carries it on), which may move
@@ -98,7 +105,7 @@ fn four_lane_rows_match_row_by_row() {
             for (i, (a, b)) in ra.iter().zip(&rb).enumerate() {
                 assert!(
                     (a[j] - b[j]).abs() <= 1e-12 * scale + alpha_ulps + ulps,
-                    "M = {M}, row {i}, column {j}: {} vs {}",
+                    "M = {M}, {lanes} lanes, row {i}, column {j}: {} vs {}",
                     a[j],
                     b[j]
                 );
@@ -125,53 +132,73 @@ fn four_lane_rows_match_row_by_row() {
             span_known: true,
         };
         let eq12 = EncoderError::paper_eq12();
-        for compensation in [None, Some(&eq12)] {
-            compare::<5, 8>(&work, &samples, compensation);
-            compare::<4, 4>(&work, &samples, compensation);
+        for (compensation, &lanes) in [None, Some(&eq12)]
+            .into_iter()
+            .flat_map(|c| widths.iter().map(move |w| (c, w)))
+        {
+            compare::<5, 8>(&work, &samples, compensation, lanes);
+            compare::<4, 4>(&work, &samples, compensation, lanes);
             // Eight harmonics (a joint fit's rows), with and without drift.
-            compare::<20, 20>(&work, &samples, compensation);
-            compare::<21, 24>(&work, &samples, compensation);
+            compare::<20, 20>(&work, &samples, compensation, lanes);
+            compare::<21, 24>(&work, &samples, compensation, lanes);
         }
     }
 }
 
-/// A calibrated pass takes the four-lane step (the comparison above is not of the row-by-row
-/// builder with itself): four compensated samples after a first one are taken at once, with
-/// and without harmonic columns.
+/// A calibrated pass takes the vector steps (the comparison above is not of the row-by-row
+/// builder with itself): four, and eight, compensated samples after a first one are taken at
+/// once, with and without harmonic columns.
 #[cfg(target_arch = "x86_64")]
 #[test]
-fn four_lane_step_takes_compensated_samples() {
+fn vector_steps_take_compensated_samples() {
     use std::arch::is_x86_feature_detected as has;
     if !(has!("avx2") && has!("fma")) {
         eprintln!("no AVX2 + FMA here: nothing to check");
         return;
     }
+    let wide = has!("avx512f") && has!("avx512vl");
     let sc = crate::simulate::Scenario::default();
     let samples: Vec<Sample> = crate::simulate::Simulator::new(&sc)
-        .take(5)
+        .take(9)
         .map(|s| s.sample())
         .collect();
-    let layout = Layout::with_bias_for_row_len(5);
-    let setup = Setup::from_meta(&sc.session_meta());
-    let eq12 = EncoderError::paper_eq12();
-    let mut b = super::rows::RowBuilder::new(setup, layout, Some(eq12));
-    assert!(b.push::<5, 8>(&samples[0], &mut [0.0; 8]).is_none());
-    let mut st = b.state;
-    let (mut rows, mut dts) = ([[0.0; 8]; 4], [0.0; 4]);
     let four: [Sample; 4] = samples[1..5].try_into().unwrap();
-    // SAFETY: the CPU was checked above.
-    let taken = unsafe { b.push4_avx2::<5, 8>(&mut st, &four, &mut rows, &mut dts, None) };
-    assert!(taken, "the four-lane step refused a compensated pass");
+    let eight: [Sample; 8] = samples[1..9].try_into().unwrap();
+    fn check<const M: usize, const P: usize>(
+        sc: &crate::simulate::Scenario,
+        samples: &[Sample],
+        four: &[Sample; 4],
+        eight: &[Sample; 8],
+        wide: bool,
+    ) {
+        let layout = Layout::with_bias_for_row_len(M);
+        let setup = Setup::from_meta(&sc.session_meta());
+        let mut b = super::rows::RowBuilder::new(setup, layout, Some(EncoderError::paper_eq12()));
+        assert!(b.push::<M, P>(&samples[0], &mut [0.0; P]).is_none());
+        let (mut rows, mut dts) = ([[0.0; P]; 8], [0.0; 8]);
+        let mut st = b.state;
+        // SAFETY: the CPU was checked by the caller.
+        let taken =
+            unsafe { b.push4_avx2::<M, P>(&mut st, four, &mut rows, &mut dts, RowsOut::Rows) };
+        assert!(
+            taken,
+            "M = {M}: the four-lane step refused a compensated pass"
+        );
+        if wide {
+            let mut st = b.state;
+            // SAFETY: as above.
+            let taken = unsafe {
+                b.push8_avx512::<M, P>(&mut st, eight, &mut rows, &mut dts, RowsOut::Rows)
+            };
+            assert!(
+                taken,
+                "M = {M}: the eight-lane step refused a compensated pass"
+            );
+        }
+    }
+    check::<5, 8>(&sc, &samples, &four, &eight, wide);
     // And a joint fit's rows: eight harmonics, compensated.
-    let layout = Layout::with_bias_for_row_len(20);
-    let setup = Setup::from_meta(&sc.session_meta());
-    let mut b = super::rows::RowBuilder::new(setup, layout, Some(EncoderError::paper_eq12()));
-    assert!(b.push::<20, 20>(&samples[0], &mut [0.0; 20]).is_none());
-    let mut st = b.state;
-    let (mut rows, mut dts) = ([[0.0; 20]; 4], [0.0; 4]);
-    // SAFETY: the CPU was checked above.
-    let taken = unsafe { b.push4_avx2::<20, 20>(&mut st, &four, &mut rows, &mut dts, None) };
-    assert!(taken, "the four-lane step refused rows with harmonics");
+    check::<20, 20>(&sc, &samples, &four, &eight, wide);
 }
 
 /// The samples of a simulated run.

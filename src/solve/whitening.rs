@@ -171,7 +171,7 @@ pub(crate) trait RowFeed<const P: usize> {
     }
 }
 
-/// [`RowFeed::fill`] compiled for AVX2 + FMA, where a feed offers it.
+/// [`RowFeed::fill`] compiled for AVX2 + FMA, and for AVX-512, where a feed offers it.
 #[cfg(target_arch = "x86_64")]
 pub(crate) trait RowFeedAvx2<const P: usize>: RowFeed<P> {
     /// # Safety
@@ -181,6 +181,20 @@ pub(crate) trait RowFeedAvx2<const P: usize>: RowFeed<P> {
         rows: &mut [[f64; P]; ROW_BLOCK],
         dts_s: &mut [f64; ROW_BLOCK],
     ) -> usize;
+
+    /// [`fill_avx2`](Self::fill_avx2) where the CPU has AVX-512 too (a feed with 8-lane code
+    /// of its own overrides it).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
+    unsafe fn fill_avx512(
+        &mut self,
+        rows: &mut [[f64; P]; ROW_BLOCK],
+        dts_s: &mut [f64; ROW_BLOCK],
+    ) -> usize {
+        // SAFETY: the caller vouches for AVX2 and FMA (and more).
+        unsafe { self.fill_avx2(rows, dts_s) }
+    }
 }
 
 /// Rows per block handed from a [`RowFeed`] to an accumulator.
@@ -448,7 +462,9 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
 
     /// Also sum the unweighted residual sum of squares against parameters `x` (the first
     /// `M − 1` values): `Σ (y − h·x)²`, a dot product a row where the unweighted equations
-    /// would be a second Gram matrix.
+    /// would be a second Gram matrix. A pass's feed may take the weights and sum the squares
+    /// itself as it builds the rows, then add its sum to [`rss`](Self::rss)
+    /// (`passes::accumulate_rows`).
     pub(crate) fn with_rss_against(mut self, x: &[f64]) -> Self {
         self.rss_weights = Some(ResidualWeights::new::<M>(x));
         self
@@ -592,7 +608,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         }
         for_each_block(
             // SAFETY: the caller vouches for the CPU.
-            |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
+            |rows, dts| unsafe { feed.fill_avx512(rows, dts) },
             |rows, dts, k| unsafe { self.push_block_avx512(rows, dts, k) },
         );
         feed
@@ -628,7 +644,7 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
         let mut z = [[0.0; P]; ROW_BLOCK];
         for_each_block(
             // SAFETY: the caller vouches for the CPU.
-            |rows, dts| unsafe { feed.fill_avx2(rows, dts) },
+            |rows, dts| unsafe { feed.fill_avx512(rows, dts) },
             |rows, dts, k| unsafe { self.push_block_wide_avx512(rows, dts, k, &mut z) },
         );
         feed
