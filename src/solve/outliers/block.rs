@@ -144,10 +144,23 @@ impl Held {
         self.r.clear();
     }
 
-    /// The median of `scratch` (the upper one for an even count); reorders it.
+    /// The median of `scratch` (the upper one for an even count) in [`f64::total_cmp`]'s order;
+    /// leaves it in an order of its own. Selected among integer keys that sort as
+    /// `total_cmp` does (its definition: the bits, the negatives' all but the sign flipped),
+    /// made once a value rather than on every compare.
     pub(super) fn median(scratch: &mut [f64]) -> f64 {
-        let k = scratch.len() / 2;
-        *scratch.select_nth_unstable_by(k, f64::total_cmp).1
+        let key = |bits: i64| bits ^ (((bits >> 63) as u64) >> 1) as i64;
+        // SAFETY: i64 has f64's size and alignment, and every bit pattern is an i64; the
+        // slice is `scratch`'s own memory, borrowed mutably for this function alone.
+        let keys: &mut [i64] = unsafe {
+            std::slice::from_raw_parts_mut(scratch.as_mut_ptr().cast::<i64>(), scratch.len())
+        };
+        for k in keys.iter_mut() {
+            *k = key(*k);
+        }
+        let k = keys.len() / 2;
+        // The key map is its own inverse.
+        f64::from_bits(key(*keys.select_nth_unstable(k).1) as u64)
     }
 
     /// The level and scales of the rows held (at least one).

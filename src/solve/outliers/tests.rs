@@ -577,3 +577,24 @@ proptest::proptest! {
         }
     }
 }
+
+proptest::proptest! {
+    /// The scan's median is the element `select_nth_unstable_by(len/2, total_cmp)` picks, bit
+    /// for bit: any values (both zeros, infinities, NaNs of either sign), ties, any length.
+    #[test]
+    fn median_is_total_cmp_selection(
+        mut v in proptest::collection::vec(
+            proptest::prop_oneof![
+                proptest::num::f64::ANY,
+                proptest::sample::select(vec![0.0, -0.0, 1.5, -1.5, f64::INFINITY, -f64::NAN]),
+            ],
+            1..1100,
+        ),
+    ) {
+        let mut by_cmp = v.clone();
+        let k = by_cmp.len() / 2;
+        let want = *by_cmp.select_nth_unstable_by(k, f64::total_cmp).1;
+        let got = super::block::Held::median(&mut v);
+        proptest::prop_assert_eq!(got.to_bits(), want.to_bits(), "{} vs {}", got, want);
+    }
+}
