@@ -146,7 +146,17 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for DecimatedPass<
                 // A group's last sample, carrying the group's pulses (summed in order, as
                 // DecimatedIter sums them).
                 groups.next().map(|g| {
-                    let counts = g.iter().fold(0i64, |sum, s| sum + s.counts);
+                    // In four partial sums (integers: the same total in any order), so a
+                    // group of 16 is four vector adds, not eight of them and eight scalar.
+                    let mut quads = g.chunks_exact(4);
+                    let mut four = [0i64; 4];
+                    for q in &mut quads {
+                        for (sum, s) in four.iter_mut().zip(q) {
+                            *sum += s.counts;
+                        }
+                    }
+                    let rest: i64 = quads.remainder().iter().map(|s| s.counts).sum();
+                    let counts = (four[0] + four[1]) + (four[2] + four[3]) + rest;
                     Ok(Sample {
                         counts,
                         ..g[g.len() - 1]
