@@ -114,45 +114,6 @@ impl Drop for MappedRows {
     }
 }
 
-/// A whole file's bytes, mapped read-only: a `samples.csv` hashed where it lies in the page
-/// cache (read, its 19 MB of a 10-min session were copied out first, most of the hash's
-/// time). The same terms as the rows': a file cut short while mapped ends the process.
-pub(super) struct MappedBytes {
-    base: *mut c_void,
-    len: usize,
-}
-
-impl MappedBytes {
-    /// Map all of `file`; `None` where mapping is not available or is refused, or the file is
-    /// empty: the caller reads it instead.
-    pub(super) fn map(file: &File) -> Option<MappedBytes> {
-        if !cfg!(target_os = "linux") {
-            return None;
-        }
-        let len = usize::try_from(file.metadata().ok()?.len()).ok()?;
-        if len == 0 {
-            return None;
-        }
-        MappedRows::map_linux(file, len).map(|base| MappedBytes { base, len })
-    }
-
-    /// The bytes.
-    pub(super) fn as_slice(&self) -> &[u8] {
-        // SAFETY: the mapping holds `len` bytes and lives as long as `self`; nothing writes it.
-        unsafe { std::slice::from_raw_parts(self.base.cast::<u8>(), self.len) }
-    }
-}
-
-impl Drop for MappedBytes {
-    fn drop(&mut self) {
-        #[cfg(target_os = "linux")]
-        // SAFETY: the mapping this value made, unmapped once; no slice of it outlives `self`.
-        unsafe {
-            libc::munmap(self.base.cast(), self.len);
-        }
-    }
-}
-
 impl std::fmt::Debug for MappedRows {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "MappedRows({} rows)", self.rows)

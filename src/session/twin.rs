@@ -22,7 +22,7 @@
 //! ([`IN_MEMORY_MAX_FILE_BYTES`](super::IN_MEMORY_MAX_FILE_BYTES)): longer sessions stream from
 //! the CSV, and their twin would never be read.
 
-use super::mapped::{MappedBytes, MappedRows};
+use super::mapped::MappedRows;
 use super::{HeldSamples, RowRules, Sample, IN_MEMORY_MAX_FILE_BYTES};
 use crate::cores::two_threads;
 use crate::memory::vec_on_huge_pages;
@@ -219,10 +219,6 @@ pub(super) fn read_current(csv: &Path, csv_size: u64) -> Result<HeldSamples, Not
     }
     let hash_csv = || -> std::io::Result<(u128, u64)> {
         let mut file = File::open(csv)?;
-        if let Some(bytes) = MappedBytes::map(&file) {
-            let bytes = bytes.as_slice();
-            return Ok((xxhash_rust::xxh3::xxh3_128(bytes), bytes.len() as u64));
-        }
         let mut hasher = Xxh3Default::new();
         let mut buf = vec![0u8; HASH_BLOCK_BYTES];
         let mut total = 0u64;
