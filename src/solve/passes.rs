@@ -5,9 +5,9 @@
 use super::decimate::Decimated;
 use super::noise_spectrum::ResidualSeries;
 use super::preprocess::{Setup, PULSES_UNKNOWN};
-use super::rows::{Layout, ResidualWeights, RowBuilder, RowState, RowsOut};
 #[cfg(target_arch = "x86_64")]
-use super::simd::F64s;
+use super::rows::RowStep;
+use super::rows::{Layout, ResidualWeights, RowBuilder, RowState, RowsOut};
 use super::span::{beyond_window, Span};
 use super::split::{accumulate_split, residuals_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums};
@@ -510,14 +510,14 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
     }
 
     /// [`fill_m`](Self::fill_m), `L` = `V::LANES` rows at a time in vector lanes where the
-    /// case is plain ([`RowBuilder::push_lanes`]), row by row otherwise; the rows made into
+    /// case is plain ([`RowStep`]), row by row otherwise; the rows made into
     /// what `out` says (its sum of squares added to).
     ///
     /// # Safety
     /// The CPU features `V` needs; inlined into a function compiled with them.
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    unsafe fn fill_m_lanes<V: F64s, const M: usize, const P: usize>(
+    unsafe fn fill_m_lanes<V: RowStep, const M: usize, const P: usize>(
         &mut self,
         rows: &mut [[f64; P]; whitening::ROW_BLOCK],
         dts_s: &mut [f64; whitening::ROW_BLOCK],
@@ -565,7 +565,8 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                     // SAFETY: the caller vouches for the features `V` needs.
                     if inside
                         && unsafe {
-                            self.rows.push_lanes::<V, M, P>(
+                            V::step::<M, P>(
+                                &self.rows,
                                 &mut state,
                                 &group[..lanes],
                                 &mut rows[k..k + lanes],

@@ -299,19 +299,19 @@ impl RowBuilder {
         Some(dt)
     }
 
-    /// Four rows at once, in 4-lane AVX2 vectors ([`push_lanes`](Self::push_lanes); the
-    /// passes call that inside their own vector code, the tests this).
+    /// Four rows at once, in 4-lane AVX2 vectors ([`push_lanes`](Self::push_lanes)). Out of
+    /// line: one function a row length, not one a pass that calls it (inlined into every
+    /// pass's feed, the builder had grown the program's code by 18 MB).
     ///
     /// # Safety
     /// The CPU must have AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    #[inline]
-    #[cfg(test)]
+    #[inline(never)]
     pub(crate) unsafe fn push4_avx2<const M: usize, const P: usize>(
         &self,
         st: &mut RowState,
-        s: &[Sample; 4],
+        s: &[Sample],
         rows: &mut [[f64; P]],
         dts_s: &mut [f64],
         out: RowsOut<'_, std::arch::x86_64::__m256d, P>,
@@ -326,12 +326,11 @@ impl RowBuilder {
     /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-    #[inline]
-    #[cfg(test)]
+    #[inline(never)]
     pub(crate) unsafe fn push8_avx512<const M: usize, const P: usize>(
         &self,
         st: &mut RowState,
-        s: &[Sample; 8],
+        s: &[Sample],
         rows: &mut [[f64; P]],
         dts_s: &mut [f64],
         out: RowsOut<'_, std::arch::x86_64::__m512d, P>,
@@ -341,7 +340,8 @@ impl RowBuilder {
         unsafe { self.push_lanes::<_, M, P>(st, s, rows, dts_s, out) }
     }
 
-    /// `L` rows at once (`L` = `V::LANES`, one sample a lane): small steps, the builder
+    /// `L` rows at once (`L` = `V::LANES`, one sample a lane; `s` the `L` samples): small
+    /// steps, the builder
     /// started and not due to re-anchor, a compensation (if any) evaluated by powers. The
     /// encoder harmonic columns are taken as [`push`](Self::push) takes them.
     /// Fills `rows[..L]` (all `P` values: the padding past `M` zero) and `dts_s[..L]` and
@@ -359,7 +359,7 @@ impl RowBuilder {
     /// The CPU features `V` needs ([`F64s`]); inlined into a function compiled with them.
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    pub(super) unsafe fn push_lanes<V: F64s, const M: usize, const P: usize>(
+    unsafe fn push_lanes<V: F64s, const M: usize, const P: usize>(
         &self,
         st: &mut RowState,
         s: &[Sample],
@@ -513,6 +513,56 @@ impl RowBuilder {
             st.since_anchor += lanes as u32;
         }
         true
+    }
+}
+
+/// A vector width the row builder has a step for: [`RowBuilder::push4_avx2`] for
+/// `__m256d`, [`RowBuilder::push8_avx512`] for `__m512d` (for code generic over the width).
+#[cfg(target_arch = "x86_64")]
+pub(crate) trait RowStep: F64s {
+    /// The width's step.
+    ///
+    /// # Safety
+    /// The CPU features of the width ([`F64s`]).
+    unsafe fn step<const M: usize, const P: usize>(
+        builder: &RowBuilder,
+        st: &mut RowState,
+        s: &[Sample],
+        rows: &mut [[f64; P]],
+        dts_s: &mut [f64],
+        out: RowsOut<'_, Self, P>,
+    ) -> bool;
+}
+
+#[cfg(target_arch = "x86_64")]
+impl RowStep for std::arch::x86_64::__m256d {
+    #[inline(always)]
+    unsafe fn step<const M: usize, const P: usize>(
+        builder: &RowBuilder,
+        st: &mut RowState,
+        s: &[Sample],
+        rows: &mut [[f64; P]],
+        dts_s: &mut [f64],
+        out: RowsOut<'_, Self, P>,
+    ) -> bool {
+        // SAFETY: the caller vouches for AVX2 and FMA.
+        unsafe { builder.push4_avx2::<M, P>(st, s, rows, dts_s, out) }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl RowStep for std::arch::x86_64::__m512d {
+    #[inline(always)]
+    unsafe fn step<const M: usize, const P: usize>(
+        builder: &RowBuilder,
+        st: &mut RowState,
+        s: &[Sample],
+        rows: &mut [[f64; P]],
+        dts_s: &mut [f64],
+        out: RowsOut<'_, Self, P>,
+    ) -> bool {
+        // SAFETY: the caller vouches for the features of __m512d.
+        unsafe { builder.push8_avx512::<M, P>(st, s, rows, dts_s, out) }
     }
 }
 
