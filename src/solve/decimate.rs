@@ -143,8 +143,8 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for DecimatedPass<
                 if let Some(s) = first.take() {
                     return Some(Ok(s));
                 }
-                // A group's last sample, carrying the group's pulses (summed in order, as
-                // DecimatedIter sums them).
+                // A group's last sample, carrying the group's pulses (the total DecimatedIter
+                // gives).
                 groups.next().map(|g| {
                     // In four partial sums (integers: the same total in any order), so a
                     // group of 16 is four vector adds, not eight of them and eight scalar.

@@ -146,7 +146,7 @@ pub(crate) struct RowState {
     pub(super) t_ref_s: f64,
     pub(super) since_anchor: u32,
     /// With a compensation: the previous reading α′ (rad) and e^{iα′}, exact from a row built
-    /// alone, carried by a Taylor step through four-lane rows (re-anchored with the half-angle
+    /// alone, carried by a Taylor step through vector rows (re-anchored with the half-angle
     /// phasor, every 4096 samples at most).
     pub(super) prev_raw_rad: f64,
     pub(super) prev_raw: Phasor,
@@ -341,8 +341,8 @@ impl RowBuilder {
     }
 
     /// `L` rows at once (`L` = `V::LANES`, one sample a lane; `s` the `L` samples): small
-    /// steps, the builder
-    /// started and not due to re-anchor, a compensation (if any) evaluated by powers. The
+    /// steps, the builder started and not due to re-anchor, a compensation (if any) evaluated
+    /// by powers. The
     /// encoder harmonic columns are taken as [`push`](Self::push) takes them.
     /// Fills `rows[..L]` (all `P` values: the padding past `M` zero) and `dts_s[..L]` and
     /// returns true; returns false (and changes nothing) where the case is not plain, for the
@@ -590,9 +590,10 @@ unsafe fn residual_lanes<V: F64s, const P: usize>(
     }
 }
 
-/// `e^{iδ}` for |δ| < 3.2·10⁻² (rad): Taylor to δ⁶ and δ⁷ (error below δ⁸/8! < 3·10⁻¹⁷).
-/// The vector builders carry both phasors (the reading's and the half angle's) by it from
-/// sample to sample: up to 8 samples' travel, each under 2·[`SMALL_HALF_STEP_RAD`].
+/// `e^{iδ}` for |δ| < 3.2·10⁻² (rad): Taylor to δ⁶ and δ⁷ (error below δ⁸/8! < 3·10⁻¹⁸).
+/// The vector builders carry both phasors by it over up to 8 samples' travel: the reading's
+/// (each step under 2·[`SMALL_HALF_STEP_RAD`], so δ < 3.2·10⁻²) and the half angle's (each
+/// half step under [`SMALL_HALF_STEP_RAD`], so δ < 1.6·10⁻²).
 ///
 /// # Safety
 /// As [`RowBuilder::push_lanes`] (a function, not a closure: a closure would not be compiled

@@ -11,9 +11,9 @@ use std::arch::x86_64::*;
 /// A vector of [`LANES`](Self::LANES) `f64`.
 ///
 /// # Safety
-/// The methods need the CPU features of the type: AVX2 and FMA for `__m256d`, and AVX-512F
-/// and AVX-512VL too for `__m512d`. Call them from functions compiled with those features,
-/// where they inline.
+/// The methods need the CPU features of the type: AVX2 and FMA for `__m256d`, AVX-512F for
+/// `__m512d` (its callers enable AVX2, FMA and AVX-512VL too, for the 4-lane code around).
+/// Call them from functions compiled with those features, where they inline.
 pub(crate) trait F64s: Copy {
     const LANES: usize;
     unsafe fn splat(x: f64) -> Self;
@@ -141,6 +141,7 @@ impl F64s for __m256d {
     }
     #[inline(always)]
     unsafe fn write_rows<const P: usize>(cols: &[Self], rows: &mut [[f64; P]]) {
+        const { assert!(P.is_multiple_of(4)) };
         for g in 0..P / 4 {
             let c = [
                 cols[4 * g],
@@ -222,6 +223,7 @@ impl F64s for __m512d {
     unsafe fn write_rows<const P: usize>(cols: &[Self], rows: &mut [[f64; P]]) {
         // Each group of four columns as two 4×4 transposes: rows 0..4 from the low halves,
         // rows 4..8 from the high ones.
+        const { assert!(P.is_multiple_of(4)) };
         for g in 0..P / 4 {
             // (No closures: they would not be compiled with the caller's features.)
             let c = &cols[4 * g..4 * g + 4];

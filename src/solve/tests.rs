@@ -201,6 +201,66 @@ fn vector_steps_take_compensated_samples() {
     check::<20, 20>(&sc, &samples, &four, &eight, wide);
 }
 
+/// The final pass's residual squares against given parameters, summed by the feed from the
+/// builder's columns as the rows are built (`RowsOut::RowsAndSquares`), are the squares of the
+/// rows' own residuals, row by row: over vector steps (of the widest the CPU has), steps the
+/// vector builder refuses (re-anchoring), a left-out increment (a sample with unknown pulses)
+/// and the rows taken one by one around it; eight harmonics, compensated, and without.
+#[test]
+fn squares_summed_by_the_feed_are_the_rows_own() {
+    fn check<const M: usize, const P: usize>(
+        work: &Work,
+        samples: &[Sample],
+        compensation: Option<&EncoderError>,
+    ) {
+        let layout = Layout::with_bias_for_row_len(M);
+        // Parameters of every column's size: the Earth terms (rad/s), harmonics (arcsec),
+        // bias (rad/s), drift.
+        let x: Vec<f64> = (0..M - 1)
+            .map(|j| match j {
+                0 | 1 => 3e-5 * (j as f64 + 1.0),
+                _ if j == M - 2 => 2e-6,
+                _ => 0.3 - 0.05 * j as f64,
+            })
+            .collect();
+        let weights = super::rows::ResidualWeights::<P>::new::<M>(&x);
+        let (mut want, mut rows) = (0.0, 0u64);
+        let mut pass = RowPass::<M, P>::new(work, &layout, compensation);
+        pass.run(&samples.to_vec(), |v, _, _| {
+            want += weights.residual(v).powi(2);
+            rows += 1;
+        })
+        .unwrap();
+        let mut pass = RowPass::<M, P>::new(work, &layout, compensation);
+        let mut acc = GlsAccumulator::<M, P>::new(work.noise, false).with_rss_against(&x);
+        accumulate_rows(&mut pass, samples.iter().map(|s| Ok(*s)), &mut acc).unwrap();
+        let eq = acc.equations();
+        assert_eq!(eq.rows, rows, "M = {M}");
+        let got = eq.rss_against.expect("the squares were asked for");
+        assert!(
+            want > 0.0 && (got / want - 1.0).abs() < 1e-9,
+            "M = {M}: squares {got} summed by the feed, {want} row by row"
+        );
+    }
+    let mut sc = crate::simulate::Scenario::default();
+    sc.sampling.duration_s = 12.0;
+    let mut samples = simulated(&sc);
+    samples[5003].counts = super::PULSES_UNKNOWN;
+    let work = test_work(
+        &sc,
+        IncrementNoise {
+            arw_var_rad2_per_s: 1e-13,
+            diff_var_rad2: 1e-11,
+        },
+        None,
+    );
+    let eq12 = EncoderError::paper_eq12();
+    for compensation in [None, Some(&eq12)] {
+        check::<5, 8>(&work, &samples, compensation);
+        check::<21, 24>(&work, &samples, compensation);
+    }
+}
+
 /// The samples of a simulated run.
 pub(super) fn simulated(sc: &crate::simulate::Scenario) -> Vec<Sample> {
     crate::simulate::Simulator::new(sc)

@@ -595,7 +595,8 @@ impl<const M: usize, const P: usize> GlsAccumulator<M, P> {
     }
 
     /// [`push_all_avx2`](Self::push_all_avx2) compiled with AVX-512's 32 vector registers
-    /// (the same 4-lane arithmetic, so the same results).
+    /// (the accumulator's arithmetic is the same 4-lane arithmetic; a feed may build its rows
+    /// eight at a time here, [`RowFeedAvx2::fill_avx512`], which moves them at rounding).
     ///
     /// # Safety
     /// The CPU must have AVX2, FMA, AVX-512F and AVX-512VL.

@@ -145,7 +145,8 @@ impl Held {
     }
 
     /// The median of `scratch` (the upper one for an even count) in [`f64::total_cmp`]'s order;
-    /// leaves it in an order of its own. Selected among integer keys that sort as
+    /// overwrites `scratch` (with the keys, not the values). Selected among integer keys that
+    /// sort as
     /// `total_cmp` does (its definition: the bits, the negatives' all but the sign flipped),
     /// made once a value rather than on every compare.
     pub(super) fn median(scratch: &mut [f64]) -> f64 {

@@ -324,7 +324,7 @@ fn equations(sc: &Scenario, s: &[Sample], t_origin: Option<f64>) -> NormalEquati
 /// A left-out increment makes two independent chains: the normal equations of the pass with
 /// one sample's pulses unknown are those of the two parts accumulated apart (the second with
 /// the first's drift time origin), to rounding, wherever the break falls in the row blocks
-/// and the four-sample groups.
+/// and the vector steps' groups (4 or 8 samples).
 #[test]
 fn a_left_out_increment_splits_the_gls_into_two_exact_chains() {
     let sc = bench(5, 5.0);
