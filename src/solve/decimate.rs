@@ -16,7 +16,7 @@
 //! leaves out. The final fit uses every sample.
 
 use super::preprocess::PULSES_UNKNOWN;
-use super::span::{beyond_window, window, Span};
+use super::span::{beyond_window, Span};
 use super::SampleSource;
 use crate::input::InputError;
 use crate::session::Sample;
@@ -105,32 +105,65 @@ impl<S: SampleSource> SampleSource for Decimated<'_, S> {
     }
 }
 
-/// A [`Decimated`] pass: whole groups of a slice at a time where no increment in its window
-/// is left out, sample by sample otherwise (and from a stream); the same samples either way.
+/// A [`Decimated`] pass: whole groups of a slice at a time while no increment of a group is
+/// left out and no sample of it lies beyond the window, sample by sample from the first group
+/// that has either (and from a stream); the same samples either way. Each group is checked as
+/// its pulses are summed, so the slice is read once, not scanned for either beforehand.
 pub(super) enum DecimatedPass<'a, I> {
     Groups {
         first: Option<Sample>,
-        groups: std::slice::Chunks<'a, Sample>,
+        /// The samples after the first, up to the window's end or past it.
+        rest: &'a [Sample],
+        every: usize,
+        /// The angle of the pass's first sample and the window's limit from it, degrees.
+        first_angle_deg: f64,
+        limit_deg: f64,
     },
     Each(DecimatedIter<Either<'a, I>>),
 }
 
 impl<'a, I> DecimatedPass<'a, I> {
     fn of_slice(samples: &'a [Sample], every: usize, limit_deg: f64) -> Self {
-        let window = window(samples, limit_deg);
-        let rest = window.get(1..).unwrap_or(&[]);
-        if rest.iter().any(|s| s.counts == PULSES_UNKNOWN) {
-            return DecimatedPass::Each(DecimatedIter::new(
-                Either::Slice(window.iter()),
+        let Some(first) = samples.first() else {
+            return DecimatedPass::Groups {
+                first: None,
+                rest: &[],
                 every,
-                f64::INFINITY,
-            ));
-        }
+                first_angle_deg: 0.0,
+                limit_deg,
+            };
+        };
         DecimatedPass::Groups {
-            first: window.first().copied(),
-            groups: rest.chunks(every),
+            first: Some(*first),
+            rest: &samples[1..],
+            every,
+            first_angle_deg: first.angle_deg,
+            limit_deg,
         }
     }
+}
+
+/// A whole group's pulses when every increment of it is known and every sample lies inside
+/// the window; `None` otherwise. In four partial sums (integers: the same total in any
+/// order), so a group of 16 is four vector adds, not eight of them and eight scalar; the
+/// checks are branch-free over the group, as the sums are.
+#[inline(always)]
+fn plain_group_pulses(g: &[Sample], first_angle_deg: f64, limit_deg: f64) -> Option<i64> {
+    let mut quads = g.chunks_exact(4);
+    let mut four = [0i64; 4];
+    let mut plain = true;
+    for q in &mut quads {
+        for (sum, s) in four.iter_mut().zip(q) {
+            *sum = sum.wrapping_add(s.counts);
+            plain &= (s.counts != PULSES_UNKNOWN) & !beyond_window(first_angle_deg, limit_deg, s);
+        }
+    }
+    let mut rest = 0i64;
+    for s in quads.remainder() {
+        rest = rest.wrapping_add(s.counts);
+        plain &= (s.counts != PULSES_UNKNOWN) & !beyond_window(first_angle_deg, limit_deg, s);
+    }
+    plain.then(|| (four[0] + four[1]) + (four[2] + four[3]) + rest)
 }
 
 impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for DecimatedPass<'_, I> {
@@ -139,29 +172,40 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Iterator for DecimatedPass<
     #[inline]
     fn next(&mut self) -> Option<Self::Item> {
         match self {
-            DecimatedPass::Groups { first, groups } => {
+            DecimatedPass::Groups {
+                first,
+                rest,
+                every,
+                first_angle_deg,
+                limit_deg,
+            } => {
                 if let Some(s) = first.take() {
                     return Some(Ok(s));
                 }
-                // A group's last sample, carrying the group's pulses (the total DecimatedIter
-                // gives).
-                groups.next().map(|g| {
-                    // In four partial sums (integers: the same total in any order), so a
-                    // group of 16 is four vector adds, not eight of them and eight scalar.
-                    let mut quads = g.chunks_exact(4);
-                    let mut four = [0i64; 4];
-                    for q in &mut quads {
-                        for (sum, s) in four.iter_mut().zip(q) {
-                            *sum += s.counts;
-                        }
+                if rest.is_empty() {
+                    return None;
+                }
+                let g = &rest[..(*every).min(rest.len())];
+                match plain_group_pulses(g, *first_angle_deg, *limit_deg) {
+                    // A group's last sample, carrying the group's pulses (the total
+                    // DecimatedIter gives).
+                    Some(counts) => {
+                        *rest = &rest[g.len()..];
+                        Some(Ok(Sample {
+                            counts,
+                            ..g[g.len() - 1]
+                        }))
                     }
-                    let rest: i64 = quads.remainder().iter().map(|s| s.counts).sum();
-                    let counts = (four[0] + four[1]) + (four[2] + four[3]) + rest;
-                    Ok(Sample {
-                        counts,
-                        ..g[g.len() - 1]
-                    })
-                })
+                    // From this group on, sample by sample: it starts a group, after the
+                    // pass's first sample, as the groups before it did.
+                    None => {
+                        let mut each =
+                            DecimatedIter::new(Either::Slice(rest.iter()), *every, *limit_deg);
+                        each.first_angle_deg = Some(*first_angle_deg);
+                        *self = DecimatedPass::Each(each);
+                        self.next()
+                    }
+                }
             }
             DecimatedPass::Each(each) => each.next(),
         }
