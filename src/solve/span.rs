@@ -34,16 +34,7 @@ impl Span {
         let (Some(first), Some(last)) = (samples.first(), samples.last()) else {
             return Span::default();
         };
-        let counts: i128 = samples
-            .iter()
-            .map(|s| {
-                if s.counts == PULSES_UNKNOWN {
-                    0
-                } else {
-                    s.counts as i128
-                }
-            })
-            .sum();
+        let counts = sum_known_counts(samples);
         Span {
             n: samples.len() as u64,
             t_first: first.t_s,
@@ -110,6 +101,30 @@ impl Span {
     }
 }
 
+/// The pulses of `samples`, those left out ([`PULSES_UNKNOWN`]) not among them, summed
+/// exactly. Each count is taken as its 64 bits unsigned, `u = hi·2³² + lo`, less 2⁶⁴ where it
+/// is negative: the halves and the signs are summed in 64-bit integers that cannot overflow
+/// over a chunk, with no 128-bit add per sample, so the loop vectorizes.
+fn sum_known_counts(samples: &[Sample]) -> i128 {
+    // 2^31 values of at most 2^32 each stay under 2^63.
+    const CHUNK: usize = 1 << 31;
+    samples
+        .chunks(CHUNK)
+        .map(|chunk| {
+            let (hi, lo, negative) = chunk.iter().fold((0u64, 0u64, 0u64), |(hi, lo, neg), s| {
+                let known = if s.counts == PULSES_UNKNOWN {
+                    0
+                } else {
+                    s.counts
+                };
+                let c = known as u64;
+                (hi + (c >> 32), lo + (c & 0xffff_ffff), neg + (c >> 63))
+            });
+            ((hi as i128) << 32) + lo as i128 - ((negative as i128) << 64)
+        })
+        .sum()
+}
+
 /// True when sample `s` lies beyond a pass's window of `limit_deg` from the angle of its first
 /// sample, `first_deg` (the window ends before the first such sample).
 #[inline(always)]
@@ -142,6 +157,41 @@ pub(super) fn whole_revolutions_deg(revs: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The halves-and-signs sum is the plain 128-bit sum, at the extremes of the range too.
+    #[test]
+    fn known_counts_sum_as_128_bit_integers() {
+        let values = [
+            0,
+            1,
+            -1,
+            38,
+            -38,
+            i64::MAX,
+            i64::MIN + 1,
+            PULSES_UNKNOWN,
+            1 << 32,
+            -(1 << 32),
+            (1 << 32) - 1,
+            0x1234_5678_9abc_def0,
+            -0x1234_5678_9abc_def0,
+        ];
+        for n in [0, 1, 2, 7, 64, 1000] {
+            let samples: Vec<Sample> = (0..n)
+                .map(|i: usize| Sample {
+                    t_s: i as f64,
+                    angle_deg: 0.0,
+                    counts: values[(i * 7 + n) % values.len()],
+                })
+                .collect();
+            let plain: i128 = samples
+                .iter()
+                .filter(|s| s.counts != PULSES_UNKNOWN)
+                .map(|s| s.counts as i128)
+                .sum();
+            assert_eq!(sum_known_counts(&samples), plain, "{n} samples");
+        }
+    }
 
     fn fields(s: &Span) -> (u64, f64, f64, f64, f64, i64) {
         let (a, b) = (s.angle_first_deg, s.angle_last_deg);
