@@ -8,7 +8,7 @@ use super::passes::{accumulate, residuals, run_pass, PassKind, PassOutput, Work}
 use super::preprocess::Setup;
 use super::rows::Layout;
 use super::solution::{azimuth_from, finish};
-use super::span::{whole_revolutions_deg, window, Span};
+use super::span::{whole_revolutions_deg, Span};
 use super::tilt::{combined_tilt, Untilt};
 use super::whitening::{solve_normal, IncrementNoise, NormalEquations, RmsSums};
 use super::{
@@ -98,6 +98,7 @@ fn prepare<S: SampleSource>(
         walk_relative_sigma: given.and_then(|g| g.walk_relative_sigma),
         span: Span::default(),
         span_known: true,
+        window_rows: None,
         angle_limit_deg: None,
     };
     let layout = Layout {
@@ -260,21 +261,18 @@ impl JointLayout {
     }
 }
 
+/// A joint fit's parameters, their covariance, and each session's equations and span.
+type JointFit = (DVector<f64>, DMatrix<f64>, Vec<(NormalEquations, Span)>);
+
 /// Accumulate every session with its own noise and solve jointly; `rms(si)` says what is
 /// summed for session `si`'s residual RMS.
-#[allow(clippy::type_complexity)]
 fn joint_fit<'a, S: SampleSource>(
     inputs: &[SessionInput<S>],
     works: &[Work],
     joint: &JointLayout,
     compensation: Option<&EncoderError>,
     rms: impl Fn(usize) -> RmsSums<'a> + Sync,
-) -> Result<(DVector<f64>, DMatrix<f64>, Vec<(NormalEquations, Span)>), SolveError> {
-    let p = joint.params();
-    let cols = joint.layout.columns();
-    let mut big_n = DMatrix::zeros(p, p);
-    let mut big_b = DVector::zeros(p);
-    let mut per_session = Vec::with_capacity(works.len());
+) -> Result<JointFit, SolveError> {
     // The sessions side by side, one a core.
     let sums = cores::each(inputs.len(), |si| {
         let work = &works[si];
@@ -287,6 +285,19 @@ fn joint_fit<'a, S: SampleSource>(
             rms(si),
         )
     });
+    solve_joint(joint, sums)
+}
+
+/// Add every session's equations into the joint ones and solve them.
+fn solve_joint(
+    joint: &JointLayout,
+    sums: Vec<Result<(NormalEquations, Span), SolveError>>,
+) -> Result<JointFit, SolveError> {
+    let p = joint.params();
+    let cols = joint.layout.columns();
+    let mut big_n = DMatrix::zeros(p, p);
+    let mut big_b = DVector::zeros(p);
+    let mut per_session = Vec::with_capacity(sums.len());
     for (si, sum) in sums.into_iter().enumerate() {
         let (eq, span) = sum?;
         for i in 0..cols {
@@ -299,6 +310,14 @@ fn joint_fit<'a, S: SampleSource>(
     }
     let (x, cov) = solve_normal(&big_n, &big_b).ok_or(SolveError::Singular)?;
     Ok((x, cov, per_session))
+}
+
+/// What the final pass sums for session `si`'s residual RMS: the squares against its noise
+/// fit's parameters where they are in the final fit's columns, else the equations.
+fn final_rms(noise_fit_x: &[Option<Vec<f64>>], si: usize) -> RmsSums<'_> {
+    noise_fit_x[si]
+        .as_deref()
+        .map_or(RmsSums::Equations, RmsSums::Against)
 }
 
 /// Every session's window decimated for the noise fit ([`Decimated`]), when all of them are
@@ -407,6 +426,19 @@ fn solve_gls<S: SampleSource>(
     for (work, input) in works.iter_mut().zip(inputs) {
         apply_window(work, &input.name, trim, &mut warnings)?;
     }
+    // The whole-revolution window of each session held in memory, found once for every pass
+    // to take, the sessions side by side.
+    if works.iter().any(|w| w.angle_limit_deg.is_some()) {
+        let windows = cores::each(inputs.len(), |i| {
+            let samples = inputs[i].source.as_slice()?;
+            works[i]
+                .angle_limit_deg
+                .map(|_| works[i].find_window(samples))
+        });
+        for (work, found) in works.iter_mut().zip(windows) {
+            work.window_rows = found;
+        }
+    }
     let harmonics = opts.harmonics.unwrap_or(if has_cw && has_ccw {
         JOINT_HARMONICS
     } else {
@@ -430,7 +462,12 @@ fn solve_gls<S: SampleSource>(
     // leaves the encoder error in its residuals, where it passes for random walk. That fit is
     // weighted by the prior (quantization only), as a session's own first fit is.
     let mut extra = EncoderError::default();
-    let mut seeded = false;
+    // The calibration (if any) and the harmonics estimated so far, compensated together.
+    let calibrated = |extra: &EncoderError| match &opts.calibration {
+        Some(c) => add_encoder_errors(c, extra),
+        None => extra.clone(),
+    };
+    let mut last: Option<JointFit> = None;
     // Each session's noise fit parameters in the final fit's columns, where its noise is
     // estimated from a fit with the same columns: the final pass sums the residuals' squares
     // against them for the session's RMS, a dot product a row, and need not sum a second,
@@ -451,8 +488,7 @@ fn solve_gls<S: SampleSource>(
         if let Some(si) = first_estimated {
             if let Some(samples) = inputs[si].source.as_slice() {
                 let work = &works[si];
-                let limit_deg = work.angle_limit_deg.unwrap_or(f64::INFINITY);
-                let in_window = window(samples, limit_deg).len().saturating_sub(1) as u64;
+                let in_window = work.window_of(samples).len().saturating_sub(1) as u64;
                 noise_spectrum::plan_ahead(work.span.n.saturating_sub(1), in_window);
             }
         }
@@ -475,51 +511,72 @@ fn solve_gls<S: SampleSource>(
             }
             *slot = Some(x0);
         }
-        // Each session's noise from its residual spectrum, the sessions side by side.
-        let estimates = cores::each(inputs.len(), |si| {
-            let (input, work) = (&inputs[si], &works[si]);
-            if !estimated(si) {
-                return Ok(None);
+        // Its harmonics start the η-iteration below, in place of a first final fit
+        // uncompensated (the same rows, weighted by the estimated noise instead).
+        extra = harmonic_step(&x, &layout, harmonics);
+        let compensation = calibrated(&extra);
+        // Each session's noise from its residual spectrum, then its final pass weighted by
+        // that noise: the sessions side by side, each on to its final pass without waiting
+        // for the other's spectrum.
+        let fused = cores::each(inputs.len(), |si| {
+            let (input, mut work) = (&inputs[si], works[si].clone());
+            let estimate = if estimated(si) {
+                // At the stride the series is held at, from the session decimated to it (as
+                // for a session alone).
+                let xs = nj.local(&x, si);
+                let rows = work.span.n.saturating_sub(1);
+                let series = residuals(input, &work, &noise_layout, cal, &xs, held_stride(rows))?;
+                let white = prior_white_term(&input.meta, &work.setup);
+                Some(noise_spectrum::estimate(
+                    &series,
+                    white,
+                    work.span.revolutions(),
+                ))
+            } else {
+                None
+            };
+            if let Some(Some(est)) = &estimate {
+                take_estimate(&mut work, est);
             }
-            // At the stride the series is held at, from the session decimated to it (as for a
-            // session alone).
-            let xs = nj.local(&x, si);
-            let rows = work.span.n.saturating_sub(1);
-            let series = residuals(input, work, &noise_layout, cal, &xs, held_stride(rows))?;
-            let white = prior_white_term(&input.meta, &work.setup);
-            Ok::<_, SolveError>(Some(noise_spectrum::estimate(
-                &series,
-                white,
-                work.span.revolutions(),
-            )))
+            let layout = &joint.layout;
+            let sum = accumulate(
+                input,
+                &work,
+                layout,
+                Some(&compensation),
+                work.noise,
+                final_rms(&noise_fit_x, si),
+            );
+            Ok::<_, SolveError>((estimate, sum))
         });
-        for (si, estimate) in estimates.into_iter().enumerate() {
+        let mut sums = Vec::with_capacity(fused.len());
+        for (si, done) in fused.into_iter().enumerate() {
+            let (estimate, sum) = done?;
             let work = &mut works[si];
-            match estimate? {
+            match estimate {
                 None => {}
                 Some(Some(est)) => take_estimate(work, &est),
                 Some(None) => no_estimate(work, &inputs[si].name, work.span.n, &mut warnings),
             }
+            sums.push(sum);
         }
-        // Its harmonics start the η-iteration below, in place of a first final fit
-        // uncompensated (the same rows, weighted by the estimated noise instead).
-        extra = harmonic_step(&x, &layout, harmonics);
-        seeded = true;
+        let (x, cov, per_session) = solve_joint(&joint, sums)?;
+        // Fold the harmonic estimate into the compensation (as an iteration below does).
+        extra = add_encoder_errors(&extra, &harmonic_step(&x, &layout, harmonics));
+        last = Some((x, cov, per_session));
     }
 
-    // Final pass(es). With harmonics, iterate once more with the estimate compensated, so the
-    // encoder error also leaves the regressor angle η.
-    let iterations = if harmonics > 0 && !seeded { 2 } else { 1 };
-    let mut last = None;
+    // Final pass(es), unless the noise estimate's did it. With harmonics, iterate once more
+    // with the estimate compensated, so the encoder error also leaves the regressor angle η.
+    let iterations = match (&last, harmonics > 0) {
+        (Some(_), _) => 0,
+        (None, true) => 2,
+        (None, false) => 1,
+    };
     for _ in 0..iterations {
-        let compensation = match &opts.calibration {
-            Some(c) => add_encoder_errors(c, &extra),
-            None => extra.clone(),
-        };
+        let compensation = calibrated(&extra);
         let (x, cov, per_session) = joint_fit(inputs, &works, &joint, Some(&compensation), |si| {
-            noise_fit_x[si]
-                .as_deref()
-                .map_or(RmsSums::Equations, RmsSums::Against)
+            final_rms(&noise_fit_x, si)
         })?;
         // Fold the harmonic estimate into the compensation for the next iteration.
         extra = add_encoder_errors(&extra, &harmonic_step(&x, &layout, harmonics));

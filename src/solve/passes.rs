@@ -8,7 +8,7 @@ use super::preprocess::{Setup, PULSES_UNKNOWN};
 #[cfg(target_arch = "x86_64")]
 use super::rows::RowStep;
 use super::rows::{Layout, ResidualWeights, RowBuilder, RowState, RowsOut};
-use super::span::{beyond_window, Span};
+use super::span::{beyond_window, window, Span};
 use super::split::{accumulate_split, residuals_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums};
 use super::{NoiseSource, SampleSource, SessionInput, SolveError, MAX_HARMONICS};
@@ -18,6 +18,7 @@ use crate::session::Sample;
 use nalgebra::DVector;
 
 /// Per-session working state of the GLS solve.
+#[derive(Clone)]
 pub(super) struct Work {
     pub(super) setup: Setup,
     pub(super) noise: IncrementNoise,
@@ -31,6 +32,32 @@ pub(super) struct Work {
     pub(super) angle_limit_deg: Option<f64>,
     /// False when the span was left to the final pass (one session, ARW known, no trimming).
     pub(super) span_known: bool,
+    /// The window of the session's slice (held in memory), found once for every pass to take
+    /// ([`Work::find_window`]): the slice's length, the limit's bits and the samples inside.
+    pub(super) window_rows: Option<(usize, u64, usize)>,
+}
+
+impl Work {
+    /// The window of the session's slice, `samples`, under the limit now set, for
+    /// [`window_rows`](Self::window_rows): the passes then take it
+    /// ([`window_of`](Self::window_of)) without a scan each.
+    pub(super) fn find_window(&self, samples: &[Sample]) -> (usize, u64, usize) {
+        let limit_deg = self.angle_limit_deg.unwrap_or(f64::INFINITY);
+        let inside = window(samples, limit_deg).len();
+        (samples.len(), limit_deg.to_bits(), inside)
+    }
+
+    /// The samples of a pass's window in the session's slice, `samples`: as found before for
+    /// that slice and limit, else found now.
+    pub(super) fn window_of<'a>(&self, samples: &'a [Sample]) -> &'a [Sample] {
+        let limit_deg = self.angle_limit_deg.unwrap_or(f64::INFINITY);
+        match self.window_rows {
+            Some((len, bits, inside)) if len == samples.len() && bits == limit_deg.to_bits() => {
+                &samples[..inside]
+            }
+            _ => window(samples, limit_deg),
+        }
+    }
 }
 
 /// Longest row (columns + 1) `with_row_len!` dispatches: its last arm.

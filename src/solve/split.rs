@@ -7,7 +7,7 @@ use super::lanes;
 use super::noise_spectrum::ResidualSeries;
 use super::passes::{accumulate_rows, RowPass, Step, Work};
 use super::rows::{Layout, ResidualWeights, RowBuilder};
-use super::span::{window, Span};
+use super::span::Span;
 use super::whitening::{
     self, merge_chain, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums,
 };
@@ -176,7 +176,7 @@ pub(super) fn accumulate_split<const M: usize, const P: usize>(
 ) -> Option<Result<Split, SolveError>> {
     let (work, noise) = (setup.work, setup.noise);
     // The window first, so the chunks need no check of their own.
-    let samples = windowed(samples, work);
+    let samples = work.window_of(samples);
     if samples.len() < SPLIT_MIN_SAMPLES {
         return None;
     }
@@ -243,11 +243,6 @@ pub(super) fn accumulate_split<const M: usize, const P: usize>(
     }))
 }
 
-/// The samples of the pass's window: up to the first beyond the whole-revolution limit.
-fn windowed<'a>(samples: &'a [Sample], work: &Work) -> &'a [Sample] {
-    window(samples, work.angle_limit_deg.unwrap_or(f64::INFINITY))
-}
-
 /// A pass's row builder for the chunk of `samples` (the window, applied already) that starts
 /// at one of them: the pass's angle and time origins, no limit of its own.
 fn chunk_pass<const M: usize, const P: usize>(
@@ -275,7 +270,7 @@ pub(super) fn residuals_split<const M: usize, const P: usize>(
     x: &DVector<f64>,
     every: usize,
 ) -> Option<Result<(ResidualSeries, Span), SolveError>> {
-    let samples = windowed(samples, work);
+    let samples = work.window_of(samples);
     if samples.len() < SPLIT_MIN_SAMPLES || !two_threads() {
         return None;
     }

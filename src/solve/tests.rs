@@ -130,6 +130,7 @@ fn vector_rows_match_row_by_row() {
             span: Span::default(),
             angle_limit_deg: limit_deg,
             span_known: true,
+            window_rows: None,
         };
         let eq12 = EncoderError::paper_eq12();
         for (compensation, &lanes) in [None, Some(&eq12)]
@@ -293,6 +294,7 @@ pub(super) fn test_work(
         span: Span::default(),
         angle_limit_deg,
         span_known: true,
+        window_rows: None,
     }
 }
 

@@ -306,6 +306,7 @@ fn equations(sc: &Scenario, s: &[Sample], t_origin: Option<f64>) -> NormalEquati
         span: Span::default(),
         angle_limit_deg: None,
         span_known: true,
+        window_rows: None,
     };
     let layout = Layout {
         harmonics: 0,
