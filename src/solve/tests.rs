@@ -833,3 +833,27 @@ fn a_streamed_solve_reads_each_session_so_often() {
     assert_eq!(passes(&[session(Cw, false)]), [4]);
     assert_eq!(passes(&[session(Cw, false), session(Ccw, false)]), [4, 4]);
 }
+
+/// A window found once is the one a pass would scan for, and a slice or limit it was not
+/// found for is scanned afresh (the found one would cut a shorter slice out of bounds).
+#[test]
+fn a_found_window_is_the_scanned_one() {
+    let mut sc = crate::simulate::Scenario::default();
+    sc.sampling.duration_s = 100.0;
+    let samples = simulated(&sc);
+    let noise = IncrementNoise {
+        arw_var_rad2_per_s: 0.0,
+        diff_var_rad2: 1e-12,
+    };
+    let mut work = test_work(&sc, noise, Some(360.0 * 2.5));
+    work.window_rows = Some(work.find_window(&samples));
+    let scanned = super::span::window(&samples, 360.0 * 2.5).len();
+    assert!(scanned < samples.len());
+    assert_eq!(work.window_of(&samples).len(), scanned);
+    let shorter = &samples[..scanned / 2];
+    assert_eq!(work.window_of(shorter).len(), shorter.len());
+    work.angle_limit_deg = Some(360.0);
+    let one_turn = super::span::window(&samples, 360.0).len();
+    assert!(one_turn < scanned);
+    assert_eq!(work.window_of(&samples).len(), one_turn);
+}
