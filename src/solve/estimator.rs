@@ -426,8 +426,8 @@ fn solve_gls<S: SampleSource>(
     for (work, input) in works.iter_mut().zip(inputs) {
         apply_window(work, &input.name, trim, &mut warnings)?;
     }
-    // The whole-revolution window of each session held in memory, found once for every pass
-    // to take, the sessions side by side.
+    // The whole-revolution window of each session held in memory, found once for the split
+    // passes and the spectrum's plan to take, the sessions side by side.
     if works.iter().any(|w| w.angle_limit_deg.is_some()) {
         let windows = cores::each(inputs.len(), |i| {
             let samples = inputs[i].source.as_slice()?;
@@ -511,8 +511,8 @@ fn solve_gls<S: SampleSource>(
             }
             *slot = Some(x0);
         }
-        // Its harmonics start the η-iteration below, in place of a first final fit
-        // uncompensated (the same rows, weighted by the estimated noise instead).
+        // Its harmonics are compensated in the final fit, which is this path's one (in place
+        // of a first final fit uncompensated and a second compensated, as below).
         extra = harmonic_step(&x, &layout, harmonics);
         let compensation = calibrated(&extra);
         // Each session's noise from its residual spectrum, then its final pass weighted by

@@ -32,28 +32,46 @@ pub(super) struct Work {
     pub(super) angle_limit_deg: Option<f64>,
     /// False when the span was left to the final pass (one session, ARW known, no trimming).
     pub(super) span_known: bool,
-    /// The window of the session's slice (held in memory), found once for every pass to take
-    /// ([`Work::find_window`]): the slice's length, the limit's bits and the samples inside.
-    pub(super) window_rows: Option<(usize, u64, usize)>,
+    /// The window of the session's slice (held in memory), found once for the split passes
+    /// and the spectrum's plan to take ([`Work::find_window`]).
+    pub(super) window_rows: Option<FoundWindow>,
+}
+
+/// A window found in a session's slice: which slice (its first sample's address and its
+/// length), under which limit (its bits), and how many of its samples lie inside.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct FoundWindow {
+    start: usize,
+    len: usize,
+    limit_bits: u64,
+    inside: usize,
 }
 
 impl Work {
     /// The window of the session's slice, `samples`, under the limit now set, for
-    /// [`window_rows`](Self::window_rows): the passes then take it
+    /// [`window_rows`](Self::window_rows): the split passes then take it
     /// ([`window_of`](Self::window_of)) without a scan each.
-    pub(super) fn find_window(&self, samples: &[Sample]) -> (usize, u64, usize) {
+    pub(super) fn find_window(&self, samples: &[Sample]) -> FoundWindow {
         let limit_deg = self.angle_limit_deg.unwrap_or(f64::INFINITY);
-        let inside = window(samples, limit_deg).len();
-        (samples.len(), limit_deg.to_bits(), inside)
+        FoundWindow {
+            start: samples.as_ptr() as usize,
+            len: samples.len(),
+            limit_bits: limit_deg.to_bits(),
+            inside: window(samples, limit_deg).len(),
+        }
     }
 
     /// The samples of a pass's window in the session's slice, `samples`: as found before for
-    /// that slice and limit, else found now.
+    /// that very slice and limit, else found now.
     pub(super) fn window_of<'a>(&self, samples: &'a [Sample]) -> &'a [Sample] {
         let limit_deg = self.angle_limit_deg.unwrap_or(f64::INFINITY);
         match self.window_rows {
-            Some((len, bits, inside)) if len == samples.len() && bits == limit_deg.to_bits() => {
-                &samples[..inside]
+            Some(w)
+                if w.start == samples.as_ptr() as usize
+                    && w.len == samples.len()
+                    && w.limit_bits == limit_deg.to_bits() =>
+            {
+                &samples[..w.inside]
             }
             _ => window(samples, limit_deg),
         }

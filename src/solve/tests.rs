@@ -835,7 +835,8 @@ fn a_streamed_solve_reads_each_session_so_often() {
 }
 
 /// A window found once is the one a pass would scan for, and a slice or limit it was not
-/// found for is scanned afresh (the found one would cut a shorter slice out of bounds).
+/// found for is scanned afresh (the found one would cut a shorter slice out of bounds, and
+/// give another slice of the same length the first one's window).
 #[test]
 fn a_found_window_is_the_scanned_one() {
     let mut sc = crate::simulate::Scenario::default();
@@ -852,6 +853,12 @@ fn a_found_window_is_the_scanned_one() {
     assert_eq!(work.window_of(&samples).len(), scanned);
     let shorter = &samples[..scanned / 2];
     assert_eq!(work.window_of(shorter).len(), shorter.len());
+    // A copy is another slice of the same length: scanned afresh too (its window is the same).
+    let copy = samples.clone();
+    assert_eq!(work.window_of(&copy).len(), scanned);
+    let mut moved = samples.clone();
+    moved[scanned / 2].angle_deg += 1e4;
+    assert_eq!(work.window_of(&moved).len(), scanned / 2);
     work.angle_limit_deg = Some(360.0);
     let one_turn = super::span::window(&samples, 360.0).len();
     assert!(one_turn < scanned);

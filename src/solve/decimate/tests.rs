@@ -136,7 +136,7 @@ fn the_decimated_fit_is_the_same_model() {
 
 /// A slice decimated a whole group at a time gives the samples the sample-by-sample pass of
 /// a stream gives, bit for bit: with a window or none, groups of 2 and 16, with a left-out
-/// increment (the slice then goes sample by sample too).
+/// increment (the slice then goes sample by sample from the group that holds it).
 #[test]
 fn a_slice_decimates_as_a_stream_does() {
     let mut sc = crate::simulate::Scenario::default();
@@ -165,6 +165,54 @@ fn a_slice_decimates_as_a_stream_does() {
                 bits(&slice),
                 bits(&stream),
                 "{every} {limit_deg:?} {unknown}"
+            );
+        }
+    }
+}
+
+/// The groups at the edges decimate as a stream does too: a left-out increment first after
+/// the pass's first sample, last in a group or first in the next; a window that ends where a
+/// group starts, one sample into it or one sample before; slices of 0, 1 and 2 samples.
+#[test]
+fn edge_groups_decimate_as_a_stream_does() {
+    let mut sc = crate::simulate::Scenario::default();
+    sc.sampling.duration_s = 20.0;
+    let clean = simulated(&sc);
+    let bits = |v: &[Sample]| -> Vec<(u64, u64, i64)> {
+        v.iter()
+            .map(|s| (s.t_s.to_bits(), s.angle_deg.to_bits(), s.counts))
+            .collect()
+    };
+    // A group of `every` is samples 1 + g·every ..= (g + 1)·every (the first sample is its own).
+    let every = 16;
+    let a0 = clean[0].angle_deg;
+    // The limit that leaves sample `i` the window's first sample out (the angles rise).
+    let first_out = |i: usize| {
+        let from = |s: &Sample| (s.angle_deg - a0).abs();
+        (from(&clean[i - 1]) + from(&clean[i])) / 2.0
+    };
+    let mut cases: Vec<(Vec<Sample>, Option<f64>)> = Vec::new();
+    for at in [1, every, every + 1] {
+        let mut samples = clean.clone();
+        samples[at].counts = PULSES_UNKNOWN;
+        cases.push((samples, None));
+    }
+    for at in [1 + 10 * every, 2 + 10 * every, 10 * every] {
+        cases.push((clean.clone(), Some(first_out(at))));
+    }
+    for n in [0, 1, 2] {
+        cases.push((clean[..n].to_vec(), None));
+    }
+    for (samples, limit_deg) in &cases {
+        for every in [2, every] {
+            let slice = pass_of(&Decimated::every(samples, every, *limit_deg).unwrap());
+            let streamed = Streamed(samples.clone());
+            let stream = pass_of(&Decimated::every(&streamed, every, *limit_deg).unwrap());
+            assert_eq!(
+                bits(&slice),
+                bits(&stream),
+                "{} samples, every {every}, {limit_deg:?}",
+                samples.len()
             );
         }
     }
