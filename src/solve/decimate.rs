@@ -16,7 +16,7 @@
 //! leaves out. The final fit uses every sample.
 
 use super::preprocess::PULSES_UNKNOWN;
-use super::span::{beyond_window, Span};
+use super::span::{beyond_window, plain_inside, Span};
 use super::SampleSource;
 use crate::input::InputError;
 use crate::session::Sample;
@@ -155,13 +155,13 @@ fn plain_group_pulses(g: &[Sample], first_angle_deg: f64, limit_deg: f64) -> Opt
     for q in &mut quads {
         for (sum, s) in four.iter_mut().zip(q) {
             *sum = sum.wrapping_add(s.counts);
-            plain &= (s.counts != PULSES_UNKNOWN) & !beyond_window(first_angle_deg, limit_deg, s);
+            plain &= plain_inside(first_angle_deg, limit_deg, s);
         }
     }
     let mut rest = 0i64;
     for s in quads.remainder() {
         rest = rest.wrapping_add(s.counts);
-        plain &= (s.counts != PULSES_UNKNOWN) & !beyond_window(first_angle_deg, limit_deg, s);
+        plain &= plain_inside(first_angle_deg, limit_deg, s);
     }
     plain.then(|| (four[0] + four[1]) + (four[2] + four[3]) + rest)
 }

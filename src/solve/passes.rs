@@ -8,7 +8,7 @@ use super::preprocess::{Setup, PULSES_UNKNOWN};
 #[cfg(target_arch = "x86_64")]
 use super::rows::RowStep;
 use super::rows::{Layout, ResidualWeights, RowBuilder, RowState, RowsOut};
-use super::span::{beyond_window, window, Span};
+use super::span::{beyond_window, plain_inside, window, Span};
 use super::split::{accumulate_split, residuals_split, ChunkSetup};
 use super::whitening::{self, GlsAccumulator, IncrementNoise, NormalEquations, RmsSums};
 use super::{NoiseSource, SampleSource, SessionInput, SolveError, MAX_HARMONICS};
@@ -606,7 +606,7 @@ impl<I: Iterator<Item = Result<Sample, InputError>>> Feed<I> {
                 if let Some(a0) = first_angle_deg {
                     let inside = group[..lanes]
                         .iter()
-                        .all(|s| !beyond_window(a0, limit_deg, s) && s.counts != PULSES_UNKNOWN);
+                        .all(|s| plain_inside(a0, limit_deg, s));
                     // SAFETY: the caller vouches for the features `V` needs.
                     if inside
                         && unsafe {

@@ -132,6 +132,14 @@ pub(super) fn beyond_window(first_deg: f64, limit_deg: f64, s: &Sample) -> bool 
     (s.angle_deg - first_deg).abs() > limit_deg
 }
 
+/// True when sample `s` is a plain one inside a pass's window: its increment is known (not
+/// [`PULSES_UNKNOWN`]) and it is not [`beyond_window`]. Branch-free, so a group's checks
+/// vectorize beside its sums.
+#[inline(always)]
+pub(super) fn plain_inside(first_deg: f64, limit_deg: f64, s: &Sample) -> bool {
+    (s.counts != PULSES_UNKNOWN) & !beyond_window(first_deg, limit_deg, s)
+}
+
 /// The samples of a pass's window of `limit_deg` (infinite: no window): up to the first
 /// beyond it ([`beyond_window`]).
 pub(super) fn window(samples: &[Sample], limit_deg: f64) -> &[Sample] {
