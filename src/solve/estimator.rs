@@ -131,17 +131,7 @@ fn prepare<S: SampleSource>(
             session: input.name.clone(),
             samples: span.n,
         })?;
-        // At the stride the series is held at (pairs for a 10-min session at 1 kHz), from the
-        // session decimated to it: the same sums, half the rows to build.
-        let series = residuals(input, &work, &layout, cal, &x, held_stride(rows))?;
-        let started = std::time::Instant::now();
-        let estimate = noise_spectrum::estimate(&series, white, span.revolutions());
-        tracing::debug!(
-            session = input.name,
-            "noise from the residual spectrum: {:.1} ms",
-            started.elapsed().as_secs_f64() * 1e3
-        );
-        match estimate {
+        match estimate_noise(input, &work, &layout, cal, &x)? {
             Some(est) => take_estimate(&mut work, &est),
             None => no_estimate(&mut work, &input.name, span.n, warnings),
         }
@@ -160,6 +150,31 @@ fn prepare<S: SampleSource>(
     }
     work.span = span;
     Ok(work)
+}
+
+/// A session's noise from the spectrum of its residuals against a first fit's parameters `x`
+/// (in `layout`'s columns, rows compensated by `cal`); `None` when the session is too short
+/// for an estimate. The residuals are taken at the stride the series is held at (pairs for a
+/// 10-min session at 1 kHz), from the session decimated to it: the same sums, half the rows to
+/// build.
+fn estimate_noise<S: SampleSource>(
+    input: &SessionInput<S>,
+    work: &Work,
+    layout: &Layout,
+    cal: Option<&EncoderError>,
+    x: &DVector<f64>,
+) -> Result<Option<SpectralNoise>, SolveError> {
+    let rows = work.span.n.saturating_sub(1);
+    let series = residuals(input, work, layout, cal, x, held_stride(rows))?;
+    let white = prior_white_term(&input.meta, &work.setup);
+    let started = std::time::Instant::now();
+    let estimate = noise_spectrum::estimate(&series, white, work.span.revolutions());
+    tracing::debug!(
+        session = input.name,
+        "noise from the residual spectrum: {:.1} ms",
+        started.elapsed().as_secs_f64() * 1e3
+    );
+    Ok(estimate)
 }
 
 /// The span of a session, by a pass over its samples (over the slice when they are in
@@ -518,25 +533,15 @@ fn solve_gls<S: SampleSource>(
         // Each session's noise from its residual spectrum, then its final pass weighted by
         // that noise: the sessions side by side, each on to its final pass without waiting
         // for the other's spectrum.
+        // Each closure returns its session's work with the estimate taken.
         let fused = cores::each(inputs.len(), |si| {
             let (input, mut work) = (&inputs[si], works[si].clone());
-            let estimate = if estimated(si) {
-                // At the stride the series is held at, from the session decimated to it (as
-                // for a session alone).
-                let xs = nj.local(&x, si);
-                let rows = work.span.n.saturating_sub(1);
-                let series = residuals(input, &work, &noise_layout, cal, &xs, held_stride(rows))?;
-                let white = prior_white_term(&input.meta, &work.setup);
-                Some(noise_spectrum::estimate(
-                    &series,
-                    white,
-                    work.span.revolutions(),
-                ))
-            } else {
-                None
-            };
-            if let Some(Some(est)) = &estimate {
-                take_estimate(&mut work, est);
+            let mut too_short = false;
+            if estimated(si) {
+                match estimate_noise(input, &work, &noise_layout, cal, &nj.local(&x, si))? {
+                    Some(est) => take_estimate(&mut work, &est),
+                    None => too_short = true,
+                }
             }
             let layout = &joint.layout;
             let sum = accumulate(
@@ -547,16 +552,15 @@ fn solve_gls<S: SampleSource>(
                 work.noise,
                 final_rms(&noise_fit_x, si),
             );
-            Ok::<_, SolveError>((estimate, sum))
+            Ok::<_, SolveError>((work, too_short, sum))
         });
         let mut sums = Vec::with_capacity(fused.len());
         for (si, done) in fused.into_iter().enumerate() {
-            let (estimate, sum) = done?;
-            let work = &mut works[si];
-            match estimate {
-                None => {}
-                Some(Some(est)) => take_estimate(work, &est),
-                Some(None) => no_estimate(work, &inputs[si].name, work.span.n, &mut warnings),
+            let (work, too_short, sum) = done?;
+            works[si] = work;
+            if too_short {
+                let work = &mut works[si];
+                no_estimate(work, &inputs[si].name, work.span.n, &mut warnings);
             }
             sums.push(sum);
         }

@@ -864,3 +864,49 @@ fn a_found_window_is_the_scanned_one() {
     assert!(one_turn < scanned);
     assert_eq!(work.window_of(&samples).len(), one_turn);
 }
+
+/// A session too short for its noise to be estimated (fewer residual rows than the spectrum
+/// needs) is solved with no random walk assumed, and says so in its noise source and a
+/// warning: alone, and in a joint CW + CCW solve (where the estimate is taken beside the
+/// final pass, on each session's core).
+#[test]
+fn a_session_too_short_to_estimate_its_noise_assumes_none_and_says_so() {
+    use crate::simulate::Direction::{Ccw, Cw};
+    let session = |direction, seed| {
+        let mut sc = crate::simulate::Scenario::default();
+        // 81 samples, 1 s apart, over 2.25 revolutions: fewer rows than an estimate needs.
+        sc.sampling.period_s = 1.0;
+        sc.sampling.duration_s = 80.0;
+        sc.sampling.seed = seed;
+        sc.turntable.direction = direction;
+        sc.rlg.angle_random_walk_deg_per_sqrt_h = 0.003;
+        sc.rlg.declare_arw_in_session = false;
+        SessionInput {
+            name: format!("{direction:?}"),
+            meta: sc.session_meta(),
+            source: simulated(&sc),
+        }
+    };
+    for inputs in [vec![session(Cw, 1)], vec![session(Cw, 1), session(Ccw, 2)]] {
+        let solution = solve(&inputs, &SolveOptions::default()).unwrap();
+        assert!(solution.azimuth_deg.is_finite() && solution.azimuth_sigma_arcsec > 0.0);
+        assert_eq!(solution.sessions.len(), inputs.len());
+        for (input, result) in inputs.iter().zip(&solution.sessions) {
+            assert_eq!(
+                result.noise.source,
+                NoiseSource::AssumedNone,
+                "{}",
+                input.name
+            );
+            let warned = format!(
+                "{}: too few samples (81) to estimate the random walk",
+                input.name
+            );
+            assert!(
+                solution.warnings.iter().any(|w| w.starts_with(&warned)),
+                "{warned:?} not in {:?}",
+                solution.warnings
+            );
+        }
+    }
+}
