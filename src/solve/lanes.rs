@@ -56,12 +56,10 @@ const NORMALISE_STEPS: usize = 8;
 pub(super) fn usable<const M: usize>(builder: &RowBuilder) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        use std::arch::is_x86_feature_detected as has;
         M <= MAX_M
             && builder.layout.harmonics == 0
             && builder.compensator().is_none_or(|c| c.by_powers())
-            && has!("avx2")
-            && has!("fma")
+            && super::cpu::vectors().avx2()
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -99,8 +97,7 @@ pub(super) fn advance<const M: usize, const P: usize>(
     }
     #[cfg(target_arch = "x86_64")]
     {
-        use std::arch::is_x86_feature_detected as has;
-        let avx512 = has!("avx512f") && has!("avx512vl");
+        let avx512 = super::cpu::vectors().avx512();
         // SAFETY (both calls): the CPU has the features (checked here and in `usable`).
         let run = |lanes: &mut [Lane<'_, M, P>; 4], from: usize, coupled: bool| unsafe {
             match (avx512, coupled) {

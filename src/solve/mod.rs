@@ -40,13 +40,14 @@
 //! | `passes.rs`, `split.rs`, `lanes.rs` | one pass over a session (window, rows, what consumes them: accumulator, residual series, residual profile); the same pass over in-memory samples in chunks on two threads; four chunks side by side in AVX2 lanes |
 //! | `tilt.rs` | the table axis' lean: the fitted Earth columns taken back to a level table |
 //! | `span.rs`, `noise.rs`, `noise_spectrum.rs` | a pass's extent and the whole-revolution window; noise levels (the prior white term; the ARW estimated from the residual spectrum near the table frequency, robust to the counter's deterministic pattern) |
-//! | `rows.rs`, `simd.rs`, `preprocess.rs` | the GLS regressor rows (which columns, and the row builder: one row, or four or eight at once in vectors); `f64` vectors of 4 (AVX2) or 8 (AVX-512) lanes behind one trait, so a kernel is written once for both widths; the setup constants and the eq. (5) increments |
+//! | `rows.rs`, `simd.rs`, `cpu.rs`, `preprocess.rs` | the GLS regressor rows (which columns, and the row builder: one row, or four or eight at once in vectors); `f64` vectors of 4 (AVX2) or 8 (AVX-512) lanes behind one trait, so a kernel is written once for both widths; which of the widths this CPU runs; the setup constants and the eq. (5) increments |
 //! | `outliers.rs`, `outliers/checked.rs` | the gross-outlier scan of a session ([`scan_outliers`]: rows far beyond the per-sample noise, time steps off the sampling grid) and its repair ([`Repaired`]); a solve that scans in its own first pass and refuses or repairs ([`solve_checked`]) |
 //! | `whitening.rs`, `gram.rs` | the `L D Lᵀ` whitening accumulator, its normal equations, the exact merge of chunks, their solve; a block's Gram matrix in AVX2 tiles (the accumulator's kernel for wide rows) |
 //!
 //! Unit tests are in `tests.rs` (passes, split, live, noise) and in `whitening/`, `rows/` and
 //! `lanes/` `tests.rs`; their fixtures come from the simulator.
 
+mod cpu;
 mod decimate;
 mod error;
 mod estimator;

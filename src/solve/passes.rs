@@ -325,9 +325,8 @@ impl<const M: usize, const P: usize> RowPass<M, P> {
         let mut dts_s = [0.0; whitening::ROW_BLOCK];
         #[cfg(target_arch = "x86_64")]
         let (vector, wide) = {
-            use std::arch::is_x86_feature_detected as has;
-            let vector = has!("avx2") && has!("fma");
-            (vector, vector && has!("avx512f") && has!("avx512vl"))
+            let cpu = super::cpu::vectors();
+            (cpu.avx2(), cpu.avx512())
         };
         loop {
             // Each row's residual in its first value.
@@ -903,15 +902,13 @@ fn push_all<const M: usize, const P: usize, I: Iterator<Item = Result<Sample, In
 ) -> FeedM<M, P, I> {
     #[cfg(target_arch = "x86_64")]
     {
-        use std::arch::is_x86_feature_detected as has;
-        if has!("avx2") && has!("fma") {
-            return if has!("avx512f") && has!("avx512vl") {
-                // SAFETY: the CPU has the features the function is compiled for (checked above).
-                unsafe { acc.push_all_avx512(feed) }
-            } else {
-                // SAFETY: as above.
-                unsafe { acc.push_all_avx2(feed) }
-            };
+        use super::cpu::Vectors;
+        match super::cpu::vectors() {
+            // SAFETY: the CPU has the features the function is compiled for (checked here).
+            Vectors::Avx512 => return unsafe { acc.push_all_avx512(feed) },
+            // SAFETY: as above.
+            Vectors::Avx2 => return unsafe { acc.push_all_avx2(feed) },
+            Vectors::Portable => {}
         }
     }
     acc.push_all::<false, _>(feed)

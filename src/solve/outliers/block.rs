@@ -9,6 +9,7 @@
 
 use super::{BLOCK_ROWS, JITTER_LIMIT_PERIODS, MAD_TO_SIGMA, OUTLIER_THRESHOLD_SIGMA};
 use crate::session::Sample;
+use crate::solve::cpu;
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
@@ -180,7 +181,7 @@ impl Held {
         let (r, dt, scratch) = (&self.r, &self.dt_s, &mut self.scratch);
         let within = OUTLIER_THRESHOLD_SIGMA * sigma;
         #[cfg(target_arch = "x86_64")]
-        let (sum, n, largest) = if avx2() {
+        let (sum, n, largest) = if cpu::vectors().avx2() {
             // SAFETY: the CPU has AVX2 and FMA.
             unsafe { sums_avx2(r, dt, median, within, limits, scratch) }
         } else {
@@ -213,7 +214,7 @@ impl Held {
         let judge = Judge::new(scale, limits);
         let mut marked = Vec::new();
         #[cfg(target_arch = "x86_64")]
-        let largest = if avx2() {
+        let largest = if cpu::vectors().avx2() {
             // SAFETY: the CPU has AVX2 and FMA.
             unsafe { marks_avx2(&judge, &self.r, &self.dt_s, &mut marked) }
         } else {
@@ -227,19 +228,6 @@ impl Held {
     /// Row `i`'s verdict (as [`mark`](Self::mark) took it).
     pub(super) fn verdict(&self, i: usize, scale: &Scale, limits: &Limits) -> Verdict {
         verdict(&Judge::new(scale, limits), self.r[i], self.dt_s[i])
-    }
-}
-
-/// True where the loops below may run compiled for AVX2 (and FMA).
-#[inline(always)]
-fn avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
     }
 }
 
@@ -516,7 +504,7 @@ mod tests {
     /// mod 4 and on a jittery block.
     #[test]
     fn vector_loops_are_the_portable_ones() {
-        if !avx2() {
+        if !cpu::vectors().avx2() {
             eprintln!("no AVX2 + FMA here: nothing to compare");
             return;
         }
