@@ -1,9 +1,9 @@
 //! Which vector kernels this CPU can run: the one place the solver asks it.
 //!
 //! The kernels come in two widths ([`simd`](super::simd)): 4 lanes, compiled for AVX2 and
-//! FMA; 8 lanes, compiled for those and AVX-512F and AVX-512VL. Elsewhere (or on another
-//! architecture) the portable loops run. The answer is cached by the standard library after
-//! the first call: asking per pass costs an atomic load.
+//! FMA; 8 lanes, compiled for those and AVX-512F and AVX-512VL. Elsewhere the portable loops
+//! run (on another architecture, always: this module is x86-64's). The answer is cached by the
+//! standard library after the first call: asking per pass costs an atomic load.
 
 /// The widest vector kernels the CPU can run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -33,19 +33,12 @@ impl Vectors {
 /// The vector kernels this CPU can run.
 #[inline]
 pub(super) fn vectors() -> Vectors {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::is_x86_feature_detected as has;
-        if !(has!("avx2") && has!("fma")) {
-            Vectors::Portable
-        } else if has!("avx512f") && has!("avx512vl") {
-            Vectors::Avx512
-        } else {
-            Vectors::Avx2
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
+    use std::arch::is_x86_feature_detected as has;
+    if !(has!("avx2") && has!("fma")) {
         Vectors::Portable
+    } else if has!("avx512f") && has!("avx512vl") {
+        Vectors::Avx512
+    } else {
+        Vectors::Avx2
     }
 }

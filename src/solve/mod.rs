@@ -47,6 +47,7 @@
 //! Unit tests are in `tests.rs` (passes, split, live, noise) and in `whitening/`, `rows/` and
 //! `lanes/` `tests.rs`; their fixtures come from the simulator.
 
+#[cfg(target_arch = "x86_64")]
 mod cpu;
 mod decimate;
 mod error;

@@ -9,6 +9,7 @@
 
 use super::{BLOCK_ROWS, JITTER_LIMIT_PERIODS, MAD_TO_SIGMA, OUTLIER_THRESHOLD_SIGMA};
 use crate::session::Sample;
+#[cfg(target_arch = "x86_64")]
 use crate::solve::cpu;
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
