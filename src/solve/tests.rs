@@ -874,7 +874,7 @@ fn a_session_too_short_to_estimate_its_noise_assumes_none_and_says_so() {
     use crate::simulate::Direction::{Ccw, Cw};
     let session = |direction, seed| {
         let mut sc = crate::simulate::Scenario::default();
-        // 81 samples, 1 s apart, over 2.25 revolutions: fewer rows than an estimate needs.
+        // 81 samples, 1 s apart, over 2.2 revolutions: fewer rows than an estimate needs.
         sc.sampling.period_s = 1.0;
         sc.sampling.duration_s = 80.0;
         sc.sampling.seed = seed;
@@ -891,6 +891,8 @@ fn a_session_too_short_to_estimate_its_noise_assumes_none_and_says_so() {
         let solution = solve(&inputs, &SolveOptions::default()).unwrap();
         assert!(solution.azimuth_deg.is_finite() && solution.azimuth_sigma_arcsec > 0.0);
         assert_eq!(solution.sessions.len(), inputs.len());
+        // The joint solve took the joint path: it fitted the encoder's harmonics.
+        assert_eq!(solution.encoder_harmonics.is_empty(), inputs.len() == 1);
         for (input, result) in inputs.iter().zip(&solution.sessions) {
             assert_eq!(
                 result.noise.source,
@@ -898,15 +900,31 @@ fn a_session_too_short_to_estimate_its_noise_assumes_none_and_says_so() {
                 "{}",
                 input.name
             );
-            let warned = format!(
-                "{}: too few samples (81) to estimate the random walk",
+            assert_eq!(result.noise.arw_deg_per_sqrt_h, 0.0, "{}", input.name);
+            assert_eq!(
+                result.noise.arw_sigma_deg_per_sqrt_h, None,
+                "{}",
                 input.name
             );
-            assert!(
-                solution.warnings.iter().any(|w| w.starts_with(&warned)),
-                "{warned:?} not in {:?}",
-                solution.warnings
-            );
+        }
+        // One warning a session, in session order.
+        let too_few: Vec<&String> = solution
+            .warnings
+            .iter()
+            .filter(|w| w.contains("to estimate the random walk"))
+            .collect();
+        let wanted: Vec<String> = inputs
+            .iter()
+            .map(|i| {
+                format!(
+                    "{}: too few samples (81) to estimate the random walk",
+                    i.name
+                )
+            })
+            .collect();
+        assert_eq!(too_few.len(), wanted.len(), "{:?}", solution.warnings);
+        for (got, want) in too_few.iter().zip(&wanted) {
+            assert!(got.starts_with(want.as_str()), "{got:?} is not {want:?}");
         }
     }
 }
