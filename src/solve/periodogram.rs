@@ -4,9 +4,9 @@
 //! series is split into its even and odd samples, each half's real FFT (length `n/2`) taken
 //! on its own thread, and the two joined by the radix-2 step `X_j = E_j + e^{−2πij/n}·O_j`, half
 //! the bins on each thread (one after the other on a thread that has one core, a job beside
-//! another: the same bins, and half the twiddles to plan). Planning the halves' FFT takes its twiddle factors, a `sin_cos`
-//! each: for the 300 000 residuals of a 10-min session, 4 ms cold, more than the transform;
-//! it is planned once, on one thread while the other tapers.
+//! another: the same bins, and half the twiddles to plan). Planning the halves' FFT takes its
+//! twiddle factors, a `sin_cos` each: for the 300 000 residuals of a 10-min session, 4 ms
+//! cold, more than the transform; it is planned once, on one thread while the other tapers.
 
 use crate::cores::{joined, two_threads};
 use crate::memory::vec_on_huge_pages;
