@@ -10,8 +10,10 @@ The sessions are written by `northbench simulate` (600 000 rows, 1 kHz, 10 degre
 paper's eq. 12 turntable, ARW 0.0003 deg/sqrt(h) not stated in the session, so the noise is
 estimated as a device's session needs). `simulate` writes the binary twin `samples.bin` beside
 `samples.csv`, as `run` does, and the solves read it; the script reads the CSV. Cases: plain,
-with `--calibration`, and a joint CW + CCW solve against the script run on both sessions, then
-the plain solve once more on a copy of the CW session without its twin (the CSV parsed).
+with `--calibration`, and a joint CW + CCW solve against the script twice over: once run on both
+sessions in one process (one interpreter and numpy import for the two), and once run twice, one
+process a session, as the issue's acceptance states it; then the plain solve once more on a copy
+of the CW session without its twin (the CSV parsed).
 """
 import argparse
 import os
@@ -28,9 +30,13 @@ PEER = [sys.executable, os.path.join(ROOT, "benches", "paper_method.py")]
 CAL = os.path.join(ROOT, "calibrations", "paper-eq12.toml")
 
 
-def wall(cmd):
+def wall(cmds):
+    """Seconds to run `cmds` (a command, or a list of commands run one after the other)."""
+    if isinstance(cmds[0], str):
+        cmds = [cmds]
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    for cmd in cmds:
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - t0
 
 
@@ -79,6 +85,8 @@ def main():
          [nb, "solve", cw, "--calibration", CAL, "--json"], PEER + [cw]),
         ("solve CW CCW --json (joint) vs script on both",
          [nb, "solve", cw, ccw, "--json"], PEER + [cw, ccw]),
+        ("solve CW CCW --json (joint) vs script run twice",
+         [nb, "solve", cw, ccw, "--json"], [PEER + [cw], PEER + [ccw]]),
         ("solve DIR --json, samples.csv only (no twin)",
          [nb, "solve", csv_only, "--json"], PEER + [csv_only]),
     ]
