@@ -124,20 +124,13 @@ pub(super) enum DecimatedPass<'a, I> {
 
 impl<'a, I> DecimatedPass<'a, I> {
     fn of_slice(samples: &'a [Sample], every: usize, limit_deg: f64) -> Self {
-        let Some(first) = samples.first() else {
-            return DecimatedPass::Groups {
-                first: None,
-                rest: &[],
-                every,
-                first_angle_deg: 0.0,
-                limit_deg,
-            };
-        };
+        let first = samples.first().copied();
         DecimatedPass::Groups {
-            first: Some(*first),
-            rest: &samples[1..],
+            first,
+            rest: samples.get(1..).unwrap_or(&[]),
             every,
-            first_angle_deg: first.angle_deg,
+            // (No angle for an empty slice: it has no group to check.)
+            first_angle_deg: first.map_or(0.0, |s| s.angle_deg),
             limit_deg,
         }
     }

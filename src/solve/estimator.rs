@@ -532,8 +532,7 @@ fn solve_gls<S: SampleSource>(
         let compensation = calibrated(&extra);
         // Each session's noise from its residual spectrum, then its final pass weighted by
         // that noise: the sessions side by side, each on to its final pass without waiting
-        // for the other's spectrum.
-        // Each closure returns its session's work with the estimate taken.
+        // for the other's spectrum. Each returns its session's work with the estimate taken.
         let fused = cores::each(inputs.len(), |si| {
             let (input, mut work) = (&inputs[si], works[si].clone());
             let mut too_short = false;
